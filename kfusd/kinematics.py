@@ -47,9 +47,7 @@ def _rotation_scale(R: np.ndarray, S: np.ndarray) -> np.ndarray:
     return m * s[None]
 
 
-def world_transforms(
-    parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def world_transforms(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World linear parts (M,J,3,3) and world translations (M,J,3) of local poses (see local_pose).
 
     ``parents`` (J,) must list parents before children (-1 for roots). Column-vector convention:
