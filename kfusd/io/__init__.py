@@ -1,0 +1,75 @@
+"""Format adapters. Each reads a file into the neutral model and writes a patched copy of that file.
+
+``open_document(path)`` picks the adapter by extension:
+
+=================  ======================================  =====================================
+extension          adapter                                 writes
+=================  ======================================  =====================================
+.usd .usda .usdc   :class:`kfusd.io.usd.UsdDocument`        a thinned copy, same format
+.usdz              :class:`kfusd.io.usd.UsdDocument`        a repackaged thinned usdz
+.glb .gltf         :class:`kfusd.io.gltf.GltfDocument`      a thinned copy, same container
+.bvh               :class:`kfusd.io.bvh.BvhDocument`        nothing itself: convert to USD or glTF
+=================  ======================================  =====================================
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+from kfusd.errors import InputError
+from kfusd.model import Animations, Clip
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+GLTF_SUFFIXES = (".glb", ".gltf")
+BVH_SUFFIXES = (".bvh",)
+SUPPORTED_SUFFIXES = USD_SUFFIXES + GLTF_SUFFIXES + BVH_SUFFIXES
+
+
+class Document(Protocol):
+    """An opened animation file: its clips, and a way to write a copy with other keys."""
+
+    path: Path
+    animations: Animations
+
+    def save(self, clips: list[Clip], dest: Path) -> object:
+        """Write a copy of the document whose animation keys are those of ``clips`` (matched by clip name and
+        track id); everything else stays as it was. Atomic; deterministic."""
+        ...
+
+    def default_output(self) -> Path | None:
+        """Where ``kfusd compress`` writes when no ``-o`` is given (beside the input); None: nowhere."""
+        ...
+
+
+def format_of(path: str | Path) -> str:
+    """ "usd", "gltf" or "bvh" from the extension; InputError for anything else."""
+    suffix = Path(path).suffix.lower()
+    if suffix in USD_SUFFIXES:
+        return "usd"
+    if suffix in GLTF_SUFFIXES:
+        return "gltf"
+    if suffix in BVH_SUFFIXES:
+        return "bvh"
+    raise InputError(path, f"unsupported file type {suffix or '(none)'!r}: kfusd reads {', '.join(SUPPORTED_SUFFIXES)}")
+
+
+def open_document(path: str | Path, *, bvh_units: float | str = "auto") -> Document:
+    """Open an animation file with the adapter for its extension. Raises InputError on anything unreadable."""
+    path = Path(path)
+    fmt = format_of(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if path.is_dir():
+        raise InputError(path, "is a directory, not a file")
+    if fmt == "usd":
+        from kfusd.io.usd import UsdDocument
+
+        return UsdDocument.open(path)
+    if fmt == "gltf":
+        from kfusd.io.gltf import GltfDocument
+
+        return GltfDocument.open(path)
+    from kfusd.io.bvh import BvhDocument
+
+    return BvhDocument.open(path, units=bvh_units)

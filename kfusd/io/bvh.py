@@ -287,3 +287,35 @@ def _rest_world_positions(skeleton: Skeleton) -> np.ndarray:
     for i, j in enumerate(skeleton.joints):
         pos[i] = j.translation + (pos[j.parent] if j.parent >= 0 else 0.0)
     return pos
+
+
+class BvhDocument:
+    """An opened BVH file. BVH is read only: kfusd writes its reduction as USD or glTF (see kfusd.convert)."""
+
+    def __init__(self, path: Path, animations: Animations) -> None:
+        self.path = path
+        self.animations = animations
+
+    @classmethod
+    def open(cls, path: str | Path, *, units: float | str = "auto") -> BvhDocument:
+        return cls(Path(path), read_bvh(path, units=units))
+
+    def save(self, clips: list[Clip], dest: Path) -> list[Path]:
+        """Write the (first) clip as a new USD or glTF file, by ``dest``'s extension (see kfusd.convert)."""
+        from kfusd.convert import write_gltf, write_usd
+        from kfusd.io import format_of
+
+        dest = Path(dest)
+        fmt = format_of(dest)
+        if fmt == "usd":
+            write_usd(clips[0], dest)
+        elif fmt == "gltf":
+            write_gltf(clips[0], dest)
+        else:
+            raise InputError(dest, "kfusd does not write BVH: name a .usda/.usdc/.usdz or .glb/.gltf output")
+        return [dest]
+
+    def default_output(self) -> Path | None:
+        """None: BVH input writes no animation by default (only the report); ``-o x.usda`` or ``-o x.glb``
+        converts and thins in one step."""
+        return None

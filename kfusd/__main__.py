@@ -1,0 +1,5 @@
+import sys
+
+from kfusd.cli import main
+
+sys.exit(main())
