@@ -1,16 +1,21 @@
-"""The ``kfusd`` command line: a thin layer over :mod:`kfusd.compress`, :mod:`kfusd.convert` and friends.
+"""The ``kfusd`` command line: a thin layer over :mod:`kfusd.compress`, :mod:`kfusd.check`, :mod:`kfusd.convert`,
+:mod:`kfusd.inspect` and :mod:`kfusd.report`.
 
 Exit codes: 0 success; 1 a check failed; 2 bad usage, or an unreadable or invalid input; 3 an internal error
-(a bug: please report it with the output of ``--debug``); 130 interrupted.
+(a bug: please report it with the output of ``--debug``); 130 interrupted. With several inputs, kfusd goes on
+past a failing file and exits with the highest code met.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import traceback
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from kfusd import __version__
 from kfusd.errors import KfusdError, UsageError
@@ -26,124 +31,245 @@ original sample time.
 
 EPILOG = """\
 exit codes: 0 success, 1 a check failed, 2 bad usage or an unreadable/invalid input, 3 internal error.
+studio defaults: [tool.kfusd] in a pyproject.toml, or a kfusd.toml, found upward from each input
+(command-line options win); see docs/pipeline.md.
 examples:
   kfusd compress shot.usda                     # writes shot.kf.usda and shot.kf.report.json
   kfusd compress model.glb -o web.glb --max-error 0.5mm
+  kfusd compress assets/ --jobs 2 --json       # every USD/glTF/BVH file below assets/
   kfusd compress clip.bvh --method paper       # the paper's method; prints its Tables 1-2 style table
+  kfusd check shot.usda                        # exit 1 if it could still shed many keys
   kfusd convert clip.bvh shot.usdc --compress
 """
 
+BUILTIN_SETTINGS: dict[str, Any] = {
+    "method": "bounded",
+    "max_error": "1mm",
+    "virtual_distance": "10cm",
+    "max_rotation": None,
+    "max_weight_error": 0.001,
+    "keep": None,
+    "threshold": 0.13,
+    "units": "auto",
+    "check_max_savings": 0.10,
+}
+
 
 def _add_reduction_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("reduction")
+    g = p.add_argument_group("reduction (defaults from a config file, else as shown)")
     g.add_argument(
         "--method",
         choices=("bounded", "paper"),
-        default="bounded",
         help="bounded: fewest keys within --max-error (default); paper: Matsuda & Kondo's keyframe extraction",
     )
     g.add_argument(
         "--max-error",
-        default="1mm",
         metavar="LENGTH",
         help="max world-space position error of joints and of virtual points around them, e.g. 1mm, 0.5cm, "
         "0.002m (default 1mm)",
     )
     g.add_argument(
-        "--max-rotation",
-        type=float,
-        default=None,
-        metavar="DEG",
-        help="also cap each joint's local rotation error, degrees (default: no cap)",
+        "--max-rotation", type=float, metavar="DEG", help="also cap each joint's local rotation error (degrees)"
     )
-    g.add_argument(
-        "--max-weight-error",
-        type=float,
-        default=0.001,
-        metavar="W",
-        help="max morph/blend-shape weight error (default 0.001)",
-    )
+    g.add_argument("--max-weight-error", type=float, metavar="W", help="max morph/blend-shape weight error (0.001)")
     g.add_argument(
         "--keep",
         type=float,
-        default=None,
         metavar="FRACTION",
         help="budget mode: keep this share of keys per key-sharing group (e.g. 0.4) and minimize the error",
     )
+    g.add_argument("--threshold", type=float, help="paper method: ISD refinement threshold (default 0.13)")
     g.add_argument(
-        "--threshold",
-        type=float,
-        default=0.13,
-        help="paper method: ISD refinement threshold (default 0.13, the paper's)",
+        "--virtual-distance", metavar="LENGTH", help="distance of the virtual points around each joint (10cm)"
     )
     g.add_argument(
-        "--virtual-distance",
-        default="10cm",
-        metavar="LENGTH",
-        help="distance of the virtual points around each joint (default 10cm)",
+        "--units", metavar="M_PER_UNIT", help="BVH: metres per file unit, or 'auto' (guess from skeleton height)"
     )
-    g.add_argument(
-        "--units",
-        default="auto",
-        metavar="M_PER_UNIT",
-        help="BVH only: metres per file unit, or 'auto' to guess from the skeleton height (default auto)",
-    )
+    g.add_argument("--config", metavar="TOML", help="read defaults from this file instead of searching upward")
+    g.add_argument("--no-config", action="store_true", help="ignore config files")
 
 
-def _options(args: argparse.Namespace):  # -> CompressOptions
+def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], Path | None]:
+    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options."""
+    from kfusd.config import find_config, load_config
+
+    merged = dict(BUILTIN_SETTINGS)
+    source = None
+    if not args.no_config:
+        if args.config:
+            table = load_config(Path(args.config))
+            found = (Path(args.config), table or {})
+        else:
+            found = find_config(path)
+        if found is not None:
+            source, table = found
+            merged.update(table)
+    for key in BUILTIN_SETTINGS:
+        value = getattr(args, key, None)
+        if value is not None:
+            merged[key] = value
+    return merged, source
+
+
+def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
     from kfusd.compress import CompressOptions
     from kfusd.units import parse_length
 
     try:
-        max_error = parse_length(args.max_error)
-        virtual = parse_length(args.virtual_distance)
-        units: float | str = "auto" if args.units == "auto" else float(args.units)
+        max_error = parse_length(settings["max_error"])
+        virtual = parse_length(settings["virtual_distance"])
+        units_raw = settings["units"]
+        units: float | str = "auto" if units_raw == "auto" else float(units_raw)
     except ValueError as e:
         raise UsageError(None, str(e)) from None
     return CompressOptions(
-        method=args.method,
+        method=settings["method"],
         max_error_m=max_error,
-        max_rotation_deg=args.max_rotation,
-        max_weight_error=args.max_weight_error,
-        keep=args.keep,
-        threshold=args.threshold,
+        max_rotation_deg=settings["max_rotation"],
+        max_weight_error=float(settings["max_weight_error"]),
+        keep=None if settings["keep"] is None else float(settings["keep"]),
+        threshold=float(settings["threshold"]),
         virtual_distance_m=virtual,
         bvh_units=units,
     )
 
 
-def _cmd_compress(args: argparse.Namespace) -> int:
+@dataclass
+class Job:
+    """One input of a batch, picklable for worker processes."""
+
+    command: str
+    path: Path
+    args: argparse.Namespace
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one input; never raises (except KeyboardInterrupt): failures become rows with an exit code."""
+    row: dict[str, Any] = {"input": str(job.path), "status": "ok", "exit_code": EXIT_OK}
+    try:
+        if job.command == "compress":
+            row.update(_compress_one(job.path, job.args))
+        else:
+            row.update(_check_one(job.path, job.args))
+    except KfusdError as e:
+        if job.args.debug:
+            traceback.print_exc()
+        row.update(status="error", exit_code=e.exit_code, message=e.one_line())
+    except Exception as e:  # a bug: one line, traceback under --debug
+        if job.args.debug:
+            traceback.print_exc()
+        row.update(
+            status="error",
+            exit_code=EXIT_INTERNAL,
+            message=f"{job.path}: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)",
+        )
+    return row
+
+
+def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     from kfusd.compress import compress_file
     from kfusd.report import build_report, default_report_path, dumps, summary_lines, write_report
 
-    options = _options(args)
-    if args.output is not None and len(args.inputs) > 1:
-        raise UsageError(None, "-o/--output names one file; with several inputs, omit it")
-    status = EXIT_OK
-    for src in args.inputs:
-        result = compress_file(src, args.output, options, in_place=args.in_place, dry_run=args.dry_run)
-        report = build_report(result)
-        if args.report == "-":
-            sys.stdout.write(dumps(report))
-        elif not args.dry_run:
-            write_report(report, Path(args.report) if args.report else default_report_path(result))
-        if not args.quiet:
-            for line in summary_lines(result):
-                print(line, file=sys.stderr)
-            if options.method == "paper":
-                from kfusd.paper import format_table
+    settings, config = settings_for(args, path)
+    options = options_from(settings)
+    result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run)
+    report = build_report(result)
+    report["config"] = None if config is None else str(config)
+    report_path = None
+    if args.report == "-":
+        sys.stdout.write(dumps(report))
+    elif not args.dry_run:
+        report_path = Path(args.report) if args.report else default_report_path(result)
+        write_report(report, report_path)
+    lines = summary_lines(result)
+    if options.method == "paper":
+        from kfusd.paper import format_table
 
-                for c in result.clips:
-                    if c.paper is not None:
-                        print(format_table(c.paper.table), file=sys.stderr)
-    return status
+        lines += [format_table(c.paper.table) for c in result.clips if c.paper is not None]
+    return {
+        "output": None if result.output is None or args.dry_run else str(result.output),
+        "report": None if report_path is None else str(report_path),
+        "keys_before": report["keys_before"],
+        "keys_after": report["keys_after"],
+        "bytes_before": report["input"]["bytes"],
+        "bytes_after": None if report["output"] is None else report["output"]["bytes"],
+        "max_error_m": max(
+            (a["error"]["position_max_m"] for a in report["animations"] if a.get("error")), default=None
+        ),
+        "seconds": report["wall_seconds"],
+        "summary": lines,
+    }
+
+
+def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
+    from kfusd.check import check_file
+
+    settings, _ = settings_for(args, path)
+    options = options_from(settings)
+    max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
+    outcome = check_file(path, options, max_savings=max_savings, against=args.against)
+    row: dict[str, Any] = outcome.to_dict()
+    if not outcome.passed:
+        row.update(status="failed", exit_code=EXIT_CHECK_FAILED, message=f"{path}: FAIL: {outcome.reason}")
+    else:
+        row["message"] = f"{path}: ok: {outcome.reason}"
+    return row
+
+
+def _run_batch(command: str, args: argparse.Namespace) -> int:
+    from kfusd.batch import expand_inputs, run_parallel
+
+    paths = expand_inputs(args.inputs)
+    if getattr(args, "output", None) is not None and len(paths) > 1:
+        raise UsageError(None, "-o/--output names one file; with several inputs, omit it")
+    if getattr(args, "report", None) not in (None, "-") and len(paths) > 1:
+        raise UsageError(None, "--report PATH names one file; with several inputs, omit it or use -")
+    if args.jobs < 1:
+        raise UsageError(None, "--jobs must be at least 1")
+    if getattr(args, "in_place", False) and getattr(args, "backup", False) and not args.dry_run:
+        for p in paths:
+            _take_backup(p)
+    rows = run_parallel(run_job, [Job(command, p, args) for p in paths], args.jobs)
+    for row in rows:
+        summary = row.pop("summary", None)
+        if row["status"] == "error":
+            print(f"kfusd: error: {row['message']}", file=sys.stderr)
+        elif row["status"] == "failed":
+            print(row["message"], file=sys.stderr)
+        elif not (args.quiet or args.json):
+            for line in summary or [row.get("message", "")]:
+                print(line, file=sys.stderr)
+    if args.json:
+        sys.stdout.write(json.dumps({"command": command, "results": rows}, indent=2) + "\n")
+    return max((r["exit_code"] for r in rows), default=EXIT_OK)
+
+
+def _take_backup(path: Path) -> None:
+    """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite."""
+    from kfusd.io.atomic import write_bytes_atomic
+
+    if path.is_file():
+        write_bytes_atomic(path.with_name(path.name + ".bak"), path.read_bytes())
+
+
+def _cmd_compress(args: argparse.Namespace) -> int:
+    return _run_batch("compress", args)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    return _run_batch("check", args)
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
     from kfusd.convert import convert
 
-    options = _options(args) if args.compress else None
-    convert(Path(args.source), Path(args.dest), units=_options(args).bvh_units, compress=options)
+    settings, _ = settings_for(args, Path(args.source))
+    options = options_from(settings)
+    convert(Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None)
     if not args.quiet:
         print(f"{args.source} -> {args.dest}", file=sys.stderr)
     return EXIT_OK
@@ -152,17 +278,26 @@ def _cmd_convert(args: argparse.Namespace) -> int:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from kfusd.inspect import inspect_file
 
+    status = EXIT_OK
     for f in args.files:
-        sys.stdout.write(inspect_file(Path(f)))
+        try:
+            sys.stdout.write(inspect_file(Path(f)))
+        except KfusdError as e:
+            print(f"kfusd: error: {e.one_line()}", file=sys.stderr)
+            status = max(status, e.exit_code)
+    return status
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from kfusd.report import format_report_file
+
+    sys.stdout.write(format_report_file(Path(args.report_file)))
     return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="kfusd",
-        description=DESCRIPTION,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog="kfusd", description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"kfusd {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -171,18 +306,37 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "compress",
         help="thin the animation keys of USD, glTF or BVH files",
-        description="Thin animation keys. Writes a copy beside the input (shot.usda -> shot.kf.usda, "
+        description="Thin animation keys. Writes a copy beside each input (shot.usda -> shot.kf.usda, "
         "model.glb -> model.kf.glb) and a JSON report (shot.kf.report.json), never touching the input unless "
         "--in-place. BVH input writes only the report unless -o names a .usda/.usdc/.usdz/.glb/.gltf output.",
     )
-    p.add_argument("inputs", nargs="+", metavar="INPUT", help="a .usd/.usda/.usdc/.usdz, .glb/.gltf or .bvh file")
-    p.add_argument("-o", "--output", default=None, help="output path (default: <input>.kf.<ext> beside the input)")
-    p.add_argument("--in-place", action="store_true", help="replace the input atomically")
-    p.add_argument("--dry-run", action="store_true", help="reduce and report, write nothing")
-    p.add_argument("--report", default=None, metavar="PATH", help="report path, or - for stdout")
-    p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="files, folders (searched recursively) or globs")
+    p.add_argument("-o", "--output", help="output path, for one input (default: <stem>.kf.<ext> beside the input)")
+    p.add_argument("--in-place", action="store_true", help="replace each input atomically")
+    p.add_argument("--backup", action="store_true", help="with --in-place: keep the original as <name>.bak")
+    p.add_argument("--dry-run", action="store_true", help="reduce and report what would be done; write nothing")
+    p.add_argument("--report", metavar="PATH", help="report path (one input), or - for stdout")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="process N inputs in parallel (default 1)")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (errors still print)")
     _add_reduction_options(p)
     p.set_defaults(func=_cmd_compress)
+
+    p = sub.add_parser(
+        "check",
+        help="pre-publish check: fail (exit 1) when an asset breaks the policy; writes nothing",
+        description="Fail (exit 1, one line per file) when an asset could still shed more than --max-savings of "
+        "its keys at the tolerance, or, with --against SOURCE, when its error against SOURCE exceeds "
+        "--max-error. Writes nothing.",
+    )
+    p.add_argument("inputs", nargs="+", metavar="FILE")
+    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.10)")
+    p.add_argument("--against", metavar="SOURCE", help="check the error of FILE (a thinned asset) against SOURCE")
+    p.add_argument("--jobs", type=int, default=1, metavar="N")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
+    p.set_defaults(func=_cmd_check, dry_run=True)
+    _add_reduction_options(p)
 
     p = sub.add_parser(
         "convert",
@@ -200,6 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("inspect", help="print the animation content of files without changing them")
     p.add_argument("files", nargs="+", metavar="FILE")
     p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("report", help="print a saved JSON report as tables")
+    p.add_argument("report_file", metavar="REPORT.json")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 
@@ -222,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as e:  # a bug: say so in one line, keep the traceback for --debug
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: internal error: {type(e).__name__}: {e} (rerun with --debug for details)", file=sys.stderr)
+        print(f"kfusd: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)", file=sys.stderr)
         return EXIT_INTERNAL
 
 

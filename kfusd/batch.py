@@ -1,0 +1,61 @@
+"""Many inputs: expanding files, folders and globs, and running them in parallel processes."""
+
+from __future__ import annotations
+
+import glob
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, TypeVar
+
+from kfusd.errors import UsageError
+from kfusd.io import SUPPORTED_SUFFIXES
+
+T = TypeVar("T")
+
+OUTPUT_MARK = ".kf."
+"""kfusd's default outputs are named ``<stem>.kf.<ext>``; folder expansion skips them so reruns are stable."""
+
+
+def expand_inputs(items: Iterable[str]) -> list[Path]:
+    """Files as given; folders searched recursively for supported files (skipping kfusd's own ``*.kf.*``
+    outputs); anything with ``*``, ``?`` or ``[`` expanded as a glob. Order: as given, then sorted within each
+    folder or glob; duplicates dropped. Raises UsageError for a pattern or folder that matches nothing."""
+    out: list[Path] = []
+    seen: set[Path] = set()
+
+    def add(p: Path) -> None:
+        key = p.resolve()
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(
+                f
+                for f in p.rglob("*")
+                if f.is_file() and f.suffix.lower() in SUPPORTED_SUFFIXES and OUTPUT_MARK not in f.name
+            )
+            if not found:
+                raise UsageError(p, "folder holds no USD, glTF or BVH files")
+            for f in found:
+                add(f)
+        elif any(c in item for c in "*?[") and not p.exists():
+            found = sorted(Path(f) for f in glob.glob(item, recursive=True) if Path(f).is_file())
+            if not found:
+                raise UsageError(None, f"no file matches {item!r}")
+            for f in found:
+                add(f)
+        else:
+            add(p)
+    return out
+
+
+def run_parallel(func: Callable[[T], Any], items: list[T], jobs: int) -> list[Any]:
+    """``[func(i) for i in items]``, in ``jobs`` processes when jobs > 1; results in input order."""
+    if jobs <= 1 or len(items) <= 1:
+        return [func(i) for i in items]
+    with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+        return list(pool.map(func, items))
