@@ -1,0 +1,130 @@
+"""USD adapter: UsdSkel ``SkelAnimation`` samples in and out of the neutral model.
+
+Reading (:meth:`UsdDocument.open`, :meth:`UsdDocument.from_stage`)
+    The stage is opened with every payload loaded and read **composed**: sublayers, references, payloads, selected
+    variants, reference/sublayer time offsets and scales and value clips all apply. Every ``SkelAnimation`` prim
+    becomes one :class:`~kfusd.model.Clip` named by its prim path. Each time-sampled attribute (``rotations``
+    quatf[], ``translations`` float3[], ``scales`` half3[], ``blendShapeWeights`` float[]) gives one Track per
+    joint (``"<prim>.<attr>:<joint token>"``, group ``"<prim>.<attr>"``, since one USD sample holds every joint),
+    or one Track for all blend-shape weights (joint -1). Attributes with only a default value give no track.
+    Times are time codes / ``timeCodesPerSecond``. ``Clip.skeleton`` is the Skeleton that binds the animation
+    (``skel:animationSource``, inherited): its joint order, topology parents and ``restTransforms`` (decomposed
+    into T, R, S); ``Track.joint`` indexes it. An unbound animation gets a hierarchy from its own joint paths with
+    identity rest (noted). Array lengths that disagree with ``joints``/``blendShapes``, NaN/Inf and zero-length
+    quaternions are refused with :class:`~kfusd.errors.InputError`; quaternion signs are kept as read.
+
+Writing (:meth:`UsdDocument.save`)
+    Only animation time samples change; every other prim, attribute, composition arc and layer metadatum
+    (timeCodesPerSecond, framesPerSecond, start/endTimeCode, metersPerUnit, upAxis, defaultPrim, customLayerData)
+    is copied as it is (``Sdf.Layer.TransferContent``). Where each attribute's composed samples come from decides
+    what is written; every case other than the first is reported in :attr:`UsdDocument.write_notes` (and appended
+    to ``animations.notes``):
+
+    1. **Root layer** (the usual single-file asset): the output is a copy of the root layer with those samples
+       replaced, mapped back through any internal-reference offset.
+    2. **Another loose layer** (a referenced or payloaded animation file, a sublayer): that layer is copied beside
+       the output as ``<name>.kf<suffix>`` with its samples replaced, written in that layer's own time codes (the
+       composed times mapped back through the arc's offset/scale and the layer's timeCodesPerSecond). Every layer
+       between it and the root is copied the same way (``<name>.kf<suffix>``) and the arcs in the copies point to
+       the copies, keeping their layer offsets. A ``.kf`` copy of that name already in the output folder is
+       replaced (kfusd never overwrites an input layer; it picks ``.kf2``... instead).
+    3. **A member layer of the input .usdz**: replaced inside the new package.
+    4. **Value clips, the session layer, an in-memory layer, another package, or a loose layer outside an input
+       .usdz**: the source is left alone and the thinned samples are written as an *override* (time samples on the
+       attribute at its stage path) in the output's root layer, which is stronger; the composed result is the
+       thinned curve, but the file holding the dense samples is still used, so nothing gets smaller.
+
+    Relative asset paths in every copy are re-anchored when it is written to another folder. A ``.usdz`` input
+    is re-packaged: the root layer (its first entry) is exported in its own format and every other entry is copied
+    byte for byte with its original name, order and timestamp, 64-byte aligned, uncompressed. Same input + clips
+    give byte-identical files (usda, usdc and usdz). All files are written to temporary files first and each is
+    then renamed into place.
+
+    Tracks absent from a clip, and joints the Skeleton does not know, keep their original curve: at the clip's
+    key times of that attribute they take the original composed value. A clip without any track of an
+    attribute leaves that attribute untouched. Every written attribute keeps at least one sample.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pxr import Usd  # noqa: E402  (usd_read checked the import)
+
+from kfusd.errors import UsageError
+from kfusd.io import usd_write
+from kfusd.io.usd_read import Channel, captured_stderr, open_stage, read_stage, usd_diagnostic_notes
+from kfusd.model import Animations, Clip
+
+__all__ = ["UsdDocument"]
+
+
+class UsdDocument:
+    """An opened USD stage, its animations in the neutral model, and the means to write thinned copies."""
+
+    path: Path
+    animations: Animations
+    write_notes: list[str]
+    """Notes of the last :meth:`save` (where the samples went, overrides written)."""
+
+    def __init__(self, stage: Usd.Stage, path: Path, notes: list[str] | None = None) -> None:
+        self._stage = stage
+        self.path = path
+        with captured_stderr() as lines:
+            result = read_stage(stage, path)
+        self.animations = result.animations
+        self.animations.notes[:0] = list(notes or []) + usd_diagnostic_notes(lines)
+        self._channels: dict[str, Channel] = result.channels
+        self._groups: dict[str, list[str]] = {c.name: [] for c in self.animations.clips}
+        for group, ch in self._channels.items():
+            self._groups[str(ch.attr.GetPrim().GetPath())].append(group)
+        self.write_notes = []
+
+    @classmethod
+    def open(cls, path: str | Path) -> UsdDocument:
+        """Open a .usda/.usdc/.usd/.usdz file (all payloads loaded); InputError on bad input."""
+        path = Path(path)
+        stage, notes = open_stage(path)
+        return cls(stage, path, notes)
+
+    @classmethod
+    def from_stage(cls, stage: Usd.Stage) -> UsdDocument:
+        """Wrap an already open stage (its in-memory state is what gets read and written)."""
+        root = stage.GetRootLayer()
+        path = Path(root.realPath) if root.realPath else Path(root.identifier)
+        return cls(stage, path)
+
+    @property
+    def stage(self) -> Usd.Stage:
+        return self._stage
+
+    @property
+    def is_package(self) -> bool:
+        return self._stage.GetRootLayer().GetFileFormat().formatId == "usdz"
+
+    def default_output(self) -> Path:
+        """``shot.kf.usda`` beside ``shot.usda`` (same suffix: ``x.kf.usdc``, ``x.kf.usdz``)."""
+        root = self._stage.GetRootLayer()
+        if root.anonymous or not root.realPath:
+            raise UsageError(None, "the stage is in memory only: give an output path")
+        p = Path(root.realPath)
+        return p.with_name(f"{p.stem}.kf{p.suffix}")
+
+    def save(self, clips: list[Clip], dest: str | Path) -> list[Path]:
+        """Write the thinned document to ``dest``; returns every file written (``dest`` first, then any thinned
+        copies of other layers). ``clips`` are matched to this document's by ``Clip.name`` and ``Track.id``."""
+        dest = Path(dest)
+        usd_write.check_dest(self._stage, dest, self.is_package)
+        tcps = float(self._stage.GetTimeCodesPerSecond())
+        with captured_stderr() as lines:
+            samples = usd_write.samples_for_clips(self._channels, self._groups, clips, tcps)
+            the_plan = usd_write.plan(self._stage, samples, dest, self.is_package)
+            written = usd_write.write(self._stage, the_plan, dest, self.is_package)
+        self.write_notes = the_plan.notes + usd_diagnostic_notes(lines)
+        self.animations.notes.extend(self.write_notes)
+        return written
+
+
+def open_usd(path: str | Path) -> UsdDocument:
+    """Shorthand for :meth:`UsdDocument.open`."""
+    return UsdDocument.open(path)

@@ -1,0 +1,388 @@
+"""Read UsdSkel animation from a composed USD stage into the neutral model (see :mod:`kfusd.io.usd`).
+
+Everything is read through the composed stage (``Usd.AttributeQuery``), so reference and sublayer time offsets
+and scales, value clips, payloads (all loaded) and variant selections apply. Times are the stage's time codes
+divided by its ``timeCodesPerSecond``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kfusd.errors import InputError
+from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track
+
+try:
+    from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
+except ImportError as exc:  # pragma: no cover - usd-core is a hard dependency
+    raise ImportError("kfusd's USD support needs usd-core (pip install usd-core)") from exc
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+# attribute name -> (kind, storage, components per element; None = one per blend shape)
+CHANNELS: dict[str, tuple[Kind, Storage, int | None]] = {
+    "rotations": (Kind.ROTATION, Storage.FLOAT32, 4),
+    "translations": (Kind.TRANSLATION, Storage.FLOAT32, 3),
+    "scales": (Kind.SCALE, Storage.FLOAT16, 3),
+    "blendShapeWeights": (Kind.WEIGHTS, Storage.FLOAT32, None),
+}
+
+_MIN_QUAT_NORM = 1e-6
+"""Quaternions shorter than this are refused: they encode no rotation (UsdSkel would divide by ~0)."""
+
+
+@dataclass
+class Channel:
+    """One time-sampled array attribute of a SkelAnimation, as read (the writer's handle on it)."""
+
+    attr: Usd.Attribute
+    kind: Kind
+    storage: Storage
+    group: str
+    """Track group and key of this channel: ``"<prim path>.<attribute name>"``."""
+    codes: np.ndarray
+    """Composed (stage) time codes of the samples, float64, increasing."""
+    seconds: np.ndarray
+    """``codes / timeCodesPerSecond``: the times the tracks carry."""
+    elements: int
+    """Array length of every sample (joints, or blend shapes)."""
+    components: int
+    """Components per element (4, 3, or 1 for weights)."""
+    track_ids: list[str | None]
+    """Per array element, the id of its track (None: element has no track, e.g. a joint not in the Skeleton)."""
+
+
+@dataclass
+class ReadResult:
+    animations: Animations
+    channels: dict[str, Channel] = field(default_factory=dict)
+    """By group name."""
+
+
+# --------------------------------------------------------------------------------------------- diagnostics
+
+
+@contextlib.contextmanager
+def captured_stderr() -> Iterator[list[str]]:
+    """Redirect file descriptor 2 (where USD prints its diagnostics) into a list of lines for the duration."""
+    lines: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # pragma: no cover - no fd 2 at all
+        yield lines
+        return
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode("utf-8", "replace")
+            lines.extend(ln.strip() for ln in text.splitlines() if ln.strip())
+
+
+def usd_diagnostic_notes(lines: list[str], limit: int = 5) -> list[str]:
+    """The distinct USD warnings/errors in captured stderr, shortened, at most ``limit`` (plus a count)."""
+    out: list[str] = []
+    for ln in lines:
+        msg = _short_tf_message(ln)
+        if msg and msg not in out:
+            out.append(msg)
+    if len(out) > limit:
+        out = out[:limit] + [f"... and {len(out) - limit} more USD diagnostics"]
+    return [f"USD: {m}" for m in out]
+
+
+_TF_QUOTED = re.compile(r"(?:Warning|Error|Coding Error|Runtime Error)[^:]*?(?:in '[^']*'[^:]*)?:\s*'?(.*?)'?\s*$")
+
+
+def _short_tf_message(text: str) -> str:
+    """The human part of a Tf diagnostic line (drops C++ function/file/line prefixes)."""
+    text = text.strip()
+    m = re.search(r"at line \d+ of [^\s]+ -- (.*)$", text) or re.search(r"in file [^:]+ : '(.*)'$", text)
+    if m:
+        return m.group(1).strip().strip("'")
+    m = _TF_QUOTED.search(text)
+    return (m.group(1) if m else text).strip()
+
+
+def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
+    """The first USD error of a ``Tf.ErrorException`` in one line, and a file line number when USD gives one."""
+    text = str(exc)
+    chunks = [c for c in re.split(r"\n\t(?:Error|Warning|Coding Error|Runtime Error) in ", text) if c.strip()]
+    msg = text.strip()
+    if chunks:
+        m = re.search(r" in file [^\n]*? : '(.*)'\s*$", chunks[0], re.S)
+        msg = m.group(1) if m else chunks[0]
+    msg = " ".join(msg.split())
+    line = None
+    m = re.match(r"^\S*?:(\d+):(\d+):\s*(.*)$", msg)
+    if m:
+        line, msg = int(m.group(1)), m.group(3)
+    return msg, line
+
+
+# --------------------------------------------------------------------------------------------- opening
+
+
+def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
+    """Open ``path`` with every payload loaded; InputError on anything USD cannot read. Returns the stage and
+    the notes made from USD's diagnostics while opening."""
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if path.is_dir():
+        raise InputError(path, "is a folder, not a USD file")
+    if path.suffix.lower() not in USD_SUFFIXES:
+        raise InputError(path, f"not a USD file (expected one of {', '.join(USD_SUFFIXES)})")
+    try:
+        with path.open("rb") as f:
+            head = f.read(16)
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
+    if not head:
+        raise InputError(path, "empty file")
+    with captured_stderr() as lines:
+        try:
+            stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+        except Tf.ErrorException as exc:
+            stage = None
+            msg, line = tf_error_message(exc)
+        except Exception as exc:  # noqa: BLE001 - pxr raises bare RuntimeError/ValueError for some inputs
+            stage = None
+            msg, line = f"{type(exc).__name__}: {exc}", None
+    if stage is None:
+        raise InputError(path, f"USD cannot open it: {msg}", line=line)
+    notes = usd_diagnostic_notes(lines)
+    for err in stage.GetCompositionErrors():
+        notes.append(f"USD composition: {' '.join(str(err.GetErrorMessage()).split())}")
+    return stage, notes
+
+
+# --------------------------------------------------------------------------------------------- reading
+
+
+def read_stage(stage: Usd.Stage, source: Path) -> ReadResult:
+    """Every SkelAnimation of the composed stage as a Clip (named by prim path), in traversal order."""
+    tcps = float(stage.GetTimeCodesPerSecond())
+    if not tcps > 0:
+        raise InputError(source, f"timeCodesPerSecond is {tcps}; it must be positive")
+    meters = float(UsdGeom.GetStageMetersPerUnit(stage))
+    up = str(UsdGeom.GetStageUpAxis(stage))
+    notes: list[str] = []
+    result = ReadResult(Animations(clips=[], source=str(source), format="usd", notes=notes))
+
+    anims: list[Usd.Prim] = []
+    skels: list[Usd.Prim] = []
+    instance_proxies: list[str] = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if prim.IsA(UsdSkel.Animation):
+            if prim.IsInstanceProxy():
+                instance_proxies.append(str(prim.GetPath()))
+                continue
+            anims.append(prim)
+        elif prim.IsA(UsdSkel.Skeleton):
+            skels.append(prim)
+    for p in instance_proxies:
+        notes.append(f"{p}: SkelAnimation inside an instance (instance proxy); not read and left as it is")
+
+    bound: dict[Sdf.Path, list[Usd.Prim]] = {}
+    for skel in skels:
+        src = UsdSkel.BindingAPI(skel).GetInheritedAnimationSource()
+        if src and src.IsValid():
+            bound.setdefault(src.GetPath(), []).append(skel)
+
+    if not anims:
+        notes.append("no SkelAnimation prims: nothing to reduce")
+    for prim in anims:
+        clip = _read_animation(prim, bound.get(prim.GetPath(), []), source, tcps, meters, up, notes, result)
+        result.animations.clips.append(clip)
+    return result
+
+
+def _read_animation(
+    prim: Usd.Prim,
+    skel_prims: list[Usd.Prim],
+    source: Path,
+    tcps: float,
+    meters: float,
+    up: str,
+    notes: list[str],
+    result: ReadResult,
+) -> Clip:
+    path = str(prim.GetPath())
+    anim = UsdSkel.Animation(prim)
+    anim_joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
+    if len(set(anim_joints)) != len(anim_joints):
+        raise InputError(source, f"{path}.joints: repeated joint names")
+    blend_shapes = [str(b) for b in (anim.GetBlendShapesAttr().Get() or [])]
+
+    if skel_prims:
+        skel_prim = skel_prims[0]
+        if len(skel_prims) > 1:
+            others = ", ".join(str(s.GetPath()) for s in skel_prims[1:])
+            notes.append(
+                f"{path}: drives several Skeletons; errors are measured on {skel_prim.GetPath()} (also {others})"
+            )
+        skeleton, anim_to_skel = _bound_skeleton(skel_prim, anim_joints, source, meters, up, path, notes)
+    else:
+        skeleton, anim_to_skel = _own_skeleton(anim_joints, source, meters, up, path)
+        if anim_joints:
+            notes.append(f"{path}: not bound to any Skeleton; hierarchy from its own joint paths, identity rest pose")
+
+    tracks: list[Track] = []
+    for name, (kind, storage, comps) in CHANNELS.items():
+        attr = prim.GetAttribute(name)
+        if not attr:
+            continue
+        codes = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
+        if codes.size == 0:
+            continue  # a default value only: nothing to reduce
+        if kind is Kind.WEIGHTS:
+            names = blend_shapes
+            elements = len(blend_shapes) if blend_shapes else None
+        else:
+            names = anim_joints
+            elements = len(anim_joints)
+        values = _read_samples(attr, codes, elements, comps or 1, source, path, name, kind)
+        if elements is None:
+            elements = values.shape[1]
+        group = f"{path}.{name}"
+        seconds = codes / tcps
+        if not np.all(np.diff(seconds) > 0):
+            raise InputError(source, f"{group}: time samples collapse to equal times in seconds")
+        ids: list[str | None] = []
+        if kind is Kind.WEIGHTS:
+            tid = group
+            tracks.append(Track(tid, -1, kind, seconds, values[:, :, 0], group=group, storage=storage))
+            ids = [tid] * elements
+        else:
+            for e, token in enumerate(names):
+                joint = anim_to_skel[e]
+                if joint < 0:
+                    ids.append(None)
+                    continue
+                tid = f"{group}:{token}"
+                tracks.append(Track(tid, joint, kind, seconds, values[:, e, :], group=group, storage=storage))
+                ids.append(tid)
+        result.channels[group] = Channel(attr, kind, storage, group, codes, seconds, elements, comps or 1, ids)
+    return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps)
+
+
+def _read_samples(
+    attr: Usd.Attribute,
+    codes: np.ndarray,
+    elements: int | None,
+    comps: int,
+    source: Path,
+    prim_path: str,
+    name: str,
+    kind: Kind,
+) -> np.ndarray:
+    """(T, elements, comps) float64 of the composed samples, validated."""
+    query = Usd.AttributeQuery(attr)
+    out: np.ndarray | None = None
+    for i, code in enumerate(codes):
+        where = f"{prim_path}.{name} at time {code:g}"
+        try:
+            raw = query.Get(Usd.TimeCode(float(code)))
+        except Tf.ErrorException as exc:
+            raise InputError(source, f"{where}: USD cannot read the value: {tf_error_message(exc)[0]}") from None
+        if raw is None:
+            raise InputError(source, f"{where}: no value")
+        try:
+            arr = np.asarray(raw, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(source, f"{where}: unexpected value type {attr.GetTypeName()}") from None
+        arr = arr.reshape(len(raw), -1) if arr.size else np.zeros((len(raw), comps))
+        if arr.shape[1] != comps:
+            raise InputError(source, f"{where}: {arr.shape[1]} components per element, expected {comps}")
+        if out is None:
+            if elements is None:
+                elements = arr.shape[0]
+            out = np.empty((len(codes), elements, comps), dtype=np.float64)
+        if arr.shape[0] != elements:
+            what = "joints" if kind is not Kind.WEIGHTS else "blend shapes"
+            raise InputError(source, f"{where}: {arr.shape[0]} values for {elements} {what}")
+        if not np.all(np.isfinite(arr)):
+            raise InputError(source, f"{where}: NaN or infinite value")
+        if kind is Kind.ROTATION and arr.size and np.min(np.linalg.norm(arr, axis=1)) < _MIN_QUAT_NORM:
+            bad = int(np.argmin(np.linalg.norm(arr, axis=1)))
+            raise InputError(source, f"{where}: zero-length quaternion (element {bad})")
+        out[i] = arr
+    assert out is not None
+    return out
+
+
+def _bound_skeleton(
+    skel_prim: Usd.Prim, anim_joints: list[str], source: Path, meters: float, up: str, anim_path: str, notes: list[str]
+) -> tuple[Skeleton, list[int]]:
+    """The Skeleton's joints (its order, rest pose) and, per animation joint, its skeleton index (-1: absent)."""
+    skel = UsdSkel.Skeleton(skel_prim)
+    spath = str(skel_prim.GetPath())
+    joints = [str(j) for j in (skel.GetJointsAttr().Get() or [])]
+    if len(set(joints)) != len(joints):
+        raise InputError(source, f"{spath}.joints: repeated joint names")
+    topo = UsdSkel.Topology(joints)
+    ok, why = topo.Validate()
+    if not ok:
+        raise InputError(source, f"{spath}: invalid joint hierarchy: {' '.join(str(why).split())}")
+    parents = [int(p) for p in topo.GetParentIndices()]
+    index = {name: i for i, name in enumerate(joints)}
+    anim_to_skel = [index.get(j, -1) for j in anim_joints]
+    missing = [j for j, s in zip(anim_joints, anim_to_skel, strict=True) if s < 0]
+    if missing:
+        notes.append(
+            f"{anim_path}: {len(missing)} animated joint(s) not in Skeleton {spath} (e.g. {missing[0]!r}); "
+            "UsdSkel ignores them; their samples are kept as they are"
+        )
+    rest = skel.GetRestTransformsAttr().Get()
+    if rest is not None and len(rest) == len(joints) and len(joints):
+        try:
+            t, r, s = UsdSkel.DecomposeTransforms(rest)
+        except Tf.ErrorException:
+            raise InputError(source, f"{spath}.restTransforms: a matrix cannot be decomposed into T, R, S") from None
+        t, r, s = np.asarray(t, np.float64), np.asarray(r, np.float64), np.asarray(s, np.float64)
+    else:
+        t = np.zeros((len(joints), 3))
+        r = np.tile([0.0, 0.0, 0.0, 1.0], (len(joints), 1))
+        s = np.ones((len(joints), 3))
+        if rest is not None and len(rest) != len(joints):
+            notes.append(f"{spath}.restTransforms has {len(rest)} matrices for {len(joints)} joints; using identity")
+        if set(anim_joints) != set(joints) and joints:
+            notes.append(
+                f"{spath}: restTransforms unset and {anim_path} animates only some joints; identity rest used "
+                "(UsdSkel itself cannot pose such a skeleton)"
+            )
+    skeleton = Skeleton(
+        [Joint(name, parents[i], t[i], r[i], s[i]) for i, name in enumerate(joints)], meters_per_unit=meters, up_axis=up
+    )
+    return skeleton, anim_to_skel
+
+
+def _own_skeleton(
+    anim_joints: list[str], source: Path, meters: float, up: str, anim_path: str
+) -> tuple[Skeleton, list[int]]:
+    """A hierarchy from the animation's joint paths ("a/b" is a child of "a"), parents ordered first."""
+    order = sorted(range(len(anim_joints)), key=lambda i: (anim_joints[i].count("/"), i))
+    position = {anim_joints[i]: k for k, i in enumerate(order)}
+    joints = []
+    for i in order:
+        name = anim_joints[i]
+        parent = -1
+        p = name.rsplit("/", 1)[0] if "/" in name else None
+        while p is not None and parent < 0:
+            parent = position.get(p, -1)
+            p = p.rsplit("/", 1)[0] if "/" in p else None
+        joints.append(Joint(name, parent))
+    anim_to_skel = [position[j] for j in anim_joints]
+    return Skeleton(joints, meters_per_unit=meters, up_axis=up), anim_to_skel
