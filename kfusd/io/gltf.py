@@ -1,0 +1,103 @@
+"""glTF 2.0 adapter: read every animation of a .glb / .gltf as clips, write thinned clips back into a copy.
+
+Reading (:meth:`GltfDocument.open`): one :class:`~kfusd.model.Clip` per glTF animation, over the whole node
+forest (every node is a joint, reordered so parents precede children; rest TRS from the node, matrices
+decomposed). Track ids are ``anim<a>/ch<c>`` (animation and channel index), groups ``anim<a>/s<s>`` (one per
+sampler). Values are dequantized (normalized integers per the spec) and rotation keys normalized;
+CUBICSPLINE tangents are per second as glTF stores them. Channels kfusd does not reduce (KHR_animation_pointer,
+no target node) are left untouched and listed in ``Animations.notes``.
+
+Writing (:meth:`GltfDocument.save`): see :mod:`kfusd.io.gltf_write`. Output is deterministic and atomic.
+"""
+
+from __future__ import annotations
+
+import os
+import urllib.parse
+from pathlib import Path
+
+from kfusd.errors import InputError
+from kfusd.io.atomic import write_bytes_atomic
+from kfusd.io.gltf_accessors import AccessorError, check_document
+from kfusd.io.gltf_read import ChannelSource, Container, load_container, read_animations
+from kfusd.io.gltf_write import patch_document, to_glb, to_json
+from kfusd.model import Animations, Clip
+
+
+class GltfDocument:
+    """A loaded glTF 2.0 file: its animations as clips, and enough of the original to write a patched copy."""
+
+    path: Path
+    animations: Animations
+    save_notes: list[str]
+    """Notes from the last :meth:`save` (e.g. relative image URIs that the new location breaks)."""
+
+    def __init__(self, container: Container, animations: Animations, sources: dict[tuple[str, str], ChannelSource]):
+        self.path = container.path
+        self.animations = animations
+        self.save_notes = []
+        self._container = container
+        self._sources = sources
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> GltfDocument:
+        """Load ``path`` (.glb, or .gltf with .bin files or data URIs). Raises InputError on any bad input."""
+        container = load_container(Path(path))
+        try:
+            check_document(container.doc, container.buffers)
+        except AccessorError as e:
+            raise InputError(container.path, str(e)) from None
+        animations, sources = read_animations(container)
+        return cls(container, animations, sources)
+
+    @property
+    def binary(self) -> bool:
+        """True when the input is a GLB."""
+        return self._container.binary
+
+    def default_output(self) -> Path:
+        """``<stem>.kf.glb`` (or ``.kf.gltf``) beside the input."""
+        return self.path.with_name(f"{self.path.stem}.kf{'.glb' if self.binary else '.gltf'}")
+
+    def save(self, clips: list[Clip], dest: str | os.PathLike[str], *, binary: bool | None = None) -> None:
+        """Write a copy of the original with each clip's tracks replacing their channels' samplers.
+
+        Clips are matched by name to the animations read, tracks by id; channels without a given track keep
+        their data. ``binary`` None keeps the input's container; False writes ``dest`` as .gltf plus
+        ``<dest stem>.bin`` beside it (the .bin first, each atomically). Same input and clips give identical bytes.
+        """
+        dest = Path(dest)
+        binary = self.binary if binary is None else binary
+        doc, blob, notes = patch_document(self._container.doc, self._container.buffers, self._sources, clips)
+        notes += self._uri_notes(doc, dest)
+        if binary:
+            write_bytes_atomic(dest, to_glb(doc, blob))
+        else:
+            if blob:
+                bin_path = dest.with_suffix(".bin")
+                buffer = doc["buffers"][0]
+                uri = urllib.parse.quote(bin_path.name)
+                doc["buffers"][0] = {"uri": uri, **{k: v for k, v in buffer.items() if k != "uri"}}
+                write_bytes_atomic(bin_path, blob)
+            write_bytes_atomic(dest, to_json(doc))
+        self.save_notes = notes
+
+    def _uri_notes(self, doc: dict, dest: Path) -> list[str]:
+        if dest.resolve().parent == self.path.resolve().parent:
+            return []
+        external = [
+            img["uri"]
+            for img in doc.get("images") or []
+            if isinstance(img.get("uri"), str) and not img["uri"].startswith("data:")
+        ]
+        if not external:
+            return []
+        return [
+            f"{len(external)} image URI(s) such as {external[0]!r} are relative to {self.path.parent}; "
+            f"copy them beside {dest.name}"
+        ]
+
+
+def open_gltf(path: str | os.PathLike[str]) -> GltfDocument:
+    """Shorthand for :meth:`GltfDocument.open`."""
+    return GltfDocument.open(path)

@@ -1,0 +1,406 @@
+"""glTF 2.0 writing: patch a loaded document's animation samplers and repack its binary data.
+
+What changes and what does not:
+
+- Each given track replaces its channel's sampler data (new input and output accessors). Input accessors are
+  shared between samplers whose float32 key times are byte-identical. Keys whose time and value the caller left
+  exactly as read keep their original stored bytes; a track left entirely as read keeps its original sampler and
+  accessors (sparse or shared as they were).
+- All binary data ends up in one buffer (GLB BIN chunk, or ``<stem>.bin``); bufferViews are 4-byte aligned.
+  Accessors and bufferViews that only the replaced samplers used are dropped; every accessor, bufferView and
+  buffer index in the JSON is re-pointed. BufferViews used only by animation samplers are dissolved and their
+  surviving accessors packed with the new ones into one animation bufferView; every other bufferView is copied
+  byte for byte (mesh data, images, Draco and meshopt-compressed data included).
+- Everything else in the JSON (``asset``, extensions, extras, names, key order) is kept as parsed.
+- Documents using an extension kfusd does not know might hold accessor or bufferView indices kfusd cannot see;
+  for them nothing is dropped or renumbered (old animation accessors stay, unused) and a note says so.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kfusd.errors import UsageError
+from kfusd.io.gltf_accessors import (
+    DRACO,
+    FLOAT,
+    INSTANCING,
+    MESHOPT,
+    STORAGE_FORMATS,
+    TYPE_COMPONENTS,
+    Ref,
+    accessor_parts,
+    accessor_refs,
+    accessor_view_refs,
+    extension_object,
+    non_accessor_view_refs,
+    quantize,
+)
+from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
+from kfusd.model import Clip, Interpolation, Kind, Track
+
+KNOWN_EXTENSIONS = {
+    "KHR_mesh_quantization",
+    "KHR_texture_transform",
+    "KHR_texture_basisu",
+    "KHR_lights_punctual",
+    "KHR_xmp_json_ld",
+    "KHR_animation_pointer",
+    "KHR_node_visibility",
+    "EXT_texture_webp",
+    "EXT_texture_avif",
+    "EXT_lights_image_based",
+    "MSFT_texture_dds",
+    "MSFT_lod",
+    DRACO,
+    INSTANCING,
+    MESHOPT,
+}
+"""Extensions whose objects hold no accessor, bufferView or buffer index, or whose indices the writer re-points.
+Every ``KHR_materials_*`` extension is known too (materials reference textures only)."""
+
+ALIGN = 4
+
+
+def _known(name: str) -> bool:
+    return name in KNOWN_EXTENSIONS or name.startswith("KHR_materials_")
+
+
+def extension_names(doc: object) -> set[str]:
+    """Every extension named in ``extensionsUsed`` or as a key of any ``extensions`` object."""
+    names: set[str] = set()
+    stack = [doc]
+    while stack:
+        obj = stack.pop()
+        if isinstance(obj, dict):
+            for key, value in obj.items():
+                if key == "extensions" and isinstance(value, dict):
+                    names.update(value)
+                stack.append(value)
+        elif isinstance(obj, list):
+            stack.extend(obj)
+    if isinstance(doc, dict):
+        names.update(x for x in doc.get("extensionsUsed") or [] if isinstance(x, str))
+    return names
+
+
+def _remap(refs: list[Ref], mapping: dict[int, int]) -> None:
+    for container, key in refs:
+        container[key] = mapping[container[key]]
+
+
+# --------------------------------------------------------------------------------------------- encoding
+
+
+@dataclass
+class _Encoded:
+    """A track encoded as glTF sampler data."""
+
+    interpolation: Interpolation
+    times: np.ndarray  # float32 (N,)
+    raw: np.ndarray  # (N, K, C) stored components
+    component_type: int
+    normalized: bool
+    type: str
+
+    def key(self) -> tuple:
+        return (self.interpolation, self.times.tobytes(), self.component_type, self.normalized, self.raw.tobytes())
+
+    def same_as(self, source: ChannelSource) -> bool:
+        """True when this is exactly the data read (then the original sampler and accessors are kept)."""
+        return (
+            self.interpolation == source.interpolation
+            and (self.component_type, self.normalized) == STORAGE_FORMATS[source.storage]
+            and np.array_equal(self.times.astype(np.float64), source.times)
+            and self.raw.shape == source.raw.shape
+            and self.raw.tobytes() == source.raw.tobytes()
+        )
+
+
+def encode_track(track: Track, source: ChannelSource, where: str) -> _Encoded:
+    """glTF sampler data for a track; keys whose time and value are unchanged keep their stored bytes."""
+    if track.kind != source.kind:
+        raise ValueError(f"{where}: track kind {track.kind.value} does not match the channel ({source.kind.value})")
+    if track.components != source.components:
+        raise ValueError(f"{where}: {track.components} components, the channel has {source.components}")
+    if track.storage not in STORAGE_FORMATS or track.storage not in ALLOWED_STORAGE[track.kind]:
+        raise UsageError(None, f"{where}: glTF cannot store {track.kind.value} as {track.storage.value}")
+    times = track.times.astype(np.float32)
+    if not np.all(np.isfinite(times)) or (len(times) > 1 and not np.all(np.diff(times) > 0)):
+        raise ValueError(f"{where}: key times are not finite and strictly increasing as float32 seconds")
+    cubic = track.interpolation == Interpolation.CUBICSPLINE
+    if cubic:
+        if len(times) < 2:
+            raise ValueError(f"{where}: CUBICSPLINE needs at least 2 keys in glTF")
+        stack = np.stack([track.in_tangents, track.values, track.out_tangents], axis=1)
+    else:
+        stack = track.values[:, None, :]
+    if not np.all(np.isfinite(stack)):
+        raise ValueError(f"{where}: values are not finite")
+    value_slot = 1 if cubic else 0
+    encodable = stack.copy()
+    if track.kind == Kind.ROTATION:
+        v = encodable[:, value_slot]
+        encodable[:, value_slot] = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    raw = quantize(encodable, track.storage)
+    if track.storage == source.storage and track.interpolation == source.interpolation and len(source.times):
+        pos = np.clip(np.searchsorted(source.times, track.times), 0, len(source.times) - 1)
+        same = source.times[pos] == track.times
+        same &= np.all(source.decoded[pos] == stack, axis=(1, 2))
+        raw[same] = source.raw[pos[same]]
+    ctype, normalized = STORAGE_FORMATS[track.storage]
+    return _Encoded(track.interpolation, times, raw, ctype, normalized, OUTPUT_TYPE[track.kind])
+
+
+# --------------------------------------------------------------------------------------------- writer
+
+
+@dataclass
+class _Blob:
+    """The output buffer under construction: 4-byte aligned pieces."""
+
+    parts: list[bytes] = field(default_factory=list)
+    size: int = 0
+
+    def add(self, data: bytes) -> int:
+        pad = -self.size % ALIGN
+        if pad:
+            self.parts.append(b"\0" * pad)
+            self.size += pad
+        offset = self.size
+        self.parts.append(data)
+        self.size += len(data)
+        return offset
+
+    def bytes(self) -> bytes:
+        data = b"".join(self.parts)
+        return data + b"\0" * (-len(data) % ALIGN)
+
+
+def patch_document(
+    doc_in: dict,
+    buffers: list[bytes | None],
+    sources: dict[tuple[str, str], ChannelSource],
+    clips: list[Clip],
+) -> tuple[dict, bytes, list[str]]:
+    """A new JSON document and its single binary buffer with the clips' tracks written in. ``doc_in`` must have
+    passed :func:`check_document`. The returned document's main buffer (index 0) has ``byteLength`` set and no
+    ``uri``; the caller adds one for .gltf output."""
+    notes: list[str] = []
+    doc = copy.deepcopy(doc_in)
+    accessors: list[dict] = list(doc.get("accessors") or [])
+    views: list[dict] = list(doc.get("bufferViews") or [])
+    n_original = len(accessors)
+    new_data: dict[int, bytes] = {}
+    input_accessors: dict[bytes, int] = {}
+
+    def add_accessor(acc: dict, data: bytes) -> int:
+        accessors.append(acc)
+        new_data[len(accessors) - 1] = data
+        return len(accessors) - 1
+
+    def sampler_accessors(enc: _Encoded) -> tuple[int, int]:
+        tbytes = enc.times.tobytes()
+        if tbytes not in input_accessors:
+            input_accessors[tbytes] = add_accessor(
+                {
+                    "bufferView": -1,
+                    "componentType": FLOAT,
+                    "count": len(enc.times),
+                    "type": "SCALAR",
+                    "min": [float(enc.times.min())],
+                    "max": [float(enc.times.max())],
+                },
+                tbytes,
+            )
+        out: dict = {"bufferView": -1, "componentType": enc.component_type}
+        if enc.normalized:
+            out["normalized"] = True
+        elements = enc.raw.shape[0] * enc.raw.shape[1] * (enc.raw.shape[2] // TYPE_COMPONENTS[enc.type])
+        out.update(count=elements, type=enc.type)
+        return input_accessors[tbytes], add_accessor(out, enc.raw.tobytes())
+
+    # 1. new sampler data per channel; a sampler shared by channels that now differ is split
+    names = clip_names(doc)
+    for clip in clips:
+        if clip.name not in names:
+            raise ValueError(f"clip {clip.name!r} is not an animation of this document (have {names})")
+        a = names.index(clip.name)
+        encoded: dict[int, _Encoded] = {}
+        for track in clip.tracks:
+            source = sources.get((clip.name, track.id))
+            if source is None or source.animation != a:
+                raise ValueError(f"clip {clip.name!r}: track {track.id!r} was not read from this animation")
+            enc = encode_track(track, source, f"{clip.name} track {track.id}")
+            if not enc.same_as(source):
+                encoded[source.channel] = enc
+        if encoded:
+            _assign_samplers(doc, doc_in, a, encoded, sampler_accessors)
+
+    # 2. which accessors and bufferViews survive
+    unknown = sorted(n for n in extension_names(doc_in) if not _known(n))
+    conservative = bool(unknown)
+    if conservative:
+        notes.append(
+            f"extensions {', '.join(unknown)} may reference binary data kfusd cannot see: old animation "
+            "accessors were kept (unused) and no index was renumbered"
+        )
+    used_in = {o[k] for o, k in accessor_refs(doc_in)}
+    used_out = {o[k] for o, k in accessor_refs(doc)}
+    anim_in = {o[k] for o, k in accessor_refs(doc_in, others=False)}
+    other_in = {o[k] for o, k in accessor_refs(doc_in, animations=False)}
+    keep_acc = [i for i in range(len(accessors)) if conservative or i in used_out or i not in used_in]
+    # bufferViews only animation accessors use are dissolved: their surviving accessors move
+    users: dict[int, set[int]] = {}
+    for i in range(n_original):
+        for o, k in accessor_view_refs(accessors[i]):
+            users.setdefault(o[k], set()).add(i)
+    other_views_in = {o[k] for o, k in non_accessor_view_refs(doc_in)}
+    dissolve = set()
+    if not conservative:
+        dissolve = {
+            v
+            for v, accs in users.items()
+            if v not in other_views_in
+            and views[v].get("byteStride") is None
+            and not views[v].get("extensions")
+            and all(i in anim_in and i not in other_in for i in accs)
+        }
+    views_out = {o[k] for o, k in non_accessor_view_refs(doc)}
+    for i in keep_acc:
+        if i < n_original:
+            views_out.update(o[k] for o, k in accessor_view_refs(accessors[i]))
+    views_in = set(users) | other_views_in
+    keep_views = [
+        v for v in range(len(views)) if v not in dissolve and (conservative or v in views_out or v not in views_in)
+    ]
+
+    # 3. repack: kept bufferViews byte for byte, then one bufferView for all moved and new animation data
+    fallback = [i for i, b in enumerate(buffers) if b is None]
+    buffer_map = {i: 0 for i, b in enumerate(buffers) if b is not None}
+    buffer_map.update({b: 1 + k for k, b in enumerate(fallback)})
+    blob = _Blob()
+    view_map: dict[int, int] = {}
+    for v in keep_views:
+        view = views[v]
+        data = buffers[view["buffer"]]
+        if data is not None:
+            start = view.get("byteOffset", 0)
+            view["byteOffset"] = blob.add(data[start : start + view["byteLength"]])
+        meshopt = extension_object(view, MESHOPT)
+        if meshopt is not None:
+            src = buffers[meshopt["buffer"]]
+            assert src is not None  # check_document
+            start = meshopt.get("byteOffset", 0)
+            meshopt["byteOffset"] = blob.add(src[start : start + meshopt["byteLength"]])
+            meshopt["buffer"] = 0
+        view["buffer"] = buffer_map[view["buffer"]]
+        view_map[v] = len(view_map)
+    anim_view = len(keep_views)
+    anim_start = blob.add(b"")
+    moved = False
+    for i in keep_acc:
+        acc = accessors[i]
+        if i >= n_original:
+            parts = [(acc, new_data[i])]
+        else:
+            parts = []
+            for part, length in accessor_parts(acc):
+                v = part["bufferView"]
+                if v in dissolve:
+                    start = views[v].get("byteOffset", 0) + part.get("byteOffset", 0)
+                    parts.append((part, buffers[views[v]["buffer"]][start : start + length]))
+                else:
+                    part["bufferView"] = view_map[v]
+        for part, data in parts:
+            part["bufferView"] = anim_view
+            part["byteOffset"] = blob.add(data) - anim_start
+            moved = True
+    new_views = [views[v] for v in keep_views]
+    if moved:
+        new_views.append({"buffer": 0, "byteOffset": anim_start, "byteLength": blob.size - anim_start})
+    blob_bytes = blob.bytes()
+
+    # 4. renumber
+    _remap(list(non_accessor_view_refs(doc)), view_map)
+    _remap(list(accessor_refs(doc)), {old: new for new, old in enumerate(keep_acc)})
+    for key, items in (("accessors", [accessors[i] for i in keep_acc]), ("bufferViews", new_views)):
+        if items or key in doc_in:
+            doc[key] = items
+    _set_buffers(doc, doc_in, buffers, fallback, len(blob_bytes))
+    return doc, blob_bytes, notes
+
+
+def _assign_samplers(
+    doc: dict,
+    doc_in: dict,
+    a: int,
+    encoded: dict[int, _Encoded],
+    sampler_accessors: Callable[[_Encoded], tuple[int, int]],
+) -> None:
+    """Point each channel of animation ``a`` at a sampler holding its data: a channel's own sampler keeps its
+    index; when channels sharing one sampler now hold different data, the later ones get appended copies."""
+    anim = doc["animations"][a]
+    samplers = anim["samplers"]
+    assigned: dict[int, object] = {}
+    extra: dict[tuple[int, object], int] = {}
+    for c, channel in enumerate(anim.get("channels") or []):
+        s = channel["sampler"]
+        enc = encoded.get(c)
+        content: object = ("original", s) if enc is None else enc.key()
+        if s not in assigned:
+            assigned[s] = content
+            if enc is not None:
+                _fill_sampler(samplers[s], enc, sampler_accessors)
+        elif assigned[s] != content:
+            if (s, content) not in extra:
+                sampler = copy.deepcopy(doc_in["animations"][a]["samplers"][s])
+                if enc is not None:
+                    _fill_sampler(sampler, enc, sampler_accessors)
+                samplers.append(sampler)
+                extra[(s, content)] = len(samplers) - 1
+            channel["sampler"] = extra[(s, content)]
+
+
+def _fill_sampler(sampler: dict, enc: _Encoded, sampler_accessors: Callable[[_Encoded], tuple[int, int]]) -> None:
+    sampler["input"], sampler["output"] = sampler_accessors(enc)
+    if "interpolation" in sampler or enc.interpolation != Interpolation.LINEAR:
+        sampler["interpolation"] = enc.interpolation.value
+
+
+def _set_buffers(doc: dict, doc_in: dict, buffers: list[bytes | None], fallback: list[int], length: int) -> None:
+    originals = doc_in.get("buffers") or []
+    out: list[dict] = []
+    if length:
+        first = next((i for i, b in enumerate(buffers) if b is not None), None)
+        main = copy.deepcopy(originals[first]) if first is not None else {}
+        main.pop("uri", None)
+        main["byteLength"] = length
+        out.append(main)
+    out.extend(copy.deepcopy(originals[i]) for i in fallback)
+    if out:
+        doc["buffers"] = out
+    else:
+        doc.pop("buffers", None)
+
+
+def to_glb(doc: dict, blob: bytes) -> bytes:
+    """A GLB container: JSON chunk padded with spaces, BIN chunk (if any) padded with zeros."""
+    text = json.dumps(doc, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    chunks = struct.pack("<II", len(text), CHUNK_JSON) + text
+    if blob:
+        blob += b"\0" * (-len(blob) % 4)
+        chunks += struct.pack("<II", len(blob), CHUNK_BIN) + blob
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
+
+
+def to_json(doc: dict) -> bytes:
+    """A .gltf file's text: indented JSON, UTF-8, trailing newline."""
+    return (json.dumps(doc, ensure_ascii=False, indent=2, allow_nan=False) + "\n").encode("utf-8")

@@ -1,0 +1,535 @@
+"""glTF adapter: decoding every encoding, writing thinned clips back, the Khronos validator, malformed input."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gltf_fixtures import FLOAT, SHORT, Builder, build_scene
+
+from kfusd import quat
+from kfusd.errors import InputError, UsageError
+from kfusd.io.gltf import GltfDocument
+from kfusd.io.gltf_accessors import accessor_refs, read_accessor_raw
+from kfusd.io.gltf_read import load_container
+from kfusd.model import Clip, Interpolation, Kind, Storage
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATE = ROOT / "tests" / "node" / "validate.mjs"
+MODES = {"glb": ".glb", "gltf": ".gltf", "data-octet": ".gltf", "data-gltf-buffer": ".gltf"}
+CORPUS_FILES = [
+    "AnimatedMorphCube.glb",
+    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
+    "BoxAnimated.glb",
+    "CesiumMan.glb",
+    "Fox.glb",
+    "InterpolationTest.glb",
+    "MorphStressTest.glb",
+    "RecursiveSkeletons.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "derived/CesiumMan_int16_rotations.glb",
+    "derived/MorphStressTest_sparse.glb",
+]
+
+
+# --------------------------------------------------------------------------------------------- helpers
+
+
+def validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
+    """Khronos validator reports by file path (one node process for all files)."""
+    proc = subprocess.run(
+        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
+    )
+    reports = {}
+    for line in proc.stdout.splitlines():
+        report = json.loads(line)
+        reports[report["file"]] = report
+    assert len(reports) == len(files), proc.stderr
+    return reports
+
+
+def errors_of(report: dict) -> list[str]:
+    return [f"{m['code']} {m['pointer']} {m['message']}" for m in report["messages"] if m["severity"] == 0]
+
+
+def unused_objects(report: dict) -> list[str]:
+    return sorted(m["pointer"] for m in report["messages"] if m["code"] == "UNUSED_OBJECT")
+
+
+def thin(clip: Clip) -> Clip:
+    """Every other key plus the last of each track (tracks with 2 keys or fewer, and CUBICSPLINE with 3 or
+    fewer, are kept whole)."""
+    tracks = []
+    for t in clip.tracks:
+        if t.keys > 3:
+            tracks.append(t.subset(sorted(set(range(0, t.keys, 2)) | {t.keys - 1})))
+        else:
+            tracks.append(t)
+    return clip.with_tracks(tracks)
+
+
+def masked_json(doc: dict) -> dict:
+    """The document without what a writer may legitimately renumber or repack: accessors, bufferViews, buffers
+    and the sampler input/output indices."""
+    doc = copy.deepcopy(doc)
+    for key in ("accessors", "bufferViews", "buffers"):
+        doc.pop(key, None)
+    for anim in doc.get("animations") or []:
+        for sampler in anim.get("samplers") or []:
+            sampler.pop("input", None)
+            sampler.pop("output", None)
+    for prim in (p for m in doc.get("meshes") or [] for p in m.get("primitives") or []):
+        for part in [prim.get("attributes") or {}, *(prim.get("targets") or [])]:
+            for name in part:
+                part[name] = "accessor"
+        if "indices" in prim:
+            prim["indices"] = "accessor"
+    for skin in doc.get("skins") or []:
+        if "inverseBindMatrices" in skin:
+            skin["inverseBindMatrices"] = "accessor"
+    for image in doc.get("images") or []:
+        if "bufferView" in image:
+            image["bufferView"] = "view"
+    return doc
+
+
+def non_animation_data(path: Path) -> list[tuple[dict, bytes]]:
+    """Every accessor used outside animations (in JSON order of use) as (its JSON without location, raw data),
+    plus every image held in a bufferView."""
+    c = load_container(path)
+    out = []
+    for obj, key in accessor_refs(c.doc, animations=False):
+        acc = {k: v for k, v in c.doc["accessors"][obj[key]].items() if k not in ("bufferView", "byteOffset")}
+        acc.pop("sparse", None)
+        out.append((acc, read_accessor_raw(c.doc, c.buffers, obj[key]).tobytes()))
+    for image in c.doc.get("images") or []:
+        if "bufferView" in image:
+            view = c.doc["bufferViews"][image["bufferView"]]
+            start = view.get("byteOffset", 0)
+            out.append(
+                ({"image": image.get("mimeType")}, c.buffers[view["buffer"]][start : start + view["byteLength"]])
+            )
+    return out
+
+
+def assert_tracks_equal(clip_a: Clip, clip_b: Clip) -> None:
+    assert [t.id for t in clip_a.tracks] == [t.id for t in clip_b.tracks]
+    for a, b in zip(clip_a.tracks, clip_b.tracks, strict=True):
+        assert (a.kind, a.joint, a.interpolation, a.storage) == (b.kind, b.joint, b.interpolation, b.storage), a.id
+        np.testing.assert_array_equal(a.times, b.times, err_msg=a.id)
+        np.testing.assert_array_equal(a.values, b.values, err_msg=a.id)
+        if a.interpolation == Interpolation.CUBICSPLINE:
+            np.testing.assert_array_equal(a.in_tangents, b.in_tangents, err_msg=a.id)
+            np.testing.assert_array_equal(a.out_tangents, b.out_tangents, err_msg=a.id)
+
+
+def sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture()
+def scene(tmp_path: Path):
+    builder, expected = build_scene()
+    return builder, expected, builder.write(tmp_path / "scene.glb")
+
+
+# --------------------------------------------------------------------------------------------- reading
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+def test_every_encoding_decodes_in_every_container(tmp_path: Path, mode: str) -> None:
+    builder, expected = build_scene()
+    doc = GltfDocument.open(builder.write(tmp_path / f"scene{MODES[mode]}", mode))
+    clips = {c.name: c for c in doc.animations.clips}
+    assert list(clips) == ["Main", "Second"]
+    assert len(expected) == 9
+    for e in expected:
+        a = list(clips).index(e.clip)
+        track = clips[e.clip].track(f"anim{a}/ch{e.channel}")
+        assert track.kind == Kind(e.path)
+        assert track.interpolation == Interpolation(e.interpolation)
+        assert track.storage == Storage(e.storage)
+        assert clips[e.clip].skeleton.joints[track.joint].name == ["hand", "root", "arm", "morph", "prop"][e.node]
+        np.testing.assert_array_equal(track.times, e.times)
+        np.testing.assert_allclose(track.values, e.values, rtol=0, atol=1e-12)
+        if e.in_tangents is not None:
+            np.testing.assert_allclose(track.in_tangents, e.in_tangents, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(track.out_tangents, e.out_tangents, rtol=0, atol=1e-12)
+    # shared input accessor: three samplers of "Main" use input 0..1 s at 11 keys; groups stay one per sampler
+    main = clips["Main"]
+    assert [t.group for t in main.tracks] == [f"anim0/s{s}" for s in range(6)]
+    assert doc.animations.notes == [
+        "animation 1 (Second) channel 3: KHR_animation_pointer is not reduced; left untouched"
+    ]
+
+
+def test_skeleton_is_the_node_forest_parents_first(scene) -> None:
+    _, _, path = scene
+    skel = GltfDocument.open(path).animations.clips[0].skeleton
+    assert skel.names == ["root", "arm", "hand", "prop", "morph"]
+    assert skel.parents.tolist() == [-1, 0, 1, 2, 0]
+    assert (skel.meters_per_unit, skel.up_axis) == (1.0, "Y")
+    prop = skel.joints[3]  # matrix: translation (0, .25, 0), 90 degrees about Z, uniform scale 2
+    np.testing.assert_allclose(prop.translation, [0, 0.25, 0])
+    np.testing.assert_allclose(prop.scale, [2, 2, 2])
+    assert np.degrees(quat.angle(prop.rotation, quat.axis_angle("Z", np.radians(90.0)))) < 1e-9
+    np.testing.assert_allclose(skel.joints[2].translation, [0.5, 0, 0])
+
+
+def test_matrix_with_negative_determinant_and_shear(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    m = np.eye(4)
+    m[:3, :3] = [[-1.0, 0.3, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # mirror in X plus shear
+    b.doc["nodes"][4]["matrix"] = [float(x) for x in m.T.reshape(-1)]
+    doc = GltfDocument.open(b.write(tmp_path / "shear.glb"))
+    prop = doc.animations.clips[0].skeleton.joints[3]
+    assert np.linalg.det(quat.to_matrix(prop.rotation)) == pytest.approx(1.0)
+    assert np.prod(prop.scale) < 0
+    assert any("node 4 (prop): matrix has shear" in n for n in doc.animations.notes)
+
+
+def test_non_unit_float_rotations_are_normalized_with_a_note(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    acc = b.doc["accessors"][b.doc["animations"][0]["samplers"][0]["output"]]
+    view = b.doc["bufferViews"][acc["bufferView"]]
+    raw = np.frombuffer(b.bin, np.float32, acc["count"] * 4, view["byteOffset"]).copy() * 1.05
+    b.bin[view["byteOffset"] : view["byteOffset"] + raw.nbytes] = raw.tobytes()
+    doc = GltfDocument.open(b.write(tmp_path / "long.glb"))
+    np.testing.assert_allclose(np.linalg.norm(doc.animations.clips[0].tracks[0].values, axis=1), 1.0, atol=1e-12)
+    assert any("sampler 0: rotation keys not unit length" in n for n in doc.animations.notes)
+
+
+# --------------------------------------------------------------------------------------------- writing
+
+
+@pytest.mark.parametrize("mode", ["glb", "gltf", "data-gltf-buffer"])
+def test_round_trip_and_thinning_of_the_scene(tmp_path: Path, node_modules: Path, mode: str) -> None:
+    builder, _ = build_scene()
+    src = builder.write(tmp_path / f"scene{MODES[mode]}", mode)
+    before = sha(src)
+    doc = GltfDocument.open(src)
+    same, thinned = tmp_path / f"same{MODES[mode]}", tmp_path / f"thin{MODES[mode]}"
+    doc.save(doc.animations.clips, same)
+    clips = [thin(c) for c in doc.animations.clips]
+    doc.save(clips, thinned)
+    (tmp_path / "again").mkdir()
+    again = tmp_path / "again" / thinned.name
+    doc.save(clips, again)
+    assert sha(src) == before
+    if mode != "glb":  # .gltf input -> .gltf + <stem>.bin
+        assert json.loads(thinned.read_text())["buffers"][0]["uri"] == "thin.bin"
+        assert (tmp_path / "thin.bin").read_bytes() == (tmp_path / "again" / "thin.bin").read_bytes()
+    assert thinned.read_bytes() == again.read_bytes()
+
+    reports = validate(node_modules, [src, same, thinned])
+    for path in (src, same, thinned):
+        assert errors_of(reports[str(path)]) == [], path
+        assert unused_objects(reports[str(path)]) == []
+    for out, want in ((same, doc.animations.clips), (thinned, clips)):
+        back = GltfDocument.open(out)
+        for a, b in zip(want, back.animations.clips, strict=True):
+            assert_tracks_equal(a, b)
+        assert masked_json(back._container.doc) == masked_json(doc._container.doc)
+        assert non_animation_data(out) == non_animation_data(src)
+
+        # the KHR_animation_pointer sampler kept its data
+        def pointer_data(path: Path) -> bytes:
+            c = load_container(path)
+            sampler = c.doc["animations"][1]["samplers"][c.doc["animations"][1]["channels"][3]["sampler"]]
+            return b"".join(read_accessor_raw(c.doc, c.buffers, sampler[k]).tobytes() for k in ("input", "output"))
+
+        assert pointer_data(out) == pointer_data(src)
+
+
+def test_no_change_keeps_samplers_and_thinning_shares_inputs(scene, tmp_path: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    doc.save(doc.animations.clips, tmp_path / "same.glb")
+    orig, same = load_container(src).doc, load_container(tmp_path / "same.glb").doc
+    assert len(same["accessors"]) == len(orig["accessors"])
+    assert same["accessors"][orig["animations"][0]["samplers"][4]["output"]].get("sparse")  # sparse kept as is
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    out = load_container(tmp_path / "thin.glb").doc
+    inputs = [s["input"] for s in out["animations"][0]["samplers"]]
+    assert inputs[0] == inputs[1] == inputs[3]  # byte-identical kept times share one accessor
+    assert len(set(inputs)) == 3
+    acc = out["accessors"][inputs[0]]
+    assert (acc["count"], acc["min"], acc["max"]) == (6, [0.0], [1.0])
+    assert out["asset"] == orig["asset"] and out["extras"] == orig["extras"]
+    assert out["animations"][0]["extras"] == {"take": 1}
+    assert out["animations"][0]["samplers"][2]["interpolation"] == "CUBICSPLINE"
+    assert "interpolation" not in out["animations"][0]["samplers"][0]
+    weights = out["accessors"][out["animations"][0]["samplers"][4]["output"]]
+    assert weights["count"] == 5 * 2 and "sparse" not in weights
+
+
+def test_partial_clip_keeps_other_tracks(scene, tmp_path: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main, second = doc.animations.clips
+    only = main.with_tracks([main.tracks[0].subset([0, 5, 10])])
+    doc.save([only], tmp_path / "partial.glb")
+    back = GltfDocument.open(tmp_path / "partial.glb").animations.clips
+    assert back[0].tracks[0].keys == 3
+    assert_tracks_equal(main.with_tracks(main.tracks[1:]), back[0].with_tracks(back[0].tracks[1:]))
+    assert_tracks_equal(second, back[1])
+
+
+def test_storage_override_requantizes(scene, tmp_path: Path, node_modules: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main = doc.animations.clips[0]
+    tracks = list(main.tracks)
+    tracks[0] = tracks[0].with_keys(tracks[0].times, tracks[0].values)
+    tracks[0].storage = Storage.INT16_NORM
+    tracks[3].storage = Storage.FLOAT32
+    doc.save([main.with_tracks(tracks)], tmp_path / "q.glb")
+    out = load_container(tmp_path / "q.glb").doc
+    acc0 = out["accessors"][out["animations"][0]["samplers"][0]["output"]]
+    acc3 = out["accessors"][out["animations"][0]["samplers"][3]["output"]]
+    assert (acc0["componentType"], acc0["normalized"]) == (SHORT, True)
+    assert acc3["componentType"] == FLOAT and "normalized" not in acc3
+    back = GltfDocument.open(tmp_path / "q.glb").animations.clips[0]
+    assert back.tracks[0].storage == Storage.INT16_NORM
+    assert np.abs(back.tracks[0].values - main.tracks[0].values).max() < 2.0 / 32767
+    np.testing.assert_allclose(back.tracks[3].values, main.tracks[3].values, atol=1e-7)
+    assert errors_of(validate(node_modules, [tmp_path / "q.glb"])[str(tmp_path / "q.glb")]) == []
+    bad = list(main.tracks)
+    bad[1] = bad[1].with_keys(bad[1].times, bad[1].values)
+    bad[1].storage = Storage.INT16_NORM  # translation: glTF allows float only
+    with pytest.raises(UsageError, match="translation as int16n"):
+        doc.save([main.with_tracks(bad)], tmp_path / "bad.glb")
+    assert not (tmp_path / "bad.glb").exists()
+
+
+def test_container_conversion_and_default_output(scene, tmp_path: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    assert doc.default_output() == src.with_name("scene.kf.glb")
+    doc.save(doc.animations.clips, tmp_path / "as_text.gltf", binary=False)
+    text = GltfDocument.open(tmp_path / "as_text.gltf")
+    assert (tmp_path / "as_text.bin").is_file()
+    text.save(text.animations.clips, tmp_path / "back.glb", binary=True)
+    assert GltfDocument.open(tmp_path / "back.glb").default_output().name == "back.kf.glb"
+    for a, b in zip(doc.animations.clips, GltfDocument.open(tmp_path / "back.glb").animations.clips, strict=True):
+        assert_tracks_equal(a, b)
+    assert text.default_output().name == "as_text.kf.gltf"
+
+
+def test_shared_sampler_is_split_when_channels_diverge(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    anim = b.doc["animations"][0]
+    anim["channels"].append({"sampler": 0, "target": {"node": 4, "path": "rotation"}})  # shares sampler 0
+    del b.doc["nodes"][4]["matrix"]
+    src = b.write(tmp_path / "shared.glb")
+    doc = GltfDocument.open(src)
+    main = doc.animations.clips[0]
+    assert main.tracks[0].group == main.tracks[-1].group == "anim0/s0"
+    tracks = list(main.tracks)
+    tracks[-1] = tracks[-1].subset([0, 10])
+    doc.save([main.with_tracks(tracks)], tmp_path / "split.glb")
+    out = load_container(tmp_path / "split.glb").doc["animations"][0]
+    assert out["channels"][-1]["sampler"] == len(out["samplers"]) - 1 == 6
+    back = GltfDocument.open(tmp_path / "split.glb").animations.clips[0]
+    assert back.tracks[-1].keys == 2 and back.tracks[0].keys == 11
+
+
+# --------------------------------------------------------------------------------------------- bad input
+
+
+def _break_doc(b: Builder, how: str) -> None:
+    d = b.doc
+    s0 = d["animations"][0]["samplers"][0]
+    if how == "accessor index":
+        s0["input"] = 999
+    elif how == "bufferView index":
+        d["accessors"][s0["output"]]["bufferView"] = 999
+    elif how == "mesh accessor index":
+        d["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = 77
+    elif how == "count mismatch":
+        d["accessors"][s0["output"]]["count"] -= 1
+    elif how == "huge count":
+        d["accessors"][s0["output"]]["count"] = 2**31
+    elif how == "huge count without bufferView":
+        d["accessors"][s0["input"]]["count"] = 2**31
+        del d["accessors"][s0["input"]]["bufferView"]
+    elif how == "view past buffer":
+        d["bufferViews"][0]["byteLength"] = 10**9
+    elif how == "bad sampler":
+        d["animations"][0]["channels"][0]["sampler"] = 42
+    elif how == "target node":
+        d["animations"][0]["channels"][0]["target"]["node"] = 42
+    elif how == "cycle":
+        d["nodes"][4]["children"] = [1]
+    elif how == "interpolation":
+        s0["interpolation"] = "BEZIER"
+    elif how == "translation as short":
+        d["accessors"][d["animations"][0]["samplers"][1]["output"]].update(componentType=SHORT, normalized=True)
+    elif how == "meshopt animation view":
+        d["bufferViews"][d["accessors"][s0["output"]]["bufferView"]]["extensions"] = {
+            "EXT_meshopt_compression": {
+                "buffer": 0,
+                "byteLength": 4,
+                "byteStride": 16,
+                "count": 1,
+                "mode": "ATTRIBUTES",
+            }
+        }
+    elif how == "meshopt required":
+        d["extensionsUsed"] = d["extensionsRequired"] = ["EXT_meshopt_compression"]
+    else:
+        raise AssertionError(how)
+
+
+def _poke(b: Builder, accessor: int, row: int, values: list[float]) -> None:
+    acc = b.doc["accessors"][accessor]
+    start = b.doc["bufferViews"][acc["bufferView"]]["byteOffset"] + row * 4 * len(values)
+    b.bin[start : start + 4 * len(values)] = np.asarray(values, np.float32).tobytes()
+
+
+BROKEN_DOCS = {
+    "accessor index": "accessor index 999 out of range",
+    "bufferView index": "bufferView index 999 out of range",
+    "mesh accessor index": "accessor index 77 out of range",
+    "count mismatch": "output has 10 elements, expected 11",
+    "huge count": "accessor 6: data runs past the end of bufferView 6",
+    "huge count without bufferView": "implausibly large",
+    "view past buffer": "outside buffer 0",
+    "bad sampler": "sampler 42 out of range",
+    "target node": "target node 42 out of range",
+    "cycle": "contains a cycle",
+    "interpolation": "unknown interpolation 'BEZIER'",
+    "translation as short": "not allowed for translation",
+    "meshopt animation view": "EXT_meshopt_compression-compressed",
+    "meshopt required": "EXT_meshopt_compression is required",
+}
+
+
+def _expect_input_error(path: Path, match: str) -> None:
+    before = sha(path)
+    with pytest.raises(InputError) as info:
+        GltfDocument.open(path)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(str(path)), message
+    assert match in message, message
+    assert sha(path) == before
+
+
+@pytest.mark.parametrize("how", list(BROKEN_DOCS))
+def test_malformed_documents_are_refused(tmp_path: Path, how: str) -> None:
+    b, _ = build_scene()
+    _break_doc(b, how)
+    _expect_input_error(b.write(tmp_path / "bad.glb"), BROKEN_DOCS[how])
+
+
+@pytest.mark.parametrize(
+    ("how", "match"),
+    [
+        ("times not increasing", "not strictly increasing (key 3"),
+        ("time NaN", "key times are not finite"),
+        ("value NaN", "output values are not finite"),
+        ("zero quaternion", "rotation key 2 is a zero quaternion"),
+    ],
+)
+def test_bad_sampler_data_is_refused(tmp_path: Path, how: str, match: str) -> None:
+    b, _ = build_scene()
+    s0 = b.doc["animations"][0]["samplers"][0]
+    if how == "times not increasing":
+        _poke(b, s0["input"], 3, [0.1])
+    elif how == "time NaN":
+        _poke(b, s0["input"], 5, [float("nan")])
+    elif how == "value NaN":
+        _poke(b, b.doc["animations"][0]["samplers"][1]["output"], 2, [0.0, float("nan"), 0.0])
+    else:
+        _poke(b, s0["output"], 2, [0.0, 0.0, 0.0, 0.0])
+    _expect_input_error(b.write(tmp_path / "bad.glb"), match)
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (b"", "shorter than the 12-byte header"),
+        (b"GLTF" + b"\0" * 40, "magic b'GLTF'"),
+        ("truncate", "GLB is truncated"),
+        ("json", "invalid glTF JSON"),
+        ("nan json", "invalid glTF JSON"),
+        ("version", "not a glTF 2.0 asset"),
+        ("no bin", "no BIN chunk"),
+    ],
+)
+def test_broken_containers_are_refused(tmp_path: Path, data: object, match: str) -> None:
+    b, _ = build_scene()
+    path = tmp_path / "bad.glb"
+    glb = b.glb()
+    if data == "truncate":
+        path.write_bytes(glb[: len(glb) // 2])
+    elif data in ("json", "nan json", "version", "no bin"):
+        text = {"json": b'{"asset": {"version": "2.0"}, ', "nan json": b'{"asset": {"version": "2.0"}, "x": NaN}'}
+        if data == "version":
+            body = b'{"asset": {"version": "1.0"}}'
+        elif data == "no bin":
+            body = json.dumps({"asset": {"version": "2.0"}, "buffers": [{"byteLength": 4}]}).encode()
+        else:
+            body = text[data]
+        body += b" " * (-len(body) % 4)
+        chunk = len(body).to_bytes(4, "little") + (0x4E4F534A).to_bytes(4, "little") + body
+        path.write_bytes(b"glTF" + (2).to_bytes(4, "little") + (12 + len(chunk)).to_bytes(4, "little") + chunk)
+    else:
+        path.write_bytes(data)  # type: ignore[arg-type]
+    _expect_input_error(path, match)
+
+
+@pytest.mark.parametrize(
+    "uri",
+    [
+        "../outside.bin",
+        "sub/../../outside.bin",
+        "%2E%2E/outside.bin",
+        "/etc/passwd",
+        "file:///etc/passwd",
+        "http://example.com/a.bin",
+        "C:/a.bin",
+        "data:text/plain;base64,AAAA",
+        "data:application/octet-stream,AAAA",
+    ],
+)
+def test_unsafe_or_unsupported_buffer_uris_are_refused(tmp_path: Path, uri: str) -> None:
+    b, _ = build_scene()
+    (tmp_path / "outside.bin").write_bytes(bytes(b.bin))
+    folder = tmp_path / "asset"
+    folder.mkdir()
+    path = b.write(folder / "scene.gltf", "gltf")
+    doc = json.loads(path.read_text())
+    doc["buffers"][0]["uri"] = uri
+    path.write_text(json.dumps(doc))
+    _expect_input_error(path, "buffer 0")
+
+
+def test_missing_bin_and_short_buffer_are_refused(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    path = b.write(tmp_path / "scene.gltf", "gltf")
+    (tmp_path / "scene.bin").write_bytes(bytes(b.bin[:100]))
+    _expect_input_error(path, "byteLength is")
+    (tmp_path / "scene.bin").unlink()
+    _expect_input_error(path, "buffer 0: file 'scene.bin' not found")
+
+
+def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) -> None:
+    b, _ = build_scene()
+    src = b.write(tmp_path / "scene.glb")
+    for flag, match in (("-c", "is required"), ("-cf", "-compressed (bufferView")):
+        out = tmp_path / f"packed{flag}.glb"
+        subprocess.run(
+            ["node", str(node_modules / "gltfpack" / "cli.js"), "-i", str(src), "-o", str(out), flag],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
+        _expect_input_error(out, match)
