@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -60,7 +61,9 @@ def errors_of(report: dict) -> list[str]:
 
 
 def unused_objects(report: dict) -> list[str]:
-    return sorted(m["pointer"] for m in report["messages"] if m["code"] == "UNUSED_OBJECT")
+    """UNUSED_OBJECT pointers; accessor and bufferView numbers (which compaction may shift) replaced by "#"."""
+    pointers = [m["pointer"] for m in report["messages"] if m["code"] == "UNUSED_OBJECT"]
+    return sorted(re.sub(r"^/(accessors|bufferViews)/\d+", r"/\1/#", p) for p in pointers)
 
 
 def thin(clip: Clip) -> Clip:
@@ -533,3 +536,87 @@ def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) 
             timeout=120,
         )
         _expect_input_error(out, match)
+
+
+# --------------------------------------------------------------------------------------------- corpus
+
+
+@pytest.fixture(scope="module")
+def corpus_outputs(corpus: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+    """For every corpus glTF: the source, a no-change copy, a thinned copy and the thinned copy written again
+    into another folder (same file name), with input hashes before and after."""
+    out_dir = tmp_path_factory.mktemp("gltf_corpus")
+    runs: dict[str, dict] = {}
+    for rel in CORPUS_FILES:
+        src = corpus / "gltf" / rel
+        if not src.is_file():
+            continue
+        before = sha(src)
+        doc = GltfDocument.open(src)
+        folder = out_dir / rel.replace("/", "_").rsplit(".", 1)[0]
+        (folder / "again").mkdir(parents=True)
+        same, thinned = folder / f"same{src.suffix}", folder / f"thin{src.suffix}"
+        clips = [thin(c) for c in doc.animations.clips]
+        doc.save(doc.animations.clips, same)
+        doc.save(clips, thinned)
+        doc.save(clips, folder / "again" / thinned.name)
+        runs[rel] = {
+            "src": src,
+            "doc": doc,
+            "clips": clips,
+            "same": same,
+            "thin": thinned,
+            "again": folder / "again" / thinned.name,
+            "hashes": (before, sha(src)),
+        }
+    if not runs:
+        pytest.skip("no glTF files in the corpus")
+    return runs
+
+
+@pytest.fixture(scope="module")
+def corpus_reports(corpus_outputs: dict[str, dict], node_modules: Path) -> dict[str, dict]:
+    files = [run[k] for run in corpus_outputs.values() for k in ("src", "same", "thin")]
+    return validate(node_modules, files)
+
+
+def _run(corpus_outputs: dict[str, dict], rel: str) -> dict:
+    if rel not in corpus_outputs:
+        pytest.skip(f"{rel} not in the corpus")
+    return corpus_outputs[rel]
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", CORPUS_FILES)
+def test_corpus_round_trip_keeps_everything_else(corpus_outputs: dict[str, dict], rel: str) -> None:
+    run = _run(corpus_outputs, rel)
+    doc: GltfDocument = run["doc"]
+    assert run["hashes"][0] == run["hashes"][1], "input modified"
+    assert doc.animations.clips and all(c.tracks for c in doc.animations.clips)
+    for key, want in (("same", doc.animations.clips), ("thin", run["clips"])):
+        back = GltfDocument.open(run[key])
+        assert [c.name for c in back.animations.clips] == [c.name for c in want]
+        for a, b in zip(want, back.animations.clips, strict=True):
+            assert_tracks_equal(a, b)
+            assert back.animations.clips[0].skeleton.names == doc.animations.clips[0].skeleton.names
+        assert masked_json(back._container.doc) == masked_json(doc._container.doc)
+        assert non_animation_data(run[key]) == non_animation_data(run["src"])
+    assert run["thin"].read_bytes() == run["again"].read_bytes()
+    if run["src"].suffix == ".gltf":
+        assert run["thin"].with_suffix(".bin").read_bytes() == run["again"].with_suffix(".bin").read_bytes()
+    assert GltfDocument.open(run["thin"]).animations.clips[0].keys <= doc.animations.clips[0].keys
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("rel", CORPUS_FILES)
+def test_corpus_outputs_pass_the_khronos_validator(
+    corpus_outputs: dict[str, dict], corpus_reports: dict[str, dict], rel: str
+) -> None:
+    run = _run(corpus_outputs, rel)
+    source = corpus_reports[str(run["src"])]
+    for key in ("same", "thin"):
+        report = corpus_reports[str(run[key])]
+        assert errors_of(report) == [], (key, errors_of(report))
+        assert report["numWarnings"] <= source["numWarnings"], (key, report["messages"])
+        assert unused_objects(report) == unused_objects(source), key
