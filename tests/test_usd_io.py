@@ -608,3 +608,121 @@ def test_second_save_over_open_output_is_not_stale(tmp_path: Path) -> None:
     doc.save(every_other(doc.animations.clips), dest)
     assert len(UsdDocument.open(dest).animations.clips[0].tracks[0].times) == 11
     assert held.GetRootLayer().identifier == str(dest)
+
+
+def test_shared_source_is_overridden_not_edited(tmp_path: Path) -> None:
+    anim_stage = new_stage(tmp_path / "anim.usda")
+    author_animation(anim_stage, "/Anim", JOINTS, range(1, 13))
+    anim_stage.GetRootLayer().Save()
+    shot = new_stage(tmp_path / "shot.usda")
+    for name, offset in (("A", 0.0), ("B", 100.0)):  # one animation file, referenced twice
+        author_skeleton(shot, f"/{name}/Skel", JOINTS, f"/{name}/Anim")
+        shot.DefinePrim(f"/{name}/Anim").GetReferences().AddReference("./anim.usda", "/Anim", Sdf.LayerOffset(offset))
+    shot.GetRootLayer().Save()
+    doc = UsdDocument.open(tmp_path / "shot.usda")
+    assert [c.name for c in doc.animations.clips] == ["/A/Anim", "/B/Anim"]
+    a, b = doc.animations.clips
+    np.testing.assert_allclose(b.tracks[0].times - a.tracks[0].times, 100.0 / 24.0)
+    thinned = [every_other([a])[0], b]  # thin only A (B unchanged: not written at all); B must stay dense
+    written = doc.save(thinned, tmp_path / "shot.kf.usda")
+    assert written == [tmp_path / "shot.kf.usda"]  # no copy of anim.usda: it is shared
+    assert sum("shares its source samples" in n for n in doc.write_notes) == 3
+    assert all(n.startswith("/A/Anim.") for n in doc.write_notes)
+    out = open_stage(written[0])
+    assert out.GetAttributeAtPath("/A/Anim.rotations").GetTimeSamples() == [1.0, 3, 5, 7, 9, 11, 12]
+    assert len(out.GetAttributeAtPath("/B/Anim.rotations").GetTimeSamples()) == 12
+    assert_thinned(doc, thinned, written[0])
+
+
+def test_usd_suffix_keeps_text_encoding(tmp_path: Path) -> None:
+    src = character(tmp_path / "c.usda")
+    text = Sdf.Layer.CreateNew(str(tmp_path / "c.usd"), args={"format": "usda"})
+    text.TransferContent(Sdf.Layer.FindOrOpen(str(src)))
+    text.Save()
+    assert (tmp_path / "c.usd").read_bytes().startswith(b"#usda")
+    doc = UsdDocument.open(tmp_path / "c.usd")
+    assert doc.default_output() == tmp_path / "c.kf.usd"
+    written = doc.save(every_other(doc.animations.clips), doc.default_output())
+    assert written[0].read_bytes().startswith(b"#usda")
+    crate = tmp_path / "crate.usd"
+    doc.save(doc.animations.clips, tmp_path / "crate.usdc")
+    assert (tmp_path / "crate.usdc").read_bytes()[:8] == b"PXR-USDC"
+    assert not crate.exists()
+
+
+def test_usdz_with_animation_in_a_member_layer(tmp_path: Path) -> None:
+    (tmp_path / "src").mkdir()
+    anim_stage = new_stage(tmp_path / "src" / "anim.usda", tcps=24.0)
+    author_animation(anim_stage, "/Anim", JOINTS, range(0, 12))
+    anim_stage.GetRootLayer().Save()
+    root = new_stage(tmp_path / "src" / "root.usdc")
+    author_skeleton(root, "/Skel", JOINTS, "/Anim")
+    root.DefinePrim("/Anim").GetReferences().AddReference("./anim.usda", "/Anim", Sdf.LayerOffset(5.0))
+    root.GetRootLayer().Save()
+    package = tmp_path / "pkg.usdz"
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "src" / "root.usdc")), str(package))
+    with zipfile.ZipFile(package) as z:
+        names = z.namelist()
+        assert names == ["root.usdc", "anim.usda"]
+        original_root = z.read("root.usdc")
+    doc = UsdDocument.open(package)
+    clips = every_other(doc.animations.clips)
+    written = doc.save(clips, tmp_path / "pkg.kf.usdz")
+    assert written == [tmp_path / "pkg.kf.usdz"]
+    assert any("package member anim.usda" in n for n in doc.write_notes)
+    with zipfile.ZipFile(written[0]) as z:
+        assert z.namelist() == names
+        member = Sdf.Layer.CreateAnonymous(".usda")
+        member.ImportFromString(z.read("anim.usda").decode())
+        assert member.ListTimeSamplesForPath("/Anim.rotations") == [0.0, 2, 4, 6, 8, 10, 11]
+        root_copy = z.read("root.usdc")
+    assert_thinned(doc, clips, written[0])
+    # the root was re-exported unchanged (same content, maybe not the same bytes as the packager's original)
+    a, b = Sdf.Layer.CreateAnonymous(".usdc"), Sdf.Layer.CreateAnonymous(".usdc")
+    (tmp_path / "a.usdc").write_bytes(original_root)
+    (tmp_path / "b.usdc").write_bytes(root_copy)
+    a.TransferContent(Sdf.Layer.OpenAsAnonymous(str(tmp_path / "a.usdc")))
+    b.TransferContent(Sdf.Layer.OpenAsAnonymous(str(tmp_path / "b.usdc")))
+    assert a.ExportToString() == b.ExportToString()
+
+
+def test_value_clips_written_to_another_folder(tmp_path: Path) -> None:
+    (tmp_path / "clips").mkdir()
+    clip_stage = new_stage(tmp_path / "clips" / "c0.usda")
+    author_animation(clip_stage, "/Anim", JOINTS, range(0, 11))
+    clip_stage.GetRootLayer().Save()
+    shot = new_stage(tmp_path / "shot.usda")
+    author_skeleton(shot, "/Skel", JOINTS, "/Anim")
+    anim = UsdSkel.Animation.Define(shot, "/Anim")
+    anim.CreateJointsAttr(JOINTS)
+    api = Usd.ClipsAPI(anim.GetPrim())
+    api.SetClipAssetPaths([Sdf.AssetPath("./clips/c0.usda")])
+    api.SetClipPrimPath("/Anim")
+    api.SetClipActive([(0.0, 0)])
+    api.SetClipTimes([(0.0, 0.0), (10.0, 10.0)])
+    api.SetClipManifestAssetPath(Sdf.AssetPath("./clips/manifest.usda"))
+    api.GenerateClipManifest().Export(str(tmp_path / "clips" / "manifest.usda"))
+    shot.GetRootLayer().Save()
+    doc = UsdDocument.open(tmp_path / "shot.usda")
+    (tmp_path / "out").mkdir()
+    full = doc.save(doc.animations.clips, tmp_path / "out" / "same.usda")  # unchanged: no override written
+    assert doc.write_notes == [] and composed_snapshot(doc.stage) == composed_snapshot(open_stage(full[0]))
+    thinned = every_other(doc.animations.clips)
+    written = doc.save(thinned, tmp_path / "out" / "shot.usda")
+    out_root = Sdf.Layer.OpenAsAnonymous(str(written[0]))
+    assert out_root.GetPrimAtPath("/Anim").GetInfo("clips")["default"]["assetPaths"][0].path == "../clips/c0.usda"
+    assert_thinned(doc, thinned, written[0])
+
+
+def test_missing_reference_is_a_note_and_usd_stays_quiet(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    path = character(tmp_path / "char.usda")
+    stage = open_stage(path)
+    stage.DefinePrim("/Char/Prop").GetReferences().AddReference("./missing_prop.usda")
+    stage.GetRootLayer().Save()
+    del stage
+    capfd.readouterr()
+    doc = UsdDocument.open(path)
+    err = capfd.readouterr().err
+    assert "missing_prop" not in err
+    assert any("missing_prop.usda" in n for n in doc.animations.notes)
+    assert len(doc.animations.clips) == 1

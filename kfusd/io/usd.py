@@ -29,8 +29,9 @@ Writing (:meth:`UsdDocument.save`)
        the copies, keeping their layer offsets. A ``.kf`` copy of that name already in the output folder is
        replaced (kfusd never overwrites an input layer; it picks ``.kf2``... instead).
     3. **A member layer of the input .usdz**: replaced inside the new package.
-    4. **Value clips, the session layer, an in-memory layer, another package, or a loose layer outside an input
-       .usdz**: the source is left alone and the thinned samples are written as an *override* (time samples on the
+    4. **Value clips, the session layer, an in-memory layer, another package, a loose layer outside an input
+       .usdz, or a source spec that several animations share** (an inherited class, one file referenced twice):
+       the source is left alone and the thinned samples are written as an *override* (time samples on the
        attribute at its stage path) in the output's root layer, which is stronger; the composed result is the
        thinned curve, but the file holding the dense samples is still used, so nothing gets smaller.
 
@@ -118,7 +119,7 @@ class UsdDocument:
         tcps = float(self._stage.GetTimeCodesPerSecond())
         with captured_stderr() as lines:
             samples = usd_write.samples_for_clips(self._channels, self._groups, clips, tcps)
-            the_plan = usd_write.plan(self._stage, samples, dest, self.is_package)
+            the_plan = usd_write.plan(self._stage, samples, dest, self.is_package, self._channels)
             written = usd_write.write(self._stage, the_plan, dest, self.is_package)
         self.write_notes = the_plan.notes + usd_diagnostic_notes(lines)
         self.animations.notes.extend(self.write_notes)

@@ -58,6 +58,8 @@ class Channel:
     """Components per element (4, 3, or 1 for weights)."""
     track_ids: list[str | None]
     """Per array element, the id of its track (None: element has no track, e.g. a joint not in the Skeleton)."""
+    values: np.ndarray
+    """The samples as read, (T, elements, components) float64: lets the writer leave unchanged channels alone."""
 
 
 @dataclass
@@ -164,7 +166,7 @@ def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
         raise InputError(path, f"USD cannot open it: {msg}", line=line)
     notes = usd_diagnostic_notes(lines)
     for err in stage.GetCompositionErrors():
-        notes.append(f"USD composition: {' '.join(str(err.GetErrorMessage()).split())}")
+        notes.append(f"USD composition: {' '.join(str(err).split())}")
     return stage, notes
 
 
@@ -240,10 +242,11 @@ def _read_animation(
             notes.append(f"{path}: not bound to any Skeleton; hierarchy from its own joint paths, identity rest pose")
 
     tracks: list[Track] = []
-    for name, (kind, storage, comps) in CHANNELS.items():
+    for name, (kind, _, comps) in CHANNELS.items():
         attr = prim.GetAttribute(name)
         if not attr:
             continue
+        storage = Storage.FLOAT16 if _is_half(attr) else Storage.FLOAT32  # the authored type, not the schema's
         codes = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
         if codes.size == 0:
             continue  # a default value only: nothing to reduce
@@ -274,8 +277,13 @@ def _read_animation(
                 tid = f"{group}:{token}"
                 tracks.append(Track(tid, joint, kind, seconds, values[:, e, :], group=group, storage=storage))
                 ids.append(tid)
-        result.channels[group] = Channel(attr, kind, storage, group, codes, seconds, elements, comps or 1, ids)
+        result.channels[group] = Channel(attr, kind, storage, group, codes, seconds, elements, comps or 1, ids, values)
     return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps)
+
+
+def _is_half(attr: Usd.Attribute) -> bool:
+    """Half-precision storage (quath[], half[]...): the writer rounds to float16."""
+    return str(attr.GetTypeName()).startswith(("half", "quath"))
 
 
 def _read_samples(

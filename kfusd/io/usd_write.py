@@ -79,7 +79,8 @@ class Plan:
 
 
 def new_samples(channel: Channel, tracks: dict[str, Track], tcps: float) -> Samples | None:
-    """Assemble one channel's arrays from the clip's tracks; None if the clip has no track of it.
+    """Assemble one channel's arrays from the clip's tracks; None if the clip has no track of it or its tracks
+    hold exactly the samples read.
 
     Elements without a track in the clip (tracks left out, joints not in the Skeleton) take the original composed
     value at each new time, evaluated by USD.
@@ -115,7 +116,19 @@ def new_samples(channel: Channel, tracks: dict[str, Track], tcps: float) -> Samp
             values[i, ~filled] = arr[~filled]
     if not np.all(np.isfinite(values)):
         raise ValueError(f"{channel.group}: NaN or infinite values to write")
+    if (
+        len(codes) == len(channel.codes)
+        and np.array_equal(original, np.arange(len(codes)))
+        and np.array_equal(_rounded(values, channel), _rounded(channel.values, channel))
+    ):
+        return None  # exactly the samples read: leave the attribute (and its source layer) alone
     return Samples(channel, codes, values, original)
+
+
+def _rounded(values: np.ndarray, channel: Channel) -> np.ndarray:
+    """Values as the attribute stores them (half or float)."""
+    dtype = _DTYPES.get(str(channel.attr.GetTypeName()), np.float64)
+    return values.astype(dtype)
 
 
 def _codes_for(channel: Channel, seconds: np.ndarray, tcps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -145,15 +158,29 @@ def _codes_for(channel: Channel, seconds: np.ndarray, tcps: float) -> tuple[np.n
 # --------------------------------------------------------------------------------------------- planning
 
 
-def plan(stage: Usd.Stage, samples: list[Samples], dest: Path, is_package: bool) -> Plan:
-    """Decide, per channel, which layer gets the new samples and where every written file goes."""
+def plan(stage: Usd.Stage, samples: list[Samples], dest: Path, is_package: bool, channels: dict[str, Channel]) -> Plan:
+    """Decide, per channel, which layer gets the new samples and where every written file goes.
+
+    ``channels`` are all of the document's channels: a source spec that several of them compose from (an
+    inherited class, one file referenced twice) is never edited, since that would change the others too.
+    """
     root = stage.GetRootLayer()
     out = Plan()
     session_ids = {lyr.identifier for lyr in _session_layers(stage)}
+    users: dict[tuple[str, str], list[str]] = {}
+    for group, ch in channels.items():
+        src = _sample_source(ch.attr, ch.codes)
+        if src is not None:
+            users.setdefault((src[0].identifier, str(src[1])), []).append(group)
     pending: list[tuple[Samples, Sdf.Layer, Sdf.Path, Sdf.LayerOffset]] = []
     for smp in samples:
         attr = smp.channel.attr
         where = _sample_source(attr, smp.channel.codes)
+        if where is not None:
+            sharing = [g for g in users.get((where[0].identifier, str(where[1])), []) if g != smp.channel.group]
+            if sharing:
+                _override(out, smp, f"{smp.channel.group}: shares its source samples ({where[1]}) with {sharing[0]}")
+                continue
         if where is None:
             info = attr.GetResolveInfo(Usd.TimeCode(float(smp.channel.codes[0])))
             why = (
