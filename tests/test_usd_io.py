@@ -559,6 +559,7 @@ def _bad_stage(
         ("corrupt", r"USD cannot open it: .*corrupt"),
         ("garbage", r"USD cannot open it"),
         ("missing", r"no such file"),
+        ("usdz", r"not a valid usdz package"),
         ("empty", r"empty file"),
     ],
 )
@@ -579,6 +580,11 @@ def test_bad_input_is_one_line_input_error(tmp_path: Path, case: str, match: str
         path.write_text('#usda 1.0\ndef Xform "a" {\n  float x = \n')
     elif case == "missing":
         path = tmp_path / "missing.usda"
+    elif case == "usdz":
+        path = tmp_path / "cut.usdz"
+        src = character(tmp_path / "c.usdc")
+        assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(src)), str(tmp_path / "whole.usdz"))
+        path.write_bytes((tmp_path / "whole.usdz").read_bytes()[:900])
     else:
         path = tmp_path / "empty.usdc"
         path.write_bytes(b"")

@@ -50,11 +50,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pxr import Usd  # noqa: E402  (usd_read checked the import)
+from pxr import Tf, Usd
 
-from kfusd.errors import UsageError
+from kfusd.errors import InputError, UsageError
 from kfusd.io import usd_write
-from kfusd.io.usd_read import Channel, captured_stderr, open_stage, read_stage, usd_diagnostic_notes
+from kfusd.io.usd_read import (
+    Channel,
+    captured_stderr,
+    open_stage,
+    read_stage,
+    tf_error_message,
+    usd_diagnostic_notes,
+)
 from kfusd.model import Animations, Clip
 
 __all__ = ["UsdDocument"]
@@ -72,7 +79,10 @@ class UsdDocument:
         self._stage = stage
         self.path = path
         with captured_stderr() as lines:
-            result = read_stage(stage, path)
+            try:
+                result = read_stage(stage, path)
+            except Tf.ErrorException as exc:
+                raise InputError(path, f"USD failed while reading: {tf_error_message(exc)[0]}") from None
         self.animations = result.animations
         self.animations.notes[:0] = list(notes or []) + usd_diagnostic_notes(lines)
         self._channels: dict[str, Channel] = result.channels

@@ -11,6 +11,7 @@ import contextlib
 import os
 import re
 import tempfile
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -163,11 +164,32 @@ def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
             stage = None
             msg, line = f"{type(exc).__name__}: {exc}", None
     if stage is None:
+        if path.suffix.lower() == ".usdz" and msg.startswith("Failed to open layer"):
+            msg = _usdz_problem(path) or msg
         raise InputError(path, f"USD cannot open it: {msg}", line=line)
     notes = usd_diagnostic_notes(lines)
     for err in stage.GetCompositionErrors():
         notes.append(f"USD composition: {' '.join(str(err).split())}")
     return stage, notes
+
+
+def _usdz_problem(path: Path) -> str | None:
+    """Why a package USD would not open (USD itself only says "Failed to open layer")."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+            if not infos:
+                return "the usdz package is empty"
+            if any(i.compress_type != zipfile.ZIP_STORED for i in infos):
+                return "the usdz package has compressed entries (usdz must be stored uncompressed)"
+            if Path(infos[0].filename).suffix.lower() not in (".usd", ".usda", ".usdc"):
+                return f"the usdz package's first entry {infos[0].filename!r} is not a USD layer"
+            bad = z.testzip()
+            if bad is not None:
+                return f"the usdz package entry {bad!r} is damaged"
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        return f"not a valid usdz package (damaged or truncated zip: {exc})"
+    return None
 
 
 # --------------------------------------------------------------------------------------------- reading
