@@ -114,9 +114,13 @@ def _short_tf_message(text: str) -> str:
     text = text.strip()
     m = re.search(r"at line \d+ of [^\s]+ -- (.*)$", text) or re.search(r"in file [^:]+ : '(.*)'$", text)
     if m:
-        return m.group(1).strip().strip("'")
-    m = _TF_QUOTED.search(text)
-    return (m.group(1) if m else text).strip()
+        msg = m.group(1).strip().strip("'")
+    else:
+        m = _TF_QUOTED.search(text)
+        msg = (m.group(1) if m else text).strip()
+    # drop the "(instantiating stage on stage @x@ <0x55d...>)" tail: a pointer would make reports differ per run
+    msg = re.sub(r"\s*\((?:instantiating|recomposing) stage on stage @[^@]*@ <0x[0-9a-fA-F]+>\)$", "", msg)
+    return re.sub(r"\s*<0x[0-9a-fA-F]+>", "", msg)
 
 
 def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
@@ -167,9 +171,10 @@ def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
         if path.suffix.lower() == ".usdz" and msg.startswith("Failed to open layer"):
             msg = _usdz_problem(path) or msg
         raise InputError(path, f"USD cannot open it: {msg}", line=line)
-    notes = usd_diagnostic_notes(lines)
-    for err in stage.GetCompositionErrors():
-        notes.append(f"USD composition: {' '.join(str(err).split())}")
+    composition = [" ".join(str(err).split()) for err in stage.GetCompositionErrors()]
+    # USD also prints each composition error as a warning: keep one copy
+    notes = [n for n in usd_diagnostic_notes(lines) if not any(c[:80] in n for c in composition)]
+    notes += [f"USD composition: {c}" for c in dict.fromkeys(composition)]
     return stage, notes
 
 
