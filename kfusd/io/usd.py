@@ -43,7 +43,15 @@ Writing (:meth:`UsdDocument.save`)
 
     Tracks absent from a clip, and joints the Skeleton does not know, keep their original curve: at the clip's
     key times of that attribute they take the original composed value. A clip without any track of an
-    attribute leaves that attribute untouched. Every written attribute keeps at least one sample.
+    attribute leaves that attribute untouched, and so does a clip whose tracks hold exactly the samples read.
+    Every written attribute keeps at least one sample. An output path equal to the input's root file is an
+    in-place write (atomic; the caller decides); any other layer the stage uses is never overwritten.
+
+Limits
+    Layers are rewritten by Sdf, so usda comments and formatting are not kept and a usdc is re-encoded by this
+    usd-core (content equal, bytes not). SkelAnimations inside instances (instance proxies) are not read (noted).
+    USD's stderr diagnostics are captured by redirecting file descriptor 2 while a stage is opened, read or
+    written, so use one process (not one thread) per concurrent document.
 """
 
 from __future__ import annotations
