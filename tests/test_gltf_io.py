@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gltf_fixtures import FLOAT, SHORT, Builder, build_scene
+from gltf_fixtures import FLOAT, NODE_NAMES, SHORT, Builder, build_scene
 
 from kfusd import quat
 from kfusd.errors import InputError, UsageError
@@ -620,3 +620,108 @@ def test_corpus_outputs_pass_the_khronos_validator(
         assert errors_of(report) == [], (key, errors_of(report))
         assert report["numWarnings"] <= source["numWarnings"], (key, report["messages"])
         assert unused_objects(report) == unused_objects(source), key
+
+
+# --------------------------------------------------------------------------------------------- three.js
+
+
+PLAYBACK = ROOT / "tests" / "node" / "three_playback.mjs"
+PLAYBACK_CORPUS = [
+    "InterpolationTest.glb",
+    "BoxAnimated.glb",
+    "CesiumMan.glb",
+    "derived/CesiumMan_int16_rotations.glb",
+    "Fox.glb",
+    "SimpleSkin.gltf",
+    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
+    "RecursiveSkeletons.glb",
+]
+
+
+def sample_times(clip: Clip, limit: int = 120) -> np.ndarray:
+    """Every key time and the midpoints between them (at most ``limit``, evenly thinned), plus times just
+    before the first key and after the last."""
+    keys = clip.sample_times()
+    mids = (keys[1:] + keys[:-1]) / 2
+    t = np.unique(np.concatenate([keys, mids, [max(0.0, keys[0] - 0.1), keys[-1] + 0.1]]))
+    if len(t) > limit:
+        t = t[np.linspace(0, len(t) - 1, limit).round().astype(int)]
+    return t
+
+
+def three_playback(
+    node_modules: Path, path: Path, times: dict[int, np.ndarray], tmp: Path, normalize_keys: bool = True
+) -> dict[int, dict]:
+    """three.js node world positions and morph weights per animation index at the given times."""
+    request = tmp / f"{path.stem}.times.json"
+    request.write_text(json.dumps({str(a): t.tolist() for a, t in times.items()}))
+    cmd = ["node", str(PLAYBACK), str(node_modules), str(path), str(request)]
+    proc = subprocess.run(cmd + ["--normalize-keys"] * normalize_keys, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return {anim["index"]: anim for anim in json.loads(proc.stdout)["animations"]}
+
+
+def assert_three_matches_kfusd(node_modules: Path, path: Path, tmp: Path) -> int:
+    """three.js's node world positions (and morph weights) equal kfusd's evaluation of the file's clips.
+    three.js does not renormalize dequantized rotation keys (kfusd and the spec do), so it plays them with
+    normalized keys; see test_three_js_does_not_renormalize_quantized_rotations. Returns the number of values
+    compared."""
+    from kfusd.interpolate import evaluate
+    from kfusd.kinematics import clip_world_positions
+
+    doc = GltfDocument.open(path)
+    times = {a: sample_times(c) for a, c in enumerate(doc.animations.clips)}
+    played = three_playback(node_modules, path, times, tmp)
+    compared = 0
+    for a, clip in enumerate(doc.animations.clips):
+        ours = clip_world_positions(clip, times[a])  # (M, J, 3)
+        scale = max(1.0, float(np.abs(ours).max()))
+        for node, positions in played[a]["positions"].items():
+            joint = doc.joint_nodes.index(int(node))
+            np.testing.assert_allclose(
+                np.asarray(positions), ours[:, joint], rtol=0, atol=1e-5 * scale, err_msg=f"{path.name} {a} node {node}"
+            )
+            compared += ours[:, joint].size
+        for track in clip.tracks:
+            node = str(doc.joint_nodes[track.joint])
+            if track.kind == Kind.WEIGHTS and node in played[a]["weights"]:
+                np.testing.assert_allclose(
+                    np.asarray(played[a]["weights"][node]), evaluate(track, times[a]), rtol=0, atol=1e-5
+                )
+                compared += track.components * len(times[a])
+    return compared
+
+
+@pytest.mark.node
+def test_three_js_plays_the_scene_as_kfusd_evaluates_it(scene, tmp_path: Path, node_modules: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    for path in (src, tmp_path / "thin.glb"):
+        assert assert_three_matches_kfusd(node_modules, path, tmp_path) > 500
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("rel", PLAYBACK_CORPUS)
+def test_three_js_plays_corpus_outputs_as_kfusd_evaluates_them(
+    corpus_outputs: dict[str, dict], node_modules: Path, tmp_path: Path, rel: str
+) -> None:
+    run = _run(corpus_outputs, rel)
+    for key in ("src", "thin"):
+        assert assert_three_matches_kfusd(node_modules, run[key], tmp_path) > 0
+
+
+@pytest.mark.node
+def test_three_js_does_not_renormalize_quantized_rotations(scene, tmp_path: Path, node_modules: Path) -> None:
+    """Documents a three.js trait the error report must not hide: BYTE-normalized rotation keys (|q| off by up
+    to ~5e-3) play with a visibly scaled hierarchy unless the keys are renormalized."""
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    second = doc.animations.clips[1]  # BYTE-normalized rotation on "arm", the parent of "hand"
+    times = {1: sample_times(second)}
+    raw = three_playback(node_modules, src, times, tmp_path, normalize_keys=False)[1]["positions"]
+    unit = three_playback(node_modules, src, times, tmp_path, normalize_keys=True)[1]["positions"]
+    hand = str(NODE_NAMES.index("hand"))
+    deviation = np.abs(np.asarray(raw[hand]) - np.asarray(unit[hand])).max()
+    assert 1e-4 < deviation < 5e-2

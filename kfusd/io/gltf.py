@@ -19,7 +19,7 @@ from pathlib import Path
 from kfusd.errors import InputError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import AccessorError, check_document
-from kfusd.io.gltf_read import ChannelSource, Container, load_container, read_animations
+from kfusd.io.gltf_read import ChannelSource, Container, load_container, node_forest, read_animations
 from kfusd.io.gltf_write import patch_document, to_glb, to_json
 from kfusd.model import Animations, Clip
 
@@ -29,12 +29,15 @@ class GltfDocument:
 
     path: Path
     animations: Animations
+    joint_nodes: list[int]
+    """glTF node index of each joint of the clips' skeleton (joint order puts parents before children)."""
     save_notes: list[str]
     """Notes from the last :meth:`save` (e.g. relative image URIs that the new location breaks)."""
 
     def __init__(self, container: Container, animations: Animations, sources: dict[tuple[str, str], ChannelSource]):
         self.path = container.path
         self.animations = animations
+        self.joint_nodes = node_forest(container.path, container.doc)[0]
         self.save_notes = []
         self._container = container
         self._sources = sources
