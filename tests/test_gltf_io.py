@@ -725,3 +725,143 @@ def test_three_js_does_not_renormalize_quantized_rotations(scene, tmp_path: Path
     hand = str(NODE_NAMES.index("hand"))
     deviation = np.abs(np.asarray(raw[hand]) - np.asarray(unit[hand])).max()
     assert 1e-4 < deviation < 5e-2
+
+
+# ------------------------------------------------------------------------------ compressed meshes, extensions
+
+
+def _add_translation_animation(path: Path, dest: Path, node: int) -> None:
+    """Append a plain float LINEAR translation animation (in buffer 0) to a GLB written by another tool."""
+    from kfusd.io.gltf_write import to_glb
+
+    c = load_container(path)
+    doc, blob = copy.deepcopy(c.doc), bytearray(c.buffers[0])
+    times = np.linspace(0, 1, 9, dtype=np.float32)
+    moves = np.stack([np.sin(3 * times), times, np.cos(times)], axis=1).astype(np.float32)
+    for data in (times.tobytes(), moves.tobytes()):
+        blob.extend(b"\0" * (-len(blob) % 4))
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
+        blob.extend(data)
+    n = len(doc["bufferViews"])
+    doc["accessors"] += [
+        {"bufferView": n - 2, "componentType": FLOAT, "count": 9, "type": "SCALAR", "min": [0.0], "max": [1.0]},
+        {"bufferView": n - 1, "componentType": FLOAT, "count": 9, "type": "VEC3"},
+    ]
+    a = len(doc["accessors"])
+    doc["animations"] = [
+        {
+            "name": "added",
+            "samplers": [{"input": a - 2, "output": a - 1}],
+            "channels": [{"sampler": 0, "target": {"node": node, "path": "translation"}}],
+        }
+    ]
+    doc["buffers"][0]["byteLength"] = len(blob)
+    dest.write_bytes(to_glb(doc, bytes(blob)))
+
+
+@pytest.mark.node
+def test_meshopt_compressed_meshes_pass_through(tmp_path: Path, node_modules: Path) -> None:
+    b, _ = build_scene()
+    del b.doc["animations"]
+    del b.doc["extensionsUsed"]
+    static = b.write(tmp_path / "static.glb")
+    packed = tmp_path / "packed.glb"
+    gltfpack = [
+        "node",
+        str(node_modules / "gltfpack" / "cli.js"),
+        "-i",
+        str(static),
+        "-o",
+        str(packed),
+        "-cf",  # meshopt with an uncompressed fallback buffer: extension used, not required
+        "-kn",
+    ]
+    subprocess.run(gltfpack, check=True, capture_output=True, timeout=120)
+    src = tmp_path / "animated.glb"
+    _add_translation_animation(packed, src, node=NODE_NAMES.index("root") + 1)  # gltfpack put a node first
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    before, after = load_container(src), load_container(tmp_path / "thin.glb")
+    assert after.doc["buffers"][1:] == before.doc["buffers"][1:]  # the fallback buffer, untouched
+    assert after.doc["extensionsUsed"] == before.doc["extensionsUsed"]
+
+    def compressed(c) -> list[bytes]:
+        out = []
+        for view in c.doc["bufferViews"]:
+            ext = (view.get("extensions") or {}).get("EXT_meshopt_compression")
+            if ext:
+                start = ext.get("byteOffset", 0)
+                out.append(c.buffers[ext["buffer"]][start : start + ext["byteLength"]])
+        return out
+
+    assert compressed(after) == compressed(before) and len(compressed(before)) >= 2
+    assert GltfDocument.open(tmp_path / "thin.glb").animations.clips[0].tracks[0].keys == 5
+    reports = validate(node_modules, [src, tmp_path / "thin.glb"])
+    assert errors_of(reports[str(src)]) == []
+    assert errors_of(reports[str(tmp_path / "thin.glb")]) == []
+
+
+def test_unknown_extension_keeps_every_index(scene, tmp_path: Path) -> None:
+    b, _ = build_scene()
+    b.doc["extensionsUsed"].append("EXT_made_up")
+    b.doc["nodes"][3]["extensions"] = {"EXT_made_up": {"bufferView": 2, "accessor": 1}}
+    src = b.write(tmp_path / "unknown.glb")
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    before, after = load_container(src), load_container(tmp_path / "thin.glb")
+    n = len(before.doc["accessors"])
+    assert after.doc["accessors"][:n] == [
+        {k: v for k, v in a.items() if k != "byteOffset"}
+        | ({"byteOffset": a2["byteOffset"]} if "byteOffset" in a2 else {})
+        for a, a2 in zip(before.doc["accessors"], after.doc["accessors"][:n], strict=True)
+    ]
+    assert len(after.doc["bufferViews"]) == len(before.doc["bufferViews"]) + 1
+    for i in range(n):  # every original accessor still decodes to the same data at the same index
+        assert (
+            read_accessor_raw(after.doc, after.buffers, i).tobytes()
+            == read_accessor_raw(before.doc, before.buffers, i).tobytes()
+        )
+    assert any("EXT_made_up" in note for note in doc.save_notes)
+    back = GltfDocument.open(tmp_path / "thin.glb").animations.clips
+    for a, b_ in zip([thin(c) for c in doc.animations.clips], back, strict=True):
+        assert_tracks_equal(a, b_)
+
+
+@pytest.mark.node
+def test_gpu_instancing_indices_are_re_pointed(tmp_path: Path, node_modules: Path) -> None:
+    b, _ = build_scene()
+    offsets = np.array([[0, 0, 0], [2, 0, 0], [4, 0, 0]], dtype=np.float32)
+    inst = b.accessor(offsets, FLOAT, "VEC3")  # after every animation accessor: its index must shift
+    b.doc["nodes"][3]["extensions"] = {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": inst}}}
+    b.doc["extensionsUsed"].append("EXT_mesh_gpu_instancing")
+    src = b.write(tmp_path / "instanced.glb")
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    after = load_container(tmp_path / "thin.glb")
+    index = after.doc["nodes"][3]["extensions"]["EXT_mesh_gpu_instancing"]["attributes"]["TRANSLATION"]
+    assert index < inst
+    assert read_accessor_raw(after.doc, after.buffers, index).tobytes() == offsets.tobytes()
+    assert errors_of(validate(node_modules, [tmp_path / "thin.glb"])[str(tmp_path / "thin.glb")]) == []
+
+
+@pytest.mark.node
+def test_draco_compressed_meshes_pass_through(scene, tmp_path: Path, node_modules: Path) -> None:
+    _, _, plain = scene
+    src = tmp_path / "draco.glb"
+    cli = node_modules / "@gltf-transform" / "cli" / "bin" / "cli.js"
+    subprocess.run(["node", str(cli), "draco", str(plain), str(src)], check=True, capture_output=True, timeout=180)
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+
+    def draco_bytes(path: Path) -> bytes:
+        c = load_container(path)
+        view = c.doc["bufferViews"][
+            c.doc["meshes"][0]["primitives"][0]["extensions"]["KHR_draco_mesh_compression"]["bufferView"]
+        ]
+        return c.buffers[view["buffer"]][view.get("byteOffset", 0) : view.get("byteOffset", 0) + view["byteLength"]]
+
+    assert len(draco_bytes(src)) > 0 and draco_bytes(tmp_path / "thin.glb") == draco_bytes(src)
+    assert load_container(tmp_path / "thin.glb").doc["extensionsRequired"] == ["KHR_draco_mesh_compression"]
+    reports = validate(node_modules, [src, tmp_path / "thin.glb"])
+    assert errors_of(reports[str(tmp_path / "thin.glb")]) == errors_of(reports[str(src)]) == []
+    assert unused_objects(reports[str(tmp_path / "thin.glb")]) == unused_objects(reports[str(src)])

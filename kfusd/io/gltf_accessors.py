@@ -263,6 +263,13 @@ def extension_object(obj: object, name: str) -> dict | None:
     return value if isinstance(value, dict) else None
 
 
+def is_meshopt_fallback(buffer: object) -> bool:
+    """True for a buffer marked ``EXT_meshopt_compression.fallback`` (its data is only for loaders without
+    meshopt support; it may be absent)."""
+    ext = extension_object(buffer, MESHOPT)
+    return ext is not None and ext.get("fallback") is True
+
+
 def _primitives(doc: dict) -> Iterator[dict]:
     for mesh in doc.get("meshes") or []:
         prims = mesh.get("primitives") if isinstance(mesh, dict) else None

@@ -26,6 +26,7 @@ from kfusd.io.gltf_accessors import (
     AccessorFormat,
     accessor_format,
     dequantize,
+    is_meshopt_fallback,
     read_accessor_raw,
 )
 from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
@@ -159,11 +160,6 @@ def _parse_json(path: Path, raw: bytes) -> dict:
     return doc
 
 
-def _is_fallback(buffer: dict) -> bool:
-    ext = (buffer.get("extensions") or {}).get(MESHOPT)
-    return isinstance(ext, dict) and ext.get("fallback") is True
-
-
 def resolve_relative_uri(path: Path, uri: str, what: str) -> Path:
     """The file a relative URI names, refusing anything that could leave the asset's folder or the disk."""
     if _SCHEME.match(uri):
@@ -205,7 +201,7 @@ def _load_buffers(path: Path, doc: dict, bin_chunk: bytes | None) -> list[bytes 
         if uri is None:
             if i == 0 and bin_chunk is not None:
                 data = bin_chunk
-            elif _is_fallback(buffer):
+            elif is_meshopt_fallback(buffer):
                 out.append(None)
                 continue
             elif i == 0 and path.suffix.lower() == ".glb":
@@ -221,6 +217,9 @@ def _load_buffers(path: Path, doc: dict, bin_chunk: bytes | None) -> list[bytes 
             try:
                 data = target.read_bytes()
             except FileNotFoundError:
+                if is_meshopt_fallback(buffer):  # only loaders without meshopt support need it
+                    out.append(None)
+                    continue
                 raise InputError(path, f"{what}: file {uri!r} not found beside the asset") from None
             except OSError as e:
                 raise InputError(path, f"{what}: cannot read {uri!r}: {e.strerror or e}") from None

@@ -39,6 +39,7 @@ from kfusd.io.gltf_accessors import (
     accessor_refs,
     accessor_view_refs,
     extension_object,
+    is_meshopt_fallback,
     non_accessor_view_refs,
     quantize,
 )
@@ -282,15 +283,15 @@ def patch_document(
     ]
 
     # 3. repack: kept bufferViews byte for byte, then one bufferView for all moved and new animation data
-    fallback = [i for i, b in enumerate(buffers) if b is None]
-    buffer_map = {i: 0 for i, b in enumerate(buffers) if b is not None}
-    buffer_map.update({b: 1 + k for k, b in enumerate(fallback)})
+    # meshopt fallback buffers stay as they are (uri and all); the data of every other buffer goes into one
+    fallback = [i for i, b in enumerate(doc_in.get("buffers") or []) if is_meshopt_fallback(b)]
     blob = _Blob()
     view_map: dict[int, int] = {}
     for v in keep_views:
         view = views[v]
-        data = buffers[view["buffer"]]
-        if data is not None:
+        if view["buffer"] not in fallback:
+            data = buffers[view["buffer"]]
+            assert data is not None  # check_document
             start = view.get("byteOffset", 0)
             view["byteOffset"] = blob.add(data[start : start + view["byteLength"]])
         meshopt = extension_object(view, MESHOPT)
@@ -299,8 +300,7 @@ def patch_document(
             assert src is not None  # check_document
             start = meshopt.get("byteOffset", 0)
             meshopt["byteOffset"] = blob.add(src[start : start + meshopt["byteLength"]])
-            meshopt["buffer"] = 0
-        view["buffer"] = buffer_map[view["buffer"]]
+            meshopt["buffer"] = -1  # the main buffer, numbered below
         view_map[v] = len(view_map)
     anim_view = len(keep_views)
     anim_start = blob.add(b"")
@@ -324,8 +324,15 @@ def patch_document(
             moved = True
     new_views = [views[v] for v in keep_views]
     if moved:
-        new_views.append({"buffer": 0, "byteOffset": anim_start, "byteLength": blob.size - anim_start})
+        new_views.append({"buffer": -1, "byteOffset": anim_start, "byteLength": blob.size - anim_start})
     blob_bytes = blob.bytes()
+    first_fallback = 1 if blob_bytes else 0  # buffers: [main (if any data)] + fallback buffers in order
+    fallback_map = {b: first_fallback + k for k, b in enumerate(fallback)}
+    for view in new_views:
+        view["buffer"] = fallback_map.get(view["buffer"], 0)
+        meshopt = extension_object(view, MESHOPT)
+        if meshopt is not None:
+            meshopt["buffer"] = 0
 
     # 4. renumber
     _remap(list(non_accessor_view_refs(doc)), view_map)
@@ -378,7 +385,7 @@ def _set_buffers(doc: dict, doc_in: dict, buffers: list[bytes | None], fallback:
     originals = doc_in.get("buffers") or []
     out: list[dict] = []
     if length:
-        first = next((i for i, b in enumerate(buffers) if b is not None), None)
+        first = next((i for i in range(len(originals)) if i not in fallback), None)
         main = copy.deepcopy(originals[first]) if first is not None else {}
         main.pop("uri", None)
         main["byteLength"] = length
