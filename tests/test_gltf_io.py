@@ -324,6 +324,37 @@ def test_container_conversion_and_default_output(scene, tmp_path: Path) -> None:
     for a, b in zip(doc.animations.clips, GltfDocument.open(tmp_path / "back.glb").animations.clips, strict=True):
         assert_tracks_equal(a, b)
     assert text.default_output().name == "as_text.kf.gltf"
+    text.save(text.animations.clips, tmp_path / "by_suffix.glb")  # binary=None: the suffix decides
+    assert (tmp_path / "by_suffix.glb").read_bytes()[:4] == b"glTF"
+    doc.save(doc.animations.clips, tmp_path / "by_suffix.gltf")
+    assert json.loads((tmp_path / "by_suffix.gltf").read_text())["buffers"][0]["uri"] == "by_suffix.bin"
+    doc.save(doc.animations.clips, tmp_path / "other_suffix.bin.tmp")  # unknown suffix: the input's container
+    assert (tmp_path / "other_suffix.bin.tmp").read_bytes()[:4] == b"glTF"
+
+
+def test_outputs_load_in_pygltflib(scene, tmp_path: Path) -> None:
+    """A second, independent reader accepts the output and sees the same asset block and animations."""
+    pygltflib = pytest.importorskip("pygltflib")
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
+    g = pygltflib.GLTF2().load(str(tmp_path / "thin.glb"))
+    assert g.asset.generator == "kfusd test builder" and g.asset.copyright == "CC0 kfusd tests"
+    assert [a.name for a in g.animations] == ["Main", "Second"]
+    assert len(g.binary_blob()) == g.buffers[0].byteLength
+    assert g.accessors[g.animations[0].samplers[0].input].count == 6
+
+
+def test_save_notes_name_relative_files_a_new_folder_breaks(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    b.doc["images"] = [{"uri": "texture.png"}]
+    src = b.write(tmp_path / "scene.gltf", "gltf")
+    doc = GltfDocument.open(src)
+    doc.save(doc.animations.clips, tmp_path / "beside.gltf")
+    assert doc.save_notes == []
+    (tmp_path / "elsewhere").mkdir()
+    doc.save(doc.animations.clips, tmp_path / "elsewhere" / "moved.gltf")
+    assert len(doc.save_notes) == 1 and "'texture.png'" in doc.save_notes[0]
 
 
 def test_shared_sampler_is_split_when_channels_diverge(tmp_path: Path) -> None:

@@ -66,11 +66,13 @@ class GltfDocument:
         """Write a copy of the original with each clip's tracks replacing their channels' samplers.
 
         Clips are matched by name to the animations read, tracks by id; channels without a given track keep
-        their data. ``binary`` None keeps the input's container; False writes ``dest`` as .gltf plus
-        ``<dest stem>.bin`` beside it (the .bin first, each atomically). Same input and clips give identical bytes.
+        their data. ``binary`` None picks the container from ``dest``'s suffix (.glb or .gltf), else keeps the
+        input's; False writes ``dest`` as .gltf plus ``<dest stem>.bin`` beside it (the .bin first, each
+        atomically). Same input and clips give identical bytes.
         """
         dest = Path(dest)
-        binary = self.binary if binary is None else binary
+        if binary is None:
+            binary = {".glb": True, ".gltf": False}.get(dest.suffix.lower(), self.binary)
         doc, blob, notes = patch_document(self._container.doc, self._container.buffers, self._sources, clips)
         notes += self._uri_notes(doc, dest)
         if binary:
@@ -86,17 +88,18 @@ class GltfDocument:
         self.save_notes = notes
 
     def _uri_notes(self, doc: dict, dest: Path) -> list[str]:
+        """A note when ``dest`` is in another folder and the document names files relative to the input."""
         if dest.resolve().parent == self.path.resolve().parent:
             return []
         external = [
-            img["uri"]
-            for img in doc.get("images") or []
-            if isinstance(img.get("uri"), str) and not img["uri"].startswith("data:")
+            item["uri"]
+            for item in (doc.get("images") or []) + (doc.get("buffers") or [])
+            if isinstance(item.get("uri"), str) and not item["uri"].startswith("data:")
         ]
         if not external:
             return []
         return [
-            f"{len(external)} image URI(s) such as {external[0]!r} are relative to {self.path.parent}; "
+            f"{len(external)} file URI(s) such as {external[0]!r} are relative to {self.path.parent}; "
             f"copy them beside {dest.name}"
         ]
 
