@@ -141,10 +141,17 @@ class Job:
     command: str
     path: Path
     args: argparse.Namespace
+    report: Path | None = None
+    """Report path chosen by the batch (inputs whose default reports would collide); None: the default."""
 
 
 def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split())
+
+
+def _error_text(e: KfusdError) -> str:
+    """The one-line message without a "kfusd:" placeholder where no file is concerned (it follows "kfusd: error:")."""
+    return e.one_line() if e.path is not None else e.problem
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -152,13 +159,13 @@ def run_job(job: Job) -> dict[str, Any]:
     row: dict[str, Any] = {"input": str(job.path), "status": "ok", "exit_code": EXIT_OK}
     try:
         if job.command == "compress":
-            row.update(_compress_one(job.path, job.args))
+            row.update(_compress_one(job.path, job.args, job.report))
         else:
             row.update(_check_one(job.path, job.args))
     except KfusdError as e:
         if job.args.debug:
             traceback.print_exc()
-        row.update(status="error", exit_code=e.exit_code, message=e.one_line())
+        row.update(status="error", exit_code=e.exit_code, message=_error_text(e))
     except Exception as e:  # a bug: one line, traceback under --debug
         if job.args.debug:
             traceback.print_exc()
@@ -170,12 +177,14 @@ def run_job(job: Job) -> dict[str, Any]:
     return row
 
 
-def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
+def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | None = None) -> dict[str, Any]:
     from kfusd.compress import compress_file
     from kfusd.report import build_report, default_report_path, dumps, summary_lines, write_report
 
     settings, config = settings_for(args, path)
     options = options_from(settings)
+    if args.in_place and path.suffix.lower() == ".bvh":
+        raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
     result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run)
     report = build_report(result)
     report["config"] = None if config is None else str(config)
@@ -183,7 +192,7 @@ def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     if args.report == "-":
         sys.stdout.write(dumps(report))
     elif not args.dry_run:
-        report_path = Path(args.report) if args.report else default_report_path(result)
+        report_path = Path(args.report) if args.report else report_override or default_report_path(result)
         write_report(report, report_path)
     lines = summary_lines(result)
     if options.method == "paper":
@@ -192,6 +201,7 @@ def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
         lines += [format_table(c.paper.table) for c in result.clips if c.paper is not None]
     return {
         "output": None if result.output is None or args.dry_run else str(result.output),
+        "would_write": str(result.output) if args.dry_run and result.output is not None else None,
         "report": None if report_path is None else str(report_path),
         "keys_before": report["keys_before"],
         "keys_after": report["keys_after"],
@@ -201,6 +211,7 @@ def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
             (a["error"]["position_max_m"] for a in report["animations"] if a.get("error")), default=None
         ),
         "seconds": report["wall_seconds"],
+        "config": report["config"],
         "summary": lines,
     }
 
@@ -208,11 +219,14 @@ def _compress_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
 def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     from kfusd.check import check_file
 
-    settings, _ = settings_for(args, path)
+    settings, config = settings_for(args, path)
     options = options_from(settings)
     max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
+    if not 0.0 <= max_savings <= 1.0:
+        raise UsageError(None, f"--max-savings must be a share of keys in [0, 1], got {max_savings}")
     outcome = check_file(path, options, max_savings=max_savings, against=args.against)
     row: dict[str, Any] = outcome.to_dict()
+    row["config"] = None if config is None else str(config)
     if not outcome.passed:
         row.update(status="failed", exit_code=EXIT_CHECK_FAILED, message=f"{path}: FAIL: {outcome.reason}")
     else:
@@ -230,10 +244,20 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         raise UsageError(None, "--report PATH names one file; with several inputs, omit it or use -")
     if args.jobs < 1:
         raise UsageError(None, "--jobs must be at least 1")
+    for option, value in (("-o/--output", getattr(args, "output", None)), ("--report", getattr(args, "report", None))):
+        if value not in (None, "-") and Path(value).exists() and not Path(value).is_file():
+            raise UsageError(value, f"{option} must name a file (it is replaced atomically)")
+    if getattr(args, "backup", False) and not getattr(args, "in_place", False):
+        raise UsageError(None, "--backup only applies with --in-place")
+    if getattr(args, "report", None) == "-" and args.json:
+        raise UsageError(None, "--report - and --json both print on stdout; use one")
     if getattr(args, "in_place", False) and getattr(args, "backup", False) and not args.dry_run:
         for p in paths:
             _take_backup(p)
-    rows = run_parallel(run_job, [Job(command, p, args) for p in paths], args.jobs)
+    jobs = [Job(command, p, args) for p in paths]
+    if command == "compress" and getattr(args, "report", None) is None:
+        _separate_reports(jobs, args.in_place)
+    rows = run_parallel(run_job, jobs, args.jobs)
     for row in rows:
         summary = row.pop("summary", None)
         if row["status"] == "error":
@@ -248,12 +272,29 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
 
 
+def _separate_reports(jobs: list[Job], in_place: bool) -> None:
+    """Inputs in one folder with one stem (walk.usda, walk.glb) would write the same default report
+    (walk.kf.report.json); give each of those ``<input name>.kf.report.json`` (walk.glb.kf.report.json)."""
+    by_report: dict[Path, list[Job]] = {}
+    for job in jobs:
+        stem = job.path.stem if in_place else f"{job.path.stem}.kf"
+        by_report.setdefault(job.path.parent.resolve() / f"{stem}.report.json", []).append(job)
+    for same in by_report.values():
+        if len(same) > 1:
+            for job in same:
+                job.report = job.path.with_name(f"{job.path.name}.kf.report.json")
+
+
 def _take_backup(path: Path) -> None:
-    """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite."""
+    """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite; for a .gltf, also each external
+    buffer (``scene.bin`` -> ``scene.bin.bak``), since the rewrite may replace it. Restore by renaming back."""
     from kfusd.io.atomic import write_bytes_atomic
+    from kfusd.report import _input_files as input_files
 
     if path.is_file():
-        write_bytes_atomic(path.with_name(path.name + ".bak"), path.read_bytes())
+        for f in input_files(path):
+            if f.is_file():
+                write_bytes_atomic(f.with_name(f.name + ".bak"), f.read_bytes())
 
 
 def _cmd_compress(args: argparse.Namespace) -> int:
@@ -372,7 +413,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KfusdError as e:
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: error: {e.one_line()}", file=sys.stderr)
+        print(f"kfusd: error: {_error_text(e)}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("kfusd: interrupted", file=sys.stderr)
