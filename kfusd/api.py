@@ -4,8 +4,9 @@
     report = kfusd.compress("shot.usda", output="shot.kf.usda", max_error="1mm")
     print(report.keys_before, report.keys_after, report.max_error_m)
 
-Every function returns a :class:`Report` (the same content as the JSON sidecar) and raises
-:class:`kfusd.errors.KfusdError` subclasses on bad input (``InputError``) or bad options (``UsageError``).
+The compress functions return a :class:`Report` (the same content as the JSON sidecar), :func:`check_asset`
+returns the verdict of ``kfusd check``; all raise :class:`kfusd.errors.KfusdError` subclasses on bad input
+(``InputError``) or bad options (``UsageError``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from kfusd.check import CheckOutcome, check_file
 from kfusd.compress import CompressOptions, CompressResult, compress_document, compress_file
 from kfusd.errors import UsageError
 from kfusd.units import parse_length
@@ -129,3 +131,17 @@ def compress_gltf(gltf: Any, output: str | Path, *, report: str | Path | bool | 
     doc = GltfDocument.from_pygltflib(gltf)
     result = compress_document(doc, output, make_options(**options))
     return _finish(result, report)
+
+
+def check_asset(
+    path: str | Path, *, against: str | Path | None = None, max_savings: float = 0.10, **options: Any
+) -> CheckOutcome:
+    """The pre-publish policy of ``kfusd check`` on one file; writes nothing.
+
+    Fails (``passed`` False, ``reason`` one line) when reducing at the tolerance would shed more than
+    ``max_savings`` (share of keys, default 0.10) of the keys, or, with ``against=SOURCE``, when the file's
+    world-space error against SOURCE exceeds ``max_error``. ``options`` as in :func:`compress`.
+    """
+    if not 0.0 <= max_savings <= 1.0:
+        raise UsageError(None, f"max_savings must be a share of keys in [0, 1], got {max_savings}")
+    return check_file(path, make_options(**options), max_savings=max_savings, against=against)
