@@ -1,0 +1,229 @@
+"""Helpers for the bad-input, guarantee and fuzz tests: run the real CLI in a subprocess (optionally under a memory
+limit and with a Python audit hook that records every file opened and every socket call), snapshot folders, and
+build small valid glTF / USD / BVH files to break."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+MEMORY_LIMIT_BYTES = 1 << 30
+"""Address-space limit (RLIMIT_AS) for the subprocess in the must-not-allocate tests: 1 GiB."""
+
+_AUDITED_MAIN = textwrap.dedent(
+    """\
+    import os, sys
+    log = os.environ.get("KFUSD_TEST_AUDIT_LOG")
+    if log:
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        def hook(event, args, fd=fd):
+            if event == "open" and args and isinstance(args[0], (str, bytes, os.PathLike)):
+                os.write(fd, b"open\\t" + os.fsencode(args[0]) + b"\\n")
+            elif event.startswith("socket."):
+                os.write(fd, ("socket\\t" + event + "\\n").encode())
+            elif event in ("urllib.Request", "http.client.connect"):
+                os.write(fd, ("socket\\t" + event + "\\n").encode())
+        sys.addaudithook(hook)
+    from kfusd.cli import main
+    sys.argv[0] = "kfusd"
+    sys.exit(main(sys.argv[1:]))
+    """
+)
+
+
+def _limit_memory(limit: int) -> None:
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+
+def kfusd(
+    *args: str | os.PathLike[str],
+    cwd: Path,
+    memory_limit: int | None = None,
+    audit_log: Path | None = None,
+    env: dict[str, str] | None = None,
+    timeout: float = 300,
+) -> subprocess.CompletedProcess[str]:
+    """Run the ``kfusd`` command line (``kfusd.cli.main``) in a fresh Python in ``cwd``.
+
+    ``memory_limit``: RLIMIT_AS in bytes for the child. ``audit_log``: a file (outside ``cwd``) the child appends
+    one line to per file it opens (``open<TAB>path``) and per socket/URL call (``socket<TAB>event``).
+    """
+    full_env = {
+        **os.environ,
+        "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+        **(env or {}),
+    }
+    if audit_log is not None:
+        full_env["KFUSD_TEST_AUDIT_LOG"] = str(audit_log)
+    return subprocess.run(
+        [sys.executable, "-c", _AUDITED_MAIN, *map(str, args)],
+        cwd=cwd,
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=None if memory_limit is None else (lambda: _limit_memory(memory_limit)),
+    )
+
+
+def audit_events(log: Path) -> tuple[list[str], list[str]]:
+    """(paths opened, socket events) recorded by :func:`kfusd` with ``audit_log``."""
+    opened, sockets = [], []
+    if log.exists():
+        for line in log.read_bytes().decode("utf-8", "replace").splitlines():
+            kind, _, what = line.partition("\t")
+            (opened if kind == "open" else sockets).append(what)
+    return opened, sockets
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def tree(folder: Path) -> dict[str, str]:
+    """Every file below ``folder``, hidden ones (temporary files) included: relative path -> content hash."""
+    return {str(p.relative_to(folder)): digest(p) for p in sorted(folder.rglob("*")) if p.is_file() or p.is_symlink()}
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], code: int, *needles: str) -> str:
+    """The CLI failed with ``code``, printed exactly one line (no traceback) holding every needle; returns it."""
+    assert proc.returncode == code, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("kfusd: error: "), lines[0]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+def reducer_available() -> bool:
+    """True once ``kfusd.reduce.reduce_bounded`` exists (``kfusd compress`` needs it)."""
+    try:
+        from kfusd.reduce import reduce_bounded  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# --------------------------------------------------------------------------------------------- glTF
+
+
+def small_gltf_doc(n_keys: int = 8) -> tuple[dict, bytearray]:
+    """A valid two-node glTF (JSON dict without ``buffers``, and its binary blob): one animation with a rotation
+    sampler (accessors 0 times, 1 rotations) and a translation sampler (accessor 2) sharing the times."""
+    times = (np.arange(n_keys) / 24.0).astype("<f4")
+    angle = np.linspace(0.0, 1.0, n_keys)
+    rot = np.zeros((n_keys, 4), dtype="<f4")
+    rot[:, 2], rot[:, 3] = np.sin(angle / 2), np.cos(angle / 2)
+    trans = np.stack([np.linspace(0, 1, n_keys), np.zeros(n_keys), np.zeros(n_keys)], axis=1).astype("<f4")
+    blob = bytearray()
+    views, accessors = [], []
+    for data, kind in ((times, "SCALAR"), (rot, "VEC4"), (trans, "VEC3")):
+        raw = data.tobytes()
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(raw)})
+        blob.extend(raw)
+        acc = {"bufferView": len(views) - 1, "componentType": 5126, "count": n_keys, "type": kind}
+        if kind == "SCALAR":
+            acc["min"], acc["max"] = [float(times[0])], [float(times[-1])]
+        accessors.append(acc)
+    doc = {
+        "asset": {"version": "2.0", "generator": "kfusd robustness tests"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "root", "children": [1]}, {"name": "arm", "translation": [0.0, 0.3, 0.0]}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "animations": [
+            {
+                "name": "wave",
+                "samplers": [{"input": 0, "output": 1}, {"input": 0, "output": 2}],
+                "channels": [
+                    {"sampler": 0, "target": {"node": 1, "path": "rotation"}},
+                    {"sampler": 1, "target": {"node": 0, "path": "translation"}},
+                ],
+            }
+        ],
+    }
+    return doc, blob
+
+
+def glb_bytes(doc: dict, blob: bytes) -> bytes:
+    """A GLB container of ``doc`` (``buffers`` set to the blob's length unless present) and ``blob``."""
+    import struct
+
+    doc = json.loads(json.dumps(doc))
+    doc.setdefault("buffers", [{"byteLength": len(blob)}])
+    data = bytes(blob) + b"\0" * (-len(blob) % 4)
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def write_gltf(path: Path, doc: dict, blob: bytes, uri: str | None = None) -> Path:
+    """``path`` as .gltf with the blob in ``<stem>.bin`` (or at the given buffer ``uri``, which is not written)."""
+    doc = json.loads(json.dumps(doc))
+    if uri is None:
+        path.with_suffix(".bin").write_bytes(bytes(blob))
+        uri = path.with_suffix(".bin").name
+    doc.setdefault("buffers", [{"uri": uri, "byteLength": len(blob)}])
+    path.write_text(json.dumps(doc, indent=1))
+    return path
+
+
+# --------------------------------------------------------------------------------------------- BVH
+
+
+def bvh_text(frames: int = 30, seed: int = 0) -> str:
+    """A small valid BVH: Hips (6 channels) > Spine > Head > End Site, and a Leg; ``frames`` smooth frames."""
+    rng = np.random.default_rng(seed)
+    head = textwrap.dedent(
+        """\
+        HIERARCHY
+        ROOT Hips
+        {
+        \tOFFSET 0.0 0.0 0.0
+        \tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+        \tJOINT Spine
+        \t{
+        \t\tOFFSET 0.0 10.0 0.0
+        \t\tCHANNELS 3 Zrotation Yrotation Xrotation
+        \t\tJOINT Head
+        \t\t{
+        \t\t\tOFFSET 1.0 5.0 0.5
+        \t\t\tCHANNELS 3 Xrotation Yrotation Zrotation
+        \t\t\tEnd Site
+        \t\t\t{
+        \t\t\t\tOFFSET 0.0 3.0 0.0
+        \t\t\t}
+        \t\t}
+        \t}
+        \tJOINT Leg
+        \t{
+        \t\tOFFSET 2.0 -1.0 0.0
+        \t\tCHANNELS 3 Yrotation Zrotation Xrotation
+        \t}
+        }
+        MOTION
+        """
+    )
+    t = np.arange(frames)[:, None] / 30.0
+    phase = rng.uniform(0, 2 * np.pi, size=15)
+    amp = rng.uniform(1, 40, size=15)
+    motion = amp * np.sin(2 * np.pi * 0.7 * t + phase)
+    lines = [" ".join(f"{v:.4f}" for v in row) for row in motion]
+    return head + f"Frames: {frames}\nFrame Time: 0.0333333\n" + "\n".join(lines) + "\n"
