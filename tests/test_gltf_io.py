@@ -896,3 +896,71 @@ def test_draco_compressed_meshes_pass_through(scene, tmp_path: Path, node_module
     reports = validate(node_modules, [src, tmp_path / "thin.glb"])
     assert errors_of(reports[str(tmp_path / "thin.glb")]) == errors_of(reports[str(src)]) == []
     assert unused_objects(reports[str(tmp_path / "thin.glb")]) == unused_objects(reports[str(src)])
+
+
+# --------------------------------------------------------------------------------------------- robustness
+
+
+def _json_paths(obj: object, prefix: tuple = ()) -> list[tuple]:
+    out = [prefix]
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            out += _json_paths(v, prefix + (k,))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out += _json_paths(v, prefix + (i,))
+    return out
+
+
+def _open_and_save(path: Path, out: Path) -> None:
+    """Open, then (if it opened) save unchanged and with only the end keys; only InputError may escape."""
+    try:
+        doc = GltfDocument.open(path)
+    except InputError as e:
+        assert "\n" not in str(e)
+        return
+    doc.save(doc.animations.clips, out)
+    ends = [
+        c.with_tracks([t.subset([0, t.keys - 1]) if t.keys > 1 else t for t in c.tracks]) for c in doc.animations.clips
+    ]
+    doc.save(ends, out)
+    GltfDocument.open(out)
+
+
+def test_mutated_json_gives_input_errors_only(tmp_path: Path) -> None:
+    """Random JSON mutations (wrong types, huge or negative indices, deleted keys): InputError or a good file."""
+    b, _ = build_scene()
+    base = copy.deepcopy(b.doc)
+    paths = [p for p in _json_paths(base) if p]
+    values = [None, -1, 0, 1, 3, 2**40, "x", [], {}, 1.5, True, [0, 1], {"a": 1}, float(2**31)]
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        doc = copy.deepcopy(base)
+        for _ in range(int(rng.integers(1, 4))):
+            p = paths[int(rng.integers(len(paths)))]
+            try:
+                obj = doc
+                for k in p[:-1]:
+                    obj = obj[k]
+                if rng.random() < 0.2 and isinstance(obj, dict):
+                    del obj[p[-1]]
+                else:
+                    obj[p[-1]] = copy.deepcopy(values[int(rng.integers(len(values)))])
+            except (KeyError, IndexError, TypeError):
+                pass  # an earlier mutation removed the path
+        b.doc = doc
+        _open_and_save(b.write(tmp_path / "m.glb"), tmp_path / "out.glb")
+
+
+def test_mutated_bytes_give_input_errors_only(tmp_path: Path) -> None:
+    b, _ = build_scene()
+    glb = b.glb()
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        data = bytearray(glb)
+        for i in rng.integers(0, len(data), size=int(rng.choice([1, 2, 8]))):
+            data[i] = int(rng.integers(256))
+        if rng.random() < 0.1:
+            data = data[: int(rng.integers(len(data)))]
+        (tmp_path / "m.glb").write_bytes(bytes(data))
+        _open_and_save(tmp_path / "m.glb", tmp_path / "out.glb")

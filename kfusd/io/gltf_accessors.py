@@ -89,10 +89,10 @@ def accessor_format(doc: dict, index: int) -> AccessorFormat:
     acc = _get(doc.get("accessors") or [], index, "accessor")
     where = f"accessor {index}"
     ctype = acc.get("componentType")
-    if ctype not in COMPONENT_DTYPES:
+    if not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES:
         raise AccessorError(f"{where}: unsupported componentType {ctype!r}")
     atype = acc.get("type")
-    if atype not in TYPE_COMPONENTS:
+    if not isinstance(atype, str) or atype not in TYPE_COMPONENTS:
         raise AccessorError(f"{where}: unknown type {atype!r}")
     if atype.startswith("MAT") and ctype != FLOAT:
         raise AccessorError(f"{where}: integer matrices (padded columns) are not supported")
@@ -189,7 +189,7 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
         if not isinstance(indices, dict) or not isinstance(sparse_values, dict):
             raise AccessorError(f"{where}: sparse needs indices and values objects")
         ictype = indices.get("componentType")
-        if ictype not in (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT):
+        if not isinstance(ictype, int) or ictype not in (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT):
             raise AccessorError(f"{where}: sparse indices componentType {ictype!r} is not an unsigned integer")
         idx = _read_elements(
             doc,
@@ -224,7 +224,8 @@ def dequantize(raw: np.ndarray, normalized: bool) -> np.ndarray:
     """float64 values of stored components; normalized integers per the glTF spec (signed: max(c/(2^(n-1)-1), -1),
     unsigned: c/(2^n-1))."""
     if not normalized or raw.dtype.kind == "f":
-        return raw.astype(np.float64)
+        with np.errstate(invalid="ignore"):  # signalling NaNs in float32 data; callers check finiteness
+            return raw.astype(np.float64)
     info = np.iinfo(raw.dtype)
     f = raw.astype(np.float64) / info.max
     return np.maximum(f, -1.0) if info.min < 0 else f
@@ -363,7 +364,12 @@ def accessor_parts(acc: dict) -> Iterator[tuple[dict, int]]:
     """(object holding bufferView and byteOffset, packed byte length) of an accessor's data: the base part and
     the sparse indices and values. Call on checked accessors only."""
     ctype, atype = acc.get("componentType"), acc.get("type")
-    if ctype not in COMPONENT_DTYPES or atype not in TYPE_COMPONENTS:
+    if (
+        not isinstance(ctype, int)
+        or not isinstance(atype, str)
+        or ctype not in COMPONENT_DTYPES
+        or atype not in TYPE_COMPONENTS
+    ):
         raise AccessorError(f"accessor has componentType {ctype!r} / type {atype!r}")
     element = COMPONENT_DTYPES[ctype].itemsize * TYPE_COMPONENTS[atype]
     if acc.get("bufferView") is not None:
@@ -375,7 +381,7 @@ def accessor_parts(acc: dict) -> Iterator[tuple[dict, int]]:
         if not isinstance(indices, dict) or not isinstance(values, dict):
             raise AccessorError("sparse needs indices and values objects")
         ictype = indices.get("componentType")
-        if ictype not in (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT):
+        if not isinstance(ictype, int) or ictype not in (UNSIGNED_BYTE, UNSIGNED_SHORT, UNSIGNED_INT):
             raise AccessorError(f"sparse indices componentType {ictype!r} is not an unsigned integer")
         yield indices, count * COMPONENT_DTYPES[ictype].itemsize
         yield values, count * element

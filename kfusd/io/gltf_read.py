@@ -308,8 +308,9 @@ def morph_target_count(path: Path, doc: dict, node_index: int) -> int | None:
     meshes = doc.get("meshes") or []
     if not isinstance(mesh_index, int) or not 0 <= mesh_index < len(meshes):
         raise InputError(path, f"node {node_index}: mesh index {mesh_index!r} out of range")
-    primitives = meshes[mesh_index].get("primitives") or [{}]
-    targets = primitives[0].get("targets") if isinstance(primitives[0], dict) else None
+    primitives = meshes[mesh_index].get("primitives")
+    first = primitives[0] if isinstance(primitives, list) and primitives else None
+    targets = first.get("targets") if isinstance(first, dict) else None
     return len(targets) if isinstance(targets, list) else 0
 
 
@@ -369,6 +370,8 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
             if not isinstance(target, dict):
                 raise InputError(path, f"{label} channel {c}: target is not an object")
             node_index, target_path = target.get("node"), target.get("path")
+            if not isinstance(target_path, str):
+                raise InputError(path, f"{label} channel {c}: target path {target_path!r} is not a string")
             if node_index is None or target_path not in _PATH_KIND:
                 why = "KHR_animation_pointer" if target_path == "pointer" else f"path {target_path!r}"
                 if node_index is None and target_path in _PATH_KIND:
@@ -456,7 +459,7 @@ def _read_sampler(
     in_fmt, times_raw = _decode(container, sampler.get("input"), f"{where} input")
     if in_fmt.type != "SCALAR" or in_fmt.component_type != FLOAT:
         raise InputError(path, f"{where}: input accessor must be SCALAR float, got {_storage_name(in_fmt)}")
-    times = times_raw[:, 0].astype(np.float64)
+    times = dequantize(times_raw[:, 0], False)
     if not np.all(np.isfinite(times)):
         raise InputError(path, f"{where}: key times are not finite")
     if len(times) > 1 and not np.all(np.diff(times) > 0):

@@ -86,8 +86,9 @@ def extension_names(doc: object) -> set[str]:
                 stack.append(value)
         elif isinstance(obj, list):
             stack.extend(obj)
-    if isinstance(doc, dict):
-        names.update(x for x in doc.get("extensionsUsed") or [] if isinstance(x, str))
+    used = doc.get("extensionsUsed") if isinstance(doc, dict) else None
+    if isinstance(used, list):
+        names.update(x for x in used if isinstance(x, str))
     return names
 
 
