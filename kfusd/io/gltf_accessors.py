@@ -84,8 +84,9 @@ class AccessorFormat:
         return FORMAT_STORAGES.get((self.component_type, self.normalized))
 
 
-def accessor_format(doc: dict, index: int) -> AccessorFormat:
-    """The format of accessor ``index``, checked (componentType, type, count, normalized)."""
+def accessor_format(doc: dict, index: int, *, strict: bool = True) -> AccessorFormat:
+    """The format of accessor ``index``, checked (componentType, type, count; with ``strict``, also the rules
+    a decoder relies on: no normalized floats or UNSIGNED_INT, no integer matrices)."""
     acc = _get(doc.get("accessors") or [], index, "accessor")
     where = f"accessor {index}"
     ctype = acc.get("componentType")
@@ -94,15 +95,15 @@ def accessor_format(doc: dict, index: int) -> AccessorFormat:
     atype = acc.get("type")
     if not isinstance(atype, str) or atype not in TYPE_COMPONENTS:
         raise AccessorError(f"{where}: unknown type {atype!r}")
-    if atype.startswith("MAT") and ctype != FLOAT:
+    if strict and atype.startswith("MAT") and ctype != FLOAT:
         raise AccessorError(f"{where}: integer matrices (padded columns) are not supported")
     normalized = acc.get("normalized", False)
-    if not isinstance(normalized, bool):
+    if strict and not isinstance(normalized, bool):
         raise AccessorError(f"{where}: normalized {normalized!r} is not a boolean")
-    if normalized and ctype in (FLOAT, UNSIGNED_INT):
+    if strict and normalized and ctype in (FLOAT, UNSIGNED_INT):
         raise AccessorError(f"{where}: normalized is not allowed for componentType {ctype}")
     count = _int(acc, "count", where, minimum=1)
-    return AccessorFormat(ctype, TYPE_COMPONENTS[atype], normalized, count, atype)
+    return AccessorFormat(ctype, TYPE_COMPONENTS[atype], normalized is True, count, atype)
 
 
 def buffer_view_range(doc: dict, buffers: list[bytes | None], index: int) -> tuple[bytes, int, int, int | None]:
@@ -335,7 +336,7 @@ def check_document(doc: dict, buffers: list[bytes | None]) -> None:
     for obj, key in non_accessor_view_refs(doc):
         _get(views, obj[key], f"{key}: bufferView")
     for i, acc in enumerate(accessors):
-        fmt = accessor_format(doc, i)
+        fmt = accessor_format(doc, i, strict=False)  # animation accessors get the strict check when decoded
         for obj, key in accessor_view_refs(acc):
             _get(views, obj[key], f"accessor {i}: bufferView")
         for part, length in accessor_parts(acc):

@@ -149,7 +149,10 @@ def encode_track(track: Track, source: ChannelSource, where: str) -> _Encoded:
     encodable = stack.copy()
     if track.kind == Kind.ROTATION:
         v = encodable[:, value_slot]
-        encodable[:, value_slot] = v / np.linalg.norm(v, axis=-1, keepdims=True)
+        norms = np.linalg.norm(v, axis=-1, keepdims=True)
+        if np.any(norms < 1e-6):
+            raise ValueError(f"{where}: a rotation key is a zero quaternion")
+        encodable[:, value_slot] = v / norms
     raw = quantize(encodable, track.storage)
     if track.storage == source.storage and track.interpolation == source.interpolation and len(source.times):
         pos = np.clip(np.searchsorted(source.times, track.times), 0, len(source.times) - 1)
