@@ -1,0 +1,206 @@
+"""Format conversion through the neutral model: BVH to USD or glTF, USD to glTF, glTF to USD.
+
+The writers build new files from a :class:`~kfusd.model.Clip` (they do not patch a source document):
+:func:`write_usd` (UsdSkel: Skeleton, SkelAnimation, skinned bone mesh) and :func:`write_gltf` (joint nodes,
+skin, skinned bone mesh, one animation). :func:`regroup` gives a clip the key-sharing groups and storage of an
+output format, so a reducer can work on it before writing. :func:`convert` picks reader and writer by the
+file extensions:
+
+====================  =====================================
+input                 outputs
+====================  =====================================
+``.bvh``              ``.usda .usdc .usd .usdz .glb .gltf``
+``.usda .usdc .usd``  ``.glb .gltf``
+``.usdz``             ``.glb .gltf``
+``.glb .gltf``        ``.usda .usdc .usd .usdz``
+====================  =====================================
+
+Which clip of a USD or glTF file is converted (:func:`load_clip`): USD, the first SkelAnimation that a
+Skeleton binds and that animates joints (its Skeleton gives the hierarchy and rest pose, and the Skeleton's
+world transform, from its own and its parents' xformOps, is applied to the root joints, or becomes an extra
+animated root joint ``<Skeleton>_xform`` when those xformOps are time-sampled); glTF, the first
+animation that animates a joint of a skin, over that skin's joints plus their ancestor nodes (so joint world
+positions are kept), with the morph weights of the nodes the skin deforms. Joint world positions are kept:
+USD skeleton space (times metersPerUnit) equals glTF world space in metres, up to the Z-up to Y-up turn the
+glTF writer applies.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pxr import Usd, UsdGeom, UsdSkel
+
+from kfusd.convert.regroup import regroup
+from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
+from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
+from kfusd.convert.to_usd import USD_EXTENSIONS, write_usd
+from kfusd.errors import InputError, UsageError
+from kfusd.model import Clip, Kind
+
+if TYPE_CHECKING:
+    from kfusd.compress import CompressOptions
+
+__all__ = ["convert", "load_clip", "regroup", "write_gltf", "write_usd"]
+
+BVH_EXTENSIONS = (".bvh",)
+CONVERSIONS = {("bvh", "usd"), ("bvh", "gltf"), ("usd", "gltf"), ("gltf", "usd")}
+
+
+def file_format(path: Path) -> str | None:
+    """ "bvh", "usd" or "gltf" by extension (case-insensitive), else None."""
+    ext = path.suffix.lower()
+    for fmt, exts in (("bvh", BVH_EXTENSIONS), ("usd", USD_EXTENSIONS), ("gltf", GLTF_EXTENSIONS)):
+        if ext in exts:
+            return fmt
+    return None
+
+
+def convert(
+    src: str | Path,
+    dest: str | Path,
+    *,
+    units: float | str = "auto",
+    compress: CompressOptions | None = None,
+) -> list[str]:
+    """Convert ``src`` to ``dest``, formats chosen by extension (see the module). Returns notes for the user.
+
+    ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
+    state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
+    format first, then reduced by :func:`kfusd.compress.reduce_clip`). Raises UsageError for an unsupported pair
+    of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input or one without a
+    convertible clip.
+    """
+    src, dest = Path(src), Path(dest)
+    src_fmt, dest_fmt = file_format(src), file_format(dest)
+    if src_fmt is None:
+        raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+    if dest_fmt is None:
+        raise UsageError(dest, "unknown output format: expected .usd/.usda/.usdc/.usdz, .glb or .gltf")
+    if (src_fmt, dest_fmt) not in CONVERSIONS:
+        raise UsageError(
+            dest, f"cannot convert {src_fmt} to {dest_fmt}: kfusd converts bvh to usd/gltf, usd to gltf, gltf to usd"
+        )
+    if dest.exists() and src.exists() and dest.resolve() == src.resolve():
+        raise UsageError(dest, "the output would overwrite the input")
+    clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
+    if compress is not None:
+        from kfusd.compress import reduce_clip
+
+        result = reduce_clip(regroup(clip, dest_fmt), compress)
+        notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
+        clip = result.reduced
+    if dest_fmt == "usd":
+        write_usd(clip, dest)
+    else:
+        write_gltf(clip, dest)
+        if clip.skeleton.up_axis.upper() == "Z":
+            notes.append(f"{src.name} is Z-up: the glTF root joints were turned -90 degrees about X to make it Y-up")
+    return notes
+
+
+def load_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Clip, list[str]]:
+    """The clip :func:`convert` converts from ``src`` (see the module), and the reader's notes."""
+    src = Path(src)
+    fmt = file_format(src)
+    if fmt == "bvh":
+        from kfusd.io.bvh import read_bvh
+
+        animations = read_bvh(src, units=units)
+        return animations.clips[0], list(animations.notes)
+    if fmt == "usd":
+        return _usd_clip(src)
+    if fmt == "gltf":
+        return _gltf_clip(src)
+    raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+
+
+def _usd_clip(src: Path) -> tuple[Clip, list[str]]:
+    from kfusd.io.usd import UsdDocument
+
+    document = UsdDocument.open(src)
+    notes = list(document.animations.notes)
+    stage = document.stage
+    skeleton_of: dict[str, Usd.Prim] = {}
+    for prim in stage.Traverse():
+        if prim.IsA(UsdSkel.Skeleton):
+            source = UsdSkel.BindingAPI(prim).GetInheritedAnimationSource()
+            if source and source.IsValid():
+                skeleton_of.setdefault(str(source.GetPath()), prim)
+    candidates = [c for c in document.animations.clips if c.name in skeleton_of]
+    with_joints = [c for c in candidates if any(t.kind != Kind.WEIGHTS for t in c.tracks)]
+    chosen = (with_joints or candidates or [None])[0]
+    if chosen is None:
+        raise InputError(src, "no SkelAnimation bound to a Skeleton (skel:animationSource): nothing to convert")
+    others = [c.name for c in document.animations.clips if c is not chosen]
+    if others:
+        notes.append(f"converted {chosen.name}; {len(others)} other SkelAnimation(s) not converted ({others[0]}...)")
+    skel_prim = skeleton_of[chosen.name]
+    chosen = _with_skeleton_transform(chosen, skel_prim, stage, notes)
+    return chosen, notes
+
+
+def _with_skeleton_transform(clip: Clip, skel_prim: Usd.Prim, stage: Usd.Stage, notes: list[str]) -> Clip:
+    """``clip`` (skeleton space) with the Skeleton prim's local-to-world transform applied: folded into the roots
+    when fixed, as an extra animated root joint when the prim or a parent has time-sampled xformOps."""
+    xformable = UsdGeom.Xformable(skel_prim)
+    codes: set[float] = set()
+    for prim in _ancestors_and_self(skel_prim):
+        if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).TransformMightBeTimeVarying():
+            codes.update(UsdGeom.Xformable(prim).GetTimeSamples())
+    tcps = float(stage.GetTimeCodesPerSecond())
+    name = skel_prim.GetName() + "_xform"
+    if len(codes) > 1:
+        codes.update((clip.sample_times() * tcps).tolist())
+        ordered = np.array(sorted(codes))
+        matrices = np.array([np.array(xformable.ComputeLocalToWorldTransform(c)).T for c in ordered])
+        notes.append(
+            f"{skel_prim.GetPath()} moves (animated xformOps): added root joint {name!r} with that motion, "
+            f"sampled at {len(ordered)} time codes"
+        )
+        return add_parent_joint(clip, name, ordered / tcps, matrices)
+    when = Usd.TimeCode(min(codes)) if codes else Usd.TimeCode.Default()
+    world = np.array(xformable.ComputeLocalToWorldTransform(when), dtype=np.float64).T  # Gf rows -> columns
+    if np.allclose(world, np.eye(4), rtol=0.0, atol=1e-12):
+        return clip
+    notes.append(f"the transform of {skel_prim.GetPath()} (with its parents) was applied to the root joints")
+    return apply_parent_transform(clip, world, name=name)
+
+
+def _ancestors_and_self(prim: Usd.Prim) -> list[Usd.Prim]:
+    out = []
+    while prim and not prim.IsPseudoRoot():
+        out.append(prim)
+        prim = prim.GetParent()
+    return out
+
+
+def _gltf_clip(src: Path) -> tuple[Clip, list[str]]:
+    from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_read import load_container, node_forest
+
+    document = GltfDocument.open(src)
+    notes = list(document.animations.notes)
+    doc = load_container(src).doc
+    order, _ = node_forest(src, doc)
+    joint_of_node = {node: j for j, node in enumerate(order)}
+    skins = doc.get("skins") or []
+    if not skins:
+        raise InputError(src, "no skin: nothing to convert (kfusd converts skinned animation)")
+    skin_joints = [[joint_of_node[n] for n in skin.get("joints") or []] for skin in skins]
+    for clip in document.animations.clips:
+        for s, joints in enumerate(skin_joints):
+            members = set(joints)
+            if not any(t.joint in members for t in clip.tracks if t.kind != Kind.WEIGHTS):
+                continue
+            skinned_nodes = {joint_of_node[i] for i, n in enumerate(doc.get("nodes") or []) if n.get("skin") == s}
+            restricted = restrict(clip, joints, weights_joint=skinned_nodes)
+            dropped = len(clip.tracks) - len(restricted.tracks)
+            if dropped:
+                notes.append(f"{dropped} track(s) of {clip.name!r} animate nodes outside skin {s}; not converted")
+            if len(document.animations.clips) > 1:
+                notes.append(f"converted animation {clip.name!r}; the other animations were not converted")
+            return restricted, notes
+    raise InputError(src, "no animation moves a joint of a skin: nothing to convert")
