@@ -332,6 +332,27 @@ def test_container_conversion_and_default_output(scene, tmp_path: Path) -> None:
     assert (tmp_path / "other_suffix.bin.tmp").read_bytes()[:4] == b"glTF"
 
 
+def test_from_pygltflib_reads_the_in_memory_object(tmp_path: Path) -> None:
+    pygltflib = pytest.importorskip("pygltflib")
+    b, _ = build_scene()
+    for name, mode in (("scene.glb", "glb"), ("scene.gltf", "gltf"), ("embedded.gltf", "data-gltf-buffer")):
+        src = b.write(tmp_path / name, mode)
+        g = pygltflib.GLTF2().load(str(src))
+        g.animations[0].name = "Renamed in memory"
+        doc = GltfDocument.from_pygltflib(g)
+        assert [c.name for c in doc.animations.clips] == ["Renamed in memory", "Second"]
+        reference = GltfDocument.open(src)
+        for a, b_ in zip(reference.animations.clips, doc.animations.clips, strict=True):
+            assert_tracks_equal(a, b_)
+        written = doc.save([thin(c) for c in doc.animations.clips], tmp_path / f"out_{name}")
+        assert written[0] == tmp_path / f"out_{name}" and all(p.is_file() for p in written)
+        assert len(written) == (1 if mode == "glb" else 2)
+        back = GltfDocument.open(written[0])
+        assert back.animations.clips[0].name == "Renamed in memory"
+        assert back.animations.clips[0].tracks[0].keys == 6
+        assert g.animations[0].samplers[0].input == b.doc["animations"][0]["samplers"][0]["input"]  # unchanged
+
+
 def test_outputs_load_in_pygltflib(scene, tmp_path: Path) -> None:
     """A second, independent reader accepts the output and sees the same asset block and animations."""
     pygltflib = pytest.importorskip("pygltflib")

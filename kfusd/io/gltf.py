@@ -19,7 +19,14 @@ from pathlib import Path
 from kfusd.errors import InputError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import AccessorError, check_document
-from kfusd.io.gltf_read import ChannelSource, Container, load_container, node_forest, read_animations
+from kfusd.io.gltf_read import (
+    ChannelSource,
+    Container,
+    container_from_json,
+    load_container,
+    node_forest,
+    read_animations,
+)
 from kfusd.io.gltf_write import patch_document, to_glb, to_json
 from kfusd.model import Animations, Clip
 
@@ -45,7 +52,28 @@ class GltfDocument:
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> GltfDocument:
         """Load ``path`` (.glb, or .gltf with .bin files or data URIs). Raises InputError on any bad input."""
-        container = load_container(Path(path))
+        return cls._from_container(load_container(Path(path)))
+
+    @classmethod
+    def from_pygltflib(cls, gltf: object) -> GltfDocument:
+        """Wrap a loaded ``pygltflib.GLTF2``: its in-memory state is read (serialized with its ``to_json``, which
+        writes glTF defaults such as ``normalized: false`` explicitly and its own ``asset.generator`` where the
+        file had none); external buffers resolve beside the file it was loaded from. The object is not changed.
+        """
+        folder = Path(getattr(gltf, "_path", None) or ".")
+        name = getattr(gltf, "_name", None) or "memory.glb"
+        blob = gltf.binary_blob()  # type: ignore[attr-defined]
+        path = folder / name
+        try:
+            text = gltf.to_json().encode("utf-8")  # type: ignore[attr-defined]
+        except (TypeError, ValueError) as e:
+            raise InputError(path, f"pygltflib cannot serialize this GLTF2 object: {e}") from None
+        binary = blob is not None or path.suffix.lower() == ".glb"
+        container = container_from_json(path, text, bytes(blob) if blob is not None else None, binary)
+        return cls._from_container(container)
+
+    @classmethod
+    def _from_container(cls, container: Container) -> GltfDocument:
         try:
             check_document(container.doc, container.buffers)
         except AccessorError as e:
@@ -62,19 +90,21 @@ class GltfDocument:
         """``<stem>.kf.glb`` (or ``.kf.gltf``) beside the input."""
         return self.path.with_name(f"{self.path.stem}.kf{'.glb' if self.binary else '.gltf'}")
 
-    def save(self, clips: list[Clip], dest: str | os.PathLike[str], *, binary: bool | None = None) -> None:
+    def save(self, clips: list[Clip], dest: str | os.PathLike[str], *, binary: bool | None = None) -> list[Path]:
         """Write a copy of the original with each clip's tracks replacing their channels' samplers.
 
         Clips are matched by name to the animations read, tracks by id; channels without a given track keep
         their data. ``binary`` None picks the container from ``dest``'s suffix (.glb or .gltf), else keeps the
         input's; False writes ``dest`` as .gltf plus ``<dest stem>.bin`` beside it (the .bin first, each
-        atomically). Same input and clips give identical bytes.
+        atomically). Same input and clips give identical bytes. Returns the files written (``dest`` first).
+        Notes (see :attr:`save_notes`) are also appended to ``animations.notes``.
         """
         dest = Path(dest)
         if binary is None:
             binary = {".glb": True, ".gltf": False}.get(dest.suffix.lower(), self.binary)
         doc, blob, notes = patch_document(self._container.doc, self._container.buffers, self._sources, clips)
         notes += self._uri_notes(doc, dest)
+        written = [dest]
         if binary:
             write_bytes_atomic(dest, to_glb(doc, blob))
         else:
@@ -84,8 +114,11 @@ class GltfDocument:
                 uri = urllib.parse.quote(bin_path.name)
                 doc["buffers"][0] = {"uri": uri, **{k: v for k, v in buffer.items() if k != "uri"}}
                 write_bytes_atomic(bin_path, blob)
+                written.append(bin_path)
             write_bytes_atomic(dest, to_json(doc))
         self.save_notes = notes
+        self.animations.notes.extend(n for n in notes if n not in self.animations.notes)
+        return written
 
     def _uri_notes(self, doc: dict, dest: Path) -> list[str]:
         """A note when ``dest`` is in another folder and the document names files relative to the input."""

@@ -92,6 +92,12 @@ def load_container(path: str | Path) -> Container:
         json_bytes, bin_chunk = _parse_glb(path, data)
     else:
         json_bytes, bin_chunk = data, None
+    return container_from_json(path, json_bytes, bin_chunk, binary)
+
+
+def container_from_json(path: Path, json_bytes: bytes, bin_chunk: bytes | None, binary: bool) -> Container:
+    """A container from glTF JSON text and an optional GLB BIN chunk; ``path`` names the asset (external
+    buffers resolve beside it) and appears in errors."""
     doc = _parse_json(path, json_bytes)
     buffers = _load_buffers(path, doc, bin_chunk)
     return Container(path, doc, buffers, binary)
