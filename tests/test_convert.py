@@ -6,6 +6,8 @@ by pygltflib + numpy 4x4 forward kinematics for glTF -- and compared with the BV
 
 from __future__ import annotations
 
+import json
+import subprocess
 import zipfile
 from pathlib import Path
 
@@ -497,3 +499,24 @@ def _usd_positions_at(path, codes):
     query = cache.GetSkelQuery(UsdSkel.Skeleton(next(p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))))
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
     return np.array([np.asarray(query.ComputeJointSkelTransforms(c))[:, 3, :3] for c in codes]) * mpu
+
+
+def test_three_js_plays_the_converted_glb_like_the_bvh(bvh, tmp_path, node_modules):
+    """A real player: three.js GLTFLoader + AnimationMixer (tests/node/three_playback.mjs) between and at keys."""
+    clip, _, size = reference(bvh)
+    dest = tmp_path / "play.glb"
+    write_gltf(clip, dest)
+    times = [0.0, 0.0123, 0.1, 0.2345, float(clip.sample_times()[-1])]
+    (tmp_path / "times.json").write_text(json.dumps({"0": times}))
+    script = Path(__file__).resolve().parent / "node" / "three_playback.mjs"
+    proc = subprocess.run(
+        ["node", str(script), str(node_modules), str(dest), str(tmp_path / "times.json")],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    (played,) = json.loads(proc.stdout)["animations"]
+    positions = np.array([played["positions"][str(j)] for j in range(len(clip.skeleton))]).transpose(1, 0, 2)
+    expected = clip_world_positions(clip, np.array(times)) * clip.skeleton.meters_per_unit
+    assert_close(positions, expected, size, "three.js playback")
