@@ -520,3 +520,32 @@ def test_three_js_plays_the_converted_glb_like_the_bvh(bvh, tmp_path, node_modul
     positions = np.array([played["positions"][str(j)] for j in range(len(clip.skeleton))]).transpose(1, 0, 2)
     expected = clip_world_positions(clip, np.array(times)) * clip.skeleton.meters_per_unit
     assert_close(positions, expected, size, "three.js playback")
+
+
+@pytest.mark.parametrize("placement", ["rotated uniform scale", "non-uniform scale", "animated"])
+def test_usd_skeleton_transform_is_kept_in_gltf_world_positions(bvh, tmp_path, placement):
+    """An xform on the SkelRoot moves the joints in world space; the glTF joints must land where UsdSkel puts them."""
+    src = tmp_path / "placed.usda"
+    write_usd(read_bvh(bvh).clips[0], src)
+    stage = Usd.Stage.Open(str(src))
+    xf = UsdGeom.Xformable(stage.GetDefaultPrim())
+    if placement == "animated":
+        op = xf.AddTranslateOp()
+        op.Set((0.0, 0.0, 0.0), 0.0)
+        op.Set((30.0, -5.0, 12.0), FRAMES - 1.0)
+        xf.AddRotateYOp().Set(35.0)
+    else:
+        xf.AddTranslateOp().Set((3.0, -1.0, 2.0))
+        xf.AddRotateXYZOp().Set((20.0, -40.0, 75.0))
+        xf.AddScaleOp().Set((1.5, 1.5, 1.5) if placement.startswith("rotated") else (1.0, 2.0, 0.5))
+    stage.Save()
+    dest = tmp_path / "placed.glb"
+    notes = convert(src, dest)
+    assert any("Skeleton" in n for n in notes)
+    codes, tcps, _, world = usd_joint_positions(src, world=True)
+    g = GltfFile(dest)
+    joints = g.gltf.skins[0].joints[-world.shape[1] :]
+    positions = g.world_positions(codes / tcps)[:, joints]
+    assert_close(positions, world, float(np.linalg.norm(np.ptp(world[0], axis=0))), placement)
+    if placement == "non-uniform scale":  # cannot fold into the roots: a new root joint holds it
+        assert g.gltf.nodes[g.gltf.skins[0].joints[0]].name == "Skeleton_xform"
