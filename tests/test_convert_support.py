@@ -227,8 +227,9 @@ class GltfFile:
         order = _topological(parents)
         world = np.zeros((len(times), len(nodes), 4, 4))
         local = np.zeros_like(world)
+        rest = self.rest_locals()
         for i, node in enumerate(nodes):  # a node with a matrix is never animated (glTF spec)
-            local[:, i] = _trs(t[:, i], r[:, i], s[:, i]) if node.matrix is None else self.rest_locals()[i]
+            local[:, i] = _trs(t[:, i], r[:, i], s[:, i]) if node.matrix is None else rest[i]
         for i in order:
             world[:, i] = local[:, i] if parents[i] < 0 else world[:, parents[i]] @ local[:, i]
         return world[..., :3, 3]
