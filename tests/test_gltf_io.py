@@ -271,6 +271,18 @@ def test_no_change_keeps_samplers_and_thinning_shares_inputs(scene, tmp_path: Pa
     assert "interpolation" not in out["animations"][0]["samplers"][0]
     weights = out["accessors"][out["animations"][0]["samplers"][4]["output"]]
     assert weights["count"] == 5 * 2 and "sparse" not in weights
+    # one buffer, 4-byte aligned views inside it, every view and accessor referenced
+    (buffer,) = out["buffers"]
+    assert all(
+        v["byteOffset"] % 4 == 0 and v["byteOffset"] + v["byteLength"] <= buffer["byteLength"]
+        for v in out["bufferViews"]
+    )
+    used_views = {a["bufferView"] for a in out["accessors"] if "bufferView" in a}
+    used_views |= {
+        a["sparse"][p]["bufferView"] for a in out["accessors"] if "sparse" in a for p in ("indices", "values")
+    }
+    assert used_views == set(range(len(out["bufferViews"])))
+    assert {o[k] for o, k in accessor_refs(out)} == set(range(len(out["accessors"])))
 
 
 def test_partial_clip_keeps_other_tracks(scene, tmp_path: Path) -> None:
@@ -862,11 +874,8 @@ def test_unknown_extension_keeps_every_index(scene, tmp_path: Path) -> None:
     doc.save([thin(c) for c in doc.animations.clips], tmp_path / "thin.glb")
     before, after = load_container(src), load_container(tmp_path / "thin.glb")
     n = len(before.doc["accessors"])
-    assert after.doc["accessors"][:n] == [
-        {k: v for k, v in a.items() if k != "byteOffset"}
-        | ({"byteOffset": a2["byteOffset"]} if "byteOffset" in a2 else {})
-        for a, a2 in zip(before.doc["accessors"], after.doc["accessors"][:n], strict=True)
-    ]
+    assert after.doc["accessors"][:n] == before.doc["accessors"]  # nothing dropped or renumbered
+    assert after.doc["nodes"][3]["extensions"] == {"EXT_made_up": {"bufferView": 2, "accessor": 1}}
     assert len(after.doc["bufferViews"]) == len(before.doc["bufferViews"]) + 1
     for i in range(n):  # every original accessor still decodes to the same data at the same index
         assert (
