@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kfusd.model import Storage
+from kfusd.storage import encode as storage_encode
 
 BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT, UNSIGNED_INT, FLOAT = 5120, 5121, 5122, 5123, 5125, 5126
 
@@ -233,15 +234,10 @@ def dequantize(raw: np.ndarray, normalized: bool) -> np.ndarray:
 
 
 def quantize(values: np.ndarray, storage: Storage) -> np.ndarray:
-    """Stored components for float values: float32, or round(clip(f) * max) for normalized integers."""
+    """Stored components for float values: float32, or round-half-away(clip(f) * max) for normalized integers
+    (:func:`kfusd.storage.encode`, the definition the error metric uses), as little-endian glTF components."""
     ctype, _ = STORAGE_FORMATS[storage]
-    dtype = COMPONENT_DTYPES[ctype]
-    values = np.asarray(values, dtype=np.float64)
-    if dtype.kind == "f":
-        return values.astype(dtype)
-    info = np.iinfo(dtype)
-    low = -1.0 if info.min < 0 else 0.0
-    return np.round(np.clip(values, low, 1.0) * info.max).astype(dtype)
+    return storage_encode(values, storage).astype(COMPONENT_DTYPES[ctype])
 
 
 # --------------------------------------------------------------------------------------------- references
