@@ -994,3 +994,18 @@ def test_mutated_bytes_give_input_errors_only(tmp_path: Path) -> None:
             data = data[: int(rng.integers(len(data)))]
         (tmp_path / "m.glb").write_bytes(bytes(data))
         _open_and_save(tmp_path / "m.glb", tmp_path / "out.glb")
+
+
+def test_new_samplers_reuse_an_original_input_with_the_same_times(scene, tmp_path: Path) -> None:
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main = doc.animations.clips[0]
+    tracks = list(main.tracks)
+    tracks[1] = tracks[1].with_keys(tracks[1].times, tracks[1].values + 0.5)  # new values, same 11 times
+    doc.save([main.with_tracks(tracks)], tmp_path / "moved.glb")
+    before, after = load_container(src).doc, load_container(tmp_path / "moved.glb").doc
+    assert len(after["accessors"]) == len(before["accessors"])  # one new output replaced one old output
+    inputs = [s["input"] for s in after["animations"][0]["samplers"]]
+    assert inputs[0] == inputs[1] == inputs[3]
+    back = GltfDocument.open(tmp_path / "moved.glb").animations.clips[0]
+    np.testing.assert_allclose(back.tracks[1].values, main.tracks[1].values + 0.5, atol=1e-6)

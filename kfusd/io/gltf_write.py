@@ -34,6 +34,7 @@ from kfusd.io.gltf_accessors import (
     MESHOPT,
     STORAGE_FORMATS,
     TYPE_COMPONENTS,
+    AccessorError,
     Ref,
     accessor_parts,
     accessor_refs,
@@ -42,6 +43,7 @@ from kfusd.io.gltf_accessors import (
     is_meshopt_fallback,
     non_accessor_view_refs,
     quantize,
+    read_accessor_raw,
 )
 from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
 from kfusd.model import Clip, Interpolation, Kind, Track
@@ -203,7 +205,7 @@ def patch_document(
     views: list[dict] = list(doc.get("bufferViews") or [])
     n_original = len(accessors)
     new_data: dict[int, bytes] = {}
-    input_accessors: dict[bytes, int] = {}
+    input_accessors = _original_inputs(doc_in, buffers)  # float32 times bytes -> accessor, reused when equal
 
     def add_accessor(acc: dict, data: bytes) -> int:
         accessors.append(acc)
@@ -377,6 +379,24 @@ def _assign_samplers(
                 samplers.append(sampler)
                 extra[(s, content)] = len(samplers) - 1
             channel["sampler"] = extra[(s, content)]
+
+
+def _original_inputs(doc: dict, buffers: list[bytes | None]) -> dict[bytes, int]:
+    """The original sampler input accessors (dense float SCALAR with min/max) by their time bytes, so new
+    samplers with identical times share them instead of adding a copy."""
+    out: dict[bytes, int] = {}
+    for obj, key in accessor_refs(doc, others=False):
+        if key != "input" or obj[key] in out.values():
+            continue
+        acc = doc["accessors"][obj[key]]
+        if acc.get("componentType") != FLOAT or acc.get("type") != "SCALAR" or "sparse" in acc or "min" not in acc:
+            continue
+        try:
+            times = read_accessor_raw(doc, buffers, obj[key])
+        except AccessorError:
+            continue
+        out.setdefault(times.tobytes(), obj[key])
+    return out
 
 
 def _fill_sampler(sampler: dict, enc: _Encoded, sampler_accessors: Callable[[_Encoded], tuple[int, int]]) -> None:
