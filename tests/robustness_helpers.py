@@ -89,8 +89,24 @@ def audit_events(log: Path) -> tuple[list[str], list[str]]:
     return opened, sockets
 
 
+BIG_FILE = 256 * 1024**2
+"""Files above this (the sparse multi-GiB inputs of the limit tests) are compared by size, modification time and
+the hash of their first and last MiB instead of reading them whole."""
+
+
 def digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """SHA-256 of the content (of a symlink: of its target name); see :data:`BIG_FILE` for huge files."""
+    if path.is_symlink():
+        return "link:" + os.readlink(path)
+    st = path.stat()
+    if st.st_size <= BIG_FILE:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256(f"{st.st_size}:{st.st_mtime_ns}".encode())
+    with path.open("rb") as f:
+        h.update(f.read(1024**2))
+        f.seek(-(1024**2), os.SEEK_END)
+        h.update(f.read())
+    return h.hexdigest()
 
 
 def tree(folder: Path) -> dict[str, str]:

@@ -763,3 +763,117 @@ def test_one_bad_bvh_alone_exits_2_with_one_line_and_its_line_number(tmp_path: P
     (tmp_path / "bad.bvh").write_bytes(_damaged_numbers(0)())
     line = refused(tmp_path, "bad.bvh", args=("-o", "out.usda"))
     assert line.split(":")[3].strip().isdigit(), line
+
+
+# --------------------------------------------------------------------------------------------- limits
+
+
+def _big_bvh(path: Path, megabytes: int) -> Path:
+    """A valid BVH of about ``megabytes`` MB: the small hierarchy and one motion line repeated."""
+    head, _, motion = bvh_text(frames=2).partition("Frames: 2\n")
+    line = motion.splitlines()[1] + "\n"
+    frames = megabytes * 1_000_000 // len(line)
+    with path.open("w") as f:
+        f.write(head + f"Frames: {frames}\nFrame Time: 0.0333333\n")
+        for _ in range(frames // 1000):
+            f.write(line * 1000)
+        f.write(line * (frames % 1000))
+    return path
+
+
+@pytest.fixture
+def big_bvh(tmp_path: Path):
+    path = _big_bvh(tmp_path / "big.bvh", 100)
+    yield path
+    path.unlink()
+
+
+def test_bvh_too_big_for_the_memory_is_refused_before_reading(big_bvh: Path) -> None:
+    """100 MB of BVH text needs about 1.6 GB to parse; under a 1 GiB address-space limit it is refused up front."""
+    line = refused(big_bvh.parent, big_bvh.name, "needs about", "of memory", memory_limit=MEMORY_LIMIT_BYTES)
+    assert "KFUSD_MAX_MEMORY" in line
+
+
+def test_without_the_memory_check_the_same_bvh_runs_out_of_memory(big_bvh: Path) -> None:
+    """The control: with the budget lifted (KFUSD_MAX_MEMORY=100GB) the reader really does run out of memory
+    under the same limit -- the refusal above is what stands between the user and a crash."""
+    proc = kfusd(
+        "compress", big_bvh.name, cwd=big_bvh.parent, memory_limit=MEMORY_LIMIT_BYTES, env={"KFUSD_MAX_MEMORY": "100GB"}
+    )
+    assert proc.returncode != 0 and proc.returncode != 2, proc.stderr
+    assert "MemoryError" in proc.stderr or proc.returncode < 0, proc.stderr
+
+
+def test_memory_budget_from_the_environment(tmp_path: Path) -> None:
+    (tmp_path / "clip.bvh").write_text(bvh_text(frames=2000))
+    line = refused(tmp_path, "clip.bvh", "needs about", env={"KFUSD_MAX_MEMORY": "1MB"})
+    assert "only 977 KiB is available" in line, line
+    assert_one_line_error(
+        kfusd("compress", "clip.bvh", cwd=tmp_path, env={"KFUSD_MAX_MEMORY": "lots"}), 2, "KFUSD_MAX_MEMORY"
+    )
+
+
+def test_available_memory_follows_the_address_space_limit() -> None:
+    import subprocess
+    import sys
+
+    from robustness_helpers import ROOT, _limit_memory
+
+    code = "from kfusd import limits; print(limits.available_memory(), limits.memory_budget())"
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"},
+        preexec_fn=lambda: _limit_memory(MEMORY_LIMIT_BYTES),
+        check=True,
+    )
+    available, budget = map(int, proc.stdout.split())
+    assert 0 < available < MEMORY_LIMIT_BYTES and budget == int(available * 0.8)
+
+
+def test_parse_and_format_sizes() -> None:
+    from kfusd.limits import format_bytes, parse_bytes
+
+    assert parse_bytes("1000") == 1000 and parse_bytes("1.5GiB") == 3 * 2**29 and parse_bytes("500 MB") == 5 * 10**8
+    assert (
+        format_bytes(3 * 2**29) == "1.5 GiB" and format_bytes(12 * 2**20) == "12 MiB" and format_bytes(800) == "800 B"
+    )
+    for bad in ("", "lots", "-1GB", "1XB"):
+        with pytest.raises(ValueError):
+            parse_bytes(bad)
+
+
+def _sparse(path: Path, size: int) -> Path:
+    with path.open("wb") as f:
+        f.truncate(size)
+    return path
+
+
+FIVE_GIB = 5 * 2**30
+
+
+def test_bvh_over_the_file_size_limit_is_refused(tmp_path: Path) -> None:
+    _sparse(tmp_path / "huge.bvh", FIVE_GIB)
+    refused(tmp_path, "huge.bvh", "5.0 GiB", "kfusd reads files up to 4.0 GiB", memory_limit=MEMORY_LIMIT_BYTES)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="glTF reader (kfusd/io/gltf_read.py load_container) does not call kfusd.limits.check_file_size yet: "
+    "it reads the whole 5 GiB file (MemoryError under the limit, exit 3)",
+)
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_gltf_over_the_file_size_limit_is_refused(tmp_path: Path, suffix: str) -> None:
+    _sparse(tmp_path / f"huge{suffix}", FIVE_GIB)
+    refused(tmp_path, f"huge{suffix}", "kfusd reads files up to", memory_limit=MEMORY_LIMIT_BYTES)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="USD reader (kfusd/io/usd_read.py open_stage) does not call kfusd.limits.check_file_size yet: "
+    "USD itself refuses this all-zero file, but with its own message, not the size limit",
+)
+def test_usd_over_the_file_size_limit_is_refused(tmp_path: Path) -> None:
+    _sparse(tmp_path / "huge.usdc", FIVE_GIB)
+    refused(tmp_path, "huge.usdc", "kfusd reads files up to")

@@ -22,15 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from kfusd import quat
+from kfusd import limits, quat
 from kfusd.errors import InputError
 from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Track
 
 CMU_METERS_PER_UNIT = 0.0254 / 0.45
 """The CMU/cgspeed BVH unit: the ASF ``length 0.45`` unit, 1/0.45 inch = 0.05644 m."""
 
-MAX_BVH_BYTES = 2 * 1024**3
-"""Refuse BVH files larger than this (2 GiB): the text and its float64 motion would not fit comfortably."""
 
 _AXIS_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
@@ -209,15 +207,13 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
 
     ``units``: metres per BVH unit, or "auto" (see :func:`guess_meters_per_unit`). Raises InputError, with the
     line number, on a malformed file (bad hierarchy, wrong value count on a motion line, a non-numeric value,
-    a truncated file).
+    a truncated file), and before reading a file over :func:`kfusd.limits.max_input_bytes` or one whose
+    parsing would need more memory than :func:`kfusd.limits.memory_budget` (see docs/robustness.md).
     """
     path = Path(path)
+    size = limits.check_file_size(path)
+    limits.check_memory(path, size * limits.BVH_MEMORY_PER_BYTE, f"reading this {limits.format_bytes(size)} BVH")
     try:
-        size = path.stat().st_size
-        if size > MAX_BVH_BYTES:
-            raise InputError(
-                path, f"file is {size / 1024**3:.1f} GiB; the BVH limit is {MAX_BVH_BYTES / 1024**3:.0f} GiB"
-            )
         raw = path.read_bytes()
     except OSError as e:
         raise InputError(path, f"cannot read: {e.strerror or e}") from None

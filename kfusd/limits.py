@@ -1,0 +1,214 @@
+"""Input limits: what kfusd refuses *before* reading or allocating, so that an input too large for the machine
+gets a one-line :class:`~kfusd.errors.InputError` (exit 2) instead of a MemoryError, swapping or the OOM killer.
+
+Readers call, in this order:
+
+1. :func:`check_file_size` before reading a file (any input file, .bin buffers and USD layers included):
+   refuses files over :data:`MAX_INPUT_BYTES` (4 GiB; ``KFUSD_MAX_INPUT_BYTES`` overrides).
+2. :func:`check_memory` with an estimate of the peak memory a step will need, before the step: refuses when the
+   estimate exceeds :func:`memory_budget` (``KFUSD_MAX_MEMORY`` if set, else :data:`MEMORY_SHARE` of what
+   :func:`available_memory` reports).
+3. :func:`check_count` for element counts a file *claims* (keys, joints, accessor elements) before allocating
+   arrays of that size: refuses counts over :data:`MAX_ELEMENTS` (2**31) or whose arrays would not fit the
+   budget.
+
+Estimates are deliberately simple multiples, measured on real files (see docs/robustness.md): a refusal says
+how much was needed and how much was available, and names the environment variable that changes the limit.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from kfusd.errors import InputError, UsageError
+
+GiB = 1024**3
+MiB = 1024**2
+
+MAX_INPUT_BYTES = 4 * GiB
+"""Largest input file kfusd reads (bytes), whatever the memory: 4 GiB. ``KFUSD_MAX_INPUT_BYTES`` overrides."""
+
+MAX_ELEMENTS = 2**31
+"""Most elements (keys x components, or array entries) one file may claim for one array: 2**31."""
+
+MEMORY_SHARE = 0.8
+"""Share of the available memory one kfusd process plans to use (the rest: the interpreter, libraries, other
+processes)."""
+
+BVH_MEMORY_PER_BYTE = 16
+"""Peak memory of :func:`kfusd.io.bvh.read_bvh` per byte of BVH text: 13.4-13.7 measured with tracemalloc on the
+CMU clips of the corpus (the text, its lines, one Python float per value, the float64 arrays), rounded up."""
+
+JSON_MEMORY_PER_BYTE = 12
+"""Peak memory of :func:`json.loads` per byte of JSON (dicts, lists, floats, strings), rounded up."""
+
+_UNITS = {"": 1, "b": 1, "k": 1000, "kb": 1000, "kib": 1024, "m": 1000**2, "mb": 1000**2, "mib": MiB}
+_UNITS |= {"g": 1000**3, "gb": 1000**3, "gib": GiB, "t": 1000**4, "tb": 1000**4, "tib": 1024**4}
+
+
+def parse_bytes(text: str) -> int:
+    """Bytes from ``"512MB"``, ``"1.5GiB"``, ``"4g"`` or a plain integer. ValueError on anything else."""
+    m = re.fullmatch(r"\s*([0-9]+(?:\.[0-9]*)?)\s*([A-Za-z]*)\s*", text)
+    if not m or m.group(2).lower() not in _UNITS:
+        raise ValueError(f"{text!r} is not a size (examples: 500MB, 2GiB, 1000000)")
+    return int(float(m.group(1)) * _UNITS[m.group(2).lower()])
+
+
+def format_bytes(n: float) -> str:
+    """``1.5 GiB``, ``12 MiB``, ``800 B``."""
+    for unit, size in (("TiB", 1024**4), ("GiB", GiB), ("MiB", MiB), ("KiB", 1024)):
+        if n >= size:
+            value = n / size
+            return f"{value:.1f} {unit}" if value < 10 else f"{value:.0f} {unit}"
+    return f"{int(n)} B"
+
+
+def _env_bytes(name: str) -> int | None:
+    raw = os.environ.get(name)
+    if raw is None or not raw.strip():
+        return None
+    try:
+        return parse_bytes(raw)
+    except ValueError as e:
+        raise UsageError(None, f"{name}: {e}") from None
+
+
+def max_input_bytes() -> int:
+    """:data:`MAX_INPUT_BYTES`, or ``KFUSD_MAX_INPUT_BYTES`` when set."""
+    value = _env_bytes("KFUSD_MAX_INPUT_BYTES")
+    return MAX_INPUT_BYTES if value is None else value
+
+
+# --------------------------------------------------------------------------------------------- memory
+
+
+def _read_int(path: Path) -> int | None:
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def _meminfo_available() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _cgroup_available() -> int | None:
+    """Limit minus usage of this process's memory cgroup (v2, else v1); None when unlimited or unknown."""
+    try:
+        lines = Path("/proc/self/cgroup").read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        _, controllers, rel = parts
+        rel = rel.lstrip("/")
+        if controllers == "":  # cgroup v2: walk up, the tightest limit wins
+            best = None
+            d = Path("/sys/fs/cgroup") / rel
+            while True:
+                limit, usage = _read_int(d / "memory.max"), _read_int(d / "memory.current")
+                if limit is not None and usage is not None:
+                    best = min(best, limit - usage) if best is not None else limit - usage
+                if d == Path("/sys/fs/cgroup") or d.parent == d:
+                    break
+                d = d.parent
+            if best is not None:
+                return max(best, 0)
+        elif "memory" in controllers.split(","):
+            for base in (Path("/sys/fs/cgroup/memory") / rel, Path("/sys/fs/cgroup/memory")):
+                limit, usage = _read_int(base / "memory.limit_in_bytes"), _read_int(base / "memory.usage_in_bytes")
+                if limit is not None and usage is not None and limit < 2**60:
+                    return max(limit - usage, 0)
+    return None
+
+
+def _address_space_available() -> int | None:
+    """RLIMIT_AS (soft) minus this process's current virtual size; None when unlimited."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not POSIX
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:
+        return None
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[0])
+        used = pages * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        used = 0
+    return max(soft - used, 0)
+
+
+def available_memory() -> int | None:
+    """Bytes this process can still allocate: the least of the kernel's MemAvailable, the memory cgroup's limit
+    minus its usage, and RLIMIT_AS minus the current address space. None where none of them is known."""
+    found = [v for v in (_meminfo_available(), _cgroup_available(), _address_space_available()) if v is not None]
+    if not found:
+        try:
+            found = [os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")]
+        except (AttributeError, ValueError, OSError):
+            return None
+    return min(found)
+
+
+def memory_budget() -> int | None:
+    """Bytes one step may plan to use: ``KFUSD_MAX_MEMORY`` if set, else :data:`MEMORY_SHARE` of
+    :func:`available_memory`; None when unknown (no check)."""
+    explicit = _env_bytes("KFUSD_MAX_MEMORY")
+    if explicit is not None:
+        return explicit
+    available = available_memory()
+    return None if available is None else int(available * MEMORY_SHARE)
+
+
+# --------------------------------------------------------------------------------------------- checks
+
+
+def check_file_size(path: str | os.PathLike[str], what: str = "file") -> int:
+    """The size of ``path`` in bytes; InputError when it is over :func:`max_input_bytes` (or cannot be read)."""
+    try:
+        size = os.stat(path).st_size
+    except OSError as e:
+        raise InputError(path, f"cannot read {what}: {e.strerror or e}") from None
+    limit = max_input_bytes()
+    if size > limit:
+        raise InputError(
+            path,
+            f"{what} is {format_bytes(size)}; kfusd reads files up to {format_bytes(limit)} "
+            "(set KFUSD_MAX_INPUT_BYTES to change the limit)",
+        )
+    return size
+
+
+def check_memory(path: str | os.PathLike[str] | None, needed_bytes: float, what: str) -> None:
+    """InputError when ``what`` (e.g. "reading this 120 MiB BVH") needs more than :func:`memory_budget`."""
+    budget = memory_budget()
+    if budget is not None and needed_bytes > budget:
+        raise InputError(
+            path,
+            f"{what} needs about {format_bytes(needed_bytes)} of memory but only {format_bytes(budget)} is "
+            "available to kfusd (free memory, or set KFUSD_MAX_MEMORY)",
+        )
+
+
+def check_count(
+    path: str | os.PathLike[str] | None, count: int, what: str, bytes_per_element: int = 8, limit: int = MAX_ELEMENTS
+) -> None:
+    """InputError when a claimed element ``count`` is over ``limit`` or its arrays (``bytes_per_element`` each,
+    all copies included) would not fit the memory budget."""
+    if count > limit:
+        raise InputError(path, f"{what}: {count} elements is over kfusd's limit of {limit}")
+    check_memory(path, count * bytes_per_element, f"{what} ({count} elements)")
