@@ -1,22 +1,92 @@
-"""The sidecar JSON report of a compress run, and its short human summary.
+"""The sidecar JSON report of a compress run, its short human summary, and its printed tables.
 
-The report's schema is ``schemas/report.schema.json``; ``REPORT_VERSION`` changes when a field changes
-meaning or disappears (added fields keep the version).
+The report's schema is ``schemas/report.schema.json`` (JSON Schema 2020-12). ``REPORT_VERSION`` changes when a
+field changes meaning or disappears; added optional fields keep the version.
+
+Units in the report: errors are in the units users think in -- world-space and translation errors in
+**millimetres** (``*_mm``), rotation errors in **degrees** (``*_deg``), scale errors as a scale factor, weight
+errors in weight units; times in seconds (``*_s``); sizes in bytes. ``options`` repeats the run's options as the
+tool takes them (``max_error_m`` in metres). Each track's error appears once, under its key-sharing group; the
+animation level holds the aggregates (worst track of each kind, world-space error per joint).
+
+``animation_bytes`` says how much of a file is animation data, and how that was counted (``method``):
+
+- glTF: the packed bytes of every accessor the animation samplers use (key times shared by samplers counted
+  once, sparse indices and values included), read from the file;
+- BVH: the bytes of the ``MOTION`` section of the file;
+- USD: an **estimate** (``"estimate": true``): the raw payload of the time samples, per animated attribute
+  key times x (8-byte time code + elements x components x component bytes). The file itself (usdc with its
+  compression, usda text, usdz packaging) may hold them in more or fewer bytes.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
+from kfusd.errors import InputError
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.model import Clip
-from kfusd.units import format_length
+from kfusd.model import Clip, Kind, Storage, Track
 
-REPORT_VERSION = 1
+REPORT_VERSION = 2
+"""2: errors in mm / deg / weight units, sizes with animation bytes, warnings as objects."""
+
+QUANTITY = {
+    Kind.ROTATION: "rotation_deg",
+    Kind.TRANSLATION: "translation_mm",
+    Kind.SCALE: "scale",
+    Kind.WEIGHTS: "weights",
+}
+"""The report's name for each kind's local track error."""
+
+TRACK_UNIT = {Kind.ROTATION: "deg", Kind.TRANSLATION: "mm", Kind.SCALE: "scale", Kind.WEIGHTS: "weight"}
+"""The unit of each kind's track error in the report."""
+
+_TO_REPORT_UNIT = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
+"""From kfusd.error's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
+
+_COMPONENT_BYTES = {
+    Storage.FLOAT32: 4,
+    Storage.FLOAT16: 2,
+    Storage.INT8_NORM: 1,
+    Storage.UINT8_NORM: 1,
+    Storage.INT16_NORM: 2,
+    Storage.UINT16_NORM: 2,
+}
+
+_USD_COPY_NOTE = re.compile(r"^wrote (?P<name>.+?): copy of (?P<source>.+?) with ")
+"""The USD writer's note for a layer copy it wrote (see kfusd.io.usd_write.plan)."""
+
+_TOLERANCE_SLACK = 1e-9
+"""Relative slack when checking measured errors against the options' bounds (float rounding only)."""
+
+
+# --------------------------------------------------------------------------------------------------- numbers
+
+
+def _sig(x: float | None, digits: int = 6) -> float | None:
+    """``x`` rounded to ``digits`` significant digits (readable, stable JSON); None stays None."""
+    if x is None:
+        return None
+    x = float(x)
+    if x != x or x in (float("inf"), float("-inf")):
+        return None
+    return float(f"{x:.{digits}g}")
+
+
+def _time(t: float | None) -> float | None:
+    return None if t is None else round(float(t), 6)
+
+
+def _share(after: int, before: int) -> float | None:
+    return round(after / before, 6) if before else None
+
+
+# --------------------------------------------------------------------------------------------------- files
 
 
 def default_report_path(result: CompressResult) -> Path:
@@ -26,126 +96,653 @@ def default_report_path(result: CompressResult) -> Path:
     return result.input.with_name(result.input.stem + ".kf.report.json")
 
 
-def _bytes(paths: list[Path]) -> int:
-    return sum(p.stat().st_size for p in paths if p.exists())
-
-
 def _input_files(path: Path) -> list[Path]:
-    """The input and the files it needs that kfusd also reads (a .gltf's .bin)."""
+    """The file and the files it needs that kfusd also reads and writes (a .gltf's external .bin buffers)."""
     files = [path]
     if path.suffix.lower() == ".gltf":
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
             for b in data.get("buffers", []):
-                uri = b.get("uri")
-                if uri and not uri.startswith("data:"):
-                    files.append(path.parent / uri)
-        except (OSError, ValueError):
+                uri = b.get("uri") if isinstance(b, dict) else None
+                if isinstance(uri, str) and uri and not uri.startswith("data:"):
+                    from urllib.parse import unquote
+
+                    files.append(path.parent / unquote(uri))
+        except (OSError, ValueError, AttributeError):
             pass
     return files
 
 
-def _group_rows(original: Clip, reduced: Clip, error: Any) -> list[dict[str, Any]]:
-    per_track = {}
-    if hasattr(error, "tracks"):
-        per_track = {t.track_id: t for t in error.tracks}
+def _file_rows(paths: list[Path]) -> list[dict[str, Any]]:
+    rows, seen = [], set()
+    for p in paths:
+        if p in seen:
+            continue
+        seen.add(p)
+        rows.append({"path": str(p), "bytes": p.stat().st_size if p.is_file() else None})
+    return rows
+
+
+def _total(rows: list[dict[str, Any]]) -> int:
+    return sum(r["bytes"] or 0 for r in rows)
+
+
+def _usd_layer_sources(notes: list[str]) -> list[Path]:
+    """Input layers of which the USD writer wrote thinned copies (from its notes), so the input total counts the
+    same files the output total does."""
+    out = []
+    for n in notes:
+        m = _USD_COPY_NOTE.match(n)
+        if m:
+            out.append(Path(m.group("source")))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------- animation bytes
+
+
+def gltf_animation_bytes(path: Path) -> int:
+    """Packed bytes of the accessors animation samplers use in the glTF file ``path`` (each accessor once; sparse
+    parts included). InputError if the file cannot be read."""
+    from kfusd.io.gltf_accessors import AccessorError, accessor_parts
+    from kfusd.io.gltf_read import load_container
+
+    doc = load_container(path).doc
+    accessors = doc.get("accessors") or []
+    used: set[int] = set()
+    for anim in doc.get("animations") or []:
+        for sampler in anim.get("samplers") or [] if isinstance(anim, dict) else []:
+            for key in ("input", "output"):
+                index = sampler.get(key) if isinstance(sampler, dict) else None
+                if isinstance(index, int) and 0 <= index < len(accessors):
+                    used.add(index)
+    total = 0
+    for i in sorted(used):
+        try:
+            total += sum(length for _part, length in accessor_parts(accessors[i]))
+        except (AccessorError, KeyError, TypeError) as e:
+            raise InputError(path, f"accessor {i}: {e}") from None
+    return total
+
+
+def bvh_motion_bytes(path: Path) -> int:
+    """Bytes of the MOTION section of a BVH file (from the ``MOTION`` line to the end)."""
+    data = path.read_bytes()
+    m = re.search(rb"(?m)^[ \t]*MOTION\b", data)
+    return len(data) - m.start() if m else 0
+
+
+def track_payload_bytes(track: Track) -> int:
+    """Raw bytes of a track's values as stored (keys x components x component bytes; CUBICSPLINE x 3)."""
+    per_key = track.components * _COMPONENT_BYTES.get(track.storage, 4)
+    return track.keys * per_key * (3 if track.in_tangents is not None else 1)
+
+
+def usd_sample_bytes(clips: list[Clip]) -> int:
+    """Estimated raw payload of USD time samples: per key-sharing group (one attribute) its key times x
+    (8-byte time code + the values of every member track at one time)."""
+    total = 0
+    for clip in clips:
+        for tracks in clip.groups().values():
+            total += 8 * tracks[0].keys + sum(track_payload_bytes(t) for t in tracks)
+    return total
+
+
+def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str, Any] | None:
+    """``{"bytes", "method", "estimate"}`` for a file of format ``fmt`` holding ``clips``; None if unknown."""
+    main = files[0] if files else None
+    try:
+        if fmt == "gltf" and main is not None and main.is_file():
+            return {
+                "bytes": gltf_animation_bytes(main),
+                "method": "glTF accessors of animation samplers, packed, each counted once",
+                "estimate": False,
+            }
+        if fmt == "bvh" and main is not None and main.is_file():
+            return {"bytes": bvh_motion_bytes(main), "method": "BVH MOTION section", "estimate": False}
+    except (InputError, OSError):
+        return None
+    if fmt == "usd":
+        return {
+            "bytes": usd_sample_bytes(clips),
+            "method": "USD time samples: key times x (8-byte time code + elements x components x component bytes)",
+            "estimate": True,
+        }
+    return None
+
+
+def _format_of(path: Path) -> str | None:
+    from kfusd.io import format_of
+
+    try:
+        return format_of(path)
+    except InputError:
+        return None
+
+
+# --------------------------------------------------------------------------------------------------- errors
+
+
+def _stat(max_v: float, mean_v: float, joint: str | None, time: float | None, track: str | None = None) -> dict:
+    out = {"max": _sig(max_v), "mean": _sig(mean_v), "joint": joint, "time_s": _time(time)}
+    if track is not None:
+        out["track"] = track
+    return out
+
+
+def _track_error_stats(track_errors: list[Any]) -> dict[str, dict[str, Any]]:
+    """Per quantity (rotation_deg, translation_mm, scale, weights): the worst track's max (with its joint, track id
+    and time) and the mean over all samples of all tracks of that kind, in the report's units."""
+    by_kind: dict[Kind, list[Any]] = {}
+    for te in track_errors:
+        by_kind.setdefault(te.kind, []).append(te)
+    out = {}
+    for kind in (Kind.ROTATION, Kind.TRANSLATION, Kind.SCALE, Kind.WEIGHTS):
+        tes = by_kind.get(kind)
+        if not tes:
+            continue
+        f = _TO_REPORT_UNIT[kind]
+        worst = max(tes, key=lambda te: te.max)
+        mean = sum(te.mean for te in tes) / len(tes)
+        out[QUANTITY[kind]] = _stat(worst.max * f, mean * f, worst.joint, worst.time_of_max, worst.track_id)
+    return out
+
+
+def _clip_error(err: Any, has_joints: bool) -> dict[str, Any]:
+    """The animation-level error block: world-space position (mm) and the local track aggregates."""
+    out: dict[str, Any] = {
+        "samples": int(err.samples),
+        "virtual_distance_mm": _sig(err.virtual_distance_m * 1e3),
+        "position_mm": None,
+        "joint_origin_max_mm": None,
+    }
+    if has_joints:
+        out["position_mm"] = _stat(
+            err.position_max_m * 1e3, err.position_mean_m * 1e3, err.position_max_joint, err.position_max_time
+        )
+        out["joint_origin_max_mm"] = _sig(err.joint_position_max_m * 1e3)
+    out.update(_track_error_stats(err.tracks))
+    # Transitional (deprecated): kfusd.cli and kfusd.api still read this metre value; once they read
+    # summary.max_position_error_mm (see max_position_error_m), drop it here and in the schema.
+    out["position_max_m"] = _sig(err.position_max_m)
+    return out
+
+
+def _joint_rows(err: Any) -> list[dict[str, Any]]:
+    return [
+        {
+            "joint": j.joint,
+            "max_mm": _sig(j.max_m * 1e3),
+            "mean_mm": _sig(j.mean_m * 1e3),
+            "time_s": _time(j.time_of_max),
+        }
+        for j in err.joints
+    ]
+
+
+def _group_rows(original: Clip, reduced: Clip, err: Any) -> list[dict[str, Any]]:
+    per_track = {te.track_id: te for te in err.tracks}
     reduced_by_id = {t.id: t for t in reduced.tracks}
+    names = original.skeleton.names
     rows = []
     for group, tracks in original.groups().items():
+        after = [reduced_by_id.get(t.id) for t in tracks]
         track_rows = []
-        for t in tracks:
-            r = reduced_by_id.get(t.id, t)
+        for t, r in zip(tracks, after, strict=True):
+            te = per_track.get(t.id)
             row: dict[str, Any] = {
                 "id": t.id,
-                "joint": original.skeleton.joints[t.joint].name if t.joint >= 0 else None,
+                "joint": names[t.joint] if t.joint >= 0 else None,
                 "kind": t.kind.value,
                 "interpolation": t.interpolation.value,
+                "storage": t.storage.value,
                 "keys_before": t.keys,
-                "keys_after": r.keys,
+                "keys_after": r.keys if r is not None else 0,
+                "error": None,
             }
-            te = per_track.get(t.id)
             if te is not None:
-                row["error"] = te.to_dict()
+                f = _TO_REPORT_UNIT[t.kind]
+                row["error"] = {
+                    "unit": TRACK_UNIT[t.kind],
+                    "max": _sig(te.max * f),
+                    "mean": _sig(te.mean * f),
+                    "time_s": _time(te.time_of_max),
+                }
             track_rows.append(row)
+        kinds = {t.kind.value for t in tracks}
         rows.append(
             {
                 "group": group,
+                "kind": kinds.pop() if len(kinds) == 1 else "mixed",
                 "tracks_count": len(tracks),
-                "keys_before": tracks[0].keys if len({t.keys for t in tracks}) == 1 else None,
-                "keys_after": reduced_by_id.get(tracks[0].id, tracks[0]).keys,
+                "key_times_before": max(t.keys for t in tracks),
+                "key_times_after": max((r.keys for r in after if r is not None), default=0),
+                "keys_before": sum(t.keys for t in tracks),
+                "keys_after": sum(r.keys for r in after if r is not None),
+                "error": _track_error_stats([per_track[t.id] for t in tracks if t.id in per_track]),
                 "tracks": track_rows,
             }
         )
     return rows
 
 
-def clip_entry(res: ClipResult) -> dict[str, Any]:
+def _paper_entry(res: ClipResult) -> dict[str, Any] | None:
+    """Tables 1-2 of the paper (rows with their graph order and ISD threshold, and the Average row)."""
+    paper = res.paper
+    if paper is None:
+        return None
+    table = paper.table.to_dict()
+    rotations = [t for t in paper.tracks if t.kind == Kind.ROTATION]
+    for row, t in zip(table["rows"], rotations, strict=True):
+        row["order"] = t.order
+        row["threshold"] = _sig(t.threshold)
+    for row in table["rows"] + ([table["average"]] if table["average"] else []):
+        row["ratio"] = _sig(row["ratio"])
+        for k in ("F", "H", "P", "B", "Lap", "Del"):
+            if isinstance(row.get(k), float):
+                row[k] = _sig(row[k])
+    return {"ratio_definition": "(F - Del) / F, the share of frames removed", **table}
+
+
+def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
+    """For the bounded method without a budget: whether the measured errors keep the options' bounds."""
+    if options.method != "bounded" or options.keep is not None:
+        return None
+    err = res.error
+    slack = 1.0 + _TOLERANCE_SLACK
+    ok = err.position_max_m <= options.max_error_m * slack and err.weights_max <= options.max_weight_error * slack
+    if options.max_rotation_deg is not None:
+        ok = ok and err.rotation_max_deg <= options.max_rotation_deg * slack
+    return bool(ok)
+
+
+def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
+    """The report entry of one animation."""
+    clip, err = res.original, res.error
+    times = clip.sample_times()
+    has_joints = len(clip.skeleton) > 0
     entry: dict[str, Any] = {
-        "name": res.original.name,
-        "joints": len(res.original.skeleton),
-        "tracks": len(res.original.tracks),
-        "meters_per_unit": res.original.skeleton.meters_per_unit,
-        "keys_before": res.original.keys,
+        "name": clip.name,
+        "joints": len(clip.skeleton),
+        "tracks": len(clip.tracks),
+        "groups_count": len(clip.groups()),
+        "meters_per_unit": clip.skeleton.meters_per_unit,
+        "up_axis": clip.skeleton.up_axis,
+        "frame_rate": clip.frame_rate,
+        "duration_s": _time(float(times[-1] - times[0]) if len(times) else 0.0),
+        "keys_before": clip.keys,
         "keys_after": res.reduced.keys,
+        "kept_share": _share(res.reduced.keys, clip.keys),
         "seconds": round(res.seconds, 4),
-        "error": res.error.to_dict() if hasattr(res.error, "to_dict") else None,
-        "groups": _group_rows(res.original, res.reduced, res.error),
+        "within_tolerance": None if options is None else _within_tolerance(res, options),
+        "error": _clip_error(err, has_joints),
+        "joints_error": _joint_rows(err) if has_joints else [],
+        "groups": _group_rows(clip, res.reduced, err),
+        "paper": _paper_entry(res),
     }
-    if res.paper is not None and hasattr(res.paper, "to_dict"):
-        entry["paper"] = res.paper.to_dict()
     return entry
 
 
-def build_report(result: CompressResult) -> dict[str, Any]:
-    """The report as a JSON-ready dict."""
-    in_files = _input_files(result.input)
+# --------------------------------------------------------------------------------------------------- warnings
+
+
+def _warnings(result: CompressResult, entries: list[dict[str, Any]], in_bytes: int, out_bytes: int | None) -> list:
+    out: list[dict[str, Any]] = [{"code": "note", "message": n} for n in result.notes]
+    for res, entry in zip(result.clips, entries, strict=True):
+        name = res.original.name
+        if not res.original.tracks:
+            out.append({"code": "no_tracks", "animation": name, "message": f"{name}: no animated tracks"})
+        single = [t.id for t in res.original.tracks if t.keys == 1]
+        if single:
+            out.append(
+                {
+                    "code": "single_key",
+                    "animation": name,
+                    "tracks": single,
+                    "message": f"{name}: {len(single)} track(s) hold a single key (a constant; nothing to reduce)"
+                    + f", e.g. {single[0]}",
+                }
+            )
+        if entry["within_tolerance"] is False:
+            e = entry["error"]
+            pos = e["position_mm"]
+            where = f" at {pos['joint']} t={pos['time_s']:.3f}s" if pos and pos["joint"] else ""
+            out.append(
+                {
+                    "code": "over_tolerance",
+                    "animation": name,
+                    "message": f"{name}: measured error exceeds the options' bounds (position "
+                    f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)})",
+                }
+            )
+    if out_bytes is not None and result.written and out_bytes > in_bytes:
+        out.append(
+            {
+                "code": "output_larger",
+                "message": f"the output files ({out_bytes} bytes) are larger than the input ({in_bytes} bytes)",
+            }
+        )
+    return out
+
+
+# --------------------------------------------------------------------------------------------------- report
+
+
+def build_report(result: CompressResult, config: Path | str | None = None) -> dict[str, Any]:
+    """The report as a JSON-ready dict (see ``schemas/report.schema.json``). ``config``: the config file whose
+    settings applied, if any."""
+    in_paths = _input_files(result.input)
+    if result.input_format == "usd":
+        in_paths += [p for p in _usd_layer_sources(result.notes) if p not in in_paths]
+    in_files = _file_rows(in_paths)
+    in_bytes = _total(in_files)
+    entries = [clip_entry(c, result.options) for c in result.clips]
+    output = None
+    out_bytes = None
+    if result.output is not None:
+        out_format = _format_of(result.output)
+        out_paths: list[Path] = []
+        for p in result.written:
+            out_paths += _input_files(p)
+        out_files = _file_rows(out_paths)
+        out_bytes = _total(out_files) if result.written else None
+        output = {
+            "path": str(result.output),
+            "format": out_format,
+            "written": bool(result.written),
+            "bytes": out_bytes,
+            "files": out_files,
+            "animation_bytes": _animation_bytes(out_format or "", out_paths, [c.reduced for c in result.clips])
+            if result.written
+            else None,
+        }
+    options = result.options.to_dict()
+    if result.input_format == "bvh":
+        options["bvh_units"] = result.options.bvh_units
+    before = sum(c.original.keys for c in result.clips)
+    after = sum(c.reduced.keys for c in result.clips)
+    tolerance = [e["within_tolerance"] for e in entries if e["within_tolerance"] is not None]
+    worst = max(
+        (e for e in entries if e["error"]["position_mm"] is not None),
+        key=lambda e: e["error"]["position_mm"]["max"],
+        default=None,
+    )
     return {
         "report_version": REPORT_VERSION,
         "tool": {"name": "kfusd", "version": __version__},
-        "options": result.options.to_dict(),
-        "input": {"path": str(result.input), "format": result.input_format, "bytes": _bytes(in_files)},
-        "output": None
-        if result.output is None
-        else {
-            "path": str(result.output),
-            "written": [str(p) for p in result.written],
-            "bytes": _bytes(result.written),
+        "options": options,
+        "config": None if config is None else str(config),
+        "input": {
+            "path": str(result.input),
+            "format": result.input_format,
+            "bytes": in_bytes,
+            "files": in_files,
+            "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
         },
+        "output": output,
         "wall_seconds": round(result.seconds, 4),
-        "keys_before": sum(c.original.keys for c in result.clips),
-        "keys_after": sum(c.reduced.keys for c in result.clips),
-        "animations": [clip_entry(c) for c in result.clips],
-        "warnings": list(result.notes),
+        "keys_before": before,
+        "keys_after": after,
+        "summary": {
+            "animations": len(entries),
+            "kept_share": _share(after, before),
+            "max_position_error_mm": None if worst is None else worst["error"]["position_mm"]["max"],
+            "max_position_error_at": None
+            if worst is None
+            else {
+                "animation": worst["name"],
+                "joint": worst["error"]["position_mm"]["joint"],
+                "time_s": worst["error"]["position_mm"]["time_s"],
+            },
+            "within_tolerance": all(tolerance) if tolerance else None,
+        },
+        "animations": entries,
+        "warnings": _warnings(result, entries, in_bytes, out_bytes),
     }
 
 
+def max_position_error_m(report: dict[str, Any]) -> float | None:
+    """The largest world-space position error over all animations of a report, metres (None: none measured)."""
+    mm = report.get("summary", {}).get("max_position_error_mm")
+    return None if mm is None else mm / 1e3
+
+
 def dumps(report: dict[str, Any]) -> str:
-    """Stable JSON text (sorted keys are not used: the order above reads top-down)."""
+    """Stable JSON text (keys in the order built: the report reads top-down)."""
     return json.dumps(report, indent=2, allow_nan=False) + "\n"
 
 
 def write_report(report: dict[str, Any], path: Path) -> None:
-    write_bytes_atomic(path, dumps(report).encode("utf-8"))
+    """Write ``report`` to ``path`` atomically."""
+    write_bytes_atomic(Path(path), dumps(report).encode("utf-8"))
 
 
-def summary_lines(result: CompressResult) -> list[str]:
-    """A short human summary (the CLI prints it on stderr)."""
-    lines = []
-    before = sum(c.original.keys for c in result.clips)
-    after = sum(c.reduced.keys for c in result.clips)
+# --------------------------------------------------------------------------------------------------- human text
+
+
+def _mm(v: float | None) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.3g} mm" if v < 1000 else f"{v / 1e3:.3g} m"
+
+
+def _size(n: int | None) -> str:
+    if n is None:
+        return "-"
+    if n < 10_000:
+        return f"{n} B"
+    if n < 10_000_000:
+        return f"{n / 1e3:.1f} kB"
+    return f"{n / 1e6:.1f} MB"
+
+
+def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, max_warnings: int = 3) -> list[str]:
+    """A short human summary (the CLI prints it on stderr): one line per file, one per animation (keys before and
+    after, the largest position error with its joint and time), and at most ``max_warnings`` warnings."""
+    report = report if report is not None else build_report(result)
+    before, after = report["keys_before"], report["keys_after"]
     share = f"{100.0 * after / before:.1f}%" if before else "-"
-    dest = result.output if result.output is not None else "(no animation file written)"
-    lines.append(f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {result.seconds:.2f} s")
-    for c in result.clips:
-        err = c.error
-        pos = getattr(err, "position_max_m", None)
-        where = ""
-        if pos is not None and getattr(err, "position_max_joint", None):
-            where = f" at {err.position_max_joint} t={err.position_max_time:.3f}s"
-        pos_text = format_length(pos) if pos is not None else "n/a"
-        lines.append(
-            f"  {c.original.name}: {c.original.keys} -> {c.reduced.keys} keys, max position error {pos_text}{where}"
-        )
-    for n in result.notes:
-        lines.append(f"  note: {n}")
+    if result.output is None:
+        dest = "(no animation file written)"
+    else:
+        dest = f"{result.output}" if result.written else f"{result.output} (dry run: not written)"
+    size = _size(report["input"]["bytes"])
+    if report["output"] is not None and report["output"]["bytes"] is not None:
+        size += f" -> {_size(report['output']['bytes'])}"
+    lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
+    for a in report["animations"]:
+        pos = a["error"]["position_mm"]
+        if pos is not None:
+            text = f"max position error {_mm(pos['max'])}"
+            if pos["joint"] is not None and pos["time_s"] is not None:
+                text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
+        elif "weights" in a["error"]:
+            w = a["error"]["weights"]
+            text = f"max weight error {w['max']:.3g} at t={w['time_s']:.3f}s"
+        else:
+            text = "no error measured"
+        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {text}")
+    warnings = report["warnings"]
+    for w in warnings[:max_warnings]:
+        lines.append(f"  warning: {w['message']}")
+    if len(warnings) > max_warnings:
+        lines.append(f"  ({len(warnings) - max_warnings} more warning(s) in the report)")
     return lines
+
+
+def _table(head: list[str], rows: list[list[str]], align: str | None = None) -> list[str]:
+    """Plain-text columns; ``align`` has one letter per column, "l" (left) or "r" (right; default for all
+    columns but the first)."""
+    align = align or "l" + "r" * (len(head) - 1)
+    widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
+
+    def line(r: list[str]) -> str:
+        cells = [c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(r, widths, align, strict=True)]
+        return "  ".join(cells).rstrip()
+
+    body = [line(r) for r in rows]
+    return [line(head), "-" * max(len(b) for b in [line(head)] + body)] + body
+
+
+def _num(v: float | None, fmt: str = ".3g") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _where(stat: dict[str, Any]) -> str:
+    parts = []
+    if stat.get("joint"):
+        parts.append(str(stat["joint"]))
+    elif stat.get("track"):
+        parts.append(str(stat["track"]))
+    if stat.get("time_s") is not None:
+        parts.append(f"t={stat['time_s']:.3f}s")
+    return " ".join(parts)
+
+
+_QUANTITY_LABEL = {
+    "rotation_deg": ("rotation", "deg"),
+    "translation_mm": ("translation", "mm"),
+    "scale": ("scale", ""),
+    "weights": ("weights", ""),
+}
+
+
+def _paper_table_text(paper: dict[str, Any], title: str) -> str:
+    from kfusd.paper import PaperTable, PartRow
+
+    def row(d: dict[str, Any]) -> PartRow:
+        axes = tuple(float(d[k]) for k in ("H", "P", "B") if d.get(k) is not None)
+        return PartRow(d["name"], float(d["F"]), axes, float(d["Lap"]), float(d["Del"]))
+
+    rows = tuple(row(r) for r in paper["rows"])
+    avg = row(paper["average"]) if paper.get("average") else None
+    return PaperTable(rows, avg).format(title)
+
+
+def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
+    rate = f" at {a['frame_rate']:g} fps" if a.get("frame_rate") else ""
+    share = f" ({100 * a['kept_share']:.1f}% kept)" if a.get("kept_share") is not None else ""
+    lines = [
+        f"animation {a['name']}: {a['joints']} joints, {a['tracks']} tracks in {a['groups_count']} key-sharing "
+        f"groups, {a['duration_s']:.3f} s{rate}",
+        f"  keys {a['keys_before']} -> {a['keys_after']}{share}, {a['seconds']:.2f} s"
+        + (
+            ""
+            if a.get("within_tolerance") is None
+            else f", within tolerance: {'yes' if a['within_tolerance'] else 'NO'}"
+        ),
+        "",
+    ]
+    e = a["error"]
+    rows = []
+    if e.get("position_mm") is not None:
+        p = e["position_mm"]
+        rows.append(["world position (joints + points)", "mm", _num(p["max"]), _num(p["mean"]), _where(p)])
+        rows.append(["world position (joint origins)", "mm", _num(e["joint_origin_max_mm"]), "", ""])
+    for q, (label, unit) in _QUANTITY_LABEL.items():
+        if q in e:
+            s = e[q]
+            rows.append([f"local {label}", unit, _num(s["max"]), _num(s["mean"]), _where(s)])
+    if rows:
+        lines += ["  " + s for s in _table(["error", "unit", "max", "mean", "where (max)"], rows, "llrrl")]
+        lines.append(
+            f"  (measured at {e['samples']} sample times; points {_num(e['virtual_distance_mm'], 'g')} mm from "
+            "each joint)"
+        )
+        lines.append("")
+    joints = sorted(a.get("joints_error") or [], key=lambda j: -(j["max_mm"] or 0.0))[:worst_joints]
+    if joints:
+        lines.append(f"  worst joints (world-space position error, {len(joints)} of {len(a['joints_error'])}):")
+        jrows = [[j["joint"], _num(j["max_mm"]), _num(j["mean_mm"]), _num(j["time_s"], ".3f")] for j in joints]
+        lines += ["  " + s for s in _table(["joint", "max mm", "mean mm", "at s"], jrows)]
+        lines.append("")
+    by_kind: dict[str, list[int]] = {}
+    for g in a["groups"]:
+        for t in g["tracks"]:
+            k = by_kind.setdefault(f"{t['kind']} {t['interpolation']}", [0, 0, 0])
+            k[0] += 1
+            k[1] += t["keys_before"]
+            k[2] += t["keys_after"]
+    if by_kind:
+        krows = [
+            [k, str(n), str(b), str(af), f"{100 * af / b:.1f}%" if b else "-"] for k, (n, b, af) in by_kind.items()
+        ]
+        lines += ["  " + s for s in _table(["channels", "tracks", "keys before", "after", "kept"], krows)]
+        lines.append("")
+    if a.get("paper"):
+        table = _paper_table_text(a["paper"], "  Tables 1-2 (Matsuda & Kondo): Ratio = (F - Del) / F, frames removed")
+        lines += [("  " + s if not s.startswith("  ") else s) for s in table.splitlines()]
+        lines.append("")
+    return lines
+
+
+def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
+    """A saved report as plain-text tables for humans (``kfusd report``): the run, then per animation its keys,
+    errors, the ``worst_joints`` joints with the largest position error, its channels, and the paper's table
+    when present; then the warnings."""
+    inp, out = report["input"], report["output"]
+    opts = report["options"]
+    lines = [f"kfusd {report['tool']['version']} report (version {report['report_version']})", ""]
+
+    def sizes(side: dict[str, Any]) -> str:
+        text = f"{side['bytes']} bytes" if side.get("bytes") is not None else "not written"
+        ab = side.get("animation_bytes")
+        if ab:
+            text += f", animation data {'~' if ab['estimate'] else ''}{ab['bytes']} bytes ({ab['method']})"
+        return text
+
+    lines.append(f"input    {inp['path']} ({inp['format']}): {sizes(inp)}")
+    if out is not None:
+        lines.append(f"output   {out['path']} ({out['format']}): {sizes(out)}")
+    else:
+        lines.append("output   (none written)")
+    shown = [f"method {opts['method']}"]
+    if opts.get("keep") is not None:
+        shown.append(f"keep {opts['keep']:g}")
+    if opts["method"] == "paper":
+        shown.append(f"threshold {opts.get('threshold')}")
+    else:
+        shown.append(f"max error {_mm(opts['max_error_m'] * 1e3)}")
+        if opts.get("max_rotation_deg") is not None:
+            shown.append(f"max rotation {opts['max_rotation_deg']:g} deg")
+        shown.append(f"max weight error {opts['max_weight_error']:g}")
+    shown.append(f"virtual points {_mm(opts['virtual_distance_m'] * 1e3)}")
+    if "bvh_units" in opts:
+        shown.append(f"BVH units {opts['bvh_units']}")
+    lines.append(f"options  {', '.join(shown)}")
+    lines.append(f"config   {report.get('config') or '(none)'}")
+    before, after = report["keys_before"], report["keys_after"]
+    share = f" ({100 * after / before:.1f}% kept)" if before else ""
+    lines.append(
+        f"result   keys {before} -> {after}{share} in {len(report['animations'])} animation(s), "
+        f"{report['wall_seconds']:.2f} s"
+    )
+    lines.append("")
+    for a in report["animations"]:
+        lines += _animation_text(a, worst_joints)
+    if report["warnings"]:
+        lines.append("warnings:")
+        lines += [f"  - [{w['code']}] {w['message']}" for w in report["warnings"]]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def format_report_file(path: Path) -> str:
+    """:func:`format_report` of the JSON report at ``path``; InputError if it is not a readable kfusd report of a
+    version this kfusd understands."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except OSError as e:
+        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not a JSON file: {e}") from None
+    if not isinstance(data, dict) or "report_version" not in data:
+        raise InputError(path, "not a kfusd report (no report_version)")
+    if data["report_version"] != REPORT_VERSION:
+        raise InputError(path, f"report version {data['report_version']!r}; this kfusd reads version {REPORT_VERSION}")
+    try:
+        return format_report(data)
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise InputError(path, f"malformed kfusd report ({type(e).__name__}: {e})") from None
