@@ -338,9 +338,8 @@ def _huge(how: str) -> Callable[[Path], tuple[str, tuple[str, ...]]]:
         elif how == "every count":
             for acc in doc["accessors"]:
                 acc["count"] = 2**31
-        elif how == "no bufferView":
-            del doc["accessors"][1]["bufferView"]
-            doc["accessors"][1]["count"] = 2**31
+        elif how == "no bufferView":  # all zeros (the spec allows it): the reader would have to make them
+            del doc["accessors"][0]["bufferView"]
             doc["accessors"][0]["count"] = 2**31
         elif how == "sparse count":
             doc["accessors"][2]["sparse"] = {
@@ -877,3 +876,17 @@ def test_gltf_over_the_file_size_limit_is_refused(tmp_path: Path, suffix: str) -
 def test_usd_over_the_file_size_limit_is_refused(tmp_path: Path) -> None:
     _sparse(tmp_path / "huge.usdc", FIVE_GIB)
     refused(tmp_path, "huge.usdc", "kfusd reads files up to")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="kfusd/io/gltf_accessors.py read_accessor_raw zero-fills an accessor without bufferView up to "
+    "MAX_ZERO_FILLED (2**26 components) without a memory check: 2**26 key times make the reader allocate ~1.3 GB "
+    "(float32, float64, np.diff) for a 1 KB file; MemoryError (exit 3) under a 1 GiB limit",
+)
+def test_zero_filled_accessor_of_2_26_times_is_refused_without_allocating(tmp_path: Path) -> None:
+    doc, blob = small_gltf_doc()
+    del doc["accessors"][0]["bufferView"]
+    doc["accessors"][0]["count"] = 2**26
+    name = _glb(tmp_path, doc, blob, "zeros.glb")
+    refused(tmp_path, name, memory_limit=MEMORY_LIMIT_BYTES)
