@@ -9,7 +9,7 @@
   name: kfusd check (animation keys already thinned)
   description: >-
     Fails when a USD or glTF animation could still shed more than the policy's share of its keys at the error
-    tolerance (default 10% at 1mm): run `kfusd compress --in-place` on it. Reads kfusd.toml / [tool.kfusd].
+    tolerance (default 20% at 1mm): run `kfusd compress --in-place` on it. Reads kfusd.toml / [tool.kfusd].
   entry: kfusd check
   language: python
   files: '\.(usd|usda|usdc|usdz|glb|gltf)$'

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from kfusd.check import CheckOutcome, check_file
+from kfusd.check import DEFAULT_MAX_SAVINGS, CheckOutcome, check_file
 from kfusd.compress import CompressOptions, CompressResult, compress_document, compress_file
 from kfusd.errors import UsageError
 from kfusd.units import parse_length
@@ -40,8 +40,9 @@ class Report:
     @property
     def max_error_m(self) -> float | None:
         """Largest verified world-space position error over all animations, metres (None: nothing measured)."""
-        errs = [a["error"]["position_max_m"] for a in self.data["animations"] if a.get("error")]
-        return max(errs) if errs else None
+        from kfusd.report import max_position_error_m
+
+        return max_position_error_m(self.data)
 
     @property
     def output(self) -> Path | None:
@@ -126,20 +127,49 @@ def compress_gltf(gltf: Any, output: str | Path, *, report: str | Path | bool | 
     """Thin the animations of a loaded ``pygltflib.GLTF2`` (as returned by ``GLTF2().load(path)``) and write the
     result to ``output`` (.glb or .gltf). The object itself is not changed. ``options`` as in :func:`compress`.
     """
-    from kfusd.io.gltf import GltfDocument
-
-    doc = GltfDocument.from_pygltflib(gltf)
+    doc = _gltf_document(gltf)
     result = compress_document(doc, output, make_options(**options))
     return _finish(result, report)
 
 
+def _gltf_document(gltf: Any) -> Any:  # -> kfusd.io.gltf.GltfDocument
+    """A GltfDocument of a loaded ``pygltflib.GLTF2``, read from its JSON and buffers without changing it.
+
+    External ``.bin`` files resolve against the folder it was loaded from (pygltflib's ``_path``); a GLB's
+    binary chunk is its ``binary_blob()``. Uses ``GltfDocument.from_pygltflib`` where the adapter has one.
+    """
+    from kfusd.io.gltf import GltfDocument
+
+    if hasattr(GltfDocument, "from_pygltflib"):
+        return GltfDocument.from_pygltflib(gltf)
+    from kfusd.errors import InputError
+    from kfusd.io.gltf_accessors import AccessorError, check_document
+    from kfusd.io.gltf_read import Container, _load_buffers, read_animations
+
+    folder = Path(getattr(gltf, "_path", None) or ".")
+    blob = gltf.binary_blob()
+    name = getattr(gltf, "_name", None) or ("memory.glb" if blob is not None else "memory.gltf")
+    path = folder / name
+    try:
+        doc = json.loads(gltf.to_json())
+    except (TypeError, ValueError) as e:
+        raise InputError(path, f"cannot serialize the loaded glTF: {e}") from None
+    container = Container(path, doc, _load_buffers(path, doc, blob), blob is not None)
+    try:
+        check_document(container.doc, container.buffers)
+    except AccessorError as e:
+        raise InputError(path, str(e)) from None
+    animations, sources = read_animations(container)
+    return GltfDocument(container, animations, sources)
+
+
 def check_asset(
-    path: str | Path, *, against: str | Path | None = None, max_savings: float = 0.10, **options: Any
+    path: str | Path, *, against: str | Path | None = None, max_savings: float = DEFAULT_MAX_SAVINGS, **options: Any
 ) -> CheckOutcome:
     """The pre-publish policy of ``kfusd check`` on one file; writes nothing.
 
     Fails (``passed`` False, ``reason`` one line) when reducing at the tolerance would shed more than
-    ``max_savings`` (share of keys, default 0.10) of the keys, or, with ``against=SOURCE``, when the file's
+    ``max_savings`` (share of keys, default 0.20) of the keys, or, with ``against=SOURCE``, when the file's
     world-space error against SOURCE exceeds ``max_error``. ``options`` as in :func:`compress`.
     """
     if not 0.0 <= max_savings <= 1.0:

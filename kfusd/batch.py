@@ -73,9 +73,28 @@ def _hidden_below(f: Path, root: Path) -> bool:
     return any(part.startswith(".") for part in f.relative_to(root).parts[:-1])
 
 
-def run_parallel(func: Callable[[T], Any], items: list[T], jobs: int) -> list[Any]:
-    """``[func(i) for i in items]``, in ``jobs`` processes when jobs > 1; results in input order."""
+def run_parallel(
+    func: Callable[[T], Any],
+    items: list[T],
+    jobs: int,
+    on_error: Callable[[T, BaseException], Any] | None = None,
+) -> list[Any]:
+    """``[func(i) for i in items]``, in ``jobs`` processes when jobs > 1; results in input order.
+
+    In processes, an exception that escapes ``func`` (or a worker that dies, e.g. in native code) becomes
+    ``on_error(item, exception)`` for that item when ``on_error`` is given, so the other results survive;
+    without it, the exception propagates.
+    """
     if jobs <= 1 or len(items) <= 1:
         return [func(i) for i in items]
     with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
-        return list(pool.map(func, items))
+        futures = [pool.submit(func, i) for i in items]
+        results = []
+        for item, future in zip(items, futures, strict=True):
+            try:
+                results.append(future.result())
+            except Exception as e:
+                if on_error is None:
+                    raise
+                results.append(on_error(item, e))
+        return results

@@ -13,11 +13,13 @@ import json
 import sys
 import traceback
 from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from kfusd import __version__
+from kfusd.check import DEFAULT_MAX_SAVINGS
 from kfusd.errors import KfusdError, UsageError
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
@@ -51,7 +53,7 @@ BUILTIN_SETTINGS: dict[str, Any] = {
     "keep": None,
     "threshold": 0.13,
     "units": "auto",
-    "check_max_savings": 0.10,
+    "check_max_savings": DEFAULT_MAX_SAVINGS,
 }
 
 
@@ -177,17 +179,27 @@ def run_job(job: Job) -> dict[str, Any]:
     return row
 
 
+def _worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
+    """The row of an input whose worker process failed outside :func:`run_job` (e.g. it crashed)."""
+    problem = "the worker process died" if isinstance(e, BrokenProcessPool) else f"{type(e).__name__}: {_one_line(e)}"
+    return {
+        "input": str(job.path),
+        "status": "error",
+        "exit_code": EXIT_INTERNAL,
+        "message": f"{job.path}: internal error: {problem} (rerun with --jobs 1 --debug)",
+    }
+
+
 def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | None = None) -> dict[str, Any]:
     from kfusd.compress import compress_file
-    from kfusd.report import build_report, default_report_path, dumps, summary_lines, write_report
+    from kfusd.report import build_report, default_report_path, dumps, max_position_error_m, summary_lines, write_report
 
     settings, config = settings_for(args, path)
     options = options_from(settings)
     if args.in_place and path.suffix.lower() == ".bvh":
         raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
     result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run)
-    report = build_report(result)
-    report["config"] = None if config is None else str(config)
+    report = build_report(result, config)
     report_path = None
     if args.report == "-":
         sys.stdout.write(dumps(report))
@@ -207,9 +219,7 @@ def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | 
         "keys_after": report["keys_after"],
         "bytes_before": report["input"]["bytes"],
         "bytes_after": None if report["output"] is None else report["output"]["bytes"],
-        "max_error_m": max(
-            (a["error"]["position_max_m"] for a in report["animations"] if a.get("error")), default=None
-        ),
+        "max_error_m": max_position_error_m(report),
         "seconds": report["wall_seconds"],
         "config": report["config"],
         "summary": lines,
@@ -257,7 +267,7 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     jobs = [Job(command, p, args) for p in paths]
     if command == "compress" and getattr(args, "report", None) is None:
         _separate_reports(jobs, args.in_place)
-    rows = run_parallel(run_job, jobs, args.jobs)
+    rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed)
     for row in rows:
         summary = row.pop("summary", None)
         if row["status"] == "error":
@@ -371,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-error. Writes nothing.",
     )
     p.add_argument("inputs", nargs="+", metavar="FILE")
-    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.10)")
+    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.2)")
     p.add_argument("--against", metavar="SOURCE", help="check the error of FILE (a thinned asset) against SOURCE")
     p.add_argument("--jobs", type=int, default=1, metavar="N")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")

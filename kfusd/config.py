@@ -12,7 +12,7 @@ win over the file. Keys (all optional), with the CLI option they set::
     keep = 0.4                  # --keep
     threshold = 0.13            # --threshold
     units = "auto"              # --units (BVH)
-    check_max_savings = 0.1     # kfusd check: fail when more than this share of keys could still be shed
+    check_max_savings = 0.2     # kfusd check: fail when more than this share of keys could still be shed
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from kfusd.check import DEFAULT_MAX_SAVINGS
 from kfusd.errors import UsageError
 
 OPTION_KEYS = (
@@ -26,9 +27,6 @@ OPTION_KEYS = (
     "units",
 )
 """Reduction settings, named as in config files and as keyword arguments of :func:`kfusd.compress`."""
-
-DEFAULT_MAX_SAVINGS = 0.10
-"""``kfusd check``'s default policy: fail when more than 10% of the keys could still be shed."""
 
 
 @dataclass(frozen=True)
