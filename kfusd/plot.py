@@ -40,6 +40,8 @@ _AFTER = ("#1f77b4", "#d62728", "#2ca02c")
 _ERROR = "#7b3294"
 _DPI = 100
 _MAX_WEIGHT_CURVES = 8
+_WEIGHT_COLORS = ("C0", "C1", "C2", "C3", "C4", "C5", "C6", "C8", "C9")
+"""matplotlib's cycle without its grey (C7), which the original curve uses."""
 
 
 def _matplotlib() -> tuple[Any, Any]:
@@ -122,10 +124,12 @@ def _tolerance_mm(result: CompressResult) -> float | None:
     return o.max_error_m * 1e3 if o.method == "bounded" and o.keep is None else None
 
 
-def _method_text(result: CompressResult) -> str:
+def _method_text(result: CompressResult, weights: bool = False) -> str:
     o = result.options
     if o.method == "paper":
         text = f"paper method, threshold {o.threshold:g}"
+    elif weights:
+        text = f"bounded, max weight error {o.max_weight_error:g}"
     else:
         text = f"bounded, max error {o.max_error_m * 1e3:g} mm"
     return text + (f", keep {o.keep:g}" if o.keep is not None else "")
@@ -156,13 +160,24 @@ def _error_axis(ax: Any, times: np.ndarray, err: np.ndarray, tol: float | None, 
     ax.legend(loc="best", fontsize=8, framealpha=0.9)
 
 
-def _margins(fig: Any, top_in: float, bottom_in: float = 0.55, gap_in: float = 0.25) -> None:
+_SPARSE_KEYS = 150
+"""Up to this many kept keys per curve, they are drawn as open circles; more get smaller filled dots."""
+
+
+def _key_marker(n: int, color: str) -> dict[str, Any]:
+    """Marker style for ``n`` kept keys on one curve: readable whether a clip keeps 20 keys or 2000."""
+    if n <= _SPARSE_KEYS:
+        return {"ms": 3.2, "mfc": "white", "mew": 1.0}
+    return {"ms": max(1.0, 3.2 * (_SPARSE_KEYS / n) ** 0.5), "mfc": color, "mew": 0.0}
+
+
+def _margins(fig: Any, top_in: float, bottom_in: float = 0.55, gap_in: float = 0.25, right: float = 0.985) -> None:
     """Fixed margins in inches (as tight as ``tight_layout`` for these figures, at a fraction of its cost)."""
     h = fig.get_figheight()
     rows = max(1, len(fig.axes))
     avg = (h - top_in - bottom_in - gap_in * (rows - 1)) / rows
     fig.subplots_adjust(
-        left=0.085, right=0.985, bottom=bottom_in / h, top=1 - top_in / h, hspace=gap_in / max(avg, 0.1)
+        left=0.085, right=right, bottom=bottom_in / h, top=1 - top_in / h, hspace=gap_in / max(avg, 0.1)
     )
 
 
@@ -223,7 +238,7 @@ def _joint_figure(
         color = _AFTER[c % len(_AFTER)]
         ax.plot(track.times, p["before"][:, c], color=_ORIGINAL, lw=3.2, alpha=0.8)
         ax.plot(track.times, p["after"][:, c], color=color, lw=1.1)
-        ax.plot(p["kept_t"], p["kept_v"][:, c], "o", color=color, ms=3.2, mfc="white", mew=1.0)
+        ax.plot(p["kept_t"], p["kept_v"][:, c], "o", color=color, **_key_marker(p["keys_after"], color))
         if t_max is not None:
             ax.axvline(t_max, color=_ERROR, ls=":", lw=0.9)
         unit = f" ({p['unit']})" if p["unit"] else ""
@@ -233,7 +248,15 @@ def _joint_figure(
     handles = [
         Line2D([], [], color=_ORIGINAL, lw=3.2, alpha=0.8, label="original (every key)"),
         Line2D([], [], color="#333333", lw=1.1, label="after reduction, as the output plays back"),
-        Line2D([], [], color="#333333", ls="", marker="o", ms=4, mfc="white", label="kept keys"),
+        Line2D(
+            [],
+            [],
+            color="#333333",
+            ls="",
+            marker="o",
+            label="kept keys",
+            **_key_marker(max((p["keys_after"] for p in panels), default=0), "#333333"),
+        ),
         Line2D([], [], color=_ERROR, ls=":", lw=0.9, label="time of the largest error"),
     ]
     if rows:
@@ -259,26 +282,33 @@ def _weights_figure(result: CompressResult, res: ClipResult, track: Track, path:
     fig = Figure(figsize=(11, 6.5))
     ax, ax_err = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     fig.suptitle(
-        f"{clip.name} - {track.id}: weights, {track.keys} -> {n_after} keys; {_method_text(result)}", fontsize=11
+        f"{clip.name} - {track.id}: weights, {track.keys} -> {n_after} keys; {_method_text(result, weights=True)}",
+        fontsize=11,
     )
     for c in range(before.shape[1]):
-        color = f"C{c % 10}"
+        color = _WEIGHT_COLORS[c % len(_WEIGHT_COLORS)]
         ax.plot(track.times, before[:, c], color=_ORIGINAL, lw=3.0, alpha=0.7, label="original" if c == 0 else None)
         ax.plot(track.times, after[:, c], color=color, lw=1.1, label=labels[c])
-        ax.plot(kept_t, np.interp(kept_t, track.times, after[:, c]), "o", color=color, ms=3, mfc="white")
+        ax.plot(kept_t, np.interp(kept_t, track.times, after[:, c]), "o", color=color, **_key_marker(n_after, color))
     ax.set_ylabel("weight")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=4, title="o = kept keys", title_fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, title="o = kept keys", title_fontsize=8)
     err = track_error(Kind.WEIGHTS, track.values, played)
     ax_err.plot(track.times, err, color=_ERROR, lw=1.2, label="largest weight difference")
     if result.options.method == "bounded" and result.options.keep is None:
-        ax_err.axhline(result.options.max_weight_error, color="black", ls="--", lw=0.9, label="bound")
+        ax_err.axhline(
+            result.options.max_weight_error,
+            color="black",
+            ls="--",
+            lw=0.9,
+            label=f"bound {result.options.max_weight_error:g}",
+        )
     ax_err.set_ylabel("weight error")
     ax_err.set_xlabel("time (s)")
     ax_err.set_ylim(bottom=0)
     ax_err.grid(alpha=0.3)
-    ax_err.legend(loc="upper right", fontsize=8)
-    _margins(fig, top_in=0.5)
+    ax_err.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8)
+    _margins(fig, top_in=0.5, right=0.82)
     return _save(fig, Canvas, path)
 
 

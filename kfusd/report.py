@@ -386,7 +386,15 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------------- warnings
 
 
-def _warnings(result: CompressResult, entries: list[dict[str, Any]], in_bytes: int, out_bytes: int | None) -> list:
+def _warnings(
+    result: CompressResult,
+    entries: list[dict[str, Any]],
+    in_bytes: int,
+    out_bytes: int | None,
+    output_format: str | None,
+) -> list[dict[str, Any]]:
+    """Reader and writer notes, single-key tracks, broken bounds, and a same-format output larger than its input
+    (a conversion, e.g. BVH text to USD, is not compared)."""
     out: list[dict[str, Any]] = [{"code": "note", "message": n} for n in result.notes]
     for res, entry in zip(result.clips, entries, strict=True):
         name = res.original.name
@@ -415,7 +423,8 @@ def _warnings(result: CompressResult, entries: list[dict[str, Any]], in_bytes: i
                     f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)})",
                 }
             )
-    if out_bytes is not None and result.written and out_bytes > in_bytes:
+    same_format = output_format == result.input_format
+    if out_bytes is not None and result.written and same_format and out_bytes > in_bytes:
         out.append(
             {
                 "code": "output_larger",
@@ -497,7 +506,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
             "within_tolerance": all(tolerance) if tolerance else None,
         },
         "animations": entries,
-        "warnings": _warnings(result, entries, in_bytes, out_bytes),
+        "warnings": _warnings(result, entries, in_bytes, out_bytes, None if output is None else output["format"]),
     }
 
 
