@@ -554,6 +554,12 @@ def _garbage_usda(folder: Path) -> tuple[str, tuple[str, ...]]:
     return "bad.usda", ("USD cannot open it",)
 
 
+def _non_utf8_usda(folder: Path) -> tuple[str, tuple[str, ...]]:
+    """USD quotes the undecodable bytes in its parse error; kfusd used to crash turning that error into text."""
+    (folder / "latin1.usda").write_bytes(b'#usda 1.0\ndef Xform "Caf\xe9" {\n}\n')
+    return "latin1.usda", ("USD cannot open it", "not UTF-8")
+
+
 def _random_usdz(folder: Path) -> tuple[str, tuple[str, ...]]:
     (folder / "bad.usdz").write_bytes(b"PK\x03\x04" + np.random.default_rng(3).bytes(2000))
     return "bad.usdz", ("USD cannot open it",)
@@ -633,6 +639,7 @@ USD_CASES: dict[str, Callable[[Path], tuple[str, tuple[str, ...]]]] = {
     "usdc header then random bytes": _damaged_usdc,
     **{f"usdc truncated to {keep:.0%}": _truncated_usdc(keep) for keep in (0.1, 0.5, 0.9, 0.99)},
     "garbage usda": _garbage_usda,
+    "usda with a non-UTF-8 byte": _non_utf8_usda,
     "random usdz": _random_usdz,
     **{
         f"{case} ({suffix})": _anim_edit(suffix, edit, *needles)

@@ -257,6 +257,15 @@ def read_gltf_or_refuse(path: Path) -> None:
     doc.save(doc.animations.clips, path.with_name("output" + path.suffix))
 
 
+def read_usd_or_refuse(path: Path) -> None:
+    from kfusd.io.usd import UsdDocument
+
+    try:
+        UsdDocument.open(path)
+    except InputError:
+        return
+
+
 def read_bvh_or_refuse(path: Path) -> None:
     from kfusd.io.bvh import read_bvh
 
@@ -287,6 +296,43 @@ def test_bvh_reader_reads_or_refuses_mutated_files(data: bytes) -> None:
     assert path.read_bytes() == data
 
 
+def test_usd_reader_reads_or_refuses_mutated_files(tmp_path: Path) -> None:
+    """USD is read by usd-core (C++), which could crash the process, so its mutants go through one real
+    ``kfusd compress --dry-run --json`` batch in a subprocess: it must survive, and every file must be read
+    (exit 0) or refused in one line (exit 2), never an internal error (exit 3). 40 usda + 40 usdc mutants, fixed
+    seed; 240 of them (seed 1) found the non-UTF-8 message crash (tests/regressions/usd-non-utf8-byte.usda)."""
+    import random
+
+    from pipeline_fixtures import dense_usd
+    from robustness_helpers import kfusd
+
+    rng = random.Random(int(os.environ.get("KFUSD_FUZZ_USD_SEED", "1")))
+    seeds = {s: dense_usd(tmp_path / f"seed{s}", 12, 3).read_bytes() for s in (".usda", ".usdc")}
+    names = []
+    for i in range(80):
+        suffix = (".usda", ".usdc")[i % 2]
+        ops = []
+        for _ in range(rng.randint(1, 4)):
+            kind = rng.choice(["flip", "set", "insert", "delete", "truncate", "duplicate"])
+            arg = {"flip": rng.randint(0, 7), "set": rng.randint(0, 255), "truncate": 0}.get(kind)
+            if kind == "insert":
+                arg = bytes([rng.randint(0, 255)]) * rng.randint(1, 4)
+            elif arg is None:
+                arg = rng.randint(1, 64)
+            ops.append((kind, rng.random(), arg))
+        names.append(f"m{i:03d}{suffix}")
+        (tmp_path / names[-1]).write_bytes(mutate_bytes(seeds[suffix], ops))
+    for s in seeds:
+        (tmp_path / f"seed{s}").unlink()
+    proc = kfusd("compress", "--dry-run", "--json", "--max-error", "1cm", *names, cwd=tmp_path)
+    assert proc.returncode in (0, 2), proc.stderr[-2000:]
+    rows = json.loads(proc.stdout)["results"]
+    assert len(rows) == len(names)
+    crashes = [r["message"] for r in rows if r["exit_code"] not in (0, 2)]
+    assert not crashes, crashes[:5]
+    assert sum(r["exit_code"] == 2 for r in rows) > len(rows) // 2, "the mutants are too tame"
+
+
 def test_mutators_change_the_seeds_and_the_seeds_are_valid() -> None:
     """The fuzzers are not idle: every seed is read successfully as it is, and a mutation changes it."""
     from kfusd.io.bvh import read_bvh
@@ -306,7 +352,8 @@ def test_mutators_change_the_seeds_and_the_seeds_are_valid() -> None:
 
 
 def _regression_files() -> list[Path]:
-    return sorted(p for p in REGRESSIONS.glob("*") if p.suffix.lower() in (".glb", ".gltf", ".bvh"))
+    suffixes = (".glb", ".gltf", ".bvh", ".usda", ".usdc", ".usdz")
+    return sorted(p for p in REGRESSIONS.glob("*") if p.suffix.lower() in suffixes)
 
 
 @pytest.mark.parametrize("path", _regression_files(), ids=lambda p: p.name)
@@ -319,6 +366,8 @@ def test_regression_inputs(path: Path, tmp_path: Path) -> None:
         warnings.simplefilter("error", RuntimeWarning)
         if path.suffix.lower() == ".bvh":
             read_bvh_or_refuse(copy)
+        elif path.suffix.lower().startswith(".usd"):
+            read_usd_or_refuse(copy)
         else:
             read_gltf_or_refuse(copy)
 

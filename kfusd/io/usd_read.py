@@ -125,7 +125,10 @@ def _short_tf_message(text: str) -> str:
 
 def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
     """The first USD error of a ``Tf.ErrorException`` in one line, and a file line number when USD gives one."""
-    text = str(exc)
+    try:
+        text = str(exc)
+    except UnicodeDecodeError:  # USD quotes the offending text, and pxr decodes its messages as UTF-8
+        return "the file holds bytes that are not UTF-8 text (USD's own message cannot be decoded)", None
     chunks = [c for c in re.split(r"\n\t(?:Error|Warning|Coding Error|Runtime Error) in ", text) if c.strip()]
     msg = text.strip()
     if chunks:
