@@ -262,9 +262,6 @@ def _clip_error(err: Any, has_joints: bool) -> dict[str, Any]:
         )
         out["joint_origin_max_mm"] = _sig(err.joint_position_max_m * 1e3)
     out.update(_track_error_stats(err.tracks))
-    # Transitional (deprecated): kfusd.cli and kfusd.api still read this metre value; once they read
-    # summary.max_position_error_mm (see max_position_error_m), drop it here and in the schema.
-    out["position_max_m"] = _sig(err.position_max_m)
     return out
 
 
