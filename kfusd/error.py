@@ -27,7 +27,7 @@ import numpy as np
 
 from kfusd import quat
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import local_pose, world_transforms
+from kfusd.kinematics import world_transforms
 from kfusd.model import Clip, Kind
 from kfusd.storage import stored_track
 
@@ -37,7 +37,7 @@ DEFAULT_VIRTUAL_DISTANCE_M = 0.1
 UNITS = {Kind.ROTATION: "deg", Kind.TRANSLATION: "m", Kind.SCALE: "scale", Kind.WEIGHTS: "weight"}
 """The unit of each kind's track error."""
 
-_CHUNK_SAMPLES = 4096
+_CHUNK_SAMPLES = 2048
 
 
 def _num(x: float | None) -> float | None:
@@ -164,6 +164,70 @@ def track_error(kind: Kind, a: np.ndarray, b: np.ndarray, meters_per_unit: float
     return np.max(np.abs(a - b), axis=-1) if a.shape[-1] else np.zeros(a.shape[0])
 
 
+def _local_arrays(
+    clip: Clip, values: dict[str, np.ndarray], m: int, rigid: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Joint-local T (J,3,M), unit R (J,4,M) and S (J,3,M) (None when ``rigid``) from per-track values
+    (M, C) at the sample times; rest values where no track animates a channel."""
+    rt, rr, rs = clip.skeleton.rest_pose()
+    T = np.repeat(rt[:, :, None], m, axis=2)
+    R = np.repeat(rr[:, :, None], m, axis=2)
+    S = None if rigid else np.repeat(rs[:, :, None], m, axis=2)
+    for t in clip.tracks:
+        if t.kind == Kind.WEIGHTS or t.joint < 0:
+            continue
+        if t.kind == Kind.ROTATION:
+            R[t.joint] = values[t.id].T
+        elif t.kind == Kind.TRANSLATION:
+            T[t.joint] = values[t.id].T
+        elif S is not None:
+            S[t.joint] = values[t.id].T
+    R /= np.sqrt(np.sum(R * R, axis=1, keepdims=True))
+    return T, R, S
+
+
+def _fk_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions X (J,3,m) and world axes A (3,J,3,m) (A[k] = image of local axis k) of a rig without
+    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding."""
+    Q = np.empty_like(R)
+    X = np.empty_like(T)
+    for j, p in enumerate(parents):
+        if p < 0:
+            Q[j] = R[j]
+            X[j] = T[j]
+            continue
+        ax, ay, az, aw = Q[p]
+        bx, by, bz, bw = R[j]
+        Q[j, 0] = aw * bx + ax * bw + ay * bz - az * by
+        Q[j, 1] = aw * by - ax * bz + ay * bw + az * bx
+        Q[j, 2] = aw * bz + ax * by - ay * bx + az * bw
+        Q[j, 3] = aw * bw - ax * bx - ay * by - az * bz
+        vx, vy, vz = T[j]
+        tx = 2.0 * (ay * vz - az * vy)
+        ty = 2.0 * (az * vx - ax * vz)
+        tz = 2.0 * (ax * vy - ay * vx)
+        X[j, 0] = X[p, 0] + vx + aw * tx + (ay * tz - az * ty)
+        X[j, 1] = X[p, 1] + vy + aw * ty + (az * tx - ax * tz)
+        X[j, 2] = X[p, 2] + vz + aw * tz + (ax * ty - ay * tx)
+    x, y, z, w = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    A = np.empty((3,) + T.shape)
+    A[0, :, 0], A[0, :, 1], A[0, :, 2] = 1 - 2 * (yy + zz), 2 * (xy + wz), 2 * (xz - wy)
+    A[1, :, 0], A[1, :, 1], A[1, :, 2] = 2 * (xy - wz), 1 - 2 * (xx + zz), 2 * (yz + wx)
+    A[2, :, 0], A[2, :, 1], A[2, :, 2] = 2 * (xz + wy), 2 * (yz - wx), 1 - 2 * (xx + yy)
+    return X, A
+
+
+def _fk(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (J,3,m) and world axes (3,J,3,m) (scaled by the world scale when S is given)."""
+    if S is None:
+        return _fk_rigid(parents, T, R)
+    WL, WT = world_transforms(parents, T.transpose(2, 0, 1), R.transpose(2, 0, 1), S.transpose(2, 0, 1))
+    return WT.transpose(1, 2, 0), np.ascontiguousarray(WL.transpose(3, 1, 2, 0))
+
+
 class ErrorMeter:
     """Measures reduced versions of one original clip, caching the original's evaluation.
 
@@ -178,20 +242,38 @@ class ErrorMeter:
         self.parents = skel.parents
         self.meters_per_unit = float(skel.meters_per_unit)
         self._virtual_units = self.virtual_distance_m / self.meters_per_unit
-        self._world = [self._world_chunk(original, sl) for sl in self._chunks()] if len(skel) else []
+        _, _, rest_s = skel.rest_pose()
+        self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
+        self._world: list[tuple[np.ndarray, np.ndarray]] = []
+        if len(skel) and len(self.times):
+            T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
+            for sl in self._chunks():
+                self._world.append(_fk(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl]))
+
+    @property
+    def original_world(self) -> list[tuple[slice, np.ndarray, np.ndarray]]:
+        """The original's world transforms by chunk of sample times: (slice of ``times``, joint positions
+        (J,3,m) in scene units, joint axes (3,J,3,m): ``axes[k]`` is the image of the local unit axis k,
+        scaled by the world scale). Read only."""
+        if not self._world:
+            return []
+        return [(sl, X, A) for sl, (X, A) in zip(self._chunks(), self._world, strict=True)]
 
     def _chunks(self) -> list[slice]:
         m = len(self.times)
         return [slice(a, min(a + _CHUNK_SAMPLES, m)) for a in range(0, m, _CHUNK_SAMPLES)]
 
-    def _world_chunk(self, clip: Clip, sl: slice) -> tuple[np.ndarray, np.ndarray]:
-        WL, WT = world_transforms(self.parents, *local_pose(clip, self.times[sl]))
-        return WL, WT
+    def values(self, clip: Clip, *, already_stored: bool = False) -> dict[str, np.ndarray]:
+        """Every track of ``clip`` evaluated at the sample times (after storage unless ``already_stored``)."""
+        return {t.id: evaluate(t if already_stored else stored_track(t), self.times) for t in clip.tracks}
 
-    def point_errors(self, reduced: Clip, *, already_stored: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def point_errors(
+        self, reduced: Clip, *, already_stored: bool = False, values: dict[str, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """World-space errors in metres, shapes (M, J): the worst of each joint's 4 points, and the joint
-        origin alone. ``already_stored``: the reduced values were passed through storage already."""
+        origin alone. ``already_stored``: the reduced values were passed through storage already; ``values``:
+        the reduced tracks already evaluated (see :meth:`values`)."""
         m, nj = len(self.times), len(self.original.skeleton)
         if len(reduced.skeleton) != nj:
             raise ValueError(f"clip {reduced.name}: {len(reduced.skeleton)} joints, the original has {nj}")
@@ -199,24 +281,35 @@ class ErrorMeter:
         origin = np.zeros((m, nj))
         if nj == 0 or m == 0:
             return worst, origin
-        red = reduced if already_stored else stored_clip(reduced)
+        if values is None:
+            values = self.values(reduced, already_stored=already_stored)
+        T, R, S = _local_arrays(reduced, values, m, self.rigid)
         d = self._virtual_units
-        for sl, (WL0, WT0) in zip(self._chunks(), self._world, strict=True):
-            WL1, WT1 = self._world_chunk(red, sl)
-            dp = WT1 - WT0  # (m, J, 3)
-            o = np.sqrt(np.sum(dp * dp, axis=-1))
-            w = o
+        for sl, (X0, A0) in zip(self._chunks(), self._world, strict=True):
+            X1, A1 = _fk(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+            dx, dy, dz = X1[:, 0] - X0[:, 0], X1[:, 1] - X0[:, 1], X1[:, 2] - X0[:, 2]  # (J, m)
+            o2 = dx * dx + dy * dy + dz * dz
+            w2 = o2
             if d > 0:
-                dL = WL1 - WL0  # (m, J, 3, 3); column k = image of local axis k
                 for k in range(3):
-                    v = dp + d * dL[..., :, k]
-                    w = np.maximum(w, np.sqrt(np.sum(v * v, axis=-1)))
-            worst[sl] = w * self.meters_per_unit
-            origin[sl] = o * self.meters_per_unit
+                    vx = dx + d * (A1[k, :, 0] - A0[k, :, 0])
+                    vy = dy + d * (A1[k, :, 1] - A0[k, :, 1])
+                    vz = dz + d * (A1[k, :, 2] - A0[k, :, 2])
+                    w2 = np.maximum(w2, vx * vx + vy * vy + vz * vz)
+            worst[sl] = np.sqrt(w2).T * self.meters_per_unit
+            origin[sl] = np.sqrt(o2).T * self.meters_per_unit
         return worst, origin
 
-    def track_errors(self, reduced: Clip, *, already_stored: bool = False) -> dict[str, np.ndarray]:
-        """Per-sample local error (M,) of every original track, by track id, in the kind's unit."""
+    def track_errors(
+        self,
+        reduced: Clip,
+        *,
+        already_stored: bool = False,
+        track_ids: set[str] | None = None,
+        values: dict[str, np.ndarray] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Per-sample local error (M,) of every original track (or only ``track_ids``), by track id, in the
+        kind's unit. ``values``: the reduced tracks already evaluated (see :meth:`values`)."""
         by_id = {t.id: t for t in reduced.tracks}
         extra = set(by_id) - set(self._values)
         if extra:
@@ -224,8 +317,12 @@ class ErrorMeter:
         rest_t, rest_r, rest_s = self.original.skeleton.rest_pose()
         out = {}
         for t in self.original.tracks:
+            if track_ids is not None and t.id not in track_ids:
+                continue
             r = by_id.get(t.id)
-            if r is not None:
+            if r is not None and values is not None:
+                vals = values[t.id]
+            elif r is not None:
                 vals = evaluate(r if already_stored else stored_track(r), self.times)
             elif t.kind == Kind.WEIGHTS or t.joint < 0:
                 vals = np.zeros_like(self._values[t.id])
@@ -237,9 +334,9 @@ class ErrorMeter:
 
     def measure(self, reduced: Clip) -> ClipError:
         """The full :class:`ClipError` of ``reduced``."""
-        red = stored_clip(reduced)
-        worst, origin = self.point_errors(red, already_stored=True)
-        per_track = self.track_errors(red, already_stored=True)
+        values = self.values(reduced)
+        worst, origin = self.point_errors(reduced, values=values)
+        per_track = self.track_errors(reduced, values=values)
         return self.summarize(reduced, worst, origin, per_track)
 
     def summarize(

@@ -1,0 +1,751 @@
+"""Per-group key selection: which of a group's original keys to keep so that every member stays within its
+tolerance at every check time, played back with the format's own interpolation.
+
+Vocabulary:
+
+- A *group* is a set of tracks that must keep identical key times (:attr:`kfusd.model.Track.group`). Its
+  members share ``times`` (N keys); errors are checked at ``check_times`` (the clip's sample times, a superset).
+- An *edge* (i, j), i < j, means "keep keys i and j and drop everything between". Its *cost* is the largest,
+  over members and over the check times strictly between ``times[i]`` and ``times[j]``, of the member's error
+  divided by its base tolerance (see :class:`Tolerance`). A selection at multiplier ``m`` may use an edge iff
+  its cost is <= m.
+- Errors are format-true: LINEAR rotations are shortest-path slerped between the stored key values, other
+  LINEAR channels lerped, STEP holds key i, CUBICSPLINE is glTF's Hermite with the stored tangents (scaled
+  by the new, longer segment duration). A LINEAR rotation edge whose keys are more than
+  ``MAX_SEGMENT_DEG`` apart is never used: slerp takes the short way and, near 180 degrees, which way is
+  short is decided by float rounding.
+
+The fast selection (:func:`select_keys`) uses, for each start key i and each multiplier level, the *prefix
+reach*: the largest j such that every edge (i, i+1..j) is usable. On that graph the fewest-keys path from the
+first key to the last is found exactly by jumping, from each kept key, to the key in its reach that reaches
+farthest. Reaches are computed once for all levels by scanning spans d = 2, 3, ... vectorized over every
+(group, start) pair still alive; a pair dies when its running cost exceeds the top level, or at ``max_span``.
+Cost is therefore about (keys x mean reach^2 x members), linear in frames for a given tolerance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kfusd import quat
+from kfusd.interpolate import evaluate
+from kfusd.model import Clip, Interpolation, Kind, Track
+from kfusd.storage import stored
+
+MAX_SEGMENT_DEG = 170.0
+"""Largest rotation between the two keys of a kept LINEAR rotation segment (|dot| >= cos(85 deg) = 0.087)."""
+MIN_SEGMENT_DOT = float(np.cos(np.radians(MAX_SEGMENT_DEG / 2.0)))
+
+DEFAULT_MAX_SPAN = 1024
+"""Longest edge the fast selection considers, in keys: a hold longer than this keeps a key every 1024."""
+
+_CHUNK_ELEMENTS = 1 << 21
+"""Work arrays hold at most this many float64 (16 MiB) at once."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How much error a track may take, in its own units (radians, scene units, scale, weight units).
+
+    At multiplier m the allowed error is ``m * base`` if ``scaled`` else ``base``, and never above ``cap``.
+    """
+
+    base: float
+    scaled: bool = True
+    cap: float = float("inf")
+
+
+@dataclass
+class Member:
+    """One track of a group, prepared for selection."""
+
+    track: Track
+    target: np.ndarray
+    """The original's values at the group's check times (Mc, C); rotations unit length."""
+    keys: np.ndarray
+    """Key values as stored (N, C); LINEAR rotations made sign-continuous (playback does not change)."""
+    in_tangents: np.ndarray | None
+    out_tangents: np.ndarray | None
+    tolerance: Tolerance
+    const_value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The value kept when the track collapses to a constant (one of its original key values)."""
+
+    @property
+    def kind(self) -> Kind:
+        return self.track.kind
+
+    @property
+    def interpolation(self) -> Interpolation:
+        return self.track.interpolation
+
+
+@dataclass
+class Group:
+    """A key-sharing group prepared for selection."""
+
+    name: str
+    members: list[Member]
+    times: np.ndarray
+    """Key times (N,), seconds, shared by every member."""
+    check_times: np.ndarray
+    """Where errors are checked (Mc,): the clip's sample times."""
+    check_of_key: np.ndarray
+    """Index into ``check_times`` of each key time (N,)."""
+    min_keys: int
+    """Fewest keys the format allows: 1, or 2 when a member is CUBICSPLINE (glTF needs 2)."""
+    const_cost: float = float("inf")
+    """Cost of collapsing every member to its constant value (see Member.const_value)."""
+
+    @property
+    def n(self) -> int:
+        return len(self.times)
+
+
+# ---- format-true errors ---------------------------------------------------------------------------------
+
+
+def _chord_to_angle(chord: np.ndarray) -> np.ndarray:
+    """Rotation angle (radians) between unit quaternions whose (sign-aligned) 4-vector distance is ``chord``."""
+    return 4.0 * np.arcsin(np.minimum(chord * 0.5, 1.0))
+
+
+def _predict(
+    kind: Kind,
+    interp: Interpolation,
+    vi: np.ndarray,
+    vj: np.ndarray,
+    u: np.ndarray,
+    td: np.ndarray,
+    bi: np.ndarray | None,
+    aj: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Playback (n, L, C) between keys vi, vj (n, C) at segment parameters u (n, L), and a per-item flag
+    (n,) that is True where the edge may not be used at all (LINEAR rotation keys too far apart)."""
+    bad = np.zeros(len(vi), dtype=bool)
+    if interp == Interpolation.STEP:
+        return np.broadcast_to(vi[:, None, :], (*u.shape, vi.shape[1])), bad
+    if interp == Interpolation.CUBICSPLINE:
+        s = u[..., None]
+        s2 = s * s
+        s3 = s2 * s
+        t = td[:, None, None]
+        out = (
+            (2 * s3 - 3 * s2 + 1) * vi[:, None]
+            + t * (s3 - 2 * s2 + s) * bi[:, None]
+            + (-2 * s3 + 3 * s2) * vj[:, None]
+            + t * (s3 - s2) * aj[:, None]
+        )
+        if kind == Kind.ROTATION:
+            norm = np.linalg.norm(out, axis=-1, keepdims=True)
+            bad = np.any(norm[..., 0] < 1e-6, axis=1)
+            out = out / np.maximum(norm, 1e-12)
+        return out, bad
+    if kind == Kind.ROTATION:
+        d = np.sum(vi * vj, axis=-1)
+        vj = np.where(d[:, None] < 0, -vj, vj)
+        ni = np.linalg.norm(vi, axis=-1)
+        nj = np.linalg.norm(vj, axis=-1)
+        cos = np.clip(np.abs(d) / (ni * nj), -1.0, 1.0)
+        bad = cos < MIN_SEGMENT_DOT
+        theta = np.arccos(cos)[:, None]
+        sin = np.sin(theta)
+        small = sin < 1e-9
+        safe = np.where(small, 1.0, sin)
+        w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
+        w1 = np.where(small, u, np.sin(u * theta) / safe)
+        return w0[..., None] * vi[:, None] + w1[..., None] * vj[:, None], bad
+    return vi[:, None] + u[..., None] * (vj - vi)[:, None], bad
+
+
+def _error(kind: Kind, target: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """Per-sample error (…) in the kind's unit: rotation angle (radians), translation distance (scene units),
+    scale/weights largest absolute component difference."""
+    if kind == Kind.ROTATION:
+        a = np.sum((target - pred) ** 2, axis=-1)
+        b = np.sum((target + pred) ** 2, axis=-1)
+        return _chord_to_angle(np.sqrt(np.minimum(a, b)))
+    if kind == Kind.TRANSLATION:
+        return np.sqrt(np.sum((target - pred) ** 2, axis=-1))
+    return np.max(np.abs(target - pred), axis=-1)
+
+
+def _to_cost(err: np.ndarray, tol: Tolerance | tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """Error in track units to normalized cost (see module docstring); NaN counts as infinitely bad."""
+    if isinstance(tol, Tolerance):
+        base, scaled, cap = tol.base, tol.scaled, tol.cap
+    else:
+        base, scaled, cap = tol
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cost = np.where(scaled, err / base, np.where(err <= base, 0.0, np.inf))
+    cost = np.where(err > cap, np.inf, cost)
+    return np.where(np.isnan(cost), np.inf, cost)
+
+
+# ---- preparing groups -----------------------------------------------------------------------------------
+
+
+def _const_value(track: Track, keys: np.ndarray) -> np.ndarray:
+    """An original key value that is close to all of a track's values: the one nearest the mid-range."""
+    if track.kind == Kind.ROTATION:
+        mean = quat.normalize(np.sum(keys, axis=0))
+        if not np.all(np.isfinite(mean)):
+            return keys[0].copy()
+        return keys[int(np.argmax(np.abs(keys @ mean)))].copy()
+    mid = 0.5 * (keys.min(axis=0) + keys.max(axis=0))
+    return keys[int(np.argmin(np.max(np.abs(keys - mid), axis=-1)))].copy()
+
+
+def prepare_groups(clip: Clip, tolerances: dict[str, Tolerance], check_times: np.ndarray) -> list[Group]:
+    """Build one :class:`Group` per key-sharing group of ``clip``, in the clip's group order.
+
+    Raises ValueError when members of one group do not share key times (the model's contract).
+    """
+    check_times = np.asarray(check_times, dtype=np.float64)
+    groups = []
+    for name, tracks in clip.groups().items():
+        times = tracks[0].times
+        for t in tracks[1:]:
+            if t.keys != len(times) or not np.array_equal(t.times, times):
+                raise ValueError(f"group {name!r}: tracks {tracks[0].id!r} and {t.id!r} have different key times")
+        idx = np.searchsorted(check_times, times)
+        if np.any(idx >= len(check_times)) or not np.allclose(
+            check_times[np.minimum(idx, len(check_times) - 1)], times
+        ):
+            raise ValueError(f"group {name!r}: key times are not among the check times")
+        members = []
+        for t in tracks:
+            keys = stored(t.values, t.storage)
+            if t.kind == Kind.ROTATION and t.interpolation != Interpolation.CUBICSPLINE:
+                keys = quat.make_continuous(keys)
+            same = len(times) == len(check_times)  # key times are among the check times: same means equal
+            target = t.values.copy() if same else evaluate(t, check_times)
+            if t.kind == Kind.ROTATION:
+                target = quat.normalize(target)
+            tin = None if t.in_tangents is None else stored(t.in_tangents, t.storage)
+            tout = None if t.out_tangents is None else stored(t.out_tangents, t.storage)
+            m = Member(t, target, keys, tin, tout, tolerances[t.id])
+            m.const_value = _const_value(t, keys)
+            members.append(m)
+        cubic = any(t.interpolation == Interpolation.CUBICSPLINE for t in tracks)
+        g = Group(name, members, times, check_times, idx.astype(np.int64), 2 if cubic and len(times) >= 2 else 1)
+        g.const_cost = constant_cost(g)
+        groups.append(g)
+    return groups
+
+
+def constant_cost(group: Group) -> float:
+    """Cost of playing every member as its constant value at every check time."""
+    cost = 0.0
+    for m in group.members:
+        target = m.target
+        pred = m.const_value[None, :]
+        if m.kind == Kind.ROTATION:
+            pred = quat.normalize(pred)
+        err = _error(m.kind, target, np.broadcast_to(pred, target.shape))
+        cost = max(cost, float(np.max(_to_cost(err, m.tolerance), initial=0.0)))
+    return cost
+
+
+# ---- edge costs ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Stack:
+    """Members of one (kind, interpolation, components) class across the groups of a batch, stacked."""
+
+    kind: Kind
+    interp: Interpolation
+    target: np.ndarray  # (K, Mc, C)
+    keys: np.ndarray  # (K, N, C)
+    tin: np.ndarray | None
+    tout: np.ndarray | None
+    base: np.ndarray  # (K,)
+    scaled: np.ndarray
+    cap: np.ndarray
+    offset: np.ndarray  # (G,) first member of each group in this stack
+    count: np.ndarray  # (G,) members of each group in this stack
+
+
+def _stacks(groups: list[Group]) -> list[_Stack]:
+    classes: dict[tuple, list[tuple[int, Member]]] = {}
+    for gi, g in enumerate(groups):
+        for m in g.members:
+            classes.setdefault((m.kind, m.interpolation, m.keys.shape[1]), []).append((gi, m))
+    out = []
+    for (kind, interp, _), items in classes.items():
+        items.sort(key=lambda x: x[0])
+        gidx = np.array([gi for gi, _ in items])
+        ms = [m for _, m in items]
+        count = np.bincount(gidx, minlength=len(groups))
+        offset = np.concatenate([[0], np.cumsum(count)[:-1]])
+        cubic = interp == Interpolation.CUBICSPLINE
+        out.append(
+            _Stack(
+                kind,
+                interp,
+                np.stack([m.target for m in ms]),
+                np.stack([m.keys for m in ms]),
+                np.stack([m.in_tangents for m in ms]) if cubic else None,
+                np.stack([m.out_tangents for m in ms]) if cubic else None,
+                np.array([m.tolerance.base for m in ms], dtype=np.float64),
+                np.array([m.tolerance.scaled for m in ms], dtype=bool),
+                np.array([m.tolerance.cap for m in ms], dtype=np.float64),
+                offset.astype(np.int64),
+                count.astype(np.int64),
+            )
+        )
+    return out
+
+
+def _stack_item_costs(
+    st: _Stack, k: np.ndarray, i: np.ndarray, j: np.ndarray, times: np.ndarray, check_times: np.ndarray, cok: np.ndarray
+) -> np.ndarray:
+    """Normalized cost (n,) of edges (i, j) for stack members k: worst over the interior check times.
+
+    Interiors may differ in length (ragged): they are flattened, evaluated, and reduced per item."""
+    n = len(k)
+    c0 = cok[i]
+    width = cok[j] - c0 - 1
+    has = width > 0
+    out = np.zeros(n)
+    if not has.any():
+        return out
+    items = np.nonzero(has)[0]
+    w = width[items]
+    first = np.concatenate([[0], np.cumsum(w)[:-1]])
+    owner = np.repeat(np.arange(len(items)), w)
+    s = c0[items][owner] + (np.arange(int(w.sum())) - first[owner]) + 1
+    ki, ii, jj = k[items], i[items], j[items]
+    ti = times[ii]
+    tj = times[jj]
+    vi = st.keys[ki, ii]
+    vj = st.keys[ki, jj]
+    bi = st.tout[ki, ii] if st.tout is not None else None
+    aj = st.tin[ki, jj] if st.tin is not None else None
+    u = (check_times[s] - ti[owner]) / (tj - ti)[owner]
+    if st.kind == Kind.ROTATION and st.interp == Interpolation.LINEAR:
+        err_items, bad_items = _slerp_chord_errors(vi, vj, u, st.target[ki[owner], s], owner, first)
+        err_items = np.where(bad_items, np.inf, err_items)
+        out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
+        return out
+    pred, bad = _predict(
+        st.kind,
+        st.interp,
+        vi[owner],
+        vj[owner],
+        u[:, None],
+        (tj - ti)[owner],
+        None if bi is None else bi[owner],
+        None if aj is None else aj[owner],
+    )
+    err = _error(st.kind, st.target[ki[owner], s][:, None, :], pred)[:, 0]
+    err_items = np.maximum.reduceat(err, first)
+    err_items = np.where(np.maximum.reduceat(bad.astype(np.int8), first) > 0, np.inf, err_items)
+    out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
+    return out
+
+
+def _slerp_chord_errors(
+    vi: np.ndarray, vj: np.ndarray, u: np.ndarray, target: np.ndarray, owner: np.ndarray, first: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Worst slerp error (radians) per item for ragged interiors, in the plane of the two keys: with
+    e1 = q_i and e2 the unit part of q_j orthogonal to it, slerp(u) = cos(u theta) e1 + sin(u theta) e2, so the
+    chord to a unit target q is sqrt(2 - 2 |q.slerp(u)|). Also flags items whose keys are too far apart."""
+    ni = np.linalg.norm(vi, axis=-1, keepdims=True)
+    nj = np.linalg.norm(vj, axis=-1, keepdims=True)
+    e1 = vi / ni
+    qj = vj / nj
+    c = np.sum(e1 * qj, axis=-1)
+    qj = np.where(c[:, None] < 0, -qj, qj)
+    c = np.abs(c)
+    bad = c < MIN_SEGMENT_DOT
+    ortho = qj - c[:, None] * e1
+    on = np.linalg.norm(ortho, axis=-1, keepdims=True)
+    e2 = np.where(on > 1e-12, ortho / np.maximum(on, 1e-300), 0.0)
+    theta = np.arccos(np.minimum(c, 1.0))
+    phi = u * theta[owner]
+    a = np.sum(target * e1[owner], axis=-1)
+    b = np.sum(target * e2[owner], axis=-1)
+    dot = np.abs(a * np.cos(phi) + b * np.sin(phi))
+    chord = np.sqrt(np.maximum(2.0 - 2.0 * dot, 0.0))
+    return _chord_to_angle(np.maximum.reduceat(chord, first)), bad
+
+
+def _pair_costs(
+    stacks: list[_Stack],
+    g: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    times: np.ndarray,
+    check_times: np.ndarray,
+    cok: np.ndarray,
+) -> np.ndarray:
+    """Cost (A,) of edges (i, j) of groups g: the worst member of each group."""
+    cost = np.zeros(len(g))
+    width = np.maximum(cok[j] - cok[i] - 1, 1)
+    for st in stacks:
+        cnt = st.count[g]
+        pairs = np.nonzero(cnt)[0]
+        if len(pairs) == 0:
+            continue
+        work = width[pairs] * cnt[pairs] * st.keys.shape[2]
+        chunk = (np.cumsum(work) - work) // _CHUNK_ELEMENTS
+        cuts = np.concatenate([[0], np.flatnonzero(np.diff(chunk)) + 1, [len(pairs)]])
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            pp = pairs[a:b]
+            c = cnt[pp]
+            rep = np.repeat(np.arange(len(pp)), c)
+            first = np.concatenate([[0], np.cumsum(c)[:-1]])
+            k = st.offset[g[pp]][rep] + (np.arange(len(rep)) - first[rep])
+            item = _stack_item_costs(st, k, i[pp][rep], j[pp][rep], times, check_times, cok)
+            cost[pp] = np.maximum(cost[pp], np.maximum.reduceat(item, first))
+    return cost
+
+
+def edge_costs(group: Group, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Cost (n,) of the edges (i[n], j[n]) of one group (any spans)."""
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    if len(i) == 0:
+        return np.zeros(0)
+    g = np.zeros(len(i), dtype=np.int64)
+    return _pair_costs(_stacks([group]), g, i, j, group.times, group.check_times, group.check_of_key)
+
+
+def sample_costs(group: Group, keys: np.ndarray) -> np.ndarray:
+    """Normalized cost at every check time (Mc,) of keeping only ``keys`` (sorted key indices, first and last
+    included): the worst member, played between the kept keys."""
+    keys = np.asarray(keys, dtype=np.int64)
+    out = np.zeros(len(group.check_times))
+    for m in group.members:
+        t = m.track
+        kept = t.with_keys(
+            group.times[keys],
+            m.keys[keys],
+            None if m.in_tangents is None else m.in_tangents[keys],
+            None if m.out_tangents is None else m.out_tangents[keys],
+        )
+        pred = evaluate(kept, group.check_times)
+        if m.kind == Kind.ROTATION:
+            pred = quat.normalize(pred)
+        out = np.maximum(out, _to_cost(_error(m.kind, m.target, pred), m.tolerance))
+    return out
+
+
+# ---- candidate keys: a lossless pre-pass ----------------------------------------------------------------
+
+FREE_COST = 0.01
+"""Runs of keys whose joint removal costs at most this (1% of the base tolerance) are dropped before the
+search: holds and exactly linear stretches (baked data, constant channels after a T-pose frame)."""
+
+
+def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
+    """Candidate key indices (sorted; first and last included): every key except the inside of runs that can
+    be dropped together at cost <= ``threshold``. Vectorized; about log2(longest run) passes."""
+    n = group.n
+    if n <= 2:
+        return np.arange(n, dtype=np.int64)
+    inner = np.arange(1, n - 1)
+    removable = np.zeros(n, dtype=bool)
+    removable[1:-1] = edge_costs(group, inner - 1, inner + 1) <= threshold
+    pinned = ~removable
+    while True:
+        # maximal runs [a, b] of removable keys
+        edges = np.diff(np.concatenate([[0], removable.astype(np.int8), [0]]))
+        a = np.flatnonzero(edges == 1)
+        b = np.flatnonzero(edges == -1) - 1
+        long_runs = b > a
+        if not long_runs.any():
+            break
+        a, b = a[long_runs], b[long_runs]
+        ok = edge_costs(group, a - 1, b + 1) <= threshold
+        bad = ~ok
+        if not bad.any():
+            break
+        mid = (a[bad] + b[bad]) // 2
+        removable[mid] = False
+        pinned[mid] = True
+    return np.flatnonzero(pinned | ~removable | (np.arange(n) == 0) | (np.arange(n) == n - 1))
+
+
+def restrict(group: Group, keys: np.ndarray) -> Group:
+    """The same group with only the key indices ``keys`` available (check times unchanged)."""
+    members = [
+        Member(
+            m.track,
+            m.target,
+            m.keys[keys],
+            None if m.in_tangents is None else m.in_tangents[keys],
+            None if m.out_tangents is None else m.out_tangents[keys],
+            m.tolerance,
+            m.const_value,
+        )
+        for m in group.members
+    ]
+    return Group(
+        group.name,
+        members,
+        group.times[keys],
+        group.check_times,
+        group.check_of_key[keys],
+        group.min_keys,
+        group.const_cost,
+    )
+
+
+# ---- prefix reach over multiplier levels ----------------------------------------------------------------
+
+DENSE_SPAN = 32
+"""Spans up to this many (candidate) keys are all tested; longer ones only at ~12% steps, and a kept long
+edge is re-verified exactly (and replaced by a dense path if it fails)."""
+
+
+def _same_grid(a: Group, b: Group) -> bool:
+    return (
+        a.n == b.n
+        and np.array_equal(a.times, b.times)
+        and len(a.check_times) == len(b.check_times)
+        and np.array_equal(a.check_times, b.check_times)
+    )
+
+
+def batches(groups: list[Group]) -> list[list[int]]:
+    """Indices of groups that share key and check times (they are scanned together)."""
+    out: list[list[int]] = []
+    for gi, g in enumerate(groups):
+        for b in out:
+            if _same_grid(groups[b[0]], g):
+                b.append(gi)
+                break
+        else:
+            out.append([gi])
+    return out
+
+
+def _spans_to_test(n: int, max_span: int) -> list[int]:
+    spans = list(range(2, min(DENSE_SPAN, max_span, n - 1) + 1))
+    d = spans[-1] if spans else 1
+    while d < min(max_span, n - 1):
+        d = min(max(d + 1, int(d * 1.125)), max_span, n - 1)
+        spans.append(d)
+    return spans
+
+
+def compute_reach(groups: list[Group], levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN) -> np.ndarray:
+    """Prefix reach spans (G, L, N) for groups sharing one grid: ``reach[g, l, i]`` is the largest tested d
+    such that every tested edge (i, i+1..i+d) of group g costs <= ``levels[l]`` (>= 1; 0 for the last key).
+    Spans above DENSE_SPAN are tested at ~12% steps (see :func:`select_keys`).
+
+    Levels at or above a group's constant cost are not computed (the group collapses there).
+    """
+    levels = np.asarray(levels, dtype=np.float64)
+    G, L = len(groups), len(levels)
+    n = groups[0].n
+    times, check_times, cok = groups[0].times, groups[0].check_times, groups[0].check_of_key
+    dtype = np.int16 if max_span < 32767 else np.int32
+    # Each pair's span is a non-decreasing step function of the level. Only the last level of each step is
+    # written; a reverse cumulative minimum over levels fills the rest at the end.
+    unset = np.iinfo(dtype).max
+    reach = np.full((G, L, n), unset, dtype=dtype)
+    reach[:, :, n - 1] = 0
+    reach[:, :, n - 2] = 1
+    if n <= 2:
+        return reach
+    stacks = _stacks(groups)
+    live_levels = np.array([int(np.searchsorted(levels, g.const_cost, side="left")) for g in groups])
+    gg, ii = np.meshgrid(np.arange(G), np.arange(n - 2), indexing="ij")
+    gg, ii = gg.ravel(), ii.ravel()
+    keep = live_levels[gg] > 0
+    gg, ii = gg[keep], ii[keep]
+    lo = np.zeros(len(gg), dtype=np.int64)  # lowest level still alive
+    run = np.zeros(len(gg))  # running max cost over the spans tested so far
+
+    def fill(g: np.ndarray, i: np.ndarray, lo_: np.ndarray, hi_: np.ndarray, span: np.ndarray | int) -> None:
+        """reach[g, lo:hi, i] = span for each pair (written at hi - 1; see above)."""
+        sel = hi_ > lo_
+        span = np.broadcast_to(np.asarray(span), g.shape)
+        reach[g[sel], hi_[sel] - 1, i[sel]] = span[sel]
+
+    prev = 1
+    for d in _spans_to_test(n, max_span):
+        if not len(gg):
+            break
+        at_end = ii + d > n - 1
+        if at_end.any():  # these reached the last key with an earlier span: alive levels keep it
+            fill(gg[at_end], ii[at_end], lo[at_end], live_levels[gg[at_end]], n - 1 - ii[at_end])
+            gg, ii, lo, run = gg[~at_end], ii[~at_end], lo[~at_end], run[~at_end]
+            if not len(gg):
+                break
+        run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok))
+        new_lo = np.minimum(np.searchsorted(levels, run, side="left"), live_levels[gg])
+        died = new_lo > lo
+        if died.any():  # levels [lo, new_lo) stop at the previous span tested
+            fill(gg[died], ii[died], lo[died], new_lo[died], prev)
+        lo = new_lo
+        alive = lo < live_levels[gg]
+        gg, ii, lo, run = gg[alive], ii[alive], lo[alive], run[alive]
+        prev = d
+    if len(gg):  # still alive at the longest span tested
+        fill(gg, ii, lo, live_levels[gg], np.minimum(prev, n - 1 - ii))
+    reach = np.minimum.accumulate(reach[:, ::-1], axis=1)[:, ::-1]
+    return np.ascontiguousarray(reach)
+
+
+def jump_path(span: np.ndarray) -> np.ndarray:
+    """Fewest-keys path from key 0 to key N-1 when key i reaches every key in (i, i + span[i]]: from each kept
+    key, the next is the one in its reach that reaches farthest (leftmost on ties). Exact for such graphs.
+
+    The path is the orbit of key 0 under ``next``; it is listed with pointer doubling (vectorized)."""
+    n = len(span)
+    if n == 1:
+        return np.zeros(1, dtype=np.int64)
+    idx = np.arange(n)
+    r = np.minimum(idx + np.maximum(span.astype(np.int64), 1), n - 1)
+    runmax = np.maximum.accumulate(r)
+    inc = np.concatenate([[True], runmax[1:] > runmax[:-1]])
+    argbest = np.maximum.accumulate(np.where(inc, idx, 0))
+    nxt = np.where(r >= n - 1, n - 1, np.maximum(argbest[r], idx + 1))
+    nxt[n - 1] = n - 1
+    orbit = np.zeros(1, dtype=np.int64)
+    power = nxt  # next applied 2^k times
+    while orbit[-1] != n - 1:
+        orbit = np.concatenate([orbit, power[orbit]])
+        power = power[power]
+    stop = int(np.argmax(orbit == n - 1))
+    return orbit[: stop + 1]
+
+
+def select_keys(group: Group, span: np.ndarray | None, level: float) -> np.ndarray | None:
+    """Kept key indices of ``group`` at multiplier ``level``, given its prefix reach spans at that level
+    (:func:`compute_reach`); None means "collapse to the constant" (the fewest keys the format allows).
+
+    Edges longer than DENSE_SPAN were only probed: each one used is re-verified exactly, and one that fails is
+    replaced by the fewest-keys path through that stretch using only fully tested spans.
+    """
+    if group.const_cost <= level:
+        return None
+    if group.n <= 2 or span is None:
+        return np.arange(group.n, dtype=np.int64)
+    path = jump_path(span)
+    gaps = np.diff(path)
+    long_edges = np.flatnonzero(gaps > DENSE_SPAN)
+    if len(long_edges) == 0:
+        return path
+    costs = edge_costs(group, path[long_edges], path[long_edges + 1])
+    failed = long_edges[costs > level]
+    if len(failed) == 0:
+        return path
+    dense = np.minimum(span.astype(np.int64), DENSE_SPAN)
+    pieces = []
+    last = 0
+    for e in failed:
+        a, b = int(path[e]), int(path[e + 1])
+        pieces.append(path[last : e + 1])
+        sub = np.minimum(dense[a : b + 1], np.arange(b - a, -1, -1))
+        pieces.append(a + jump_path(sub)[1:-1])
+        last = e + 1
+    pieces.append(path[last:])
+    return np.concatenate(pieces)
+
+
+# ---- exact key counts (budget mode) ---------------------------------------------------------------------
+
+
+def segment_sample_costs(group: Group, a: int, b: int, stacks: list[_Stack] | None = None) -> np.ndarray:
+    """Cost at each check time strictly between keys a and b (worst member) when both are kept and nothing
+    between: shape (check_of_key[b] - check_of_key[a] - 1,)."""
+    cok = group.check_of_key
+    s = np.arange(cok[a] + 1, cok[b])
+    out = np.zeros(len(s))
+    if len(s) == 0:
+        return out
+    ta, tb = group.times[a], group.times[b]
+    for st in stacks if stacks is not None else _stacks([group]):
+        k = st.keys.shape[0]
+        u = np.broadcast_to((group.check_times[s] - ta) / (tb - ta), (k, len(s)))
+        pred, bad = _predict(
+            st.kind,
+            st.interp,
+            st.keys[:, a],
+            st.keys[:, b],
+            u,
+            np.full(k, tb - ta),
+            None if st.tout is None else st.tout[:, a],
+            None if st.tin is None else st.tin[:, b],
+        )
+        err = _error(st.kind, st.target[:, s], pred)
+        err = np.where(bad[:, None], np.inf, err)
+        cost = _to_cost(err, (st.base[:, None], st.scaled[:, None], st.cap[:, None]))
+        out = np.maximum(out, cost.max(axis=0))
+    return out
+
+
+def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
+    """Add keys to the selection ``keys`` (sorted, first and last included) until it has ``target``: each time
+    split the segment holding the worst check time, at the key nearest that time."""
+    import heapq
+
+    keys = [int(k) for k in keys]
+    if len(keys) >= target:
+        return np.asarray(keys, dtype=np.int64)
+    stacks = _stacks([group])
+    cok = group.check_of_key
+    heap: list[tuple[float, int, int, int]] = []
+
+    def push(a: int, b: int) -> None:
+        if b - a < 2:
+            return
+        c = segment_sample_costs(group, a, b, stacks)
+        worst = int(np.argmax(c)) if len(c) else 0
+        sample = int(cok[a]) + 1 + worst
+        inner = np.arange(a + 1, b)
+        pos = int(np.searchsorted(cok[inner], sample))
+        cand = [inner[p] for p in (pos - 1, pos) if 0 <= p < len(inner)]
+        split = min(cand, key=lambda k: abs(int(cok[k]) - sample))
+        heapq.heappush(heap, (-float(c.max(initial=0.0)), a, b, int(split)))
+
+    for a, b in zip(keys[:-1], keys[1:], strict=True):
+        push(a, b)
+    out = set(keys)
+    while len(out) < target and heap:
+        _, a, b, split = heapq.heappop(heap)
+        out.add(split)
+        push(a, split)
+        push(split, b)
+    return np.array(sorted(out), dtype=np.int64)
+
+
+def remove_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
+    """Remove keys from ``keys`` (sorted, first and last kept) until ``target`` remain: each time the one whose
+    removal gives the smallest cost of the merged segment."""
+    import heapq
+
+    keys = [int(k) for k in keys]
+    target = max(target, min(2, len(keys)))
+    if len(keys) <= target:
+        return np.asarray(keys, dtype=np.int64)
+    prev = {k: p for p, k in zip(keys[:-1], keys[1:], strict=True)}
+    nxt = {k: q for k, q in zip(keys[:-1], keys[1:], strict=True)}
+    version = dict.fromkeys(keys, 0)
+    inner = keys[1:-1]
+    costs = edge_costs(group, np.array([prev[k] for k in inner]), np.array([nxt[k] for k in inner]))
+    heap = [(float(c), k, 0) for c, k in zip(costs, inner, strict=True)]
+    heapq.heapify(heap)
+    alive = len(keys)
+    while alive > target and heap:
+        _, k, ver = heapq.heappop(heap)
+        if ver != version.get(k, -1):
+            continue
+        p, q = prev.pop(k), nxt.pop(k)
+        del version[k]
+        nxt[p] = q
+        prev[q] = p
+        alive -= 1
+        for r in (p, q):
+            if r in prev and r in nxt:
+                version[r] += 1
+                c = float(edge_costs(group, np.array([prev[r]]), np.array([nxt[r]]))[0])
+                heapq.heappush(heap, (c, r, version[r]))
+    return np.array(sorted(version), dtype=np.int64)
