@@ -1,0 +1,199 @@
+"""Speed of ``kfusd compress`` against ``gltf-transform resample`` on long mocap glTF (issue 5), in one run.
+
+Builds one long 120 fps clip by concatenating CMU 01_01, 01_03, 131_01 and 131_03 (9,359 frames; same 38-node
+hierarchy with 31 animated joints; subject 131 has other joint names and bone lengths, so the first clip's
+skeleton is used with every clip's rotations and root translation, matched by joint index) and repeating it
+until it is long enough. Prefixes of 1,000 ... 20,000 frames are written as .glb by kfusd's converter. For each,
+both CLIs run as whole processes, ``--repeat`` times each, alternating tools: wall seconds, CPU seconds and peak
+RSS (GNU time), kfusd's own in-process seconds (its report) and keys kept. Medians are compared. Figures are
+printed, never asserted.
+
+    python bench/peer_speed.py [--frames 1000 2000 5000 10000 20000] [--repeat 3] [--max-error 1mm]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import (  # noqa: E402
+    CORPUS,
+    GltfFile,
+    Run,
+    compare,
+    gltf_transform_resample,
+    kfusd_compress,
+    kfusd_report_seconds,
+    node_tools_present,
+    reducer_present,
+)
+
+from kfusd.convert import write_gltf  # noqa: E402
+from kfusd.io.bvh import read_bvh  # noqa: E402
+from kfusd.model import Clip  # noqa: E402
+from kfusd.units import parse_length  # noqa: E402
+
+CLIPS = ("cmu_01_01", "cmu_01_03", "cmu_131_01", "cmu_131_03")
+FPS = 120.0
+
+
+def long_clip(frames: int) -> tuple[Clip, str]:
+    """``frames`` frames of the concatenated CMU clips at 120 fps, and a line describing what was built."""
+    sources = [read_bvh(CORPUS / "bvh" / f"{name}.bvh").clips[0] for name in CLIPS]
+    base = sources[0]
+    parents = list(base.skeleton.parents)
+    for name, clip in zip(CLIPS, sources, strict=True):
+        if list(clip.skeleton.parents) != parents or len(clip.tracks) != len(base.tracks):
+            raise SystemExit(f"{name}: not the same hierarchy as {CLIPS[0]}; cannot concatenate")
+        if clip.frame_rate != FPS:
+            raise SystemExit(f"{name}: {clip.frame_rate} fps, expected {FPS}")
+        for a, b in zip(base.tracks, clip.tracks, strict=True):
+            if (a.joint, a.kind) != (b.joint, b.kind) or len(b.times) != len(clip.sample_times()):
+                raise SystemExit(f"{name}: track {b.id} does not line up with {a.id}")
+    one_pass = sum(len(c.sample_times()) for c in sources)
+    repeats = -(-frames // one_pass)
+    tracks = []
+    for i, track in enumerate(base.tracks):
+        values = np.concatenate([c.tracks[i].values for c in sources] * repeats)[:frames]
+        tracks.append(track.with_keys(np.arange(frames) / FPS, values))
+    clip = Clip(f"cmu_concat_{frames}", base.skeleton, tracks, frame_rate=FPS)
+    names = " + ".join(c.removeprefix("cmu_") for c in CLIPS)
+    note = f"{names} = {one_pass} frames at {FPS:g} fps, x{repeats} repeats, first {frames} frames"
+    return clip, note
+
+
+def keys_of(path: Path) -> int:
+    """Keys stored: sum of sampler input counts over every channel."""
+    return sum(ch.keys for anim in GltfFile.load(path).animations for ch in anim.channels)
+
+
+def row(label: str, frames: int, r: Run, keys: int | None, inner: float | None = None) -> str:
+    status = "" if r.ok else f"  FAILED {r.failure()}"
+    keys_s = "-" if keys is None else f"{keys}"
+    inner_s = "-" if inner is None else f"{inner:.2f}"
+    return (
+        f"  {label:<24} {frames:>7} {r.seconds:>9.2f} {r.cpu_seconds:>8.2f} {inner_s:>8} {r.peak_mib:>9.0f} "
+        f"{keys_s:>9}{status}"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, nargs="*", default=[1000, 2000, 5000, 10000, 20000])
+    parser.add_argument("--repeat", type=int, default=3, help="runs per tool and size, alternating tools")
+    parser.add_argument("--max-error", default="1mm", help="kfusd --max-error (default 1mm)")
+    args = parser.parse_args(argv)
+    if not node_tools_present():
+        print("node tools missing: run `bash scripts/setup-node.sh`", file=sys.stderr)
+        return 1
+    if not reducer_present():
+        print("kfusd.reduce is not present yet: nothing to time", file=sys.stderr)
+        return 1
+    max_error_m = parse_length(args.max_error)
+    sizes = sorted(set(args.frames))
+    folder = tempfile.mkdtemp(prefix="kfusd-speed-")
+    work = Path(folder)
+    try:
+        clip, note = long_clip(max(sizes))
+        animated = len({t.joint for t in clip.tracks})
+        print(f"input: {note}; {len(clip.skeleton)} nodes, {animated} animated joints, {len(clip.tracks)} channels")
+        print(f"kfusd: compress --max-error {args.max_error}; gltf-transform: resample (tolerance 1e-4)")
+        files = {}
+        for n in sizes:
+            dest = work / f"concat_{n}.glb"
+            write_gltf(clip.with_tracks([t.subset(np.arange(n)) for t in clip.tracks]), dest)
+            files[n] = dest
+        print(f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9}")
+        curve: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
+        cpu: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
+        peak: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
+        largest = sizes[-1]
+        errors: dict[str, float] = {}
+        for n in sizes:
+            src = files[n]
+            keys_in = keys_of(src)
+            blank = ""
+            print(
+                f"  {'original':<24} {n:>7} {blank:>9} {blank:>8} {blank:>8} {blank:>9} {keys_in:>9}   "
+                f"({src.stat().st_size:,} bytes)"
+            )
+            runs = args.repeat
+            for i in range(runs):
+                order = ("kfusd", "gltf-transform") if i % 2 == 0 else ("gltf-transform", "kfusd")
+                for tool in order:
+                    out = work / f"concat_{n}.{'kf' if tool == 'kfusd' else 'gt'}.glb"
+                    r = kfusd_compress(src, out, max_error_m) if tool == "kfusd" else gltf_transform_resample(src, out)
+                    keys = keys_of(out) if r.ok and out.exists() else None
+                    inner = kfusd_report_seconds(out) if tool == "kfusd" and r.ok else None
+                    label = f"{tool} (run {i + 1})" if runs > 1 else tool
+                    print(row(label, n, r, keys, inner), flush=True)
+                    if r.ok:
+                        curve[tool].setdefault(n, []).append(r.seconds)
+                        cpu[tool].setdefault(n, []).append(r.cpu_seconds)
+                        peak[tool].setdefault(n, []).append(r.peak_mib)
+        original = GltfFile.load(files[largest])
+        for tool, tag in (("kfusd", "kf"), ("gltf-transform", "gt")):
+            out = work / f"concat_{largest}.{tag}.glb"
+            if out.exists():
+                errors[tool] = compare(original, GltfFile.load(out)).position_max_m * 1e3
+        print(f"\n  max world-space error at {largest} frames (joints + virtual points, every original frame):")
+        for tool, mm in errors.items():
+            print(f"    {tool:<16} {mm:.4f} mm")
+        print("\n  time curve (medians; wall and CPU seconds, per 1,000 frames, peak MiB):")
+        print(
+            f"  {'frames':>7} {'kfusd s':>8} {'cpu':>6} {'per 1k':>7} {'MiB':>5} {'GT s':>6} {'cpu':>6} {'per 1k':>7} "
+            f"{'MiB':>5} {'kfusd/GT':>9}"
+        )
+
+        def med(table: dict[str, dict[int, list[float]]], tool: str, n: int) -> float:
+            return statistics.median(table[tool].get(n, [float("nan")]))
+
+        for n in sizes:
+            k, g = med(curve, "kfusd", n), med(curve, "gltf-transform", n)
+            print(
+                f"  {n:>7} {k:>8.2f} {med(cpu, 'kfusd', n):>6.2f} {k / n * 1e3:>7.3f} {med(peak, 'kfusd', n):>5.0f} "
+                f"{g:>6.2f} {med(cpu, 'gltf-transform', n):>6.2f} {g / n * 1e3:>7.3f} "
+                f"{med(peak, 'gltf-transform', n):>5.0f} {k / g:>9.2f}"
+            )
+        k_all = [(n, statistics.median(curve["kfusd"][n])) for n in sizes if n in curve["kfusd"]]
+        if len(k_all) >= 2:
+            x = np.log([n for n, _ in k_all])
+            y = np.log([s for _, s in k_all])
+            slope = float(np.polyfit(x, y, 1)[0])
+            (n0, s0), (n1, s1) = k_all[0], k_all[-1]
+            print(
+                f"  kfusd: {s1 / s0:.2f}x the time for {n1 / n0:.0f}x the frames; log-log slope {slope:.2f} "
+                f"(1.0 = linear; includes ~constant process start-up)"
+            )
+            if len(k_all) >= 3:
+                big = k_all[-3:]
+                slope_big = float(np.polyfit(np.log([n for n, _ in big]), np.log([s for _, s in big]), 1)[0])
+                print(f"  kfusd: log-log slope over the {len(big)} largest sizes {slope_big:.2f}")
+        kf, gt = curve["kfusd"].get(largest), curve["gltf-transform"].get(largest)
+        if kf and gt:
+            verdict = "met" if statistics.median(kf) <= statistics.median(gt) else "NOT met"
+            print(
+                f"\n  issue 5 at {largest} frames: kfusd median {statistics.median(kf):.2f} s wall "
+                f"({med(cpu, 'kfusd', largest):.2f} s CPU, {med(peak, 'kfusd', largest):.0f} MiB) vs gltf-transform "
+                f"{statistics.median(gt):.2f} s wall ({med(cpu, 'gltf-transform', largest):.2f} s CPU, "
+                f"{med(peak, 'gltf-transform', largest):.0f} MiB)"
+            )
+            print(
+                f"  wall runs: kfusd {', '.join(f'{s:.2f}' for s in kf)}; gltf-transform "
+                f"{', '.join(f'{s:.2f}' for s in gt)}; target kfusd <= gltf-transform: {verdict}"
+            )
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
