@@ -54,6 +54,11 @@ def _matplotlib() -> tuple[Any, Any]:
     return Figure, FigureCanvasAgg
 
 
+def require_matplotlib() -> None:
+    """Raise the UsageError of a missing ``kfusd[plot]`` extra now (the CLI calls it before any work)."""
+    _matplotlib()
+
+
 def _slug(name: str) -> str:
     """A file-name-safe form of a joint name (USD joint paths keep their last element)."""
     leaf = name.rsplit("/", 1)[-1] or name

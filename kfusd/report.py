@@ -510,7 +510,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
 def max_position_error_m(report: dict[str, Any]) -> float | None:
     """The largest world-space position error over all animations of a report, metres (None: none measured)."""
     mm = report.get("summary", {}).get("max_position_error_mm")
-    return None if mm is None else mm / 1e3
+    return None if mm is None else _sig(mm / 1e3)
 
 
 def dumps(report: dict[str, Any]) -> str:
