@@ -127,40 +127,11 @@ def compress_gltf(gltf: Any, output: str | Path, *, report: str | Path | bool | 
     """Thin the animations of a loaded ``pygltflib.GLTF2`` (as returned by ``GLTF2().load(path)``) and write the
     result to ``output`` (.glb or .gltf). The object itself is not changed. ``options`` as in :func:`compress`.
     """
-    doc = _gltf_document(gltf)
-    result = compress_document(doc, output, make_options(**options))
-    return _finish(result, report)
-
-
-def _gltf_document(gltf: Any) -> Any:  # -> kfusd.io.gltf.GltfDocument
-    """A GltfDocument of a loaded ``pygltflib.GLTF2``, read from its JSON and buffers without changing it.
-
-    External ``.bin`` files resolve against the folder it was loaded from (pygltflib's ``_path``); a GLB's
-    binary chunk is its ``binary_blob()``. Uses ``GltfDocument.from_pygltflib`` where the adapter has one.
-    """
     from kfusd.io.gltf import GltfDocument
 
-    if hasattr(GltfDocument, "from_pygltflib"):
-        return GltfDocument.from_pygltflib(gltf)
-    from kfusd.errors import InputError
-    from kfusd.io.gltf_accessors import AccessorError, check_document
-    from kfusd.io.gltf_read import Container, _load_buffers, read_animations
-
-    folder = Path(getattr(gltf, "_path", None) or ".")
-    blob = gltf.binary_blob()
-    name = getattr(gltf, "_name", None) or ("memory.glb" if blob is not None else "memory.gltf")
-    path = folder / name
-    try:
-        doc = json.loads(gltf.to_json())
-    except (TypeError, ValueError) as e:
-        raise InputError(path, f"cannot serialize the loaded glTF: {e}") from None
-    container = Container(path, doc, _load_buffers(path, doc, blob), blob is not None)
-    try:
-        check_document(container.doc, container.buffers)
-    except AccessorError as e:
-        raise InputError(path, str(e)) from None
-    animations, sources = read_animations(container)
-    return GltfDocument(container, animations, sources)
+    doc = GltfDocument.from_pygltflib(gltf)
+    result = compress_document(doc, output, make_options(**options))
+    return _finish(result, report)
 
 
 def check_asset(

@@ -179,6 +179,11 @@ def run_job(job: Job) -> dict[str, Any]:
     return row
 
 
+def _sig(x: float | None) -> float | None:
+    """``x`` to 6 significant digits (no 0.0009514580000000001 in JSON)."""
+    return None if x is None else float(f"{x:.6g}")
+
+
 def _worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
     """The row of an input whose worker process failed outside :func:`run_job` (e.g. it crashed)."""
     problem = "the worker process died" if isinstance(e, BrokenProcessPool) else f"{type(e).__name__}: {_one_line(e)}"
@@ -219,7 +224,7 @@ def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | 
         "keys_after": report["keys_after"],
         "bytes_before": report["input"]["bytes"],
         "bytes_after": None if report["output"] is None else report["output"]["bytes"],
-        "max_error_m": max_position_error_m(report),
+        "max_error_m": _sig(max_position_error_m(report)),
         "seconds": report["wall_seconds"],
         "config": report["config"],
         "summary": lines,

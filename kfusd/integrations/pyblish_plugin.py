@@ -18,7 +18,7 @@ instance.data key   meaning
                     ``max_savings``); ``context.data["kfusdOptions"]`` sets them for every instance
 ``kfusdSource``     with ``kfusdThin`` False: the dense source of an already thinned file; the validator then
                     checks the file's error against it (``kfusd check --against``)
-``stagingDir``      where the extractor writes (default: a new temporary folder, recorded here)
+``stagingDir``      where the extractor writes (created if missing; default: a new temporary folder, recorded here)
 ==================  =========================================================================================
 
 Settings come from the config file found upward from ``path`` (``kfusd.toml`` / ``[tool.kfusd]``), then the
@@ -110,6 +110,7 @@ class ExtractKfusdThinned(pyblish.api.InstancePlugin):
         settings = _settings(instance, path)
         staging = instance.data.get("stagingDir") or tempfile.mkdtemp(prefix="kfusd-publish-")
         instance.data["stagingDir"] = staging
+        Path(staging).mkdir(parents=True, exist_ok=True)
         doc = open_document(path, bvh_units=settings.options.get("units", "auto"))
         default = doc.default_output()
         if default is None:
