@@ -163,20 +163,18 @@ def main(argv: list[str] | None = None) -> int:
                 f"{g:>6.2f} {med(cpu, 'gltf-transform', n):>6.2f} {g / n * 1e3:>7.3f} "
                 f"{med(peak, 'gltf-transform', n):>5.0f} {k / g:>9.2f}"
             )
-        k_all = [(n, statistics.median(curve["kfusd"][n])) for n in sizes if n in curve["kfusd"]]
-        if len(k_all) >= 2:
-            x = np.log([n for n, _ in k_all])
-            y = np.log([s for _, s in k_all])
-            slope = float(np.polyfit(x, y, 1)[0])
-            (n0, s0), (n1, s1) = k_all[0], k_all[-1]
-            print(
-                f"  kfusd: {s1 / s0:.2f}x the time for {n1 / n0:.0f}x the frames; log-log slope {slope:.2f} "
-                f"(1.0 = linear; includes ~constant process start-up)"
-            )
-            if len(k_all) >= 3:
-                big = k_all[-3:]
-                slope_big = float(np.polyfit(np.log([n for n, _ in big]), np.log([s for _, s in big]), 1)[0])
-                print(f"  kfusd: log-log slope over the {len(big)} largest sizes {slope_big:.2f}")
+        for label, table in (("wall", curve), ("CPU", cpu)):
+            points = [(n, statistics.median(table["kfusd"][n])) for n in sizes if n in table["kfusd"]]
+            if len(points) < 2:
+                continue
+            (n0, s0), (n1, s1) = points[0], points[-1]
+            slope = float(np.polyfit(np.log([n for n, _ in points]), np.log([t for _, t in points]), 1)[0])
+            line = f"  kfusd {label}: {s1 / s0:.2f}x the time for {n1 / n0:.0f}x the frames; log-log slope {slope:.2f}"
+            if len(points) >= 3:
+                big = points[-3:]
+                slope_big = float(np.polyfit(np.log([n for n, _ in big]), np.log([t for _, t in big]), 1)[0])
+                line += f", {slope_big:.2f} over the {len(big)} largest sizes"
+            print(line + " (1.0 = linear; process start-up is a constant part)")
         kf, gt = curve["kfusd"].get(largest), curve["gltf-transform"].get(largest)
         if kf and gt:
             verdict = "met" if statistics.median(kf) <= statistics.median(gt) else "NOT met"
