@@ -182,3 +182,40 @@ def test_stored_track_rounds_tangents_too() -> None:
     s = stored_track(t)
     assert s.out_tangents is not None and s.out_tangents[0, 0] == float(np.float16(0.7))
     assert s.values[0, 0] == float(np.float16(0.1)) and s.id == "c" and s.storage == Storage.FLOAT16
+
+
+def test_rigid_fast_path_matches_the_general_matrix_path() -> None:
+    """Unscaled rigs use quaternion FK; adding an all-ones scale track forces the matrix path (kinematics)."""
+    rng = np.random.default_rng(9)
+    n = 25
+    times = np.arange(n) / 30.0
+    skel = Skeleton(
+        [
+            Joint("a", -1),
+            Joint("b", 0, translation=np.array([0.3, 0.1, 0])),
+            Joint("c", 1, translation=np.array([0, 0.4, 0])),
+        ]
+    )
+    rot = [
+        Track(f"r{j}", j, Kind.ROTATION, times, quat.normalize(rng.normal(size=(n, 4)) + [0, 0, 0, 3]))
+        for j in range(3)
+    ]
+    tr = Track("t", 0, Kind.TRANSLATION, times, rng.normal(size=(n, 3)))
+    rigid = Clip("x", skel, rot + [tr])
+    scaled = Clip("x", skel, rot + [tr, Track("s", 1, Kind.SCALE, times, np.ones((n, 3)))])
+    keep = np.arange(0, n, 4)
+    a = measure(rigid, rigid.with_tracks([t.subset(keep) for t in rigid.tracks]))
+    b = measure(scaled, scaled.with_tracks([t.subset(keep) for t in scaled.tracks]))
+    assert ErrorMeter(rigid).rigid and not ErrorMeter(scaled).rigid
+    assert a.position_max_m == pytest.approx(b.position_max_m, rel=1e-9)
+    assert [j.max_m for j in a.joints] == pytest.approx([j.max_m for j in b.joints], rel=1e-9)
+
+
+def test_scaled_parent_scales_the_virtual_points() -> None:
+    """A child under a parent scaled x2: its virtual points sit 2 * d away in world space."""
+    skel = Skeleton([Joint("p", -1, scale=np.array([2.0, 2.0, 2.0])), Joint("c", 0)])
+    times = np.arange(3, dtype=np.float64)
+    original = Clip("s", skel, [Track("r", 1, Kind.ROTATION, times, _z_rotations([0, 30, 0]))])
+    reduced = original.with_tracks([original.tracks[0].subset([0])])
+    err = measure(original, reduced, virtual_distance_m=0.1)
+    assert err.position_max_m == pytest.approx(2 * 0.2 * np.sin(np.radians(15)), rel=1e-6)

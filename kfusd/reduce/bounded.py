@@ -277,6 +277,7 @@ def reduce_bounded(
     virtual_distance_m: float = DEFAULT_VIRTUAL_DISTANCE_M,
     keep: float | None = None,
     max_span: int = DEFAULT_MAX_SPAN,
+    _planner: type[_Planner] | None = None,
 ) -> BoundedResult:
     """Fewest keys such that, at every original sample time, every joint and every virtual point (at
     ``virtual_distance_m`` along each joint's axes) plays back within ``max_error_m`` metres of the original
@@ -285,7 +286,10 @@ def reduce_bounded(
     docstring for the method.
 
     ``keep`` (0 < keep <= 1) switches to budget mode: exactly ``round(keep * N)`` keys per group (at least
-    the format's minimum, at most N), chosen to minimize the error; the bound is then not enforced.
+    the format's minimum, at most N), chosen to minimize the error; the bound is then not enforced. (The one
+    exception: if that leaves a single key in every group, one group keeps a second key at the clip's end so
+    the clip's time range does not change.)
+    ``max_span``: longest edge considered, in keys. (``_planner`` swaps the selection; see kfusd.reduce.optimal.)
     """
     if not max_error_m > 0 or not max_weight_error > 0 or not virtual_distance_m >= 0:
         raise ValueError("max_error_m and max_weight_error must be positive, virtual_distance_m >= 0")
@@ -308,7 +312,7 @@ def reduce_bounded(
     verify = _Verifier(meter, clip, max_error_m, max_rotation_deg, max_weight_error)
     diag: dict[str, Any] = {"budget": _budget_dict(clip, budget)}
     if keep is not None:
-        planner = _Planner(groups, _levels(-10 * LEVEL_STEP, 10 * LEVEL_STEP), max_span)
+        planner = (_planner or _Planner)(groups, _levels(-10 * LEVEL_STEP, 10 * LEVEL_STEP), max_span)
         selection = _budget_selection(planner, keep)
         reduced = assemble(clip, groups, selection)
         multiplier = None
@@ -317,7 +321,7 @@ def reduce_bounded(
     else:
         # levels from m = 1/4 up to twice the longest chain (each channel then alone may take the whole bound)
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0))))
-        planner = _Planner(groups, _levels(-2 * LEVEL_STEP, top), max_span)
+        planner = (_planner or _Planner)(groups, _levels(-2 * LEVEL_STEP, top), max_span)
         reduced, multiplier, attempts, repair = _search(clip, groups, planner, verify)
         diag["repair_rounds"] = repair
     error = verify.report(reduced)

@@ -11,9 +11,10 @@ Vocabulary:
   its cost is <= m.
 - Errors are format-true: LINEAR rotations are shortest-path slerped between the stored key values, other
   LINEAR channels lerped, STEP holds key i, CUBICSPLINE is glTF's Hermite with the stored tangents (scaled
-  by the new, longer segment duration). A LINEAR rotation edge whose keys are more than
-  ``MAX_SEGMENT_DEG`` apart is never used: slerp takes the short way and, near 180 degrees, which way is
-  short is decided by float rounding.
+  by the new, longer segment duration). A LINEAR rotation edge over which the original turns
+  ``MAX_SEGMENT_DEG`` or more (summed along its samples) is never used, whatever the tolerance: slerp takes
+  the short way, so such a segment cannot play the motion, and near 180 degrees which way is short is decided
+  by float rounding.
 
 The fast selection (:func:`select_keys`) uses, for each start key i and each multiplier level, the *prefix
 reach*: the largest j such that every edge (i, i+1..j) is usable. On that graph the fewest-keys path from the
@@ -35,8 +36,10 @@ from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.storage import stored
 
 MAX_SEGMENT_DEG = 170.0
-"""Largest rotation between the two keys of a kept LINEAR rotation segment (|dot| >= cos(85 deg) = 0.087)."""
+"""Most the original may turn (summed over its samples) within one kept LINEAR rotation segment; the two keys
+are then at most this far apart too (|dot| >= cos(85 deg) = 0.087)."""
 MIN_SEGMENT_DOT = float(np.cos(np.radians(MAX_SEGMENT_DEG / 2.0)))
+_MAX_TRAVEL = float(np.radians(MAX_SEGMENT_DEG))
 
 DEFAULT_MAX_SPAN = 1024
 """Longest edge the fast selection considers, in keys: a hold longer than this keeps a key every 1024."""
@@ -71,6 +74,8 @@ class Member:
     tolerance: Tolerance
     const_value: np.ndarray = field(default_factory=lambda: np.zeros(0))
     """The value kept when the track collapses to a constant (one of its original key values)."""
+    travel: np.ndarray | None = None
+    """LINEAR rotations: the original's cumulative turn (radians) at each check time (Mc,)."""
 
     @property
     def kind(self) -> Kind:
@@ -225,7 +230,10 @@ def prepare_groups(clip: Clip, tolerances: dict[str, Tolerance], check_times: np
                 target = quat.normalize(target)
             tin = None if t.in_tangents is None else stored(t.in_tangents, t.storage)
             tout = None if t.out_tangents is None else stored(t.out_tangents, t.storage)
-            m = Member(t, target, keys, tin, tout, tolerances[t.id])
+            travel = None
+            if t.kind == Kind.ROTATION and t.interpolation == Interpolation.LINEAR:
+                travel = np.concatenate([[0.0], np.cumsum(quat.angle(target[:-1], target[1:]))])
+            m = Member(t, target, keys, tin, tout, tolerances[t.id], travel=travel)
             m.const_value = _const_value(t, keys)
             members.append(m)
         cubic = any(t.interpolation == Interpolation.CUBICSPLINE for t in tracks)
@@ -266,6 +274,7 @@ class _Stack:
     cap: np.ndarray
     offset: np.ndarray  # (G,) first member of each group in this stack
     count: np.ndarray  # (G,) members of each group in this stack
+    travel: np.ndarray | None = None  # (K, Mc) LINEAR rotations: cumulative original turn
 
 
 def _stacks(groups: list[Group]) -> list[_Stack]:
@@ -294,6 +303,7 @@ def _stacks(groups: list[Group]) -> list[_Stack]:
                 np.array([m.tolerance.cap for m in ms], dtype=np.float64),
                 offset.astype(np.int64),
                 count.astype(np.int64),
+                np.stack([m.travel for m in ms]) if ms[0].travel is not None else None,
             )
         )
     return out
@@ -327,6 +337,8 @@ def _stack_item_costs(
     u = (check_times[s] - ti[owner]) / (tj - ti)[owner]
     if st.kind == Kind.ROTATION and st.interp == Interpolation.LINEAR:
         err_items, bad_items = _slerp_chord_errors(vi, vj, u, st.target[ki[owner], s], owner, first)
+        if st.travel is not None:
+            bad_items |= st.travel[ki, cok[jj]] - st.travel[ki, cok[ii]] >= _MAX_TRAVEL
         err_items = np.where(bad_items, np.inf, err_items)
         out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
         return out
@@ -481,6 +493,7 @@ def restrict(group: Group, keys: np.ndarray) -> Group:
             None if m.out_tangents is None else m.out_tangents[keys],
             m.tolerance,
             m.const_value,
+            m.travel,
         )
         for m in group.members
     ]
@@ -676,6 +689,8 @@ def segment_sample_costs(group: Group, a: int, b: int, stacks: list[_Stack] | No
             None if st.tin is None else st.tin[:, b],
         )
         err = _error(st.kind, st.target[:, s], pred)
+        if st.travel is not None:
+            bad |= st.travel[:, cok[b]] - st.travel[:, cok[a]] >= _MAX_TRAVEL
         err = np.where(bad[:, None], np.inf, err)
         cost = _to_cost(err, (st.base[:, None], st.scaled[:, None], st.cap[:, None]))
         out = np.maximum(out, cost.max(axis=0))
@@ -700,6 +715,8 @@ def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
         c = segment_sample_costs(group, a, b, stacks)
         worst = int(np.argmax(c)) if len(c) else 0
         sample = int(cok[a]) + 1 + worst
+        if len(c) and not np.isfinite(c[worst]):  # unusable everywhere (turns too far): split in the middle
+            sample = (int(cok[a]) + int(cok[b])) // 2
         inner = np.arange(a + 1, b)
         pos = int(np.searchsorted(cok[inner], sample))
         cand = [inner[p] for p in (pos - 1, pos) if 0 <= p < len(inner)]
