@@ -321,8 +321,9 @@ def test_non_unit_quaternions_compress_with_the_note_in_the_report(tmp_path: Pat
     (tmp_path / "scaled.glb").write_bytes(glb_bytes(doc, blob))
     proc = kfusd("compress", "scaled.glb", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
+    assert "rotation keys not unit length" in proc.stderr and "normalized" in proc.stderr, proc.stderr
     report = json.loads((tmp_path / "scaled.kf.report.json").read_text())
-    assert any("not unit length" in n for n in report.get("notes", [])), report.get("notes")
+    assert any("not unit length" in w["message"] for w in report["warnings"]), report["warnings"]
 
 
 # ---- accessors claiming far more data than the file holds: refused before anything is allocated
