@@ -16,6 +16,9 @@ The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.select
    between the last passing and the first failing level. The accepted selection with the fewest keys wins.
 4. If even m = 1 fails (second-order effects, storage rounding), repair: lower the level of the groups that
    animate the failing joints and their ancestors, down to keeping every key, until it verifies.
+5. Exploit the slack one global multiplier leaves (errors differ between chains): raise each group's level by
+   a damped share of the verified headroom of the joints it moves, verify, put back the raised groups on
+   chains that fail, repeat while a round saves >= 0.5% of the keys. Only verified states are kept.
 
 Budget mode (``keep``): per group, the smallest level whose selection has at most ``round(keep * N)`` keys,
 then keys are added where the normalized error is worst (or removed where merging costs least) until the
@@ -33,7 +36,7 @@ import numpy as np
 from kfusd import quat
 from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter
 from kfusd.model import Clip, Interpolation, Kind, Track
-from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
+from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, subtrees, track_tolerances
 from kfusd.reduce.selection import (
     DEFAULT_MAX_SPAN,
     FREE_COST,
@@ -55,6 +58,8 @@ DEFAULT_MAX_WEIGHT_ERROR = 0.001
 
 LEVEL_STEP = 8
 """Levels per doubling of the multiplier (m = 2^(k/8): 9% steps)."""
+REFINE_DAMPING = 0.7
+"""Share of a group's verified headroom (in log2 of the multiplier) taken per refinement round."""
 
 
 @dataclass
@@ -224,6 +229,11 @@ class _Verifier:
         self.seconds = 0.0
         self.passed: dict[int, tuple[Clip, dict[str, np.ndarray], np.ndarray, np.ndarray]] = {}
         """Evaluations of passing clips by id, so the final report does not evaluate them again."""
+        self.per_joint: dict[int, np.ndarray] = {}
+
+    def joint_max(self, reduced: Clip) -> np.ndarray | None:
+        """Per-joint worst position error (metres) of a clip checked before, else None."""
+        return self.per_joint.get(id(reduced))
 
     def __call__(self, reduced: Clip) -> _Check:
         t0 = time.perf_counter()
@@ -241,6 +251,7 @@ class _Verifier:
                     failing_tracks.add(tid)
         self.seconds += time.perf_counter() - t0
         pos = float(per_joint.max(initial=0.0))
+        self.per_joint[id(reduced)] = per_joint
         passed = not len(failing_joints) and not failing_tracks
         if passed:
             self.passed[id(reduced)] = (reduced, values, worst, origin)
@@ -277,6 +288,7 @@ def reduce_bounded(
     virtual_distance_m: float = DEFAULT_VIRTUAL_DISTANCE_M,
     keep: float | None = None,
     max_span: int = DEFAULT_MAX_SPAN,
+    refine: bool = True,
     _planner: type[_Planner] | None = None,
 ) -> BoundedResult:
     """Fewest keys such that, at every original sample time, every joint and every virtual point (at
@@ -289,7 +301,9 @@ def reduce_bounded(
     the format's minimum, at most N), chosen to minimize the error; the bound is then not enforced. (The one
     exception: if that leaves a single key in every group, one group keeps a second key at the clip's end so
     the clip's time range does not change.)
-    ``max_span``: longest edge considered, in keys. (``_planner`` swaps the selection; see kfusd.reduce.optimal.)
+    ``max_span``: longest edge considered, in keys. ``refine``: after the global multiplier, raise groups
+    that have verified headroom (step 5 of the module docstring). ``_planner`` swaps the selection (see
+    kfusd.reduce.optimal).
     """
     if not max_error_m > 0 or not max_weight_error > 0 or not virtual_distance_m >= 0:
         raise ValueError("max_error_m and max_weight_error must be positive, virtual_distance_m >= 0")
@@ -322,8 +336,18 @@ def reduce_bounded(
         # levels from m = 1/4 up to twice the longest chain (each channel then alone may take the whole bound)
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0))))
         planner = (_planner or _Planner)(groups, _levels(-2 * LEVEL_STEP, top), max_span)
-        reduced, multiplier, attempts, repair = _search(clip, groups, planner, verify)
-        diag["repair_rounds"] = repair
+        reduced, multiplier, attempts, level = _search(clip, groups, planner, verify)
+        diag["repair_rounds"] = max(-level, 0)
+        if multiplier is not None and refine:
+            before = reduced.keys
+            reduced, group_levels = _refine(clip, groups, planner, verify, attempts, level, reduced)
+            diag["refine"] = {
+                "keys_before": before,
+                "keys_after": reduced.keys,
+                "group_multipliers": {
+                    g.name: float(planner.levels[lv]) for g, lv in zip(groups, group_levels, strict=True)
+                },
+            }
     error = verify.report(reduced)
     bound_met = (
         error.position_max_m <= max_error_m
@@ -418,9 +442,81 @@ def _search(
                 bad = mid
         passed = [(r[1].keys, lv) for lv, r in results.items() if r[0]]
         _, best = min(passed)
-        return results[best][1], float(levels[best]), attempts, 0
+        return results[best][1], float(levels[best]), attempts, best
     reduced, rounds = _repair(clip, groups, planner, verify, attempts)
-    return reduced, None, attempts, rounds
+    return reduced, None, attempts, -rounds
+
+
+def _refine(
+    clip: Clip,
+    groups: list[Group],
+    planner: _Planner,
+    verify: _Verifier,
+    attempts: list[Attempt],
+    level: int,
+    reduced: Clip,
+    max_rounds: int = 4,
+) -> tuple[Clip, list[int]]:
+    """Exploit the slack left by one global multiplier: raise each group's level by a damped share of the
+    verified headroom of the joints it moves (max_error / worst error in their subtrees), verify, and put back
+    the raised groups on chains that then fail. Every accepted state verifies; stops when a round saves less
+    than 0.5% of the keys."""
+    parents = clip.skeleton.parents
+    sub = subtrees(parents)
+    moved = []
+    for g in groups:
+        joints = {m.track.joint for m in g.members if m.kind != Kind.WEIGHTS and m.track.joint >= 0}
+        moved.append(np.unique(np.concatenate([sub[j] for j in joints])) if joints else np.zeros(0, dtype=np.int64))
+    lv = [level] * len(groups)
+    top = len(planner.levels) - 1
+    per_joint = verify.joint_max(reduced)
+    best = reduced
+    for _ in range(max_rounds):
+        if per_joint is None or not len(per_joint):
+            break
+        new = list(lv)
+        for gi in range(len(groups)):
+            if not len(moved[gi]):
+                continue
+            worst = float(per_joint[moved[gi]].max())
+            head = verify.max_error_m / worst if worst > 0 else 4.0
+            new[gi] = min(lv[gi] + max(int(np.floor(LEVEL_STEP * np.log2(head) * REFINE_DAMPING)), 0), top)
+        if new == lv:
+            break
+        trial = assemble(clip, groups, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
+        check = verify(trial)
+        attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
+        if not check.passed:
+            chain = _with_ancestors(check.failing_joints, parents)
+            raised = [gi for gi in range(len(groups)) if new[gi] != lv[gi]]
+            for gi in raised:
+                if set(moved[gi].tolist()) & chain or {m.track.id for m in groups[gi].members} & check.failing_tracks:
+                    new[gi] = lv[gi]
+            if new == lv:
+                break
+            trial = assemble(clip, groups, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
+            check = verify(trial)
+            attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
+            if not check.passed:
+                break
+        gain = best.keys - trial.keys
+        lv = new
+        per_joint = verify.joint_max(trial)
+        if trial.keys < best.keys:
+            best = trial
+        if gain < 0.005 * best.keys:
+            break
+    return best, lv
+
+
+def _with_ancestors(joints: np.ndarray, parents: np.ndarray) -> set[int]:
+    chain: set[int] = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0 and j not in chain:
+            chain.add(j)
+            j = int(parents[j])
+    return chain
 
 
 def _repair(
@@ -441,12 +537,7 @@ def _repair(
         attempts.append(Attempt(float("nan"), reduced.keys, check.position_max_m, check.passed))
         if check.passed:
             return reduced, rounds
-        chain: set[int] = set()
-        for j in check.failing_joints:
-            j = int(j)
-            while j >= 0:
-                chain.add(j)
-                j = int(parents[j])
+        chain = _with_ancestors(check.failing_joints, parents)
         lowered = False
         for gi in range(len(groups)):
             if level[gi] < 0:

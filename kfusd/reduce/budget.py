@@ -45,7 +45,8 @@ class HierarchyBudget:
         return int(self.chain_channels.max(initial=1))
 
 
-def _subtrees(parents: np.ndarray) -> list[np.ndarray]:
+def subtrees(parents: np.ndarray) -> list[np.ndarray]:
+    """Each joint's subtree (itself and every descendant), sorted joint indices."""
     children: list[list[int]] = [[] for _ in parents]
     for j, p in enumerate(parents):
         if p >= 0:
@@ -68,7 +69,7 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
     nj = len(skel)
     parents = skel.parents
     mpu = float(skel.meters_per_unit)
-    subtrees = _subtrees(parents)
+    subs = subtrees(parents)
     reach = np.zeros(nj)
     sigma = np.ones(nj)
     kappa = np.ones(nj)
@@ -77,7 +78,7 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
         # points (J, 4, 3, m): each joint and its three virtual points
         pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)
         for j in range(nj):
-            rel = pts[subtrees[j]] - X[j, None, None]
+            rel = pts[subs[j]] - X[j, None, None]
             reach[j] = max(reach[j], float(np.sqrt(np.max(np.sum(rel * rel, axis=2), initial=0.0))) * mpu)
         if not meter.rigid:
             WL = np.moveaxis(A, (0, 1, 2, 3), (3, 1, 2, 0))  # (m, J, 3 rows, 3 columns)
@@ -93,7 +94,7 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
     on_path = np.zeros(nj, dtype=np.int64)
     for j, p in enumerate(parents):
         on_path[j] = moving[j] + (on_path[p] if p >= 0 else 0)
-    chain = np.array([max(int(on_path[s].max(initial=0)), 1) for s in subtrees], dtype=np.int64)
+    chain = np.array([max(int(on_path[s].max(initial=0)), 1) for s in subs], dtype=np.int64)
     return HierarchyBudget(reach, chain, parent_scale, parent_condition)
 
 
