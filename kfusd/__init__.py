@@ -8,7 +8,7 @@ Python API (see :mod:`kfusd.api`)::
 
 __version__ = "0.1.0"
 
-from kfusd.api import Report, compress, compress_gltf, compress_stage, make_options  # noqa: E402
+from kfusd.api import Report, check_asset, compress, compress_gltf, compress_stage, make_options  # noqa: E402
 from kfusd.errors import CheckFailed, InputError, KfusdError, UsageError  # noqa: E402
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "Report",
     "UsageError",
     "__version__",
+    "check_asset",
     "compress",
     "compress_gltf",
     "compress_stage",

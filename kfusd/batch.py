@@ -78,19 +78,23 @@ def run_parallel(
     items: list[T],
     jobs: int,
     on_error: Callable[[T, BaseException], Any] | None = None,
+    progress_label: str | None = None,
 ) -> list[Any]:
     """``[func(i) for i in items]``, in ``jobs`` processes when jobs > 1; results in input order.
 
     In processes, an exception that escapes ``func`` (or a worker that dies, e.g. in native code) becomes
     ``on_error(item, exception)`` for that item when ``on_error`` is given, so the other results survive;
-    without it, the exception propagates.
+    without it, the exception propagates. ``progress_label`` draws a progress bar (on a terminal only).
     """
     if jobs <= 1 or len(items) <= 1:
         return [func(i) for i in items]
     with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
         futures = [pool.submit(func, i) for i in items]
         results = []
-        for item, future in zip(items, futures, strict=True):
+        from kfusd.progress import progress
+
+        pairs = list(zip(items, futures, strict=True))
+        for item, future in progress(pairs, len(pairs), progress_label or "", progress_label is not None):
             try:
                 results.append(future.result())
             except Exception as e:

@@ -211,7 +211,14 @@ def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | 
     elif not args.dry_run:
         report_path = Path(args.report) if args.report else report_override or default_report_path(result)
         write_report(report, report_path)
-    lines = summary_lines(result)
+    lines = summary_lines(result, report)
+    plots: list[str] = []
+    if getattr(args, "plot", None):
+        from kfusd.plot import plot_result
+
+        joints = [j.strip() for j in args.plot_joints.split(",") if j.strip()] if args.plot_joints else None
+        plots = [str(p) for p in plot_result(result, Path(args.plot), joints)]
+        lines.append(f"  plots: {len(plots)} PNG file(s) in {args.plot}")
     if options.method == "paper":
         from kfusd.paper import format_table
 
@@ -227,6 +234,7 @@ def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | 
         "max_error_m": _sig(max_position_error_m(report)),
         "seconds": report["wall_seconds"],
         "config": report["config"],
+        "plots": plots,
         "summary": lines,
     }
 
@@ -269,10 +277,20 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     if getattr(args, "in_place", False) and getattr(args, "backup", False) and not args.dry_run:
         for p in paths:
             _take_backup(p)
+    if getattr(args, "plot", None):
+        from kfusd.plot import require_matplotlib
+
+        require_matplotlib()
     jobs = [Job(command, p, args) for p in paths]
     if command == "compress" and getattr(args, "report", None) is None:
         _separate_reports(jobs, args.in_place)
-    rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed)
+    show = not (args.quiet or args.debug or args.json)
+    if args.jobs <= 1 or len(jobs) <= 1:
+        from kfusd.progress import progress
+
+        rows = [run_job(j) for j in progress(jobs, len(jobs), command, show, describe=lambda j: j.path.name)]
+    else:
+        rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed, progress_label=command if show else None)
     for row in rows:
         summary = row.pop("summary", None)
         if row["status"] == "error":
@@ -375,6 +393,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="process N inputs in parallel (default 1)")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (errors still print)")
+    p.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="also draw PNGs into DIR: per animation the error over time, per worst joint its motion graphs before "
+        "and after with the kept keys (needs matplotlib: pip install 'kfusd[plot]')",
+    )
+    p.add_argument(
+        "--plot-joints",
+        metavar="NAMES",
+        help="with --plot: comma-separated joints (default: the 3 with the largest error)",
+    )
     _add_reduction_options(p)
     p.set_defaults(func=_cmd_compress)
 

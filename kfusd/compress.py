@@ -145,6 +145,8 @@ def compress_document(
     t0 = time.perf_counter()
     src_format = format_of(doc.path)
     dest = resolve_output(doc, output, in_place)
+    if dest is not None and not dry_run and not dest.parent.is_dir():
+        raise UsageError(dest, "the output folder does not exist")
     clips = list(doc.animations.clips)
     if src_format == "bvh" and dest is not None:
         from kfusd.convert import regroup
@@ -153,8 +155,6 @@ def compress_document(
     results = [reduce_clip(c, options) for c in clips]
     written: list[Path] = []
     if dest is not None and not dry_run:
-        if not dest.parent.is_dir():
-            raise UsageError(dest, "the output folder does not exist")
         saved = doc.save([r.reduced for r in results], dest)
         written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
     return CompressResult(
