@@ -17,9 +17,11 @@ a file in tests/regressions/ (the minimized input), checked by :func:`test_regre
 
 from __future__ import annotations
 
+import atexit
 import base64
 import json
 import os
+import shutil
 import struct
 import tempfile
 import warnings
@@ -48,6 +50,7 @@ FUZZ = settings(
 )
 
 _WORK = Path(tempfile.mkdtemp(prefix="kfusd-fuzz-"))
+atexit.register(shutil.rmtree, _WORK, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------------- seeds
