@@ -24,6 +24,11 @@ from kfusd.errors import KfusdError, UsageError
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
+OUT_OF_MEMORY = (
+    "out of memory: the input is larger than this machine can process "
+    "(see docs/robustness.md; KFUSD_MAX_MEMORY sets the budget kfusd checks before reading)"
+)
+
 DESCRIPTION = """\
 kfusd thins the keys of skeletal and morph animation in USD (SkelAnimation), glTF 2.0 and BVH files while
 keeping the motion: by default it keeps the fewest keys for which every joint (and points around it) stays
@@ -168,6 +173,10 @@ def run_job(job: Job) -> dict[str, Any]:
         if job.args.debug:
             traceback.print_exc()
         row.update(status="error", exit_code=e.exit_code, message=_error_text(e))
+    except MemoryError:
+        if job.args.debug:
+            traceback.print_exc()
+        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=f"{job.path}: {OUT_OF_MEMORY}")
     except Exception as e:  # a bug: one line, traceback under --debug
         if job.args.debug:
             traceback.print_exc()
@@ -459,6 +468,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"kfusd: error: {_error_text(e)}", file=sys.stderr)
         return e.exit_code
+    except MemoryError:
+        if args.debug:
+            traceback.print_exc()
+        print(f"kfusd: error: {OUT_OF_MEMORY}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("kfusd: interrupted", file=sys.stderr)
         return 130
