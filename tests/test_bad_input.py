@@ -865,36 +865,60 @@ def test_bvh_over_the_file_size_limit_is_refused(tmp_path: Path) -> None:
     refused(tmp_path, "huge.bvh", "5.0 GiB", "kfusd reads files up to 4.0 GiB", memory_limit=MEMORY_LIMIT_BYTES)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="glTF reader (kfusd/io/gltf_read.py load_container) does not call kfusd.limits.check_file_size yet: "
-    "it reads the whole 5 GiB file (MemoryError under the limit, exit 3)",
-)
 @pytest.mark.parametrize("suffix", [".glb", ".gltf"])
 def test_gltf_over_the_file_size_limit_is_refused(tmp_path: Path, suffix: str) -> None:
     _sparse(tmp_path / f"huge{suffix}", FIVE_GIB)
     refused(tmp_path, f"huge{suffix}", "kfusd reads files up to", memory_limit=MEMORY_LIMIT_BYTES)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="USD reader (kfusd/io/usd_read.py open_stage) does not call kfusd.limits.check_file_size yet: "
-    "USD itself refuses this all-zero file, but with its own message, not the size limit",
-)
-def test_usd_over_the_file_size_limit_is_refused(tmp_path: Path) -> None:
-    _sparse(tmp_path / "huge.usdc", FIVE_GIB)
-    refused(tmp_path, "huge.usdc", "kfusd reads files up to")
+@pytest.mark.parametrize("suffix", [".usdc", ".usdz"])
+def test_usd_over_the_file_size_limit_is_refused(tmp_path: Path, suffix: str) -> None:
+    _sparse(tmp_path / f"huge{suffix}", FIVE_GIB)
+    refused(tmp_path, f"huge{suffix}", "5.0 GiB", "kfusd reads files up to")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kfusd/io/gltf_accessors.py read_accessor_raw zero-fills an accessor without bufferView up to "
-    "MAX_ZERO_FILLED (2**26 components) without a memory check: 2**26 key times make the reader allocate ~1.3 GB "
-    "(float32, float64, np.diff) for a 1 KB file; MemoryError (exit 3) under a 1 GiB limit",
-)
+def test_usd_samples_too_many_for_the_memory_are_refused_before_the_arrays_are_made(tmp_path: Path) -> None:
+    """The USD reader checks each channel's len(times) x elements x components against the memory budget before
+    it builds the numpy array: 120 frames x 40 joints x 4 rotation components (16 bytes each planned) do not fit
+    a 50 KB budget; with 100 MB the same file is read."""
+    _usd_character(tmp_path / "char.usda", n_frames=120, joints=40)
+    line = refused(
+        tmp_path, "char.usda", "/Char/Skel/Anim.rotations", "19200 elements", env={"KFUSD_MAX_MEMORY": "50KB"}
+    )
+    assert "needs about 300 KiB" in line, line
+    proc = kfusd("compress", "char.usda", "--dry-run", cwd=tmp_path, env={"KFUSD_MAX_MEMORY": "100MB"})
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_zero_filled_accessor_of_2_26_times_is_refused_without_allocating(tmp_path: Path) -> None:
     doc, blob = small_gltf_doc()
     del doc["accessors"][0]["bufferView"]
     doc["accessors"][0]["count"] = 2**26
     name = _glb(tmp_path, doc, blob, "zeros.glb")
-    refused(tmp_path, name, memory_limit=MEMORY_LIMIT_BYTES)
+    refused(tmp_path, name, "accessor 0", "needs about 1.5 GiB", "KFUSD_MAX_MEMORY", memory_limit=MEMORY_LIMIT_BYTES)
+
+
+def test_external_bin_over_the_file_size_limit_is_refused_before_reading(tmp_path: Path) -> None:
+    """The .bin beside a .gltf is checked like the .gltf itself: a 5 GiB buffer file is refused before it is read
+    (under the 1 GiB limit, reading it would be a MemoryError, exit 3)."""
+    doc, blob = small_gltf_doc()
+    write_gltf(tmp_path / "scene.gltf", doc, blob)
+    with (tmp_path / "scene.bin").open("r+b") as f:
+        f.truncate(FIVE_GIB)
+    refused(tmp_path, "scene.gltf", "buffer 0", "'scene.bin' is 5.0 GiB", memory_limit=MEMORY_LIMIT_BYTES)
+
+
+def test_gltf_size_limit_follows_the_environment(tmp_path: Path) -> None:
+    """KFUSD_MAX_INPUT_BYTES lowers the limit for the .gltf and for its .bin alike; the same files pass without it."""
+    doc, blob = small_gltf_doc()
+    write_gltf(tmp_path / "scene.gltf", doc, blob)
+    with (tmp_path / "scene.bin").open("ab") as f:
+        f.write(bytes(4096))  # a .bin longer than its byteLength is read (the tail is ignored)
+    gltf_size, bin_size = (tmp_path / "scene.gltf").stat().st_size, (tmp_path / "scene.bin").stat().st_size
+    assert gltf_size < bin_size
+    line = refused(tmp_path, "scene.gltf", "kfusd reads files up to", env={"KFUSD_MAX_INPUT_BYTES": str(gltf_size - 1)})
+    assert "buffer 0" not in line, line
+    line = refused(tmp_path, "scene.gltf", "buffer 0", env={"KFUSD_MAX_INPUT_BYTES": str(bin_size - 1)})
+    assert "'scene.bin'" in line, line
+    proc = kfusd("compress", "scene.gltf", "--dry-run", cwd=tmp_path, env={"KFUSD_MAX_INPUT_BYTES": str(bin_size)})
+    assert proc.returncode == 0, proc.stderr

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kfusd import limits
+from kfusd.errors import InputError
 from kfusd.model import Storage
 from kfusd.storage import encode as storage_encode
 
@@ -40,6 +42,13 @@ FORMAT_STORAGES = {fmt: s for s, fmt in STORAGE_FORMATS.items()}
 
 MAX_ZERO_FILLED = 1 << 26
 """Most components an accessor without a bufferView (all zeros, maybe sparse) may claim: 64 Mi."""
+
+DECODED_BYTES_PER_COMPONENT = 3 * 8
+"""Memory the reader plans per accessor component: the stored array, its float64 decoding and one more float64
+copy (np.diff of key times, a sparse substitution, the model's values), 8 bytes each at most."""
+
+MEMORY_CHECK_FLOOR = 64 * 1024**2
+"""Decodings estimated below this (64 MiB) skip the memory check (it reads /proc; every file has many accessors)."""
 
 
 class AccessorError(ValueError):
@@ -165,6 +174,10 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
     fmt = accessor_format(doc, index)
     acc = doc["accessors"][index]
     where = f"accessor {index}"
+    components = fmt.count * fmt.components
+    if acc.get("bufferView") is None and components > MAX_ZERO_FILLED:
+        raise AccessorError(f"{where}: count {fmt.count} without a bufferView is implausibly large")
+    _check_decoding_memory(components, where)
     if acc.get("bufferView") is not None:
         values = _read_elements(
             doc,
@@ -177,8 +190,6 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
             where,
         )
     else:
-        if fmt.count * fmt.components > MAX_ZERO_FILLED:
-            raise AccessorError(f"{where}: count {fmt.count} without a bufferView is implausibly large")
         values = np.zeros((fmt.count, fmt.components), dtype=fmt.dtype)
     sparse = acc.get("sparse")
     if sparse is not None:
@@ -220,6 +231,18 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
         values = values.copy()
         values[idx] = vals
     return values
+
+
+def _check_decoding_memory(components: int, where: str) -> None:
+    """AccessorError when decoding ``components`` values would not fit :func:`kfusd.limits.memory_budget`
+    (checked before anything is allocated: an accessor without a bufferView costs nothing in the file)."""
+    needed = components * DECODED_BYTES_PER_COMPONENT
+    if needed < MEMORY_CHECK_FLOOR:
+        return
+    try:
+        limits.check_memory(None, needed, f"decoding {where} ({components} components)")
+    except InputError as e:
+        raise AccessorError(e.problem) from None
 
 
 def dequantize(raw: np.ndarray, normalized: bool) -> np.ndarray:

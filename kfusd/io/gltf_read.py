@@ -17,7 +17,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from kfusd import quat
+from kfusd import limits, quat
 from kfusd.errors import InputError
 from kfusd.io.gltf_accessors import (
     FLOAT,
@@ -82,14 +82,20 @@ class ChannelSource:
 def load_container(path: str | Path) -> Container:
     """Read a .glb or .gltf and every buffer it uses. Raises InputError on anything malformed or unsafe."""
     path = Path(path)
+    size = limits.check_file_size(path)
+    suffix = path.suffix.lower()
+    # a .gltf is all JSON; a GLB is read whole, then its chunks are copied out (JSON checked below)
+    per_byte = limits.JSON_MEMORY_PER_BYTE if suffix == ".gltf" else 2
+    limits.check_memory(path, size * per_byte, f"reading this {limits.format_bytes(size)} glTF")
     try:
         data = path.read_bytes()
     except OSError as e:
         raise InputError(path, f"cannot read: {e.strerror or e}") from None
-    suffix = path.suffix.lower()
     binary = suffix == ".glb" or (suffix != ".gltf" and data[:4] == GLB_MAGIC)
     if binary:
         json_bytes, bin_chunk = _parse_glb(path, data)
+        needed = size * 2 + len(json_bytes) * limits.JSON_MEMORY_PER_BYTE
+        limits.check_memory(path, needed, f"parsing this {limits.format_bytes(size)} GLB")
     else:
         json_bytes, bin_chunk = data, None
     return container_from_json(path, json_bytes, bin_chunk, binary)
@@ -220,6 +226,11 @@ def _load_buffers(path: Path, doc: dict, bin_chunk: bytes | None) -> list[bytes 
             data = decode_data_uri(path, uri, what)
         else:
             target = resolve_relative_uri(path, uri, what)
+            if target.is_file():
+                try:
+                    limits.check_file_size(target, f"file {uri[:60]!r}")
+                except InputError as e:
+                    raise InputError(path, f"{what}: {e.problem}") from None
             try:
                 data = target.read_bytes()
             except FileNotFoundError:

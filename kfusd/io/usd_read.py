@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kfusd import limits
 from kfusd.errors import InputError
 from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track
 
@@ -154,6 +155,7 @@ def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
         raise InputError(path, "is a folder, not a USD file")
     if path.suffix.lower() not in USD_SUFFIXES:
         raise InputError(path, f"not a USD file (expected one of {', '.join(USD_SUFFIXES)})")
+    limits.check_file_size(path)  # the root layer or the .usdz package; USD opens the layers it uses itself
     try:
         with path.open("rb") as f:
             head = f.read(16)
@@ -347,6 +349,8 @@ def _read_samples(
         if out is None:
             if elements is None:
                 elements = arr.shape[0]
+            # the array below, then per-element track views of it: plan for two float64 copies
+            limits.check_count(source, len(codes) * elements * comps, f"{prim_path}.{name}", bytes_per_element=16)
             out = np.empty((len(codes), elements, comps), dtype=np.float64)
         if arr.shape[0] != elements:
             what = "joints" if kind is not Kind.WEIGHTS else "blend shapes"
