@@ -604,6 +604,50 @@ def test_garbage_usda_reports_line(tmp_path: Path) -> None:
     assert info.value.line == 3
 
 
+@pytest.mark.parametrize(
+    ("text", "line", "expected"),
+    [
+        (
+            '#usda 1.0\ndef SkelAnimation "Anim" {\n  quatf[] rotations.timeSamples = {\n',
+            3,
+            "parse error at '{' in </Anim.rotations>: expected assignment, time sample map",
+        ),
+        (
+            '#usda 1.0\ndef Xform "A" {\n  float x = [1,2\n}\n',
+            4,
+            "parse error at '}' in </A.x>: expected list value close",
+        ),
+    ],
+)
+def test_usda_parse_error_is_short_and_keeps_the_line(tmp_path: Path, text: str, line: int, expected: str) -> None:
+    """usd-core names the usda grammar rule that failed with its C++ template (``pxrInternal_v0_26_11__pxrReserved__
+    ___pegtl::seq<...>``, 250 characters); the error keeps the line, the token and the prim path, and says what the
+    grammar expected in words."""
+    path = tmp_path / "bad.usda"
+    path.write_text(text)
+    with pytest.raises(InputError) as info:
+        UsdDocument.open(path)
+    assert info.value.line == line
+    assert info.value.problem == f"USD cannot open it: {expected}"
+    assert "::" not in str(info.value) and "pxrInternal" not in str(info.value)
+
+
+def test_readable_usd_message_drops_cxx_noise_and_caps_the_length() -> None:
+    from kfusd.io.usd_read import MAX_USD_MESSAGE, readable_usd_message
+
+    assert readable_usd_message("Failed to open layer @a.usda@") == "Failed to open layer @a.usda@"
+    assert readable_usd_message("in pxrInternal_v0_26_11__pxrReserved__::UsdStage::Open: no") == "in Open: no"
+    rule = "pxrInternal_v0_26_11__pxrReserved___pegtl::sor<" + ", ".join(f"ns::Rule{i}" for i in range(9)) + ">"
+    assert readable_usd_message(f"parse error matching {rule} at 'x'") == (
+        "parse error at 'x': expected rule0, rule1, rule2, rule3, ..."
+    )
+    assert (
+        readable_usd_message("parse error matching pegtl::one<'{'> at ';'") == "parse error at ';': expected one<'{'>"
+    )
+    long = readable_usd_message("word " * 200)
+    assert len(long) == MAX_USD_MESSAGE and long.endswith("...")
+
+
 def test_second_save_over_open_output_is_not_stale(tmp_path: Path) -> None:
     """A second save over an output already open in this process is seen by a fresh open (no stale layer)."""
     path = character(tmp_path / "char.usda")

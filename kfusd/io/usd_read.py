@@ -121,7 +121,35 @@ def _short_tf_message(text: str) -> str:
         msg = (m.group(1) if m else text).strip()
     # drop the "(instantiating stage on stage @x@ <0x55d...>)" tail: a pointer would make reports differ per run
     msg = re.sub(r"\s*\((?:instantiating|recomposing) stage on stage @[^@]*@ <0x[0-9a-fA-F]+>\)$", "", msg)
-    return re.sub(r"\s*<0x[0-9a-fA-F]+>", "", msg)
+    return readable_usd_message(re.sub(r"\s*<0x[0-9a-fA-F]+>", "", msg))
+
+
+_CXX_QUALIFIERS = re.compile(r"\b(?:[A-Za-z_]\w*::)+")
+"""C++ namespaces and classes before a name (``pxrInternal_v0_26_11__pxrReserved__::Sdf_TextFileFormatParser::``)."""
+_PARSE_ERROR = re.compile(r"parse error matching (?P<rule>.+?) at (?P<at>'.*?'(?: in <[^>]*>)?)\s*$", re.S)
+_RULE_NAME = re.compile(r"\b[A-Z][A-Za-z0-9]*\b")
+MAX_USD_MESSAGE = 300
+"""Longest USD message kept in an error line or note (characters); longer ones are cut with "..."."""
+
+
+def readable_usd_message(msg: str) -> str:
+    """A USD message without C++ noise: namespace qualifiers dropped, and the usda parser's grammar rule (a PEGTL
+    template such as ``pegtl::seq<...::Assignment, ...::TimeSampleMap>``) told as the grammar names it expected,
+    in words: ``parse error at '{' in </Anim.rotations>: expected assignment, time sample map``. At most
+    :data:`MAX_USD_MESSAGE` characters."""
+    msg = _CXX_QUALIFIERS.sub("", msg)
+    m = _PARSE_ERROR.search(msg)
+    if m:
+        names = list(dict.fromkeys(_RULE_NAME.findall(m.group("rule"))))
+        if names:
+            words = [re.sub(r"(?<=[a-z0-9])(?=[A-Z])", " ", n).lower() for n in names[:4]]
+            expected = ", ".join(words) + (", ..." if len(names) > 4 else "")
+        else:
+            rule = " ".join(m.group("rule").split())
+            expected = rule if len(rule) <= 60 else rule[:57] + "..."
+        msg = f"{msg[: m.start()]}parse error at {m.group('at')}: expected {expected}"
+    msg = " ".join(msg.split())
+    return msg if len(msg) <= MAX_USD_MESSAGE else msg[: MAX_USD_MESSAGE - 3] + "..."
 
 
 def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
@@ -140,7 +168,7 @@ def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
     m = re.match(r"^\S*?:(\d+):(\d+):\s*(.*)$", msg)
     if m:
         line, msg = int(m.group(1)), m.group(3)
-    return msg, line
+    return readable_usd_message(msg), line
 
 
 # --------------------------------------------------------------------------------------------- opening
