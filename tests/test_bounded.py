@@ -114,13 +114,18 @@ def check_structure(original: Clip, reduced: Clip) -> None:
     max_error_m=st.sampled_from([1e-4, 1e-3, 5e-3, 2e-2]),
     virtual_distance_m=st.sampled_from([0.0, 0.05, 0.1]),
     max_rotation_deg=st.sampled_from([None, None, 0.5, 5.0]),
+    refit=st.booleans(),
 )
 def test_verified_bound_holds_at_every_sample_time(
-    seed: int, max_error_m: float, virtual_distance_m: float, max_rotation_deg: float | None
+    seed: int, max_error_m: float, virtual_distance_m: float, max_rotation_deg: float | None, refit: bool
 ) -> None:
     clip = make_clip(seed)
     result = reduce_bounded(
-        clip, max_error_m=max_error_m, virtual_distance_m=virtual_distance_m, max_rotation_deg=max_rotation_deg
+        clip,
+        max_error_m=max_error_m,
+        virtual_distance_m=virtual_distance_m,
+        max_rotation_deg=max_rotation_deg,
+        refit=refit,
     )
     check_structure(clip, result.clip)
     again = measure(clip, result.clip, virtual_distance_m=virtual_distance_m)  # independent re-measurement
@@ -379,3 +384,31 @@ def test_arguments_are_checked() -> None:
         reduce_bounded(clip, keep=1.5)
     with pytest.raises(ValueError):
         reduce_bounded(clip, max_rotation_deg=-1)
+
+
+def test_refit_keeps_key_times_pins_the_ends_and_subset_mode_keeps_original_values() -> None:
+    clip = make_clip(21, frames=90, usd_groups=False)
+    fitted = reduce_bounded(clip, max_error_m=0.005, refit=True)
+    subset = reduce_bounded(clip, max_error_m=0.005)
+    assert measure(clip, fitted.clip).position_max_m <= 0.005
+    moved = 0
+    for a, b, c in zip(clip.tracks, fitted.clip.tracks, subset.clip.tracks, strict=True):
+        idx = np.searchsorted(a.times, c.times)
+        assert np.array_equal(a.times[idx], c.times)
+        if c.kind == Kind.ROTATION and c.interpolation != Interpolation.CUBICSPLINE:
+            orig = a.values[idx]  # sign-continuous copy of the original keys
+            assert np.all(np.all(c.values == orig, axis=1) | np.all(c.values == -orig, axis=1))
+        elif c.keys > 1:
+            assert np.array_equal(a.values[idx], c.values)
+        if b.keys > 1 and b.interpolation != Interpolation.STEP and not np.all(b.values == b.values[0]):
+            jdx = np.searchsorted(a.times, b.times)
+            ends = a.values[jdx[[0, -1]]]
+            if b.kind == Kind.ROTATION:
+                ends = quat.normalize(ends)
+            assert np.allclose(
+                np.abs(np.sum(b.values[[0, -1]] * ends, axis=1)) if b.kind == Kind.ROTATION else b.values[[0, -1]],
+                1.0 if b.kind == Kind.ROTATION else ends,
+                atol=1e-9,
+            )
+            moved += int(not np.allclose(b.values, a.values[jdx]))
+    assert moved > 0  # refit moved some interior keys

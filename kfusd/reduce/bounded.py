@@ -9,14 +9,21 @@ The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.select
    ``m = 2^(k/8)`` (:func:`~kfusd.reduce.selection.compute_reach`); the selection at a level is then the
    fewest-keys path over the group's keys (:func:`~kfusd.reduce.selection.select_keys`), one key set for all
    members of the group.
-3. Search the multiplier: the selection at a level is *accepted only if it verifies* with the exact metric
+3. Optional refit (``refit=True``; off by default): with the key times fixed, each LINEAR (CUBICSPLINE)
+   track's key values (and tangents) are refit to every original sample -- least squares, one Lawson step
+   towards minimax, first and last keys pinned to the original -- and kept only where that lowers the
+   track's largest local error. Measured (``bench/core_refit.py``): 7-14% fewer keys on CMU and 23% on the
+   glTF/USD corpus at the same verified bound, but a refit output is no longer a subset of its input's
+   samples, and compressing it again drifts further from the original (BVH->USD at 5 mm: 4.6 then 8.8 mm)
+   where subset outputs stay put; hence opt-in.
+4. Search the multiplier: the selection at a level is *accepted only if it verifies* with the exact metric
    (world-space error of joints and virtual points through the whole hierarchy, format-true playback after
    storage rounding, at every original sample time; plus the optional rotation cap and the weights bound).
    Starting at m = 1 (where the first-order budget holds), gallop upward while selections verify, then bisect
    between the last passing and the first failing level. The accepted selection with the fewest keys wins.
-4. If even m = 1 fails (second-order effects, storage rounding), repair: lower the level of the groups that
+5. If even m = 1 fails (second-order effects, storage rounding), repair: lower the level of the groups that
    animate the failing joints and their ancestors, down to keeping every key, until it verifies.
-5. Exploit the slack one global multiplier leaves (errors differ between chains): raise each group's level by
+6. Exploit the slack one global multiplier leaves (errors differ between chains): raise each group's level by
    a damped share of the verified headroom of the joints it moves, verify, put back the raised groups on
    chains that fail, repeat while a round saves >= 0.5% of the keys. Only verified states are kept.
 
@@ -34,9 +41,11 @@ from typing import Any
 import numpy as np
 
 from kfusd import quat
-from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter
+from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter, track_error
+from kfusd.interpolate import evaluate
 from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, subtrees, track_tolerances
+from kfusd.reduce.refit import refit_cubic, refit_linear
 from kfusd.reduce.selection import (
     DEFAULT_MAX_SPAN,
     FREE_COST,
@@ -50,6 +59,7 @@ from kfusd.reduce.selection import (
     restrict,
     select_keys,
 )
+from kfusd.storage import stored_track
 
 DEFAULT_MAX_ERROR_M = 0.001
 """1 mm: about half a pixel on a 1.8 m character filling a 1080p frame -- visually lossless."""
@@ -198,6 +208,49 @@ def assemble(clip: Clip, groups: list[Group], selection: list[np.ndarray | None]
     return clip.with_tracks([new[t.id] for t in clip.tracks])
 
 
+class _Builder:
+    """Selection -> reduced clip, optionally with refit key values (see kfusd.reduce.refit)."""
+
+    def __init__(self, clip: Clip, groups: list[Group], refit: bool) -> None:
+        self.clip = clip
+        self.groups = groups
+        self.refit = refit
+        self.seconds = 0.0
+        self.cache: dict[tuple[str, bytes], Track] = {}
+        """Built tracks by (track id, kept times): searches and refinement rebuild the same selections."""
+
+    def __call__(self, selection: list[np.ndarray | None]) -> Clip:
+        reduced = assemble(self.clip, self.groups, selection)
+        if not self.refit:
+            return reduced
+        t0 = time.perf_counter()
+        out = []
+        for original, track in zip(self.clip.tracks, reduced.tracks, strict=True):
+            key = (track.id, track.times.tobytes())
+            if key not in self.cache:
+                fitted = None
+                if track.keys < 2 or track.keys == original.keys or np.all(track.values == track.values[0]):
+                    pass
+                elif track.interpolation == Interpolation.LINEAR:
+                    fitted = refit_linear(original, track)
+                elif track.interpolation == Interpolation.CUBICSPLINE:
+                    fitted = refit_cubic(original, track)
+                self.cache[key] = track if fitted is None else self._better(original, track, fitted)
+            out.append(self.cache[key])
+        self.seconds += time.perf_counter() - t0
+        return reduced.with_tracks(out)
+
+    @staticmethod
+    def _better(original: Track, subset: Track, fitted: Track) -> Track:
+        """The refit track if its largest local error (format-true, after storage) is smaller: the fit models
+        slerp as normalized lerp, which is poor on wide rotation segments."""
+        t = original.times
+        ref = original.values
+        a = track_error(original.kind, ref, evaluate(stored_track(subset), t)).max()
+        b = track_error(original.kind, ref, evaluate(stored_track(fitted), t)).max()
+        return fitted if b < a else subset
+
+
 # ---- verification ----------------------------------------------------------------------------------------
 
 
@@ -289,6 +342,7 @@ def reduce_bounded(
     keep: float | None = None,
     max_span: int = DEFAULT_MAX_SPAN,
     refine: bool = True,
+    refit: bool = False,
     _planner: type[_Planner] | None = None,
 ) -> BoundedResult:
     """Fewest keys such that, at every original sample time, every joint and every virtual point (at
@@ -302,7 +356,9 @@ def reduce_bounded(
     exception: if that leaves a single key in every group, one group keeps a second key at the clip's end so
     the clip's time range does not change.)
     ``max_span``: longest edge considered, in keys. ``refine``: after the global multiplier, raise groups
-    that have verified headroom (step 5 of the module docstring). ``_planner`` swaps the selection (see
+    that have verified headroom (step 6 of the module docstring). ``refit``: after selecting key times, refit
+    the values of LINEAR and CUBICSPLINE tracks to the original samples (kfusd.reduce.refit) before each
+    verification. ``_planner`` swaps the selection (see
     kfusd.reduce.optimal).
     """
     if not max_error_m > 0 or not max_weight_error > 0 or not virtual_distance_m >= 0:
@@ -324,11 +380,12 @@ def reduce_bounded(
     )
     groups = prepare_groups(clip, tolerances, meter.times)
     verify = _Verifier(meter, clip, max_error_m, max_rotation_deg, max_weight_error)
+    build = _Builder(clip, groups, refit)
     diag: dict[str, Any] = {"budget": _budget_dict(clip, budget)}
     if keep is not None:
         planner = (_planner or _Planner)(groups, _levels(-10 * LEVEL_STEP, 10 * LEVEL_STEP), max_span)
         selection = _budget_selection(planner, keep)
-        reduced = assemble(clip, groups, selection)
+        reduced = build(selection)
         multiplier = None
         attempts: list[Attempt] = []
         diag["targets"] = [_target(keep, g) for g in groups]
@@ -336,11 +393,11 @@ def reduce_bounded(
         # levels from m = 1/4 up to twice the longest chain (each channel then alone may take the whole bound)
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0))))
         planner = (_planner or _Planner)(groups, _levels(-2 * LEVEL_STEP, top), max_span)
-        reduced, multiplier, attempts, level = _search(clip, groups, planner, verify)
+        reduced, multiplier, attempts, level = _search(clip, groups, planner, verify, build)
         diag["repair_rounds"] = max(-level, 0)
         if multiplier is not None and refine:
             before = reduced.keys
-            reduced, group_levels = _refine(clip, groups, planner, verify, attempts, level, reduced)
+            reduced, group_levels = _refine(clip, groups, planner, verify, build, attempts, level, reduced)
             diag["refine"] = {
                 "keys_before": before,
                 "keys_after": reduced.keys,
@@ -359,6 +416,7 @@ def reduce_bounded(
             "seconds_total": time.perf_counter() - t_start,
             "seconds_reach": planner.reach_seconds,
             "seconds_verify": verify.seconds,
+            "seconds_refit": build.seconds,
             "candidate_keys": int(sum(len(c) for c in planner.cands)),
             "keys_per_group": {g.name: _group_keys(reduced, g) for g in groups},
         }
@@ -381,7 +439,7 @@ def _budget_dict(clip: Clip, budget: HierarchyBudget) -> dict[str, Any]:
 
 
 def _search(
-    clip: Clip, groups: list[Group], planner: _Planner, verify: _Verifier
+    clip: Clip, groups: list[Group], planner: _Planner, verify: _Verifier, build: _Builder
 ) -> tuple[Clip, float | None, list[Attempt], int]:
     """The level with the fewest keys whose selection verifies: from m = 1, predict the bound's level from the
     errors seen so far (a secant on log error against log multiplier), then bisect the last bracket."""
@@ -395,7 +453,7 @@ def _search(
     def attempt(level: int) -> bool:
         if level not in results:
             sel = [planner.keys(gi, level) for gi in range(len(groups))]
-            reduced = assemble(clip, groups, sel)
+            reduced = build(sel)
             check = verify(reduced)
             results[level] = (check.passed, reduced, check.position_max_m)
             attempts.append(Attempt(float(levels[level]), reduced.keys, check.position_max_m, check.passed))
@@ -443,7 +501,7 @@ def _search(
         passed = [(r[1].keys, lv) for lv, r in results.items() if r[0]]
         _, best = min(passed)
         return results[best][1], float(levels[best]), attempts, best
-    reduced, rounds = _repair(clip, groups, planner, verify, attempts)
+    reduced, rounds = _repair(clip, groups, planner, verify, build, attempts)
     return reduced, None, attempts, -rounds
 
 
@@ -452,6 +510,7 @@ def _refine(
     groups: list[Group],
     planner: _Planner,
     verify: _Verifier,
+    build: _Builder,
     attempts: list[Attempt],
     level: int,
     reduced: Clip,
@@ -483,7 +542,7 @@ def _refine(
             new[gi] = min(lv[gi] + max(int(np.floor(LEVEL_STEP * np.log2(head) * REFINE_DAMPING)), 0), top)
         if new == lv:
             break
-        trial = assemble(clip, groups, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
+        trial = build([planner.keys(gi, new[gi]) for gi in range(len(groups))])
         check = verify(trial)
         attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
         if not check.passed:
@@ -494,7 +553,7 @@ def _refine(
                     new[gi] = lv[gi]
             if new == lv:
                 break
-            trial = assemble(clip, groups, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
+            trial = build([planner.keys(gi, new[gi]) for gi in range(len(groups))])
             check = verify(trial)
             attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
             if not check.passed:
@@ -520,7 +579,7 @@ def _with_ancestors(joints: np.ndarray, parents: np.ndarray) -> set[int]:
 
 
 def _repair(
-    clip: Clip, groups: list[Group], planner: _Planner, verify: _Verifier, attempts: list[Attempt]
+    clip: Clip, groups: list[Group], planner: _Planner, verify: _Verifier, build: _Builder, attempts: list[Attempt]
 ) -> tuple[Clip, int]:
     """Per-group levels: lower the groups that animate failing joints (or their ancestors) or failing tracks,
     down to keeping every key, until the selection verifies or nothing is left to lower."""
@@ -532,7 +591,7 @@ def _repair(
     while True:
         rounds += 1
         sel = [planner.keys(gi, level[gi]) for gi in range(len(groups))]
-        reduced = assemble(clip, groups, sel)
+        reduced = build(sel)
         check = verify(reduced)
         attempts.append(Attempt(float("nan"), reduced.keys, check.position_max_m, check.passed))
         if check.passed:
