@@ -17,9 +17,11 @@ Conventions (all readers convert to them, all writers convert from them):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -201,6 +203,11 @@ class Clip:
     tracks: list[Track]
     frame_rate: float | None = None
     """Nominal sample rate in Hz when the source states one (BVH frame time, USD timeCodesPerSecond)."""
+    prior: dict[str, Any] | None = None
+    """What an earlier kfusd run spent on this clip (see :func:`checked_prior`): ``error_m`` (world-space
+    position error against the original, metres), ``max_error_m``, ``weights_error``, ``sample_rate_hz``.
+    Readers set it from the file's provenance (glTF ``animations[i].extras.kfusd``, USD ``customData["kfusd"]``
+    on the SkelAnimation); writers record it for clips whose keys they change. None: no earlier run known."""
 
     def __post_init__(self) -> None:
         ids = [t.id for t in self.tracks]
@@ -251,3 +258,38 @@ class Animations:
     """"usd", "gltf" or "bvh"."""
     notes: list[str] = field(default_factory=list)
     """Things the reader wants the user told (e.g. a channel it could not read and left untouched)."""
+
+
+PRIOR_VERSION = 1
+"""Version of the provenance dict :attr:`Clip.prior` (``"version"`` in the file)."""
+
+
+def checked_prior(value: object) -> dict[str, Any]:
+    """The provenance dict an earlier kfusd run wrote, checked and in canonical form (these keys, this order):
+    ``version`` (1), ``max_error_m`` (the bound used, metres, or None without one), ``error_m`` (its measured
+    position error against the original, metres, >= 0), ``weights_error`` (measured weights error, or None) and
+    ``sample_rate_hz`` (the original's uniform sample rate, or None). Missing optional keys are None; other keys
+    are dropped. ValueError saying what is wrong otherwise."""
+    if not isinstance(value, dict):
+        raise ValueError(f"not an object ({type(value).__name__})")
+    version = value.get("version")
+    if version != PRIOR_VERSION or isinstance(version, bool):
+        raise ValueError(f"version {version!r} is not {PRIOR_VERSION}")
+
+    def number(key: str, required: bool = False, positive: bool = False) -> float | None:
+        x = value.get(key)
+        if x is None and not required:
+            return None
+        if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x) or x < 0:
+            raise ValueError(f"{key} {x!r} is not a finite number >= 0")
+        if positive and x == 0:
+            raise ValueError(f"{key} must be positive")
+        return float(x)
+
+    return {
+        "version": PRIOR_VERSION,
+        "max_error_m": number("max_error_m", positive=True),
+        "error_m": number("error_m", required=True),
+        "weights_error": number("weights_error"),
+        "sample_rate_hz": number("sample_rate_hz", positive=True),
+    }

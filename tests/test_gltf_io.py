@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import re
@@ -283,6 +284,90 @@ def test_no_change_keeps_samplers_and_thinning_shares_inputs(scene, tmp_path: Pa
     }
     assert used_views == set(range(len(out["bufferViews"])))
     assert {o[k] for o, k in accessor_refs(out)} == set(range(len(out["accessors"])))
+
+
+PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error": 0.0004, "sample_rate_hz": 30.0}
+"""A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior)."""
+
+
+@pytest.mark.parametrize("mode", ["glb", "gltf"])
+def test_provenance_is_recorded_in_extras_of_changed_animations_only(scene, tmp_path: Path, mode: str) -> None:
+    """A clip whose keys changed writes its ``prior`` as ``animations[i].extras.kfusd``, after the animation's
+    own extras (kept); a clip left as read writes nothing, whatever its prior. Same clips, same bytes; the reader
+    puts it back on the clip."""
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main, second = doc.animations.clips
+    assert main.prior is None and second.prior is None
+    clips = [dataclasses.replace(thin(main), prior=PRIOR), dataclasses.replace(second, prior=PRIOR)]
+    suffix = MODES[mode]
+    first, again = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+    doc.save(clips, first)
+    doc.save(clips, again)
+    assert first.read_bytes().replace(b'"a.bin"', b'"b.bin"') == again.read_bytes()
+    if mode == "gltf":
+        assert sha(tmp_path / "a.bin") == sha(tmp_path / "b.bin")
+    out = load_container(first).doc
+    assert out["animations"][0]["extras"] == {"take": 1, "kfusd": PRIOR}
+    assert list(out["animations"][0]["extras"]) == ["take", "kfusd"]
+    assert list(out["animations"][0]["extras"]["kfusd"]) == list(PRIOR)
+    assert "extras" not in out["animations"][1]
+    back = GltfDocument.open(first).animations.clips
+    assert back[0].prior == PRIOR and back[1].prior is None
+    assert not any("kfusd" in n for n in GltfDocument.open(first).animations.notes)
+
+
+def test_provenance_follows_the_clip_when_saved_again(scene, tmp_path: Path) -> None:
+    """Re-thinned with another prior: replaced in place; with prior None: the stale entry goes (it described other
+    keys) and the other extras stay; an animation whose only extra was kfusd's loses its extras."""
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main, second = doc.animations.clips
+    doc.save(
+        [dataclasses.replace(thin(main), prior=PRIOR), dataclasses.replace(thin(second), prior=PRIOR)],
+        tmp_path / "a.glb",
+    )
+    doc = GltfDocument.open(tmp_path / "a.glb")
+    main, second = doc.animations.clips
+    newer = {**PRIOR, "error_m": 0.0019, "sample_rate_hz": None}
+    doc.save([dataclasses.replace(thin(main), prior=newer)], tmp_path / "b.glb")
+    out = load_container(tmp_path / "b.glb").doc
+    assert out["animations"][0]["extras"] == {"take": 1, "kfusd": newer}
+    assert out["animations"][1]["extras"] == {"kfusd": PRIOR}  # not given: left as it was
+    doc.save(
+        [dataclasses.replace(thin(main), prior=None), dataclasses.replace(thin(second), prior=None)], tmp_path / "c.glb"
+    )
+    out = load_container(tmp_path / "c.glb").doc
+    assert out["animations"][0]["extras"] == {"take": 1}
+    assert "extras" not in out["animations"][1]
+
+
+@pytest.mark.parametrize(
+    ("kfusd", "why"),
+    [
+        ({"version": 2, "error_m": 0.001}, "version 2 is not 1"),
+        ({"version": 1}, "error_m None is not a finite number"),
+        ({"version": 1, "error_m": -0.001}, "error_m -0.001 is not a finite number >= 0"),
+        ({"version": 1, "error_m": 0.001, "sample_rate_hz": 0}, "sample_rate_hz must be positive"),
+        ("spent 1 mm", "not an object"),
+    ],
+)
+def test_malformed_provenance_is_ignored_with_a_note(tmp_path: Path, kfusd: object, why: str) -> None:
+    builder, _ = build_scene()
+    builder.doc["animations"][0]["extras"]["kfusd"] = kfusd
+    doc = GltfDocument.open(builder.write(tmp_path / "odd.glb"))
+    assert doc.animations.clips[0].prior is None
+    (note,) = [n for n in doc.animations.notes if "extras.kfusd" in n]
+    assert note.startswith("animation 0 (Main): extras.kfusd ignored") and why in note, note
+
+
+def test_provenance_with_extras_that_are_not_an_object_is_not_written_and_says_so(tmp_path: Path) -> None:
+    builder, _ = build_scene()
+    builder.doc["animations"][0]["extras"] = "made by hand"
+    doc = GltfDocument.open(builder.write(tmp_path / "odd.glb"))
+    doc.save([dataclasses.replace(thin(doc.animations.clips[0]), prior=PRIOR)], tmp_path / "out.glb")
+    assert load_container(tmp_path / "out.glb").doc["animations"][0]["extras"] == "made by hand"
+    assert any("could not record what it spent" in n for n in doc.save_notes), doc.save_notes
 
 
 def test_partial_clip_keeps_other_tracks(scene, tmp_path: Path) -> None:

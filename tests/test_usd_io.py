@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import zipfile
@@ -646,6 +647,90 @@ def test_readable_usd_message_drops_cxx_noise_and_caps_the_length() -> None:
     )
     long = readable_usd_message("word " * 200)
     assert len(long) == MAX_USD_MESSAGE and long.endswith("...")
+
+
+PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error": 0.0, "sample_rate_hz": 24.0}
+"""A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior)."""
+
+
+def _with_prior(clips: list[Clip], prior: dict | None) -> list[Clip]:
+    return [dataclasses.replace(c, prior=prior) for c in clips]
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test_provenance_is_recorded_as_custom_data_of_the_changed_animation(tmp_path: Path, suffix: str) -> None:
+    """Thinned clips write their ``prior`` as ``customData["kfusd"]`` on the SkelAnimation spec that got the samples
+    (other customData kept; same clips, same bytes); the reader puts it back on the clip. A clip left as read
+    writes nothing, whatever its prior."""
+    path = character(tmp_path / f"char{suffix}")
+    stage = Usd.Stage.Open(str(path))
+    stage.GetPrimAtPath("/Char/Skel/Anim").SetCustomDataByKey("owner", "anim team")
+    stage.GetRootLayer().Save()
+    doc = UsdDocument.open(path)
+    assert doc.animations.clips[0].prior is None
+    first, again = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+    doc.save(_with_prior(every_other(doc.animations.clips), PRIOR), first)
+    doc.save(_with_prior(every_other(doc.animations.clips), PRIOR), again)
+    assert sha(first) == sha(again)
+    layer = Sdf.Layer.OpenAsAnonymous(str(first))  # specs hold the layer weakly: keep it alive
+    assert dict(layer.GetPrimAtPath("/Char/Skel/Anim").customData) == {"owner": "anim team", "kfusd": PRIOR}
+    assert UsdDocument.open(first).animations.clips[0].prior == PRIOR
+    assert not any("kfusd" in n for n in UsdDocument.open(first).animations.notes)
+    doc.save(_with_prior(doc.animations.clips, PRIOR), tmp_path / f"same{suffix}")
+    same = Sdf.Layer.OpenAsAnonymous(str(tmp_path / f"same{suffix}"))
+    assert dict(same.GetPrimAtPath("/Char/Skel/Anim").customData) == {"owner": "anim team"}
+
+
+def test_provenance_goes_with_the_samples_into_the_thinned_copy_of_a_referenced_layer(tmp_path: Path) -> None:
+    """Samples from a referenced file go into its ``.kf`` copy, and so does the provenance (None values left out:
+    USD dictionaries cannot hold them); the output root gets none; the composed stage shows it."""
+    anim_stage = new_stage(tmp_path / "anim.usda")
+    author_animation(anim_stage, "/Anim", JOINTS, range(1, 13))
+    anim_stage.GetRootLayer().Save()
+    shot = new_stage(tmp_path / "shot.usda")
+    author_skeleton(shot, "/Shot/Skel", JOINTS, "/Shot/Anim")
+    shot.DefinePrim("/Shot/Anim").GetReferences().AddReference("./anim.usda", "/Anim")
+    shot.GetRootLayer().Save()
+    doc = UsdDocument.open(tmp_path / "shot.usda")
+    prior = {**PRIOR, "sample_rate_hz": None}
+    written = doc.save(_with_prior(every_other(doc.animations.clips), prior), tmp_path / "shot.kf.usda")
+    assert written == [tmp_path / "shot.kf.usda", tmp_path / "anim.kf.usda"]
+    copy, root = Sdf.Layer.OpenAsAnonymous(str(written[1])), Sdf.Layer.OpenAsAnonymous(str(written[0]))
+    assert dict(copy.GetPrimAtPath("/Anim").customData) == {"kfusd": {k: v for k, v in prior.items() if v is not None}}
+    assert dict(root.GetPrimAtPath("/Shot/Anim").customData) == {}
+    assert UsdDocument.open(written[0]).animations.clips[0].prior == prior
+
+
+def test_provenance_follows_the_clip_when_saved_again(tmp_path: Path) -> None:
+    """Saved again with another prior it is replaced; with prior None the stale entry goes (it described other
+    samples) and so does an emptied customData."""
+    path = character(tmp_path / "char.usda")
+    UsdDocument.open(path).save(
+        _with_prior(every_other(UsdDocument.open(path).animations.clips), PRIOR), tmp_path / "a.usda"
+    )
+    doc = UsdDocument.open(tmp_path / "a.usda")
+    newer = {**PRIOR, "error_m": 0.0019}
+    doc.save(_with_prior(every_other(doc.animations.clips), newer), tmp_path / "b.usda")
+    assert UsdDocument.open(tmp_path / "b.usda").animations.clips[0].prior == newer
+    doc.save(_with_prior(every_other(doc.animations.clips), None), tmp_path / "c.usda")
+    layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "c.usda"))
+    assert not layer.GetPrimAtPath("/Char/Skel/Anim").HasInfo("customData")
+    assert UsdDocument.open(tmp_path / "c.usda").animations.clips[0].prior is None
+
+
+@pytest.mark.parametrize(
+    ("value", "why"),
+    [({"version": 3, "error_m": 0.001}, "version 3 is not 1"), ({"version": 1, "error_m": -1.0}, "error_m -1.0")],
+)
+def test_malformed_provenance_is_ignored_with_a_note(tmp_path: Path, value: dict, why: str) -> None:
+    path = character(tmp_path / "char.usda")
+    stage = Usd.Stage.Open(str(path))
+    stage.GetPrimAtPath("/Char/Skel/Anim").SetCustomDataByKey("kfusd", value)
+    stage.GetRootLayer().Save()
+    doc = UsdDocument.open(path)
+    assert doc.animations.clips[0].prior is None
+    (note,) = [n for n in doc.animations.notes if "customData kfusd" in n]
+    assert note.startswith("/Char/Skel/Anim: customData kfusd ignored") and why in note, note
 
 
 def test_second_save_over_open_output_is_not_stale(tmp_path: Path) -> None:

@@ -7,7 +7,11 @@ sampler). Values are dequantized (normalized integers per the spec) and rotation
 CUBICSPLINE tangents are per second as glTF stores them. Channels kfusd does not reduce (KHR_animation_pointer,
 no target node) are left untouched and listed in ``Animations.notes``.
 
-Writing (:meth:`GltfDocument.save`): see :mod:`kfusd.io.gltf_write`. Output is deterministic and atomic.
+Provenance: an animation's ``extras.kfusd`` (what an earlier kfusd run spent, :func:`kfusd.model.checked_prior`)
+becomes ``Clip.prior``; a malformed one is ignored with a note.
+
+Writing (:meth:`GltfDocument.save`): see :mod:`kfusd.io.gltf_write`. Output is deterministic and atomic; an
+animation whose keys changed records its clip's ``prior`` in ``extras.kfusd`` (other extras kept).
 """
 
 from __future__ import annotations

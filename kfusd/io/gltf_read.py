@@ -29,7 +29,7 @@ from kfusd.io.gltf_accessors import (
     is_meshopt_fallback,
     read_accessor_raw,
 )
-from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
+from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track, checked_prior
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -431,9 +431,22 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
             sources[(clip_name, track_id)] = ChannelSource(
                 a, c, s, kind, interp, storage, components, times, raw, decoded
             )
-        clips.append(Clip(clip_name, skeleton, tracks))
+        clips.append(Clip(clip_name, skeleton, tracks, prior=read_prior(anim, label, notes)))
     animations = Animations(clips, source=str(path), format="gltf", notes=notes)
     return animations, sources
+
+
+def read_prior(anim: dict, label: str, notes: list[str]) -> dict | None:
+    """The provenance an earlier kfusd run left on an animation (``extras.kfusd``, see
+    :func:`kfusd.model.checked_prior`), or None; a malformed one is ignored with a note."""
+    extras = anim.get("extras")
+    if not isinstance(extras, dict) or "kfusd" not in extras:
+        return None
+    try:
+        return checked_prior(extras["kfusd"])
+    except ValueError as e:
+        notes.append(f"{label}: extras.kfusd ignored ({e}); reduced as if kfusd had not thinned it before")
+        return None
 
 
 def _accessor_buffer_views(doc: dict, index: int) -> list[int]:

@@ -11,7 +11,9 @@ What changes and what does not:
   buffer index in the JSON is re-pointed. BufferViews used only by animation samplers are dissolved and their
   surviving accessors packed with the new ones into one animation bufferView; every other bufferView is copied
   byte for byte (mesh data, images, Draco and meshopt-compressed data included).
-- Everything else in the JSON (``asset``, extensions, extras, names, key order) is kept as parsed.
+- Everything else in the JSON (``asset``, extensions, extras, names, key order) is kept as parsed, except that an
+  animation whose keys changed records ``Clip.prior`` in ``extras.kfusd`` (provenance: what kfusd spent, so that a
+  later run spends only what is left of the bound; see :func:`kfusd.model.checked_prior`).
 - Documents using an extension kfusd does not know might hold accessor or bufferView indices kfusd cannot see;
   for them nothing is dropped or renumbered (old animation accessors stay, unused) and a note says so.
 """
@@ -46,7 +48,7 @@ from kfusd.io.gltf_accessors import (
     read_accessor_raw,
 )
 from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
-from kfusd.model import Clip, Interpolation, Kind, Track
+from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
 
 KNOWN_EXTENSIONS = {
     "KHR_mesh_quantization",
@@ -249,6 +251,7 @@ def patch_document(
                 encoded[source.channel] = enc
         if encoded:
             _assign_samplers(doc, doc_in, a, encoded, sampler_accessors)
+            _record_prior(doc["animations"][a], clip, notes)
 
     # 2. which accessors and bufferViews survive
     unknown = sorted(n for n in extension_names(doc_in) if not _known(n))
@@ -379,6 +382,29 @@ def _assign_samplers(
                 samplers.append(sampler)
                 extra[(s, content)] = len(samplers) - 1
             channel["sampler"] = extra[(s, content)]
+
+
+def _record_prior(anim: dict, clip: Clip, notes: list[str]) -> None:
+    """Provenance of a clip whose keys changed: ``extras.kfusd`` becomes ``clip.prior`` (merged into the
+    animation's other extras, which stay as they were); a None prior removes a ``kfusd`` entry read from the file,
+    since it described other keys."""
+    extras = anim.get("extras")
+    if clip.prior is None:
+        if isinstance(extras, dict) and "kfusd" in extras:
+            del extras["kfusd"]
+            if not extras:
+                del anim["extras"]
+        return
+    prior = checked_prior(clip.prior)
+    if extras is None:
+        anim["extras"] = {"kfusd": prior}
+    elif isinstance(extras, dict):
+        extras["kfusd"] = prior
+    else:
+        notes.append(
+            f"{clip.name}: extras is not an object, so kfusd could not record what it spent; compressing this "
+            "output again measures against it as if it were the original"
+        )
 
 
 def _original_inputs(doc: dict, buffers: list[bytes | None]) -> dict[bytes, int]:

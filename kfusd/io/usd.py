@@ -11,7 +11,9 @@ Reading (:meth:`UsdDocument.open`, :meth:`UsdDocument.from_stage`)
     (``skel:animationSource``, inherited): its joint order, topology parents and ``restTransforms`` (decomposed
     into T, R, S); ``Track.joint`` indexes it. An unbound animation gets a hierarchy from its own joint paths with
     identity rest (noted). Array lengths that disagree with ``joints``/``blendShapes``, NaN/Inf and zero-length
-    quaternions are refused with :class:`~kfusd.errors.InputError`; quaternion signs are kept as read.
+    quaternions are refused with :class:`~kfusd.errors.InputError`; quaternion signs are kept as read. The
+    composed ``customData["kfusd"]`` of the SkelAnimation (what an earlier kfusd run spent,
+    :func:`kfusd.model.checked_prior`) becomes ``Clip.prior``; a malformed one is ignored with a note.
 
 Writing (:meth:`UsdDocument.save`)
     Only animation time samples change; every other prim, attribute, composition arc and layer metadatum
@@ -40,6 +42,10 @@ Writing (:meth:`UsdDocument.save`)
     byte for byte with its original name, order and timestamp, 64-byte aligned, uncompressed. Same input + clips
     give byte-identical files (usda, usdc and usdz). All files are written to temporary files first and each is
     then renamed into place.
+
+    Provenance: the prim spec of every SkelAnimation attribute whose samples are written (in whichever layer gets
+    them: root, ``.kf`` copy, package member, override) gets the clip's ``prior`` as ``customData["kfusd"]``
+    (None values left out, other customData kept; a None prior removes one read from the file).
 
     Tracks absent from a clip, and joints the Skeleton does not know, keep their original curve: at the clip's
     key times of that attribute they take the original composed value. A clip without any track of an

@@ -20,7 +20,7 @@ import numpy as np
 
 from kfusd import limits
 from kfusd.errors import InputError
-from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track
+from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track, checked_prior
 
 try:
     from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
@@ -338,7 +338,25 @@ def _read_animation(
                 tracks.append(Track(tid, joint, kind, seconds, values[:, e, :], group=group, storage=storage))
                 ids.append(tid)
         result.channels[group] = Channel(attr, kind, storage, group, codes, seconds, elements, comps or 1, ids, values)
-    return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps)
+    return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps, prior=read_prior(prim, notes))
+
+
+PRIOR_KEY = "kfusd"
+"""The ``customData`` key of a SkelAnimation under which kfusd records what it spent (see
+:func:`kfusd.model.checked_prior`; keys whose value is None are left out, USD dictionaries cannot hold null)."""
+
+
+def read_prior(prim: Usd.Prim, notes: list[str]) -> dict | None:
+    """The composed provenance an earlier kfusd run left on a SkelAnimation, or None; a malformed one is ignored
+    with a note."""
+    value = prim.GetCustomDataByKey(PRIOR_KEY)
+    if value is None:
+        return None
+    try:
+        return checked_prior(value)
+    except ValueError as e:
+        notes.append(f"{prim.GetPath()}: customData {PRIOR_KEY} ignored ({e}); reduced as if kfusd had not thinned it")
+        return None
 
 
 def _is_half(attr: Usd.Attribute) -> bool:

@@ -16,8 +16,8 @@ from pxr import Ar, Sdf, Usd, UsdUtils
 
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import atomic_path
-from kfusd.io.usd_read import USD_SUFFIXES, Channel
-from kfusd.model import Clip, Kind, Track
+from kfusd.io.usd_read import PRIOR_KEY, USD_SUFFIXES, Channel
+from kfusd.model import Clip, Kind, Track, checked_prior
 
 # Sdf value type name -> numpy dtype its arrays are built from
 _DTYPES = {
@@ -47,6 +47,8 @@ class Samples:
     """(N, elements, components) float64."""
     original: np.ndarray
     """Per new code, the index of the identical original sample, or -1 for a new time."""
+    prior: dict | None = None
+    """The clip's provenance (:attr:`kfusd.model.Clip.prior`), recorded beside these samples."""
 
 
 @dataclass
@@ -59,6 +61,8 @@ class Edit:
     values: np.ndarray
     type_name: Sdf.ValueTypeName
     variability: Sdf.Variability = Sdf.VariabilityVarying
+    prior: dict | None = None
+    """Provenance to record as ``customData["kfusd"]`` on the prim spec of ``spec_path`` (None: remove one)."""
 
 
 @dataclass
@@ -238,7 +242,14 @@ def _override(out: Plan, smp: Samples, why: str) -> None:
     """Write the samples as an opinion in the output root layer at the stage path (strongest but the session)."""
     attr = smp.channel.attr
     out.root_edits.append(
-        Edit(attr.GetPath(), [float(c) for c in smp.codes], smp.values, attr.GetTypeName(), attr.GetVariability())
+        Edit(
+            attr.GetPath(),
+            [float(c) for c in smp.codes],
+            smp.values,
+            attr.GetTypeName(),
+            attr.GetVariability(),
+            smp.prior,
+        )
     )
     out.notes.append(f"{why}; thinned samples written as an override in the output's root layer, source left as is")
 
@@ -251,7 +262,7 @@ def _edit(smp: Samples, spec_path: Sdf.Path, offset: Sdf.LayerOffset, layer: Sdf
     for code, k in zip(smp.codes, smp.original, strict=True):
         codes.append(float(local[k]) if k >= 0 else float(inverse * float(code)))
     spec = layer.GetAttributeAtPath(spec_path)
-    return Edit(spec_path, codes, smp.values, spec.typeName, spec.variability)
+    return Edit(spec_path, codes, smp.values, spec.typeName, spec.variability, smp.prior)
 
 
 def _sample_source(attr: Usd.Attribute, codes: np.ndarray) -> tuple[Sdf.Layer, Sdf.Path, Sdf.LayerOffset] | None:
@@ -439,6 +450,25 @@ def apply_edits(layer: Sdf.Layer, edits: list[Edit]) -> None:
             for code, arr in zip(e.codes, e.values, strict=True):
                 a = arr[:, 0] if arr.shape[1] == 1 else arr
                 layer.SetTimeSample(e.spec_path, code, vt_type.FromNumpy(np.ascontiguousarray(a, dtype=dtype)))
+        for e in edits:
+            _record_prior(layer.GetPrimAtPath(e.spec_path.GetPrimPath()), e.prior)
+
+
+def _record_prior(prim: Sdf.PrimSpec, prior: dict | None) -> None:
+    """``customData["kfusd"]`` of the prim spec whose samples were replaced becomes ``prior`` (its None values
+    left out); other customData stays. A None prior removes an entry read from the file (it described other
+    samples)."""
+    data = dict(prim.customData)
+    if prior is None:
+        if PRIOR_KEY not in data:
+            return
+        del data[PRIOR_KEY]
+    else:
+        data[PRIOR_KEY] = {k: v for k, v in checked_prior(prior).items() if v is not None}
+    if data:
+        prim.customData = data
+    else:
+        prim.ClearInfo("customData")
 
 
 def _loose_format(src: Sdf.Layer, dest: Path) -> str | None:
@@ -554,5 +584,6 @@ def samples_for_clips(
         for group in known[clip.name]:
             smp = new_samples(channels[group], tracks, tcps)
             if smp is not None:
+                smp.prior = clip.prior
                 out.append(smp)
     return out
