@@ -5,7 +5,8 @@
 - the input is never modified (unless --in-place);
 - the same input and options give byte-identical output (usda, usdc, usdz, glb, gltf+bin), from separate
   processes (different hash seeds) in different folders;
-- compressing an output again never takes its error against the ORIGINAL past the bound.
+- compressing an output again never takes its error against the ORIGINAL past the bound (outputs record what
+  kfusd spent; a later run spends only what is left).
 
 The writer-level tests drive the real adapters (``kfusd.io.open_document(...).save``) in subprocesses with clips
 thinned by hand, so they run without the reducer; the command-line tests need ``kfusd.reduce``.
@@ -29,6 +30,8 @@ import numpy as np
 import pytest
 from pipeline_fixtures import dense_gltf, dense_usd
 from robustness_helpers import ROOT, bvh_text, digest, kfusd, reducer_available, tree
+
+from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track
 
 needs_reducer = pytest.mark.skipif(not reducer_available(), reason="kfusd.reduce.reduce_bounded not written yet")
 
@@ -405,22 +408,14 @@ def test_cli_killed_at_random_moments_leaves_the_previous_output_or_a_complete_n
 # --------------------------------------------------------------------------------------------- bound
 
 
-_DRIFT = pytest.mark.xfail(
-    strict=True,
-    reason="kfusd.reduce (bounded): re-compressing a thinned glTF checks the error only at the thinned file's own "
-    "key times, so each pass can drift further from the original: wave.glb at 5 mm measures 4.93, 6.06, 9.74 mm "
-    "after one, two, three passes (at 1 mm: 0.93, 0.93, 1.48 mm); USD input stays put",
-)
-
-
 @needs_reducer
 @pytest.mark.parametrize(
     ("name", "max_error"),
     [
         ("walk.usda", "1mm"),
         ("walk.usda", "5mm"),
-        pytest.param("wave.glb", "1mm", marks=_DRIFT),
-        pytest.param("wave.glb", "5mm", marks=_DRIFT),
+        ("wave.glb", "1mm"),
+        ("wave.glb", "5mm"),
         ("clip.bvh", "5mm"),
     ],
     ids=["usda-1mm", "usda-5mm", "glb-1mm", "glb-5mm", "bvh-5mm"],
@@ -429,7 +424,9 @@ def test_compressing_an_output_again_stays_within_the_bound_of_the_original(
     small_inputs: Path, tmp_path: Path, name: str, max_error: str
 ) -> None:
     """original -> once -> twice -> thrice, each ``kfusd compress --max-error B``: kfusd.error.measure(original,
-    each) must stay within B (plus 1e-6 m of storage rounding), not grow towards 2B, 3B."""
+    each) must stay within B (plus 1e-6 m of storage rounding), not grow towards 2B, 3B. Each USD and glTF output
+    records what kfusd spent (Clip.prior, read back from the file), and that record is an honest upper bound of
+    the measured error. (Before provenance, wave.glb at 5 mm measured 4.93, 6.06, 9.74 mm after three passes.)"""
     from kfusd.error import measure
     from kfusd.io import open_document
     from kfusd.units import parse_length
@@ -449,7 +446,118 @@ def test_compressing_an_output_again_stays_within_the_bound_of_the_original(
     for out in passes:
         reduced = open_document(out).animations.clips
         errors.append([measure(o, r).position_max_m for o, r in zip(original, reduced, strict=True)])
+        if not name.endswith(".bvh"):  # the BVH conversion writers (kfusd.convert) record no provenance
+            for r, e in zip(reduced, errors[-1], strict=True):
+                assert r.prior is not None and r.prior["max_error_m"] == bound, (out.name, r.prior)
+                assert e <= r.prior["error_m"] + 1e-6, (out.name, e, r.prior)
     assert all(e <= bound + 1e-6 for row in errors for e in row), (bound, errors)
+
+
+def _chain_clip(frames: int, rate: float, cubic: bool = False, prior: dict | None = None) -> Clip:
+    """Three 30 cm bones swinging about x, one rotation track each at ``rate`` Hz; CUBICSPLINE with random
+    tangents (wiggles between the keys that the keys alone do not show) when ``cubic``."""
+    rng = np.random.default_rng(1)
+    t = np.arange(frames) / rate
+    joints = [Joint("root", -1), Joint("a", 0, np.array([0, 0.3, 0])), Joint("b", 1, np.array([0, 0.3, 0]))]
+    tracks = []
+    for j in range(3):
+        angle = 0.3 * np.sin(2 * np.pi * 0.5 * t + j)
+        q = np.stack([np.sin(angle / 2), 0 * angle, 0 * angle, np.cos(angle / 2)], axis=1)
+        tangents = rng.normal(0, 3.0, (frames, 4)) * np.array([1, 0, 0, 0]) if cubic else None
+        interpolation = Interpolation.CUBICSPLINE if cubic else Interpolation.LINEAR
+        tracks.append(Track(f"r{j}", j, Kind.ROTATION, t, q, interpolation, "", tangents, tangents))
+    return Clip("swing", Skeleton(joints), tracks, prior=prior)
+
+
+def _prior(error_m: float, rate: float | None = None, max_error_m: float = 0.005) -> dict:
+    return {"version": 1, "max_error_m": max_error_m, "error_m": error_m, "weights_error": 0.0, "sample_rate_hz": rate}
+
+
+@needs_reducer
+def test_a_first_compression_records_what_it_spent() -> None:
+    from kfusd.compress import CompressOptions, reduce_clip
+
+    clip = _chain_clip(121, 60.0)
+    res = reduce_clip(clip, CompressOptions(max_error_m=0.005))
+    assert res.reduced.keys < clip.keys and res.notes == []
+    assert res.reduced.prior == {
+        "version": 1,
+        "max_error_m": 0.005,
+        "error_m": res.error.position_max_m,
+        "weights_error": 0.0,
+        "sample_rate_hz": 60.0,
+    }
+    budget = reduce_clip(clip, CompressOptions(max_error_m=0.005, keep=0.2))  # no bound: none recorded
+    assert budget.reduced.prior["max_error_m"] is None and budget.reduced.prior["error_m"] > 0
+
+
+@needs_reducer
+def test_a_re_compression_spends_only_what_is_left_of_the_bound() -> None:
+    """An input kfusd thinned to 4 mm, compressed again at 5 mm: this pass may add at most 1 mm (the report's
+    error, against its input, says so), the record says 4 mm + what it added, the note the total."""
+    from kfusd.compress import CompressOptions, reduce_clip
+
+    dense = reduce_clip(_chain_clip(121, 60.0), CompressOptions(max_error_m=0.0005)).reduced
+    options = CompressOptions(max_error_m=0.005)
+    fresh = reduce_clip(dataclasses.replace(dense, prior=None), options)
+    again = reduce_clip(dataclasses.replace(dense, prior=_prior(0.004, 60.0)), options)
+    assert again.error.position_max_m <= 0.001 < fresh.error.position_max_m
+    assert fresh.reduced.keys < again.reduced.keys <= dense.keys
+    spent = again.reduced.prior["error_m"]
+    assert 0.004 + again.error.position_max_m <= spent <= 0.005
+    (note,) = again.notes
+    assert note.startswith("swing: already thinned by kfusd to 4 mm; ") and "1 mm left under 5 mm" in note, note
+
+
+@needs_reducer
+@pytest.mark.parametrize("method", ["bounded", "paper"])
+def test_a_re_compression_with_no_budget_left_keeps_the_clip_and_says_so(method: str) -> None:
+    from kfusd.compress import CompressOptions, reduce_clip
+
+    clip = _chain_clip(121, 60.0, prior=_prior(0.00497, 60.0))
+    res = reduce_clip(clip, CompressOptions(max_error_m=0.005, method=method))
+    if method == "paper":  # no bound to keep: it reduces, and the note tells the total against the original
+        assert res.reduced.keys < clip.keys
+        assert res.reduced.prior["max_error_m"] is None
+        assert res.reduced.prior["error_m"] == pytest.approx(0.00497 + res.error.position_max_m)
+        assert "now at most" in res.notes[0]
+        return
+    assert res.reduced is clip and res.error.position_max_m < 1e-6  # float32 storage rounding of the test clip
+    assert res.notes == ["swing: already thinned by kfusd to 4.97 mm; no error budget left under 5 mm; kept as it is"]
+
+
+@needs_reducer
+def test_a_re_compression_keeps_the_budget_between_the_inputs_keys() -> None:
+    """The reducer verifies at its input's own keys. A CUBICSPLINE input whose curves wiggle between its keys,
+    reduced at 5 mm, is 5 mm off at those keys but ~70 mm off between them (the control). With the original's
+    sample rate on record (100 Hz), the re-compression is held to the bound at every original sample time."""
+    from kfusd.compress import CompressOptions, reduce_clip
+    from kfusd.error import measure
+
+    options = CompressOptions(max_error_m=0.005)
+    grid = np.arange(401) / 100.0
+    clip = _chain_clip(41, 10.0, cubic=True)
+    control = reduce_clip(clip, options)
+    assert control.error.position_max_m <= 0.005 < 0.02 < measure(clip, control.reduced, times=grid).position_max_m
+    again = reduce_clip(dataclasses.replace(clip, prior=_prior(0.0, 100.0)), options)
+    between = measure(clip, again.reduced, times=grid).position_max_m
+    assert between <= 0.005 and again.reduced.keys < clip.keys
+    assert again.reduced.prior["error_m"] == pytest.approx(max(between, again.error.position_max_m))
+
+
+def test_uniform_sample_rates_are_recognised() -> None:
+    from kfusd.compress import prior_times, uniform_rate
+
+    frames = np.arange(20000)
+    assert uniform_rate((frames / 30.0).astype(np.float32)) == 30.0  # float32 seconds, 11 minutes
+    assert uniform_rate(frames / 29.97) == pytest.approx(29.97)
+    assert uniform_rate(10.0 + frames[:100] / 120.0) == 120.0
+    jitter = frames[:100] / 30.0 + np.random.default_rng(0).uniform(-0.002, 0.002, 100)
+    assert uniform_rate(jitter) is None and uniform_rate(np.array([0.0, 1.0])) is None
+    clip = _chain_clip(11, 10.0)
+    times = prior_times(clip, 100.0)
+    assert len(times) == 101 and times[0] == 0.0 and times[-1] == pytest.approx(1.0)
+    assert prior_times(clip, 1e9) is None
 
 
 def _converted(src: Path, dest: Path) -> Path:
