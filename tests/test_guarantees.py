@@ -545,6 +545,22 @@ def test_a_re_compression_keeps_the_budget_between_the_inputs_keys() -> None:
     assert again.reduced.prior["error_m"] == pytest.approx(max(between, again.error.position_max_m))
 
 
+@needs_reducer
+def test_a_re_compression_that_cannot_keep_the_budget_between_keys_keeps_the_clip(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With a single attempt (the first, at the whole budget, breaks it between the keys) the clip stays as read."""
+    import sys
+
+    from kfusd.compress import CompressOptions, reduce_clip
+
+    monkeypatch.setattr(sys.modules["kfusd.compress"], "PRIOR_ATTEMPTS", 1)
+    clip = _chain_clip(41, 10.0, cubic=True, prior=_prior(0.0, 100.0))
+    res = reduce_clip(clip, CompressOptions(max_error_m=0.005))
+    assert res.reduced is clip
+    assert res.notes[0].endswith("at its own keys broke it between them; kept as it is"), res.notes
+
+
 def test_uniform_sample_rates_are_recognised() -> None:
     from kfusd.compress import prior_times, uniform_rate
 
