@@ -370,6 +370,23 @@ def test_provenance_with_extras_that_are_not_an_object_is_not_written_and_says_s
     assert any("could not record what it spent" in n for n in doc.save_notes), doc.save_notes
 
 
+def test_an_output_whose_bin_would_replace_a_buffer_of_the_input_is_refused(tmp_path: Path) -> None:
+    """``scene.gltf`` reads ``data.bin``; writing ``data.gltf`` (whose buffer is ``data.bin``) would modify the
+    input, so it is refused before anything is written. In place, the input's own .bin is replaced as usual."""
+    builder, _ = build_scene()
+    builder.write(tmp_path / "data.gltf", mode="gltf")
+    (tmp_path / "data.gltf").rename(tmp_path / "scene.gltf")
+    before = {p.name: sha(p) for p in tmp_path.iterdir()}
+    doc = GltfDocument.open(tmp_path / "scene.gltf")
+    clips = [thin(c) for c in doc.animations.clips]
+    with pytest.raises(UsageError, match=r"its buffer data.bin would replace buffer 0 of the input \('data.bin'\)"):
+        doc.save(clips, tmp_path / "data.gltf")
+    assert {p.name: sha(p) for p in tmp_path.iterdir()} == before
+    doc.save(clips, tmp_path / "data.glb")  # a GLB has no .bin: fine
+    assert doc.save(clips, tmp_path / "scene.gltf") == [tmp_path / "scene.gltf", tmp_path / "scene.bin"]
+    assert sha(tmp_path / "data.bin") == before["data.bin"]
+
+
 def test_partial_clip_keeps_other_tracks(scene, tmp_path: Path) -> None:
     _, _, src = scene
     doc = GltfDocument.open(src)

@@ -15,6 +15,7 @@ thinned by hand, so they run without the reducer; the command-line tests need ``
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import random
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
@@ -136,16 +138,38 @@ def _state(work: Path, names: list[str]) -> dict[str, bytes | None]:
     return {n: (work / n).read_bytes() if (work / n).exists() else None for n in names}
 
 
+def _gltf_pair(work: Path) -> tuple[bytes, bytes | None] | None:
+    """The .gltf in place, as it would read naming ``result.bin``, and the bytes of the .bin it actually names
+    (None: missing); None without a .gltf. A save over a previous .gltf goes through a hidden buffer
+    ``.result.gltf.<hash>.bin`` (kfusd.io.gltf.write_gltf_pair), which a kill can leave named by the new .gltf."""
+    from kfusd.io.gltf_write import to_json
+
+    if not (work / "result.gltf").exists():
+        return None
+    doc = json.loads((work / "result.gltf").read_text())
+    target = work / urllib.parse.unquote(doc["buffers"][0]["uri"])
+    doc["buffers"][0]["uri"] = "result.bin"
+    return to_json(doc), target.read_bytes() if target.exists() else None
+
+
 def _check_after_kill(work: Path, previous: dict[str, bytes] | None, new: dict[str, bytes], when: str) -> int:
-    """Each output file is absent (only when there was no previous one) or a complete previous/new file; the
-    only other files are hidden temporaries ``.result.*``. Returns how many temporaries were left."""
+    """Each output file is absent (only when there was no previous one) or a complete previous/new file (a
+    .gltf: naming its buffer by its own name or the hidden one); the only other files are hidden temporaries
+    ``.result.*``. Returns how many temporaries were left."""
+    pair = _gltf_pair(work)
+    if pair is not None:  # and the .bin it names is of the same save
+        complete = [(p["result.gltf"], p["result.bin"]) for p in (previous, new) if p is not None]
+        assert pair in complete, f"{when}: the .gltf and the .bin it names are from different saves"
     for name, data in _state(work, list(new)).items():
+        if name == "result.gltf" and data is not None:
+            data = pair[0]
         if data is None:
             assert previous is None, f"{when}: the previous {name} vanished"
         else:
             assert data in ((previous or {}).get(name), new[name]), f"{when}: {name} is not a complete file"
     others = _leftovers(work, set(new))
-    assert all(n.startswith(".result.") for n in others), f"{when}: unexpected files {others}"
+    hidden = [n for n in others if n.startswith(".") and n.lstrip(".").startswith("result.")]
+    assert hidden == others, f"{when}: unexpected files {others}"
     return len(others)
 
 
@@ -170,7 +194,7 @@ def kill_setup(big_inputs: Path, complete_outputs: dict, tmp_path: Path, request
     return big_inputs / f"big{suffix}", work, work / f"result{suffix}", previous, new
 
 
-@pytest.mark.parametrize("kill_setup", [".usda", ".glb"], indirect=True)
+@pytest.mark.parametrize("kill_setup", [".usda", ".glb", ".gltf"], indirect=True)
 def test_writer_killed_at_random_moments_leaves_a_complete_file_or_none(kill_setup: tuple) -> None:
     """A subprocess saves the thinned file over and over and is SIGKILLed after a random delay; each output file
     must then be absent (first round: there was no previous file) or byte-equal to a complete output, the previous
@@ -200,7 +224,7 @@ _KILL_AT_STEP = textwrap.dedent(
     _kill_at, _prefix, _seen = int(os.environ["KILL_AT"]), os.environ["KILL_PREFIX"], [0]
     def _hook(event, args):
         if event in ("open", "os.chmod", "os.rename", "os.remove") and args and isinstance(args[0], (str, bytes)):
-            if os.path.basename(os.fsdecode(args[0])).startswith(_prefix):
+            if os.path.basename(os.fsdecode(args[0])).lstrip(".").startswith(_prefix.lstrip(".")):
                 _seen[0] += 1
                 if _seen[0] == _kill_at:
                     os.kill(os.getpid(), signal.SIGKILL)
@@ -247,18 +271,50 @@ def test_writer_killed_at_every_step_of_the_write_leaves_a_complete_file_or_none
     assert temps > 0, "no kill landed while a temporary file existed"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kfusd/io/gltf.py GltfDocument.save renames <dest>.bin into place before <dest>.gltf: a kill between the "
-    "two renames leaves the previous .gltf beside the new .bin, whose bufferViews no longer match",
-)
 @pytest.mark.parametrize("kill_setup", [".gltf"], indirect=True)
 def test_gltf_and_its_bin_killed_at_every_step_are_still_one_complete_output(kill_setup: tuple) -> None:
-    """The .gltf and the .bin in place after each kill must be one complete output: both previous or both new."""
+    """The .gltf in place after each kill and the .bin it names must be one complete output: both previous or
+    both new. (Before kfusd.io.gltf.write_gltf_pair, a kill between the .bin and the .gltf renames left the
+    previous .gltf beside the new .bin.) Once the save has run through, only result.gltf and result.bin remain."""
     src, work, dest, previous, new = kill_setup
+    pairs = [(previous["result.gltf"], previous["result.bin"]), (new["result.gltf"], new["result.bin"])]
+    named_hidden = 0
     for step in _kill_at_each_step(src, work, dest, previous):
-        state = _state(work, list(new))
-        assert state in (previous, new), f"killed before step {step}: a .gltf and a .bin from different saves"
+        assert _gltf_pair(work) in pairs, f"killed before step {step}: a .gltf and a .bin from different saves"
+        named_hidden += json.loads((work / "result.gltf").read_text())["buffers"][0]["uri"] != "result.bin"
+    assert named_hidden > 0, "no kill landed while the .gltf named the hidden buffer"
+    assert sorted(p.name for p in work.iterdir()) == ["result.bin", "result.gltf"]
+    assert _state(work, list(new)) == new
+
+
+def test_a_save_after_a_killed_one_cleans_up_and_gives_the_usual_files(big_inputs: Path, tmp_path: Path) -> None:
+    """A .gltf left naming the hidden buffer (a kill between the two phases) is complete; the next save replaces
+    it with the usual pair and removes the hidden buffer. A first save (no previous output) never makes one."""
+    from kfusd.io.gltf import GltfDocument
+
+    doc = GltfDocument.open(big_inputs / "big.gltf")
+    dest = tmp_path / "result.gltf"
+    hooked = []
+    orig = os.replace
+
+    def spy(src: object, dst: object) -> None:
+        hooked.append(Path(os.fsdecode(dst)).name)
+        orig(src, dst)
+
+    try:
+        os.replace = spy
+        doc.save(doc.animations.clips, dest)
+    finally:
+        os.replace = orig
+    assert hooked == ["result.bin", "result.gltf"]
+    first = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    hidden = f".result.gltf.{hashlib.sha256(first['result.bin']).hexdigest()[:16]}.bin"
+    (tmp_path / hidden).write_bytes(first["result.bin"])  # the state a kill between the phases leaves
+    dest.write_text(first["result.gltf"].decode().replace('"result.bin"', json.dumps(hidden)))
+    assert GltfDocument.open(dest).animations.clips[0].keys == doc.animations.clips[0].keys
+    (tmp_path / f".result.gltf.{'0' * 16}.bin").write_bytes(b"left by an earlier kill")
+    doc.save(doc.animations.clips, dest)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == first
 
 
 # --------------------------------------------------------------------------------------------- determinism

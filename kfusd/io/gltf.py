@@ -16,11 +16,15 @@ animation whose keys changed records its clip's ``prior`` in ``extras.kfusd`` (o
 
 from __future__ import annotations
 
+import contextlib
+import glob
+import hashlib
 import os
+import re
 import urllib.parse
 from pathlib import Path
 
-from kfusd.errors import InputError
+from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import AccessorError, check_document
 from kfusd.io.gltf_read import (
@@ -99,30 +103,44 @@ class GltfDocument:
 
         Clips are matched by name to the animations read, tracks by id; channels without a given track keep
         their data. ``binary`` None picks the container from ``dest``'s suffix (.glb or .gltf), else keeps the
-        input's; False writes ``dest`` as .gltf plus ``<dest stem>.bin`` beside it (the .bin first, each
-        atomically). Same input and clips give identical bytes. Returns the files written (``dest`` first).
-        Notes (see :attr:`save_notes`) are also appended to ``animations.notes``.
+        input's; False writes ``dest`` as .gltf plus ``<dest stem>.bin`` beside it (see :func:`write_gltf_pair`:
+        at every moment the .gltf in place and the .bin it names are one complete output). A ``<dest stem>.bin``
+        that the input reads is refused (UsageError) unless ``dest`` is the input itself. Same input and clips
+        give identical bytes. Returns the files written (``dest`` first). Notes (see :attr:`save_notes`) are
+        also appended to ``animations.notes``.
         """
         dest = Path(dest)
         if binary is None:
             binary = {".glb": True, ".gltf": False}.get(dest.suffix.lower(), self.binary)
+        if not binary:
+            self._refuse_overwriting_an_input_buffer(dest.with_suffix(".bin"), dest)
         doc, blob, notes = patch_document(self._container.doc, self._container.buffers, self._sources, clips)
         notes += self._uri_notes(doc, dest)
-        written = [dest]
         if binary:
             write_bytes_atomic(dest, to_glb(doc, blob))
+            written = [dest]
         else:
-            if blob:
-                bin_path = dest.with_suffix(".bin")
-                buffer = doc["buffers"][0]
-                uri = urllib.parse.quote(bin_path.name)
-                doc["buffers"][0] = {"uri": uri, **{k: v for k, v in buffer.items() if k != "uri"}}
-                write_bytes_atomic(bin_path, blob)
-                written.append(bin_path)
-            write_bytes_atomic(dest, to_json(doc))
+            written = write_gltf_pair(dest, doc, blob)
         self.save_notes = notes
         self.animations.notes.extend(n for n in notes if n not in self.animations.notes)
         return written
+
+    def _refuse_overwriting_an_input_buffer(self, bin_path: Path, dest: Path) -> None:
+        """UsageError when writing ``bin_path`` would replace a buffer file the input reads (kfusd never modifies
+        an input), unless ``dest`` is the input itself (an in-place write replaces its .bin too)."""
+        if dest.resolve() == self.path.resolve():
+            return
+        target = bin_path.resolve()
+        for i, buffer in enumerate(self._container.doc.get("buffers") or []):
+            uri = buffer.get("uri")
+            if not isinstance(uri, str) or uri.startswith("data:"):
+                continue
+            if (self.path.parent / urllib.parse.unquote(uri)).resolve() == target:
+                raise UsageError(
+                    dest,
+                    f"its buffer {bin_path.name} would replace buffer {i} of the input ({uri!r}); "
+                    "choose another output name",
+                )
 
     def _uri_notes(self, doc: dict, dest: Path) -> list[str]:
         """A note when ``dest`` is in another folder and the document names files relative to the input."""
@@ -139,6 +157,48 @@ class GltfDocument:
             f"{len(external)} file URI(s) such as {external[0]!r} are relative to {self.path.parent}; "
             f"copy them beside {dest.name}"
         ]
+
+
+def write_gltf_pair(dest: Path, doc: dict, blob: bytes) -> list[Path]:
+    """Write ``dest`` (.gltf JSON) and its buffer ``<dest stem>.bin`` so that a process killed at any moment
+    leaves the .gltf in place and the .bin it names one complete output, the previous one or the new one.
+
+    Each file is written atomically. With no previous ``dest`` (or no ``<stem>.bin`` yet) the .bin is written
+    first, then the .gltf. Otherwise a .gltf naming ``<stem>.bin`` may be in place, which the new .bin must not
+    replace under it, so the new pair goes through a hidden buffer first: the new .bin as
+    ``.<dest name>.<hash>.bin``, the new .gltf naming it, then the new ``<stem>.bin``, the .gltf naming that,
+    and the hidden buffer is removed (with any left by an earlier killed save). A kill in between leaves the new
+    .gltf naming the hidden buffer (complete, byte-equal .bin content) until the next save. The finished output
+    is the same files as without a previous one. Returns ``[dest, bin]`` (just ``[dest]`` without binary data).
+    """
+    if not blob:
+        write_bytes_atomic(dest, to_json(doc))
+        return [dest]
+    bin_path = dest.with_suffix(".bin")
+    previous = dest.exists()
+    two_phase = previous and bin_path.exists()
+    if two_phase:
+        pending = dest.with_name(f".{dest.name}.{hashlib.sha256(blob).hexdigest()[:16]}.bin")
+        write_bytes_atomic(pending, blob)
+        write_bytes_atomic(dest, to_json(_with_buffer_uri(doc, pending.name)))
+    write_bytes_atomic(bin_path, blob)
+    write_bytes_atomic(dest, to_json(_with_buffer_uri(doc, bin_path.name)))
+    if previous:
+        for stale in dest.parent.glob(f".{glob.escape(dest.name)}.*.bin"):
+            if _PENDING_HASH.fullmatch(stale.name[len(dest.name) + 2 : -len(".bin")]):
+                with contextlib.suppress(FileNotFoundError):
+                    stale.unlink()
+    return [dest, bin_path]
+
+
+_PENDING_HASH = re.compile(r"[0-9a-f]{16}")
+
+
+def _with_buffer_uri(doc: dict, name: str) -> dict:
+    """``doc`` with buffer 0 pointing at the file ``name`` beside it (``uri`` first, as glTF exporters write)."""
+    buffer = doc["buffers"][0]
+    buffers = [{"uri": urllib.parse.quote(name), **{k: v for k, v in buffer.items() if k != "uri"}}]
+    return {**doc, "buffers": buffers + doc["buffers"][1:]}
 
 
 def open_gltf(path: str | os.PathLike[str]) -> GltfDocument:
