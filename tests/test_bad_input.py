@@ -803,12 +803,14 @@ def test_bvh_too_big_for_the_memory_is_refused_before_reading(big_bvh: Path) -> 
 
 def test_without_the_memory_check_the_same_bvh_runs_out_of_memory(big_bvh: Path) -> None:
     """The control: with the budget lifted (KFUSD_MAX_MEMORY=100GB) the reader really does run out of memory
-    under the same limit -- the refusal above is what stands between the user and a crash."""
+    under the same limit -- the refusal above is what stands between the user and a crash. (The CLI turns a
+    MemoryError into a generic exit-2 "out of memory" line since 767ce0c; the refusal says how much is needed.)"""
     proc = kfusd(
         "compress", big_bvh.name, cwd=big_bvh.parent, memory_limit=MEMORY_LIMIT_BYTES, env={"KFUSD_MAX_MEMORY": "100GB"}
     )
-    assert proc.returncode != 0 and proc.returncode != 2, proc.stderr
-    assert "MemoryError" in proc.stderr or proc.returncode < 0, proc.stderr
+    assert proc.returncode != 0, proc.stderr
+    ran_out = "out of memory" in proc.stderr or "MemoryError" in proc.stderr or proc.returncode < 0
+    assert ran_out and "needs about" not in proc.stderr, proc.stderr
 
 
 def test_memory_budget_from_the_environment(tmp_path: Path) -> None:
