@@ -1,0 +1,189 @@
+"""End to end on the corpus: kfusd compress (default method, default 1 mm) and the players' own judgement.
+
+- USD: the output opens, UsdSkel.SkeletonQuery computes joint transforms at every original time code, and the
+  joint positions USD itself computes (its own interpolation) stay within the tolerance of the input's.
+- glTF: the Khronos validator reports 0 errors on every output, and three.js (GLTFLoader + AnimationMixer)
+  plays input and output with node positions that differ by no more than kfusd's own reported error.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kfusd.compress import CompressOptions, compress_file
+from kfusd.io.gltf import GltfDocument
+
+TOLERANCE_M = 0.001
+HERE = Path(__file__).resolve().parent
+VALIDATE = HERE / "node" / "validate.mjs"
+PLAYBACK = HERE / "node" / "three_playback.mjs"
+
+USD_FILES = [
+    "CesiumMan.usdz",
+    "RiggedFigure.usdz",
+    "RiggedSimple.usdz",
+    "SoC-ElephantWithMonochord.usdc",
+    "openusd_bakeSkinning_blendshapesWithNormals.usda",
+    "openusd_bakeSkinning_lbs.usda",
+    "openusd_imagingGL_skeleton.usda",
+    "openusd_imagingGL_test_dqs.usda",
+    "openusd_skinnedArm.usda",
+]
+GLTF_FILES = [
+    "AnimatedMorphCube.glb",
+    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
+    "BoxAnimated.glb",
+    "CesiumMan.glb",
+    "Fox.glb",
+    "InterpolationTest.glb",
+    "MorphStressTest.glb",
+    "RecursiveSkeletons.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "derived/CesiumMan_int16_rotations.glb",
+    "derived/MorphStressTest_sparse.glb",
+]
+
+
+def _usd_joint_positions(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per Skeleton with an animation: (time codes, skel-space joint positions in metres (T, J, 3)), computed by
+    UsdSkel at every time code of the bound animation's attributes in this file."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    stage = Usd.Stage.Open(str(path))
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    cache = UsdSkel.Cache()
+    out = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdSkel.Root):
+            continue
+        cache.Populate(UsdSkel.Root(prim), Usd.TraverseInstanceProxies())
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdSkel.Skeleton):
+            continue
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(prim))
+        anim = query.GetAnimQuery()
+        if not query or not anim:
+            continue
+        codes = np.array(anim.GetJointTransformTimeSamples())
+        if len(codes) == 0:
+            continue
+        pos = np.stack([np.array(query.ComputeJointSkelTransforms(float(c)))[:, 3, :3] for c in codes]) * mpu
+        out[str(prim.GetPath())] = (codes, pos)
+    return out
+
+
+def _usd_positions_at(path: Path, skel: str, codes: np.ndarray) -> np.ndarray:
+    from pxr import Usd, UsdGeom, UsdSkel
+
+    stage = Usd.Stage.Open(str(path))
+    cache = UsdSkel.Cache()
+    for prim in stage.Traverse():
+        if prim.IsA(UsdSkel.Root):
+            cache.Populate(UsdSkel.Root(prim), Usd.TraverseInstanceProxies())
+    query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skel)))
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    return np.stack([np.array(query.ComputeJointSkelTransforms(float(c)))[:, 3, :3] for c in codes]) * mpu
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("name", USD_FILES)
+def test_usd_corpus_compresses_within_the_bound_as_usd_itself_plays_it(corpus: Path, tmp_path: Path, name: str):
+    src = corpus / "usd" / name
+    dest = tmp_path / f"out{src.suffix}"
+    result = compress_file(src, dest, CompressOptions(max_error_m=TOLERANCE_M))
+    assert dest.exists()
+    before = _usd_joint_positions(src)
+    only_weights = all(t.kind.value == "weights" for c in result.clips for t in c.original.tracks)
+    assert before or only_weights, f"{name}: no joint animation found by UsdSkel"
+    for skel, (codes, pos) in before.items():
+        after = _usd_positions_at(dest, skel, codes)  # the output at every ORIGINAL time code
+        assert after.shape == pos.shape
+        err = float(np.linalg.norm(after - pos, axis=-1).max())
+        assert err <= TOLERANCE_M * (1 + 1e-3) + 1e-7, f"{name} {skel}: {err * 1e3:.4f} mm"
+    reported = max((c.error.position_max_m for c in result.clips), default=0.0)
+    assert reported <= TOLERANCE_M * (1 + 1e-9)
+
+
+def _validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
+    proc = subprocess.run(
+        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
+    )
+    reports = {}
+    for line in proc.stdout.splitlines():
+        report = json.loads(line)
+        reports[report["file"]] = report
+    assert len(reports) == len(files), proc.stderr
+    return reports
+
+
+def _three_positions(node_modules: Path, path: Path, times: dict[int, list[float]], tmp: Path) -> dict[int, dict]:
+    request = tmp / f"{path.stem}.{path.suffix[1:]}.times.json"
+    request.write_text(json.dumps({str(a): t for a, t in times.items()}))
+    proc = subprocess.run(
+        ["node", str(PLAYBACK), str(node_modules), str(path), str(request), "--normalize-keys"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return {a["index"]: a for a in json.loads(proc.stdout)["animations"]}
+
+
+@pytest.fixture(scope="module")
+def gltf_outputs(corpus: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, Path, object]]:
+    folder = tmp_path_factory.mktemp("e2e_gltf")
+    out = {}
+    for rel in GLTF_FILES:
+        src = corpus / "gltf" / rel
+        dest = folder / (rel.replace("/", "__"))
+        out[rel] = (src, dest, compress_file(src, dest, CompressOptions(max_error_m=TOLERANCE_M)))
+    return out
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+def test_gltf_corpus_outputs_pass_the_khronos_validator(gltf_outputs, node_modules: Path) -> None:
+    files = [dest for _, dest, _ in gltf_outputs.values()]
+    reports = _validate(node_modules, files)
+    for path in files:
+        errors = [m for m in reports[str(path)]["messages"] if m["severity"] == 0]
+        assert not errors, f"{path.name}: {errors[:3]}"
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("rel", GLTF_FILES)
+def test_three_js_plays_the_output_within_kfusds_reported_error(
+    gltf_outputs, node_modules: Path, tmp_path: Path, rel: str
+) -> None:
+    src, dest, result = gltf_outputs[rel]
+    doc = GltfDocument.open(src)
+    times = {a: clip.sample_times().tolist() for a, clip in enumerate(doc.animations.clips)}
+    before = _three_positions(node_modules, src, times, tmp_path)
+    after = _three_positions(node_modules, dest, times, tmp_path)
+    for a in range(len(doc.animations.clips)):
+        reported = result.clips[a].error
+        assert reported.position_max_m <= TOLERANCE_M * (1 + 1e-9)
+        worst = 0.0
+        for node, pos in before[a]["positions"].items():
+            if node not in after[a]["positions"]:
+                continue
+            d = np.linalg.norm(np.asarray(after[a]["positions"][node]) - np.asarray(pos), axis=-1).max()
+            worst = max(worst, float(d))
+        # three.js computes in float32: allow 1e-6 of the scene's extent on top of kfusd's figure
+        extent = max(1.0, max(float(np.abs(np.asarray(p)).max()) for p in before[a]["positions"].values()))
+        assert worst <= reported.joint_position_max_m * (1 + 1e-6) + 1e-6 * extent, (
+            f"{rel} animation {a}: three.js sees {worst * 1e3:.4f} mm, kfusd reported "
+            f"{reported.joint_position_max_m * 1e3:.4f} mm (joints) / {reported.position_max_m * 1e3:.4f} mm"
+        )
+        for node, w in before[a]["weights"].items():
+            if node in after[a]["weights"]:
+                dw = float(np.abs(np.asarray(after[a]["weights"][node]) - np.asarray(w)).max())
+                assert dw <= max(reported.weights_max, 0.0) + 1e-6
