@@ -248,9 +248,10 @@ def prior_times(clip: Clip, rate: float) -> np.ndarray | None:
     own = clip.sample_times()
     if len(own) < 2:
         return None
-    n = int(np.floor((own[-1] - own[0]) * rate + 1e-6)) + 1
-    if n > MAX_PRIOR_SAMPLES:
+    steps = float(own[-1] - own[0]) * rate
+    if not steps < MAX_PRIOR_SAMPLES:  # also inf and NaN
         return None
+    n = int(np.floor(steps + 1e-6)) + 1
     return np.union1d(own[0] + np.arange(n) / rate, own)
 
 

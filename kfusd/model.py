@@ -280,11 +280,15 @@ def checked_prior(value: object) -> dict[str, Any]:
         x = value.get(key)
         if x is None and not required:
             return None
-        if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x) or x < 0:
-            raise ValueError(f"{key} {x!r} is not a finite number >= 0")
-        if positive and x == 0:
+        try:
+            number = float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else math.nan
+        except OverflowError:  # an integer beyond float range
+            number = math.nan
+        if not math.isfinite(number) or number < 0:
+            raise ValueError(f"{key} {repr(x)[:40]} is not a finite number >= 0")
+        if positive and number == 0:
             raise ValueError(f"{key} must be positive")
-        return float(x)
+        return number
 
     return {
         "version": PRIOR_VERSION,

@@ -617,6 +617,15 @@ def test_a_re_compression_that_cannot_keep_the_budget_between_keys_keeps_the_cli
     assert res.notes[0].endswith("at its own keys broke it between them; kept as it is"), res.notes
 
 
+@needs_reducer
+def test_a_recorded_sample_rate_asking_for_too_many_samples_is_not_used() -> None:
+    from kfusd.compress import CompressOptions, reduce_clip
+
+    res = reduce_clip(_chain_clip(61, 60.0, prior=_prior(0.001, 1e308)), CompressOptions(max_error_m=0.005))
+    assert res.notes[0] == "swing: recorded sample rate 1e+308 Hz asks for too many samples; not used"
+    assert res.reduced.keys < 61 and res.error.position_max_m <= 0.004
+
+
 def test_uniform_sample_rates_are_recognised() -> None:
     from kfusd.compress import prior_times, uniform_rate
 
