@@ -240,7 +240,7 @@ class ErrorMeter:
         self.virtual_distance_m = float(virtual_distance_m)
         skel = original.skeleton
         self.parents = skel.parents
-        self.meters_per_unit = float(skel.meters_per_unit)
+        self.meters_per_unit = float(skel.error_meters_per_unit)
         self._virtual_units = self.virtual_distance_m / self.meters_per_unit
         _, _, rest_s = skel.rest_pose()
         self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)

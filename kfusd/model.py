@@ -87,6 +87,15 @@ class Skeleton:
     """Scene units to metres (USD ``metersPerUnit``; 1.0 for glTF; chosen by the BVH reader)."""
     up_axis: str = "Y"
     """"Y" or "Z": which axis points up (USD ``upAxis``; glTF and BVH are Y-up)."""
+    world_scale: float = 1.0
+    """Largest scale of the (static) transform above the root joints, e.g. a USD Skeleton prim's ancestors'
+    xforms: a skeleton-space error of d units is at most ``d * meters_per_unit * world_scale`` metres in the
+    world. 1.0 where the hierarchy is the whole scene (glTF node forest, BVH)."""
+
+    @property
+    def error_meters_per_unit(self) -> float:
+        """Metres of world-space error per skeleton-space unit: ``meters_per_unit * world_scale``."""
+        return self.meters_per_unit * self.world_scale
 
     def __post_init__(self) -> None:
         for i, j in enumerate(self.joints):

@@ -187,3 +187,60 @@ def test_three_js_plays_the_output_within_kfusds_reported_error(
             if node in after[a]["weights"]:
                 dw = float(np.abs(np.asarray(after[a]["weights"][node]) - np.asarray(w)).max())
                 assert dw <= max(reported.weights_max, 0.0) + 1e-6
+
+
+@pytest.mark.parametrize(("scale", "omega"), [(100.0, 0.02), (0.01, 2.0)])
+def test_usd_error_is_bounded_in_world_metres_under_a_scaling_parent(
+    tmp_path: Path, scale: float, omega: float
+) -> None:
+    """A Skeleton under a scaled Xform: the bound holds for the joints' WORLD positions as USD computes them."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+
+    from kfusd import quat
+
+    path = tmp_path / "scaled.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetTimeCodesPerSecond(30)
+    UsdGeom.Xform.Define(stage, "/World").AddScaleOp().Set(Gf.Vec3f(scale, scale, scale))
+    root = UsdSkel.Root.Define(stage, "/World/Char")
+    skel = UsdSkel.Skeleton.Define(stage, "/World/Char/Skel")
+    joints = ["a", "a/b", "a/b/c"]
+    skel.CreateJointsAttr(joints)
+    rest = [Gf.Matrix4d().SetTranslate(Gf.Vec3d(0, 30, 0)) for _ in joints]
+    skel.CreateRestTransformsAttr(rest)
+    skel.CreateBindTransformsAttr(rest)
+    anim = UsdSkel.Animation.Define(stage, "/World/Char/Anim")
+    anim.CreateJointsAttr(joints)
+    n = 90
+    t = np.arange(n) / 30.0
+    angles = np.stack([np.sin(omega * t + k) * 0.6 for k in range(3)], -1)  # slow for 30 m bones at scale 100
+    for i in range(n):
+        q = quat.from_euler(np.tile(angles[i], (3, 1)) * [[1.0], [0.7], [0.4]], "ZYX").astype(np.float32)
+        anim.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(q), float(i))
+        anim.GetTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(np.tile([0, 30, 0], (3, 1)).astype(np.float32)), i)
+    anim.GetScalesAttr().Set(Vt.Vec3hArray.FromNumpy(np.ones((3, 3), np.float16)))
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    UsdSkel.BindingAPI.Apply(root.GetPrim())
+    stage.GetRootLayer().Save()
+
+    dest = tmp_path / "scaled.kf.usda"
+    compress_file(path, dest, CompressOptions(max_error_m=TOLERANCE_M))
+
+    def world(p: Path) -> np.ndarray:
+        st = Usd.Stage.Open(str(p))
+        cache = UsdSkel.Cache()
+        cache.Populate(UsdSkel.Root(st.GetPrimAtPath("/World/Char")), Usd.TraverseInstanceProxies())
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(st.GetPrimAtPath("/World/Char/Skel")))
+        xf = UsdGeom.XformCache()
+        out = []
+        for i in range(n):
+            xf.SetTime(float(i))
+            out.append(np.array(query.ComputeJointWorldTransforms(xf))[:, 3, :3])
+        return np.stack(out) * 0.01
+
+    err = float(np.linalg.norm(world(dest) - world(path), axis=-1).max())
+    assert err <= TOLERANCE_M * (1 + 1e-3) + 1e-7, f"scale {scale}: {err * 1e3:.4f} mm in the world"
+    out_stage = Usd.Stage.Open(str(dest))
+    kept = len(UsdSkel.Animation(out_stage.GetPrimAtPath("/World/Char/Anim")).GetRotationsAttr().GetTimeSamples())
+    assert kept < n  # something was thinned, so the bound was really exercised

@@ -452,9 +452,38 @@ def _bound_skeleton(
                 "(UsdSkel itself cannot pose such a skeleton)"
             )
     skeleton = Skeleton(
-        [Joint(name, parents[i], t[i], r[i], s[i]) for i, name in enumerate(joints)], meters_per_unit=meters, up_axis=up
+        [Joint(name, parents[i], t[i], r[i], s[i]) for i, name in enumerate(joints)],
+        meters_per_unit=meters,
+        up_axis=up,
+        world_scale=_world_scale(skel_prim, spath, notes),
     )
     return skeleton, anim_to_skel
+
+
+def _world_scale(skel_prim: Usd.Prim, spath: str, notes: list[str]) -> float:
+    """The largest scale of the Skeleton prim's local-to-world transform (its own xform and its ancestors'),
+    so that errors are measured in world metres, not skeleton units. A time-varying transform is taken at its
+    largest scale over its authored times (and noted)."""
+    xf = UsdGeom.Xformable(skel_prim)
+    times = [Usd.TimeCode.Default()]
+    if xf.TransformMightBeTimeVarying():
+        cache_times: set[float] = set()
+        prim = skel_prim
+        while prim and not prim.IsPseudoRoot():
+            x = UsdGeom.Xformable(prim)
+            if x:
+                cache_times.update(x.GetTimeSamples())
+            prim = prim.GetParent()
+        times = [Usd.TimeCode(t) for t in sorted(cache_times)] or times
+    scale = 0.0
+    for tc in times:
+        m = np.array(xf.ComputeLocalToWorldTransform(tc), dtype=np.float64)[:3, :3]
+        scale = max(scale, float(np.linalg.svd(m, compute_uv=False)[0]))
+    if not (np.isfinite(scale) and scale > 0):
+        return 1.0
+    if abs(scale - 1.0) > 1e-6:
+        notes.append(f"{spath}: its world transform scales joints by {scale:.6g}; errors are measured in world metres")
+    return scale
 
 
 def _own_skeleton(

@@ -68,7 +68,7 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
     skel = clip.skeleton
     nj = len(skel)
     parents = skel.parents
-    mpu = float(skel.meters_per_unit)
+    mpu = float(skel.error_meters_per_unit)
     subs = subtrees(parents)
     reach = np.zeros(nj)
     sigma = np.ones(nj)
@@ -109,7 +109,7 @@ def track_tolerances(
 ) -> dict[str, Tolerance]:
     """Base tolerance of every track (see the module docstring). ``max_rotation_deg`` becomes a cap on
     rotation tracks. Weights keep ``max_weight_error`` at every multiplier unless ``scale_weights``."""
-    mpu = float(clip.skeleton.meters_per_unit)
+    mpu = float(clip.skeleton.error_meters_per_unit)
     cap = np.inf if max_rotation_deg is None else float(np.radians(max_rotation_deg))
     out: dict[str, Tolerance] = {}
     for t in clip.tracks:
