@@ -185,6 +185,10 @@ def test_storage_floor_below_the_bound_keeps_every_key_and_says_so() -> None:
 @given(seed=st.integers(0, 10**6), keep=st.sampled_from([0.05, 0.2, 0.37, 0.5, 0.9, 1.0]))
 def test_budget_mode_keeps_exactly_the_asked_count_per_group(seed: int, keep: float) -> None:
     clip = make_clip(seed)
+    if seed % 3 == 0:  # and a track that does not move
+        n = clip.tracks[0].keys
+        still = Track("still", 0, Kind.SCALE, clip.tracks[0].times, np.ones((n, 3)))
+        clip = clip.with_tracks([*clip.tracks, still]) if all(t.kind != Kind.SCALE for t in clip.tracks) else clip
     result = reduce_bounded(clip, keep=keep)
     check_structure(clip, result.clip)
     extra = []
@@ -192,6 +196,8 @@ def test_budget_mode_keeps_exactly_the_asked_count_per_group(seed: int, keep: fl
         n = tracks[0].keys
         minimum = 2 if any(t.interpolation == Interpolation.CUBICSPLINE for t in tracks) and n >= 2 else 1
         want = min(max(int(np.floor(keep * n + 0.5)), minimum), n)
+        if all(np.all(t.values == t.values[0]) for t in tracks):
+            want = minimum  # a group that does not move keeps the format minimum
         got = {result.clip.track(t.id).keys for t in tracks}
         assert len(got) == 1, name
         if got != {want}:

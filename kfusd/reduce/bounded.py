@@ -68,6 +68,8 @@ DEFAULT_MAX_WEIGHT_ERROR = 0.001
 
 LEVEL_STEP = 8
 """Levels per doubling of the multiplier (m = 2^(k/8): 9% steps)."""
+BUDGET_SPAN_FACTOR = 8
+"""Budget mode considers edges up to this many times the average span the budget leaves (N / target)."""
 REFINE_DAMPING = 0.7
 """Share of a group's verified headroom (in log2 of the multiplier) taken per refinement round."""
 
@@ -115,14 +117,16 @@ class BoundedResult:
 class _Planner:
     """Selections of every group at every level, computing prefix reaches lazily up to the levels asked."""
 
-    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int) -> None:
+    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int, batched: bool = True) -> None:
         self.groups = groups
         self.levels = levels
         self.max_span = max_span
         free = min(FREE_COST, float(levels[0]))
         self.cands = [free_runs(g, free) for g in groups]
         self.views = [restrict(g, c) for g, c in zip(groups, self.cands, strict=True)]
-        self.batches = batches(self.views)
+        # batched: groups on one grid are scanned together (they are asked for the same levels in bounded mode;
+        # in budget mode each group climbs to its own level, so each is scanned alone)
+        self.batches = batches(self.views) if batched else [[gi] for gi in range(len(groups))]
         self.batch_of = {gi: b for b in self.batches for gi in b}
         self.top = [-1] * len(groups)
         self.spans: list[np.ndarray | None] = [None] * len(groups)
@@ -351,10 +355,10 @@ def reduce_bounded(
     track within ``max_weight_error``. Verified with :func:`kfusd.error.measure`'s metric; see the module
     docstring for the method.
 
-    ``keep`` (0 < keep <= 1) switches to budget mode: exactly ``round(keep * N)`` keys per group (at least
-    the format's minimum, at most N), chosen to minimize the error; the bound is then not enforced. (The one
-    exception: if that leaves a single key in every group, one group keeps a second key at the clip's end so
-    the clip's time range does not change.)
+    ``keep`` (0 < keep <= 1) switches to budget mode: exactly ``round(keep * N)`` keys per group that moves
+    (at least the format's minimum, at most N), chosen to minimize the error; the bound is then not
+    enforced. A group that does not move at all keeps the format's minimum. (And if that leaves a single key
+    in every group, one group keeps a second key at the clip's end so the clip's time range does not change.)
     ``max_span``: longest edge considered, in keys. ``refine``: after the global multiplier, raise groups
     that have verified headroom (step 6 of the module docstring). ``refit``: after selecting key times, refit
     the values of LINEAR and CUBICSPLINE tracks to the original samples (kfusd.reduce.refit) before each
@@ -383,7 +387,11 @@ def reduce_bounded(
     build = _Builder(clip, groups, refit)
     diag: dict[str, Any] = {"budget": _budget_dict(clip, budget)}
     if keep is not None:
-        planner = (_planner or _Planner)(groups, _levels(-10 * LEVEL_STEP, 10 * LEVEL_STEP), max_span)
+        # spans far longer than the average a budget allows are never worth their (quadratic) scan
+        budget_span = max((int(np.ceil(BUDGET_SPAN_FACTOR * g.n / _target(keep, g))) for g in groups), default=2)
+        span = min(max_span, max(budget_span, 2))
+        levels = _levels(-10 * LEVEL_STEP, 10 * LEVEL_STEP)
+        planner = _planner(groups, levels, span) if _planner else _Planner(groups, levels, span, batched=False)
         selection = _budget_selection(planner, keep)
         reduced = build(selection)
         multiplier = None
@@ -611,9 +619,11 @@ def _repair(
 def _budget_selection(planner: _Planner, keep: float) -> list[np.ndarray | None]:
     """Per group: the smallest level with at most the target count, then exact adjustment."""
     out: list[np.ndarray | None] = []
-    top = len(planner.levels) - 1
     for gi, g in enumerate(planner.groups):
         target = _target(keep, g)
+        if g.still:  # does not move at all: the format minimum, whatever the budget
+            out.append(None)
+            continue
         if target >= g.n:
             out.append(np.arange(g.n, dtype=np.int64))
             continue
@@ -624,17 +634,7 @@ def _budget_selection(planner: _Planner, keep: float) -> list[np.ndarray | None]
             else:
                 out.append(None)
             continue
-        lo, hi = 0, top
-        if planner.count(gi, top) > target:
-            lo = top
-        else:
-            while hi - lo > 1:  # smallest level with count <= target (counts fall as the level rises)
-                mid = (lo + hi) // 2
-                if planner.count(gi, mid) <= target:
-                    hi = mid
-                else:
-                    lo = mid
-            lo = hi if planner.count(gi, lo) > target else lo
+        lo = _smallest_level_within(planner, gi, target, start=10 * LEVEL_STEP)
         sel = planner.keys(gi, lo)
         if sel is None:
             sel = np.array([0, g.n - 1], dtype=np.int64)
@@ -644,6 +644,49 @@ def _budget_selection(planner: _Planner, keep: float) -> list[np.ndarray | None]
             sel = remove_keys(g, sel, target)
         out.append(sel)
     return out
+
+
+def _smallest_level_within(planner: _Planner, gi: int, target: int, start: int) -> int:
+    """Smallest level index whose selection of group gi has at most ``target`` keys (counts fall as the level
+    rises), or the top level if none has. Steps up from ``start`` one doubling at a time, so the reach is only
+    computed as high as needed (its scan cost grows fast with the level), or gallops down; then bisects."""
+    top = len(planner.levels) - 1
+    if planner.count(gi, start) <= target:
+        hi, step, lo = start, LEVEL_STEP, None
+        while lo is None and hi > 0:
+            nxt = max(hi - step, 0)
+            if planner.count(gi, nxt) <= target:
+                hi, step = nxt, step * 2
+            else:
+                lo = nxt
+        if lo is None:
+            return 0
+    else:
+        lo, hi = start, None
+        seen = [(start, planner.count(gi, start))]
+        while hi is None and lo < top:
+            step = LEVEL_STEP
+            if len(seen) >= 2:  # secant on log(count) against the level, aimed a little short of the target
+                (l1, c1), (l2, c2) = seen[-2], seen[-1]
+                slope = (np.log(c2) - np.log(c1)) / (l2 - l1)
+                if slope < 0:
+                    step = int(np.clip(np.floor(0.9 * np.log(target / c2) / slope), 1, 2 * LEVEL_STEP))
+            nxt = min(lo + step, top)
+            count = planner.count(gi, nxt)
+            seen.append((nxt, count))
+            if count <= target:
+                hi = nxt
+            else:
+                lo = nxt
+        if hi is None:
+            return top
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if planner.count(gi, mid) <= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def _best_two(g: Group) -> np.ndarray | None:

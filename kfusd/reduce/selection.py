@@ -107,6 +107,11 @@ class Group:
     def n(self) -> int:
         return len(self.times)
 
+    @property
+    def still(self) -> bool:
+        """True when no member moves at all (every original value identical)."""
+        return all(bool(np.all(m.track.values == m.track.values[0])) for m in self.members)
+
 
 # ---- format-true errors ---------------------------------------------------------------------------------
 
@@ -697,72 +702,111 @@ def segment_sample_costs(group: Group, a: int, b: int, stacks: list[_Stack] | No
     return out
 
 
-def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
-    """Add keys to the selection ``keys`` (sorted, first and last included) until it has ``target``: each time
-    split the segment holding the worst check time, at the key nearest that time."""
-    import heapq
-
-    keys = [int(k) for k in keys]
-    if len(keys) >= target:
-        return np.asarray(keys, dtype=np.int64)
-    stacks = _stacks([group])
+def edge_worst(group: Group, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For edges (i[n], j[n]) of one group: the cost (worst member and interior check time) and the check index
+    where it occurs (-1 for an edge without interior checks). Vectorized over edges and samples."""
+    i = np.asarray(i, dtype=np.int64)
+    j = np.asarray(j, dtype=np.int64)
+    n = len(i)
+    cost = np.zeros(n)
+    where = np.full(n, -1, dtype=np.int64)
     cok = group.check_of_key
-    heap: list[tuple[float, int, int, int]] = []
+    width = np.maximum(cok[j] - cok[i] - 1, 0)
+    items = np.flatnonzero(width > 0)
+    if len(items) == 0:
+        return cost, where
+    w = width[items]
+    first = np.cumsum(w) - w
+    owner = np.repeat(np.arange(len(items)), w)
+    s = cok[i[items]][owner] + (np.arange(int(w.sum())) - first[owner]) + 1
+    ii, jj = i[items][owner], j[items][owner]
+    ti, tj = group.times[ii], group.times[jj]
+    u = (group.check_times[s] - ti) / (tj - ti)
+    per = np.zeros(len(s))
+    for st in _stacks([group]):
+        for k in range(st.keys.shape[0]):
+            pred, bad = _predict(
+                st.kind,
+                st.interp,
+                st.keys[k, ii],
+                st.keys[k, jj],
+                u[:, None],
+                tj - ti,
+                None if st.tout is None else st.tout[k, ii],
+                None if st.tin is None else st.tin[k, jj],
+            )
+            err = _error(st.kind, st.target[k, s][:, None, :], pred)[:, 0]
+            if st.travel is not None:
+                bad = bad | (st.travel[k, cok[jj]] - st.travel[k, cok[ii]] >= _MAX_TRAVEL)
+            err = np.where(bad, np.inf, err)
+            per = np.maximum(per, _to_cost(err, (st.base[k], st.scaled[k], st.cap[k])))
+    worst = np.maximum.reduceat(per, first)
+    pos = np.where(per == worst[owner], np.arange(len(per)), len(per))
+    at = np.minimum.reduceat(pos, first)
+    cost[items] = worst
+    where[items] = s[np.minimum(at, len(s) - 1)]
+    return cost, where
 
-    def push(a: int, b: int) -> None:
-        if b - a < 2:
-            return
-        c = segment_sample_costs(group, a, b, stacks)
-        worst = int(np.argmax(c)) if len(c) else 0
-        sample = int(cok[a]) + 1 + worst
-        if len(c) and not np.isfinite(c[worst]):  # unusable everywhere (turns too far): split in the middle
-            sample = (int(cok[a]) + int(cok[b])) // 2
-        inner = np.arange(a + 1, b)
-        pos = int(np.searchsorted(cok[inner], sample))
-        cand = [inner[p] for p in (pos - 1, pos) if 0 <= p < len(inner)]
-        split = min(cand, key=lambda k: abs(int(cok[k]) - sample))
-        heapq.heappush(heap, (-float(c.max(initial=0.0)), a, b, int(split)))
 
-    for a, b in zip(keys[:-1], keys[1:], strict=True):
-        push(a, b)
-    out = set(keys)
-    while len(out) < target and heap:
-        _, a, b, split = heapq.heappop(heap)
-        out.add(split)
-        push(a, split)
-        push(split, b)
-    return np.array(sorted(out), dtype=np.int64)
+def _split_key(group: Group, a: int, b: int, sample: int) -> int:
+    """The key strictly between a and b whose check time is nearest ``sample`` (the middle if unusable)."""
+    cok = group.check_of_key
+    if sample < 0:
+        sample = (int(cok[a]) + int(cok[b])) // 2
+    inner = np.arange(a + 1, b)
+    pos = int(np.searchsorted(cok[inner], sample))
+    cand = [int(inner[p]) for p in (pos - 1, pos) if 0 <= p < len(inner)]
+    return min(cand, key=lambda k: abs(int(cok[k]) - sample))
+
+
+def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
+    """Add keys to the selection ``keys`` (sorted, first and last included) until it has ``target``: split the
+    segments holding the worst check times, at the key nearest each (in rounds of up to half of what is
+    still missing, worst segments first; a segment that cannot be used at all is split in the middle)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    known: dict[tuple[int, int], tuple[float, int]] = {}
+    while len(keys) < target:
+        a, b = keys[:-1], keys[1:]
+        split_ok = np.flatnonzero(b - a >= 2)
+        if len(split_ok) == 0:
+            break
+        todo = [q for q in split_ok if (int(a[q]), int(b[q])) not in known]
+        if todo:
+            cost, worst = edge_worst(group, a[todo], b[todo])
+            for q, c, w in zip(todo, cost, worst, strict=True):
+                known[(int(a[q]), int(b[q]))] = (float(c), int(w))
+        costs = np.array([known[(int(a[q]), int(b[q]))][0] for q in split_ok])
+        take = split_ok[np.argsort(-costs, kind="stable")[: max(1, (target - len(keys) + 1) // 2)]]
+        new = [_split_key(group, int(a[q]), int(b[q]), known[(int(a[q]), int(b[q]))][1]) for q in take]
+        keys = np.union1d(keys, new)
+    return keys
 
 
 def remove_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
-    """Remove keys from ``keys`` (sorted, first and last kept) until ``target`` remain: each time the one whose
-    removal gives the smallest cost of the merged segment."""
-    import heapq
-
-    keys = [int(k) for k in keys]
+    """Remove keys from ``keys`` (sorted, first and last kept) until ``target`` remain: the keys whose removal
+    gives the cheapest merged segments, in rounds of up to half of the excess (never two neighbours in one
+    round)."""
+    keys = np.asarray(keys, dtype=np.int64)
     target = max(target, min(2, len(keys)))
-    if len(keys) <= target:
-        return np.asarray(keys, dtype=np.int64)
-    prev = {k: p for p, k in zip(keys[:-1], keys[1:], strict=True)}
-    nxt = {k: q for k, q in zip(keys[:-1], keys[1:], strict=True)}
-    version = dict.fromkeys(keys, 0)
-    inner = keys[1:-1]
-    costs = edge_costs(group, np.array([prev[k] for k in inner]), np.array([nxt[k] for k in inner]))
-    heap = [(float(c), k, 0) for c, k in zip(costs, inner, strict=True)]
-    heapq.heapify(heap)
-    alive = len(keys)
-    while alive > target and heap:
-        _, k, ver = heapq.heappop(heap)
-        if ver != version.get(k, -1):
-            continue
-        p, q = prev.pop(k), nxt.pop(k)
-        del version[k]
-        nxt[p] = q
-        prev[q] = p
-        alive -= 1
-        for r in (p, q):
-            if r in prev and r in nxt:
-                version[r] += 1
-                c = float(edge_costs(group, np.array([prev[r]]), np.array([nxt[r]]))[0])
-                heapq.heappush(heap, (c, r, version[r]))
-    return np.array(sorted(version), dtype=np.int64)
+    known: dict[tuple[int, int], float] = {}
+    while len(keys) > target:
+        prev, nxt = keys[:-2], keys[2:]
+        todo = [q for q in range(len(prev)) if (int(prev[q]), int(nxt[q])) not in known]
+        if todo:
+            cost = edge_costs(group, prev[todo], nxt[todo])
+            for q, c in zip(todo, cost, strict=True):
+                known[(int(prev[q]), int(nxt[q]))] = float(c)
+        costs = np.array([known[(int(p), int(q))] for p, q in zip(prev, nxt, strict=True)])
+        limit = max(1, (len(keys) - target + 1) // 2)
+        drop: list[int] = []
+        taken = np.zeros(len(keys), dtype=bool)
+        for q in np.argsort(costs, kind="stable"):
+            k = q + 1  # the interior key between prev[q] and nxt[q]
+            if taken[k - 1] or taken[k + 1]:
+                continue
+            taken[k] = True
+            drop.append(k)
+            if len(drop) >= limit:
+                break
+        keys = np.delete(keys, drop)
+    return keys
