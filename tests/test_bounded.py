@@ -418,3 +418,82 @@ def test_refit_keeps_key_times_pins_the_ends_and_subset_mode_keeps_original_valu
             )
             moved += int(not np.allclose(b.values, a.values[jdx]))
     assert moved > 0  # refit moved some interior keys
+
+
+def test_long_spans_are_probed_and_every_kept_edge_checks_out_exactly() -> None:
+    """A slow drift over 600 frames reaches far beyond DENSE_SPAN: spans there are only probed, so each kept
+    long edge must be re-verified (and replaced if it fails)."""
+    from kfusd.reduce.selection import DENSE_SPAN, edge_costs
+
+    n = 600
+    times = np.arange(n) / 60.0
+    rng = np.random.default_rng(4)
+    drift = np.stack([np.sin(times * 0.3), 0.2 * np.cos(times * 0.7), times * 0.01], -1)
+    drift += 0.0002 * np.cumsum(rng.normal(size=(n, 3)), axis=0) / np.sqrt(n)
+    clip = Clip("slow", Skeleton([Joint("a", -1)]), [Track("t", 0, Kind.TRANSLATION, times, drift)])
+    groups = prepare_groups(clip, {"t": Tolerance(0.001)}, clip.sample_times())
+    levels = _levels(-16, 40)
+    planner = _Planner(groups, levels, 1024)
+    long_seen = False
+    for li in (8, 16, 24, 32, 40):
+        keys = planner.keys(0, li)
+        if keys is None:
+            continue
+        long_seen |= bool(np.any(np.diff(keys) > DENSE_SPAN))
+        costs = edge_costs(groups[0], keys[:-1], keys[1:])
+        assert np.all(costs <= levels[li])
+    assert long_seen
+    result = reduce_bounded(clip)
+    assert measure(clip, result.clip).position_max_m <= 0.001
+
+
+def test_degenerate_clips() -> None:
+    skel = Skeleton([Joint("a", -1)])
+    empty = Clip("empty", skel, [])
+    assert reduce_bounded(empty).clip.tracks == []
+    one = Clip("one", skel, [Track("t", 0, Kind.TRANSLATION, [0.5], [[1.0, 2.0, 3.0]])])
+    assert reduce_bounded(one).clip.track("t").keys == 1
+    two = Clip("two", skel, [Track("r", 0, Kind.ROTATION, [0.0, 1.0], quat.axis_angle("Y", np.array([0.0, 1.0])))])
+    assert reduce_bounded(two).clip.track("r").keys == 2
+    cubic1 = Clip(
+        "c1",
+        skel,
+        [
+            Track(
+                "c",
+                0,
+                Kind.TRANSLATION,
+                [0.0],
+                [[1.0, 0, 0]],
+                Interpolation.CUBICSPLINE,
+                in_tangents=[[0, 0, 0]],
+                out_tangents=[[0, 0, 0]],
+            )
+        ],
+    )
+    assert reduce_bounded(cubic1).clip.track("c").keys == 1
+    weights_only = Clip(
+        "w", Skeleton([]), [Track("w", -1, Kind.WEIGHTS, np.arange(5.0), np.linspace(0, 1, 5)[:, None])]
+    )
+    out = reduce_bounded(weights_only)
+    assert out.clip.track("w").keys == 2 and out.error.weights_max < 1e-6
+    for c in (empty, one, two, cubic1, weights_only):
+        assert reduce_bounded(c, keep=0.3).clip.keys <= max(c.keys, 1)
+
+
+def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
+    from kfusd.reduce.selection import DENSE_SPAN, edge_costs, select_keys
+
+    n = 100
+    times = np.arange(n) / 30.0
+    values = np.zeros((n, 3))
+    values[50, 1] = 1.0  # a spike the claimed long edge would cut off
+    clip = Clip("spike", Skeleton([Joint("a", -1)]), [Track("t", 0, Kind.TRANSLATION, times, values)])
+    group = prepare_groups(clip, {"t": Tolerance(0.01)}, clip.sample_times())[0]
+    span = np.ones(n, dtype=np.int64)
+    span[0] = n - 1  # claims: key 0 reaches the last key (as a probe might), which is false
+    span[-1] = 0
+    keys = select_keys(group, span, 1.0)
+    assert keys is not None and 50 in keys
+    assert np.all(np.diff(keys) <= DENSE_SPAN)
+    assert np.all(edge_costs(group, keys[:-1], keys[1:]) <= 1.0)
