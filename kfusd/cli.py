@@ -58,6 +58,7 @@ BUILTIN_SETTINGS: dict[str, Any] = {
     "keep": None,
     "threshold": 0.13,
     "units": "auto",
+    "refit": False,
     "check_max_savings": DEFAULT_MAX_SAVINGS,
 }
 
@@ -88,6 +89,13 @@ def _add_reduction_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--threshold", type=float, help="paper method: ISD refinement threshold (default 0.13)")
     g.add_argument(
         "--virtual-distance", metavar="LENGTH", help="distance of the virtual points around each joint (10cm)"
+    )
+    g.add_argument(
+        "--refit",
+        action="store_const",
+        const=True,
+        help="bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound; "
+        "off by default)",
     )
     g.add_argument(
         "--units", metavar="M_PER_UNIT", help="BVH: metres per file unit, or 'auto' (guess from skeleton height)"
@@ -138,6 +146,7 @@ def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
         threshold=float(settings["threshold"]),
         virtual_distance_m=virtual,
         bvh_units=units,
+        refit=bool(settings["refit"]),
     )
 
 

@@ -53,6 +53,9 @@ class CompressOptions:
     """Distance of the virtual points around each joint, metres (default 10 cm)."""
     bvh_units: float | str = "auto"
     """Metres per BVH unit, or "auto" to guess from the skeleton's height."""
+    refit: bool = False
+    """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
+    CMU mocap at the same verified bound, see bench/core_refit.py)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -74,6 +77,7 @@ class CompressOptions:
             "keep": self.keep,
             "threshold": self.threshold if self.method == "paper" else None,
             "virtual_distance_m": self.virtual_distance_m,
+            "refit": self.refit if self.method == "bounded" else None,
         }
 
 
@@ -146,6 +150,7 @@ def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight
         max_weight_error=max_weight_error,
         virtual_distance_m=options.virtual_distance_m,
         keep=options.keep,
+        refit=options.refit,
     )
     return result.clip, result.error, None
 

@@ -11,6 +11,7 @@ win over the file. Keys (all optional), with the CLI option they set::
     max_weight_error = 0.001    # --max-weight-error
     keep = 0.4                  # --keep
     threshold = 0.13            # --threshold
+    refit = false               # --refit
     units = "auto"              # --units (BVH)
     check_max_savings = 0.2     # kfusd check: fail when more than this share of keys could still be shed
 """
@@ -36,6 +37,7 @@ KEYS = {
     "max_weight_error": (float, int),
     "keep": (float, int),
     "threshold": (float, int),
+    "refit": bool,
     "units": (str, float, int),
     "check_max_savings": (float, int),
 }
@@ -69,6 +71,6 @@ def load_config(path: Path) -> dict[str, Any] | None:
     for key, value in table.items():
         if key not in KEYS:
             raise UsageError(path, f"unknown config key {key!r}; known: {', '.join(KEYS)}")
-        if not isinstance(value, KEYS[key]) or isinstance(value, bool):
+        if not isinstance(value, KEYS[key]) or (isinstance(value, bool) and KEYS[key] is not bool):
             raise UsageError(path, f"config key {key!r} has the wrong type ({type(value).__name__})")
     return dict(table)

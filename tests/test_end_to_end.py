@@ -244,3 +244,20 @@ def test_usd_error_is_bounded_in_world_metres_under_a_scaling_parent(
     out_stage = Usd.Stage.Open(str(dest))
     kept = len(UsdSkel.Animation(out_stage.GetPrimAtPath("/World/Char/Anim")).GetRotationsAttr().GetTimeSamples())
     assert kept < n  # something was thinned, so the bound was really exercised
+
+
+def test_refit_keeps_fewer_keys_within_the_bound_and_survives_recompression(tmp_path: Path) -> None:
+    """--refit moves key values (least squares); the output, read back, is still within the bound of the
+    original, and compressing it again (provenance: only the budget left) does not drift past it."""
+    from kfusd.error import measure
+
+    src = Path(__file__).resolve().parents[1] / "samples" / "cmu_131_01_short.glb"
+    original = GltfDocument.open(src).animations.clips[0]
+    plain = compress_file(src, tmp_path / "plain.glb", CompressOptions(max_error_m=TOLERANCE_M))
+    once = compress_file(src, tmp_path / "once.glb", CompressOptions(max_error_m=TOLERANCE_M, refit=True))
+    assert once.clips[0].reduced.keys < plain.clips[0].reduced.keys
+    twice = tmp_path / "twice.glb"
+    compress_file(tmp_path / "once.glb", twice, CompressOptions(max_error_m=TOLERANCE_M, refit=True))
+    for path in (tmp_path / "once.glb", twice):
+        err = measure(original, GltfDocument.open(path).animations.clips[0]).position_max_m
+        assert err <= TOLERANCE_M * (1 + 1e-6), f"{path.name}: {err * 1e3:.4f} mm"
