@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_gltf_io import CORPUS_FILES as GLTF_FILES  # one list of the corpus glTF files
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.io.gltf import GltfDocument
@@ -33,21 +34,6 @@ USD_FILES = [
     "openusd_imagingGL_skeleton.usda",
     "openusd_imagingGL_test_dqs.usda",
     "openusd_skinnedArm.usda",
-]
-GLTF_FILES = [
-    "AnimatedMorphCube.glb",
-    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
-    "BoxAnimated.glb",
-    "CesiumMan.glb",
-    "Fox.glb",
-    "InterpolationTest.glb",
-    "MorphStressTest.glb",
-    "RecursiveSkeletons.glb",
-    "RiggedFigure.glb",
-    "RiggedSimple.glb",
-    "SimpleSkin.gltf",
-    "derived/CesiumMan_int16_rotations.glb",
-    "derived/MorphStressTest_sparse.glb",
 ]
 
 
