@@ -13,6 +13,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+from test_bvh import SMALL
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -207,36 +208,7 @@ def write_gltf(path: Path, doc: dict, blob: bytes, uri: str | None = None) -> Pa
 def bvh_text(frames: int = 30, seed: int = 0) -> str:
     """A small valid BVH: Hips (6 channels) > Spine > Head > End Site, and a Leg; ``frames`` smooth frames."""
     rng = np.random.default_rng(seed)
-    head = textwrap.dedent(
-        """\
-        HIERARCHY
-        ROOT Hips
-        {
-        \tOFFSET 0.0 0.0 0.0
-        \tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-        \tJOINT Spine
-        \t{
-        \t\tOFFSET 0.0 10.0 0.0
-        \t\tCHANNELS 3 Zrotation Yrotation Xrotation
-        \t\tJOINT Head
-        \t\t{
-        \t\t\tOFFSET 1.0 5.0 0.5
-        \t\t\tCHANNELS 3 Xrotation Yrotation Zrotation
-        \t\t\tEnd Site
-        \t\t\t{
-        \t\t\t\tOFFSET 0.0 3.0 0.0
-        \t\t\t}
-        \t\t}
-        \t}
-        \tJOINT Leg
-        \t{
-        \t\tOFFSET 2.0 -1.0 0.0
-        \t\tCHANNELS 3 Yrotation Zrotation Xrotation
-        \t}
-        }
-        MOTION
-        """
-    )
+    head = SMALL.split("MOTION")[0] + "MOTION\n"  # the hand-made hierarchy of test_bvh
     t = np.arange(frames)[:, None] / 30.0
     phase = rng.uniform(0, 2 * np.pi, size=15)
     amp = rng.uniform(1, 40, size=15)

@@ -14,14 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_gltf_io import CORPUS_FILES as GLTF_FILES  # one list of the corpus glTF files
+from test_gltf_io import CORPUS_FILES as GLTF_FILES
+from test_gltf_io import validate  # one list of the corpus glTF files
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.io.gltf import GltfDocument
 
 TOLERANCE_M = 0.001
 HERE = Path(__file__).resolve().parent
-VALIDATE = HERE / "node" / "validate.mjs"
 PLAYBACK = HERE / "node" / "three_playback.mjs"
 
 USD_FILES = [
@@ -97,18 +97,6 @@ def test_usd_corpus_compresses_within_the_bound_as_usd_itself_plays_it(corpus: P
     assert reported <= TOLERANCE_M * (1 + 1e-9)
 
 
-def _validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
-    proc = subprocess.run(
-        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
-    )
-    reports = {}
-    for line in proc.stdout.splitlines():
-        report = json.loads(line)
-        reports[report["file"]] = report
-    assert len(reports) == len(files), proc.stderr
-    return reports
-
-
 def _three_positions(node_modules: Path, path: Path, times: dict[int, list[float]], tmp: Path) -> dict[int, dict]:
     request = tmp / f"{path.stem}.{path.suffix[1:]}.times.json"
     request.write_text(json.dumps({str(a): t for a, t in times.items()}))
@@ -137,7 +125,7 @@ def gltf_outputs(corpus: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
 @pytest.mark.node
 def test_gltf_corpus_outputs_pass_the_khronos_validator(gltf_outputs, node_modules: Path) -> None:
     files = [dest for _, dest, _ in gltf_outputs.values()]
-    reports = _validate(node_modules, files)
+    reports = validate(node_modules, files)
     for path in files:
         errors = [m for m in reports[str(path)]["messages"] if m["severity"] == 0]
         assert not errors, f"{path.name}: {errors[:3]}"
