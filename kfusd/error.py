@@ -186,29 +186,47 @@ def _local_arrays(
     return T, R, S
 
 
+def _depth_levels(parents: np.ndarray) -> list[np.ndarray]:
+    """Joint indices by depth (roots first); parents come before children in the joint order."""
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j, p in enumerate(parents):
+        depth[j] = depth[p] + 1 if p >= 0 else 0
+    return [np.flatnonzero(depth == k) for k in range(int(depth.max(initial=-1)) + 1)]
+
+
 def _fk_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World positions X (J,3,m) and world axes A (3,J,3,m) (A[k] = image of local axis k) of a rig without
-    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding."""
+    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding. All joints of
+    one depth are composed in one step."""
     Q = np.empty_like(R)
     X = np.empty_like(T)
-    for j, p in enumerate(parents):
-        if p < 0:
-            Q[j] = R[j]
-            X[j] = T[j]
-            continue
-        ax, ay, az, aw = Q[p]
-        bx, by, bz, bw = R[j]
-        Q[j, 0] = aw * bx + ax * bw + ay * bz - az * by
-        Q[j, 1] = aw * by - ax * bz + ay * bw + az * bx
-        Q[j, 2] = aw * bz + ax * by - ay * bx + az * bw
-        Q[j, 3] = aw * bw - ax * bx - ay * by - az * bz
-        vx, vy, vz = T[j]
+    levels = _depth_levels(parents)
+    roots = levels[0]
+    Q[roots] = R[roots]
+    X[roots] = T[roots]
+    for js in levels[1:]:
+        ps = parents[js]
+        a = Q[ps]
+        ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+        b = R[js]
+        bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+        q = np.empty_like(b)
+        q[:, 0] = aw * bx + ax * bw + ay * bz - az * by
+        q[:, 1] = aw * by - ax * bz + ay * bw + az * bx
+        q[:, 2] = aw * bz + ax * by - ay * bx + az * bw
+        q[:, 3] = aw * bw - ax * bx - ay * by - az * bz
+        Q[js] = q
+        v = T[js]
+        vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
         tx = 2.0 * (ay * vz - az * vy)
         ty = 2.0 * (az * vx - ax * vz)
         tz = 2.0 * (ax * vy - ay * vx)
-        X[j, 0] = X[p, 0] + vx + aw * tx + (ay * tz - az * ty)
-        X[j, 1] = X[p, 1] + vy + aw * ty + (az * tx - ax * tz)
-        X[j, 2] = X[p, 2] + vz + aw * tz + (ax * ty - ay * tx)
+        xp = X[ps]
+        x = np.empty_like(v)
+        x[:, 0] = xp[:, 0] + vx + aw * tx + (ay * tz - az * ty)
+        x[:, 1] = xp[:, 1] + vy + aw * ty + (az * tx - ax * tz)
+        x[:, 2] = xp[:, 2] + vz + aw * tz + (ax * ty - ay * tx)
+        X[js] = x
     x, y, z, w = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from kfusd.model import Interpolation, Kind, Track
-from kfusd.quat import slerp
+from kfusd.quat import slerp_segments
 
 
 def segment_index(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,7 +50,15 @@ def evaluate_keys(
     t = np.asarray(t, dtype=np.float64)
     if len(times) == 1:
         return np.broadcast_to(values[0], (len(t),) + values.shape[1:]).copy()
+    if t.shape == times.shape and np.array_equal(t, times):
+        # queried at exactly the key times: every format plays the key values there (a CUBICSPLINE
+        # rotation is normalized, as below)
+        if interpolation == Interpolation.CUBICSPLINE and kind == Kind.ROTATION:
+            return values / np.linalg.norm(values, axis=-1, keepdims=True)
+        return values.copy()
     k, s = segment_index(times, t)
+    if kind == Kind.ROTATION and interpolation == Interpolation.LINEAR:
+        return slerp_segments(values, k, s)
     v0 = values[k]
     v1 = values[k + 1]
     extra = (1,) * (values.ndim - 1)
@@ -70,8 +78,6 @@ def evaluate_keys(
         if kind == Kind.ROTATION:
             out = out / np.linalg.norm(out, axis=-1, keepdims=True)
         return out
-    if kind == Kind.ROTATION:
-        return slerp(v0, v1, s.reshape(-1, *extra[:-1]) if values.ndim > 2 else s)
     ss = s.reshape(-1, *extra)
     return v0 + (v1 - v0) * ss
 

@@ -92,6 +92,30 @@ def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return w0 * q0 + w1 * q1
 
 
+def slerp_segments(keys: np.ndarray, k: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """:func:`slerp` between keys[k] and keys[k+1] at u, for many samples of one key sequence.
+
+    keys (N, ..., 4), k (M,) segment indices in [0, N-2], u (M,): (M, ..., 4). The per-segment terms (angle,
+    sine, shortest-path sign) are computed once per segment instead of once per sample; the arithmetic per
+    element is the same as :func:`slerp`, so the results are identical."""
+    q0 = keys[:-1]
+    q1 = keys[1:]
+    d = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(d < 0, -q1, q1)
+    d = np.abs(d)
+    n0 = np.linalg.norm(q0, axis=-1, keepdims=True)
+    n1 = np.linalg.norm(q1, axis=-1, keepdims=True)
+    theta = np.arccos(np.clip(d / (n0 * n1), -1.0, 1.0))
+    sin = np.sin(theta)
+    small = sin < 1e-9
+    safe = np.where(small, 1.0, sin)
+    uu = np.asarray(u, dtype=np.float64).reshape((-1,) + (1,) * (keys.ndim - 1))
+    th, sk, sm = theta[k], safe[k], small[k]
+    w0 = np.where(sm, 1.0 - uu, np.sin((1.0 - uu) * th) / sk)
+    w1 = np.where(sm, uu, np.sin(uu * th) / sk)
+    return w0 * q0[k] + w1 * q1[k]
+
+
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (…,3,3) for column vectors (v' = M @ v) from unit quaternions (…,4)."""
     x, y, z, w = np.moveaxis(normalize(q), -1, 0)

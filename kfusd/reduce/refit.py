@@ -16,14 +16,16 @@ unless a measurement shows it wins.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from scipy.linalg import solve_banded
-from scipy.sparse import csr_matrix, identity
-from scipy.sparse.linalg import spsolve
 
 from kfusd import quat
 from kfusd.interpolate import evaluate, segment_index
 from kfusd.model import Interpolation, Kind, Track
+
+if TYPE_CHECKING:  # scipy is imported where it is used: refit is opt-in, and scipy costs ~0.3 s to import
+    from scipy.sparse import csr_matrix
 
 REFIT_ITERATIONS = 2
 """Least squares, then 1 Lawson reweighting towards the minimax fit (more measured no better)."""
@@ -41,6 +43,9 @@ def _lawson(A: csr_matrix, y: np.ndarray, iterations: int) -> np.ndarray:
     """Weighted least squares solutions of A x = y (all columns of y share the weights), reweighted by Lawson's
     rule w <- w * |residual| (towards the minimax solution). Weights are floored at 1e-3 of their mean and a
     tiny ridge keeps the normal equations regular."""
+    from scipy.sparse import csr_matrix, identity
+    from scipy.sparse.linalg import spsolve
+
     w = np.ones(A.shape[0])
     ridge = 1e-9 * identity(A.shape[1], format="csc")
     x = np.zeros((A.shape[1], y.shape[1]))
@@ -62,6 +67,8 @@ def _tridiagonal_fit(
     """Key values x (n, C) minimizing sum_i w_i |(1-s_i) x[k_i] + s_i x[k_i+1] - y_i|^2 with Lawson weights:
     the normal equations are tridiagonal (assembled with bincount, solved banded). ``ends`` (2, C): pin the
     first and last key to these values exactly."""
+    from scipy.linalg import solve_banded
+
     a = 1.0 - s
     w = np.ones(len(s))
     x = np.zeros((n, y.shape[1]))
@@ -135,6 +142,8 @@ def to_cubic(track: Track) -> Track:
 def refit_cubic(original: Track, reduced: Track, iterations: int = REFIT_ITERATIONS) -> Track:
     """``reduced`` (CUBICSPLINE, key times a subset of ``original``'s) with values and in/out tangents
     fit to the original's samples; same times; the first and last values stay the original's."""
+    from scipy.sparse import csr_matrix
+
     t, y = _samples(original, reduced.times)
     keys = reduced.times
     n = len(keys)
