@@ -497,3 +497,27 @@ def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
     assert keys is not None and 50 in keys
     assert np.all(np.diff(keys) <= DENSE_SPAN)
     assert np.all(edge_costs(group, keys[:-1], keys[1:]) <= 1.0)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10**6), split=st.integers(1, 40))
+def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int, split: int) -> None:
+    """The planner computes reaches level range by level range (the search climbs); resuming from the reach
+    at the last level computed must give exactly what one call over every level gives."""
+    from kfusd.error import ErrorMeter
+    from kfusd.reduce.budget import hierarchy_budget, track_tolerances
+    from kfusd.reduce.selection import compute_reach, free_runs, restrict
+
+    clip = make_clip(seed, frames=int(np.random.default_rng(seed).integers(3, 120)))
+    meter = ErrorMeter(clip)
+    tol = track_tolerances(
+        clip, hierarchy_budget(meter, clip), max_error_m=1e-3, max_rotation_deg=None, max_weight_error=1e-3
+    )
+    levels = _levels(-16, 32)
+    split = min(split, len(levels) - 1)
+    for g in prepare_groups(clip, tol, meter.times):
+        view = restrict(g, free_runs(g))
+        whole = compute_reach([view], levels, 64)
+        first = compute_reach([view], levels[:split], 64)
+        rest = compute_reach([view], levels[split:], 64, start=first[:, split - 1])
+        assert np.array_equal(whole, np.concatenate([first, rest], axis=1))

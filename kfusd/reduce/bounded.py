@@ -139,7 +139,16 @@ class _Planner:
         t0 = time.perf_counter()
         batch = self.batch_of[gi]
         top = min(len(self.levels) - 1, max(level + LEVEL_STEP // 2, max(self.top[g] for g in batch)))
-        reach = compute_reach([self.views[g] for g in batch], self.levels[: top + 1], self.max_span)
+        views = [self.views[g] for g in batch]
+        done = {self.top[g] for g in batch}
+        old = done.pop() if len(done) == 1 else -1
+        if old >= 0 and all(self.spans[g] is not None for g in batch):
+            # extend: test only the spans beyond each key's reach at the highest level computed so far
+            start = np.stack([self.spans[g][old] for g in batch])
+            more = compute_reach(views, self.levels[old + 1 : top + 1], self.max_span, start=start)
+            reach = np.concatenate([np.stack([self.spans[g] for g in batch]), more], axis=1)
+        else:
+            reach = compute_reach(views, self.levels[: top + 1], self.max_span)
         for q, g in enumerate(batch):
             self.spans[g] = reach[q]
             self.top[g] = top
@@ -526,8 +535,8 @@ def _refine(
 ) -> tuple[Clip, list[int]]:
     """Exploit the slack left by one global multiplier: raise each group's level by a damped share of the
     verified headroom of the joints it moves (max_error / worst error in their subtrees), verify, and put back
-    the raised groups on chains that then fail. Every accepted state verifies; stops when a round saves less
-    than 0.5% of the keys."""
+    the raised groups on chains that then fail; a group put back is never raised that far again. Every
+    accepted state verifies; stops when a round saves less than 0.5% of the keys."""
     parents = clip.skeleton.parents
     sub = subtrees(parents)
     moved = []
@@ -536,6 +545,7 @@ def _refine(
         moved.append(np.unique(np.concatenate([sub[j] for j in joints])) if joints else np.zeros(0, dtype=np.int64))
     lv = [level] * len(groups)
     top = len(planner.levels) - 1
+    ceiling = [top] * len(groups)  # below the lowest level a group was put back from
     per_joint = verify.joint_max(reduced)
     best = reduced
     for _ in range(max_rounds):
@@ -547,7 +557,8 @@ def _refine(
                 continue
             worst = float(per_joint[moved[gi]].max())
             head = verify.max_error_m / worst if worst > 0 else 4.0
-            new[gi] = min(lv[gi] + max(int(np.floor(LEVEL_STEP * np.log2(head) * REFINE_DAMPING)), 0), top)
+            new[gi] = min(lv[gi] + max(int(np.floor(LEVEL_STEP * np.log2(head) * REFINE_DAMPING)), 0), ceiling[gi])
+            new[gi] = max(new[gi], lv[gi])
         if new == lv:
             break
         trial = build([planner.keys(gi, new[gi]) for gi in range(len(groups))])
@@ -558,6 +569,7 @@ def _refine(
             raised = [gi for gi in range(len(groups)) if new[gi] != lv[gi]]
             for gi in raised:
                 if set(moved[gi].tolist()) & chain or {m.track.id for m in groups[gi].members} & check.failing_tracks:
+                    ceiling[gi] = min(ceiling[gi], new[gi] - 1)
                     new[gi] = lv[gi]
             if new == lv:
                 break

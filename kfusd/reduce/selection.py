@@ -551,12 +551,18 @@ def _spans_to_test(n: int, max_span: int) -> list[int]:
     return spans
 
 
-def compute_reach(groups: list[Group], levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN) -> np.ndarray:
+def compute_reach(
+    groups: list[Group], levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN, start: np.ndarray | None = None
+) -> np.ndarray:
     """Prefix reach spans (G, L, N) for groups sharing one grid: ``reach[g, l, i]`` is the largest tested d
     such that every tested edge (i, i+1..i+d) of group g costs <= ``levels[l]`` (>= 1; 0 for the last key).
     Spans above DENSE_SPAN are tested at ~12% steps (see :func:`select_keys`).
 
     Levels at or above a group's constant cost are not computed (the group collapses there).
+
+    ``start`` (G, N): resume from an earlier call, whose reach at its highest level (below every level asked
+    now) was ``start``. Every edge up to ``start[g, i]`` then costs less than any level asked, so only longer
+    spans are tested: extending the levels costs only the new work.
     """
     levels = np.asarray(levels, dtype=np.float64)
     G, L = len(groups), len(levels)
@@ -579,6 +585,7 @@ def compute_reach(groups: list[Group], levels: np.ndarray, max_span: int = DEFAU
     gg, ii = gg[keep], ii[keep]
     lo = np.zeros(len(gg), dtype=np.int64)  # lowest level still alive
     run = np.zeros(len(gg))  # running max cost over the spans tested so far
+    known = np.zeros(len(gg), dtype=np.int64) if start is None else np.asarray(start, dtype=np.int64)[gg, ii]
 
     def fill(g: np.ndarray, i: np.ndarray, lo_: np.ndarray, hi_: np.ndarray, span: np.ndarray | int) -> None:
         """reach[g, lo:hi, i] = span for each pair (written at hi - 1; see above)."""
@@ -593,17 +600,23 @@ def compute_reach(groups: list[Group], levels: np.ndarray, max_span: int = DEFAU
         at_end = ii + d > n - 1
         if at_end.any():  # these reached the last key with an earlier span: alive levels keep it
             fill(gg[at_end], ii[at_end], lo[at_end], live_levels[gg[at_end]], n - 1 - ii[at_end])
-            gg, ii, lo, run = gg[~at_end], ii[~at_end], lo[~at_end], run[~at_end]
+            keep_ = ~at_end
+            gg, ii, lo, run, known = gg[keep_], ii[keep_], lo[keep_], run[keep_], known[keep_]
             if not len(gg):
                 break
-        run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok))
+        test = known < d  # edges up to `known` passed every level asked in an earlier call
+        if test.all():
+            run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok))
+        elif test.any():
+            costs = _pair_costs(stacks, gg[test], ii[test], ii[test] + d, times, check_times, cok)
+            run[test] = np.maximum(run[test], costs)
         new_lo = np.minimum(np.searchsorted(levels, run, side="left"), live_levels[gg])
         died = new_lo > lo
         if died.any():  # levels [lo, new_lo) stop at the previous span tested
             fill(gg[died], ii[died], lo[died], new_lo[died], prev)
         lo = new_lo
         alive = lo < live_levels[gg]
-        gg, ii, lo, run = gg[alive], ii[alive], lo[alive], run[alive]
+        gg, ii, lo, run, known = gg[alive], ii[alive], lo[alive], run[alive], known[alive]
         prev = d
     if len(gg):  # still alive at the longest span tested
         fill(gg, ii, lo, live_levels[gg], np.minimum(prev, n - 1 - ii))
