@@ -27,8 +27,8 @@ import numpy as np
 
 from kfusd import quat
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import world_transforms
-from kfusd.model import Clip, Kind
+from kfusd.kinematics import subtrees, world_transforms
+from kfusd.model import Clip, Kind, Track
 from kfusd.storage import stored_track
 
 DEFAULT_VIRTUAL_DISTANCE_M = 0.1
@@ -160,7 +160,7 @@ def track_error(kind: Kind, a: np.ndarray, b: np.ndarray, meters_per_unit: float
     if kind == Kind.ROTATION:
         return np.degrees(quat.angle(quat.normalize(a), quat.normalize(b)))
     if kind == Kind.TRANSLATION:
-        return np.linalg.norm(a - b, axis=-1) * meters_per_unit
+        return quat.norm(a - b) * meters_per_unit
     return np.max(np.abs(a - b), axis=-1) if a.shape[-1] else np.zeros(a.shape[0])
 
 
@@ -182,7 +182,7 @@ def _local_arrays(
             T[t.joint] = values[t.id].T
         elif S is not None:
             S[t.joint] = values[t.id].T
-    R /= np.sqrt(np.sum(R * R, axis=1, keepdims=True))
+    R /= np.sqrt(np.einsum("jcm,jcm->jm", R, R))[:, None]
     return T, R, S
 
 
@@ -246,6 +246,57 @@ def _fk(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray | None)
     return WT.transpose(1, 2, 0), np.ascontiguousarray(WL.transpose(3, 1, 2, 0))
 
 
+def _point_distances(
+    parents: np.ndarray,
+    T: np.ndarray,
+    R: np.ndarray,
+    X0: np.ndarray,
+    A0: np.ndarray,
+    d: float,
+    meters_per_unit: float,
+    S: np.ndarray | None = None,
+    chunk: int = _CHUNK_SAMPLES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Metres (J, m): the worst of each joint's 4 points, and the joint origin alone, between the pose of
+    local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m); ``d``: virtual
+    distance in scene units."""
+    nj, m = T.shape[0], T.shape[2]
+    worst = np.empty((nj, m))
+    origin = np.empty((nj, m))
+    for a in range(0, m, chunk):
+        sl = slice(a, min(a + chunk, m))
+        X1, A1 = _fk(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+        x0, a0 = X0[:, :, sl], A0[..., sl]
+        dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
+        o2 = dx * dx + dy * dy + dz * dz
+        w2 = o2
+        if d > 0:
+            for k in range(3):
+                vx = dx + d * (A1[k, :, 0] - a0[k, :, 0])
+                vy = dy + d * (A1[k, :, 1] - a0[k, :, 1])
+                vz = dz + d * (A1[k, :, 2] - a0[k, :, 2])
+                w2 = np.maximum(w2, vx * vx + vy * vy + vz * vz)
+        worst[:, sl] = np.sqrt(w2) * meters_per_unit
+        origin[:, sl] = np.sqrt(o2) * meters_per_unit
+    return worst, origin
+
+
+@dataclass
+class ScreenedErrors:
+    """What :meth:`ErrorMeter.screen` found: whether every point is within the bound, and per-joint worst
+    errors measured exactly at the sample times that could matter."""
+
+    within: bool
+    """True iff every joint and virtual point is within the bound at every sample time (exact where the
+    bound below could be exceeded, guaranteed by it elsewhere)."""
+    per_joint_m: np.ndarray
+    """(J,) the largest exact error, metres, over the sample times measured (every time the bound flags,
+    and each joint's ``probe`` times of largest bound): a lower estimate of each joint's true worst, exact
+    wherever that exceeds the bound."""
+    measured: int
+    """Sample times measured exactly."""
+
+
 class ErrorMeter:
     """Measures reduced versions of one original clip, caching the original's evaluation.
 
@@ -264,6 +315,7 @@ class ErrorMeter:
         self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
+        self._pair_reach: np.ndarray | None = None
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
             for sl in self._chunks():
@@ -278,13 +330,95 @@ class ErrorMeter:
             return []
         return [(sl, X, A) for sl, (X, A) in zip(self._chunks(), self._world, strict=True)]
 
+    @property
+    def pair_reach_m(self) -> np.ndarray:
+        """(J, J): ``[k, j]`` is the farthest any of joint j's 4 points (origin and virtual points) gets from
+        joint k over the clip, in metres, for j in k's subtree (itself included); 0 elsewhere. Computed once."""
+        if self._pair_reach is None:
+            nj = len(self.parents)
+            pair = np.zeros((nj, nj))
+            subs = subtrees(self.parents)
+            d = self._virtual_units
+            for X, A in self._world:
+                pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)  # (J,4,3,m)
+                for k in range(nj):
+                    rel = pts[subs[k]] - X[k, None, None]
+                    far = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=(1, 2))) * self.meters_per_unit
+                    pair[k, subs[k]] = np.maximum(pair[k, subs[k]], far)
+            self._pair_reach = pair
+        return self._pair_reach
+
+    def screen(
+        self, reduced: Clip, values: dict[str, np.ndarray], max_error_m: float, probe: int = 128
+    ) -> ScreenedErrors | None:
+        """Check the position bound exactly while running forward kinematics only at the sample times where
+        it could fail; None for rigs with scale (use :meth:`point_errors`).
+
+        For a rig without scale, a point P of joint j moves by at most
+        ``B_j(t) = sum over k on the path root..j of |dT_k(t)| + 2 sin(theta_k(t)/2) pair_reach[k, j]``
+        (telescoping the chain one joint at a time; rigid parents preserve distances; dT, theta are the
+        local translation and rotation errors). Times where every ``B_j`` is below the bound (with a 1e-6
+        relative margin for rounding) need no kinematics; the others, and each joint's ``probe`` times of
+        largest ``B_j``, are measured exactly. ``values``: the reduced tracks evaluated (:meth:`values`)."""
+        if not self.rigid or not len(self.times) or not len(self.parents):
+            return None
+        nj, m = len(self.parents), len(self.times)
+        chord = np.zeros((nj, m))
+        shift = np.zeros((nj, m))
+        for t in self.original.tracks:
+            if t.joint < 0 or t.kind == Kind.WEIGHTS:
+                continue
+            a = self._values[t.id]
+            b = values[t.id]
+            if t.kind == Kind.ROTATION:
+                # 2 sin(theta/2) of the rotation between them, = 2 sqrt(1 - c^2) with c the cosine of the
+                # 4-vectors' angle; 4e-15 under the root covers its rounding (the bound must stay a bound)
+                c = quat.dot(a, b) / np.sqrt(quat.dot(a, a) * quat.dot(b, b))
+                chord[t.joint] = 2.0 * np.sqrt(np.maximum(1.0 - c * c, 0.0) + 4e-15)
+            else:
+                shift[t.joint] = quat.norm(a - b) * self.meters_per_unit
+        pair = self.pair_reach_m
+        on_path = pair > 0
+        on_path[np.arange(nj), np.arange(nj)] = True
+        bound = pair.T @ chord + on_path.T.astype(np.float64) @ shift  # (J, M)
+        flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
+        if probe >= m:
+            flagged[:] = True
+        elif probe > 0:
+            top = np.argpartition(bound, m - probe, axis=1)[:, m - probe :]
+            flagged[top.ravel()] = True
+        cols = np.flatnonzero(flagged)
+        per_joint = np.zeros(nj)
+        if len(cols):
+            T, R, _ = _local_arrays(reduced, {k: v[cols] for k, v in values.items()}, len(cols), True)
+            X0 = np.concatenate(
+                [X[:, :, self._in_chunk(sl, cols)] for sl, (X, _) in zip(self._chunks(), self._world, strict=True)],
+                axis=2,
+            )
+            A0 = np.concatenate(
+                [A[..., self._in_chunk(sl, cols)] for sl, (_, A) in zip(self._chunks(), self._world, strict=True)],
+                axis=3,
+            )
+            worst, _ = _point_distances(self.parents, T, R, X0, A0, self._virtual_units, self.meters_per_unit)
+            per_joint = worst.max(axis=1)
+        return ScreenedErrors(bool(np.all(per_joint <= max_error_m)), per_joint, len(cols))
+
+    @staticmethod
+    def _in_chunk(sl: slice, cols: np.ndarray) -> np.ndarray:
+        a, b = np.searchsorted(cols, [sl.start, sl.stop])
+        return cols[a:b] - sl.start
+
     def _chunks(self) -> list[slice]:
         m = len(self.times)
         return [slice(a, min(a + _CHUNK_SAMPLES, m)) for a in range(0, m, _CHUNK_SAMPLES)]
 
     def values(self, clip: Clip, *, already_stored: bool = False) -> dict[str, np.ndarray]:
         """Every track of ``clip`` evaluated at the sample times (after storage unless ``already_stored``)."""
-        return {t.id: evaluate(t if already_stored else stored_track(t), self.times) for t in clip.tracks}
+        return {t.id: self.track_values(t, already_stored=already_stored) for t in clip.tracks}
+
+    def track_values(self, track: Track, *, already_stored: bool = False) -> np.ndarray:
+        """One track evaluated at the sample times (M, C), after storage unless ``already_stored``."""
+        return evaluate(track if already_stored else stored_track(track), self.times)
 
     def point_errors(
         self, reduced: Clip, *, already_stored: bool = False, values: dict[str, np.ndarray] | None = None
@@ -302,20 +436,19 @@ class ErrorMeter:
         if values is None:
             values = self.values(reduced, already_stored=already_stored)
         T, R, S = _local_arrays(reduced, values, m, self.rigid)
-        d = self._virtual_units
         for sl, (X0, A0) in zip(self._chunks(), self._world, strict=True):
-            X1, A1 = _fk(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
-            dx, dy, dz = X1[:, 0] - X0[:, 0], X1[:, 1] - X0[:, 1], X1[:, 2] - X0[:, 2]  # (J, m)
-            o2 = dx * dx + dy * dy + dz * dz
-            w2 = o2
-            if d > 0:
-                for k in range(3):
-                    vx = dx + d * (A1[k, :, 0] - A0[k, :, 0])
-                    vy = dy + d * (A1[k, :, 1] - A0[k, :, 1])
-                    vz = dz + d * (A1[k, :, 2] - A0[k, :, 2])
-                    w2 = np.maximum(w2, vx * vx + vy * vy + vz * vz)
-            worst[sl] = np.sqrt(w2).T * self.meters_per_unit
-            origin[sl] = np.sqrt(o2).T * self.meters_per_unit
+            w, o = _point_distances(
+                self.parents,
+                T[:, :, sl],
+                R[:, :, sl],
+                X0,
+                A0,
+                self._virtual_units,
+                self.meters_per_unit,
+                None if S is None else S[:, :, sl],
+            )
+            worst[sl] = w.T
+            origin[sl] = o.T
         return worst, origin
 
     def track_errors(

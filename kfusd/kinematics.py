@@ -80,3 +80,16 @@ def world_positions(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.nda
 def clip_world_positions(clip: Clip, t: np.ndarray) -> np.ndarray:
     """World positions (M,J,3) of every joint of ``clip`` at times t, in scene units."""
     return world_positions(clip.skeleton.parents, *local_pose(clip, t))
+
+
+def subtrees(parents: np.ndarray) -> list[np.ndarray]:
+    """Each joint's subtree (itself and every descendant), sorted joint indices."""
+    children: list[list[int]] = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            children[p].append(j)
+    sub: list[list[int]] = [[j] for j in range(len(parents))]
+    for j in range(len(parents) - 1, -1, -1):
+        for c in children[j]:
+            sub[j].extend(sub[c])
+    return [np.array(sorted(s), dtype=np.int64) for s in sub]

@@ -10,10 +10,21 @@ import numpy as np
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot product over the last axis (…): einsum, several times faster than ``np.sum(a * b, -1)`` on the
+    short last axes of quaternions and vectors."""
+    return np.einsum("...i,...i->...", a, b)
+
+
+def norm(a: np.ndarray) -> np.ndarray:
+    """Euclidean length over the last axis (…)."""
+    return np.sqrt(np.einsum("...i,...i->...", a, a))
+
+
 def normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternions (…,4). Zero-length input gives NaN; readers refuse such data before it gets here."""
     q = np.asarray(q, dtype=np.float64)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return q / norm(q)[..., None]
 
 
 def make_continuous(q: np.ndarray) -> np.ndarray:
@@ -22,7 +33,7 @@ def make_continuous(q: np.ndarray) -> np.ndarray:
     q = np.array(q, dtype=np.float64, copy=True)
     if len(q) < 2:
         return q
-    d = np.sum(q[1:] * q[:-1], axis=-1)
+    d = dot(q[1:], q[:-1])
     flips = np.cumprod(np.where(d < 0, -1.0, 1.0), axis=0)
     q[1:] *= flips[..., None]
     return q
@@ -63,9 +74,9 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle (radians, in [0, pi]) between unit quaternions a and b; sign-agnostic (q == -q)."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    b = np.where(dot(a, b)[..., None] < 0, -b, b)
     # 4*atan2(|a-b|, |a+b|) is accurate for small angles, unlike 2*acos(|a.b|).
-    return 4.0 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return 4.0 * np.arctan2(norm(a - b), norm(a + b))
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -77,11 +88,11 @@ def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     q0 = np.asarray(q0, dtype=np.float64)
     q1 = np.asarray(q1, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)[..., None]
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
+    d = dot(q0, q1)[..., None]
     q1 = np.where(d < 0, -q1, q1)
     d = np.abs(d)
-    n0 = np.linalg.norm(q0, axis=-1, keepdims=True)
-    n1 = np.linalg.norm(q1, axis=-1, keepdims=True)
+    n0 = norm(q0)[..., None]
+    n1 = norm(q1)[..., None]
     cos = np.clip(d / (n0 * n1), -1.0, 1.0)
     theta = np.arccos(cos)
     sin = np.sin(theta)
@@ -100,11 +111,11 @@ def slerp_segments(keys: np.ndarray, k: np.ndarray, u: np.ndarray) -> np.ndarray
     element is the same as :func:`slerp`, so the results are identical."""
     q0 = keys[:-1]
     q1 = keys[1:]
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
+    d = dot(q0, q1)[..., None]
     q1 = np.where(d < 0, -q1, q1)
     d = np.abs(d)
-    n0 = np.linalg.norm(q0, axis=-1, keepdims=True)
-    n1 = np.linalg.norm(q1, axis=-1, keepdims=True)
+    n0 = norm(q0)[..., None]
+    n1 = norm(q1)[..., None]
     theta = np.arccos(np.clip(d / (n0 * n1), -1.0, 1.0))
     sin = np.sin(theta)
     small = sin < 1e-9

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from test_bounded import make_clip  # random hierarchies and curves
 
 from kfusd import quat
 from kfusd.error import ErrorMeter, measure
@@ -219,3 +220,31 @@ def test_scaled_parent_scales_the_virtual_points() -> None:
     reduced = original.with_tracks([original.tracks[0].subset([0])])
     err = measure(original, reduced, virtual_distance_m=0.1)
     assert err.position_max_m == pytest.approx(2 * 0.2 * np.sin(np.radians(15)), rel=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), bound_mm=st.sampled_from([0.05, 0.3, 1.0, 3.0, 10.0]), stride=st.integers(2, 9))
+def test_screen_decides_the_bound_exactly_as_the_full_measurement(seed: int, bound_mm: float, stride: int) -> None:
+    """The screen runs kinematics only where its chain bound could exceed the tolerance: its verdict must be
+    the full measurement's, and the per-joint errors it reports must be exact measurements (never above the
+    true worst, and equal to it wherever the true worst breaks the bound)."""
+    clip = make_clip(seed, frames=int(np.random.default_rng(seed).integers(20, 300)))
+    clip = clip.with_tracks([t for t in clip.tracks if t.kind != Kind.SCALE])
+    meter = ErrorMeter(clip)
+    if not meter.rigid:
+        return
+    reduced = clip.with_tracks(
+        [t.subset(np.unique(np.r_[np.arange(0, t.keys, stride), t.keys - 1])) for t in clip.tracks]
+    )
+    bound = bound_mm / 1000
+    values = meter.values(reduced)
+    worst, _ = meter.point_errors(reduced, values=values)
+    true_per_joint = worst.max(axis=0)
+    over = true_per_joint > bound
+    for probe in (0, 4):
+        screened = meter.screen(reduced, values, bound, probe=probe)
+        assert screened is not None
+        assert screened.within == (not over.any())
+        assert np.all(screened.per_joint_m <= true_per_joint + 1e-15)
+        np.testing.assert_allclose(screened.per_joint_m[over], true_per_joint[over], rtol=1e-12)
+        assert screened.measured <= len(meter.times)

@@ -43,8 +43,9 @@ import numpy as np
 from kfusd import quat
 from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter, track_error
 from kfusd.interpolate import evaluate
+from kfusd.kinematics import subtrees
 from kfusd.model import Clip, Interpolation, Kind, Track
-from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, subtrees, track_tolerances
+from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
 from kfusd.reduce.refit import refit_cubic, refit_linear
 from kfusd.reduce.selection import (
     DEFAULT_MAX_SPAN,
@@ -296,17 +297,39 @@ class _Verifier:
         self.passed: dict[int, tuple[Clip, dict[str, np.ndarray], np.ndarray, np.ndarray]] = {}
         """Evaluations of passing clips by id, so the final report does not evaluate them again."""
         self.per_joint: dict[int, np.ndarray] = {}
+        self.evaluated: dict[str, tuple[tuple[bytes, bytes, bytes], np.ndarray]] = {}
+        """Last evaluation of each track id, by (key times, key values, tangents)."""
+        self.screened_samples = 0
 
     def joint_max(self, reduced: Clip) -> np.ndarray | None:
         """Per-joint worst position error (metres) of a clip checked before, else None."""
         return self.per_joint.get(id(reduced))
 
+    def _values(self, reduced: Clip) -> dict[str, np.ndarray]:
+        """The reduced tracks evaluated at the sample times, reusing tracks unchanged since an earlier check
+        (searches and refinement change only some groups at a time)."""
+        out = {}
+        for t in reduced.tracks:
+            tangents = b"" if t.in_tangents is None else t.in_tangents.tobytes() + t.out_tangents.tobytes()
+            key = (t.times.tobytes(), t.values.tobytes(), tangents)
+            hit = self.evaluated.get(t.id)
+            if hit is None or hit[0] != key:
+                hit = (key, self.meter.track_values(t))
+                self.evaluated[t.id] = hit
+            out[t.id] = hit[1]
+        return out
+
     def __call__(self, reduced: Clip) -> _Check:
         t0 = time.perf_counter()
         self.count += 1
-        values = self.meter.values(reduced)
-        worst, origin = self.meter.point_errors(reduced, values=values)
-        per_joint = worst.max(axis=0) if worst.size else np.zeros(0)
+        values = self._values(reduced)
+        screened = self.meter.screen(reduced, values, self.max_error_m)
+        if screened is None:
+            worst, origin = self.meter.point_errors(reduced, values=values)
+            per_joint = worst.max(axis=0) if worst.size else np.zeros(0)
+        else:
+            per_joint = screened.per_joint_m
+            self.screened_samples += screened.measured
         failing_joints = np.flatnonzero(per_joint > self.max_error_m)
         failing_tracks: set[str] = set()
         ids = self.weight_ids | self.rotation_ids
@@ -319,7 +342,7 @@ class _Verifier:
         pos = float(per_joint.max(initial=0.0))
         self.per_joint[id(reduced)] = per_joint
         passed = not len(failing_joints) and not failing_tracks
-        if passed:
+        if passed and screened is None:
             self.passed[id(reduced)] = (reduced, values, worst, origin)
         return _Check(passed, pos, failing_joints, failing_tracks)
 
@@ -433,6 +456,7 @@ def reduce_bounded(
             "seconds_total": time.perf_counter() - t_start,
             "seconds_reach": planner.reach_seconds,
             "seconds_verify": verify.seconds,
+            "screened_samples": verify.screened_samples,
             "seconds_refit": build.seconds,
             "candidate_keys": int(sum(len(c) for c in planner.cands)),
             "keys_per_group": {g.name: _group_keys(reduced, g) for g in groups},

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kfusd.error import ErrorMeter
+from kfusd.kinematics import subtrees
 from kfusd.model import Clip, Kind
 from kfusd.reduce.selection import Tolerance
 
@@ -45,19 +46,6 @@ class HierarchyBudget:
         return int(self.chain_channels.max(initial=1))
 
 
-def subtrees(parents: np.ndarray) -> list[np.ndarray]:
-    """Each joint's subtree (itself and every descendant), sorted joint indices."""
-    children: list[list[int]] = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            children[p].append(j)
-    sub: list[list[int]] = [[j] for j in range(len(parents))]
-    for j in range(len(parents) - 1, -1, -1):
-        for c in children[j]:
-            sub[j].extend(sub[c])
-    return [np.array(sorted(s), dtype=np.int64) for s in sub]
-
-
 def _moving(values: np.ndarray) -> bool:
     return bool(len(values) > 1 and np.any(np.ptp(values, axis=0) > 0))
 
@@ -68,19 +56,12 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
     skel = clip.skeleton
     nj = len(skel)
     parents = skel.parents
-    mpu = float(skel.error_meters_per_unit)
     subs = subtrees(parents)
-    reach = np.zeros(nj)
+    reach = meter.pair_reach_m.max(axis=1, initial=0.0)
     sigma = np.ones(nj)
     kappa = np.ones(nj)
-    d = meter.virtual_distance_m / mpu
-    for _, X, A in meter.original_world:
-        # points (J, 4, 3, m): each joint and its three virtual points
-        pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)
-        for j in range(nj):
-            rel = pts[subs[j]] - X[j, None, None]
-            reach[j] = max(reach[j], float(np.sqrt(np.max(np.sum(rel * rel, axis=2), initial=0.0))) * mpu)
-        if not meter.rigid:
+    if not meter.rigid:
+        for _, _, A in meter.original_world:
             WL = np.moveaxis(A, (0, 1, 2, 3), (3, 1, 2, 0))  # (m, J, 3 rows, 3 columns)
             sv = np.linalg.svd(WL, compute_uv=False)  # (m, J, 3)
             sigma = np.maximum(sigma, sv[..., 0].max(axis=0))

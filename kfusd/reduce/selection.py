@@ -153,10 +153,10 @@ def _predict(
             out = out / np.maximum(norm, 1e-12)
         return out, bad
     if kind == Kind.ROTATION:
-        d = np.sum(vi * vj, axis=-1)
+        d = quat.dot(vi, vj)
         vj = np.where(d[:, None] < 0, -vj, vj)
-        ni = np.linalg.norm(vi, axis=-1)
-        nj = np.linalg.norm(vj, axis=-1)
+        ni = quat.norm(vi)
+        nj = quat.norm(vj)
         cos = np.clip(np.abs(d) / (ni * nj), -1.0, 1.0)
         bad = cos < MIN_SEGMENT_DOT
         theta = np.arccos(cos)[:, None]
@@ -173,11 +173,13 @@ def _error(kind: Kind, target: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """Per-sample error (…) in the kind's unit: rotation angle (radians), translation distance (scene units),
     scale/weights largest absolute component difference."""
     if kind == Kind.ROTATION:
-        a = np.sum((target - pred) ** 2, axis=-1)
-        b = np.sum((target + pred) ** 2, axis=-1)
+        dm = target - pred
+        dp = target + pred
+        a = quat.dot(dm, dm)
+        b = quat.dot(dp, dp)
         return _chord_to_angle(np.sqrt(np.minimum(a, b)))
     if kind == Kind.TRANSLATION:
-        return np.sqrt(np.sum((target - pred) ** 2, axis=-1))
+        return quat.norm(target - pred)
     return np.max(np.abs(target - pred), axis=-1)
 
 
@@ -370,21 +372,21 @@ def _slerp_chord_errors(
     """Worst slerp error (radians) per item for ragged interiors, in the plane of the two keys: with
     e1 = q_i and e2 the unit part of q_j orthogonal to it, slerp(u) = cos(u theta) e1 + sin(u theta) e2, so the
     chord to a unit target q is sqrt(2 - 2 |q.slerp(u)|). Also flags items whose keys are too far apart."""
-    ni = np.linalg.norm(vi, axis=-1, keepdims=True)
-    nj = np.linalg.norm(vj, axis=-1, keepdims=True)
+    ni = quat.norm(vi)[:, None]
+    nj = quat.norm(vj)[:, None]
     e1 = vi / ni
     qj = vj / nj
-    c = np.sum(e1 * qj, axis=-1)
+    c = quat.dot(e1, qj)
     qj = np.where(c[:, None] < 0, -qj, qj)
     c = np.abs(c)
     bad = c < MIN_SEGMENT_DOT
     ortho = qj - c[:, None] * e1
-    on = np.linalg.norm(ortho, axis=-1, keepdims=True)
+    on = quat.norm(ortho)[:, None]
     e2 = np.where(on > 1e-12, ortho / np.maximum(on, 1e-300), 0.0)
     theta = np.arccos(np.minimum(c, 1.0))
     phi = u * theta[owner]
-    a = np.sum(target * e1[owner], axis=-1)
-    b = np.sum(target * e2[owner], axis=-1)
+    a = quat.dot(target, e1[owner])
+    b = quat.dot(target, e2[owner])
     dot = np.abs(a * np.cos(phi) + b * np.sin(phi))
     chord = np.sqrt(np.maximum(2.0 - 2.0 * dot, 0.0))
     return _chord_to_angle(np.maximum.reduceat(chord, first)), bad
