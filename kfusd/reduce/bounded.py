@@ -198,14 +198,28 @@ def _constant(track: Track, group: Group, value: np.ndarray, two_keys: bool) -> 
     return track.with_keys(group.times[:1].copy(), value[None].copy())
 
 
-def assemble(clip: Clip, groups: list[Group], selection: list[np.ndarray | None]) -> Clip:
+def assemble(
+    clip: Clip,
+    groups: list[Group],
+    selection: list[np.ndarray | None],
+    cache: dict[tuple[str, bytes], Track] | None = None,
+) -> Clip:
     """The reduced clip: each group keeps the key indices chosen for it (None: every member collapses to its
     constant value: 1 key, or 2 for CUBICSPLINE). If collapsing would shorten the clip, one collapsed group
-    keeps its first and last times (same constant) so the clip's time range does not change."""
+    keeps its first and last times (same constant) so the clip's time range does not change. ``cache``: subset
+    tracks built before, by (track id, kept indices), reused (searches rebuild the same selections)."""
     new: dict[str, Track] = {}
     for g, sel in zip(groups, selection, strict=True):
         for m in g.members:
-            new[m.track.id] = _constant(m.track, g, m.const_value, False) if sel is None else _subset(m.track, sel)
+            if sel is None:
+                new[m.track.id] = _constant(m.track, g, m.const_value, False)
+            elif cache is None:
+                new[m.track.id] = _subset(m.track, sel)
+            else:
+                key = (m.track.id, sel.tobytes())
+                if key not in cache:
+                    cache[key] = _subset(m.track, sel)
+                new[m.track.id] = cache[key]
     if clip.tracks:
         t_first = min(float(t.times[0]) for t in clip.tracks)
         t_last = max(float(t.times[-1]) for t in clip.tracks)
@@ -231,10 +245,12 @@ class _Builder:
         self.refit = refit
         self.seconds = 0.0
         self.cache: dict[tuple[str, bytes], Track] = {}
-        """Built tracks by (track id, kept times): searches and refinement rebuild the same selections."""
+        """Refit tracks by (track id, kept times): searches and refinement rebuild the same selections."""
+        self.subsets: dict[tuple[str, bytes], Track] = {}
+        """Subset tracks by (track id, kept indices), for the same reason."""
 
     def __call__(self, selection: list[np.ndarray | None]) -> Clip:
-        reduced = assemble(self.clip, self.groups, selection)
+        reduced = assemble(self.clip, self.groups, selection, self.subsets)
         if not self.refit:
             return reduced
         t0 = time.perf_counter()
