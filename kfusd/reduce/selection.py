@@ -102,6 +102,9 @@ class Group:
     """Fewest keys the format allows: 1, or 2 when a member is CUBICSPLINE (glTF needs 2)."""
     const_cost: float = float("inf")
     """Cost of collapsing every member to its constant value (see Member.const_value)."""
+    skip_cost: np.ndarray | None = None
+    """(N - 2,) cost of edge (i, i + 2), if known (NaN where not): what :func:`free_runs` measured, which the
+    reach scan's first span reuses."""
 
     @property
     def n(self) -> int:
@@ -468,7 +471,8 @@ def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
         return np.arange(n, dtype=np.int64)
     inner = np.arange(1, n - 1)
     removable = np.zeros(n, dtype=bool)
-    removable[1:-1] = edge_costs(group, inner - 1, inner + 1) <= threshold
+    group.skip_cost = edge_costs(group, inner - 1, inner + 1)
+    removable[1:-1] = group.skip_cost <= threshold
     pinned = ~removable
     while True:
         # maximal runs [a, b] of removable keys
@@ -504,6 +508,11 @@ def restrict(group: Group, keys: np.ndarray) -> Group:
         )
         for m in group.members
     ]
+    skip = None
+    if group.skip_cost is not None and len(keys) > 2:  # an edge (i, i+2) of the view that is one of the group's
+        skip = np.full(len(keys) - 2, np.nan)
+        same = keys[2:] - keys[:-2] == 2
+        skip[same] = group.skip_cost[keys[:-2][same]]
     return Group(
         group.name,
         members,
@@ -512,6 +521,7 @@ def restrict(group: Group, keys: np.ndarray) -> Group:
         group.check_of_key[keys],
         group.min_keys,
         group.const_cost,
+        skip,
     )
 
 
@@ -588,6 +598,9 @@ def compute_reach(
     lo = np.zeros(len(gg), dtype=np.int64)  # lowest level still alive
     run = np.zeros(len(gg))  # running max cost over the spans tested so far
     known = np.zeros(len(gg), dtype=np.int64) if start is None else np.asarray(start, dtype=np.int64)[gg, ii]
+    skip = None
+    if all(g.skip_cost is not None for g in groups):
+        skip = np.stack([g.skip_cost for g in groups])
 
     def fill(g: np.ndarray, i: np.ndarray, lo_: np.ndarray, hi_: np.ndarray, span: np.ndarray | int) -> None:
         """reach[g, lo:hi, i] = span for each pair (written at hi - 1; see above)."""
@@ -607,6 +620,10 @@ def compute_reach(
             if not len(gg):
                 break
         test = known < d  # edges up to `known` passed every level asked in an earlier call
+        if d == 2 and skip is not None:  # measured already by free_runs where the view kept the group's keys
+            measured = test & ~np.isnan(skip[gg, ii])
+            run[measured] = np.maximum(run[measured], skip[gg[measured], ii[measured]])
+            test &= ~measured
         if test.all():
             run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok))
         elif test.any():
