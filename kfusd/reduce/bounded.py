@@ -367,7 +367,9 @@ class _Verifier:
         hit = self.passed.get(id(reduced))
         self.passed.clear()
         if hit is None or hit[0] is not reduced:
-            return self.meter.measure(reduced)
+            values = self._values(reduced)
+            worst, origin = self.meter.point_errors(reduced, values=values)
+            return self.meter.summarize(reduced, worst, origin, self.meter.track_errors(reduced, values=values))
         _, values, worst, origin = hit
         return self.meter.summarize(reduced, worst, origin, self.meter.track_errors(reduced, values=values))
 
