@@ -202,12 +202,13 @@ def assemble(
     clip: Clip,
     groups: list[Group],
     selection: list[np.ndarray | None],
-    cache: dict[tuple[str, bytes], Track] | None = None,
+    cache: dict[str, tuple[bytes, Track]] | None = None,
 ) -> Clip:
     """The reduced clip: each group keeps the key indices chosen for it (None: every member collapses to its
     constant value: 1 key, or 2 for CUBICSPLINE). If collapsing would shorten the clip, one collapsed group
-    keeps its first and last times (same constant) so the clip's time range does not change. ``cache``: subset
-    tracks built before, by (track id, kept indices), reused (searches rebuild the same selections)."""
+    keeps its first and last times (same constant) so the clip's time range does not change. ``cache``: the
+    last subset built of each track id (with its kept indices), reused when the indices are the same again
+    (searches and refinement change some groups at a time)."""
     new: dict[str, Track] = {}
     for g, sel in zip(groups, selection, strict=True):
         for m in g.members:
@@ -216,10 +217,11 @@ def assemble(
             elif cache is None:
                 new[m.track.id] = _subset(m.track, sel)
             else:
-                key = (m.track.id, sel.tobytes())
-                if key not in cache:
-                    cache[key] = _subset(m.track, sel)
-                new[m.track.id] = cache[key]
+                key = sel.tobytes()
+                hit = cache.get(m.track.id)
+                if hit is None or hit[0] != key:
+                    hit = cache[m.track.id] = (key, _subset(m.track, sel))
+                new[m.track.id] = hit[1]
     if clip.tracks:
         t_first = min(float(t.times[0]) for t in clip.tracks)
         t_last = max(float(t.times[-1]) for t in clip.tracks)
@@ -246,8 +248,8 @@ class _Builder:
         self.seconds = 0.0
         self.cache: dict[tuple[str, bytes], Track] = {}
         """Refit tracks by (track id, kept times): searches and refinement rebuild the same selections."""
-        self.subsets: dict[tuple[str, bytes], Track] = {}
-        """Subset tracks by (track id, kept indices), for the same reason."""
+        self.subsets: dict[str, tuple[bytes, Track]] = {}
+        """The last subset track of each track id, with its kept indices (see :func:`assemble`)."""
 
     def __call__(self, selection: list[np.ndarray | None]) -> Clip:
         reduced = assemble(self.clip, self.groups, selection, self.subsets)
@@ -515,6 +517,12 @@ def _search(
             reduced = build(sel)
             check = verify(reduced)
             results[level] = (check.passed, reduced, check.position_max_m)
+            # hold on to the best passing clip only (each is a whole reduced clip)
+            passing = [(r[1].keys, lv) for lv, r in results.items() if r[0] and r[1] is not None]
+            for _, lv in sorted(passing)[1:]:
+                results[lv] = (True, None, results[lv][2])
+            if not check.passed:
+                results[level] = (False, None, check.position_max_m)
             attempts.append(Attempt(float(levels[level]), reduced.keys, check.position_max_m, check.passed))
         return results[level][0]
 
@@ -557,7 +565,7 @@ def _search(
                 good = mid
             else:
                 bad = mid
-        passed = [(r[1].keys, lv) for lv, r in results.items() if r[0]]
+        passed = [(r[1].keys, lv) for lv, r in results.items() if r[0] and r[1] is not None]
         _, best = min(passed)
         return results[best][1], float(levels[best]), attempts, best
     reduced, rounds = _repair(clip, groups, planner, verify, build, attempts)
