@@ -316,6 +316,7 @@ class ErrorMeter:
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
         self._pair_reach: np.ndarray | None = None
+        self._subtrees = subtrees(self.parents)
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
             for sl in self._chunks():
@@ -337,7 +338,7 @@ class ErrorMeter:
         if self._pair_reach is None:
             nj = len(self.parents)
             pair = np.zeros((nj, nj))
-            subs = subtrees(self.parents)
+            subs = self._subtrees
             d = self._virtual_units
             for X, A in self._world:
                 pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)  # (J,4,3,m)
@@ -378,9 +379,9 @@ class ErrorMeter:
             else:
                 shift[t.joint] = quat.norm(a - b) * self.meters_per_unit
         pair = self.pair_reach_m
-        on_path = pair > 0
-        on_path[np.arange(nj), np.arange(nj)] = True
-        bound = pair.T @ chord + on_path.T.astype(np.float64) @ shift  # (J, M)
+        bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
+        for k, sub in enumerate(self._subtrees):
+            bound[sub] += pair[k, sub, None] * chord[k] + shift[k]
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
             flagged[:] = True
