@@ -317,6 +317,7 @@ class ErrorMeter:
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
         self._pair_reach: np.ndarray | None = None
         self._subtrees = subtrees(self.parents)
+        self._kinds = {t.id: t.kind for t in original.tracks}
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
             for sl in self._chunks():
@@ -349,8 +350,25 @@ class ErrorMeter:
             self._pair_reach = pair
         return self._pair_reach
 
+    def deviation(self, track_id: str, values: np.ndarray) -> np.ndarray:
+        """(M,) how far a reduced track's ``values`` (at the sample times) move its joint's frame, for
+        :meth:`screen`: rotations ``2 sin(theta/2)`` of the rotation between original and reduced (per metre
+        of reach), translations the distance in metres."""
+        a = self._values[track_id]
+        if self._kinds[track_id] == Kind.ROTATION:
+            # 2 sin(theta/2) = 2 sqrt(1 - c^2) with c the cosine of the 4-vectors' angle; 4e-15 under the root
+            # covers its rounding (the bound must stay a bound)
+            c = quat.dot(a, values) / np.sqrt(quat.dot(a, a) * quat.dot(values, values))
+            return 2.0 * np.sqrt(np.maximum(1.0 - c * c, 0.0) + 4e-15)
+        return quat.norm(a - values) * self.meters_per_unit
+
     def screen(
-        self, reduced: Clip, values: dict[str, np.ndarray], max_error_m: float, probe: int = 128
+        self,
+        reduced: Clip,
+        values: dict[str, np.ndarray],
+        max_error_m: float,
+        probe: int = 128,
+        deviations: dict[str, np.ndarray] | None = None,
     ) -> ScreenedErrors | None:
         """Check the position bound exactly while running forward kinematics only at the sample times where
         it could fail; None for rigs with scale (use :meth:`point_errors`).
@@ -360,7 +378,8 @@ class ErrorMeter:
         (telescoping the chain one joint at a time; rigid parents preserve distances; dT, theta are the
         local translation and rotation errors). Times where every ``B_j`` is below the bound (with a 1e-6
         relative margin for rounding) need no kinematics; the others, and each joint's ``probe`` times of
-        largest ``B_j``, are measured exactly. ``values``: the reduced tracks evaluated (:meth:`values`)."""
+        largest ``B_j``, are measured exactly. ``values``: the reduced tracks evaluated (:meth:`values`);
+        ``deviations``: their :meth:`deviation` where known already."""
         if not self.rigid or not len(self.times) or not len(self.parents):
             return None
         nj, m = len(self.parents), len(self.times)
@@ -369,15 +388,10 @@ class ErrorMeter:
         for t in self.original.tracks:
             if t.joint < 0 or t.kind == Kind.WEIGHTS:
                 continue
-            a = self._values[t.id]
-            b = values[t.id]
-            if t.kind == Kind.ROTATION:
-                # 2 sin(theta/2) of the rotation between them, = 2 sqrt(1 - c^2) with c the cosine of the
-                # 4-vectors' angle; 4e-15 under the root covers its rounding (the bound must stay a bound)
-                c = quat.dot(a, b) / np.sqrt(quat.dot(a, a) * quat.dot(b, b))
-                chord[t.joint] = 2.0 * np.sqrt(np.maximum(1.0 - c * c, 0.0) + 4e-15)
-            else:
-                shift[t.joint] = quat.norm(a - b) * self.meters_per_unit
+            dev = deviations.get(t.id) if deviations is not None else None
+            if dev is None:
+                dev = self.deviation(t.id, values[t.id])
+            (chord if t.kind == Kind.ROTATION else shift)[t.joint] = dev
         pair = self.pair_reach_m
         bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
         for k, sub in enumerate(self._subtrees):

@@ -120,11 +120,18 @@ def slerp_segments(keys: np.ndarray, k: np.ndarray, u: np.ndarray) -> np.ndarray
     sin = np.sin(theta)
     small = sin < 1e-9
     safe = np.where(small, 1.0, sin)
-    uu = np.asarray(u, dtype=np.float64).reshape((-1,) + (1,) * (keys.ndim - 1))
-    th, sk, sm = theta[k], safe[k], small[k]
+    u = np.asarray(u, dtype=np.float64)
+    out = q0[k]  # exact where u == 0 (a sample on a key): w0 = 1, w1 = 0
+    inner = np.flatnonzero(u > 0)
+    if len(inner) == 0:
+        return out
+    ki = k[inner]
+    uu = u[inner].reshape((-1,) + (1,) * (keys.ndim - 1))
+    th, sk, sm = theta[ki], safe[ki], small[ki]
     w0 = np.where(sm, 1.0 - uu, np.sin((1.0 - uu) * th) / sk)
     w1 = np.where(sm, uu, np.sin(uu * th) / sk)
-    return w0 * q0[k] + w1 * q1[k]
+    out[inner] = w0 * q0[ki] + w1 * q1[ki]
+    return out
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:

@@ -315,8 +315,9 @@ class _Verifier:
         self.passed: dict[int, tuple[Clip, dict[str, np.ndarray], np.ndarray, np.ndarray]] = {}
         """Evaluations of passing clips by id, so the final report does not evaluate them again."""
         self.per_joint: dict[int, np.ndarray] = {}
-        self.evaluated: dict[str, tuple[tuple[bytes, bytes, bytes], np.ndarray]] = {}
-        """Last evaluation of each track id, by (key times, key values, tangents)."""
+        self.evaluated: dict[str, tuple[tuple[bytes, bytes, bytes], np.ndarray, np.ndarray | None]] = {}
+        """Last evaluation of each track id: (key times, key values, tangents), values at the sample times, and
+        their :meth:`ErrorMeter.deviation` (rotations and translations)."""
         self.screened_samples = 0
 
     def joint_max(self, reduced: Clip) -> np.ndarray | None:
@@ -332,7 +333,9 @@ class _Verifier:
             key = (t.times.tobytes(), t.values.tobytes(), tangents)
             hit = self.evaluated.get(t.id)
             if hit is None or hit[0] != key:
-                hit = (key, self.meter.track_values(t))
+                values = self.meter.track_values(t)
+                moves = t.kind in (Kind.ROTATION, Kind.TRANSLATION) and t.joint >= 0
+                hit = (key, values, self.meter.deviation(t.id, values) if moves else None)
                 self.evaluated[t.id] = hit
             out[t.id] = hit[1]
         return out
@@ -341,7 +344,8 @@ class _Verifier:
         t0 = time.perf_counter()
         self.count += 1
         values = self._values(reduced)
-        screened = self.meter.screen(reduced, values, self.max_error_m)
+        deviations = {tid: hit[2] for tid, hit in self.evaluated.items() if hit[2] is not None}
+        screened = self.meter.screen(reduced, values, self.max_error_m, deviations=deviations)
         if screened is None:
             worst, origin = self.meter.point_errors(reduced, values=values)
             per_joint = worst.max(axis=0) if worst.size else np.zeros(0)
