@@ -223,14 +223,21 @@ def test_scaled_parent_scales_the_virtual_points() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 10**6), bound_mm=st.sampled_from([0.05, 0.3, 1.0, 3.0, 10.0]), stride=st.integers(2, 9))
-def test_screen_decides_the_bound_exactly_as_the_full_measurement(seed: int, bound_mm: float, stride: int) -> None:
+@given(
+    seed=st.integers(0, 10**6),
+    bound_mm=st.sampled_from([0.05, 0.3, 1.0, 3.0, 10.0]),
+    stride=st.integers(2, 9),
+    virtual_m=st.sampled_from([0.0, 0.05, 0.1]),
+)
+def test_screen_decides_the_bound_exactly_as_the_full_measurement(
+    seed: int, bound_mm: float, stride: int, virtual_m: float
+) -> None:
     """The screen runs kinematics only where its chain bound could exceed the tolerance: its verdict must be
     the full measurement's, and the per-joint errors it reports must be exact measurements (never above the
     true worst, and equal to it wherever the true worst breaks the bound)."""
     clip = make_clip(seed, frames=int(np.random.default_rng(seed).integers(20, 300)))
     clip = clip.with_tracks([t for t in clip.tracks if t.kind != Kind.SCALE])
-    meter = ErrorMeter(clip)
+    meter = ErrorMeter(clip, virtual_distance_m=virtual_m)
     if not meter.rigid:
         return
     reduced = clip.with_tracks(
