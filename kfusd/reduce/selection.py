@@ -320,9 +320,17 @@ def _stacks(groups: list[Group]) -> list[_Stack]:
 
 
 def _stack_item_costs(
-    st: _Stack, k: np.ndarray, i: np.ndarray, j: np.ndarray, times: np.ndarray, check_times: np.ndarray, cok: np.ndarray
+    st: _Stack,
+    k: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    times: np.ndarray,
+    check_times: np.ndarray,
+    cok: np.ndarray,
+    probe: int | None = None,
 ) -> np.ndarray:
-    """Normalized cost (n,) of edges (i, j) for stack members k: worst over the interior check times.
+    """Normalized cost (n,) of edges (i, j) for stack members k: worst over the interior check times (with
+    ``probe``: over at most that many of them, evenly spread, first and last interior included).
 
     Interiors may differ in length (ragged): they are flattened, evaluated, and reduced per item."""
     n = len(k)
@@ -333,10 +341,14 @@ def _stack_item_costs(
     if not has.any():
         return out
     items = np.nonzero(has)[0]
-    w = width[items]
+    full = width[items]
+    w = full if probe is None else np.minimum(full, probe)
     first = np.concatenate([[0], np.cumsum(w)[:-1]])
     owner = np.repeat(np.arange(len(items)), w)
-    s = c0[items][owner] + (np.arange(int(w.sum())) - first[owner]) + 1
+    q = np.arange(int(w.sum())) - first[owner]  # 0..w-1 within each item
+    if probe is not None:  # spread w of the full interior's positions 0..full-1
+        q = (q * (full[owner] - 1)) // np.maximum(w[owner] - 1, 1)
+    s = c0[items][owner] + q + 1
     ki, ii, jj = k[items], i[items], j[items]
     ti = times[ii]
     tj = times[jj]
@@ -403,10 +415,14 @@ def _pair_costs(
     times: np.ndarray,
     check_times: np.ndarray,
     cok: np.ndarray,
+    probe: int | None = None,
 ) -> np.ndarray:
-    """Cost (A,) of edges (i, j) of groups g: the worst member of each group."""
+    """Cost (A,) of edges (i, j) of groups g: the worst member of each group (``probe``: see
+    :func:`_stack_item_costs`)."""
     cost = np.zeros(len(g))
     width = np.maximum(cok[j] - cok[i] - 1, 1)
+    if probe is not None:
+        width = np.minimum(width, probe)
     for st in stacks:
         cnt = st.count[g]
         pairs = np.nonzero(cnt)[0]
@@ -421,7 +437,7 @@ def _pair_costs(
             rep = np.repeat(np.arange(len(pp)), c)
             first = np.concatenate([[0], np.cumsum(c)[:-1]])
             k = st.offset[g[pp]][rep] + (np.arange(len(rep)) - first[rep])
-            item = _stack_item_costs(st, k, i[pp][rep], j[pp][rep], times, check_times, cok)
+            item = _stack_item_costs(st, k, i[pp][rep], j[pp][rep], times, check_times, cok, probe)
             cost[pp] = np.maximum(cost[pp], np.maximum.reduceat(item, first))
     return cost
 
@@ -528,8 +544,11 @@ def restrict(group: Group, keys: np.ndarray) -> Group:
 # ---- prefix reach over multiplier levels ----------------------------------------------------------------
 
 DENSE_SPAN = 32
-"""Spans up to this many (candidate) keys are all tested; longer ones only at ~12% steps, and a kept long
-edge is re-verified exactly (and replaced by a dense path if it fails)."""
+"""Spans up to this many (candidate) keys are all tested; longer ones only at ~12% steps and on at most
+PROBE_SAMPLES of their interior samples, and a kept long edge is re-verified exactly (and replaced by a dense
+path if it fails)."""
+PROBE_SAMPLES = 48
+"""Interior samples a long span's probe looks at (evenly spread)."""
 
 
 def _same_grid(a: Group, b: Group) -> bool:
@@ -568,7 +587,7 @@ def compute_reach(
 ) -> np.ndarray:
     """Prefix reach spans (G, L, N) for groups sharing one grid: ``reach[g, l, i]`` is the largest tested d
     such that every tested edge (i, i+1..i+d) of group g costs <= ``levels[l]`` (>= 1; 0 for the last key).
-    Spans above DENSE_SPAN are tested at ~12% steps (see :func:`select_keys`).
+    Spans above DENSE_SPAN are tested at ~12% steps, each on PROBE_SAMPLES of its interior (see :func:`select_keys`).
 
     Levels at or above a group's constant cost are not computed (the group collapses there).
 
@@ -624,10 +643,11 @@ def compute_reach(
             measured = test & ~np.isnan(skip[gg, ii])
             run[measured] = np.maximum(run[measured], skip[gg[measured], ii[measured]])
             test &= ~measured
+        probe = PROBE_SAMPLES if d > DENSE_SPAN else None  # long spans are probed, and re-verified when used
         if test.all():
-            run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok))
+            run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok, probe))
         elif test.any():
-            costs = _pair_costs(stacks, gg[test], ii[test], ii[test] + d, times, check_times, cok)
+            costs = _pair_costs(stacks, gg[test], ii[test], ii[test] + d, times, check_times, cok, probe)
             run[test] = np.maximum(run[test], costs)
         new_lo = np.minimum(np.searchsorted(levels, run, side="left"), live_levels[gg])
         died = new_lo > lo
