@@ -1111,3 +1111,39 @@ def test_new_samplers_reuse_an_original_input_with_the_same_times(scene, tmp_pat
     assert inputs[0] == inputs[1] == inputs[3]
     back = GltfDocument.open(tmp_path / "moved.glb").animations.clips[0]
     np.testing.assert_allclose(back.tracks[1].values, main.tracks[1].values + 0.5, atol=1e-6)
+
+
+@pytest.mark.parametrize("pattern", ["pulse", "zeros", "dense"])
+def test_a_sparse_output_stays_sparse_where_that_is_smaller(
+    scene, tmp_path: Path, node_modules: Path, pattern: str
+) -> None:
+    """Morph weights read from a sparse accessor are written sparse over zeros when that takes fewer bytes
+    (a compressed file must not grow because its encoding was dropped), all-zero data as an accessor with no
+    data at all, and densely otherwise; the file validates and reads back to the same values."""
+    _, _, src = scene
+    doc = GltfDocument.open(src)
+    main = doc.animations.clips[0]
+    weights = next(t for t in main.tracks if t.kind == Kind.WEIGHTS)
+    n = weights.keys
+    values = np.zeros((n, weights.components))
+    if pattern == "pulse":
+        values[n // 2, 0] = 0.75
+    elif pattern == "dense":
+        values = np.linspace(0.1, 0.9, n * weights.components).reshape(n, -1)
+    changed = main.with_tracks([t.with_keys(t.times, values) if t is weights else t for t in main.tracks])
+    out = tmp_path / f"{pattern}.glb"
+    doc.save([changed, *doc.animations.clips[1:]], out)
+    written = load_container(out).doc
+    acc = written["accessors"][written["animations"][0]["samplers"][4]["output"]]
+    assert acc["count"] == n * weights.components
+    if pattern == "pulse":
+        assert "bufferView" not in acc
+        assert acc["sparse"]["count"] == 1 and acc["sparse"]["indices"]["componentType"] == 5121
+    elif pattern == "zeros":
+        assert "sparse" not in acc and "bufferView" not in acc
+    else:
+        assert "sparse" not in acc and "bufferView" in acc
+    report = validate(node_modules, [out])[str(out)]
+    assert errors_of(report) == []
+    back = GltfDocument.open(out).animations.clips[0]
+    np.testing.assert_array_equal(back.track(weights.id).values, values.astype(np.float32))

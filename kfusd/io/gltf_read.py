@@ -74,6 +74,8 @@ class ChannelSource:
     """(N, K, C) stored components per key; K = 3 (in-tangent, value, out-tangent) for CUBICSPLINE, else 1."""
     decoded: np.ndarray
     """(N, K, C) float64 as handed to the Track (dequantized; rotation values normalized)."""
+    sparse_output: bool = False
+    """The output accessor was sparse: the writer stores new output data sparse too where that is smaller."""
 
 
 # --------------------------------------------------------------------------------------------- container
@@ -428,8 +430,9 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
                     storage=storage,
                 )
             )
+            output = doc["accessors"][doc["animations"][a]["samplers"][s]["output"]]
             sources[(clip_name, track_id)] = ChannelSource(
-                a, c, s, kind, interp, storage, components, times, raw, decoded
+                a, c, s, kind, interp, storage, components, times, raw, decoded, "sparse" in output
             )
         clips.append(Clip(clip_name, skeleton, tracks, prior=read_prior(anim, label, notes)))
     animations = Animations(clips, source=str(path), format="gltf", notes=notes)

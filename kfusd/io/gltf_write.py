@@ -36,6 +36,9 @@ from kfusd.io.gltf_accessors import (
     MESHOPT,
     STORAGE_FORMATS,
     TYPE_COMPONENTS,
+    UNSIGNED_BYTE,
+    UNSIGNED_INT,
+    UNSIGNED_SHORT,
     AccessorError,
     Ref,
     accessor_parts,
@@ -114,6 +117,8 @@ class _Encoded:
     component_type: int
     normalized: bool
     type: str
+    sparse: bool = False
+    """Store the output as a sparse accessor over zeros where that takes fewer bytes (the input's was sparse)."""
 
     def key(self) -> tuple:
         return (self.interpolation, self.times.tobytes(), self.component_type, self.normalized, self.raw.tobytes())
@@ -164,7 +169,37 @@ def encode_track(track: Track, source: ChannelSource, where: str) -> _Encoded:
         same &= np.all(source.decoded[pos] == stack, axis=(1, 2))
         raw[same] = source.raw[pos[same]]
     ctype, normalized = STORAGE_FORMATS[track.storage]
-    return _Encoded(track.interpolation, times, raw, ctype, normalized, OUTPUT_TYPE[track.kind])
+    return _Encoded(track.interpolation, times, raw, ctype, normalized, OUTPUT_TYPE[track.kind], source.sparse_output)
+
+
+def sparse_parts(raw: np.ndarray, components: int) -> tuple[dict, bytes, bytes] | None:
+    """A glTF ``sparse`` object (bufferViews to fill in) with its index and value bytes for output data ``raw``
+    over an all-zeros base, when that is smaller than storing ``raw`` densely; None otherwise. ``components``
+    per accessor element (1 for SCALAR weights)."""
+    elements = raw.reshape(-1, components)
+    nonzero = np.flatnonzero(np.any(elements != 0, axis=1))
+    dense = elements.nbytes
+    if len(nonzero) == 0:
+        return {}, b"", b""  # no bufferView and no sparse: the accessor is all zeros
+    top = int(nonzero[-1])
+    itype, idtype = (
+        (UNSIGNED_BYTE, np.uint8)
+        if top < 256
+        else (UNSIGNED_SHORT, np.uint16)
+        if top < 65536
+        else (UNSIGNED_INT, np.uint32)
+    )
+    indices = nonzero.astype(idtype).tobytes()
+    values = elements[nonzero].tobytes()
+    pad = -len(indices) % ALIGN
+    if len(indices) + pad + len(values) >= dense:
+        return None
+    sparse = {
+        "count": len(nonzero),
+        "indices": {"bufferView": -1, "componentType": itype},
+        "values": {"bufferView": -1},
+    }
+    return sparse, indices, values
 
 
 # --------------------------------------------------------------------------------------------- writer
@@ -206,10 +241,11 @@ def patch_document(
     accessors: list[dict] = list(doc.get("accessors") or [])
     views: list[dict] = list(doc.get("bufferViews") or [])
     n_original = len(accessors)
-    new_data: dict[int, bytes] = {}
+    new_data: dict[int, bytes | list[tuple[dict, bytes]]] = {}
+    """Data of each new accessor: its bytes, or (object holding a bufferView, bytes) per part (sparse)."""
     input_accessors = _original_inputs(doc_in, buffers)  # float32 times bytes -> accessor, reused when equal
 
-    def add_accessor(acc: dict, data: bytes) -> int:
+    def add_accessor(acc: dict, data: bytes | list[tuple[dict, bytes]]) -> int:
         accessors.append(acc)
         new_data[len(accessors) - 1] = data
         return len(accessors) - 1
@@ -231,9 +267,18 @@ def patch_document(
         out: dict = {"bufferView": -1, "componentType": enc.component_type}
         if enc.normalized:
             out["normalized"] = True
-        elements = enc.raw.shape[0] * enc.raw.shape[1] * (enc.raw.shape[2] // TYPE_COMPONENTS[enc.type])
+        per_element = TYPE_COMPONENTS[enc.type]
+        elements = enc.raw.shape[0] * enc.raw.shape[1] * (enc.raw.shape[2] // per_element)
         out.update(count=elements, type=enc.type)
-        return input_accessors[tbytes], add_accessor(out, enc.raw.tobytes())
+        sparse = sparse_parts(enc.raw, per_element) if enc.sparse else None
+        if sparse is None:
+            return input_accessors[tbytes], add_accessor(out, enc.raw.tobytes())
+        del out["bufferView"]
+        spec, indices, values = sparse
+        if not spec:
+            return input_accessors[tbytes], add_accessor(out, [])
+        out["sparse"] = spec
+        return input_accessors[tbytes], add_accessor(out, [(spec["indices"], indices), (spec["values"], values)])
 
     # 1. new sampler data per channel; a sampler shared by channels that now differ is split
     names = clip_names(doc)
@@ -317,7 +362,8 @@ def patch_document(
     for i in keep_acc:
         acc = accessors[i]
         if i >= n_original:
-            parts = [(acc, new_data[i])]
+            data = new_data[i]
+            parts = [(acc, data)] if isinstance(data, bytes) else data
         else:
             parts = []
             for part, length in accessor_parts(acc):
