@@ -82,6 +82,8 @@ class Attempt:
     multiplier: float
     keys: int
     position_max_m: float
+    """Worst position error found, metres: exact when it breaks the bound; for rigs without scale otherwise the
+    worst at the sample times the screen measured (:meth:`kfusd.error.ErrorMeter.screen`), a lower estimate."""
     passed: bool
 
     def to_dict(self) -> dict[str, Any]:
