@@ -19,6 +19,8 @@ The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.select
 4. Search the multiplier: the selection at a level is *accepted only if it verifies* with the exact metric
    (world-space error of joints and virtual points through the whole hierarchy, format-true playback after
    storage rounding, at every original sample time; plus the optional rotation cap and the weights bound).
+   For rigs without scale the check runs forward kinematics only at the sample times where a chain bound
+   says the tolerance could break (:meth:`kfusd.error.ErrorMeter.screen`; same verdict, a fraction of the cost).
    Starting at m = 1 (where the first-order budget holds), gallop upward while selections verify, then bisect
    between the last passing and the first failing level. The accepted selection with the fewest keys wins.
 5. If even m = 1 fails (second-order effects, storage rounding), repair: lower the level of the groups that
