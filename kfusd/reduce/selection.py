@@ -479,6 +479,29 @@ FREE_COST = 0.01
 search: holds and exactly linear stretches (baked data, constant channels after a T-pose frame)."""
 
 
+def _dense_skip_costs(group: Group) -> np.ndarray:
+    """:func:`edge_costs` of every edge (i-1, i+1) of a group whose check times are its key times, computed on
+    slices (no per-edge gathers): the same arithmetic, the same values."""
+    n = group.n
+    ti, tj = group.times[:-2], group.times[2:]
+    u = (group.check_times[1:-1] - ti) / (tj - ti)
+    one = np.arange(n - 2)  # each edge has one interior sample
+    cost = np.zeros(n - 2)
+    for m in group.members:
+        vi, vj, target = m.keys[:-2], m.keys[2:], m.target[1:-1]
+        if m.kind == Kind.ROTATION and m.interpolation == Interpolation.LINEAR:
+            err, bad = _slerp_chord_errors(vi, vj, u, target, one, one)
+            if m.travel is not None:
+                bad |= m.travel[2:] - m.travel[:-2] >= _MAX_TRAVEL
+        else:
+            out_i = None if m.out_tangents is None else m.out_tangents[:-2]
+            in_j = None if m.in_tangents is None else m.in_tangents[2:]
+            pred, bad = _predict(m.kind, m.interpolation, vi, vj, u[:, None], tj - ti, out_i, in_j)
+            err = _error(m.kind, target[:, None, :], pred)[:, 0]
+        cost = np.maximum(cost, _to_cost(np.where(bad, np.inf, err), m.tolerance))
+    return cost
+
+
 def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
     """Candidate key indices (sorted; first and last included): every key except the inside of runs that can
     be dropped together at cost <= ``threshold``. Vectorized; about log2(longest run) passes."""
@@ -487,7 +510,8 @@ def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
         return np.arange(n, dtype=np.int64)
     inner = np.arange(1, n - 1)
     removable = np.zeros(n, dtype=bool)
-    group.skip_cost = edge_costs(group, inner - 1, inner + 1)
+    dense = len(group.check_times) == n  # every check time is a key time: edge (i-1, i+1) checks sample i
+    group.skip_cost = _dense_skip_costs(group) if dense else edge_costs(group, inner - 1, inner + 1)
     removable[1:-1] = group.skip_cost <= threshold
     pinned = ~removable
     while True:
