@@ -521,3 +521,23 @@ def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int
         first = compute_reach([view], levels[:split], 64)
         rest = compute_reach([view], levels[split:], 64, start=first[:, split - 1])
         assert np.array_equal(whole, np.concatenate([first, rest], axis=1))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10**6))
+def test_dense_skip_costs_equal_the_general_edge_costs(seed: int) -> None:
+    """free_runs measures the edges (i-1, i+1) of groups whose check times are their key times on slices; the
+    values must be exactly those of edge_costs (every kind, interpolation and storage make_clip draws)."""
+    from kfusd.error import ErrorMeter
+    from kfusd.reduce.budget import hierarchy_budget, track_tolerances
+    from kfusd.reduce.selection import _dense_skip_costs, edge_costs
+
+    clip = make_clip(seed)
+    meter = ErrorMeter(clip)
+    tol = track_tolerances(
+        clip, hierarchy_budget(meter, clip), max_error_m=1e-3, max_rotation_deg=None, max_weight_error=1e-3
+    )
+    for g in prepare_groups(clip, tol, meter.times):
+        if g.n > 2 and len(g.check_times) == g.n:
+            inner = np.arange(1, g.n - 1)
+            np.testing.assert_array_equal(_dense_skip_costs(g), edge_costs(g, inner - 1, inner + 1))
