@@ -507,6 +507,20 @@ def _budget_dict(clip: Clip, budget: HierarchyBudget) -> dict[str, Any]:
     }
 
 
+def _verified(
+    build: _Builder,
+    verify: _Verifier,
+    attempts: list[Attempt],
+    selection: list[np.ndarray | None],
+    multiplier: float = float("nan"),
+) -> tuple[Clip, _Check]:
+    """Build a selection, verify it, and record the attempt (``multiplier`` NaN: per-group levels)."""
+    reduced = build(selection)
+    check = verify(reduced)
+    attempts.append(Attempt(multiplier, reduced.keys, check.position_max_m, check.passed))
+    return reduced, check
+
+
 def _search(
     clip: Clip, groups: list[Group], planner: _Planner, verify: _Verifier, build: _Builder
 ) -> tuple[Clip, float | None, list[Attempt], int]:
@@ -517,29 +531,25 @@ def _search(
     one = 2 * LEVEL_STEP  # index of m = 1
     target = 0.97 * verify.max_error_m
     attempts: list[Attempt] = []
-    results: dict[int, tuple[bool, Clip, float]] = {}
+    results: dict[int, tuple[bool, float]] = {}  # level -> (passed, worst position error)
+    best: tuple[int, int, Clip] | None = None  # (keys, level, clip): only the best passing clip is held
 
     def attempt(level: int) -> bool:
+        nonlocal best
         if level not in results:
             sel = [planner.keys(gi, level) for gi in range(len(groups))]
-            reduced = build(sel)
-            check = verify(reduced)
-            results[level] = (check.passed, reduced, check.position_max_m)
-            # hold on to the best passing clip only (each is a whole reduced clip)
-            passing = [(r[1].keys, lv) for lv, r in results.items() if r[0] and r[1] is not None]
-            for _, lv in sorted(passing)[1:]:
-                results[lv] = (True, None, results[lv][2])
-            if not check.passed:
-                results[level] = (False, None, check.position_max_m)
-            attempts.append(Attempt(float(levels[level]), reduced.keys, check.position_max_m, check.passed))
+            reduced, check = _verified(build, verify, attempts, sel, float(levels[level]))
+            results[level] = (check.passed, check.position_max_m)
+            if check.passed and (best is None or (reduced.keys, level) < best[:2]):
+                best = (reduced.keys, level, reduced)
         return results[level][0]
 
     def predict(level: int) -> int:
         """Level whose error the secant through the tried levels puts at ``target``."""
-        err = results[level][2]
+        err = results[level][1]
         if err <= 0:
             return top
-        others = [(lv, e) for lv, (_, _, e) in results.items() if lv != level and e > 0]
+        others = [(lv, e) for lv, (_, e) in results.items() if lv != level and e > 0]
         slope = 1.1
         if others:
             lv, e = min(others, key=lambda x: abs(x[0] - level))
@@ -573,9 +583,9 @@ def _search(
                 good = mid
             else:
                 bad = mid
-        passed = [(r[1].keys, lv) for lv, r in results.items() if r[0] and r[1] is not None]
-        _, best = min(passed)
-        return results[best][1], float(levels[best]), attempts, best
+        assert best is not None  # `good` passed
+        _, level, reduced = best
+        return reduced, float(levels[level]), attempts, level
     reduced, rounds = _repair(clip, groups, planner, verify, build, attempts)
     return reduced, None, attempts, -rounds
 
@@ -619,9 +629,7 @@ def _refine(
             new[gi] = max(new[gi], lv[gi])
         if new == lv:
             break
-        trial = build([planner.keys(gi, new[gi]) for gi in range(len(groups))])
-        check = verify(trial)
-        attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
+        trial, check = _verified(build, verify, attempts, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
         if not check.passed:
             chain = _with_ancestors(check.failing_joints, parents)
             raised = [gi for gi in range(len(groups)) if new[gi] != lv[gi]]
@@ -631,9 +639,7 @@ def _refine(
                     new[gi] = lv[gi]
             if new == lv:
                 break
-            trial = build([planner.keys(gi, new[gi]) for gi in range(len(groups))])
-            check = verify(trial)
-            attempts.append(Attempt(float("nan"), trial.keys, check.position_max_m, check.passed))
+            trial, check = _verified(build, verify, attempts, [planner.keys(gi, new[gi]) for gi in range(len(groups))])
             if not check.passed:
                 break
         gain = best.keys - trial.keys
@@ -669,9 +675,7 @@ def _repair(
     while True:
         rounds += 1
         sel = [planner.keys(gi, level[gi]) for gi in range(len(groups))]
-        reduced = build(sel)
-        check = verify(reduced)
-        attempts.append(Attempt(float("nan"), reduced.keys, check.position_max_m, check.passed))
+        reduced, check = _verified(build, verify, attempts, sel)
         if check.passed:
             return reduced, rounds
         chain = _with_ancestors(check.failing_joints, parents)

@@ -357,28 +357,51 @@ def _stack_item_costs(
     bi = st.tout[ki, ii] if st.tout is not None else None
     aj = st.tin[ki, jj] if st.tin is not None else None
     u = (check_times[s] - ti[owner]) / (tj - ti)[owner]
-    if st.kind == Kind.ROTATION and st.interp == Interpolation.LINEAR:
-        err_items, bad_items = _slerp_chord_errors(vi, vj, u, st.target[ki[owner], s], owner, first)
-        if st.travel is not None:
-            bad_items |= st.travel[ki, cok[jj]] - st.travel[ki, cok[ii]] >= _MAX_TRAVEL
-        err_items = np.where(bad_items, np.inf, err_items)
-        out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
-        return out
+    travel = None
+    if st.travel is not None:
+        travel = st.travel[ki, cok[jj]] - st.travel[ki, cok[ii]]
+    err_items = _segment_errors(
+        st.kind, st.interp, vi, vj, u, st.target[ki[owner], s], owner, first, tj - ti, bi, aj, travel
+    )
+    out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
+    return out
+
+
+def _segment_errors(
+    kind: Kind,
+    interp: Interpolation,
+    vi: np.ndarray,
+    vj: np.ndarray,
+    u: np.ndarray,
+    target: np.ndarray,
+    owner: np.ndarray,
+    first: np.ndarray,
+    td: np.ndarray,
+    bi: np.ndarray | None,
+    aj: np.ndarray | None,
+    travel: np.ndarray | None,
+) -> np.ndarray:
+    """Worst format-true error (n,) of n edges, in the kind's unit (inf where the edge may not be used), from
+    their end keys vi, vj (n, C), durations td (n,) and tangents, over interior samples flattened as
+    (u, target) with ``owner`` (the edge of each sample) and ``first`` (each edge's first sample).
+    ``travel`` (n,): LINEAR rotations' original turn over each edge (too much forbids the edge)."""
+    if kind == Kind.ROTATION and interp == Interpolation.LINEAR:
+        err, bad = _slerp_chord_errors(vi, vj, u, target, owner, first)
+        if travel is not None:
+            bad |= travel >= _MAX_TRAVEL
+        return np.where(bad, np.inf, err)
     pred, bad = _predict(
-        st.kind,
-        st.interp,
+        kind,
+        interp,
         vi[owner],
         vj[owner],
         u[:, None],
-        (tj - ti)[owner],
+        td[owner],
         None if bi is None else bi[owner],
         None if aj is None else aj[owner],
     )
-    err = _error(st.kind, st.target[ki[owner], s][:, None, :], pred)[:, 0]
-    err_items = np.maximum.reduceat(err, first)
-    err_items = np.where(np.maximum.reduceat(bad.astype(np.int8), first) > 0, np.inf, err_items)
-    out[items] = _to_cost(err_items, (st.base[ki], st.scaled[ki], st.cap[ki]))
-    return out
+    err = np.maximum.reduceat(_error(kind, target[:, None, :], pred)[:, 0], first)
+    return np.where(np.maximum.reduceat(bad.astype(np.int8), first) > 0, np.inf, err)
 
 
 def _slerp_chord_errors(
@@ -480,25 +503,30 @@ search: holds and exactly linear stretches (baked data, constant channels after 
 
 
 def _dense_skip_costs(group: Group) -> np.ndarray:
-    """:func:`edge_costs` of every edge (i-1, i+1) of a group whose check times are its key times, computed on
-    slices (no per-edge gathers): the same arithmetic, the same values."""
+    """:func:`edge_costs` of every edge (i-1, i+1) of a group whose check times are its key times, from slices
+    of the keys instead of the stacked per-edge gathers: the same arithmetic (:func:`_segment_errors`), the same
+    values."""
     n = group.n
     ti, tj = group.times[:-2], group.times[2:]
     u = (group.check_times[1:-1] - ti) / (tj - ti)
     one = np.arange(n - 2)  # each edge has one interior sample
     cost = np.zeros(n - 2)
     for m in group.members:
-        vi, vj, target = m.keys[:-2], m.keys[2:], m.target[1:-1]
-        if m.kind == Kind.ROTATION and m.interpolation == Interpolation.LINEAR:
-            err, bad = _slerp_chord_errors(vi, vj, u, target, one, one)
-            if m.travel is not None:
-                bad |= m.travel[2:] - m.travel[:-2] >= _MAX_TRAVEL
-        else:
-            out_i = None if m.out_tangents is None else m.out_tangents[:-2]
-            in_j = None if m.in_tangents is None else m.in_tangents[2:]
-            pred, bad = _predict(m.kind, m.interpolation, vi, vj, u[:, None], tj - ti, out_i, in_j)
-            err = _error(m.kind, target[:, None, :], pred)[:, 0]
-        cost = np.maximum(cost, _to_cost(np.where(bad, np.inf, err), m.tolerance))
+        err = _segment_errors(
+            m.kind,
+            m.interpolation,
+            m.keys[:-2],
+            m.keys[2:],
+            u,
+            m.target[1:-1],
+            one,
+            one,
+            tj - ti,
+            None if m.out_tangents is None else m.out_tangents[:-2],
+            None if m.in_tangents is None else m.in_tangents[2:],
+            None if m.travel is None else m.travel[2:] - m.travel[:-2],
+        )
+        cost = np.maximum(cost, _to_cost(err, m.tolerance))
     return cost
 
 
