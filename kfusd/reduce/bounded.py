@@ -168,14 +168,17 @@ class _Planner:
             return np.arange(g.n, dtype=np.int64)
         key = (gi, level)
         if key not in self.cache:
-            m = float(self.levels[level])
-            if g.const_cost <= m:
-                self.cache[key] = None
-            else:
-                self.ensure(gi, level)
-                sel = select_keys(self.views[gi], self.spans[gi][level], m)
-                self.cache[key] = None if sel is None else self.cands[gi][sel]
+            self.cache[key] = self._select(gi, level)
         return self.cache[key]
+
+    def _select(self, gi: int, level: int) -> np.ndarray | None:
+        """:meth:`keys` uncached (level >= 0); subclasses swap the selection here."""
+        m = float(self.levels[level])
+        if self.groups[gi].const_cost <= m:
+            return None
+        self.ensure(gi, level)
+        sel = select_keys(self.views[gi], self.spans[gi][level], m)
+        return None if sel is None else self.cands[gi][sel]
 
     def count(self, gi: int, level: int) -> int:
         k = self.keys(gi, level)

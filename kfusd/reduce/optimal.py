@@ -79,14 +79,8 @@ class _OptimalPlanner(_Planner):
         self.cache: dict[tuple[int, int], np.ndarray | None] = {}
         self.reach_seconds = 0.0
 
-    def keys(self, gi: int, level: int) -> np.ndarray | None:
-        g = self.groups[gi]
-        if level < 0:
-            return np.arange(g.n, dtype=np.int64)
-        key = (gi, level)
-        if key not in self.cache:
-            self.cache[key] = optimal_keys(g, float(self.levels[level]), self.tables[gi])
-        return self.cache[key]
+    def _select(self, gi: int, level: int) -> np.ndarray | None:
+        return optimal_keys(self.groups[gi], float(self.levels[level]), self.tables[gi])
 
 
 def reduce_optimal(clip: Clip, **options: Any) -> BoundedResult:
