@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.model import PRIOR_VERSION, Clip
@@ -290,15 +291,17 @@ def compress_document(
     dest = resolve_output(doc, output, in_place)
     if dest is not None and not dry_run and not dest.parent.is_dir():
         raise UsageError(dest, "the output folder does not exist")
-    clips = list(doc.animations.clips)
-    if src_format == "bvh" and dest is not None:
-        from kfusd.convert import regroup
-
-        clips = [regroup(c, format_of(dest)) for c in clips]
+    # another output format (or a BVH input, which kfusd never writes back): convert, thin, write anew
+    cross_format = dest is not None and (src_format == "bvh" or convert.output_format(dest) != src_format)
+    clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
     results = [reduce_clip(c, options) for c in clips]
     written: list[Path] = []
     if dest is not None and not dry_run:
-        saved = doc.save([r.reduced for r in results], dest)
+        saved = (
+            convert.save_as([r.reduced for r in results], dest)
+            if cross_format
+            else doc.save([r.reduced for r in results], dest)
+        )
         written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
     return CompressResult(
         input=Path(doc.path),
@@ -308,7 +311,7 @@ def compress_document(
         options=options,
         clips=results,
         seconds=time.perf_counter() - t0,
-        notes=list(doc.animations.notes) + [n for r in results for n in r.notes],
+        notes=list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes],
     )
 
 

@@ -38,15 +38,19 @@ from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
 from kfusd.convert.to_usd import USD_EXTENSIONS, write_usd
 from kfusd.errors import InputError, UsageError
+from kfusd.io import Document, open_document
+from kfusd.io.gltf_read import load_container, node_forest
 from kfusd.model import Clip, Kind
 
 if TYPE_CHECKING:
     from kfusd.compress import CompressOptions
 
-__all__ = ["convert", "load_clip", "regroup", "write_gltf", "write_usd"]
+__all__ = ["clips_for", "convert", "load_clip", "regroup", "save_as", "write_gltf", "write_usd"]
 
 BVH_EXTENSIONS = (".bvh",)
 CONVERSIONS = {("bvh", "usd"), ("bvh", "gltf"), ("usd", "gltf"), ("gltf", "usd")}
+WRITTEN_FORMATS = ".usda, .usdc, .usd, .usdz, .glb or .gltf"
+"""What kfusd writes (it reads BVH but never writes it), for messages."""
 
 
 def file_format(path: Path) -> str | None:
@@ -102,26 +106,68 @@ def convert(
 
 
 def load_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Clip, list[str]]:
-    """The clip :func:`convert` converts from ``src`` (see the module), and the reader's notes."""
+    """The clip :func:`convert` converts from ``src`` (see the module), and the reader's and converter's notes."""
     src = Path(src)
-    fmt = file_format(src)
+    if file_format(src) is None:
+        raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+    document = open_document(src, bvh_units=units)
+    clip, notes = document_clip(document)
+    return clip, list(document.animations.notes) + notes
+
+
+def document_clip(document: Document) -> tuple[Clip, list[str]]:
+    """The clip :func:`convert` converts from an open document (see the module), and what the choice left out
+    (the reader's own notes are in ``document.animations.notes``). InputError when there is none."""
+    fmt = file_format(Path(document.path))
     if fmt == "bvh":
-        from kfusd.io.bvh import read_bvh
-
-        animations = read_bvh(src, units=units)
-        return animations.clips[0], list(animations.notes)
+        return document.animations.clips[0], []
     if fmt == "usd":
-        return _usd_clip(src)
-    if fmt == "gltf":
-        return _gltf_clip(src)
-    raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+        return _usd_clip(document)
+    return _gltf_clip(document)
 
 
-def _usd_clip(src: Path) -> tuple[Clip, list[str]]:
-    from kfusd.io.usd import UsdDocument
+def clips_for(document: Document, dest: str | Path) -> tuple[list[Clip], list[str]]:
+    """The clips a cross-format save of ``document`` to ``dest`` (:func:`save_as`) writes, before thinning: the
+    one clip :func:`convert` converts, regrouped for ``dest``'s format (so that a reducer keeps that format's
+    shared key times), and notes for the user. UsageError for a ``dest`` kfusd does not write (BVH, unknown)."""
+    dest = Path(dest)
+    dest_fmt = output_format(dest)
+    src_fmt = file_format(Path(document.path))
+    clip, notes = document_clip(document)
+    if src_fmt != "bvh":
+        notes.append(
+            f"converted {src_fmt} to {dest_fmt}: {dest.name} holds the skeleton, a bone mesh and this animation; "
+            f"meshes, materials and other scene content of {Path(document.path).name} are not carried over"
+        )
+    return [regroup(clip, dest_fmt)], notes
 
-    document = UsdDocument.open(src)
-    notes = list(document.animations.notes)
+
+def output_format(dest: Path) -> str:
+    """ "usd" or "gltf" for an output name; UsageError (one line, naming the formats kfusd writes) otherwise."""
+    fmt = file_format(dest)
+    if fmt == "bvh":
+        raise UsageError(dest, f"kfusd does not write BVH: name a {WRITTEN_FORMATS} output")
+    if fmt is None:
+        raise UsageError(dest, f"unknown output format {dest.suffix or '(none)'!r}: kfusd writes {WRITTEN_FORMATS}")
+    return fmt
+
+
+def save_as(clips: list[Clip], dest: str | Path) -> list[Path]:
+    """Write the first of ``clips`` (as :func:`clips_for` gives them, thinned or not) as a new file of
+    ``dest``'s format with :func:`write_usd` or :func:`write_gltf`, recording each clip's provenance
+    (:attr:`~kfusd.model.Clip.prior`). Atomic. Returns the files written (``dest`` first; a .gltf's ``.bin``)."""
+    dest = Path(dest)
+    if output_format(dest) == "usd":
+        write_usd(clips[0], dest)
+        return [dest]
+    write_gltf(clips[0], dest)
+    bin_path = dest.with_name(dest.stem + ".bin")
+    return [dest, bin_path] if dest.suffix.lower() == ".gltf" and bin_path.is_file() else [dest]
+
+
+def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
+    src = Path(document.path)
+    notes: list[str] = []
     stage = document.stage
     skeleton_of: dict[str, Usd.Prim] = {}
     for prim in stage.Traverse():
@@ -177,12 +223,9 @@ def _ancestors_and_self(prim: Usd.Prim) -> list[Usd.Prim]:
     return out
 
 
-def _gltf_clip(src: Path) -> tuple[Clip, list[str]]:
-    from kfusd.io.gltf import GltfDocument
-    from kfusd.io.gltf_read import load_container, node_forest
-
-    document = GltfDocument.open(src)
-    notes = list(document.animations.notes)
+def _gltf_clip(document: Document) -> tuple[Clip, list[str]]:
+    src = Path(document.path)
+    notes: list[str] = []
     doc = load_container(src).doc
     order, _ = node_forest(src, doc)
     joint_of_node = {node: j for j, node in enumerate(order)}

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from kfusd import limits, quat
-from kfusd.errors import InputError
+from kfusd.errors import InputError, UsageError
 from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Track
 
 CMU_METERS_PER_UNIT = 0.0254 / 0.45
@@ -297,19 +297,10 @@ class BvhDocument:
         return cls(Path(path), read_bvh(path, units=units))
 
     def save(self, clips: list[Clip], dest: Path) -> list[Path]:
-        """Write the (first) clip as a new USD or glTF file, by ``dest``'s extension (see kfusd.convert)."""
-        from kfusd.convert import write_gltf, write_usd
-        from kfusd.io import format_of
-
-        dest = Path(dest)
-        fmt = format_of(dest)
-        if fmt == "usd":
-            write_usd(clips[0], dest)
-        elif fmt == "gltf":
-            write_gltf(clips[0], dest)
-        else:
-            raise InputError(dest, "kfusd does not write BVH: name a .usda/.usdc/.usdz or .glb/.gltf output")
-        return [dest]
+        """Never: kfusd does not write BVH. A BVH input is written as USD or glTF by
+        :func:`kfusd.convert.save_as`, which the compress flow calls when the output's format differs from the
+        input's. Raises UsageError (bad usage, one line, naming the formats kfusd writes)."""
+        raise UsageError(Path(dest), "kfusd does not write BVH: name a .usda, .usdc, .usd, .usdz, .glb or .gltf output")
 
     def default_output(self) -> Path | None:
         """None: BVH input writes no animation by default (only the report); ``-o x.usda`` or ``-o x.glb``
