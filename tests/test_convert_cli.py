@@ -1,0 +1,200 @@
+"""``kfusd compress IN -o OUT`` where OUT is another format, run for real as ``python -m kfusd`` (issue 14.2, 14.6).
+
+Every input/output pair (glTF <-> USD .usda/.usdc/.usdz/.usd, BVH -> any, and the container changes within one
+format) converts and thins, or is refused in one line: never a file whose bytes disagree with its name. Outputs
+are opened with usd-core and pygltflib (and the Khronos validator); their joint positions, computed by UsdSkel and
+by numpy forward kinematics on the glTF nodes, stay within the bound of the clip's own, at every frame.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom, UsdSkel
+from test_convert_support import GltfFile, describe, validate_gltf
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "samples"
+FRAMES = 240
+"""The samples are frames 0-239 of CMU 131_01 at 120 fps (samples/README.md)."""
+BOUND_M = 0.001
+"""kfusd's default bound (1 mm); joint origins are among the points it bounds."""
+
+
+def kfusd(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run(
+        [sys.executable, "-m", "kfusd", *map(str, args)], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
+    assert proc.returncode == code, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def inputs(folder: Path) -> dict[str, Path]:
+    """The sample clip in each input kind: .bvh, .glb, .usda from samples/, .gltf and .usdz made by kfusd convert."""
+    out = {}
+    for ext in (".bvh", ".glb", ".usda"):
+        out[ext] = folder / f"clip{ext}"
+        out[ext].write_bytes((SAMPLES / f"cmu_131_01_short{ext}").read_bytes())
+    for ext in (".gltf", ".usdz"):
+        out[ext] = folder / f"clip_{ext[1:]}{ext}"
+        proc = kfusd("convert", out[".bvh"], out[ext], "--quiet", cwd=folder)
+        assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def assert_bytes_match_name(path: Path) -> None:
+    """The file's bytes are what its extension says."""
+    head = path.read_bytes()[:16]
+    ext = path.suffix.lower()
+    if ext == ".usda":
+        assert head.startswith(b"#usda"), head
+    elif ext == ".usdc":
+        assert head.startswith(b"PXR-USDC"), head
+    elif ext == ".usd":
+        assert head.startswith((b"#usda", b"PXR-USDC")), head
+    elif ext == ".usdz":
+        assert zipfile.is_zipfile(path)
+        with zipfile.ZipFile(path) as z:
+            assert Path(z.namelist()[0]).suffix in (".usdc", ".usda")
+    elif ext == ".glb":
+        assert head.startswith(b"glTF"), head
+    else:
+        assert json.loads(path.read_text(encoding="utf-8"))["asset"]["version"] == "2.0"
+
+
+def usd_positions(path: Path) -> np.ndarray:
+    """Joint positions (FRAMES, J, 3) in metres in skeleton space, by UsdSkel, at time codes 0..FRAMES-1."""
+    stage = Usd.Stage.Open(str(path))
+    assert stage is not None
+    skel_prim = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+    root = skel_prim
+    while root and not root.IsA(UsdSkel.Root):
+        root = root.GetParent()
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(root), Usd.TraverseInstanceProxies())
+    query = cache.GetSkelQuery(UsdSkel.Skeleton(skel_prim))
+    assert stage.GetTimeCodesPerSecond() == 120.0
+    mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+    frames = [np.asarray(query.ComputeJointSkelTransforms(Usd.TimeCode(k)))[:, 3, :3] for k in range(FRAMES)]
+    return np.asarray(frames) * mpu
+
+
+def gltf_positions(path: Path) -> np.ndarray:
+    """Joint world positions (FRAMES, J, 3) in metres of the first skin's joints, by pygltflib + numpy FK."""
+    g = GltfFile(path)
+    return g.world_positions(np.arange(FRAMES) / 120.0)[:, g.gltf.skins[0].joints]
+
+
+def positions(path: Path) -> np.ndarray:
+    return gltf_positions(path) if path.suffix.lower() in (".glb", ".gltf") else usd_positions(path)
+
+
+# every pair: (input kind, output extension)
+PAIRS = [
+    (".glb", ".usda"),
+    (".glb", ".usdc"),
+    (".glb", ".usdz"),
+    (".glb", ".usd"),
+    (".glb", ".gltf"),
+    (".gltf", ".usda"),
+    (".gltf", ".glb"),
+    (".usda", ".glb"),
+    (".usda", ".gltf"),
+    (".usda", ".usdc"),
+    (".usdz", ".glb"),
+    (".usdz", ".gltf"),
+    (".bvh", ".usda"),
+    (".bvh", ".usdc"),
+    (".bvh", ".usdz"),
+    (".bvh", ".usd"),
+    (".bvh", ".glb"),
+    (".bvh", ".gltf"),
+]
+
+
+@pytest.fixture(scope="module")
+def sample_inputs(tmp_path_factory) -> dict[str, Path]:
+    return inputs(tmp_path_factory.mktemp("inputs"))
+
+
+@pytest.fixture(scope="module")
+def reference(sample_inputs) -> np.ndarray:
+    """The unthinned clip's joint positions, by UsdSkel from the sample .usda."""
+    return usd_positions(sample_inputs[".usda"])
+
+
+@pytest.mark.parametrize(("src", "ext"), PAIRS, ids=[f"{a[1:]}->{b[1:]}" for a, b in PAIRS])
+def test_compress_to_another_format_converts_and_thins(sample_inputs, reference, tmp_path, src, ext):
+    source = sample_inputs[src]
+    before = source.read_bytes()
+    out = tmp_path / f"out{ext}"
+    proc = kfusd("compress", source, "-o", out, "--json", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    row = json.loads(proc.stdout)["results"][0]
+    assert row["output"] == str(out)
+    assert row["keys_after"] < row["keys_before"]  # thinned, not just copied
+    assert source.read_bytes() == before
+    assert_bytes_match_name(out)
+    moved = np.linalg.norm(positions(out) - reference, axis=-1)
+    assert moved.max() <= BOUND_M * 1.0001, moved.max()
+    assert moved.max() > 0  # keys were removed: not the unthinned clip
+
+
+@pytest.mark.parametrize("ext", [".glb", ".gltf"])
+def test_gltf_outputs_of_other_formats_pass_the_khronos_validator(sample_inputs, node_modules, tmp_path, ext):
+    outs = []
+    for src in (".bvh", ".usda", ".usdz"):
+        out = tmp_path / f"from_{src[1:]}{ext}"
+        proc = kfusd("compress", sample_inputs[src], "-o", out, "--quiet", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        outs.append(out)
+    for name, issues in validate_gltf(node_modules, outs, tmp_path).items():
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, f"{name}: {describe(issues)}"
+
+
+@pytest.mark.corpus
+def test_cesium_man_glb_to_usda_is_a_usd_stage(corpus, tmp_path):
+    """The issue's case: ``kfusd compress CesiumMan.glb -o out.usda`` wrote glTF bytes into a .usda (exit 0)."""
+    src = tmp_path / "CesiumMan.glb"
+    src.write_bytes((corpus / "gltf" / "CesiumMan.glb").read_bytes())
+    proc = kfusd("compress", src, "-o", "out.usda", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "out.usda"
+    assert_bytes_match_name(out)
+    stage = Usd.Stage.Open(str(out))
+    assert stage is not None
+    anims = [p for p in stage.Traverse() if p.IsA(UsdSkel.Animation)]
+    assert len(anims) == 1 and len(UsdSkel.Animation(anims[0]).GetJointsAttr().Get()) > 0
+    assert "converted gltf to usd" in proc.stderr  # the summary says what a conversion leaves out
+
+
+@pytest.mark.parametrize("src", [".bvh", ".glb", ".usda"])
+def test_compress_to_bvh_is_bad_usage_in_one_line(sample_inputs, tmp_path, src):
+    """``compress clip.bvh -o out.bvh`` was an internal error (exit 3): kfusd reads BVH but does not write it."""
+    proc = kfusd("compress", sample_inputs[src], "-o", "out.bvh", cwd=tmp_path)
+    line = one_line_error(proc, 2)
+    assert "does not write BVH" in line and ".usda" in line and ".glb" in line
+    assert not (tmp_path / "out.bvh").exists()
+    assert not list(tmp_path.glob("out*"))
+
+
+def test_compress_to_an_unknown_extension_is_bad_usage_in_one_line(sample_inputs, tmp_path):
+    proc = kfusd("compress", sample_inputs[".glb"], "-o", "out.fbx", cwd=tmp_path)
+    line = one_line_error(proc, 2)
+    assert "out.fbx" in line and ".usda" in line
+    assert not list(tmp_path.glob("out*"))
