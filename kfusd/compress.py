@@ -294,6 +294,8 @@ def compress_document(
     # another output format (or a BVH input, which kfusd never writes back): convert, thin, write anew
     cross_format = dest is not None and (src_format == "bvh" or convert.output_format(dest) != src_format)
     clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
+    if dest is not None and dest.is_file() and dest != Path(doc.path):  # say so when a run replaces an output
+        conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
     results = [reduce_clip(c, options) for c in clips]
     written: list[Path] = []
     if dest is not None and not dry_run:

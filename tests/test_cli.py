@@ -395,8 +395,10 @@ def test_samples_batch(tmp_path: Path) -> None:
     for name in ("cmu_131_01_short.usda", "cmu_131_01_short.glb"):
         assert rows[name]["keys_after"] < rows[name]["keys_before"]
         assert (tmp_path / rows[name]["output"]).is_file()
-    # BVH: the report only, unless -o names a USD or glTF file
-    assert rows["cmu_131_01_short.bvh"]["output"] is None
+    # BVH: USD by default, beside it; cmu_131_01_short.usda writes cmu_131_01_short.kf.usda, so the BVH's output
+    # takes its whole name (issue 14.8)
+    assert Path(rows["cmu_131_01_short.bvh"]["output"]).name == "cmu_131_01_short.bvh.kf.usda"
+    assert len({r["output"] for r in rows.values()}) == 3
     # one stem, three files: each report is named after its input, none overwrites another
     reports = sorted(Path(r["report"]).name for r in rows.values())
     assert reports == [f"{name}.kf.report.json" for name in sorted(SAMPLE_FILES)]

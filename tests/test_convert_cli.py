@@ -198,3 +198,52 @@ def test_compress_to_an_unknown_extension_is_bad_usage_in_one_line(sample_inputs
     line = one_line_error(proc, 2)
     assert "out.fbx" in line and ".usda" in line
     assert not list(tmp_path.glob("out*"))
+
+
+# ------------------------------------------------------------------------------------- BVH's default output (14.8)
+
+
+def test_compress_bvh_without_output_writes_usd_beside_it_and_says_where(tmp_path):
+    """``compress clip.bvh`` with no -o wrote only a report: it writes clip.kf.usda (and its report)."""
+    (tmp_path / "clip.bvh").write_bytes((SAMPLES / "cmu_131_01_short.bvh").read_bytes())
+    proc = kfusd("compress", "clip.bvh", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "clip.kf.usda"
+    assert "clip.bvh -> clip.kf.usda" in proc.stderr
+    assert_bytes_match_name(out)
+    moved = np.linalg.norm(usd_positions(out) - usd_positions(SAMPLES / "cmu_131_01_short.usda"), axis=-1)
+    assert 0 < moved.max() <= BOUND_M * 1.0001
+    report = json.loads((tmp_path / "clip.kf.report.json").read_text())
+    assert Path(report["output"]["path"]).name == "clip.kf.usda"
+    assert report["keys_after"] < report["keys_before"]
+    assert "replaced" not in proc.stderr
+
+
+def test_a_second_run_says_it_replaced_the_earlier_output(tmp_path):
+    (tmp_path / "clip.bvh").write_bytes((SAMPLES / "cmu_131_01_short.bvh").read_bytes())
+    assert kfusd("compress", "clip.bvh", cwd=tmp_path).returncode == 0
+    first = (tmp_path / "clip.kf.usda").read_bytes()
+    proc = kfusd("compress", "clip.bvh", "--max-error", "3mm", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert f"replaced {Path('clip.kf.usda')}" in proc.stderr
+    assert (tmp_path / "clip.kf.usda").read_bytes() != first
+    proc = kfusd("compress", "clip.bvh", "-o", "clip.kf.usda", "--dry-run", cwd=tmp_path)
+    assert "would replace" in proc.stderr
+
+
+def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_outputs(tmp_path):
+    for ext in (".bvh", ".usda"):
+        (tmp_path / f"clip{ext}").write_bytes((SAMPLES / f"cmu_131_01_short{ext}").read_bytes())
+    for name in ("clip.usda", "clip.bvh"):
+        proc = kfusd("compress", name, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        assert "replaced" not in proc.stderr
+    assert {p.name for p in tmp_path.glob("*.kf.*")} == {
+        "clip.kf.usda",
+        "clip.kf.report.json",
+        "clip.bvh.kf.usda",
+        "clip.bvh.kf.report.json",
+    }
+    usd = json.loads((tmp_path / "clip.kf.report.json").read_text())
+    bvh = json.loads((tmp_path / "clip.bvh.kf.report.json").read_text())
+    assert Path(usd["input"]["path"]).name == "clip.usda" and Path(bvh["input"]["path"]).name == "clip.bvh"

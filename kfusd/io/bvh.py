@@ -302,7 +302,10 @@ class BvhDocument:
         input's. Raises UsageError (bad usage, one line, naming the formats kfusd writes)."""
         raise UsageError(Path(dest), "kfusd does not write BVH: name a .usda, .usdc, .usd, .usdz, .glb or .gltf output")
 
-    def default_output(self) -> Path | None:
-        """None: BVH input writes no animation by default (only the report); ``-o x.usda`` or ``-o x.glb``
-        converts and thins in one step."""
-        return None
+    def default_output(self) -> Path:
+        """Where ``kfusd compress clip.bvh`` writes without ``-o``: ``clip.kf.usda`` beside the input (USD, the
+        project's first format), or ``clip.bvh.kf.usda`` when a ``clip.usda`` beside it would write
+        ``clip.kf.usda`` itself (so the two inputs never replace each other's output or report)."""
+        usda_twin = self.path.with_name(f"{self.path.stem}.usda")
+        stem = self.path.name if usda_twin.is_file() else self.path.stem
+        return self.path.with_name(f"{stem}.kf.usda")
