@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import glob
+import os
 import re
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
@@ -11,6 +12,16 @@ from typing import Any, TypeVar
 
 from kfusd.errors import UsageError
 from kfusd.io import SUPPORTED_SUFFIXES
+from kfusd.paths import (
+    PathPlan,
+    buffer_files,
+    default_output_for,
+    default_report_for,
+    gltf_bin_of,
+    input_files,
+    is_regular_file,
+    path_key,
+)
 
 T = TypeVar("T")
 
@@ -102,3 +113,78 @@ def run_parallel(
                     raise
                 results.append(on_error(item, e))
         return results
+
+
+def plan_compress(
+    paths: list[Path],
+    *,
+    output: Path | None,
+    report: Path | None,
+    in_place: bool,
+    backup: bool,
+    dry_run: bool,
+    report_to_stdout: bool = False,
+) -> tuple[list[tuple[Path | None, Path | None]], PathPlan]:
+    """Every path a ``compress`` batch reads and writes, before anything is read for reduction or written.
+
+    Returns, per input, ``(output, report)`` as it will be written (``output`` None: the document's default,
+    which for BVH is none; ``report`` None: no report file, with ``--report -`` or ``--dry-run``), and the
+    :class:`~kfusd.paths.PathPlan`. Raises UsageError (one line naming both paths) when a written path is a
+    read path or another written path, when an output, report or backup path is a folder, or when its folder
+    does not exist. ``report`` is the user's ``--report`` path (one input only), None for the defaults (which
+    :func:`separate_reports` keeps apart for inputs of one stem in one folder).
+    """
+    plan = PathPlan()
+    planned: list[tuple[Path | None, Path | None]] = []
+    for p in paths:
+        for f, role in input_files(p):
+            plan.read(f, role, p)
+        dest = p if in_place else (output if output is not None else default_output_for(p))
+        if in_place:
+            plan.in_place.update(path_key(f) for f in buffer_files(p))
+        no_report = dry_run or report_to_stdout
+        planned.append((output, None if no_report else (report or default_report_for(p, dest))))
+    if report is None and not (dry_run or report_to_stdout):
+        dests = [p if in_place else (output if output is not None else default_output_for(p)) for p in paths]
+        planned = [(o, r) for (o, _), r in zip(planned, separate_reports(paths, dests), strict=True)]
+    if dry_run:
+        return planned, plan
+    for p, (out, rep) in zip(paths, planned, strict=True):
+        dest = p if in_place else (out if out is not None else default_output_for(p))
+        if dest is not None:
+            plan.write(dest, f"the output of {p}", p, output=True)
+            bin_path = gltf_bin_of(dest)
+            if bin_path is not None:
+                plan.write(bin_path, f"the buffer of the output of {p}", p, output=True)
+        if rep is not None:
+            plan.write(rep, f"the report of {p}", p)
+        if in_place and backup:
+            for f in buffer_files(p):
+                plan.write(f.with_name(f.name + ".bak"), f"the backup of {f}", p)
+    for w in plan.writes:
+        _check_writable_place(w.path, w.role)
+    plan.check()
+    return planned, plan
+
+
+def _check_writable_place(path: Path, role: str) -> None:
+    """UsageError unless ``path`` is absent or a regular file, in an existing folder."""
+    if os.path.lexists(path) and not is_regular_file(path):
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise UsageError(path, f"{role} must be a file path, and this is {kind}")
+    if not path.parent.is_dir():
+        raise UsageError(path, f"{role} cannot be written: its output folder does not exist")
+
+
+def separate_reports(paths: list[Path], outputs: list[Path | None]) -> list[Path]:
+    """The default report path of each input (given its output), made distinct: inputs in one folder with one
+    stem (walk.usda, walk.glb) would write the same ``walk.kf.report.json``; those get
+    ``<input name>.kf.report.json`` (walk.glb.kf.report.json) instead."""
+    defaults = [default_report_for(p, out) for p, out in zip(paths, outputs, strict=True)]
+    count: dict[str, int] = {}
+    for r in defaults:
+        count[path_key(r)] = count.get(path_key(r), 0) + 1
+    return [
+        p.with_name(f"{p.name}.kf.report.json") if count[path_key(r)] > 1 else r
+        for p, r in zip(paths, defaults, strict=True)
+    ]

@@ -21,6 +21,7 @@ from typing import Any
 from kfusd import __version__
 from kfusd.check import DEFAULT_MAX_SAVINGS
 from kfusd.errors import KfusdError, UsageError
+from kfusd.paths import Use, buffer_files, is_regular_file
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -158,7 +159,9 @@ class Job:
     path: Path
     args: argparse.Namespace
     report: Path | None = None
-    """Report path chosen by the batch (inputs whose default reports would collide); None: the default."""
+    """Report path chosen by the planner (:func:`kfusd.batch.plan_compress`); None: none written."""
+    protect: tuple[Use, ...] = ()
+    """What the rest of the run reads and writes: this input's writers never replace one of these."""
 
 
 def _one_line(e: BaseException) -> str:
@@ -175,7 +178,7 @@ def run_job(job: Job) -> dict[str, Any]:
     row: dict[str, Any] = {"input": str(job.path), "status": "ok", "exit_code": EXIT_OK}
     try:
         if job.command == "compress":
-            row.update(_compress_one(job.path, job.args, job.report))
+            row.update(_compress_one(job.path, job.args, job.report, job.protect))
         else:
             row.update(_check_one(job.path, job.args))
     except KfusdError as e:
@@ -213,21 +216,23 @@ def _worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
     }
 
 
-def _compress_one(path: Path, args: argparse.Namespace, report_override: Path | None = None) -> dict[str, Any]:
+def _compress_one(
+    path: Path, args: argparse.Namespace, report_path: Path | None = None, protect: tuple[Use, ...] = ()
+) -> dict[str, Any]:
     from kfusd.compress import compress_file
-    from kfusd.report import build_report, default_report_path, dumps, max_position_error_m, summary_lines, write_report
+    from kfusd.report import build_report, dumps, max_position_error_m, summary_lines, write_report
 
     settings, config = settings_for(args, path)
     options = options_from(settings)
     if args.in_place and path.suffix.lower() == ".bvh":
         raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
-    result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run)
+    if report_path is not None:
+        protect = (*protect, Use(report_path, f"the report of {path}", path))
+    result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run, protect=protect)
     report = build_report(result, config)
-    report_path = None
     if args.report == "-":
         sys.stdout.write(dumps(report))
-    elif not args.dry_run:
-        report_path = Path(args.report) if args.report else report_override or default_report_path(result)
+    elif report_path is not None:
         write_report(report, report_path)
     lines = summary_lines(result, report)
     plots: list[str] = []
@@ -276,7 +281,7 @@ def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run_batch(command: str, args: argparse.Namespace) -> int:
-    from kfusd.batch import expand_inputs, run_parallel
+    from kfusd.batch import expand_inputs, plan_compress, run_parallel
 
     paths = expand_inputs(args.inputs)
     if getattr(args, "output", None) is not None and len(paths) > 1:
@@ -292,16 +297,29 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         raise UsageError(None, "--backup only applies with --in-place")
     if getattr(args, "report", None) == "-" and args.json:
         raise UsageError(None, "--report - and --json both print on stdout; use one")
-    if getattr(args, "in_place", False) and getattr(args, "backup", False) and not args.dry_run:
-        for p in paths:
-            _take_backup(p)
     if getattr(args, "plot", None):
         from kfusd.plot import require_matplotlib
 
         require_matplotlib()
-    jobs = [Job(command, p, args) for p in paths]
-    if command == "compress" and getattr(args, "report", None) is None:
-        _separate_reports(jobs, args.in_place)
+    if command == "compress":
+        planned, plan = plan_compress(
+            paths,
+            output=None if args.output is None else Path(args.output),
+            report=None if args.report in (None, "-") else Path(args.report),
+            in_place=args.in_place,
+            backup=args.backup,
+            dry_run=args.dry_run,
+            report_to_stdout=args.report == "-",
+        )
+        if args.in_place and args.backup and not args.dry_run:
+            for p in paths:
+                _take_backup(p)
+        jobs = [
+            Job(command, p, args, report=rep, protect=tuple(plan.protected(p)))
+            for p, (_out, rep) in zip(paths, planned, strict=True)
+        ]
+    else:
+        jobs = [Job(command, p, args) for p in paths]
     show = not (args.quiet or args.debug or args.json)
     if args.jobs <= 1 or len(jobs) <= 1:
         from kfusd.progress import progress
@@ -323,28 +341,14 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
 
 
-def _separate_reports(jobs: list[Job], in_place: bool) -> None:
-    """Inputs in one folder with one stem (walk.usda, walk.glb) would write the same default report
-    (walk.kf.report.json); give each of those ``<input name>.kf.report.json`` (walk.glb.kf.report.json)."""
-    by_report: dict[Path, list[Job]] = {}
-    for job in jobs:
-        stem = job.path.stem if in_place else f"{job.path.stem}.kf"
-        by_report.setdefault(job.path.parent.resolve() / f"{stem}.report.json", []).append(job)
-    for same in by_report.values():
-        if len(same) > 1:
-            for job in same:
-                job.report = job.path.with_name(f"{job.path.name}.kf.report.json")
-
-
 def _take_backup(path: Path) -> None:
     """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite; for a .gltf, also each external
     buffer (``scene.bin`` -> ``scene.bin.bak``), since the rewrite may replace it. Restore by renaming back."""
     from kfusd.io.atomic import write_bytes_atomic
-    from kfusd.report import _input_files as input_files
 
-    if path.is_file():
-        for f in input_files(path):
-            if f.is_file():
+    if is_regular_file(path):
+        for f in buffer_files(path):
+            if is_regular_file(f):
                 write_bytes_atomic(f.with_name(f.name + ".bak"), f.read_bytes())
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import numpy as np
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.model import PRIOR_VERSION, Clip
+from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 
 METHODS = ("bounded", "paper")
 
@@ -270,9 +272,32 @@ def resolve_output(doc: Document, output: str | Path | None, in_place: bool) -> 
     dest = Path(output) if output is not None else doc.default_output()
     if dest is None:
         return None
-    if dest.exists() and dest.resolve() == src.resolve():
+    if same_path(dest, src):
         raise UsageError(dest, "the output would overwrite the input; pass --in-place to replace it")
     return dest
+
+
+def read_files(doc: Document) -> list[Path]:
+    """Every file ``doc`` was read from (a glTF's external buffers and images, a USD stage's layers)."""
+    files = getattr(doc, "read_files", None)
+    return list(files()) if callable(files) else [Path(doc.path)]
+
+
+def refuse_replacing_reads(doc: Document, dest: Path, in_place: bool, protect: Sequence[Use] = ()) -> None:
+    """The writers' last-moment check: UsageError (naming both paths) when ``dest`` or the ``.bin`` of a ``.gltf``
+    ``dest`` is a file ``doc`` read (except the input and its buffers in an in-place write) or one of ``protect``
+    (what the rest of the run reads and writes, see :class:`kfusd.paths.PathPlan`)."""
+    src = Path(doc.path)
+    own = [Use(f, "the input" if i == 0 else f"a file {src} reads", src) for i, f in enumerate(read_files(doc))]
+    rewritten = {path_key(f) for f in buffer_files(src)} if in_place else set()
+    targets = [(dest, f"the output of {src}")]
+    bin_path = gltf_bin_of(dest)
+    if bin_path is not None:
+        targets.append((bin_path, f"the buffer of the output of {src}"))
+    for path, role in targets:
+        if path_key(path) in rewritten:
+            continue
+        refuse_overlap(path, role, [*own, *protect])
 
 
 def compress_document(
@@ -282,8 +307,12 @@ def compress_document(
     *,
     in_place: bool = False,
     dry_run: bool = False,
+    protect: Sequence[Use] = (),
 ) -> CompressResult:
-    """Reduce every clip of an open document and write the thinned copy (unless ``dry_run``)."""
+    """Reduce every clip of an open document and write the thinned copy (unless ``dry_run``).
+
+    Nothing the document read is replaced (except the input itself with ``in_place``), nor any of ``protect``
+    (other paths of the run: see :func:`refuse_replacing_reads`)."""
     options = options or CompressOptions()
     t0 = time.perf_counter()
     src_format = format_of(doc.path)
@@ -298,6 +327,9 @@ def compress_document(
     results = [reduce_clip(c, options) for c in clips]
     written: list[Path] = []
     if dest is not None and not dry_run:
+        refuse_replacing_reads(doc, dest, in_place, protect)
+        if protect and hasattr(doc, "protect"):
+            doc.protect = list(protect)  # the USD writer checks its copies of other layers against these
         saved = doc.save([r.reduced for r in results], dest)
         written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
     return CompressResult(
@@ -319,11 +351,12 @@ def compress_file(
     *,
     in_place: bool = False,
     dry_run: bool = False,
+    protect: Sequence[Use] = (),
 ) -> CompressResult:
-    """Open ``path``, reduce, write. The input is never modified unless ``in_place``."""
+    """Open ``path``, reduce, write. The input is never modified unless ``in_place``; nor is any of ``protect``."""
     options = options or CompressOptions()
     path = Path(path)
     if not os.access(path, os.R_OK) and path.exists():
         raise InputError(path, "permission denied")
     doc = open_document(path, bvh_units=options.bvh_units)
-    return compress_document(doc, output, options, in_place=in_place, dry_run=dry_run)
+    return compress_document(doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect)

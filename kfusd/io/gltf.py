@@ -37,6 +37,7 @@ from kfusd.io.gltf_read import (
 )
 from kfusd.io.gltf_write import patch_document, to_glb, to_json
 from kfusd.model import Animations, Clip
+from kfusd.paths import gltf_external_files
 
 
 class GltfDocument:
@@ -88,6 +89,10 @@ class GltfDocument:
             raise InputError(container.path, str(e)) from None
         animations, sources = read_animations(container)
         return cls(container, animations, sources)
+
+    def read_files(self) -> list[Path]:
+        """The input and every file it names by relative URI (buffers and images)."""
+        return [self.path] + [p for p, _ in gltf_external_files(self.path)]
 
     @property
     def binary(self) -> bool:

@@ -64,7 +64,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pxr import Tf, Usd
+from pxr import Ar, Tf, Usd
 
 from kfusd.errors import InputError, UsageError
 from kfusd.io import usd_write
@@ -77,6 +77,7 @@ from kfusd.io.usd_read import (
     usd_diagnostic_notes,
 )
 from kfusd.model import Animations, Clip
+from kfusd.paths import Use, refuse_overlap, same_path
 
 __all__ = ["UsdDocument"]
 
@@ -104,6 +105,19 @@ class UsdDocument:
         for group, ch in self._channels.items():
             self._groups[str(ch.attr.GetPrim().GetPath())].append(group)
         self.write_notes = []
+        self.protect: list[Use] = []
+        """Paths the rest of the run reads or writes: :meth:`save` refuses to write a layer copy over one."""
+
+    def read_files(self) -> list[Path]:
+        """Every file the stage uses (its layers; a package once)."""
+        files = [self.path]
+        for lyr in self._stage.GetUsedLayers():
+            f = lyr.realPath
+            if Ar.IsPackageRelativePath(lyr.identifier):
+                f = Ar.SplitPackageRelativePathOuter(lyr.identifier)[0]
+            if not lyr.anonymous and f and not any(same_path(f, g) for g in files):
+                files.append(Path(f))
+        return files
 
     @classmethod
     def open(cls, path: str | Path) -> UsdDocument:
@@ -144,6 +158,9 @@ class UsdDocument:
         with captured_stderr() as lines:
             samples = usd_write.samples_for_clips(self._channels, self._groups, clips, tcps)
             the_plan = usd_write.plan(self._stage, samples, dest, self.is_package, self._channels)
+            protect = [*self.protect, *(Use(f, f"a layer {self.path} uses", self.path) for f in self.read_files())]
+            for copy in the_plan.copies.values():
+                refuse_overlap(copy, f"the thinned layer copy for {self.path}", protect)
             written = usd_write.write(self._stage, the_plan, dest, self.is_package)
         self.write_notes = the_plan.notes + usd_diagnostic_notes(lines)
         self.animations.notes.extend(self.write_notes)
