@@ -9,6 +9,7 @@ past a failing file and exits with the highest code met.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
 import traceback
@@ -168,6 +169,23 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split())
 
 
+def environment_error(path: Path | None, e: OSError) -> str:
+    """One line for an OSError met while reading or writing: the file, what the system said, and (for the
+    usual write failures) what it means; see docs/robustness.md "When the machine says no"."""
+    where = e.filename or path or "kfusd"
+    what = e.strerror or type(e).__name__
+    hint = {
+        errno.ENOSPC: "the disk is full",
+        errno.EFBIG: "a file-size limit (ulimit -f) stopped the write",
+        errno.EROFS: "the file system is read-only",
+        errno.EACCES: "no permission to write there",
+        errno.EPERM: "no permission to write there",
+        errno.EDQUOT: "the disk quota is used up",
+    }.get(e.errno or 0)
+    tail = f" ({hint}; nothing was written)" if hint else ""
+    return f"{where}: {what}{tail}"
+
+
 def _error_text(e: KfusdError) -> str:
     """The one-line message without a "kfusd:" placeholder where no file is concerned (it follows "kfusd: error:")."""
     return e.one_line() if e.path is not None else e.problem
@@ -189,6 +207,10 @@ def run_job(job: Job) -> dict[str, Any]:
         if job.args.debug:
             traceback.print_exc()
         row.update(status="error", exit_code=EXIT_BAD_INPUT, message=f"{job.path}: {OUT_OF_MEMORY}")
+    except OSError as e:  # the environment's fault (disk full, a file-size limit, a read-only folder): exit 2
+        if job.args.debug:
+            traceback.print_exc()
+        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=environment_error(job.path, e))
     except Exception as e:  # a bug: one line, traceback under --debug
         if job.args.debug:
             traceback.print_exc()
@@ -220,7 +242,8 @@ def _compress_one(
     path: Path, args: argparse.Namespace, report_path: Path | None = None, protect: tuple[Use, ...] = ()
 ) -> dict[str, Any]:
     from kfusd.compress import compress_file
-    from kfusd.report import build_report, dumps, max_position_error_m, summary_lines, write_report
+    from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
+    from kfusd.report import build_report, dumps, max_position_error_m, refresh_files, summary_lines
 
     settings, config = settings_for(args, path)
     options = options_from(settings)
@@ -228,12 +251,29 @@ def _compress_one(
         raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
     if report_path is not None:
         protect = (*protect, Use(report_path, f"the report of {path}", path))
-    result = compress_file(path, args.output, options, in_place=args.in_place, dry_run=args.dry_run, protect=protect)
-    report = build_report(result, config)
+    built: dict[str, dict[str, Any]] = {}
+
+    def prepare(result: Any) -> None:
+        """Build the report before anything is written: one that cannot be made stops the run first."""
+        built["report"] = build_report(result, config)
+        dumps(built["report"])
+
+    with all_or_nothing():  # the output files and the report stand together, or neither does
+        result = compress_file(
+            path,
+            args.output,
+            options,
+            in_place=args.in_place,
+            dry_run=args.dry_run,
+            protect=protect,
+            before_save=prepare,
+        )
+        report = refresh_files(built["report"], result)
+        text = dumps(report)
+        if report_path is not None:
+            write_bytes_atomic(report_path, text.encode("utf-8"))
     if args.report == "-":
-        sys.stdout.write(dumps(report))
-    elif report_path is not None:
-        write_report(report, report_path)
+        sys.stdout.write(text)
     lines = summary_lines(result, report)
     plots: list[str] = []
     if getattr(args, "plot", None):
@@ -337,7 +377,9 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
             for line in summary or [row.get("message", "")]:
                 print(line, file=sys.stderr)
     if args.json:
-        sys.stdout.write(json.dumps({"command": command, "results": rows}, indent=2) + "\n")
+        from kfusd.report import finite
+
+        sys.stdout.write(json.dumps(finite({"command": command, "results": rows}), indent=2, allow_nan=False) + "\n")
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
 
 
@@ -485,6 +527,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         print(f"kfusd: error: {OUT_OF_MEMORY}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as e:
+        if args.debug:
+            traceback.print_exc()
+        print(f"kfusd: error: {environment_error(None, e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("kfusd: interrupted", file=sys.stderr)

@@ -22,6 +22,7 @@ animation level holds the aggregates (worst track of each kind, world-space erro
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -436,13 +437,57 @@ def _warnings(
 
 def build_report(result: CompressResult, config: Path | str | None = None) -> dict[str, Any]:
     """The report as a JSON-ready dict (see ``schemas/report.schema.json``). ``config``: the config file whose
-    settings applied, if any."""
+    settings applied, if any. Its file sizes are those on disk now: after writing the output, call
+    :func:`refresh_files` (cheap) instead of building it again."""
+    entries = [clip_entry(c, result.options) for c in result.clips]
+    options = result.options.to_dict()
+    if result.input_format == "bvh":
+        options["bvh_units"] = result.options.bvh_units
+    before = sum(c.original.keys for c in result.clips)
+    after = sum(c.reduced.keys for c in result.clips)
+    tolerance = [e["within_tolerance"] for e in entries if e["within_tolerance"] is not None]
+    worst = max(
+        (e for e in entries if e["error"]["position_mm"] is not None),
+        key=lambda e: e["error"]["position_mm"]["max"] or 0.0,
+        default=None,
+    )
+    report = {
+        "report_version": REPORT_VERSION,
+        "tool": {"name": "kfusd", "version": __version__},
+        "options": options,
+        "config": None if config is None else str(config),
+        "input": None,
+        "output": None,
+        "wall_seconds": round(result.seconds, 4),
+        "keys_before": before,
+        "keys_after": after,
+        "summary": {
+            "animations": len(entries),
+            "kept_share": _share(after, before),
+            "max_position_error_mm": None if worst is None else worst["error"]["position_mm"]["max"],
+            "max_position_error_at": None
+            if worst is None
+            else {
+                "animation": worst["name"],
+                "joint": worst["error"]["position_mm"]["joint"],
+                "time_s": worst["error"]["position_mm"]["time_s"],
+            },
+            "within_tolerance": all(tolerance) if tolerance else None,
+        },
+        "animations": entries,
+        "warnings": [],
+    }
+    return refresh_files(report, result)
+
+
+def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, Any]:
+    """Set the report's ``input``, ``output`` and ``warnings`` from the files on disk and ``result.written``
+    (after the output was written); returns ``report``."""
     in_paths = _input_files(result.input)
     if result.input_format == "usd":
         in_paths += [p for p in _usd_layer_sources(result.notes) if p not in in_paths]
     in_files = _file_rows(in_paths)
     in_bytes = _total(in_files)
-    entries = [clip_entry(c, result.options) for c in result.clips]
     output = None
     out_bytes = None
     if result.output is not None:
@@ -462,49 +507,19 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
             if result.written
             else None,
         }
-    options = result.options.to_dict()
-    if result.input_format == "bvh":
-        options["bvh_units"] = result.options.bvh_units
-    before = sum(c.original.keys for c in result.clips)
-    after = sum(c.reduced.keys for c in result.clips)
-    tolerance = [e["within_tolerance"] for e in entries if e["within_tolerance"] is not None]
-    worst = max(
-        (e for e in entries if e["error"]["position_mm"] is not None),
-        key=lambda e: e["error"]["position_mm"]["max"],
-        default=None,
-    )
-    return {
-        "report_version": REPORT_VERSION,
-        "tool": {"name": "kfusd", "version": __version__},
-        "options": options,
-        "config": None if config is None else str(config),
-        "input": {
-            "path": str(result.input),
-            "format": result.input_format,
-            "bytes": in_bytes,
-            "files": in_files,
-            "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
-        },
-        "output": output,
-        "wall_seconds": round(result.seconds, 4),
-        "keys_before": before,
-        "keys_after": after,
-        "summary": {
-            "animations": len(entries),
-            "kept_share": _share(after, before),
-            "max_position_error_mm": None if worst is None else worst["error"]["position_mm"]["max"],
-            "max_position_error_at": None
-            if worst is None
-            else {
-                "animation": worst["name"],
-                "joint": worst["error"]["position_mm"]["joint"],
-                "time_s": worst["error"]["position_mm"]["time_s"],
-            },
-            "within_tolerance": all(tolerance) if tolerance else None,
-        },
-        "animations": entries,
-        "warnings": _warnings(result, entries, in_bytes, out_bytes, None if output is None else output["format"]),
+    report["input"] = {
+        "path": str(result.input),
+        "format": result.input_format,
+        "bytes": in_bytes,
+        "files": in_files,
+        "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
     }
+    report["output"] = output
+    report["wall_seconds"] = round(result.seconds, 4)
+    report["warnings"] = _warnings(
+        result, report["animations"], in_bytes, out_bytes, None if output is None else output["format"]
+    )
+    return report
 
 
 def max_position_error_m(report: dict[str, Any]) -> float | None:
@@ -513,9 +528,25 @@ def max_position_error_m(report: dict[str, Any]) -> float | None:
     return None if mm is None else _sig(mm / 1e3)
 
 
+def finite(value: Any) -> Any:
+    """``value`` (nested dicts, lists, tuples) with every non-finite float (inf, NaN) replaced by None, and numpy
+    scalars made Python numbers: JSON has no inf (a config's ``max_weight_error = inf`` must not make a report
+    that other tools cannot read)."""
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, (str, int)):
+        return value
+    if isinstance(value, float) or hasattr(value, "dtype"):
+        x = value.item() if hasattr(value, "item") else value
+        return x if not isinstance(x, float) or math.isfinite(x) else None
+    return value
+
+
 def dumps(report: dict[str, Any]) -> str:
-    """Stable JSON text (keys in the order built: the report reads top-down)."""
-    return json.dumps(report, indent=2, allow_nan=False) + "\n"
+    """Stable JSON text (keys in the order built: the report reads top-down); non-finite numbers become null."""
+    return json.dumps(finite(report), indent=2, allow_nan=False) + "\n"
 
 
 def write_report(report: dict[str, Any], path: Path) -> None:

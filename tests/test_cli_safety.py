@@ -3,11 +3,16 @@ output: every case runs the real ``kfusd`` command line in a subprocess (issue 1
 
 from __future__ import annotations
 
+import json
+import os
+import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from robustness_helpers import assert_one_line_error, glb_bytes, kfusd, small_gltf_doc, tree, write_gltf
+from robustness_helpers import ROOT, assert_one_line_error, glb_bytes, kfusd, small_gltf_doc, tree, write_gltf
 
 
 def _glb(path: Path, n_keys: int = 24) -> Path:
@@ -132,3 +137,115 @@ def test_usd_layer_copy_over_another_input_is_refused_at_the_last_moment(tmp_pat
     assert len(errors) == 1 and "anim.kf.usda" in errors[0], proc.stderr
     assert guarded.read_bytes() == before
     assert not (tmp_path / "shot.kf.usda").exists()
+
+
+# ------------------------------------------------------------------------------ class 2: partial output
+
+
+def _strict_json(path: Path) -> dict:
+    def refuse(name: str) -> None:
+        raise AssertionError(f"{path.name} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    ("args", "config"),
+    [(("--max-rotation", "inf"), None), ((), "max_weight_error = inf\n"), (("--max-rotation", "nan"), None)],
+)
+def test_non_finite_options_are_refused_or_never_reach_json(
+    tmp_path: Path, args: tuple[str, ...], config: str | None
+) -> None:
+    _glb(tmp_path / "in.glb")
+    if config is not None:
+        (tmp_path / "kfusd.toml").write_text(config)
+    before = tree(tmp_path)
+    proc = kfusd("compress", "in.glb", *args, cwd=tmp_path)
+    assert "Traceback" not in proc.stderr
+    if proc.returncode == 0:
+        report = _strict_json(tmp_path / "in.kf.report.json")
+        assert report["output"]["written"] is True and (tmp_path / "in.kf.glb").is_file()
+    else:
+        assert_one_line_error(proc, 2)
+        assert tree(tmp_path) == before
+
+
+def test_report_path_that_is_a_folder_is_refused_up_front(tmp_path: Path) -> None:
+    _glb(tmp_path / "in.glb")
+    (tmp_path / "rep").mkdir()
+    _refused(tmp_path, "in.glb", "--report", "rep", needles=("rep", "file"))
+
+
+def test_json_rows_are_strict_json(tmp_path: Path) -> None:
+    _glb(tmp_path / "in.glb")
+    proc = kfusd("compress", "in.glb", "--json", "--max-rotation", "inf", cwd=tmp_path)
+    assert "Infinity" not in proc.stdout and "NaN" not in proc.stdout
+    if proc.returncode == 0:
+        json.loads(proc.stdout)
+
+
+def _file_size_limit(limit: int):
+    def apply() -> None:
+        import resource
+        import signal
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+def _run_limited(folder: Path, limit: int, *args: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run(
+        [sys.executable, "-m", "kfusd", "compress", *args],
+        cwd=folder,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=_file_size_limit(limit),
+    )
+
+
+def test_report_that_cannot_be_written_takes_the_output_back(tmp_path: Path) -> None:
+    """A file-size limit larger than the output (about 1 kB) and smaller than the report (about 4.6 kB): the
+    output is written, the report fails, and the output is removed again: exit 2, one line, nothing left."""
+    _glb(tmp_path / "in.glb")
+    before = tree(tmp_path)
+    proc = _run_limited(tmp_path, 3000, "in.glb")
+    assert_one_line_error(proc, 2, "in.kf.report.json", "file-size limit")
+    assert tree(tmp_path) == before, "an output without its report, or a temporary file, was left behind"
+
+
+def test_failed_report_restores_the_previous_output_and_report(tmp_path: Path) -> None:
+    _glb(tmp_path / "in.glb")
+    (tmp_path / "in.kf.glb").write_bytes(b"previous output")
+    (tmp_path / "in.kf.report.json").write_text("{}")
+    before = tree(tmp_path)
+    proc = _run_limited(tmp_path, 3000, "in.glb")
+    assert_one_line_error(proc, 2, "in.kf.report.json")
+    assert tree(tmp_path) == before
+
+
+def test_output_that_cannot_be_written_leaves_nothing(tmp_path: Path) -> None:
+    _glb(tmp_path / "in.glb")
+    before = tree(tmp_path)
+    proc = _run_limited(tmp_path, 500, "in.glb")
+    assert_one_line_error(proc, 2, "in.kf.glb", "file-size limit")
+    assert tree(tmp_path) == before
+
+
+def test_tiny_time_codes_per_second_writes_nothing(tmp_path: Path) -> None:
+    from pipeline_fixtures import dense_usd
+
+    dense_usd(tmp_path / "walk.usda")
+    text = (tmp_path / "walk.usda").read_text()
+    text = re.sub(r"timeCodesPerSecond = [0-9.e+-]+", "timeCodesPerSecond = 1e-320", text)
+    assert "1e-320" in text
+    (tmp_path / "walk.usda").write_text(text)
+    before = tree(tmp_path)
+    proc = kfusd("compress", "walk.usda", cwd=tmp_path)
+    assert "Traceback" not in proc.stderr
+    assert proc.returncode == 2, proc.stderr
+    assert tree(tmp_path) == before

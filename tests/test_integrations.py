@@ -67,19 +67,19 @@ def work(assets: Path, tmp_path: Path) -> Path:
 def test_api_compress_file_returns_the_report(work: Path) -> None:
     src = work / "walk.usda"
     before = digest(src)
-    report = kfusd.compress(src, max_error="1mm")
+    report = kfusd.compress_asset(src, max_error="1mm")
     assert report.output == work / "walk.kf.usda" and report.output.is_file()
     assert (work / "walk.kf.report.json").is_file()
     assert report.keys_before == USD_KEYS and 0 < report.keys_after < USD_KEYS == keys(src)
     assert keys(report.output) == report.keys_after
     assert 0 <= report.max_error_m <= 0.001
     assert digest(src) == before
-    dry = kfusd.compress(src, work / "never.usda", dry_run=True)
+    dry = kfusd.compress_asset(src, work / "never.usda", dry_run=True)
     assert dry.keys_after == report.keys_after and not (work / "never.usda").exists()
     with pytest.raises(kfusd.UsageError, match="not a length"):
-        kfusd.compress(src, max_error="a bit")
+        kfusd.compress_asset(src, max_error="a bit")
     with pytest.raises(kfusd.InputError, match="no such file"):
-        kfusd.compress(work / "absent.usda")
+        kfusd.compress_asset(work / "absent.usda")
 
 
 def test_api_compress_stage_on_an_open_stage_with_unsaved_edits(work: Path) -> None:
@@ -138,7 +138,7 @@ def test_api_check_asset(work: Path) -> None:
     dense = check_asset(work / "wave.glb")
     assert not dense.passed and "could still shed" in dense.reason
     assert check_asset(work / "wave.glb", max_savings=1.0).passed
-    thinned = kfusd.compress(work / "wave.glb").output
+    thinned = kfusd.compress_asset(work / "wave.glb").output
     assert check_asset(thinned).passed
     assert check_asset(thinned, against=work / "wave.glb").passed
     with pytest.raises(kfusd.UsageError):
@@ -221,7 +221,7 @@ def test_pyblish_validation_fails_an_unthinned_asset_and_nothing_is_extracted(py
 
 
 def test_pyblish_validation_passes_a_thinned_asset_against_its_source(pyblish_api, work: Path) -> None:
-    thinned = kfusd.compress(work / "wave.glb").output
+    thinned = kfusd.compress_asset(work / "wave.glb").output
     context = publish(
         pyblish_api, wave={"path": str(thinned), "kfusdThin": False, "kfusdSource": str(work / "wave.glb")}
     )

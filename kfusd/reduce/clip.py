@@ -1,0 +1,199 @@
+"""Reduce one clip with the chosen method and measure it, keeping what an earlier kfusd run spent in mind.
+
+:func:`reduce_clip` is the step between a format reader and a writer: it runs the bounded reducer
+(:func:`kfusd.reduce.bounded.reduce_bounded`) or the paper's method (:func:`kfusd.paper.reduce_paper`), measures
+the result with the output's interpolation (:func:`kfusd.error.measure`) and records the provenance the writers
+store (``Clip.prior``). A clip that carries provenance (it was thinned by kfusd before) is re-compressed within
+what is left of the bound (:func:`_reduce_again`). Provenance is read from the file, so it is untrusted input:
+the grid of original sample times it asks for is capped (:data:`MAX_PRIOR_SAMPLES`,
+:data:`PRIOR_SAMPLES_PER_KEY`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from kfusd.error import measure
+from kfusd.model import PRIOR_VERSION, Clip
+from kfusd.paper import reduce_paper
+from kfusd.reduce.bounded import reduce_bounded
+from kfusd.units import format_length
+
+if TYPE_CHECKING:  # the options type only; kfusd.compress imports this module
+    from kfusd.compress import CompressOptions
+
+PRIOR_BUDGET_FLOOR = 0.01
+"""A clip kfusd thinned before is kept as it is when less than this share of a bound is left (1%)."""
+
+PRIOR_ATTEMPTS = 4
+"""Reductions tried, each with a smaller bound, before a re-thinned clip that breaks its budget between its own
+keys is kept as it is."""
+
+MAX_PRIOR_SAMPLES = 1 << 20
+"""Most samples of the original's uniform grid (:func:`prior_times`) a re-compression measures at; a recorded
+sample rate asking for more is not used (a note says so)."""
+
+PRIOR_SAMPLES_PER_KEY = 256
+"""Most samples of that grid per sample time of the clip itself (its key times): a recorded sample rate asking
+for more is not used either. Provenance is untrusted input: a 9.5 kB file claiming a 1 Hz grid over 10^6 s
+must not make kfusd measure a million samples (3.8 GB); a real output keeps more than 1/256 of its
+original's samples in all but extreme cases, which then lose only the check between their own keys."""
+
+
+@dataclass
+class ClipResult:
+    """One clip before and after, with its verified error."""
+
+    original: Clip
+    reduced: Clip
+    error: Any
+    """kfusd.error.ClipError of ``reduced`` against ``original``, measured with the output's interpolation."""
+    seconds: float
+    paper: Any = None
+    """kfusd.paper.PaperResult when the paper method ran."""
+    notes: list[str] = field(default_factory=list)
+    """What the user should know about this clip (an earlier kfusd run's budget, see :func:`reduce_clip`)."""
+
+
+def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
+    """Reduce one clip with the chosen method and measure the result against the original.
+
+    The reduced clip's :attr:`~kfusd.model.Clip.prior` records what was spent (the writers store it in the
+    output), so that compressing an output again never takes it further than the bound from the *original*:
+    when ``clip.prior`` says an earlier kfusd run already spent ``error_m`` (and ``weights_error``), the bounded
+    method gets only what is left of ``max_error_m`` (and ``max_weight_error``); with less than
+    :data:`PRIOR_BUDGET_FLOOR` of a bound left the clip is kept as it is. When the earlier run recorded the
+    original's uniform sample rate, the new keys must also keep the remaining budget between the input's keys,
+    at every original sample time (:func:`prior_times`): the triangle inequality then bounds the error against
+    the original by the bound. The report's error is against this run's input; ``ClipResult.notes`` tell the
+    total against the original.
+    """
+    t0 = time.perf_counter()
+    if clip.prior is not None:
+        return _reduce_again(clip, options, t0)
+    reduced, error, paper = _reduce(clip, options, options.max_error_m, options.max_weight_error)
+    prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
+    reduced = dataclasses.replace(reduced, prior=prior)
+    return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper)
+
+
+def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float) -> tuple:
+    """(reduced clip, its ClipError against ``clip``, PaperResult or None) with the chosen method."""
+    if options.method == "paper":
+        paper = reduce_paper(clip, threshold=options.threshold, keep=options.keep)
+        return paper.clip, measure(clip, paper.clip, virtual_distance_m=options.virtual_distance_m), paper
+    result = reduce_bounded(
+        clip,
+        max_error_m=max_error_m,
+        max_rotation_deg=options.max_rotation_deg,
+        max_weight_error=max_weight_error,
+        virtual_distance_m=options.virtual_distance_m,
+        keep=options.keep,
+        refit=options.refit,
+    )
+    return result.clip, result.error, None
+
+
+def _spent(options: CompressOptions, error_m: float, weights_error: float, rate: float | None) -> dict[str, Any]:
+    """The provenance dict of a reduced clip (see :func:`kfusd.model.checked_prior`)."""
+    bounded = options.method == "bounded" and options.keep is None
+    return {
+        "version": PRIOR_VERSION,
+        "max_error_m": options.max_error_m if bounded else None,
+        "error_m": float(error_m),
+        "weights_error": float(weights_error),
+        "sample_rate_hz": rate,
+    }
+
+
+def _reduce_again(clip: Clip, options: CompressOptions, t0: float) -> ClipResult:
+    """:func:`reduce_clip` for a clip an earlier kfusd run thinned (``clip.prior`` set)."""
+    prior = clip.prior or {}
+    spent, spent_weights = prior["error_m"], prior.get("weights_error") or 0.0
+    rate = prior.get("sample_rate_hz")
+    bound = format_length(options.max_error_m)
+    notes: list[str] = []
+    times = prior_times(clip, rate) if rate else None
+    if rate and times is None:
+        notes.append(f"{clip.name}: recorded sample rate {rate:g} Hz asks for too many samples; not used")
+    bounded = options.method == "bounded" and options.keep is None
+    left, left_weights = options.max_error_m - spent, options.max_weight_error - spent_weights
+    already = f"{clip.name}: already thinned by kfusd to {format_length(spent)}"
+    if bounded and (
+        left < PRIOR_BUDGET_FLOOR * options.max_error_m or left_weights < PRIOR_BUDGET_FLOOR * options.max_weight_error
+    ):
+        notes.append(f"{already}; no error budget left under {bound}; kept as it is")
+        return _unchanged(clip, options, t0, notes)
+    between = None
+    scale = 1.0
+    for _ in range(PRIOR_ATTEMPTS if bounded else 1):
+        limit, limit_weights = (left * scale, left_weights * scale) if bounded else (1.0, 1.0)
+        reduced, error, paper = _reduce(clip, options, limit, limit_weights)
+        if times is None or reduced.keys == clip.keys:
+            break
+        between = measure(clip, reduced, times=times, virtual_distance_m=options.virtual_distance_m)
+        if not bounded:
+            break
+        over = max(between.position_max_m / left, between.weights_max / left_weights)
+        if over <= 1.0:
+            break
+        scale *= min(0.9 / over, 0.7)
+    else:
+        notes.append(
+            f"{already}; new keys within the {format_length(left)} left under {bound} at its own keys broke it "
+            "between them; kept as it is"
+        )
+        return _unchanged(clip, options, t0, notes)
+    position = max(error.position_max_m, between.position_max_m if between is not None else 0.0)
+    weights = max(error.weights_max, between.weights_max if between is not None else 0.0)
+    total = _spent(options, spent + position, spent_weights + weights, rate)
+    if bounded and reduced.keys == clip.keys:
+        notes.append(f"{already}; no key can go within the {format_length(left)} left under {bound}")
+    elif bounded:
+        notes.append(
+            f"{already}; reduced within the {format_length(left)} left under {bound}: at most "
+            f"{format_length(total['error_m'])} from the original"
+        )
+    else:
+        notes.append(f"{already}; now at most {format_length(total['error_m'])} from the original")
+    reduced = dataclasses.replace(reduced, prior=total)
+    return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, notes)
+
+
+def _unchanged(clip: Clip, options: CompressOptions, t0: float, notes: list[str]) -> ClipResult:
+    error = measure(clip, clip, virtual_distance_m=options.virtual_distance_m)
+    return ClipResult(clip, clip, error, time.perf_counter() - t0, None, notes)
+
+
+def uniform_rate(times: np.ndarray) -> float | None:
+    """The sample rate in Hz when ``times`` (seconds, increasing, at least 3) lie on one uniform grid to within a
+    thousandth of a step (or float32 rounding); a rate within 1e-4 of an integer is that integer. Else None."""
+    times = np.asarray(times, dtype=np.float64)
+    if len(times) < 3 or not times[-1] > times[0]:
+        return None
+    rate = (len(times) - 1) / float(times[-1] - times[0])
+    nearest = round(rate)
+    if nearest >= 1 and abs(rate - nearest) <= 1e-4 * rate:
+        rate = float(nearest)
+    grid = times[0] + np.arange(len(times)) / rate
+    tolerance = max(1e-3 / rate, 4.0 * float(np.spacing(np.float32(np.abs(times).max()))))
+    return rate if float(np.abs(times - grid).max()) <= tolerance else None
+
+
+def prior_times(clip: Clip, rate: float) -> np.ndarray | None:
+    """The original's sample times as an earlier kfusd run recorded them: every ``1/rate`` seconds over the
+    clip's time range (which thinning keeps), plus the clip's own key times. None when that would be more than
+    :data:`MAX_PRIOR_SAMPLES` samples, or more than :data:`PRIOR_SAMPLES_PER_KEY` per sample time of the clip."""
+    own = clip.sample_times()
+    if len(own) < 2:
+        return None
+    steps = float(own[-1] - own[0]) * rate
+    if not steps < min(MAX_PRIOR_SAMPLES, PRIOR_SAMPLES_PER_KEY * len(own)):  # also inf and NaN
+        return None
+    n = int(np.floor(steps + 1e-6)) + 1
+    return np.union1d(own[0] + np.arange(n) / rate, own)
