@@ -635,7 +635,39 @@ ANIM_EDITS = {
     "zero quaternion": (_zero_quaternion, "rotations at time 7", "zero-length quaternion"),
 }
 
+
+def _usda_metadata(key: str, value: str, *needles: str) -> Callable[[Path], tuple[str, tuple[str, ...]]]:
+    """A valid character whose layer metadatum ``key`` (metersPerUnit, timeCodesPerSecond, framesPerSecond) is
+    rewritten to ``value`` in the usda text."""
+
+    def build(folder: Path) -> tuple[str, tuple[str, ...]]:
+        path = _usd_character(folder / "units.usda")
+        text, n = re.subn(rf"\b{key} = \S+", f"{key} = {value}", path.read_text(), count=1)
+        assert n == 1, key
+        path.write_text(text)
+        return path.name, needles
+
+    return build
+
+
+UNIT_CASES = {
+    **{f"metersPerUnit {v}": _usda_metadata("metersPerUnit", v, "metersPerUnit") for v in ("-1", "0", "nan", "inf")},
+    **{f"metersPerUnit {v}": _usda_metadata("metersPerUnit", v, "metersPerUnit", "accepts") for v in ("1e-320",)},
+    "metersPerUnit -inf": _usda_metadata("metersPerUnit", "-inf", "metersPerUnit"),
+    **{
+        f"timeCodesPerSecond {v}": _usda_metadata("timeCodesPerSecond", v, "timeCodesPerSecond")
+        for v in ("-1", "0", "nan", "inf", "1e-320", "1e308")
+    },
+    **{
+        f"framesPerSecond {v}": _usda_metadata("framesPerSecond", v, "framesPerSecond")
+        for v in ("-1", "0", "nan", "inf", "1e-320")
+    },
+}
+"""Units and rates that are not positive and finite (19.1: metersPerUnit -1 thinned a 22 degree rotation away as
+"max -0 mm, within tolerance"; 0, NaN, inf were internal errors)."""
+
 USD_CASES: dict[str, Callable[[Path], tuple[str, tuple[str, ...]]]] = {
+    **UNIT_CASES,
     "usdc magic then random bytes": _random_usdc,
     "usdc header then random bytes": _damaged_usdc,
     **{f"usdc truncated to {keep:.0%}": _truncated_usdc(keep) for keep in (0.1, 0.5, 0.9, 0.99)},
@@ -732,6 +764,12 @@ def _damaged_numbers(seed: int) -> Callable[[], bytes]:
     return make
 
 
+def _far_rest_pose() -> bytes:
+    """Every OFFSET within the limit, their sum along the chain past it."""
+    text = bvh_text().replace("OFFSET 0.0 10.0 0.0", "OFFSET 0.0 9e14 0.0")
+    return text.replace("OFFSET 1.0 5.0 0.5", "OFFSET 0 9e14 0").encode()
+
+
 BVH_CASES: dict[str, Callable[[Path], tuple[str, tuple[str, ...]]]] = {
     **{f"truncated to {k:.0%}": _bvh_case(lambda k=k: _truncated_bvh(k)) for k in (0.0, 0.05, 0.3, 0.62, 0.97)},
     "truncated at a line end": _bvh_case(lambda: bvh_text().rsplit("\n", 3)[0].encode() + b"\n", "truncated"),
@@ -746,6 +784,17 @@ BVH_CASES: dict[str, Callable[[Path], tuple[str, tuple[str, ...]]]] = {
     "NUL byte": _bvh_case(_edited_bvh("ROOT", "RO\0OT"), "NUL"),
     "binary junk": _bvh_case(lambda: np.random.default_rng(1).bytes(3000)),
     **{f"damaged digits (seed {s})": _bvh_case(_damaged_numbers(s)) for s in range(4)},
+    "Frame Time 1e-320": _bvh_case(_edited_bvh("Frame Time: 0.0333333", "Frame Time: 1e-320"), "Frame Time"),
+    "Frame Time 1e308": _bvh_case(_edited_bvh("Frame Time: 0.0333333", "Frame Time: 1e308"), "Frame Time"),
+    "Frame Time 0": _bvh_case(_edited_bvh("Frame Time: 0.0333333", "Frame Time: 0"), "Frame Time"),
+    "OFFSET 1.5e308": _bvh_case(_edited_bvh("OFFSET 0.0 0.0 0.0", "OFFSET 1.5e308 0.0 0.0"), "OFFSET"),
+    "OFFSET plus position overflowing": _bvh_case(
+        lambda: re.sub(
+            r"(Frame Time: \S+\n)\S+", r"\g<1>1.7e308", bvh_text().replace("OFFSET 0.0 0.0 0.0", "OFFSET 1e15 0 0", 1)
+        ).encode(),
+        "OFFSET plus position",
+    ),
+    "rest pose past 1e15": _bvh_case(_far_rest_pose, "rest pose"),
 }
 
 

@@ -30,6 +30,15 @@ CMU_METERS_PER_UNIT = 0.0254 / 0.45
 """The CMU/cgspeed BVH unit: the ASF ``length 0.45`` unit, 1/0.45 inch = 0.05644 m."""
 
 
+MIN_FRAME_TIME = 1e-6
+MAX_FRAME_TIME = 1e6
+"""``Frame Time`` values kfusd accepts (seconds): 1 microsecond .. 1e6 s. Outside it the frame rate (1 / Frame
+Time) or the sample times overflow or lose all precision (1e-320 gives an infinite rate, 1e308 infinite times)."""
+
+MAX_COORDINATE = 1e15
+"""Largest magnitude of a BVH position kfusd accepts (OFFSET, OFFSET + position channel, rest-pose world
+position), in file units: beyond it float64 sums lose all sub-unit precision and squares overflow."""
+
 _AXIS_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 
@@ -118,6 +127,8 @@ def _parse_hierarchy(src: _Lines) -> tuple[list[_Node], int]:
         if toks[0] != "OFFSET":
             raise InputError(path, f"expected OFFSET in {node.name!r}", line=ln)
         node.offset = _floats(path, toks[1:], 3, ln, "OFFSET")
+        if np.abs(node.offset).max() > MAX_COORDINATE:
+            raise InputError(path, f"OFFSET of {node.name!r} is larger than {MAX_COORDINATE:g} units", line=ln)
         if not node.end_site:
             toks, ln = src.next("CHANNELS")
             if toks[0] != "CHANNELS":
@@ -165,6 +176,10 @@ def _parse_motion(src: _Lines, nchan: int) -> tuple[np.ndarray, float]:
         raise InputError(path, "Frame Time is not a number", line=ln) from None
     if not (np.isfinite(dt) and dt > 0):
         raise InputError(path, "Frame Time must be a positive number of seconds", line=ln)
+    if not MIN_FRAME_TIME <= dt <= MAX_FRAME_TIME:
+        raise InputError(
+            path, f"Frame Time {toks[2]} s is outside {MIN_FRAME_TIME:g}..{MAX_FRAME_TIME:g} seconds", line=ln
+        )
     start = src.i
     body = [(i + 1, line) for i, line in enumerate(src.lines[start:], start) if line.strip()]
     if len(body) < frames:
@@ -232,10 +247,11 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     times = np.arange(frames, dtype=np.float64) * dt
 
     joints = [Joint(n.name, n.parent, translation=n.offset.copy()) for n in nodes]
-    names = [j.name for j in joints]
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise InputError(path, f"joint name {dup!r} is used twice")
+    seen: set[str] = set()
+    for j in joints:  # linear: a 60k-joint file with its duplicate at the end must not take minutes
+        if j.name in seen:
+            raise InputError(path, f"joint name {j.name!r} is used twice")
+        seen.add(j.name)
     notes: list[str] = []
     tracks: list[Track] = []
     for j, node in enumerate(nodes):
@@ -244,8 +260,16 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
         pos = [c for c in node.channels if c in _POS_CHANNELS]
         if pos:
             t = np.broadcast_to(node.offset, (frames, 3)).copy()
-            for c in pos:
-                t[:, _POS_CHANNELS[c]] += data[:, cols[c]]
+            with np.errstate(over="ignore"):
+                for c in pos:
+                    t[:, _POS_CHANNELS[c]] += data[:, cols[c]]
+            far = np.abs(t).max(axis=1) > MAX_COORDINATE
+            if far.any():
+                raise InputError(
+                    path,
+                    f"joint {node.name!r}: OFFSET plus position is larger than {MAX_COORDINATE:g} units "
+                    f"(frame {int(np.argmax(far))})",
+                )
             tracks.append(Track(f"{node.name}/translation", j, Kind.TRANSLATION, times, t, Interpolation.LINEAR))
         if rot:
             order = "".join(_AXIS_CHANNELS[c] for c in rot)
@@ -260,8 +284,10 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
             )
 
     skeleton = Skeleton(joints)
+    world = _rest_world_positions(skeleton)
+    if not np.abs(world).max() <= MAX_COORDINATE:
+        raise InputError(path, f"the rest pose reaches farther than {MAX_COORDINATE:g} units from the root")
     if units == "auto":
-        world = _rest_world_positions(skeleton)
         up = world[:, 1]
         height = float(up.max() - up.min())
         mpu = guess_meters_per_unit(height)

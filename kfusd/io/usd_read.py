@@ -232,13 +232,66 @@ def _usdz_problem(path: Path) -> str | None:
 
 # --------------------------------------------------------------------------------------------- reading
 
+MIN_TIME_CODES_PER_SECOND = 1e-6
+MAX_TIME_CODES_PER_SECOND = 1e6
+"""``timeCodesPerSecond`` and ``framesPerSecond`` kfusd accepts (per layer, authored or composed): 1e-6..1e6.
+Outside it, seconds (codes / rate) or rates (1 / rate) overflow or lose all precision."""
+
+
+MIN_METERS_PER_UNIT = 1e-12
+MAX_METERS_PER_UNIT = 1e12
+"""``metersPerUnit`` kfusd accepts: 1e-12..1e12 (a picometre to a billion kilometres). Outside it the error
+metric's squares of unit-converted distances overflow or vanish (1e-300 gives overflow warnings and nonsense)."""
+
+
+def _layer_name(layer: Sdf.Layer) -> str:
+    return layer.realPath or layer.identifier
+
+
+def check_stage_units(stage: Usd.Stage, source: Path) -> tuple[float, float]:
+    """(timeCodesPerSecond, metersPerUnit) of the stage, refused with InputError (exit 2) unless they are finite
+    and positive, and the time rates within :data:`MIN_TIME_CODES_PER_SECOND` ..
+    :data:`MAX_TIME_CODES_PER_SECOND`. A negative ``metersPerUnit`` would make every error negative (so
+    "within tolerance") and mirror a converted skeleton; zero, NaN or inf break every measurement. The time
+    rates of every layer the stage uses are checked too (they scale the time of references and sublayers)."""
+    rates: list[tuple[str, float, str]] = []
+    for layer in stage.GetUsedLayers():
+        if layer.HasTimeCodesPerSecond():
+            rates.append(("timeCodesPerSecond", float(layer.timeCodesPerSecond), _layer_name(layer)))
+        if layer.HasFramesPerSecond():
+            rates.append(("framesPerSecond", float(layer.framesPerSecond), _layer_name(layer)))
+    rates.append(("timeCodesPerSecond", float(stage.GetTimeCodesPerSecond()), ""))
+    rates.append(("framesPerSecond", float(stage.GetFramesPerSecond()), ""))
+    for key, value, layer_name in rates:
+        where = f"{key} {value!r}" + (f" (layer {layer_name})" if layer_name and _real_name(layer_name, source) else "")
+        if not (np.isfinite(value) and value > 0):
+            raise InputError(source, f"{where}: it must be a positive, finite number")
+        if not MIN_TIME_CODES_PER_SECOND <= value <= MAX_TIME_CODES_PER_SECOND:
+            raise InputError(
+                source,
+                f"{where}: kfusd accepts {MIN_TIME_CODES_PER_SECOND:g} to {MAX_TIME_CODES_PER_SECOND:g} per second",
+            )
+    meters = float(UsdGeom.GetStageMetersPerUnit(stage))
+    if not (np.isfinite(meters) and meters > 0):
+        raise InputError(source, f"metersPerUnit {meters!r}: it must be a positive, finite number of metres")
+    if not MIN_METERS_PER_UNIT <= meters <= MAX_METERS_PER_UNIT:
+        raise InputError(
+            source, f"metersPerUnit {meters!r}: kfusd accepts {MIN_METERS_PER_UNIT:g} to {MAX_METERS_PER_UNIT:g} metres"
+        )
+    return float(stage.GetTimeCodesPerSecond()), meters
+
+
+def _real_name(layer_name: str, source: Path) -> bool:
+    """True when ``layer_name`` is another file than ``source`` (worth naming in the message)."""
+    try:
+        return os.path.realpath(layer_name) != os.path.realpath(source)
+    except (OSError, ValueError):
+        return True
+
 
 def read_stage(stage: Usd.Stage, source: Path) -> ReadResult:
     """Every SkelAnimation of the composed stage as a Clip (named by prim path), in traversal order."""
-    tcps = float(stage.GetTimeCodesPerSecond())
-    if not tcps > 0:
-        raise InputError(source, f"timeCodesPerSecond is {tcps}; it must be positive")
-    meters = float(UsdGeom.GetStageMetersPerUnit(stage))
+    tcps, meters = check_stage_units(stage, source)
     up = str(UsdGeom.GetStageUpAxis(stage))
     notes: list[str] = []
     result = ReadResult(Animations(clips=[], source=str(source), format="usd", notes=notes))
@@ -320,7 +373,10 @@ def _read_animation(
         if elements is None:
             elements = values.shape[1]
         group = f"{path}.{name}"
-        seconds = codes / tcps
+        with np.errstate(over="ignore", invalid="ignore"):
+            seconds = codes / tcps
+        if not np.all(np.isfinite(seconds)):
+            raise InputError(source, f"{group}: time codes divided by timeCodesPerSecond are not finite seconds")
         if not np.all(np.diff(seconds) > 0):
             raise InputError(source, f"{group}: time samples collapse to equal times in seconds")
         ids: list[str | None] = []
