@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from kfusd.compress import CompressOptions, reduce_clip
+from kfusd.error import measure
 from kfusd.io import open_document
 from kfusd.units import format_length
 
@@ -68,8 +69,6 @@ def check_file(
 
 
 def _check_against(path: Path, clips: list, source: Path, options: CompressOptions) -> CheckOutcome:
-    from kfusd.error import measure
-
     src_clips = {c.name: c for c in open_document(source, bvh_units=options.bvh_units).animations.clips}
     worst = 0.0
     where = ""

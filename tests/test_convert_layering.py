@@ -148,3 +148,23 @@ def test_bvh_saving_goes_through_convert_not_the_bvh_adapter(tmp_path):
     with pytest.raises(UsageError, match="does not write BVH"):
         doc.save(doc.animations.clips, tmp_path / "one.usda")
     assert not (tmp_path / "one.usda").exists()
+
+
+NO_LOCAL_IMPORTS = ["kfusd/convert", "kfusd/check.py", "kfusd/io/bvh.py", "kfusd/reduce/clip.py"]
+"""Modules of the old cycle: every kfusd import they need sits at the top (none hides in a function)."""
+
+
+def test_the_modules_of_the_old_cycle_import_nothing_inside_functions():
+    offences = []
+    for entry in NO_LOCAL_IMPORTS:
+        base = ROOT / entry
+        for path in sorted(base.rglob("*.py")) if base.is_dir() else [base]:
+            for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    continue
+                for node in ast.walk(fn):
+                    if isinstance(node, ast.Import | ast.ImportFrom):
+                        names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                        if node.level or any(n.split(".")[0] == "kfusd" for n in names):
+                            offences.append(f"{path.relative_to(ROOT)}:{node.lineno} ({fn.name})")
+    assert offences == []

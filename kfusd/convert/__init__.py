@@ -41,6 +41,7 @@ from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
 from kfusd.model import Clip, Kind
+from kfusd.reduce.clip import reduce_clip
 
 if TYPE_CHECKING:
     from kfusd.compress import CompressOptions
@@ -73,7 +74,7 @@ def convert(
 
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
-    format first, then reduced by :func:`kfusd.compress.reduce_clip`). Raises UsageError for an unsupported pair
+    format first, then reduced by :func:`kfusd.reduce.clip.reduce_clip`). Raises UsageError for an unsupported pair
     of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input or one without a
     convertible clip.
     """
@@ -91,8 +92,6 @@ def convert(
         raise UsageError(dest, "the output would overwrite the input")
     clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
     if compress is not None:
-        from kfusd.compress import reduce_clip
-
         result = reduce_clip(regroup(clip, dest_fmt), compress)
         notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
         clip = result.reduced
