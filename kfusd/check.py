@@ -6,7 +6,10 @@ Two rules, each failing with one line that says why:
   (default 20%, :data:`DEFAULT_MAX_SAVINGS`): the asset was published unthinned.
 - **Too far from its source** (with ``against=SOURCE``): the asset's world-space error against SOURCE, measured
   at every sample time of SOURCE with the asset's own interpolation, exceeds ``max_error_m``; or its clips or
-  tracks do not match SOURCE's.
+  tracks do not match SOURCE's. A thinned copy in SOURCE's format is matched by clip name and track id; an
+  asset in another format (``kfusd convert`` or ``kfusd compress -o`` output: BVH -> glTF/USD, USD <-> glTF)
+  is matched the way the converter names joints and clips (:mod:`kfusd.convert.match`), in SOURCE's units,
+  up axis and time.
 """
 
 from __future__ import annotations
@@ -15,9 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from kfusd import convert
 from kfusd.compress import CompressOptions, reduce_clip
-from kfusd.error import measure
-from kfusd.io import open_document
+from kfusd.convert.match import Mismatch, in_source_terms
+from kfusd.error import ErrorMeter, measure
+from kfusd.errors import InputError
+from kfusd.io import Document, format_of, open_document
 from kfusd.units import format_length
 
 DEFAULT_MAX_SAVINGS = 0.20
@@ -51,7 +57,7 @@ def check_file(
     doc = open_document(path, bvh_units=options.bvh_units)
     clips = doc.animations.clips
     if against is not None:
-        return _check_against(path, clips, Path(against), options)
+        return _check_against(path, doc, Path(against), options)
     before = sum(c.keys for c in clips)
     if before == 0:
         return CheckOutcome(path, True, "no animation to check", {"keys": 0})
@@ -68,28 +74,56 @@ def check_file(
     return CheckOutcome(path, True, f"{100 * sheddable:.1f}% of {before} keys sheddable at {tol}", figures)
 
 
-def _check_against(path: Path, clips: list, source: Path, options: CompressOptions) -> CheckOutcome:
-    src_clips = {c.name: c for c in open_document(source, bvh_units=options.bvh_units).animations.clips}
+def _check_against(path: Path, doc: Document, source: Path, options: CompressOptions) -> CheckOutcome:
+    source_doc = open_document(source, bvh_units=options.bvh_units)
+    fmt, source_fmt = format_of(path), format_of(source)
+    if fmt == source_fmt:
+        outcome = _check_same_format(path, doc.animations.clips, source_doc.animations.clips, source, options)
+        if outcome is not None:
+            return outcome
+    # another format (a conversion), or one format with other names (glTF -> USD -> glTF): match as convert names
+    try:
+        asset_clip, _ = convert.document_clip(doc)
+        source_clip, _ = convert.document_clip(source_doc)
+        original, asset = in_source_terms(asset_clip, fmt, source_clip)
+        meter = ErrorMeter(original, virtual_distance_m=options.virtual_distance_m)
+        values = meter.values(asset, already_stored=True)
+        worst, origin = meter.point_errors(asset, already_stored=True, values=values)
+        err = meter.summarize(asset, worst, origin, meter.track_errors(asset, already_stored=True, values=values))
+    except (Mismatch, InputError, ValueError) as e:
+        problem = " ".join(str(getattr(e, "problem", None) or e).split())
+        return CheckOutcome(path, False, f"is not a conversion of {source} as kfusd names it: {problem}")
+    where = f"{source_clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
+    return _verdict(path, source, err.position_max_m, where, options)
+
+
+def _check_same_format(
+    path: Path, clips: list, source_clips: list, source: Path, options: CompressOptions
+) -> CheckOutcome | None:
+    """The check of a thinned copy of SOURCE in SOURCE's format (clips by name, tracks by id); None when the
+    names do not match (it may still be a conversion, see :func:`_check_against`)."""
+    src_clips = {c.name: c for c in source_clips}
+    names = {c.name for c in clips}
+    if not clips or names != set(src_clips):
+        return None
+    for clip in clips:
+        if {t.id for t in src_clips[clip.name].tracks} - {t.id for t in clip.tracks}:
+            return None
     worst = 0.0
     where = ""
     for clip in clips:
-        original = src_clips.get(clip.name)
-        if original is None:
-            return CheckOutcome(path, False, f"animation {clip.name!r} is not in {source}")
-        missing = {t.id for t in original.tracks} - {t.id for t in clip.tracks}
-        if missing:
-            return CheckOutcome(path, False, f"animation {clip.name!r} lacks {len(missing)} tracks of {source}")
         try:
-            err = measure(original, clip, virtual_distance_m=options.virtual_distance_m)
+            err = measure(src_clips[clip.name], clip, virtual_distance_m=options.virtual_distance_m)
         except ValueError as e:  # another skeleton, other track ids: not a version of SOURCE
             problem = " ".join(str(e).split())
             return CheckOutcome(path, False, f"animation {clip.name!r} does not match {source}: {problem}")
         if err.position_max_m >= worst:
             worst = err.position_max_m
             where = f"{clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
-    absent = [name for name in src_clips if name not in {c.name for c in clips}]
-    if absent:
-        return CheckOutcome(path, False, f"lacks animation {absent[0]!r} of {source}")
+    return _verdict(path, source, worst, where, options)
+
+
+def _verdict(path: Path, source: Path, worst: float, where: str, options: CompressOptions) -> CheckOutcome:
     figures = {"max_error_m": worst, "against": str(source)}
     if worst > options.max_error_m:
         budget = format_length(options.max_error_m)

@@ -158,6 +158,9 @@ def compress_document(
     if dest is not None and dest.is_file() and dest != Path(doc.path):  # say so when a run replaces an output
         conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
     results = [reduce_clip(c, options) for c in clips]
+    if cross_format:  # the original's sample rate as the output stores its times, for a later re-compression
+        for r in results:
+            r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,

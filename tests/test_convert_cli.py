@@ -247,3 +247,134 @@ def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_outputs(tmp_path):
     usd = json.loads((tmp_path / "clip.kf.report.json").read_text())
     bvh = json.loads((tmp_path / "clip.bvh.kf.report.json").read_text())
     assert Path(usd["input"]["path"]).name == "clip.usda" and Path(bvh["input"]["path"]).name == "clip.bvh"
+
+
+# ------------------------------------------------------------------------- provenance of converted outputs (14.3)
+
+
+def prior_of(path: Path) -> dict | None:
+    """The provenance kfusd recorded in a file: glTF ``animations[0].extras.kfusd``, USD ``customData["kfusd"]``."""
+    if path.suffix.lower() in (".glb", ".gltf"):
+        extras = GltfFile(path).gltf.animations[0].extras or {}
+        return extras.get("kfusd")
+    stage = Usd.Stage.Open(str(path))
+    anim = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    value = anim.GetCustomDataByKey("kfusd")
+    return dict(value) if value is not None else None
+
+
+def check_row(*args: str | Path, cwd: Path) -> tuple[int, dict]:
+    proc = kfusd("check", *args, "--json", cwd=cwd)
+    assert proc.returncode in (0, 1), proc.stderr
+    return proc.returncode, json.loads(proc.stdout)["results"][0]
+
+
+@pytest.mark.parametrize("ext", [".glb", ".usda"])
+def test_three_re_compressions_of_a_bvh_sourced_output_stay_within_the_bound(sample_inputs, tmp_path, ext):
+    """The issue's chain: ``compress clip.bvh -o a.glb``, then a -> b -> c; ``check c --against clip.bvh`` said
+    1.34 mm over a 1 mm budget (the converted outputs carried no provenance, so each pass spent 1 mm again)."""
+    bvh = sample_inputs[".bvh"]
+    names = [tmp_path / f"{x}{ext}" for x in "abc"]
+    proc = kfusd("compress", bvh, "-o", names[0], "-q", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    prior = prior_of(names[0])
+    assert prior is not None and 0 < prior["error_m"] <= BOUND_M and prior["max_error_m"] == BOUND_M
+    assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
+    for a, b in zip(names, names[1:], strict=False):
+        proc = kfusd("compress", a, "-o", b, "-q", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+    code, row = check_row(names[2], "--against", bvh, cwd=tmp_path)
+    assert code == 0, row["reason"]
+    assert row["max_error_m"] <= BOUND_M
+    assert prior_of(names[2])["error_m"] <= BOUND_M
+
+
+@pytest.mark.parametrize("ext", [".glb", ".usda", ".usdz"])
+def test_kfusd_convert_outputs_carry_provenance_with_zero_spent(sample_inputs, tmp_path, ext):
+    """A lossless conversion records error ~0 (float32 storage) and the original's rate, so that compressing
+    the converted file later measures at the original's frames and spends the whole bound only once."""
+    out = tmp_path / f"u{ext}"
+    proc = kfusd("convert", sample_inputs[".bvh"], out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    prior = prior_of(out)
+    assert prior is not None
+    assert prior["error_m"] < 1e-6 and prior.get("max_error_m") is None
+    assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
+    thinned = tmp_path / f"v{ext}"
+    proc = kfusd("compress", out, "-o", thinned, "-q", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert prior_of(thinned)["error_m"] <= BOUND_M
+    code, row = check_row(thinned, "--against", sample_inputs[".bvh"], cwd=tmp_path)
+    assert code == 0 and row["max_error_m"] <= BOUND_M, row["reason"]
+
+
+@pytest.mark.corpus
+def test_the_issue_chain_on_the_whole_cmu_clip(corpus, tmp_path):
+    (tmp_path / "clip.bvh").write_bytes((corpus / "bvh" / "cmu_131_01.bvh").read_bytes())
+    for src, dest in (("clip.bvh", "a.glb"), ("a.glb", "b.glb"), ("b.glb", "c.glb")):
+        proc = kfusd("compress", src, "-o", dest, "-q", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+    code, row = check_row("c.glb", "--against", "clip.bvh", cwd=tmp_path)
+    assert code == 0 and row["max_error_m"] <= BOUND_M, row["reason"]
+
+
+# ------------------------------------------------------------------------------- check across formats (14.4)
+
+CONVERSIONS = [
+    (".bvh", ".usda"),
+    (".bvh", ".usdc"),
+    (".bvh", ".usdz"),
+    (".bvh", ".glb"),
+    (".bvh", ".gltf"),
+    (".glb", ".usda"),
+    (".glb", ".usdz"),
+    (".usda", ".glb"),
+    (".usda", ".gltf"),
+    (".usdz", ".glb"),
+]
+
+
+@pytest.mark.parametrize(("src", "ext"), CONVERSIONS, ids=[f"{a[1:]}->{b[1:]}" for a, b in CONVERSIONS])
+def test_check_against_the_source_passes_for_an_unthinned_conversion(sample_inputs, tmp_path, src, ext):
+    """``check --against clip.bvh`` always failed ("lacks 32 tracks", "not in cmu_131_01.bvh")."""
+    out = tmp_path / f"out{ext}"
+    assert kfusd("convert", sample_inputs[src], out, cwd=tmp_path).returncode == 0
+    code, row = check_row(out, "--against", sample_inputs[src], cwd=tmp_path)
+    assert code == 0, row["reason"]
+    assert row["max_error_m"] < 1e-5  # float32 storage only
+
+
+def test_check_matches_a_round_trip_through_another_format(sample_inputs, tmp_path):
+    """glTF -> USD -> glTF: one format, other track ids; matched the way convert names joints."""
+    assert kfusd("convert", sample_inputs[".glb"], "mid.usda", cwd=tmp_path).returncode == 0
+    assert kfusd("convert", "mid.usda", "back.glb", cwd=tmp_path).returncode == 0
+    code, row = check_row("back.glb", "--against", sample_inputs[".glb"], cwd=tmp_path)
+    # within the budget, not ~0: the sample .glb keeps the BVH's times (frame k at k * 0.0083333 s), the USD in
+    # between plays frame k at k / 120 s, so back.glb runs 4 ppm faster (8 us at the end; a thumb flicks there)
+    assert code == 0 and row["max_error_m"] < BOUND_M, row["reason"]
+    code, row = check_row("back.glb", "--against", "mid.usda", cwd=tmp_path)
+    assert code == 0 and row["max_error_m"] < 1e-5, row["reason"]
+
+
+@pytest.mark.parametrize(("src", "ext"), [(".bvh", ".glb"), (".bvh", ".usda"), (".glb", ".usdc"), (".usda", ".glb")])
+def test_check_of_a_thinned_conversion_reports_the_error_compress_measured(sample_inputs, tmp_path, src, ext):
+    out = tmp_path / f"thin{ext}"
+    proc = kfusd("compress", sample_inputs[src], "-o", out, "--json", "-q", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    measured = json.loads(proc.stdout)["results"][0]["max_error_m"]
+    code, row = check_row(out, "--against", sample_inputs[src], cwd=tmp_path)
+    assert code == 0, row["reason"]
+    assert row["max_error_m"] == pytest.approx(measured, rel=0.02)
+    code, row = check_row(out, "--against", sample_inputs[src], "--max-error", "0.3mm", cwd=tmp_path)
+    assert code == 1
+    assert "over the 0.3 mm budget" in row["reason"] and " at t=" in row["reason"]
+
+
+def test_check_against_another_clip_fails_in_one_line(sample_inputs, tmp_path):
+    from test_convert_support import make_bvh
+
+    (tmp_path / "other.bvh").write_text(make_bvh())
+    assert kfusd("convert", sample_inputs[".bvh"], "out.glb", cwd=tmp_path).returncode == 0
+    proc = kfusd("check", "out.glb", "--against", "other.bvh", cwd=tmp_path)
+    line = one_line_error(proc, 1)
+    assert "is not a conversion of other.bvh" in line

@@ -27,6 +27,7 @@ glTF writer applies.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,12 +37,13 @@ from pxr import Usd, UsdGeom, UsdSkel
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
-from kfusd.convert.to_usd import USD_EXTENSIONS, write_usd
+from kfusd.convert.to_usd import USD_EXTENSIONS, time_codes, write_usd
+from kfusd.error import measure
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
-from kfusd.model import Clip, Kind
-from kfusd.reduce.clip import reduce_clip
+from kfusd.model import PRIOR_VERSION, Clip, Kind
+from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
     from kfusd.compress import CompressOptions
@@ -94,7 +96,10 @@ def convert(
     if compress is not None:
         result = reduce_clip(regroup(clip, dest_fmt), compress)
         notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
-        clip = result.reduced
+        notes += result.notes
+        clip = with_output_rate(result.reduced, result.original, dest_fmt)
+    else:
+        clip = with_conversion_provenance(clip, dest_fmt)
     if dest_fmt == "usd":
         write_usd(clip, dest)
     else:
@@ -102,6 +107,51 @@ def convert(
         if clip.skeleton.up_axis.upper() == "Z":
             notes.append(f"{src.name} is Z-up: the glTF root joints were turned -90 degrees about X to make it Y-up")
     return notes
+
+
+def output_sample_rate(clip: Clip, fmt: str) -> float | None:
+    """The uniform sample rate (Hz) of ``clip``'s sample times as the writer for ``fmt`` ("usd" or "gltf") will
+    store them, for provenance (``sample_rate_hz``), or None when they lie on no uniform grid. USD stores a frame
+    grid as time codes 0, 1, 2... at its rate; a BVH "Frame Time: .0083333" kept as times in glTF is a grid of
+    120.0005 Hz, which :func:`~kfusd.reduce.clip.uniform_rate` (snapping to 120 Hz) does not accept."""
+    times = clip.sample_times()
+    if fmt == "usd" and len(times):
+        tcps, codes = time_codes(times, clip.frame_rate)
+        times = codes / tcps
+    rate = uniform_rate(times)
+    if rate is None and len(times) >= 3 and times[-1] > times[0]:
+        fitted = (len(times) - 1) / float(times[-1] - times[0])
+        grid = times[0] + np.arange(len(times)) / fitted
+        tolerance = max(1e-3 / fitted, 4.0 * float(np.spacing(np.float32(np.abs(times).max()))))
+        rate = fitted if float(np.abs(times - grid).max()) <= tolerance else None
+    return rate
+
+
+def with_output_rate(result_clip: Clip, original: Clip, fmt: str) -> Clip:
+    """``result_clip`` (a reduction of ``original``) with the sample rate of its provenance filled in by
+    :func:`output_sample_rate` where the reducer found none."""
+    prior = result_clip.prior
+    if prior is None or prior.get("sample_rate_hz") is not None:
+        return result_clip
+    return replace(result_clip, prior={**prior, "sample_rate_hz": output_sample_rate(original, fmt)})
+
+
+def with_conversion_provenance(clip: Clip, fmt: str) -> Clip:
+    """``clip`` with the provenance (:attr:`~kfusd.model.Clip.prior`) of its conversion to ``fmt`` ("usd" or
+    "gltf"), so that a later ``kfusd compress`` of the output knows the original's sample rate and spends only
+    what is left of its bound: the error of the output's storage (float32, USD's half scales) against ``clip``,
+    measured at ``clip``'s sample times, added to what an earlier kfusd run spent (0 for a lossless conversion of
+    an original; ``max_error_m`` stays that run's bound, None for an original)."""
+    error = measure(clip, regroup(clip, fmt))
+    before = clip.prior or {}
+    prior = {
+        "version": PRIOR_VERSION,
+        "max_error_m": before.get("max_error_m"),
+        "error_m": float(before.get("error_m") or 0.0) + error.position_max_m,
+        "weights_error": float(before.get("weights_error") or 0.0) + error.weights_max,
+        "sample_rate_hz": before.get("sample_rate_hz") if before else output_sample_rate(clip, fmt),
+    }
+    return replace(clip, prior=prior)
 
 
 def load_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Clip, list[str]]:

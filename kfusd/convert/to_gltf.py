@@ -10,7 +10,8 @@ What is written:
   each vertex bound to the bone's parent joint (JOINTS_0 UNSIGNED_BYTE, or UNSIGNED_SHORT above 256 joints;
   WEIGHTS_0 float, weight 1). Without it the file holds the skin and joints only ("bones only"; the
   validator lists the unused skin as an info).
-- One animation named after the clip, one sampler per track (translation, rotation, scale), keeping the
+- One animation named after the clip (with the clip's provenance ``Clip.prior`` in ``extras.kfusd``, as
+  :mod:`kfusd.io.gltf_write` records it), one sampler per track (translation, rotation, scale), keeping the
   track's interpolation (LINEAR, STEP or CUBICSPLINE; a CUBICSPLINE track with a single key is written
   LINEAR). Input accessors are float32 seconds with min/max, shared between samplers whose float32 times
   are identical. Keys whose float32 times would not increase (closer than float32 resolution) are dropped,
@@ -44,7 +45,7 @@ from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import bone_mesh, reorient, rest_world_matrices, scale_units, skeleton_size
 from kfusd.errors import UsageError
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.model import Clip, Interpolation, Kind, Track
+from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
 
 GLTF_EXTENSIONS = (".glb", ".gltf")
 
@@ -254,7 +255,10 @@ def build_document(clip: Clip, *, with_mesh: bool = True) -> tuple[dict, bytes]:
     if skins:
         doc["skins"] = skins
     if channels:
-        doc["animations"] = [{"name": clip.name, "samplers": samplers, "channels": channels}]
+        animation: dict = {"name": clip.name, "samplers": samplers, "channels": channels}
+        if clip.prior is not None:  # provenance, as the glTF adapter records it (kfusd.io.gltf_write)
+            animation["extras"] = {"kfusd": checked_prior(clip.prior)}
+        doc["animations"] = [animation]
     blob = binary.blob()
     if binary.accessors:
         doc["accessors"] = binary.accessors

@@ -5,7 +5,8 @@ Layout (``<clip>`` is the clip name made a valid prim name)::
     /<clip>            SkelRoot, the defaultPrim
     /<clip>/Skeleton   Skeleton: joints (paths such as "Hips/Spine"), restTransforms (joint-local rest),
                        bindTransforms (skeleton-space rest, the bind pose), skel:animationSource
-    /<clip>/Animation  SkelAnimation with every sample of every track
+    /<clip>/Animation  SkelAnimation with every sample of every track; the clip's provenance (``Clip.prior``) in
+                       ``customData["kfusd"]``, as :mod:`kfusd.io.usd_write` records it
     /<clip>/Bones      a skinned Mesh of thin octahedral bones, each rigidly bound to its parent joint, so that
                        viewers show the motion (omitted with ``with_rig_geometry=False`` or when every bone has
                        zero length)
@@ -46,7 +47,8 @@ from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import bone_mesh, reorient, rest_local_matrices, rest_world_matrices, scale_units
 from kfusd.errors import UsageError
 from kfusd.io.atomic import atomic_path
-from kfusd.model import Clip, Kind, Skeleton, Track
+from kfusd.io.usd_read import PRIOR_KEY
+from kfusd.model import Clip, Kind, Skeleton, Track, checked_prior
 
 USD_EXTENSIONS = (".usda", ".usdc", ".usd", ".usdz")
 DEFAULT_TIME_CODES_PER_SECOND = 24.0
@@ -175,6 +177,9 @@ def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
     skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(_gf_rows(bind)))
 
     anim = UsdSkel.Animation.Define(stage, root_path.AppendChild("Animation"))
+    if clip.prior is not None:  # provenance, as the USD adapter records it (kfusd.io.usd_write; no None in USD)
+        prior = {k: v for k, v in checked_prior(clip.prior).items() if v is not None}
+        anim.GetPrim().SetCustomDataByKey(PRIOR_KEY, prior)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     joint_tracks = [t for t in clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
     animated = sorted({t.joint for t in joint_tracks})
