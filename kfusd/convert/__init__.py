@@ -23,6 +23,14 @@ animation that animates a joint of a skin, over that skin's joints plus their an
 positions are kept), with the morph weights of the nodes the skin deforms. Joint world positions are kept:
 USD skeleton space (times metersPerUnit) equals glTF world space in metres, up to the Z-up to Y-up turn the
 glTF writer applies.
+
+The compress flow writes an output of another format than its input through this module (data flows one way:
+``kfusd.io`` never imports it): :func:`clips_for` gives the clip to thin, regrouped for the output format, and
+:func:`save_as` writes the thinned clip. Every file written here records the clip's provenance
+(:attr:`~kfusd.model.Clip.prior`): a thinned clip's as the reducer set it, a plain conversion's from
+:func:`with_conversion_provenance` (error ~0, the original's sample rate), so that compressing the output later
+stays within the bound from the original. :mod:`kfusd.convert.match` matches a converted file back to its
+source for ``kfusd check --against``.
 """
 
 from __future__ import annotations

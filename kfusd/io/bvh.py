@@ -329,9 +329,14 @@ class BvhDocument:
         raise UsageError(Path(dest), "kfusd does not write BVH: name a .usda, .usdc, .usd, .usdz, .glb or .gltf output")
 
     def default_output(self) -> Path:
-        """Where ``kfusd compress clip.bvh`` writes without ``-o``: ``clip.kf.usda`` beside the input (USD, the
-        project's first format), or ``clip.bvh.kf.usda`` when a ``clip.usda`` beside it would write
-        ``clip.kf.usda`` itself (so the two inputs never replace each other's output or report)."""
-        usda_twin = self.path.with_name(f"{self.path.stem}.usda")
-        stem = self.path.name if usda_twin.is_file() else self.path.stem
-        return self.path.with_name(f"{stem}.kf.usda")
+        """Where ``kfusd compress clip.bvh`` writes without ``-o``: see :func:`default_output`."""
+        return default_output(self.path)
+
+
+def default_output(path: Path) -> Path:
+    """Where ``kfusd compress clip.bvh`` writes without ``-o``: ``clip.kf.usda`` beside the input (USD, the
+    project's first format), or ``clip.bvh.kf.usda`` when a ``clip.usda`` beside it would write ``clip.kf.usda``
+    itself (so the two inputs never replace each other's output or report). Known before the file is read."""
+    path = Path(path)
+    stem = path.name if path.with_name(f"{path.stem}.usda").is_file() else path.stem
+    return path.with_name(f"{stem}.kf.usda")
