@@ -369,7 +369,7 @@ def test_check_against_source_uses_the_error_budget(assets: Path, tmp_path: Path
     # a file that is not a version of SOURCE fails, it is not compared
     copy(assets, tmp_path, "wave.glb")
     other = kfusd("check", "wave.glb", "--against", "walk.usda", cwd=tmp_path)
-    assert other.returncode == 1 and "is not in walk.usda" in other.stderr
+    assert other.returncode == 1 and "is not a conversion of walk.usda" in other.stderr
 
 
 def test_check_of_unreadable_file_exits_2(tmp_path: Path) -> None:
