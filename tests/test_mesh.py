@@ -1,0 +1,196 @@
+"""The mesh side of the error bound (issue 13): kfusd's skinning of real files equals the real clients' (three.js
+r187 for glTF, UsdSkel for USD), and the point sets and morph scales bound what the vertices do."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kfusd.io.gltf import GltfDocument
+from kfusd.io.gltf_mesh import client_weights, read_gltf_meshes
+from kfusd.mesh import (
+    Mesh,
+    MeshSet,
+    _polar,
+    joint_point_sets,
+    joint_world_matrices,
+    mesh_world_positions,
+    morph_scales,
+    morph_weights,
+    rest_world_matrices,
+    skinned_world_positions,
+)
+from kfusd.model import Clip, Kind
+
+HERE = Path(__file__).resolve().parent
+VERTICES = HERE / "node" / "three_vertices.mjs"
+
+SKINNED_OR_MORPHED_GLTF = [
+    "CesiumMan.glb",
+    "Fox.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "AnimatedMorphCube.glb",
+    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
+    "MorphStressTest.glb",
+    "derived/MorphStressTest_sparse.glb",
+    "derived/CesiumMan_int16_rotations.glb",
+    "RecursiveSkeletons.glb",
+    "BoxAnimated.glb",
+    "InterpolationTest.glb",
+]
+
+
+def sample_times(clip: Clip, limit: int = 40) -> np.ndarray:
+    """Key times and midpoints (at most ``limit``, evenly thinned)."""
+    keys = clip.sample_times()
+    t = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2]))
+    if len(t) > limit:
+        t = t[np.linspace(0, len(t) - 1, limit).round().astype(int)]
+    return t
+
+
+def three_vertices(node_modules: Path, path: Path, times: dict[int, np.ndarray], tmp: Path) -> dict[int, dict]:
+    """three.js's world positions of every vertex (by mesh key) and node, per animation index."""
+    request = tmp / f"{path.stem}.vertex-times.json"
+    request.write_text(json.dumps({str(a): t.tolist() for a, t in times.items()}))
+    cmd = ["node", str(VERTICES), str(node_modules), "dump", str(path), str(request), "--normalize-keys"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return {a["index"]: a for a in json.loads(proc.stdout)["animations"]}
+
+
+# --------------------------------------------------------------------------------------------- glTF vs three.js
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("rel", SKINNED_OR_MORPHED_GLTF)
+def test_numpy_skinning_equals_three_js(corpus: Path, node_modules: Path, tmp_path: Path, rel: str) -> None:
+    path = corpus / "gltf" / rel
+    doc = GltfDocument.open(path)
+    meshes = read_gltf_meshes(path)
+    assert meshes.complete, meshes.notes
+    by_key = {m.key: m for m in meshes.meshes}
+    times = {a: sample_times(c) for a, c in enumerate(doc.animations.clips)}
+    played = three_vertices(node_modules, path, times, tmp_path)
+    compared = moved = 0
+    for a, clip in enumerate(doc.animations.clips):
+        ours = mesh_world_positions(meshes, clip, times[a])
+        assert {m["key"] for m in played[a]["meshes"]} == set(by_key)
+        for pm in played[a]["meshes"]:
+            theirs = np.asarray(pm["positions"]).reshape(len(times[a]), -1, 3)
+            mine = ours[by_key[pm["key"]].name]
+            size = float(np.ptp(theirs.reshape(-1, 3), axis=0).max())
+            np.testing.assert_allclose(mine, theirs, rtol=0, atol=2e-6 * max(size, 1e-3), err_msg=f"{rel} {pm['key']}")
+            compared += theirs.size
+            moved += int(np.ptp(theirs, axis=0).max() > 1e-4 * size)
+    assert compared > 0 and moved > 0  # something was skinned, morphed or moved
+
+
+def test_client_weights_normalize_as_three_js() -> None:
+    w = np.array([[0.5, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 0.0], [2.0, 0.0, 0.0, 0.0]])
+    np.testing.assert_allclose(client_weights(w), [[0.25] * 4, [1, 0, 0, 0], [1, 0, 0, 0]])
+    q = client_weights(np.array([[100, 100, 55, 0]]) / 255.0, np.dtype(np.uint8))
+    assert np.all(np.round(q * 255) == q * 255)  # rounded back into the stored bytes, as setXYZW does
+
+
+# --------------------------------------------------------------------------------------------- the bound's inputs
+
+
+def _perturbed(clip: Clip, degrees: float, seed: int) -> Clip:
+    """``clip`` with every rotation key turned by up to ``degrees`` about a random axis, weights shifted."""
+    from kfusd import quat
+
+    rng = np.random.default_rng(seed)
+    tracks = []
+    for t in clip.tracks:
+        if t.kind == Kind.ROTATION:
+            axis = rng.normal(size=(t.keys, 3))
+            axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+            half = np.radians(rng.uniform(0, degrees, size=t.keys)) / 2
+            dq = np.concatenate([axis * np.sin(half)[:, None], np.cos(half)[:, None]], axis=1)
+            tracks.append(t.with_keys(t.times, quat.normalize(quat.multiply(t.values, dq))))
+        elif t.kind == Kind.WEIGHTS:
+            tracks.append(t.with_keys(t.times, t.values + rng.uniform(-0.01, 0.01, size=t.values.shape)))
+        else:
+            tracks.append(t)
+    return clip.with_tracks(tracks)
+
+
+def _point_errors(meshes: MeshSet, original: Clip, other: Clip, times: np.ndarray) -> tuple[float, float]:
+    """(largest point-set error in metres, largest radius allowance) over joints and times: the bound the metric
+    would compute from :func:`joint_point_sets`."""
+    sets = joint_point_sets(meshes, original.skeleton)
+    a = joint_world_matrices(original, times)
+    b = joint_world_matrices(other, times)
+    rest = rest_world_matrices(original.skeleton)
+    mpu = meshes.meters_per_unit
+    worst = allowance = 0.0
+    for j, ps in sets.items():
+        if j < 0:
+            continue
+        # a point q (local frame, world metres) sits at L(t) P^-1 q: P is the rest world matrix's stretch
+        stretch = _polar(meshes.to_world[:3, :3] @ rest[j, :3, :3])[1] * mpu
+        unstretch = np.linalg.inv(stretch)
+        l0 = meshes.to_world[:3, :3] @ a[:, j, :3, :3] @ unstretch * mpu
+        l1 = meshes.to_world[:3, :3] @ b[:, j, :3, :3] @ unstretch * mpu
+        x0 = np.einsum("ij,tj->ti", meshes.to_world[:3, :3], a[:, j, :3, 3]) * mpu
+        x1 = np.einsum("ij,tj->ti", meshes.to_world[:3, :3], b[:, j, :3, 3]) * mpu
+        d = (x1 - x0)[:, None] + np.einsum("tij,nj->tni", l1 - l0, ps.points)
+        worst = max(worst, float(np.linalg.norm(d, axis=2).max()))
+        allowance = max(allowance, ps.radius_m * float(np.linalg.norm(l1 - l0, ord=2, axis=(1, 2)).max()))
+    return worst, allowance
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", ["CesiumMan.glb", "Fox.glb", "RiggedFigure.glb", "SimpleSkin.gltf"])
+def test_point_sets_bound_every_vertex(corpus: Path, rel: str) -> None:
+    """For a perturbed clip, no vertex moves farther than the worst point of the point sets (plus the stated
+    allowance for thinned hull vertices): the point sets are a bound on the mesh. Virtual points 10 cm from the
+    joints are not (that is issue 13's cause 2), and on Fox they miss by far."""
+    path = corpus / "gltf" / rel
+    doc = GltfDocument.open(path)
+    meshes = read_gltf_meshes(path)
+    clip = doc.animations.clips[0]
+    other = _perturbed(clip, 2.0, seed=13)
+    times = sample_times(clip, 200)
+    vertex = max(
+        float(np.linalg.norm(a - b, axis=2).max())
+        for a, b in zip(
+            mesh_world_positions(meshes, clip, times).values(),
+            mesh_world_positions(meshes, other, times).values(),
+            strict=True,
+        )
+    )
+    bound, allowance = _point_errors(meshes, clip, other, times)
+    assert vertex > 0
+    assert vertex <= bound + allowance + 1e-9
+    assert bound <= 1.0001 * vertex + allowance + 1e-9 or bound < 3 * vertex  # and it is not wildly loose
+
+
+def test_morph_scales_bound_weight_errors() -> None:
+    """A weight error dw moves a vertex by at most sum |dw_c| scale_c, through a node scale of 0.0254."""
+    from kfusd.mesh import Morph
+    from kfusd.model import Joint, Skeleton, Track
+
+    rng = np.random.default_rng(3)
+    skel = Skeleton([Joint("root", -1, scale=np.full(3, 0.0254)), Joint("m", 0, translation=np.array([1.0, 2, 3]))])
+    deltas = rng.normal(size=(3, 50, 3))
+    mesh = Mesh("m", rng.normal(size=(50, 3)), node=1, morph=Morph(deltas, 1, np.arange(3), np.zeros(3)))
+    ms = MeshSet([mesh])
+    scales = morph_scales(ms, skel)[1]
+    np.testing.assert_allclose(scales, 0.0254 * np.linalg.norm(deltas, axis=2).max(axis=1))
+    times = np.linspace(0, 1, 11)
+    w0 = rng.uniform(0, 1, size=(11, 3))
+    dw = rng.uniform(-1e-3, 1e-3, size=(11, 3))
+    clips = [Clip("c", skel, [Track("w", 1, Kind.WEIGHTS, times, w)]) for w in (w0, w0 + dw)]
+    pos = [skinned_world_positions(mesh, joint_world_matrices(c, times), morph_weights(mesh, c, times)) for c in clips]
+    moved = np.linalg.norm(pos[1] - pos[0], axis=2).max(axis=1)  # per time
+    assert np.all(moved <= np.abs(dw) @ scales + 1e-12)
+    assert np.any(moved > 0.5 * np.abs(dw) @ scales)
