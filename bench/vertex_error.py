@@ -1,0 +1,143 @@
+"""Issue 13's table with the real client: what kfusd reports beside what three.js r187 shows.
+
+For each file: ``kfusd compress IN -o OUT --max-error 1mm`` (the CLI, as a user runs it), then
+tests/node/three_vertices.mjs plays the original and the output with three.js (GLTFLoader + MeshoptDecoder,
+AnimationMixer) at every original key time and midpoint of every animation and compares every mesh vertex
+(skinned and morphed, ``getVertexPosition``) and every node in world space. Also printed: kfusd's own numpy
+playback of the vertices (:mod:`kfusd.mesh`) on the same times, which must agree with three.js.
+
+Files: the skinned and morphed corpus glTFs, a Mixamo-style scaled CesiumMan (skeleton under a 0.01 node,
+translations x100) and a rigid scene under a 0.0254 root, both built by tests/builders/scaled_rigs.py.
+
+    python bench/vertex_error.py [--max-error 1mm] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from builders.scaled_rigs import rigid_scaled_scene, scaled_cesium_man  # noqa: E402
+
+from kfusd.io.gltf import GltfDocument  # noqa: E402
+from kfusd.io.gltf_mesh import read_gltf_meshes  # noqa: E402
+from kfusd.mesh import mesh_world_positions  # noqa: E402
+
+CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
+NODE_MODULES = Path(os.environ.get("KFUSD_NODE_MODULES", ROOT / "tools" / "node_modules"))
+SCRIPT = ROOT / "tests" / "node" / "three_vertices.mjs"
+CORPUS_FILES = [
+    "CesiumMan.glb",
+    "Fox.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "AnimatedMorphCube.glb",
+    "MorphStressTest.glb",
+]
+
+
+def times_of(path: Path) -> dict[int, list[float]]:
+    """Every original key time and the midpoints between consecutive ones, per animation."""
+    out = {}
+    for a, clip in enumerate(GltfDocument.open(path).animations.clips):
+        keys = clip.sample_times()
+        out[a] = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2])).tolist()
+    return out
+
+
+def numpy_vertex_error(original: Path, reduced: Path, times: dict[int, list[float]]) -> float:
+    """kfusd's own playback (kfusd.mesh) of the worst vertex distance, metres."""
+    meshes = read_gltf_meshes(original)
+    a, b = GltfDocument.open(original).animations.clips, GltfDocument.open(reduced).animations.clips
+    worst = 0.0
+    for i, t in times.items():
+        pa = mesh_world_positions(meshes, a[i], np.asarray(t))
+        pb = mesh_world_positions(meshes, b[i], np.asarray(t))
+        for name in pa:
+            worst = max(worst, float(np.linalg.norm(pa[name] - pb[name], axis=2).max()))
+    return worst
+
+
+def run(path: Path, out_dir: Path, max_error: str) -> dict:
+    out = out_dir / f"{path.stem}.kf{path.suffix}"
+    report = out_dir / f"{path.stem}.report.json"
+    cmd = [sys.executable, "-m", "kfusd", "compress", str(path), "-o", str(out), "--max-error", max_error]
+    proc = subprocess.run(cmd + ["--report", str(report), "-q"], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"file": path.name, "error": proc.stderr.strip()[-300:]}
+    rep = json.loads(report.read_text())
+    weights = max((a["error"].get("weights", {}).get("max") or 0.0 for a in rep["animations"]), default=0.0)
+    times = times_of(path)
+    request = out_dir / f"{path.stem}.times.json"
+    request.write_text(json.dumps({str(a): t for a, t in times.items()}))
+    three = subprocess.run(
+        ["node", str(SCRIPT), str(NODE_MODULES), "compare", str(path), str(out), str(request), "--normalize-keys"],
+        capture_output=True,
+        text=True,
+    )
+    if three.returncode != 0:
+        return {"file": path.name, "error": three.stderr.strip()[-300:]}
+    cmp = json.loads(three.stdout)
+    worst = max(cmp["animations"], key=lambda a: a["vertex"]["max_m"])["vertex"]
+    return {
+        "file": path.name,
+        "reported_mm": rep["summary"]["max_position_error_mm"],
+        "reported_weights": weights,
+        "keys": f"{rep['keys_before']} -> {rep['keys_after']}",
+        "three_vertex_mm": cmp["vertex_max_m"] * 1e3,
+        "three_vertex_at": f"{worst['mesh']} v{worst['vertex']} t={worst['time']:.4g}s" if worst["mesh"] else "-",
+        "three_joint_mm": cmp["joint_max_m"] * 1e3,
+        "three_node_mm": cmp["node_max_m"] * 1e3,
+        "numpy_vertex_mm": numpy_vertex_error(path, out, times) * 1e3,
+        "samples": sum(a["samples"] for a in cmp["animations"]),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--max-error", default="1mm")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="kfusd-vertex-") as tmp:
+        tmp_dir = Path(tmp)
+        files = [CORPUS / "gltf" / f for f in CORPUS_FILES]
+        files.append(scaled_cesium_man(CORPUS / "gltf" / "CesiumMan.glb", tmp_dir / "CesiumMan_Armature001.glb"))
+        files.append(rigid_scaled_scene(tmp_dir / "RigidInches.glb"))
+        rows = []
+        for f in files:
+            out_dir = tmp_dir / f.stem
+            out_dir.mkdir(exist_ok=True)
+            rows.append(run(f, out_dir, args.max_error))
+            print(json.dumps(rows[-1]), file=sys.stderr)
+    head = "| file | keys | kfusd reports | three.js: worst vertex | at | three.js: worst joint (node) "
+    head += "| numpy: worst vertex |"
+    print(head)
+    print("|" + "---|" * 7)
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['file']} | failed: {r['error']} |||||")
+            continue
+        rep = f"{r['reported_mm']:.3f} mm" + (f", weight {r['reported_weights']:.4g}" if r["reported_weights"] else "")
+        print(
+            f"| {r['file']} | {r['keys']} | {rep} | {r['three_vertex_mm']:.3f} mm | {r['three_vertex_at']} "
+            f"| {r['three_joint_mm']:.3f} mm ({r['three_node_mm']:.3f} mm) | {r['numpy_vertex_mm']:.3f} mm |"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
