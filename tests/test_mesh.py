@@ -194,3 +194,169 @@ def test_morph_scales_bound_weight_errors() -> None:
     moved = np.linalg.norm(pos[1] - pos[0], axis=2).max(axis=1)  # per time
     assert np.all(moved <= np.abs(dw) @ scales + 1e-12)
     assert np.any(moved > 0.5 * np.abs(dw) @ scales)
+
+
+# --------------------------------------------------------------------------------------------- USD vs UsdSkel
+
+SKINNED_USD = [
+    "CesiumMan.usdz",
+    "RiggedSimple.usdz",
+    "RiggedFigure.usdz",
+    "openusd_skinnedArm.usda",
+    "openusd_bakeSkinning_lbs.usda",
+    "openusd_bakeSkinning_blendshapesWithNormals.usda",
+    "SoC-ElephantWithMonochord.usdc",
+]
+QUERIED_USD = [f for f in SKINNED_USD if "blendshapes" not in f]  # that one has no joints: baked only
+BAKED_USD = SKINNED_USD[:-1]
+LOOSE_USD = {"openusd_skinnedArm.usda": 5e-5}
+"""Relative tolerances where a file's rotation keys are not unit length (skinnedArm authors (0.7071, 0.7071, 0, 0):
+UsdSkel plays it as it is, kfusd's reader normalizes it), else 1e-5 (UsdSkel skins in float32)."""
+"""Files where ``UsdSkel.BakeSkinning`` is checked too (on the Elephant its baked samples disagree with UsdSkel's
+own skinning query by up to 13 % of the model's size; see test_usd_skinning_equals_usdskel_query)."""
+
+
+def _usd_clip_meshes(path: Path):
+    from kfusd.io.usd import UsdDocument
+    from kfusd.io.usd_mesh import read_stage_meshes
+
+    doc = UsdDocument.open(path)
+    sets, _ = read_stage_meshes(doc.stage)
+    return doc, sets
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", QUERIED_USD)
+def test_usd_skinning_equals_usdskel_query(corpus: Path, rel: str) -> None:
+    """kfusd's skinning of every skinned mesh at the original times equals UsdSkel's own (SkinningQuery.
+    ComputeSkinnedPoints with the SkeletonQuery's skinning transforms, blend shapes through BlendShapeQuery),
+    in skeleton space."""
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    doc, sets = _usd_clip_meshes(corpus / "usd" / rel)
+    tol = LOOSE_USD.get(rel, 1e-5)
+    stage = doc.stage
+    tcps = stage.GetTimeCodesPerSecond()
+    cache = UsdSkel.Cache()
+    compared = 0
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdSkel.Root):
+            continue
+        cache.Populate(UsdSkel.Root(prim), Usd.PrimDefaultPredicate)
+        for binding in cache.ComputeSkelBindings(UsdSkel.Root(prim), Usd.PrimDefaultPredicate):
+            sq = cache.GetSkelQuery(binding.GetSkeleton())
+            clip_name = str(sq.GetAnimQuery().GetPrim().GetPath())
+            clip = next(c for c in doc.animations.clips if c.name == clip_name)
+            ms = sets[clip_name]
+            by_key = {m.key: m for m in ms.meshes}
+            times = sample_times(clip, 30)
+            mats = joint_world_matrices(clip, times)
+            for query in binding.GetSkinningTargets():
+                mesh = by_key.get(str(query.GetPrim().GetPath()))
+                if mesh is None or not query.GetPrim().IsA(UsdGeom.PointBased) or mesh.skin is None:
+                    continue
+                weights = morph_weights(mesh, clip, times)
+                ours = skinned_world_positions(mesh, mats, weights)
+                for i, t in enumerate(times):
+                    code = float(t * tcps)
+                    pts = mesh.positions.copy()
+                    if weights is not None:
+                        pts = pts + np.einsum("k,kvc->vc", weights[i], mesh.morph.deltas)
+                    vt = Vt.Vec3fArray.FromNumpy(pts.astype(np.float32))
+                    assert query.ComputeSkinnedPoints(sq.ComputeSkinningTransforms(code), vt, code)
+                    theirs = np.asarray(vt, dtype=np.float64)
+                    size = float(np.ptp(theirs, axis=0).max())
+                    np.testing.assert_allclose(ours[i], theirs, rtol=0, atol=tol * size, err_msg=f"{rel} {t}")
+                    compared += theirs.size
+    assert compared > 0
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", BAKED_USD)
+def test_usd_world_vertices_equal_usdskel_bake(corpus: Path, rel: str) -> None:
+    """World positions (metres) of every deformed prim equal ``UsdSkel.BakeSkinning`` on a copy of the stage
+    (baked into its session layer) at the original sample times: joints, geomBindTransform, blend shapes,
+    rigid (constant) influences, implicit prims by their extent, metersPerUnit and xforms above."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel
+
+    path = corpus / "usd" / rel
+    doc, sets = _usd_clip_meshes(path)
+    tol = LOOSE_USD.get(rel, 2e-6)
+    stage = Usd.Stage.Open(str(path))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    tcps = stage.GetTimeCodesPerSecond()
+    compared = 0
+    for clip in doc.animations.clips:
+        ms = sets[clip.name]
+        codes = clip.sample_times() * tcps
+        assert UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(codes.min()), float(codes.max())))
+        ours = mesh_world_positions(ms, clip, codes / tcps)
+        for mesh in ms.meshes:
+            prim = stage.GetPrimAtPath(mesh.key)
+            if not prim.IsA(UsdGeom.PointBased):
+                continue
+            pb = UsdGeom.PointBased(prim)
+            for i, code in enumerate(codes):
+                pts = np.asarray(pb.GetPointsAttr().Get(float(code)), dtype=np.float64)
+                m = np.array(pb.ComputeLocalToWorldTransform(float(code))).reshape(4, 4)
+                world = (np.c_[pts, np.ones(len(pts))] @ m)[:, :3] * ms.meters_per_unit
+                size = float(np.ptp(world, axis=0).max())
+                np.testing.assert_allclose(ours[mesh.name][i], world, rtol=0, atol=tol * size, err_msg=mesh.key)
+                compared += world.size
+    assert compared > 0
+
+
+# --------------------------------------------------------------------------------------------- scaled rigs
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+def test_mixamo_scaled_cesium_man_plays_identically(corpus: Path, node_modules: Path, tmp_path: Path) -> None:
+    """The 0.01-armature copy (translations x100, inverse binds scaled) looks the same in three.js and in kfusd."""
+    from builders.scaled_rigs import scaled_cesium_man
+
+    src = corpus / "gltf" / "CesiumMan.glb"
+    scaled = scaled_cesium_man(src, tmp_path / "CesiumMan_Armature.glb")
+    proc = subprocess.run(
+        ["node", str(VERTICES), str(node_modules), "compare", str(src), str(scaled)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["vertex_max_m"] < 1e-6
+    a, b = GltfDocument.open(src).animations.clips[0], GltfDocument.open(scaled).animations.clips[0]
+    times = sample_times(a, 60)
+    pa = mesh_world_positions(read_gltf_meshes(src), a, times)
+    pb = mesh_world_positions(read_gltf_meshes(scaled), b, times)
+    for name in pa:
+        np.testing.assert_allclose(pb[name], pa[name], rtol=0, atol=1e-6)
+    # the point sets are in world metres: the same in both files
+    sa = joint_point_sets(read_gltf_meshes(src), a.skeleton)
+    sb = joint_point_sets(read_gltf_meshes(scaled), b.skeleton)
+    ja = {a.skeleton.names[j]: s for j, s in sa.items()}
+    jb = {b.skeleton.names[j]: s for j, s in sb.items()}
+    assert ja.keys() == jb.keys()
+    for name in ja:
+        np.testing.assert_allclose(np.sort(jb[name].points, axis=0), np.sort(ja[name].points, axis=0), atol=1e-6)
+
+
+@pytest.mark.node
+def test_rigid_scene_in_inches_plays_as_three_js(node_modules: Path, tmp_path: Path) -> None:
+    from builders.scaled_rigs import rigid_scaled_scene
+
+    path = rigid_scaled_scene(tmp_path / "inches.glb")
+    doc = GltfDocument.open(path)
+    meshes = read_gltf_meshes(path)
+    clip = doc.animations.clips[0]
+    times = sample_times(clip, 60)
+    played = three_vertices(node_modules, path, {0: times}, tmp_path)[0]
+    ours = mesh_world_positions(meshes, clip, times)
+    by_key = {m.key: m.name for m in meshes.meshes}
+    for pm in played["meshes"]:
+        theirs = np.asarray(pm["positions"]).reshape(len(times), -1, 3)
+        np.testing.assert_allclose(ours[by_key[pm["key"]]], theirs, rtol=0, atol=1e-7)
+    sets = joint_point_sets(meshes, clip.skeleton)
+    hand = clip.skeleton.names.index("Hand")
+    # the hand box is 10 inches wide: its points lie 5 in = 0.127 m from the joint along x, in metres
+    assert np.isclose(np.abs(sets[hand].points[:, 0]).max(), 5 * 0.0254)
