@@ -403,3 +403,36 @@ def morph_scales(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int | str, np.nd
             scale = np.maximum(np.pad(prev, (0, n - len(prev))), np.pad(scale, (0, n - size)))
         out[morph.channel] = scale
     return out
+
+
+@dataclass
+class VertexError:
+    """The worst vertex distance between two playbacks of the same meshes."""
+
+    max_m: float
+    """Metres (0 when there are no meshes or times)."""
+    mesh: str | None
+    """``Mesh.name`` of the worst vertex."""
+    vertex: int | None
+    """Its index in the mesh."""
+    time: float | None
+    """Seconds."""
+
+
+def vertex_error(mesh_set: MeshSet, original: Clip, reduced: Clip, times: np.ndarray) -> VertexError:
+    """The largest world distance (metres) of any vertex of ``mesh_set`` between ``original`` and ``reduced``
+    played at ``times`` (seconds), with the format's interpolation and no storage rounding (pass the stored clip
+    to measure what a player decodes). Meshes are played one at a time (memory: one mesh x times)."""
+    times = np.asarray(times, dtype=np.float64)
+    worst = VertexError(0.0, None, None, None)
+    if not len(times):
+        return worst
+    ma, mb = joint_world_matrices(original, times), joint_world_matrices(reduced, times)
+    for mesh in mesh_set.meshes:
+        pa = skinned_world_positions(mesh, ma, morph_weights(mesh, original, times), mesh_set.to_world)
+        pb = skinned_world_positions(mesh, mb, morph_weights(mesh, reduced, times), mesh_set.to_world)
+        d = np.linalg.norm(pa - pb, axis=2) * mesh_set.meters_per_unit
+        if d.size and float(d.max()) > worst.max_m:
+            t, v = np.unravel_index(int(np.argmax(d)), d.shape)
+            worst = VertexError(float(d[t, v]), mesh.name, int(v), float(times[t]))
+    return worst

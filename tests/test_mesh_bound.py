@@ -1,0 +1,143 @@
+"""Issue 13's acceptance, measured as a user sees it: ``kfusd compress IN -o OUT --max-error 1mm``, then every
+mesh vertex of the output played against the input at every original key time (within 1 mm) and midpoint
+(within 1.05 mm), in world metres.
+
+The playback is :mod:`kfusd.mesh` on the files as written (decoded as a player decodes them); tests/test_mesh.py
+shows it equals three.js r187 (glTF) and UsdSkel (USD). Files marked ``TODAY_FAILS`` exceed the bound with the
+joints-and-virtual-points metric (issue 13's causes: vertices far from joints, node scales above the skeleton,
+weight errors times large morph displacements); they are strict xfails, so the day the metric becomes
+mesh-aware they pass and the marks must go.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kfusd.io.gltf import GltfDocument
+from kfusd.io.gltf_mesh import read_gltf_meshes
+from kfusd.mesh import vertex_error
+from kfusd.model import Clip
+
+BOUND_M = 1e-3
+MIDPOINT_SLACK = 1.05
+
+TODAY_FAILS = {
+    "CesiumMan.glb": "2.27 mm: skin vertices lie farther from their joints than the 10 cm virtual points",
+    "Fox.glb": "262 mm: a 60 m fox, fur metres away from its joints",
+    "RiggedSimple.glb": "3.99 mm: a 9 m cylinder on two joints",
+    "AnimatedMorphCube.glb": "1.89 mm: weight error 0.001 times a 1.9 m morph displacement",
+    "CesiumMan_Armature.glb": "60.9 mm: virtual points in the 0.01 armature's units",
+    "RigidInches.glb": "44 mm: rigid boxes under a 0.0254 root",
+    "RiggedSimple.usdz": "3.99 mm: the same cylinder through UsdSkel",
+}
+
+
+def _xfail_today(name: str) -> list:
+    reason = TODAY_FAILS.get(name)
+    return (
+        [
+            pytest.mark.xfail(
+                strict=True, raises=AssertionError, reason=f"issue 13 (metric not mesh-aware yet): {reason}"
+            )
+        ]
+        if reason
+        else []
+    )
+
+
+def _times(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
+    keys = clip.sample_times()
+    return keys, (keys[1:] + keys[:-1]) / 2
+
+
+def _compress(src: Path, dest: Path) -> None:
+    cmd = [sys.executable, "-m", "kfusd", "compress", str(src), "-o", str(dest), "--max-error", "1mm", "-q"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def _assert_within(meshes, original: list[Clip], reduced: list[Clip]) -> None:
+    by_name = {c.name: c for c in reduced}
+    for clip in original:
+        keys, mids = _times(clip)
+        mesh_set = meshes[clip.name] if isinstance(meshes, dict) else meshes
+        at_keys = vertex_error(mesh_set, clip, by_name[clip.name], keys)
+        between = vertex_error(mesh_set, clip, by_name[clip.name], mids)
+        assert at_keys.max_m <= BOUND_M * (1 + 1e-6), (clip.name, at_keys)
+        assert between.max_m <= BOUND_M * MIDPOINT_SLACK, (clip.name, between)
+
+
+GLTF_FILES = [
+    "CesiumMan.glb",
+    "Fox.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "AnimatedMorphCube.glb",
+    "MorphStressTest.glb",
+]
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", [pytest.param(f, marks=_xfail_today(f)) for f in GLTF_FILES])
+def test_gltf_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) -> None:
+    src = corpus / "gltf" / rel
+    out = tmp_path / f"out{src.suffix}"
+    _compress(src, out)
+    _assert_within(
+        read_gltf_meshes(src), GltfDocument.open(src).animations.clips, GltfDocument.open(out).animations.clips
+    )
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_xfail_today(n)) for n in ("CesiumMan_Armature.glb",)])
+def test_mixamo_scaled_vertices_within_the_bound(corpus: Path, tmp_path: Path, name: str) -> None:
+    from builders.scaled_rigs import scaled_cesium_man
+
+    src = scaled_cesium_man(corpus / "gltf" / "CesiumMan.glb", tmp_path / name)
+    out = tmp_path / "out.glb"
+    _compress(src, out)
+    _assert_within(
+        read_gltf_meshes(src), GltfDocument.open(src).animations.clips, GltfDocument.open(out).animations.clips
+    )
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_xfail_today(n)) for n in ("RigidInches.glb",)])
+def test_rigid_scaled_scene_within_the_bound(tmp_path: Path, name: str) -> None:
+    from builders.scaled_rigs import rigid_scaled_scene
+
+    src = rigid_scaled_scene(tmp_path / name)
+    out = tmp_path / "out.glb"
+    _compress(src, out)
+    _assert_within(
+        read_gltf_meshes(src), GltfDocument.open(src).animations.clips, GltfDocument.open(out).animations.clips
+    )
+
+
+USD_FILES = [
+    "CesiumMan.usdz",
+    "RiggedSimple.usdz",
+    "RiggedFigure.usdz",
+    "openusd_skinnedArm.usda",
+    "openusd_bakeSkinning_lbs.usda",
+    "openusd_bakeSkinning_blendshapesWithNormals.usda",
+]
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", [pytest.param(f, marks=_xfail_today(f)) for f in USD_FILES])
+def test_usd_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) -> None:
+    from kfusd.io.usd import UsdDocument
+    from kfusd.io.usd_mesh import read_stage_meshes
+
+    src = corpus / "usd" / rel
+    out = tmp_path / f"out{src.suffix}"
+    _compress(src, out)
+    original = UsdDocument.open(src)
+    meshes, _ = read_stage_meshes(original.stage)
+    _assert_within(meshes, original.animations.clips, UsdDocument.open(out).animations.clips)
