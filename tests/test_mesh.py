@@ -360,3 +360,48 @@ def test_rigid_scene_in_inches_plays_as_three_js(node_modules: Path, tmp_path: P
     hand = clip.skeleton.names.index("Hand")
     # the hand box is 10 inches wide: its points lie 5 in = 0.127 m from the joint along x, in metres
     assert np.isclose(np.abs(sets[hand].points[:, 0]).max(), 5 * 0.0254)
+
+
+# --------------------------------------------------------------------------------------------- quantized, compressed
+
+
+def _gltfpack(node_modules: Path, src: Path, out: Path, *flags: str) -> Path:
+    cmd = ["node", str(node_modules / "gltfpack" / "cli.js"), "-i", str(src), "-o", str(out), *flags]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("rel", ["CesiumMan.glb", "Fox.glb", "MorphStressTest.glb"])
+def test_quantized_meshes_equal_three_js(corpus: Path, node_modules: Path, tmp_path: Path, rel: str) -> None:
+    """gltfpack's default output (KHR_mesh_quantization: normalized integer positions, weights and morph deltas,
+    dequantizing node transforms) skins in kfusd as in three.js."""
+    path = _gltfpack(node_modules, corpus / "gltf" / rel, tmp_path / f"q_{Path(rel).stem}.glb")
+    assert "KHR_mesh_quantization" in GltfDocument.open(path)._container.doc.get("extensionsUsed", [])
+    meshes = read_gltf_meshes(path)
+    assert meshes.complete, meshes.notes
+    doc = GltfDocument.open(path)
+    times = {a: sample_times(c, 20) for a, c in enumerate(doc.animations.clips)}
+    played = three_vertices(node_modules, path, times, tmp_path)
+    by_key = {m.key: m for m in meshes.meshes}
+    for a, clip in enumerate(doc.animations.clips):
+        ours = mesh_world_positions(meshes, clip, times[a])
+        for pm in played[a]["meshes"]:
+            theirs = np.asarray(pm["positions"]).reshape(len(times[a]), -1, 3)
+            size = float(np.ptp(theirs.reshape(-1, 3), axis=0).max())
+            np.testing.assert_allclose(ours[by_key[pm["key"]].name], theirs, rtol=0, atol=2e-6 * size)
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+def test_meshopt_meshes_are_noted_as_unread(corpus: Path, node_modules: Path, tmp_path: Path) -> None:
+    """A meshopt-compressed file with fallback buffers: three.js (with MeshoptDecoder) draws it, kfusd cannot
+    decode its meshes and says so (the set is incomplete: the bound falls back to joints)."""
+    path = _gltfpack(node_modules, corpus / "gltf" / "CesiumMan.glb", tmp_path / "mo.glb", "-c", "-cf")
+    meshes = read_gltf_meshes(path)
+    assert not meshes.complete
+    assert any("EXT_meshopt_compression" in n for n in meshes.notes), meshes.notes
+    played = three_vertices(node_modules, path, {0: np.array([0.5])}, tmp_path)
+    assert sum(m["count"] for m in played[0]["meshes"]) > 1000
