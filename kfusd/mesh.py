@@ -436,3 +436,43 @@ def vertex_error(mesh_set: MeshSet, original: Clip, reduced: Clip, times: np.nda
             t, v = np.unravel_index(int(np.argmax(d)), d.shape)
             worst = VertexError(float(d[t, v]), mesh.name, int(v), float(times[t]))
     return worst
+
+
+def point_arrays(
+    mesh_set: MeshSet, clip: Clip, max_points: int = DEFAULT_MAX_POINTS
+) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, np.ndarray]]:
+    """The mesh bound for one clip in the shape of the metric's point-set seam (``kfusd.points.PointSet(local,
+    weight, morph_scale_m)``): per joint of ``clip.skeleton`` the points (N_j, 3) in the joint's local frame in
+    **joint-local units** (``world = L_j @ p + t_j`` in scene units), their weights (N_j,), and per weights-track
+    id of ``clip`` the metres per unit weight of each component (:func:`morph_scales`).
+
+    Every joint gets its origin; a joint that moves a mesh gets its :func:`joint_point_sets` points too (the hull,
+    converted back from world metres through the rest stretch). Weights are all 1: a skinned vertex's error is
+    ``|sum_i w_i dM_i p| <= max_i |dM_i p|`` (the skin weights sum to 1), so the bound is the unweighted largest
+    point error. Multiplying each point's error by its skin weight would bound only ``max_i w_i |dM_i p|``, which
+    can be up to (influences per vertex) times smaller than the vertex's error."""
+    skeleton = clip.skeleton
+    sets = joint_point_sets(mesh_set, skeleton, max_points)
+    rest = rest_world_matrices(skeleton)
+    local: list[np.ndarray] = []
+    for j in range(len(skeleton)):
+        pts = [np.zeros((1, 3))]
+        ps = sets.get(j)
+        if ps is not None:
+            stretch = _polar(mesh_set.to_world[:3, :3] @ rest[j, :3, :3])[1] * mesh_set.meters_per_unit
+            pts.append(np.linalg.solve(stretch, ps.points.T).T)
+        local.append(np.concatenate(pts))
+    weight = [np.ones(len(p)) for p in local]
+    scales = morph_scales(mesh_set, skeleton)
+    morph: dict[str, np.ndarray] = {}
+    for track in clip.tracks:
+        if track.kind != Kind.WEIGHTS:
+            continue
+        scale = scales.get(track.id) if track.id in scales else scales.get(track.joint)
+        if scale is None:
+            continue
+        out = np.zeros(track.components)
+        n = min(len(scale), track.components)
+        out[:n] = scale[:n]
+        morph[track.id] = out
+    return local, weight, morph

@@ -405,3 +405,101 @@ def test_meshopt_meshes_are_noted_as_unread(corpus: Path, node_modules: Path, tm
     assert any("EXT_meshopt_compression" in n for n in meshes.notes), meshes.notes
     played = three_vertices(node_modules, path, {0: np.array([0.5])}, tmp_path)
     assert sum(m["count"] for m in played[0]["meshes"]) > 1000
+
+
+# --------------------------------------------------------------------------------------------- the metric's seam
+
+
+def _seam_bound(clip: Clip, other: Clip, local: list[np.ndarray], morph: dict[str, np.ndarray], times) -> float:
+    """What a metric built on the point-set seam computes: per time the largest world distance (metres, scene
+    units times ``error_meters_per_unit``) of any joint's points ``L_j @ p + t_j``, plus the morph term
+    ``sum_c |dw_c| * scale_c`` of each weights track; the largest over times."""
+    from kfusd.interpolate import evaluate
+
+    a, b = joint_world_matrices(clip, times), joint_world_matrices(other, times)
+    per_time = np.zeros(len(times))
+    for j, pts in enumerate(local):
+        d = np.einsum("tij,nj->tni", b[:, j, :3, :3] - a[:, j, :3, :3], pts) + (
+            b[:, j, None, :3, 3] - a[:, j, None, :3, 3]
+        )
+        per_time = np.maximum(per_time, np.linalg.norm(d, axis=2).max(axis=1) * clip.skeleton.error_meters_per_unit)
+    by_id = {t.id: t for t in other.tracks}
+    for track in clip.tracks:
+        if track.id in morph:
+            dw = np.abs(evaluate(track, times) - evaluate(by_id[track.id], times))
+            per_time = per_time + dw @ morph[track.id]
+    return float(per_time.max())
+
+
+def _seam_case(corpus: Path, tmp_path: Path, case: str):
+    from builders.scaled_rigs import rigid_scaled_scene, scaled_cesium_man
+
+    if case == "CesiumMan_Armature.glb":
+        path = scaled_cesium_man(corpus / "gltf" / "CesiumMan.glb", tmp_path / case)
+    elif case == "RigidInches.glb":
+        path = rigid_scaled_scene(tmp_path / case)
+    elif case.endswith((".usdz", ".usda")):
+        doc, sets = _usd_clip_meshes(corpus / "usd" / case)
+        return [(c, sets[c.name]) for c in doc.animations.clips]
+    else:
+        path = corpus / "gltf" / case
+    meshes = read_gltf_meshes(path)
+    return [(c, meshes) for c in GltfDocument.open(path).animations.clips]
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize(
+    "case",
+    [
+        "CesiumMan.glb",
+        "Fox.glb",
+        "CesiumMan_Armature.glb",
+        "RigidInches.glb",
+        "AnimatedMorphCube.glb",
+        "MorphStressTest.glb",
+        "RiggedSimple.usdz",
+        "openusd_bakeSkinning_lbs.usda",
+    ],
+)
+def test_point_arrays_bound_every_vertex_as_the_metric_measures_them(corpus: Path, tmp_path: Path, case: str) -> None:
+    """``point_arrays`` in the seam's shape (joint-local units, weights 1, morph metres per weight) bounds the
+    worst vertex of a perturbed clip, measured the way the metric measures points, under node scales, a 0.01
+    armature, a 0.0254 root, metersPerUnit 0.01 and morphs; and, with at most 2 morph targets, it is not loose by
+    more than 3x."""
+    from kfusd.mesh import point_arrays, vertex_error
+
+    checked = 0
+    for clip, meshes in _seam_case(corpus, tmp_path, case)[:1]:
+        other = _perturbed(clip, 1.0, seed=5)
+        times = sample_times(clip, 120)
+        local, weight, morph = point_arrays(meshes, clip)
+        assert all(np.all(w == 1.0) for w in weight)
+        assert len(local) == len(clip.skeleton)
+        actual = vertex_error(meshes, clip, other, times)
+        bound = _seam_bound(clip, other, local, morph, times)
+        allowance = _point_errors(meshes, clip, other, times)[1]  # hull vertices thinned beyond 64 per joint
+        assert actual.max_m > 0
+        assert actual.max_m <= bound * (1 + 1e-9) + allowance, (actual, bound)
+        if all(len(m) <= 2 for m in morph.values()):
+            # per-target scales add up over targets (MorphStressTest: 8 targets all off by 0.01 give a 6x bound)
+            assert bound < 3 * actual.max_m + 1e-9, (actual, bound)
+        checked += 1
+    assert checked
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("case", ["Fox.glb", "RigidInches.glb"])
+def test_virtual_points_in_local_units_do_not_bound_the_mesh(corpus: Path, tmp_path: Path, case: str) -> None:
+    """Issue 13's causes 2 (Fox: fur metres from its joints) and 1 (inches: 10 cm in local units is 2.54 mm) in
+    numbers: today's points (the joint and 10 cm along its local axes, in local
+    units) underestimate the worst vertex of the same perturbed clip, while the mesh point arrays bound it."""
+    from kfusd.mesh import point_arrays, vertex_error
+
+    clip, meshes = _seam_case(corpus, tmp_path, case)[0]
+    other = _perturbed(clip, 1.0, seed=7)
+    times = sample_times(clip, 120)
+    virtual = [np.vstack([np.zeros(3), 0.1 * np.eye(3)]) / clip.skeleton.error_meters_per_unit] * len(clip.skeleton)
+    actual = vertex_error(meshes, clip, other, times).max_m
+    assert _seam_bound(clip, other, virtual, {}, times) < actual
+    local, _, morph = point_arrays(meshes, clip)
+    assert _seam_bound(clip, other, local, morph, times) >= actual * (1 - 1e-9)
