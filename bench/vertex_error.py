@@ -7,7 +7,9 @@ AnimationMixer) at every original key time and midpoint of every animation and c
 playback of the vertices (:mod:`kfusd.mesh`) on the same times, which must agree with three.js.
 
 Files: the skinned and morphed corpus glTFs, a Mixamo-style scaled CesiumMan (skeleton under a 0.01 node,
-translations x100) and a rigid scene under a 0.0254 root, both built by tests/builders/scaled_rigs.py.
+translations x100) and a rigid scene under a 0.0254 root, both built by tests/builders/scaled_rigs.py. Then the
+skinned corpus USD files, whose vertices are played by kfusd.mesh (equal to UsdSkel's own skinning, see
+tests/test_mesh.py) at every original sample time and midpoint.
 
     python bench/vertex_error.py [--max-error 1mm] [--json OUT.json]
 """
@@ -37,6 +39,13 @@ from kfusd.mesh import mesh_world_positions  # noqa: E402
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 NODE_MODULES = Path(os.environ.get("KFUSD_NODE_MODULES", ROOT / "tools" / "node_modules"))
 SCRIPT = ROOT / "tests" / "node" / "three_vertices.mjs"
+USD_FILES = [
+    "CesiumMan.usdz",
+    "RiggedSimple.usdz",
+    "RiggedFigure.usdz",
+    "openusd_bakeSkinning_lbs.usda",
+    "SoC-ElephantWithMonochord.usdc",
+]
 CORPUS_FILES = [
     "CesiumMan.glb",
     "Fox.glb",
@@ -105,6 +114,42 @@ def run(path: Path, out_dir: Path, max_error: str) -> dict:
     }
 
 
+def run_usd(path: Path, out_dir: Path, max_error: str) -> list[dict]:
+    """One row per SkelAnimation: kfusd's reported error and the worst vertex of its skinned meshes."""
+    from kfusd.io.usd import UsdDocument
+    from kfusd.io.usd_mesh import read_stage_meshes
+    from kfusd.mesh import vertex_error
+
+    out = out_dir / f"{path.stem}.kf{path.suffix}"
+    report = out_dir / f"{path.stem}.report.json"
+    cmd = [sys.executable, "-m", "kfusd", "compress", str(path), "-o", str(out), "--max-error", max_error]
+    proc = subprocess.run(cmd + ["--report", str(report), "-q"], capture_output=True, text=True)
+    if proc.returncode != 0:
+        return [{"file": path.name, "error": proc.stderr.strip()[-300:]}]
+    rep = {a["name"]: a for a in json.loads(report.read_text())["animations"]}
+    original, reduced = UsdDocument.open(path), UsdDocument.open(out)
+    meshes, _ = read_stage_meshes(original.stage)
+    rows = []
+    for clip in original.animations.clips:
+        other = next(c for c in reduced.animations.clips if c.name == clip.name)
+        keys = clip.sample_times()
+        times = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2]))
+        worst = vertex_error(meshes[clip.name], clip, other, times)
+        a = rep[clip.name]
+        rows.append(
+            {
+                "file": f"{path.name} {'/'.join(clip.name.rsplit('/', 2)[-2:])}",
+                "keys": f"{a['keys_before']} -> {a['keys_after']}",
+                "reported_mm": (a["error"].get("position_mm") or {}).get("max") or 0.0,
+                "vertex_mm": worst.max_m * 1e3,
+                "vertex_at": f"{worst.mesh.rsplit('/', 1)[-1]} v{worst.vertex} t={worst.time:.4g}s"
+                if worst.mesh
+                else "-",
+            }
+        )
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--max-error", default="1mm")
@@ -121,6 +166,12 @@ def main() -> int:
             out_dir.mkdir(exist_ok=True)
             rows.append(run(f, out_dir, args.max_error))
             print(json.dumps(rows[-1]), file=sys.stderr)
+        usd_rows = []
+        for name in USD_FILES:
+            out_dir = tmp_dir / ("usd-" + Path(name).stem)
+            out_dir.mkdir(exist_ok=True)
+            usd_rows += run_usd(CORPUS / "usd" / name, out_dir, args.max_error)
+            print(json.dumps(usd_rows[-1]), file=sys.stderr)
     head = "| file | keys | kfusd reports | three.js: worst vertex | at | three.js: worst joint (node) "
     head += "| numpy: worst vertex |"
     print(head)
@@ -134,8 +185,16 @@ def main() -> int:
             f"| {r['file']} | {r['keys']} | {rep} | {r['three_vertex_mm']:.3f} mm | {r['three_vertex_at']} "
             f"| {r['three_joint_mm']:.3f} mm ({r['three_node_mm']:.3f} mm) | {r['numpy_vertex_mm']:.3f} mm |"
         )
+    print()
+    print("| USD file, clip | keys | kfusd reports | UsdSkel (kfusd.mesh): worst vertex | at |")
+    print("|" + "---|" * 5)
+    for r in usd_rows:
+        if "error" in r:
+            print(f"| {r['file']} | failed: {r['error']} ||||")
+            continue
+        print(f"| {r['file']} | {r['keys']} | {r['reported_mm']:.3f} mm | {r['vertex_mm']:.3f} mm | {r['vertex_at']} |")
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+        args.json.write_text(json.dumps({"gltf": rows, "usd": usd_rows}, indent=1))
     return 0
 
 
