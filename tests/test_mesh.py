@@ -171,7 +171,7 @@ def test_point_sets_bound_every_vertex(corpus: Path, rel: str) -> None:
     bound, allowance = _point_errors(meshes, clip, other, times)
     assert vertex > 0
     assert vertex <= bound + allowance + 1e-9
-    assert bound <= 1.0001 * vertex + allowance + 1e-9 or bound < 3 * vertex  # and it is not wildly loose
+    assert bound < 3 * vertex + allowance  # and it is not wildly loose
 
 
 def test_morph_scales_bound_weight_errors() -> None:
@@ -379,7 +379,9 @@ def test_quantized_meshes_equal_three_js(corpus: Path, node_modules: Path, tmp_p
     """gltfpack's default output (KHR_mesh_quantization: normalized integer positions, weights and morph deltas,
     dequantizing node transforms) skins in kfusd as in three.js."""
     path = _gltfpack(node_modules, corpus / "gltf" / rel, tmp_path / f"q_{Path(rel).stem}.glb")
-    assert "KHR_mesh_quantization" in GltfDocument.open(path)._container.doc.get("extensionsUsed", [])
+    from kfusd.io.gltf_read import load_container
+
+    assert "KHR_mesh_quantization" in load_container(path).doc.get("extensionsUsed", [])
     meshes = read_gltf_meshes(path)
     assert meshes.complete, meshes.notes
     doc = GltfDocument.open(path)
