@@ -476,3 +476,36 @@ def point_arrays(
         out[:n] = scale[:n]
         morph[track.id] = out
     return local, weight, morph
+
+
+def morph_uniform_scales(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int | str, float]:
+    """Per weights channel: the metres a vertex moves at most when every component's weight is off by at most 1,
+    ``max_v sum_k |delta_k(v)|`` through the same scales as :func:`morph_scales`. A uniform weight error bound
+    ``eps`` then keeps every vertex within ``eps`` times this; it is at most ``sum(morph_scales(...))`` and much
+    smaller where targets move different vertices (MorphStressTest: 1.0 m against 8.0 m)."""
+    rest = rest_world_matrices(skeleton)
+    out: dict[int | str, float] = {}
+    for mesh in mesh_set.meshes:
+        morph = mesh.morph
+        if morph is None or not len(morph.deltas):
+            continue
+        lengths = np.linalg.norm(morph.deltas, axis=2)  # (K, V)
+        if mesh.skin is not None:
+            skin = mesh.skin
+            lin = (
+                mesh_set.to_world[:3, :3]
+                @ rest[skin.joints, :3, :3]
+                @ skin.inverse_bind[:, :3, :3]
+                @ skin.bind_shape[:3, :3]
+            )
+            gain = np.linalg.norm(lin, ord=2, axis=(1, 2))
+            per_vertex = np.where(skin.weights > 0, gain[skin.indices], 0.0).max(axis=1)
+        else:
+            node = rest[mesh.node, :3, :3] if mesh.node >= 0 else np.eye(3)
+            per_vertex = np.full(
+                lengths.shape[1], np.linalg.norm(mesh_set.to_world[:3, :3] @ node @ mesh.static[:3, :3], ord=2)
+            )
+        driven = morph.components >= 0
+        total = float((lengths[driven].sum(axis=0) * per_vertex).max(initial=0.0)) * mesh_set.meters_per_unit
+        out[morph.channel] = max(out.get(morph.channel, 0.0), total)
+    return out

@@ -505,3 +505,28 @@ def test_virtual_points_in_local_units_do_not_bound_the_mesh(corpus: Path, tmp_p
     assert _seam_bound(clip, other, virtual, {}, times) < actual
     local, _, morph = point_arrays(meshes, clip)
     assert _seam_bound(clip, other, local, morph, times) >= actual * (1 - 1e-9)
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("rel", ["AnimatedMorphCube.glb", "MorphStressTest.glb"])
+def test_morph_uniform_scale_bounds_a_uniform_weight_error(corpus: Path, rel: str) -> None:
+    """Every weight off by up to eps moves no vertex farther than eps times the uniform scale, which is never
+    above the sum of the per-target scales."""
+    from kfusd.mesh import morph_uniform_scales, vertex_error
+
+    path = corpus / "gltf" / rel
+    meshes = read_gltf_meshes(path)
+    clip = GltfDocument.open(path).animations.clips[0]
+    eps = 1e-3
+    rng = np.random.default_rng(11)
+    tracks = [
+        t.with_keys(t.times, t.values + rng.choice([-eps, eps], size=t.values.shape)) if t.kind == Kind.WEIGHTS else t
+        for t in clip.tracks
+    ]
+    other = clip.with_tracks(tracks)
+    uniform = morph_uniform_scales(meshes, clip.skeleton)
+    per_target = morph_scales(meshes, clip.skeleton)
+    for channel, scale in uniform.items():
+        assert scale <= per_target[channel].sum() * (1 + 1e-12)
+    moved = vertex_error(meshes, clip, other, clip.sample_times()).max_m
+    assert 0 < moved <= eps * max(uniform.values()) * (1 + 1e-9)
