@@ -530,3 +530,21 @@ def test_morph_uniform_scale_bounds_a_uniform_weight_error(corpus: Path, rel: st
         assert scale <= per_target[channel].sum() * (1 + 1e-12)
     moved = vertex_error(meshes, clip, other, clip.sample_times()).max_m
     assert 0 < moved <= eps * max(uniform.values()) * (1 + 1e-9)
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+def test_draco_meshes_are_noted_as_unread(corpus: Path, node_modules: Path, tmp_path: Path) -> None:
+    """A Draco-compressed primitive (gltf-transform draco) cannot be decoded: the set says so and is incomplete."""
+    out = tmp_path / "draco.glb"
+    cli = node_modules / "@gltf-transform" / "cli" / "bin" / "cli.js"
+    proc = subprocess.run(
+        ["node", str(cli), "draco", str(corpus / "gltf" / "CesiumMan.glb"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    meshes = read_gltf_meshes(out)
+    assert not meshes.complete and not meshes.meshes
+    assert any("KHR_draco_mesh_compression" in n and "not bounded" in n for n in meshes.notes), meshes.notes
