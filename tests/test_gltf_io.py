@@ -551,8 +551,6 @@ def _break_doc(b: Builder, how: str) -> None:
                 "mode": "ATTRIBUTES",
             }
         }
-    elif how == "meshopt required":
-        d["extensionsUsed"] = d["extensionsRequired"] = ["EXT_meshopt_compression"]
     else:
         raise AssertionError(how)
 
@@ -576,8 +574,7 @@ BROKEN_DOCS = {
     "cycle": "contains a cycle",
     "interpolation": "unknown interpolation 'BEZIER'",
     "translation as short": "not allowed for translation",
-    "meshopt animation view": "EXT_meshopt_compression-compressed",
-    "meshopt required": "EXT_meshopt_compression is required",
+    "meshopt animation view": "EXT_meshopt_compression: count 1 x byteStride 16 = 16 bytes, but the bufferView",
 }
 
 
@@ -690,10 +687,13 @@ def test_missing_bin_and_short_buffer_are_refused(tmp_path: Path) -> None:
     _expect_input_error(path, "buffer 0: file 'scene.bin' not found")
 
 
-def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) -> None:
+def test_gltfpack_meshopt_output_is_read(tmp_path: Path, node_modules: Path) -> None:
+    """EXT_meshopt_compression (required with -c, used with a fallback with -cf) is decoded, not refused (issue 18;
+    the thinning and its bound are tested in tests/test_web.py)."""
+    pytest.importorskip("meshopt", reason="the web extra is not installed")
     b, _ = build_scene()
     src = b.write(tmp_path / "scene.glb")
-    for flag, match in (("-c", "is required"), ("-cf", "-compressed (bufferView")):
+    for flag in ("-c", "-cf"):
         out = tmp_path / f"packed{flag}.glb"
         subprocess.run(
             ["node", str(node_modules / "gltfpack" / "cli.js"), "-i", str(src), "-o", str(out), flag],
@@ -701,7 +701,7 @@ def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) 
             capture_output=True,
             timeout=120,
         )
-        _expect_input_error(out, match)
+        assert GltfDocument.open(out).animations.clips
 
 
 # --------------------------------------------------------------------------------------------- corpus

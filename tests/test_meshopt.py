@@ -65,7 +65,11 @@ def test_python_and_three_decode_the_same_bytes(node_modules: Path, tmp_path: Pa
         jobs.append({"data": km.to_base64(data), "count": count, "size": stride, "mode": "ATTRIBUTES", "filter": filt})
         doc = {
             "bufferViews": [
-                {"buffer": 1, "byteLength": count * stride, "extensions": {MESHOPT: km.extension_for(0, 0, len(data), count, stride, filt)}}
+                {
+                    "buffer": 1,
+                    "byteLength": count * stride,
+                    "extensions": {MESHOPT: km.extension_for(0, 0, len(data), count, stride, filt)},
+                }
             ]
         }
         decoded = km.decode_view(doc, [data, None], 0)

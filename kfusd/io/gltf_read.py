@@ -165,12 +165,6 @@ def _parse_json(path: Path, raw: bytes) -> dict:
     for key in ("accessors", "bufferViews", "buffers", "nodes", "animations", "meshes", "skins", "scenes"):
         if key in doc and not (isinstance(doc[key], list) and all(isinstance(x, dict) for x in doc[key])):
             raise InputError(path, f"glTF '{key}' is not an array of objects")
-    if MESHOPT in (doc.get("extensionsRequired") or []):
-        raise InputError(
-            path,
-            f"{MESHOPT} is required: kfusd cannot decode meshopt-compressed data "
-            "(re-export without compression, e.g. gltfpack without -c)",
-        )
     return doc
 
 
@@ -465,12 +459,14 @@ def _decode(container: Container, index: int, label: str) -> tuple[AccessorForma
     doc = container.doc
     try:
         fmt = accessor_format(doc, index)
-        for bv in _accessor_buffer_views(doc, index):
-            if MESHOPT in (doc["bufferViews"][bv].get("extensions") or {}):
-                raise InputError(
-                    container.path,
-                    f"{label}: animation data is {MESHOPT}-compressed (bufferView {bv}); kfusd cannot decode it",
-                )
+        # --- web (issue 18): EXT_meshopt_compression animation data is decoded by kfusd.io.meshopt ---
+        views = _accessor_buffer_views(doc, index)
+        if any(MESHOPT in (doc["bufferViews"][bv].get("extensions") or {}) for bv in views):
+            from kfusd.io import meshopt
+
+            meshopt.require()
+            return fmt, meshopt.read_accessor_raw(doc, container.buffers, index)
+        # --- end web ---
         return fmt, read_accessor_raw(doc, container.buffers, index)
     except AccessorError as e:
         raise InputError(container.path, f"{label}: {e}") from None

@@ -182,7 +182,9 @@ def decode_view(doc: dict, buffers: list[bytes | None], index: int) -> bytes:
     data = buffers[buffer]
     assert data is not None
     if offset + length > len(data):
-        raise MeshoptError(f"{where}: bytes {offset}..{offset + length} lie outside buffer {buffer} ({len(data)} bytes)")
+        raise MeshoptError(
+            f"{where}: bytes {offset}..{offset + length} lie outside buffer {buffer} ({len(data)} bytes)"
+        )
     compressed = bytes(data[offset : offset + length])
     key = (compressed, count, stride, mode, filt)
     if key in _cache:
@@ -217,7 +219,9 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
     refs = [acc.get("bufferView")]
     sparse = acc.get("sparse")
     if isinstance(sparse, dict):
-        refs += [(sparse.get(k) or {}).get("bufferView") for k in ("indices", "values") if isinstance(sparse.get(k), dict)]
+        refs += [
+            (sparse.get(k) or {}).get("bufferView") for k in ("indices", "values") if isinstance(sparse.get(k), dict)
+        ]
     for v in refs:
         if isinstance(v, int) and 0 <= v < len(views) and extension_object(views[v], MESHOPT) is not None:
             extra.append(decode_view(doc, buffers, v))
@@ -225,7 +229,9 @@ def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.
             if views[v].get("byteStride") is not None:
                 plain["byteStride"] = views[v]["byteStride"]
             views[v] = plain
-    plain_doc = dict(doc, bufferViews=views, buffers=list(doc.get("buffers") or []) + [{}] * (len(extra) - len(buffers)))
+    plain_doc = dict(
+        doc, bufferViews=views, buffers=list(doc.get("buffers") or []) + [{}] * (len(extra) - len(buffers))
+    )
     return _read_plain(plain_doc, extra, index)
 
 
