@@ -30,6 +30,7 @@ import numpy as np
 
 from kfusd.errors import UsageError
 from kfusd.io.gltf_accessors import (
+    COMPONENT_DTYPES,
     DRACO,
     FLOAT,
     INSTANCING,
@@ -119,9 +120,20 @@ class _Encoded:
     type: str
     sparse: bool = False
     """Store the output as a sparse accessor over zeros where that takes fewer bytes (the input's was sparse)."""
+    filter_rows: np.ndarray | None = None
+    """With ``WebStorage.meshopt``: the output as EXT_meshopt_compression filter rows (count, stride) uint8, whose
+    decoding is ``raw``; ``filter`` names the filter."""
+    filter: str = "NONE"
 
     def key(self) -> tuple:
-        return (self.interpolation, self.times.tobytes(), self.component_type, self.normalized, self.raw.tobytes())
+        return (
+            self.interpolation,
+            self.times.tobytes(),
+            self.component_type,
+            self.normalized,
+            self.raw.tobytes(),
+            self.filter,
+        )
 
     def same_as(self, source: ChannelSource) -> bool:
         """True when this is exactly the data read (then the original sampler and accessors are kept)."""
@@ -202,6 +214,118 @@ def sparse_parts(raw: np.ndarray, components: int) -> tuple[dict, bytes, bytes] 
     return sparse, indices, values
 
 
+# --------------------------------------------------------------------------------------------- web storage
+
+
+@dataclass(frozen=True)
+class WebStorage:
+    """Opt-in storage for web delivery (issue 18). Without it (or with both flags off) the writer writes exactly
+    what it always did, byte for byte.
+
+    ``quantize``: rotation outputs as normalized BYTE/SHORT and weights as normalized (UNSIGNED_)BYTE/SHORT where
+    three.js plays them within the budget, translations and scales FLOAT with low mantissa bits zeroed (see
+    :mod:`kfusd.io.gltf_quantize`). ``meshopt``: animation data in EXT_meshopt_compression bufferViews (ATTRIBUTES
+    mode, extension required), the QUATERNION filter for rotations and EXPONENTIAL for translations and scales at
+    the fewest bits within the budget; key times are compressed losslessly.
+
+    The budget of a clip is the world-space error quantization may add (metres; joints and virtual points, as
+    three.js plays the file): ``budget_m``, else what the clip's provenance leaves of its bound
+    (``prior.max_error_m - prior.error_m``; nothing without a bound). The writer measures the quantized clip as
+    three.js plays it, keeps the quantization only within the budget, and adds the measured deviation to the
+    recorded ``error_m`` (so a later run spends only what is left)."""
+
+    quantize: bool = False
+    meshopt: bool = False
+    budget_m: float | None = None
+    """World-space error quantization may add per clip, metres; None: from the clip's provenance."""
+    weight_budget: float | None = None
+    """Weight error quantization may add; None: 0.001 less the clip's recorded weights error."""
+    virtual_distance_m: float = 0.1
+    """Distance of the virtual points (metres) the budget is measured on, as in the core's metric."""
+
+    @property
+    def active(self) -> bool:
+        return self.quantize or self.meshopt
+
+
+DEFAULT_WEIGHT_BOUND = 0.001
+
+
+def _web_plan(
+    clip: Clip,
+    sources: dict[tuple[str, str], ChannelSource],
+    web: WebStorage,
+    notes: list[str],
+) -> tuple[dict[str, object], Clip]:
+    """Per track id the chosen :class:`kfusd.io.gltf_quantize.Quantized`, and the clip with its provenance
+    raised by the measured deviation. Empty (and the clip as it is) when there is no budget or the measured
+    deviation breaks it even at a quarter of the first tolerances."""
+    import dataclasses
+
+    from kfusd.io import gltf_quantize as gq
+
+    prior = clip.prior or {}
+    budget = web.budget_m
+    if budget is None:
+        bound, spent = prior.get("max_error_m"), prior.get("error_m")
+        budget = bound - spent if bound is not None and spent is not None else 0.0
+    wbudget = web.weight_budget
+    if wbudget is None:
+        wbudget = DEFAULT_WEIGHT_BOUND - (prior.get("weights_error") or 0.0)
+    tracks = [t for t in clip.tracks if (clip.name, t.id) in sources]
+    if not tracks or budget <= 0:
+        notes.append(f"{clip.name}: no error budget left for quantization; keys stored as they were")
+        return {}, clip
+    times = np.unique(np.concatenate([sources[(clip.name, t.id)].times for t in tracks] + [t.times for t in tracks]))
+    times = np.sort(np.concatenate([times, (times[1:] + times[:-1]) / 2])) if len(times) > 1 else times
+    wbudget = max(wbudget, 0.0)
+    tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget)
+    # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
+    # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
+    chain = max(1, gq.longest_chain(clip))
+    found = None
+    for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
+        plan = {
+            t.id: gq.quantize_track(t, tolerance[t.id] * factor, meshopt=web.meshopt, integers=web.quantize)
+            for t in tracks
+        }
+        played = {i: q.played[:, 0] for i, q in plan.items()}
+        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m)
+        if dev <= budget and wdev <= wbudget:
+            found = plan, dev, wdev
+            break
+    if found is None:
+        notes.append(f"{clip.name}: quantization did not stay within {budget * 1e3:.4g} mm; keys stored as float")
+        return {}, clip
+    plan, dev, wdev = found
+    kinds: dict[str, int] = {}
+    for q in plan.values():
+        name = q.storage.value + (f"+{q.filter.lower()}{q.bits}" if q.filter != "NONE" else "")
+        kinds[name] = kinds.get(name, 0) + 1
+    notes.append(
+        f"{clip.name}: stored for the web ({', '.join(f'{n} x{k}' for n, k in sorted(kinds.items()))}); three.js "
+        f"plays it within {dev * 1e3:.4g} mm (weights {wdev:.3g}) of the float keys, budget {budget * 1e3:.4g} mm"
+    )
+    if clip.prior is not None:
+        new_prior = dict(clip.prior)
+        new_prior["error_m"] = float(new_prior["error_m"]) + dev
+        if new_prior.get("weights_error") is not None:
+            new_prior["weights_error"] = float(new_prior["weights_error"]) + wdev
+        clip = dataclasses.replace(clip, prior=new_prior)
+    return plan, clip
+
+
+def _apply_plan(enc: _Encoded, q: object) -> _Encoded:
+    """``enc`` stored as the plan ``q`` (a :class:`kfusd.io.gltf_quantize.Quantized`) says."""
+    assert q is not None
+    storage = q.storage  # type: ignore[attr-defined]
+    enc.component_type, enc.normalized = STORAGE_FORMATS[storage]
+    enc.raw = np.ascontiguousarray(q.raw)  # type: ignore[attr-defined]
+    enc.filter = q.filter  # type: ignore[attr-defined]
+    enc.filter_rows = q.rows  # type: ignore[attr-defined]
+    return enc
+
+
 # --------------------------------------------------------------------------------------------- writer
 
 
@@ -232,11 +356,15 @@ def patch_document(
     buffers: list[bytes | None],
     sources: dict[tuple[str, str], ChannelSource],
     clips: list[Clip],
+    *,
+    web: WebStorage | None = None,
 ) -> tuple[dict, bytes, list[str]]:
     """A new JSON document and its single binary buffer with the clips' tracks written in. ``doc_in`` must have
     passed :func:`check_document`. The returned document's main buffer (index 0) has ``byteLength`` set and no
-    ``uri``; the caller adds one for .gltf output."""
+    ``uri``; the caller adds one for .gltf output. ``web`` (off by default) quantizes and/or meshopt-compresses
+    the animation data (see :class:`WebStorage`)."""
     notes: list[str] = []
+    web = web if web is not None and web.active else None
     doc = copy.deepcopy(doc_in)
     accessors: list[dict] = list(doc.get("accessors") or [])
     views: list[dict] = list(doc.get("bufferViews") or [])
@@ -244,6 +372,8 @@ def patch_document(
     new_data: dict[int, bytes | list[tuple[dict, bytes]]] = {}
     """Data of each new accessor: its bytes, or (object holding a bufferView, bytes) per part (sparse)."""
     input_accessors = _original_inputs(doc_in, buffers)  # float32 times bytes -> accessor, reused when equal
+    filtered: dict[int, tuple[np.ndarray, str]] = {}
+    """New output accessors stored through a meshopt filter: their filter rows and the filter's name."""
 
     def add_accessor(acc: dict, data: bytes | list[tuple[dict, bytes]]) -> int:
         accessors.append(acc)
@@ -270,9 +400,12 @@ def patch_document(
         per_element = TYPE_COMPONENTS[enc.type]
         elements = enc.raw.shape[0] * enc.raw.shape[1] * (enc.raw.shape[2] // per_element)
         out.update(count=elements, type=enc.type)
-        sparse = sparse_parts(enc.raw, per_element) if enc.sparse else None
+        sparse = sparse_parts(enc.raw, per_element) if enc.sparse and enc.filter_rows is None else None
         if sparse is None:
-            return input_accessors[tbytes], add_accessor(out, enc.raw.tobytes())
+            index = add_accessor(out, enc.raw.tobytes())
+            if enc.filter_rows is not None:
+                filtered[index] = (enc.filter_rows, enc.filter)
+            return input_accessors[tbytes], index
         del out["bufferView"]
         spec, indices, values = sparse
         if not spec:
@@ -287,12 +420,17 @@ def patch_document(
             raise ValueError(f"clip {clip.name!r} is not an animation of this document (have {names})")
         a = names.index(clip.name)
         encoded: dict[int, _Encoded] = {}
+        plan: dict[str, object] = {}
+        if web is not None:
+            plan, clip = _web_plan(clip, sources, web, notes)
         for track in clip.tracks:
             source = sources.get((clip.name, track.id))
             if source is None or source.animation != a:
                 raise ValueError(f"clip {clip.name!r}: track {track.id!r} was not read from this animation")
             enc = encode_track(track, source, f"{clip.name} track {track.id}")
-            if not enc.same_as(source):
+            if track.id in plan:
+                enc = _apply_plan(enc, plan[track.id])
+            if not enc.same_as(source) or (web is not None and web.meshopt):
                 encoded[source.channel] = enc
         if encoded:
             _assign_samplers(doc, doc_in, a, encoded, sampler_accessors)
@@ -359,6 +497,8 @@ def patch_document(
     anim_view = len(keep_views)
     anim_start = blob.add(b"")
     moved = False
+    streams: dict[tuple[int, str], list[tuple[dict, np.ndarray]]] = {}
+    """With meshopt: per (byteStride, filter) the parts going into one compressed bufferView, as rows."""
     for i in keep_acc:
         acc = accessors[i]
         if i >= n_original:
@@ -374,12 +514,18 @@ def patch_document(
                 else:
                     part["bufferView"] = view_map[v]
         for part, data in parts:
+            if web is not None and web.meshopt:
+                rows, filt = filtered[i] if i in filtered and part is acc else (_plain_rows(acc, data), "NONE")
+                streams.setdefault((rows.shape[1], filt), []).append((part, rows))
+                continue
             part["bufferView"] = anim_view
             part["byteOffset"] = blob.add(data) - anim_start
             moved = True
     new_views = [views[v] for v in keep_views]
     if moved:
         new_views.append({"buffer": -1, "byteOffset": anim_start, "byteLength": blob.size - anim_start})
+    compressed_views = _compress_streams(streams, blob, len(new_views))
+    new_views.extend(compressed_views)
     blob_bytes = blob.bytes()
     first_fallback = 1 if blob_bytes else 0  # buffers: [main (if any data)] + fallback buffers in order
     fallback_map = {b: first_fallback + k for k, b in enumerate(fallback)}
@@ -396,7 +542,59 @@ def patch_document(
         if items or key in doc_in:
             doc[key] = items
     _set_buffers(doc, doc_in, buffers, fallback, len(blob_bytes))
+    if compressed_views:
+        _add_meshopt_placeholder(doc, compressed_views)
     return doc, blob_bytes, notes
+
+
+def _plain_rows(acc: dict, data: bytes) -> np.ndarray:
+    """Accessor data as rows for a lossless ATTRIBUTES stream: one row per element where the element size is a
+    multiple of 4 (up to 256 bytes), else rows of 4 bytes (zero-padded)."""
+    ctype, atype = acc.get("componentType"), acc.get("type")
+    element = COMPONENT_DTYPES[ctype].itemsize * TYPE_COMPONENTS[atype] if ctype in COMPONENT_DTYPES else 4
+    stride = element if element % 4 == 0 and element <= 256 and len(data) % element == 0 else 4
+    padded = data + b"\0" * (-len(data) % stride)
+    return np.frombuffer(padded, dtype=np.uint8).reshape(-1, stride)
+
+
+def _compress_streams(
+    streams: dict[tuple[int, str], list[tuple[dict, np.ndarray]]], blob: _Blob, first_view: int
+) -> list[dict]:
+    """One EXT_meshopt_compression bufferView per (byteStride, filter) stream, in a fixed order: the parts'
+    bufferView and byteOffset are set (offsets into the decoded view), the compressed bytes go into ``blob``.
+    The views' ``buffer`` and ``byteOffset`` (in the placeholder buffer) are set by
+    :func:`_add_meshopt_placeholder`."""
+    from kfusd.io import meshopt
+
+    out: list[dict] = []
+    for (stride, filt), members in sorted(streams.items()):
+        rows = np.concatenate([r for _, r in members])
+        offset = 0
+        for part, r in members:
+            part["bufferView"] = first_view + len(out)
+            part["byteOffset"] = offset
+            offset += r.nbytes
+        data = meshopt.encode_rows(rows)
+        start = blob.add(data)
+        ext = meshopt.extension_for(0, start, len(data), len(rows), stride, filt)
+        out.append({"buffer": -1, "byteLength": rows.nbytes, "extensions": {MESHOPT: ext}})
+    return out
+
+
+def _add_meshopt_placeholder(doc: dict, views: list[dict]) -> None:
+    """The buffer the compressed views decode into (no data: ``fallback``), the views placed in it, and the
+    extension declared used and required."""
+    buffers = doc.setdefault("buffers", [])
+    offset = 0
+    for view in views:
+        view["buffer"] = len(buffers)
+        view["byteOffset"] = offset
+        offset += view["byteLength"] + (-view["byteLength"] % ALIGN)
+    buffers.append({"byteLength": offset, "extensions": {MESHOPT: {"fallback": True}}})
+    for key in ("extensionsUsed", "extensionsRequired"):
+        names = doc.setdefault(key, [])
+        if MESHOPT not in names:
+            names.append(MESHOPT)
 
 
 def _assign_samplers(

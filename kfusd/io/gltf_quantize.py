@@ -1,0 +1,424 @@
+"""Bounded quantization of glTF animation outputs, judged as three.js plays them.
+
+What three.js r187 (GLTFLoader + AnimationMixer) does with animation data, modelled here exactly:
+
+- Normalized integer outputs become float32 ``c * (1 / 127)`` (``1/255``, ``1/32767``, ``1/65535``): no clamp at
+  -1, no renormalization (:func:`three_dequantize`).
+- LINEAR rotations play ``Quaternion.slerpFlat`` between the two keys as stored: a dot < 0 flips the second key;
+  below a dot of 0.9995 it is a true slerp (keeps the keys' lengths), above it a lerp *then normalized*
+  (:func:`three_slerp`). At or past the last key, and before the first, the key itself is played.
+- ``Matrix4.compose`` builds a node's matrix from that quaternion without normalizing it: a key of length
+  ``1 + e`` gives ``R + e (R - I)`` to first order (:func:`three_rotation_matrix`), so it scales and shears the
+  subtree slightly. The deviation of the played matrix from the intended rotation (Frobenius norm, which bounds
+  the displacement of a point at distance d by ``deviation * d``) is what this module bounds.
+
+Storage choice per channel (:func:`quantize_track`), cheapest first, given a per-channel tolerance in the channel's
+own units (rotation: matrix deviation, dimensionless; translation and scale: absolute per component, in the
+node's parent units resp. scale factor; weights: weight units):
+
+- rotation: normalized BYTE, then normalized SHORT (each key's 4 integers are the best of the 16 neighbouring
+  lattice points as three.js plays them, not the rounded ones), else FLOAT; with ``meshopt`` the QUATERNION filter
+  at the fewest bits (4..16) within the tolerance is tried before SHORT;
+- weights: normalized UNSIGNED_BYTE, UNSIGNED_SHORT (BYTE, SHORT when a weight is negative), else FLOAT;
+- translation and scale stay FLOAT (core glTF allows nothing else) with the most low mantissa bits zeroed that
+  keep every key within the tolerance (identical bytes compress better); with ``meshopt`` the EXPONENTIAL
+  filter at the fewest mantissa bits within the tolerance.
+
+Tolerances come from a world-space budget (:func:`channel_tolerances`), and :func:`world_deviation` measures a
+whole quantized clip as three.js plays it (forward kinematics with the unnormalized compose) against the float
+clip, at given times: the writer keeps quantization only where that measured deviation is within the budget.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kfusd.interpolate import evaluate
+from kfusd.kinematics import local_pose, world_transforms
+from kfusd.model import Clip, Interpolation, Kind, Storage, Track
+
+NORM_MAX = {Storage.INT8_NORM: 127, Storage.UINT8_NORM: 255, Storage.INT16_NORM: 32767, Storage.UINT16_NORM: 65535}
+NORM_DTYPE = {Storage.INT8_NORM: np.int8, Storage.UINT8_NORM: np.uint8, Storage.INT16_NORM: np.int16,
+              Storage.UINT16_NORM: np.uint16}  # fmt: skip
+SLERP_DOT = 0.9995
+"""three.js slerpFlat: at or above this dot it lerps and normalizes."""
+
+
+# --------------------------------------------------------------------------------------------- three.js model
+
+
+def three_dequantize(raw: np.ndarray, storage: Storage) -> np.ndarray:
+    """The float32 values GLTFLoader hands the animation system for stored components ``raw`` (float64 copy)."""
+    if storage == Storage.FLOAT32:
+        return np.asarray(raw, dtype=np.float32).astype(np.float64)
+    scale = 1.0 / NORM_MAX[storage]
+    return (np.asarray(raw).astype(np.float64) * scale).astype(np.float32).astype(np.float64)
+
+
+def three_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``Quaternion.slerpFlat(q0, q1, t)`` of three.js r187, vectorized: (M, 4) each, t (M,)."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    equal = np.all(q0 == q1, axis=-1, keepdims=True)  # identical keys: the first is played as it is
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    s = 1.0 - t
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slerp = q0 * (np.sin(s * theta) / sin) + q1 * (np.sin(t * theta) / sin)
+    lerp = q0 * s + q1 * t
+    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True)
+    return np.where(equal, q0, np.where(dot < SLERP_DOT, slerp, lerp))
+
+
+def three_play(
+    kind: Kind, interpolation: Interpolation, times: np.ndarray, keys: np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """Values (M, C) three.js plays at times t for float32 key times and key values (N, C) as it holds them
+    (LINEAR or STEP; CUBICSPLINE is not quantized by kfusd)."""
+    times = np.asarray(times, dtype=np.float32).astype(np.float64)
+    keys = np.asarray(keys, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    n = len(times)
+    if n == 1:
+        return np.broadcast_to(keys[0], (len(t), keys.shape[1])).copy()
+    i = np.searchsorted(times, t, side="right") - 1  # segment [times[i], times[i+1]) holds t
+    before, after = i < 0, i >= n - 1
+    i = np.clip(i, 0, n - 2)
+    alpha = (t - times[i]) / (times[i + 1] - times[i])
+    if interpolation == Interpolation.STEP:
+        out = keys[i].copy()
+    elif kind == Kind.ROTATION:
+        out = three_slerp(keys[i], keys[i + 1], alpha)
+    else:
+        out = keys[i] + (keys[i + 1] - keys[i]) * alpha[:, None]
+    out[before] = keys[0]
+    out[after] = keys[-1]
+    return out
+
+
+def three_rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """The 3x3 part ``Matrix4.compose`` makes from quaternions (..., 4) xyzw as given (not normalized)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    x2, y2, z2 = x + x, y + y, z + z
+    xx, xy, xz = x * x2, x * y2, x * z2
+    yy, yz, zz = y * y2, y * z2, z * z2
+    wx, wy, wz = w * x2, w * y2, w * z2
+    return np.stack(
+        [
+            np.stack([1 - (yy + zz), xy - wz, xz + wy], -1),
+            np.stack([xy + wz, 1 - (xx + zz), yz - wx], -1),
+            np.stack([xz - wy, yz + wx, 1 - (xx + yy)], -1),
+        ],
+        -2,
+    )
+
+
+def rotation_deviation(played: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """Frobenius norm of (three.js's matrix of ``played`` - the rotation of ``unit``), per row (..., 4)."""
+    d = three_rotation_matrix(played) - three_rotation_matrix(unit / np.linalg.norm(unit, axis=-1, keepdims=True))
+    return np.sqrt(np.sum(d * d, axis=(-2, -1)))
+
+
+# --------------------------------------------------------------------------------------------- lattice
+
+
+def best_rotation_lattice(unit: np.ndarray, storage: Storage) -> np.ndarray:
+    """Stored integers (N, 4) for unit quaternions (N, 4): of the 16 lattice points around ``unit * max``, the
+    one whose matrix as three.js plays it deviates least from the rotation (ties: the rounded point)."""
+    m = NORM_MAX[storage]
+    signed = storage in (Storage.INT8_NORM, Storage.INT16_NORM)
+    lo_lim = -m if signed else 0
+    u = np.asarray(unit, dtype=np.float64)
+    scaled = u * m
+    lo = np.floor(scaled)
+    corners = np.array([[(k >> b) & 1 for b in range(4)] for k in range(16)], dtype=np.float64)  # (16, 4)
+    cand = np.clip(lo[:, None, :] + corners[None], lo_lim, m)  # (N, 16, 4)
+    rounded = np.clip(np.sign(scaled) * np.floor(np.abs(scaled) + 0.5), lo_lim, m)
+    cand = np.concatenate([rounded[:, None], cand], axis=1)  # the rounded point first: it wins ties
+    played = three_dequantize(cand, storage)
+    dev = rotation_deviation(played, np.broadcast_to(u[:, None], cand.shape))
+    best = np.argmin(dev, axis=1)
+    return cand[np.arange(len(u)), best].astype(NORM_DTYPE[storage])
+
+
+def round_mantissa(values: np.ndarray, drop: int) -> np.ndarray:
+    """float32 ``values`` with the ``drop`` lowest mantissa bits zeroed, rounding to nearest (ties away)."""
+    v = np.ascontiguousarray(values, dtype=np.float32)
+    if drop <= 0:
+        return v.copy()
+    bits = v.view(np.uint32).astype(np.uint64)
+    half = np.uint64(1 << (drop - 1))
+    mask = np.uint64((0xFFFFFFFF >> drop) << drop)
+    out = ((bits + half) & mask).astype(np.uint32).view(np.float32)
+    finite = np.isfinite(out) & np.isfinite(v)
+    return np.where(finite, out, v)
+
+
+# --------------------------------------------------------------------------------------------- per channel
+
+
+@dataclass
+class Quantized:
+    """How one track is stored: its storage, the stored components (N, K, C) and what three.js plays."""
+
+    storage: Storage
+    raw: np.ndarray
+    """(N, K, C) stored components; for a meshopt filter, the filter's decoded output (what the accessor holds)."""
+    played: np.ndarray
+    """(N, K, C) float64 key values as three.js holds them."""
+    deviation: float
+    """Worst deviation as three.js plays it, at keys and segment midpoints (channel units, see module doc)."""
+    filter: str = "NONE"
+    """EXT_meshopt_compression filter the writer applies: NONE, QUATERNION or EXPONENTIAL."""
+    bits: int = 0
+    """The filter's bit depth (QUATERNION: per component; EXPONENTIAL: mantissa), or low mantissa bits zeroed."""
+    rows: np.ndarray | None = None
+    """With a filter: the filter rows (N, stride) uint8 the writer compresses (they decode to ``raw``)."""
+
+
+def _probe_times(times: np.ndarray) -> np.ndarray:
+    t = np.asarray(times, dtype=np.float64)
+    if len(t) < 2:
+        return t
+    return np.sort(np.concatenate([t, (t[1:] + t[:-1]) / 2]))
+
+
+def _deviation(track: Track, played_keys: np.ndarray, probe: np.ndarray) -> float:
+    """Worst deviation of ``played_keys`` (N, C) as three.js plays them from the float track, at ``probe``."""
+    got = three_play(track.kind, track.interpolation, track.times, played_keys, probe)
+    want = evaluate(track, probe)
+    if track.kind == Kind.ROTATION:
+        return float(rotation_deviation(got, want).max(initial=0.0))
+    return float(np.abs(got - want).max(initial=0.0))
+
+
+def quantize_track(track: Track, tolerance: float, *, meshopt: bool = False, integers: bool = True) -> Quantized:
+    """The cheapest storage of ``track`` (LINEAR or STEP; others stay FLOAT32) within ``tolerance`` (channel units,
+    see the module doc) as three.js plays it, with its stored components. ``integers`` allows normalized
+    integers and zeroed mantissa bits, ``meshopt`` the EXT_meshopt_compression filters."""
+    values = np.asarray(track.values, dtype=np.float64)
+    n, c = values.shape
+    as_float = values.astype(np.float32).astype(np.float64)
+    if track.kind == Kind.ROTATION:
+        as_float = values / np.linalg.norm(values, axis=-1, keepdims=True)
+        as_float = as_float.astype(np.float32).astype(np.float64)
+    probe = _probe_times(track.times)
+    plain = Quantized(Storage.FLOAT32, as_float.astype(np.float32)[:, None], as_float[:, None], 0.0)
+    if track.interpolation == Interpolation.CUBICSPLINE or not tolerance > 0 or n == 0:
+        return plain
+    plain.deviation = _deviation(track, as_float, probe)
+    options: list[Quantized] = []
+    if track.kind == Kind.ROTATION:
+        unit = values / np.linalg.norm(values, axis=-1, keepdims=True)
+        options.append(
+            _normalized(track, unit, Storage.INT8_NORM, probe, best_rotation_lattice(unit, Storage.INT8_NORM))
+        )
+        if meshopt:
+            options.extend(_quaternion_filter(track, unit, probe, tolerance))
+        options.append(
+            _normalized(track, unit, Storage.INT16_NORM, probe, best_rotation_lattice(unit, Storage.INT16_NORM))
+        )
+    elif track.kind == Kind.WEIGHTS:
+        if values.min() >= 0 and values.max() <= 1:
+            kinds = (Storage.UINT8_NORM, Storage.UINT16_NORM)
+        elif values.min() >= -1 and values.max() <= 1:
+            kinds = (Storage.INT8_NORM, Storage.INT16_NORM)
+        else:
+            kinds = ()
+        for s in kinds:
+            m = NORM_MAX[s]
+            raw = np.clip(np.sign(values) * np.floor(np.abs(values) * m + 0.5), -m, m).astype(NORM_DTYPE[s])
+            options.append(_normalized(track, values, s, probe, raw))
+    elif track.kind != Kind.WEIGHTS:
+        if meshopt:
+            options.extend(_exponential_filter(track, values, probe, tolerance))
+        if integers:
+            options.append(_mantissa(track, values, probe, tolerance))
+    for q in options:
+        if q.deviation <= tolerance:
+            return q
+    return plain
+
+
+def _normalized(track: Track, values: np.ndarray, storage: Storage, probe: np.ndarray, raw: np.ndarray) -> Quantized:
+    played = three_dequantize(raw, storage)
+    return Quantized(storage, raw[:, None], played[:, None], _deviation(track, played, probe))
+
+
+def _quaternion_filter(track: Track, unit: np.ndarray, probe: np.ndarray, tolerance: float) -> list[Quantized]:
+    """The QUATERNION filter at the fewest bits within the tolerance (bisection over 4..16; deviation falls as
+    bits rise), or nothing."""
+    from kfusd.io import meshopt
+
+    def at(bits: int) -> Quantized:
+        rows = meshopt.quaternion_rows(unit, bits)
+        raw = meshopt.decode_rows(rows, "QUATERNION").view(np.int16).reshape(-1, 4)
+        q = _normalized(track, unit, Storage.INT16_NORM, probe, raw.copy())
+        q.filter, q.bits, q.rows = "QUATERNION", bits, rows
+        return q
+
+    return _fewest_bits(at, 4, 16, tolerance)
+
+
+def _exponential_filter(track: Track, values: np.ndarray, probe: np.ndarray, tolerance: float) -> list[Quantized]:
+    from kfusd.io import meshopt
+
+    def at(bits: int) -> Quantized:
+        rows = meshopt.exponential_rows(values, bits, "Separate")
+        decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(values.shape)
+        played = decoded.astype(np.float64)
+        dev = _deviation(track, played, probe)
+        return Quantized(Storage.FLOAT32, decoded[:, None].copy(), played[:, None], dev, "EXPONENTIAL", bits, rows)
+
+    return _fewest_bits(at, 8, 24, tolerance)
+
+
+def _fewest_bits(at, lo: int, hi: int, tolerance: float) -> list[Quantized]:
+    best = at(hi)
+    if best.deviation > tolerance:
+        return []
+    while lo < hi:
+        mid = (lo + hi) // 2
+        q = at(mid)
+        if q.deviation <= tolerance:
+            best, hi = q, mid
+        else:
+            lo = mid + 1
+    return [best]
+
+
+def _mantissa(track: Track, values: np.ndarray, probe: np.ndarray, tolerance: float) -> Quantized:
+    """FLOAT32 with the most low mantissa bits zeroed (0..20) that keep the played deviation within tolerance."""
+    best = None
+    lo, hi = 0, 20
+    while lo <= hi:
+        mid = (lo + hi) // 2
+        raw = round_mantissa(values, mid)
+        played = raw.astype(np.float64)
+        dev = _deviation(track, played, probe)
+        if dev <= tolerance:
+            best = Quantized(Storage.FLOAT32, raw[:, None], played[:, None], dev, "NONE", mid)
+            lo = mid + 1
+        else:
+            hi = mid - 1
+    if best is None:
+        raw = values.astype(np.float32)
+        best = Quantized(Storage.FLOAT32, raw[:, None], raw.astype(np.float64)[:, None], _deviation(track, raw, probe))
+    return best
+
+
+# --------------------------------------------------------------------------------------------- world space
+
+
+def _reach(clip: Clip, times: np.ndarray, virtual_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per joint over ``times``: the farthest world distance (scene units) from its origin to a point of its
+    subtree (joint origins and their virtual points), the largest world scale of its parent, and its own
+    smallest local scale."""
+    parents = clip.skeleton.parents
+    mpu = clip.skeleton.error_meters_per_unit
+    vd = virtual_distance_m / mpu
+    sub = times[:: max(1, len(times) // 64)]
+    T, R, S = local_pose(clip, sub)
+    WL, WT = world_transforms(parents, T, R, S)
+    J = len(parents)
+    world_scale = np.linalg.norm(WL, ord=2, axis=(-2, -1))  # (M, J)
+    reach = np.zeros(J)
+    for j in range(J):
+        members = [j]
+        k = 0
+        while k < len(members):
+            members.extend(int(c) for c in np.flatnonzero(parents == members[k]))
+            k += 1
+        d = np.linalg.norm(WT[:, members] - WT[:, j : j + 1], axis=-1) + vd * world_scale[:, members]
+        reach[j] = float(d.max(initial=0.0))
+    parent_scale = np.array([world_scale[:, p].max() if p >= 0 else 1.0 for p in parents])
+    own_scale = np.maximum(np.abs(S).min(axis=(0, 2)), 1e-12)
+    return reach, parent_scale, own_scale
+
+
+def longest_chain(clip: Clip) -> int:
+    """Most TRS tracks of the clip on one root-to-leaf path of its skeleton."""
+    parents = clip.skeleton.parents
+    chain = np.zeros(len(parents), dtype=np.int64)
+    for t in clip.tracks:
+        if t.kind != Kind.WEIGHTS and t.joint >= 0:
+            chain[t.joint] += 1
+    for j, p in enumerate(parents):
+        if p >= 0:
+            chain[j] += chain[p]
+    return int(chain.max(initial=0))
+
+
+def channel_tolerances(
+    clip: Clip, times: np.ndarray, budget_m: float, virtual_distance_m: float, weight_budget: float
+) -> dict[str, float]:
+    """Per track id, a tolerance (channel units) such that the quantization errors of all channels together move
+    no joint or virtual point by more than ``budget_m`` metres: each channel on a root-to-leaf path gets an equal
+    share of the budget, turned into its own units by its subtree's reach and its parent's world scale (first
+    order; :func:`world_deviation` checks the result)."""
+    mpu = clip.skeleton.error_meters_per_unit
+    share = budget_m / mpu / max(1, longest_chain(clip))
+    reach, parent_scale, own_scale = _reach(clip, times, virtual_distance_m)
+    out: dict[str, float] = {}
+    for t in clip.tracks:
+        if t.kind == Kind.WEIGHTS:
+            out[t.id] = weight_budget
+        elif t.kind == Kind.ROTATION:
+            out[t.id] = share / max(reach[t.joint], 1e-12)
+        elif t.kind == Kind.TRANSLATION:
+            out[t.id] = share / (np.sqrt(3.0) * parent_scale[t.joint])
+        else:
+            out[t.id] = share * own_scale[t.joint] / max(reach[t.joint], 1e-12)
+    return out
+
+
+def three_world(clip: Clip, played: dict[str, np.ndarray], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World linear parts (M, J, 3, 3) and origins (M, J, 3) three.js shows at ``times``: tracks in ``played``
+    (id -> (N, C) key values as three.js holds them) are played with :func:`three_play`, the others as kfusd
+    plays them; matrices composed from the quaternions as they are (not normalized)."""
+    T, R, S = local_pose(clip, times)
+    for t in clip.tracks:
+        if t.id in played and t.kind != Kind.WEIGHTS and t.joint >= 0:
+            vals = three_play(t.kind, t.interpolation, t.times, played[t.id], times)
+            {Kind.TRANSLATION: T, Kind.ROTATION: R, Kind.SCALE: S}[t.kind][:, t.joint] = vals
+    L = three_rotation_matrix(R) * S[..., None, :]  # (M, J, 3, 3): columns scaled
+    parents = clip.skeleton.parents
+    WL = np.empty_like(L)
+    WT = np.empty_like(T)
+    for j, p in enumerate(parents):
+        if p < 0:
+            WL[:, j], WT[:, j] = L[:, j], T[:, j]
+        else:
+            WL[:, j] = WL[:, p] @ L[:, j]
+            WT[:, j] = np.einsum("mab,mb->ma", WL[:, p], T[:, j]) + WT[:, p]
+    return WL, WT
+
+
+def world_deviation(
+    clip: Clip, played: dict[str, np.ndarray], times: np.ndarray, virtual_distance_m: float
+) -> tuple[float, float]:
+    """(worst distance in metres of any joint or virtual point, worst weight difference) between ``clip`` as kfusd
+    plays it in float and as three.js plays it with ``played`` keys, at ``times`` (seconds)."""
+    mpu = clip.skeleton.error_meters_per_unit
+    vd = virtual_distance_m / mpu
+    times = np.asarray(times, dtype=np.float64)
+    T, R, S = local_pose(clip, times)
+    WL0, WT0 = world_transforms(clip.skeleton.parents, T, R, S)
+    WL1, WT1 = three_world(clip, played, times)
+    dp = WT1 - WT0
+    worst = np.linalg.norm(dp, axis=-1)
+    dL = WL1 - WL0
+    for axis in range(3):
+        worst = np.maximum(worst, np.linalg.norm(dp + vd * dL[..., :, axis], axis=-1))
+    weights = 0.0
+    for t in clip.tracks:
+        if t.kind == Kind.WEIGHTS and t.id in played:
+            got = three_play(t.kind, t.interpolation, t.times, played[t.id], times)
+            weights = max(weights, float(np.abs(got - evaluate(t, times)).max(initial=0.0)))
+    return float(worst.max(initial=0.0)) * mpu, weights
