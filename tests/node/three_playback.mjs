@@ -6,6 +6,7 @@
 // times.json: {"<animation index>": [t0, t1, ...], ...} in seconds. Output (stdout, one JSON object):
 // {"animations": [{"index": i, "name": ..., "times": [...], "positions": {"<node index>": [[x, y, z], ...]},
 //                  "weights": {"<node index>": [[w0, w1, ...], ...]}}]}
+// EXT_meshopt_compression files are decoded with three's MeshoptDecoder, as a web page does.
 // Only nodes three.js places in a scene are reported. Textures are not decoded (no DOM in node).
 globalThis.self = globalThis;
 import fs from 'node:fs';
@@ -22,6 +23,9 @@ if (!nodeModules || !file || !timesFile) {
 const nm = path.resolve(nodeModules);
 const THREE = await import(pathToFileURL(path.join(nm, 'three', 'build', 'three.module.js')).href);
 const { GLTFLoader } = await import(pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'loaders', 'GLTFLoader.js')).href);
+// EXT_meshopt_compression is decoded as a web page decodes it (three's own MeshoptDecoder).
+const { MeshoptDecoder } = await import(pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'libs', 'meshopt_decoder.module.js')).href);
+await MeshoptDecoder.ready;
 
 // FileLoader fetches external .bin files: serve them from disk, relative to the asset.
 const assetDir = path.dirname(path.resolve(file));
@@ -48,6 +52,7 @@ const data = bytes.subarray(0, 4).toString('latin1') === 'glTF'
   ? bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength)
   : bytes.toString('utf8');
 const loader = new GLTFLoader();
+loader.setMeshoptDecoder(MeshoptDecoder);
 loader.register((parser) => new NoTextures(parser));
 const gltf = await new Promise((resolve, reject) => loader.parse(data, pathToFileURL(assetDir).href + '/', resolve, reject));
 
