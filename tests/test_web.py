@@ -220,3 +220,116 @@ def test_mantissa_rounding_stays_within_half_a_step() -> None:
         assert np.all(r.view(np.uint32) % (1 << drop) == 0)
         step = np.abs(v).astype(np.float64) * 2.0 ** (drop - 23)
         assert np.all(np.abs(r.astype(np.float64) - v) <= step * 0.5 * 1.0000001 + 1e-45)
+
+
+def gltfpack(node_modules: Path, src: Path, dest: Path, *flags: str) -> Path:
+    subprocess.run(
+        ["node", str(node_modules / "gltfpack" / "cli.js"), "-i", str(src), "-o", str(dest), *flags],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    return dest
+
+
+@pytest.mark.node
+@pytest.mark.parametrize("flags", [("-af", "0", "-c"), ("-af", "0", "-cc")])
+def test_thinning_a_gltfpack_compressed_output(
+    cesium: Path, node_modules: Path, tmp_path: Path, flags: tuple[str, ...]
+) -> None:
+    """A real gltfpack -c / -cc file (meshopt-compressed meshes and animation, -cc with filters) is read, thinned
+    within the bound against itself as three.js plays both, validates, and its compressed meshes pass through."""
+    packed = gltfpack(node_modules, cesium, tmp_path / "packed.glb", *flags)
+    before = packed.read_bytes()
+    packed_doc = GltfDocument.open(packed)
+    for name, web in (("plain", None), ("meshopt", WebStorage(quantize=True, meshopt=True))):
+        dest = tmp_path / f"thin-{name}.glb"
+        if web is None:
+            result = compress_file(packed, dest)
+            assert result.clips[0].reduced.keys < result.clips[0].original.keys
+        else:
+            write_web(packed, dest, web)
+        assert packed.read_bytes() == before
+        assert validate(node_modules, dest)["numErrors"] == 0
+        assert three_error_m(node_modules, packed_doc, dest, tmp_path) <= BOUND_M
+        src_doc, out_doc = glb_json(packed), glb_json(dest)
+        mesh_views = lambda d: sorted(  # noqa: E731
+            json.dumps(v["extensions"][MESHOPT]["mode"]) + str(v["extensions"][MESHOPT]["byteLength"])
+            for v in d["bufferViews"]
+            if MESHOPT in (v.get("extensions") or {}) and v.get("target") is not None
+        )
+        assert mesh_views(out_doc) == mesh_views(src_doc)  # vertex and index streams copied as they were
+
+
+@pytest.mark.node
+def test_recompressing_a_quantized_output_keeps_the_budget(
+    outputs: dict[str, Path], cesium: Path, node_modules: Path, tmp_path: Path
+) -> None:
+    """The quantized output records what reduction and quantization spent; compressing it again (plain, and
+    with web storage) spends only what is left, so three.js still plays it within the bound of the original."""
+    original = GltfDocument.open(cesium)
+    for name in ("quantized", "both"):
+        doc = GltfDocument.open(outputs[name])
+        prior = doc.animations.clips[0].prior
+        assert prior is not None and prior["error_m"] <= BOUND_M
+        again = tmp_path / f"again-{name}.glb"
+        compress_file(outputs[name], again)
+        assert three_error_m(node_modules, original, again, tmp_path) <= BOUND_M
+        again_web = tmp_path / f"again-web-{name}.glb"
+        res = compress_document(doc, None, CompressOptions(), dry_run=True)
+        c = doc._container
+        out, blob, _ = patch_document(
+            c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=WebStorage(True, True)
+        )
+        again_web.write_bytes(to_glb(out, blob))
+        assert three_error_m(node_modules, original, again_web, tmp_path) <= BOUND_M
+        assert GltfDocument.open(again_web).animations.clips[0].prior["error_m"] <= BOUND_M
+
+
+def _corrupt(src: Path, dest: Path, how: str) -> Path:
+    data = src.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20 : 20 + n])
+    blob = data[20 + n + 8 :]
+    anim_views = {
+        doc["accessors"][s[k]].get("bufferView")
+        for a in doc["animations"]
+        for s in a["samplers"]
+        for k in ("input", "output")
+    }
+    v = next(i for i in sorted(anim_views) if MESHOPT in (doc["bufferViews"][i].get("extensions") or {}))
+    ext = doc["bufferViews"][v]["extensions"][MESHOPT]
+    if how == "truncated":
+        ext["byteLength"] = max(1, ext["byteLength"] // 3)
+    elif how == "wrong filter":
+        ext["filter"] = "QUATERNION" if ext.get("filter") != "QUATERNION" else "EXPONENTIAL"
+        if ext["byteStride"] == 8:
+            ext["filter"] = "OCTAHEDRAL_X"
+    elif how == "byteLength lies":
+        doc["bufferViews"][v]["byteLength"] += 4
+    elif how == "garbage":
+        start = ext["byteOffset"]
+        blob = (
+            blob[:start]
+            + bytes((b ^ 0x5A) for b in blob[start : start + ext["byteLength"]])
+            + blob[start + ext["byteLength"] :]
+        )
+    return dest.with_suffix(".glb") if dest.write_bytes(to_glb(doc, blob)) else dest
+
+
+@pytest.mark.parametrize("how", ["truncated", "wrong filter", "byteLength lies", "garbage"])
+def test_bad_meshopt_data_is_a_one_line_error(outputs: dict[str, Path], tmp_path: Path, how: str) -> None:
+    bad = _corrupt(outputs["meshopt"], tmp_path / "bad.glb", how)
+    before = bad.read_bytes()
+    proc = subprocess.run(
+        [sys.executable, "-m", "kfusd", "compress", str(bad), "-o", str(tmp_path / "out.glb"), "--no-config"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2, (how, proc.stdout, proc.stderr)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and str(bad) in lines[0] and MESHOPT in lines[0], (how, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out.glb").exists() and bad.read_bytes() == before
+    with pytest.raises(InputError):
+        GltfDocument.open(bad)
