@@ -13,7 +13,16 @@ then decodes every output with kfusd and measures it against the original at eve
 the file's own interpolation (see ``bench/common.py`` and ``bench/README.md``). Figures are printed, never
 asserted.
 
-    python bench/peers.py [--only CesiumMan Fox] [--repeat 1] [--keep-outputs DIR]
+``--web`` (issue 18) prints instead, per file, the bytes a web page downloads beside the error three.js shows:
+kfusd (default, quantized, meshopt) beside ``gltfpack -af 0``, ``gltfpack -af 0 -c``, ``gltf-transform resample``
+and ``gltf-transform resample`` then ``gltf-transform meshopt``: animation bytes (the bufferViews of animation
+accessors, compressed size where meshopt), gzip -9 of the whole file, and the worst node distance between what
+three.js r187 (GLTFLoader with MeshoptDecoder set, AnimationMixer) shows for the output and for the original, at
+every original key time and midpoint. kfusd's web rows are written through the writer's ``WebStorage`` API (the
+CLI options are pending): the reduction gets a share of the 1 mm bound, quantization the measured rest; the
+smallest of a few shares is shown.
+
+    python bench/peers.py [--only CesiumMan Fox] [--repeat 1] [--keep-outputs DIR] [--web]
 """
 
 from __future__ import annotations
@@ -282,11 +291,156 @@ def print_summary(results: list[dict]) -> None:
         print(f"  {res['file'][:44]:<44}" + "".join(f" {cells.get(t, '-'):>22}" for t in tools))
 
 
+# ------------------------------------------------------------------------------------------------ --web (issue 18)
+
+PLAYBACK = Path(__file__).resolve().parents[1] / "tests" / "node" / "three_playback.mjs"
+WEB_BOUND_M = 1e-3
+WEB_SHARES = (0.9, 0.75, 0.6)
+"""Shares of the bound the reduction gets in kfusd's web rows; quantization gets the measured rest."""
+
+
+def three_positions(path: Path, times: dict[int, np.ndarray], work: Path) -> dict[int, dict[str, np.ndarray]]:
+    """Per animation index: node key (see common._node_keys) -> (M, 3) world positions three.js shows."""
+    import subprocess
+
+    from common import _node_keys, read_container
+
+    doc, _ = read_container(path)
+    nodes = doc.get("nodes") or []
+    parent = [-1] * len(nodes)
+    for i, n in enumerate(nodes):
+        for c in n.get("children") or []:
+            parent[c] = i
+    keys = _node_keys(doc, parent)
+    request = work / f"{path.stem}.times.json"
+    request.write_text(json.dumps({str(a): t.tolist() for a, t in times.items()}))
+    nm = Path(__file__).resolve().parents[1] / "tools" / "node_modules"
+    proc = subprocess.run(["node", str(PLAYBACK), str(nm), str(path), str(request)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "three.js failed")
+    out = {}
+    for anim in json.loads(proc.stdout)["animations"]:
+        out[anim["index"]] = {keys[int(n)]: np.asarray(p, dtype=np.float64) for n, p in anim["positions"].items()}
+    return out
+
+
+def three_error_m(reference: dict, played: dict) -> float:
+    """Worst distance between the same nodes in two three.js playbacks (scene units; glTF is metres)."""
+    worst = 0.0
+    for a, nodes in reference.items():
+        got = played.get(a, {})
+        for key, pos in nodes.items():
+            if key in got and got[key].shape == pos.shape:
+                worst = max(worst, float(np.linalg.norm(got[key] - pos, axis=-1).max(initial=0.0)))
+    return worst
+
+
+def kfusd_web(src: Path, dest: Path, quantize: bool, meshopt: bool) -> tuple[int, str]:
+    """kfusd's smallest web output over WEB_SHARES (animation bytes), written to ``dest``; (bytes, note)."""
+    from common import animation_bytes, read_container
+
+    from kfusd.compress import CompressOptions, compress_document
+    from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_write import WebStorage, patch_document, to_glb
+
+    best = None
+    for share in WEB_SHARES:
+        doc = GltfDocument.open(src)
+        res = compress_document(doc, None, CompressOptions(max_error_m=WEB_BOUND_M * share), dry_run=True)
+        spent = max(r.error.position_max_m for r in res.clips)
+        web = WebStorage(quantize=quantize, meshopt=meshopt, budget_m=WEB_BOUND_M - spent)
+        c = doc._container
+        out, blob, notes = patch_document(c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=web)
+        data = to_glb(out, blob)
+        tmp = dest.with_suffix(".try.glb")
+        tmp.write_bytes(data)
+        size = animation_bytes(read_container(tmp)[0])
+        if best is None or size < best[0]:
+            best = (size, data, f"reduce {share:g} of 1 mm")
+        tmp.unlink()
+    assert best is not None
+    dest.write_bytes(best[1])
+    return best[0], best[2]
+
+
+def web_file(src: Path, label: str, work: Path) -> list[tuple]:
+    import gzip
+
+    from common import GltfFile, animation_bytes, read_container
+
+    original = GltfFile.load(src)
+    times = {}
+    for a, anim in enumerate(original.animations):
+        keys = anim.clip.sample_times()
+        times[a] = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2]))
+    samples = sum(len(t) for t in times.values())
+    print(f"\n== {label}: {len(times)} animation(s), {samples} key times and midpoints; error = worst node distance "
+          "three.js shows, output against the original")  # fmt: skip
+    reference = three_positions(src, times, work)
+    stem = "".join(ch if ch.isalnum() else "_" for ch in label.split(" ")[0])
+    jobs: list[tuple[str, Path, object]] = []
+    gp0, gpc, gt, gtm = (work / f"{stem}.{t}.glb" for t in ("gp0", "gpc", "gt", "gtm"))
+    kf, kfq, kfm = (work / f"{stem}.{t}.glb" for t in ("kf", "kfq", "kfm"))
+    notes: dict[str, str] = {}
+
+    def kf_web(dest: Path, q: bool, m: bool):
+        def job():
+            _, note = kfusd_web(src, dest, q, m)
+            notes[dest.name] = note
+
+        return job
+
+    jobs = [
+        ("original", src, None),
+        ("kfusd 1mm (default)", kf, lambda: kfusd_compress(src, kf, WEB_BOUND_M)),
+        ("kfusd --quantize", kfq, kf_web(kfq, True, False)),
+        ("kfusd --meshopt", kfm, kf_web(kfm, True, True)),
+        ("gltfpack -af 0", gp0, lambda: gltfpack(src, gp0, "-af", "0")),
+        ("gltfpack -af 0 -c", gpc, lambda: gltfpack(src, gpc, "-af", "0", "-c")),
+        ("gltf-transform resample", gt, lambda: gltf_transform_resample(src, gt)),
+        ("gltf-transform resample+meshopt", gtm, lambda: _gt_meshopt(gt, gtm)),
+    ]
+    rows = []
+    print(f"  {'tool':<32} {'anim B':>9} {'gzip -9 B':>10} {'three.js mm':>12}  notes")
+    for name, dest, job in jobs:
+        try:
+            if job is not None:
+                job()
+            doc, _ = read_container(dest)
+            anim_b = animation_bytes(doc)
+            gz = len(gzip.compress(dest.read_bytes(), 9, mtime=0))
+            err = three_error_m(reference, three_positions(dest, times, work)) * 1e3
+            note = notes.get(dest.name, "")
+            rows.append((label, name, anim_b, gz, err))
+            print(f"  {name:<32} {anim_b:>9} {gz:>10} {err:>12.4f}  {note}")
+        except Exception as e:  # a tool failing is a finding, not a crash of the bench
+            rows.append((label, name, None, None, None))
+            print(f"  {name:<32} failed: {type(e).__name__}: {str(e)[:100]}")
+    return rows
+
+
+def _gt_meshopt(src: Path, dest: Path) -> Run:
+    from common import GLTF_TRANSFORM, run
+
+    return run([GLTF_TRANSFORM, "meshopt", src, dest])
+
+
+def web_main(inputs: list[tuple[Path, str]], work: Path) -> None:
+    results = []
+    for src, label in inputs:
+        results.extend(web_file(src, label, work))
+    print("\n== summary (animation bytes / gzip -9 file bytes / three.js error mm)")
+    for label, name, a, g, e in results:
+        cell = "failed" if a is None else f"{a} / {g} / {e:.4f}"
+        print(f"  {label[:36]:<36} {name:<32} {cell}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", help="names (stems) of the files to run, e.g. CesiumMan cmu_01_03")
     parser.add_argument("--repeat", type=int, default=1, help="runs per tool; the fastest successful one is shown")
     parser.add_argument("--keep-outputs", type=Path, help="folder to keep every tool's output in")
+    parser.add_argument("--web", action="store_true", help="issue 18's table: bytes on the wire and three.js error")
     args = parser.parse_args(argv)
     if not node_tools_present():
         print("node tools missing: run `bash scripts/setup-node.sh`", file=sys.stderr)
@@ -306,12 +460,16 @@ def main(argv: list[str] | None = None) -> int:
                 inputs.append((dest, f"{name}.glb (from BVH)"))
         if args.only:
             inputs = [(p, label) for p, label in inputs if p.stem in args.only]
+        if args.web:
+            web_main(inputs, work)
+            inputs = []
         results = []
         for src, label in inputs:
             res = bench_file(src, label, work, args.repeat, have_kfusd)
             if res is not None:
                 results.append(res)
-        print_summary(results)
+        if results or not args.web:
+            print_summary(results)
         if args.keep_outputs:
             args.keep_outputs.mkdir(parents=True, exist_ok=True)
             for p in work.iterdir():
