@@ -140,7 +140,7 @@ def test_web_outputs_validate_and_are_smaller(outputs: dict[str, Path], node_mod
     ]
     assert any(r["componentType"] == 5122 and r.get("normalized") for r in rotations)
     filters = {v["extensions"][MESHOPT].get("filter", "NONE") for v in doc["bufferViews"] if "extensions" in v}
-    assert {"QUATERNION", "EXPONENTIAL", "NONE"} <= filters
+    assert {"QUATERNION", "EXPONENTIAL"} <= filters
 
 
 @pytest.mark.node

@@ -180,6 +180,10 @@ class Quantized:
     """The filter's bit depth (QUATERNION: per component; EXPONENTIAL: mantissa), or low mantissa bits zeroed."""
     rows: np.ndarray | None = None
     """With a filter: the filter rows (N, stride) uint8 the writer compresses (they decode to ``raw``)."""
+    times: np.ndarray | None = None
+    """With filtered key times: the float32 times a client decodes (the writer stores these)."""
+    time_rows: np.ndarray | None = None
+    """With filtered key times: their EXPONENTIAL filter rows (N, 4) uint8."""
 
 
 def _probe_times(times: np.ndarray) -> np.ndarray:
@@ -378,14 +382,18 @@ def channel_tolerances(
     return out
 
 
-def three_world(clip: Clip, played: dict[str, np.ndarray], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def three_world(
+    clip: Clip, played: dict[str, np.ndarray], times: np.ndarray, key_times: dict[str, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """World linear parts (M, J, 3, 3) and origins (M, J, 3) three.js shows at ``times``: tracks in ``played``
-    (id -> (N, C) key values as three.js holds them) are played with :func:`three_play`, the others as kfusd
-    plays them; matrices composed from the quaternions as they are (not normalized)."""
+    (id -> (N, C) key values as three.js holds them; key times from ``key_times`` where given, else the
+    track's) are played with :func:`three_play`, the others as kfusd plays them; matrices composed from the
+    quaternions as they are (not normalized)."""
+    key_times = key_times or {}
     T, R, S = local_pose(clip, times)
     for t in clip.tracks:
         if t.id in played and t.kind != Kind.WEIGHTS and t.joint >= 0:
-            vals = three_play(t.kind, t.interpolation, t.times, played[t.id], times)
+            vals = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
             {Kind.TRANSLATION: T, Kind.ROTATION: R, Kind.SCALE: S}[t.kind][:, t.joint] = vals
     L = three_rotation_matrix(R) * S[..., None, :]  # (M, J, 3, 3): columns scaled
     parents = clip.skeleton.parents
@@ -401,16 +409,22 @@ def three_world(clip: Clip, played: dict[str, np.ndarray], times: np.ndarray) ->
 
 
 def world_deviation(
-    clip: Clip, played: dict[str, np.ndarray], times: np.ndarray, virtual_distance_m: float
+    clip: Clip,
+    played: dict[str, np.ndarray],
+    times: np.ndarray,
+    virtual_distance_m: float,
+    key_times: dict[str, np.ndarray] | None = None,
 ) -> tuple[float, float]:
     """(worst distance in metres of any joint or virtual point, worst weight difference) between ``clip`` as kfusd
-    plays it in float and as three.js plays it with ``played`` keys, at ``times`` (seconds)."""
+    plays it in float and as three.js plays it with ``played`` keys (at ``key_times`` where given), at ``times``
+    (seconds)."""
+    key_times = key_times or {}
     mpu = clip.skeleton.error_meters_per_unit
     vd = virtual_distance_m / mpu
     times = np.asarray(times, dtype=np.float64)
     T, R, S = local_pose(clip, times)
     WL0, WT0 = world_transforms(clip.skeleton.parents, T, R, S)
-    WL1, WT1 = three_world(clip, played, times)
+    WL1, WT1 = three_world(clip, played, times, key_times)
     dp = WT1 - WT0
     worst = np.linalg.norm(dp, axis=-1)
     dL = WL1 - WL0
@@ -419,6 +433,19 @@ def world_deviation(
     weights = 0.0
     for t in clip.tracks:
         if t.kind == Kind.WEIGHTS and t.id in played:
-            got = three_play(t.kind, t.interpolation, t.times, played[t.id], times)
+            got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
             weights = max(weights, float(np.abs(got - evaluate(t, times)).max(initial=0.0)))
     return float(worst.max(initial=0.0)) * mpu, weights
+
+
+def exponential_times(times: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Key times (N,) through the EXPONENTIAL filter at ``bits``: (filter rows (N, 4) uint8, the float32 times a
+    client decodes), or None when the decoded times are not strictly increasing."""
+    from kfusd.io import meshopt
+
+    t32 = np.asarray(times, dtype=np.float32).reshape(-1, 1)
+    rows = meshopt.exponential_rows(t32, bits, "Separate")
+    decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(-1).copy()
+    if not np.all(np.isfinite(decoded)) or (len(decoded) > 1 and not np.all(np.diff(decoded) > 0)):
+        return None
+    return rows, decoded

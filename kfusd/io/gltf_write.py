@@ -124,6 +124,8 @@ class _Encoded:
     """With ``WebStorage.meshopt``: the output as EXT_meshopt_compression filter rows (count, stride) uint8, whose
     decoding is ``raw``; ``filter`` names the filter."""
     filter: str = "NONE"
+    time_rows: np.ndarray | None = None
+    """With ``WebStorage.meshopt``: the key times as EXPONENTIAL filter rows (N, 4) uint8 decoding to ``times``."""
 
     def key(self) -> tuple:
         return (
@@ -298,7 +300,14 @@ def _web_plan(
         notes.append(f"{clip.name}: quantization did not stay within {budget * 1e3:.4g} mm; keys stored as float")
         return {}, clip
     plan, dev, wdev = found
-    kinds: dict[str, int] = {}
+    time_bits = 0
+    if web.meshopt:
+        time_bits, dev, wdev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, (dev, wdev))
+        if time_bits:
+            for t in tracks:
+                rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
+                plan[t.id].time_rows, plan[t.id].times = rows, decoded  # type: ignore[attr-defined]
+    kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for q in plan.values():
         name = q.storage.value + (f"+{q.filter.lower()}{q.bits}" if q.filter != "NONE" else "")
         kinds[name] = kinds.get(name, 0) + 1
@@ -315,6 +324,44 @@ def _web_plan(
     return plan, clip
 
 
+def _time_bits(
+    clip: Clip,
+    tracks: list,
+    plan: dict,
+    times: np.ndarray,
+    budget: float,
+    wbudget: float,
+    web: WebStorage,
+    without: tuple[float, float],
+) -> tuple[int, float, float]:
+    """The fewest EXPONENTIAL mantissa bits (10..22) for every key time of the clip such that three.js plays the
+    quantized clip, times included, within the budget; (0, deviation without) when none does."""
+    from kfusd.io import gltf_quantize as gq
+
+    played = {i: q.played[:, 0] for i, q in plan.items()}
+
+    def measure(bits: int) -> tuple[float, float] | None:
+        key_times = {}
+        for t in tracks:
+            got = gq.exponential_times(t.times, bits)
+            if got is None:
+                return None
+            key_times[t.id] = got[1]
+        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, key_times)
+        return (dev, wdev) if dev <= budget and wdev <= wbudget else None
+
+    best: tuple[int, float, float] = (0, *without)
+    lo, hi = 10, 22
+    while lo <= hi:
+        mid = (lo + hi) // 2
+        got = measure(mid)
+        if got is None:
+            lo = mid + 1
+        else:
+            best, hi = (mid, *got), mid - 1
+    return best
+
+
 def _apply_plan(enc: _Encoded, q: object) -> _Encoded:
     """``enc`` stored as the plan ``q`` (a :class:`kfusd.io.gltf_quantize.Quantized`) says."""
     assert q is not None
@@ -323,6 +370,9 @@ def _apply_plan(enc: _Encoded, q: object) -> _Encoded:
     enc.raw = np.ascontiguousarray(q.raw)  # type: ignore[attr-defined]
     enc.filter = q.filter  # type: ignore[attr-defined]
     enc.filter_rows = q.rows  # type: ignore[attr-defined]
+    if q.times is not None:  # type: ignore[attr-defined]
+        enc.times = q.times  # type: ignore[attr-defined]
+        enc.time_rows = q.time_rows  # type: ignore[attr-defined]
     return enc
 
 
@@ -383,6 +433,8 @@ def patch_document(
     def sampler_accessors(enc: _Encoded) -> tuple[int, int]:
         tbytes = enc.times.tobytes()
         if tbytes not in input_accessors:
+            if enc.time_rows is not None:
+                filtered[len(accessors)] = (enc.time_rows, "EXPONENTIAL")
             input_accessors[tbytes] = add_accessor(
                 {
                     "bufferView": -1,
