@@ -193,128 +193,126 @@ def _probe_times(times: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([t, (t[1:] + t[:-1]) / 2]))
 
 
-def _deviation(track: Track, played_keys: np.ndarray, probe: np.ndarray) -> float:
-    """Worst deviation of ``played_keys`` (N, C) as three.js plays them from the float track, at ``probe``."""
-    got = three_play(track.kind, track.interpolation, track.times, played_keys, probe)
-    want = evaluate(track, probe)
-    if track.kind == Kind.ROTATION:
-        return float(rotation_deviation(got, want).max(initial=0.0))
-    return float(np.abs(got - want).max(initial=0.0))
+class TrackQuantizer:
+    """The storage options of one track (LINEAR or STEP; CUBICSPLINE stays FLOAT32), each measured once as
+    three.js plays it at the keys and segment midpoints; :meth:`choose` picks the cheapest within a tolerance.
+    ``integers`` allows normalized integers and zeroed mantissa bits, ``meshopt`` the EXT_meshopt_compression
+    filters."""
+
+    def __init__(self, track: Track, *, meshopt: bool = False, integers: bool = True):
+        self.track, self.meshopt, self.integers = track, meshopt, integers
+        values = np.asarray(track.values, dtype=np.float64)
+        if track.kind == Kind.ROTATION:
+            values = values / np.linalg.norm(values, axis=-1, keepdims=True)
+        self.values = values
+        self.probe = _probe_times(track.times)
+        self.want = evaluate(track, self.probe)
+        if track.kind == Kind.ROTATION:
+            self.want_matrix = three_rotation_matrix(self.want / np.linalg.norm(self.want, axis=-1, keepdims=True))
+        self._memo: dict[tuple, Quantized] = {}
+        f32 = values.astype(np.float32)
+        self.plain = Quantized(Storage.FLOAT32, f32[:, None], f32.astype(np.float64)[:, None], 0.0)
+        if track.interpolation != Interpolation.CUBICSPLINE and len(values):
+            self.plain.deviation = self.deviation(f32.astype(np.float64))
+
+    def deviation(self, played_keys: np.ndarray) -> float:
+        """Worst deviation of key values (N, C) as three.js plays them from the float track (channel units)."""
+        t = self.track
+        got = three_play(t.kind, t.interpolation, t.times, played_keys, self.probe)
+        if t.kind == Kind.ROTATION:
+            d = three_rotation_matrix(got) - self.want_matrix
+            return float(np.sqrt(np.sum(d * d, axis=(-2, -1))).max(initial=0.0))
+        return float(np.abs(got - self.want).max(initial=0.0))
+
+    def _option(self, key: tuple) -> Quantized:
+        if key not in self._memo:
+            self._memo[key] = self._build(key)
+        return self._memo[key]
+
+    def _build(self, key: tuple) -> Quantized:
+        from kfusd.io import meshopt
+
+        kind, arg = key
+        v = self.values
+        if kind == "lattice":
+            raw = best_rotation_lattice(v, arg)
+            return self._normalized(arg, raw)
+        if kind == "weights":
+            m = NORM_MAX[arg]
+            raw = np.clip(np.sign(v) * np.floor(np.abs(v) * m + 0.5), -m, m).astype(NORM_DTYPE[arg])
+            return self._normalized(arg, raw)
+        if kind == "quaternion":
+            rows = meshopt.quaternion_rows(v, arg)
+            raw = meshopt.decode_rows(rows, "QUATERNION").view(np.int16).reshape(-1, 4).copy()
+            q = self._normalized(Storage.INT16_NORM, raw)
+            q.filter, q.bits, q.rows = "QUATERNION", arg, rows
+            return q
+        if kind == "exponential":
+            rows = meshopt.exponential_rows(v, arg, "Separate")
+            decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(v.shape).copy()
+            played = decoded.astype(np.float64)
+            return Quantized(Storage.FLOAT32, decoded[:, None], played[:, None], self.deviation(played),
+                             "EXPONENTIAL", arg, rows)  # fmt: skip
+        raw = round_mantissa(v, arg)  # "mantissa"
+        played = raw.astype(np.float64)
+        return Quantized(Storage.FLOAT32, raw[:, None], played[:, None], self.deviation(played), "NONE", arg)
+
+    def _normalized(self, storage: Storage, raw: np.ndarray) -> Quantized:
+        played = three_dequantize(raw, storage)
+        return Quantized(storage, raw[:, None], played[:, None], self.deviation(played))
+
+    def _fewest(self, kind: str, lo: int, hi: int, tolerance: float, fewest_first: bool = True) -> Quantized | None:
+        """The option of ``kind`` with the fewest bits in lo..hi within the tolerance (deviation falls as bits
+        rise), or None; with ``fewest_first`` False, the most bits (zeroed mantissa bits: deviation rises)."""
+        best = None
+        while lo <= hi:
+            mid = (lo + hi) // 2
+            q = self._option((kind, mid))
+            ok = q.deviation <= tolerance
+            if ok:
+                best = q
+            if ok == fewest_first:
+                hi = mid - 1
+            else:
+                lo = mid + 1
+        return best
+
+    def choose(self, tolerance: float) -> Quantized:
+        """The cheapest option within ``tolerance`` (channel units, see the module doc), else plain FLOAT32."""
+        t = self.track
+        if t.interpolation == Interpolation.CUBICSPLINE or not tolerance > 0 or not len(self.values):
+            return self.plain
+        options: list[Quantized | None] = []
+        if t.kind == Kind.ROTATION:
+            if self.integers:
+                options.append(self._option(("lattice", Storage.INT8_NORM)))
+            if self.meshopt:
+                options.append(self._fewest("quaternion", 4, 16, tolerance))
+            if self.integers:
+                options.append(self._option(("lattice", Storage.INT16_NORM)))
+        elif t.kind == Kind.WEIGHTS:
+            lo, hi = float(self.values.min()), float(self.values.max())
+            if self.integers and lo >= 0 and hi <= 1:
+                options += [
+                    self._option(("weights", Storage.UINT8_NORM)),
+                    self._option(("weights", Storage.UINT16_NORM)),
+                ]
+            elif self.integers and lo >= -1 and hi <= 1:
+                options += [self._option(("weights", Storage.INT8_NORM)), self._option(("weights", Storage.INT16_NORM))]
+        else:
+            if self.meshopt:
+                options.append(self._fewest("exponential", 8, 24, tolerance))
+            if self.integers:
+                options.append(self._fewest("mantissa", 0, 20, tolerance, fewest_first=False))
+        for q in options:
+            if q is not None and q.deviation <= tolerance:
+                return q
+        return self.plain
 
 
 def quantize_track(track: Track, tolerance: float, *, meshopt: bool = False, integers: bool = True) -> Quantized:
-    """The cheapest storage of ``track`` (LINEAR or STEP; others stay FLOAT32) within ``tolerance`` (channel units,
-    see the module doc) as three.js plays it, with its stored components. ``integers`` allows normalized
-    integers and zeroed mantissa bits, ``meshopt`` the EXT_meshopt_compression filters."""
-    values = np.asarray(track.values, dtype=np.float64)
-    n, c = values.shape
-    as_float = values.astype(np.float32).astype(np.float64)
-    if track.kind == Kind.ROTATION:
-        as_float = values / np.linalg.norm(values, axis=-1, keepdims=True)
-        as_float = as_float.astype(np.float32).astype(np.float64)
-    probe = _probe_times(track.times)
-    plain = Quantized(Storage.FLOAT32, as_float.astype(np.float32)[:, None], as_float[:, None], 0.0)
-    if track.interpolation == Interpolation.CUBICSPLINE or not tolerance > 0 or n == 0:
-        return plain
-    plain.deviation = _deviation(track, as_float, probe)
-    options: list[Quantized] = []
-    if track.kind == Kind.ROTATION:
-        unit = values / np.linalg.norm(values, axis=-1, keepdims=True)
-        options.append(
-            _normalized(track, unit, Storage.INT8_NORM, probe, best_rotation_lattice(unit, Storage.INT8_NORM))
-        )
-        if meshopt:
-            options.extend(_quaternion_filter(track, unit, probe, tolerance))
-        options.append(
-            _normalized(track, unit, Storage.INT16_NORM, probe, best_rotation_lattice(unit, Storage.INT16_NORM))
-        )
-    elif track.kind == Kind.WEIGHTS:
-        if values.min() >= 0 and values.max() <= 1:
-            kinds = (Storage.UINT8_NORM, Storage.UINT16_NORM)
-        elif values.min() >= -1 and values.max() <= 1:
-            kinds = (Storage.INT8_NORM, Storage.INT16_NORM)
-        else:
-            kinds = ()
-        for s in kinds:
-            m = NORM_MAX[s]
-            raw = np.clip(np.sign(values) * np.floor(np.abs(values) * m + 0.5), -m, m).astype(NORM_DTYPE[s])
-            options.append(_normalized(track, values, s, probe, raw))
-    elif track.kind != Kind.WEIGHTS:
-        if meshopt:
-            options.extend(_exponential_filter(track, values, probe, tolerance))
-        if integers:
-            options.append(_mantissa(track, values, probe, tolerance))
-    for q in options:
-        if q.deviation <= tolerance:
-            return q
-    return plain
-
-
-def _normalized(track: Track, values: np.ndarray, storage: Storage, probe: np.ndarray, raw: np.ndarray) -> Quantized:
-    played = three_dequantize(raw, storage)
-    return Quantized(storage, raw[:, None], played[:, None], _deviation(track, played, probe))
-
-
-def _quaternion_filter(track: Track, unit: np.ndarray, probe: np.ndarray, tolerance: float) -> list[Quantized]:
-    """The QUATERNION filter at the fewest bits within the tolerance (bisection over 4..16; deviation falls as
-    bits rise), or nothing."""
-    from kfusd.io import meshopt
-
-    def at(bits: int) -> Quantized:
-        rows = meshopt.quaternion_rows(unit, bits)
-        raw = meshopt.decode_rows(rows, "QUATERNION").view(np.int16).reshape(-1, 4)
-        q = _normalized(track, unit, Storage.INT16_NORM, probe, raw.copy())
-        q.filter, q.bits, q.rows = "QUATERNION", bits, rows
-        return q
-
-    return _fewest_bits(at, 4, 16, tolerance)
-
-
-def _exponential_filter(track: Track, values: np.ndarray, probe: np.ndarray, tolerance: float) -> list[Quantized]:
-    from kfusd.io import meshopt
-
-    def at(bits: int) -> Quantized:
-        rows = meshopt.exponential_rows(values, bits, "Separate")
-        decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(values.shape)
-        played = decoded.astype(np.float64)
-        dev = _deviation(track, played, probe)
-        return Quantized(Storage.FLOAT32, decoded[:, None].copy(), played[:, None], dev, "EXPONENTIAL", bits, rows)
-
-    return _fewest_bits(at, 8, 24, tolerance)
-
-
-def _fewest_bits(at, lo: int, hi: int, tolerance: float) -> list[Quantized]:
-    best = at(hi)
-    if best.deviation > tolerance:
-        return []
-    while lo < hi:
-        mid = (lo + hi) // 2
-        q = at(mid)
-        if q.deviation <= tolerance:
-            best, hi = q, mid
-        else:
-            lo = mid + 1
-    return [best]
-
-
-def _mantissa(track: Track, values: np.ndarray, probe: np.ndarray, tolerance: float) -> Quantized:
-    """FLOAT32 with the most low mantissa bits zeroed (0..20) that keep the played deviation within tolerance."""
-    best = None
-    lo, hi = 0, 20
-    while lo <= hi:
-        mid = (lo + hi) // 2
-        raw = round_mantissa(values, mid)
-        played = raw.astype(np.float64)
-        dev = _deviation(track, played, probe)
-        if dev <= tolerance:
-            best = Quantized(Storage.FLOAT32, raw[:, None], played[:, None], dev, "NONE", mid)
-            lo = mid + 1
-        else:
-            hi = mid - 1
-    if best is None:
-        raw = values.astype(np.float32)
-        best = Quantized(Storage.FLOAT32, raw[:, None], raw.astype(np.float64)[:, None], _deviation(track, raw, probe))
-    return best
+    """The cheapest storage of ``track`` within ``tolerance`` as three.js plays it (see :class:`TrackQuantizer`)."""
+    return TrackQuantizer(track, meshopt=meshopt, integers=integers).choose(tolerance)
 
 
 # --------------------------------------------------------------------------------------------- world space
@@ -408,22 +406,28 @@ def three_world(
     return WL, WT
 
 
+def reference_world(clip: Clip, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World linear parts and origins of ``clip`` as kfusd plays it (float keys, normalized rotations)."""
+    return world_transforms(clip.skeleton.parents, *local_pose(clip, np.asarray(times, dtype=np.float64)))
+
+
 def world_deviation(
     clip: Clip,
     played: dict[str, np.ndarray],
     times: np.ndarray,
     virtual_distance_m: float,
     key_times: dict[str, np.ndarray] | None = None,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[float, float]:
     """(worst distance in metres of any joint or virtual point, worst weight difference) between ``clip`` as kfusd
     plays it in float and as three.js plays it with ``played`` keys (at ``key_times`` where given), at ``times``
-    (seconds)."""
+    (seconds). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`), when the
+    caller measures several candidates."""
     key_times = key_times or {}
     mpu = clip.skeleton.error_meters_per_unit
     vd = virtual_distance_m / mpu
     times = np.asarray(times, dtype=np.float64)
-    T, R, S = local_pose(clip, times)
-    WL0, WT0 = world_transforms(clip.skeleton.parents, T, R, S)
+    WL0, WT0 = reference if reference is not None else reference_world(clip, times)
     WL1, WT1 = three_world(clip, played, times, key_times)
     dp = WT1 - WT0
     worst = np.linalg.norm(dp, axis=-1)

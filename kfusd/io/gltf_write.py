@@ -274,7 +274,8 @@ def _web_plan(
     wbudget = web.weight_budget
     if wbudget is None:
         wbudget = DEFAULT_WEIGHT_BOUND - (prior.get("weights_error") or 0.0)
-    tracks = [t for t in clip.tracks if (clip.name, t.id) in sources]
+    # CUBICSPLINE tracks keep float storage and exact times (three.js's cubic interpolant is not modelled)
+    tracks = [t for t in clip.tracks if (clip.name, t.id) in sources and t.interpolation != Interpolation.CUBICSPLINE]
     if not tracks or budget <= 0:
         notes.append(f"{clip.name}: no error budget left for quantization; keys stored as they were")
         return {}, clip
@@ -285,14 +286,13 @@ def _web_plan(
     # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
+    reference = gq.reference_world(clip, times)
+    quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
     found = None
     for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
-        plan = {
-            t.id: gq.quantize_track(t, tolerance[t.id] * factor, meshopt=web.meshopt, integers=web.quantize)
-            for t in tracks
-        }
+        plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
         played = {i: q.played[:, 0] for i, q in plan.items()}
-        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m)
+        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, reference=reference)
         if dev <= budget and wdev <= wbudget:
             found = plan, dev, wdev
             break
@@ -302,7 +302,7 @@ def _web_plan(
     plan, dev, wdev = found
     time_bits = 0
     if web.meshopt:
-        time_bits, dev, wdev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, (dev, wdev))
+        time_bits, dev, wdev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, (dev, wdev), reference)
         if time_bits:
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
@@ -333,6 +333,7 @@ def _time_bits(
     wbudget: float,
     web: WebStorage,
     without: tuple[float, float],
+    reference: tuple[np.ndarray, np.ndarray],
 ) -> tuple[int, float, float]:
     """The fewest EXPONENTIAL mantissa bits (10..22) for every key time of the clip such that three.js plays the
     quantized clip, times included, within the budget; (0, deviation without) when none does."""
@@ -347,7 +348,7 @@ def _time_bits(
             if got is None:
                 return None
             key_times[t.id] = got[1]
-        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, key_times)
+        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, key_times, reference)
         return (dev, wdev) if dev <= budget and wdev <= wbudget else None
 
     best: tuple[int, float, float] = (0, *without)
