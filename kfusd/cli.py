@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 import traceback
 from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
@@ -277,6 +278,7 @@ def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 def _run_batch(command: str, args: argparse.Namespace) -> int:
     from kfusd.batch import expand_inputs, run_parallel
+    from kfusd.resume import skip_done
 
     paths = expand_inputs(args.inputs)
     if getattr(args, "output", None) is not None and len(paths) > 1:
@@ -303,12 +305,24 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     if command == "compress" and getattr(args, "report", None) is None:
         _separate_reports(jobs, args.in_place)
     show = not (args.quiet or args.debug or args.json)
-    if args.jobs <= 1 or len(jobs) <= 1:
+    started, scheduler, resume = time.monotonic(), getattr(args, "scheduler", None), getattr(args, "resume", False)
+    expected = _expected(jobs, args) if scheduler or resume else [None] * len(jobs)
+    done = skip_done(expected) if resume else [None] * len(jobs)
+    all_jobs, jobs = jobs, [j for j, d in zip(jobs, done, strict=True) if d is None]
+    if scheduler and jobs:
+        from kfusd.cluster import open_executor, run_on
+
+        todo = [e for e, d in zip(expected, done, strict=True) if d is None]
+        with open_executor(scheduler) as executor:
+            rows = run_on(executor, run_job, jobs, todo, _worker_failed, command, show)
+    elif args.jobs <= 1 or len(jobs) <= 1:
         from kfusd.progress import progress
 
         rows = [run_job(j) for j in progress(jobs, len(jobs), command, show, describe=lambda j: j.path.name)]
     else:
         rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed, progress_label=command if show else None)
+    left = iter(rows)
+    rows = [d if d is not None else next(left) for d in done]
     for row in rows:
         summary = row.pop("summary", None)
         if row["status"] == "error":
@@ -318,9 +332,24 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         elif not (args.quiet or args.json):
             for line in summary or [row.get("message", "")]:
                 print(line, file=sys.stderr)
+    if show and len(all_jobs) > 1:
+        from kfusd.cluster import batch_summary
+
+        print(batch_summary(rows, time.monotonic() - started), file=sys.stderr)
     if args.json:
         sys.stdout.write(json.dumps({"command": command, "results": rows}, indent=2) + "\n")
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
+
+
+def _expected(jobs: list[Job], args: argparse.Namespace) -> list[Any]:
+    """What each compress job leaves on disk (kfusd.resume.Expected), for --resume and cluster retries."""
+    from kfusd.resume import plan_expected
+
+    if getattr(args, "scheduler", None) and args.jobs > 1:
+        raise UsageError(None, "--jobs and --scheduler exclude each other: the cluster's workers run the files")
+    if getattr(args, "resume", False) and getattr(args, "report", None) == "-":
+        raise UsageError(None, "--resume reads each output's report file: it cannot be used with --report -")
+    return plan_expected(jobs, lambda j: options_from(settings_for(j.args, j.path)[0]))
 
 
 def _separate_reports(jobs: list[Job], in_place: bool) -> None:
@@ -409,6 +438,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="reduce and report what would be done; write nothing")
     p.add_argument("--report", metavar="PATH", help="report path (one input), or - for stdout")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="process N inputs in parallel (default 1)")
+    p.add_argument(
+        "--scheduler",
+        metavar="SPEC",
+        help="run the files on a Dask cluster: tcp://HOST:PORT, or local[:N] to start N worker processes "
+        "(needs pip install 'kfusd[dask]'; see docs/pipeline.md)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip inputs whose output is up to date: newer than the input, its report recording the same options",
+    )
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (errors still print)")
     p.add_argument(
