@@ -215,7 +215,7 @@ def test_resume_after_an_interrupted_run_does_only_the_rest(
     """An interrupted run leaves some inputs done, one output without its report (the worker died between the
     two renames) and an atomic-write temporary; then one input is edited. ``--resume`` skips exactly the inputs
     whose output is up to date, without touching their files, and redoes the rest; the end state is the local
-    run's. A rerun with another option redoes everything."""
+    run's. A rerun then skips everything; with another option it redoes everything."""
     run = ["--jobs", "1"] if where == "local" else ["--scheduler", request.getfixturevalue("scheduler")]
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
@@ -250,6 +250,8 @@ def test_resume_after_an_interrupted_run_does_only_the_rest(
     )
     assert outputs(lib) == ref_files
 
+    if where == "cluster":
+        return  # the rules below are the client's, the same for both
     again = rows_of(kfusd("compress", lib, "--resume", *run, "--json", cwd=tmp_path))
     assert {r["status"] for r in again} == {"skipped"}
     changed = rows_of(kfusd("compress", lib, "--resume", "--max-error", "2mm", *run, "--json", cwd=tmp_path))
