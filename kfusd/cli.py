@@ -332,7 +332,7 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         elif not (args.quiet or args.json):
             for line in summary or [row.get("message", "")]:
                 print(line, file=sys.stderr)
-    if show and len(all_jobs) > 1:
+    if show and command == "compress" and len(all_jobs) > 1:
         from kfusd.cluster import batch_summary
 
         print(batch_summary(rows, time.monotonic() - started), file=sys.stderr)
