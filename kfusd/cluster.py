@@ -148,9 +148,19 @@ def run_on(
             try:
                 rows[i] = future.result()
             except Exception as e:
-                rows[i] = on_error(jobs[i], e)
+                rows[i] = on_error(jobs[i], _as_local(e))
             bar.update()
     return [r for r in rows if r is not None]
+
+
+def _as_local(e: BaseException) -> BaseException:
+    """A task whose workers all died (Dask's KilledWorker, after ``allowed-failures`` retries) as the exception a
+    local process pool gives for a dead worker, so that its row reads as in a local run; others unchanged."""
+    if type(e).__name__ == "KilledWorker":
+        from concurrent.futures.process import BrokenProcessPool
+
+        return BrokenProcessPool(str(e))
+    return e
 
 
 def batch_summary(rows: Sequence[dict[str, Any]], seconds: float) -> str:
