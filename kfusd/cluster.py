@@ -79,7 +79,7 @@ def open_executor(spec: str) -> Iterator[Executor]:
         else:
             try:
                 client = stack.enter_context(distributed.Client(spec, timeout=CONNECT_TIMEOUT_S))
-            except (OSError, TimeoutError) as e:
+            except (OSError, TimeoutError, ValueError) as e:  # ValueError: an address scheme Dask does not know
                 raise UsageError(None, f"--scheduler {spec}: cannot reach the Dask scheduler ({e})") from None
         executor = client.get_executor(pure=False)
         try:

@@ -300,3 +300,26 @@ def test_scheduler_without_dask_says_what_to_install(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.splitlines() == ["kfusd: error: --scheduler needs dask: pip install 'kfusd[dask]'"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blocked", "walk.bvh"]
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--scheduler", "sched01"], "--scheduler 'sched01': give tcp://HOST:PORT, local or local:N"),
+        (["--scheduler", "local:0"], "--scheduler local:N needs at least 1 worker"),
+        (["--scheduler", "local:2", "--jobs", "2"], "--jobs and --scheduler exclude each other"),
+    ],
+)
+def test_bad_scheduler_options_are_one_line_usage_errors(
+    options: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from kfusd.cli import main
+
+    src = tmp_path / "walk.bvh"
+    shutil.copyfile(ROOT / "samples" / "cmu_131_01_short.bvh", src)
+    if options[1] == "local:0":
+        need_dask()
+    assert main(["compress", str(src), *options]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"kfusd: error: {message}") and err.count("\n") == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["walk.bvh"]
