@@ -403,13 +403,22 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
 
 def _expected(jobs: list[Job], args: argparse.Namespace) -> list[Any]:
     """What each compress job leaves on disk (kfusd.resume.Expected), for --resume and cluster retries."""
-    from kfusd.resume import plan_expected
+    from kfusd.resume import expected_for
 
     if getattr(args, "scheduler", None) and args.jobs > 1:
         raise UsageError(None, "--jobs and --scheduler exclude each other: the cluster's workers run the files")
     if getattr(args, "resume", False) and getattr(args, "report", None) == "-":
         raise UsageError(None, "--resume reads each output's report file: it cannot be used with --report -")
-    return plan_expected(jobs, lambda j: options_from(settings_for(j.args, j.path)[0]))
+    out = []
+    for j in jobs:
+        try:  # a bad config file: None here, and the job reports it
+            options = options_from(settings_for(j.args, j.path)[0])
+        except KfusdError:
+            out.append(None)
+            continue
+        output = None if args.output is None else Path(args.output)
+        out.append(None if args.report == "-" else expected_for(j.path, j.report, options, output, args.in_place))
+    return out
 
 
 def _take_backup(path: Path) -> None:

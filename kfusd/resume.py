@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,7 +62,7 @@ def options_record(options: Any, input_path: Path) -> dict[str, Any]:
     return json.loads(json.dumps(record))
 
 
-def default_report(input_path: Path, output: str | None, in_place: bool) -> Path:
+def default_report(input_path: Path, output: Path | None, in_place: bool) -> Path:
     """The report path of a compress run without ``--report``: ``<output stem>.report.json`` beside the output
     (``shot.kf.report.json`` for kfusd's default ``shot.kf.usda``, ``shot.report.json`` in place), or
     ``<input stem>.kf.report.json`` for a BVH input written without ``-o``."""
@@ -180,29 +179,15 @@ def row_from_report(expected: Expected, report: dict[str, Any], status: str = "o
     return row
 
 
-def plan_expected(jobs: list[Any], options_of: Callable[[Any], Any]) -> list[Expected | None]:
-    """The :class:`Expected` of each compress job (``job.path``, ``job.args``, ``job.report``), stamped now;
-    None for a job that writes no report (``--report -``) or whose options do not resolve (a bad config file:
-    the job itself reports that). ``options_of(job)``: the job's CompressOptions, as its worker will use."""
-    from kfusd.errors import KfusdError
-
-    out: list[Expected | None] = []
-    for job in jobs:
-        args = job.args
-        if getattr(args, "report", None) == "-":
-            out.append(None)
-            continue
-        try:
-            options = options_record(options_of(job), job.path)
-        except KfusdError:
-            out.append(None)
-            continue
-        output = getattr(args, "output", None)
-        in_place = bool(getattr(args, "in_place", False))
-        report = job.report or (Path(args.report) if args.report else default_report(job.path, output, in_place))
-        fixed = Path(output) if output is not None else (job.path if in_place else None)
-        out.append(Expected(job.path, report, options, fixed, stamp(report)))
-    return out
+def expected_for(
+    input_path: Path, report: Path | None, options: Any, output: Path | None = None, in_place: bool = False
+) -> Expected:
+    """The :class:`Expected` of one compress job, stamped now. ``report``: the job's report path (None: kfusd's
+    default, :func:`default_report`); ``options``: its CompressOptions, as its worker will use them;
+    ``output``: ``-o``, if given."""
+    report = report if report is not None else default_report(input_path, output, in_place)
+    fixed = output if output is not None else (input_path if in_place else None)
+    return Expected(input_path, report, options_record(options, input_path), fixed, stamp(report))
 
 
 def skip_done(expected: list[Expected | None]) -> list[dict[str, Any] | None]:
