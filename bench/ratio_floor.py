@@ -77,7 +77,7 @@ from peers import CMU_CLIPS, EXACT_M, TINY_M, corpus_files  # noqa: E402
 from kfusd import quat  # noqa: E402
 from kfusd.convert import convert  # noqa: E402
 from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
-from kfusd.interpolate import evaluate  # noqa: E402
+from kfusd.interpolate import evaluate, slerp  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
 from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, LEVEL_STEP, _levels, _Planner, assemble, reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402
@@ -217,7 +217,7 @@ def _edge_costs(ch: _Channel, i: np.ndarray, k: np.ndarray) -> np.ndarray:
         idx = np.minimum(idx, len(ch.times) - 1)
         u = np.clip((ch.times[idx] - tk[ii][:, None]) / (tk[kk] - tk[ii])[:, None], 0.0, 1.0)
         k0, k1 = ch.keys[ii][:, None, :], ch.keys[kk][:, None, :]
-        pred = quat.slerp(k0, k1, u) if ch.track.kind == Kind.ROTATION else k0 + u[..., None] * (k1 - k0)
+        pred = slerp(k0, k1, u) if ch.track.kind == Kind.ROTATION else k0 + u[..., None] * (k1 - k0)
         err = _errors(ch.geo, ch.track.kind, pred, ch.target[idx], idx)
         out[s : s + step] = np.where(inside, err, 0.0).max(axis=1)
     return out

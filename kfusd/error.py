@@ -27,7 +27,7 @@ import numpy as np
 
 from kfusd import quat
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import subtrees, world_transforms
+from kfusd.kinematics import subtrees, world_frames
 from kfusd.model import Clip, Kind, Track
 from kfusd.storage import stored_track
 
@@ -186,66 +186,6 @@ def _local_arrays(
     return T, R, S
 
 
-def _depth_levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joint indices by depth (roots first); parents come before children in the joint order."""
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j, p in enumerate(parents):
-        depth[j] = depth[p] + 1 if p >= 0 else 0
-    return [np.flatnonzero(depth == k) for k in range(int(depth.max(initial=-1)) + 1)]
-
-
-def _fk_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions X (J,3,m) and world axes A (3,J,3,m) (A[k] = image of local axis k) of a rig without
-    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding. All joints of
-    one depth are composed in one step."""
-    Q = np.empty_like(R)
-    X = np.empty_like(T)
-    levels = _depth_levels(parents)
-    roots = levels[0]
-    Q[roots] = R[roots]
-    X[roots] = T[roots]
-    for js in levels[1:]:
-        ps = parents[js]
-        a = Q[ps]
-        ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-        b = R[js]
-        bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-        q = np.empty_like(b)
-        q[:, 0] = aw * bx + ax * bw + ay * bz - az * by
-        q[:, 1] = aw * by - ax * bz + ay * bw + az * bx
-        q[:, 2] = aw * bz + ax * by - ay * bx + az * bw
-        q[:, 3] = aw * bw - ax * bx - ay * by - az * bz
-        Q[js] = q
-        v = T[js]
-        vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
-        tx = 2.0 * (ay * vz - az * vy)
-        ty = 2.0 * (az * vx - ax * vz)
-        tz = 2.0 * (ax * vy - ay * vx)
-        xp = X[ps]
-        x = np.empty_like(v)
-        x[:, 0] = xp[:, 0] + vx + aw * tx + (ay * tz - az * ty)
-        x[:, 1] = xp[:, 1] + vy + aw * ty + (az * tx - ax * tz)
-        x[:, 2] = xp[:, 2] + vz + aw * tz + (ax * ty - ay * tx)
-        X[js] = x
-    x, y, z, w = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    A = np.empty((3,) + T.shape)
-    A[0, :, 0], A[0, :, 1], A[0, :, 2] = 1 - 2 * (yy + zz), 2 * (xy + wz), 2 * (xz - wy)
-    A[1, :, 0], A[1, :, 1], A[1, :, 2] = 2 * (xy - wz), 1 - 2 * (xx + zz), 2 * (yz + wx)
-    A[2, :, 0], A[2, :, 1], A[2, :, 2] = 2 * (xz + wy), 2 * (yz - wx), 1 - 2 * (xx + yy)
-    return X, A
-
-
-def _fk(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (J,3,m) and world axes (3,J,3,m) (scaled by the world scale when S is given)."""
-    if S is None:
-        return _fk_rigid(parents, T, R)
-    WL, WT = world_transforms(parents, T.transpose(2, 0, 1), R.transpose(2, 0, 1), S.transpose(2, 0, 1))
-    return WT.transpose(1, 2, 0), np.ascontiguousarray(WL.transpose(3, 1, 2, 0))
-
-
 def _point_distances(
     parents: np.ndarray,
     T: np.ndarray,
@@ -265,7 +205,7 @@ def _point_distances(
     origin = np.empty((nj, m))
     for a in range(0, m, chunk):
         sl = slice(a, min(a + chunk, m))
-        X1, A1 = _fk(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+        X1, A1 = world_frames(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
         x0, a0 = X0[:, :, sl], A0[..., sl]
         dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
         o2 = dx * dx + dy * dy + dz * dz
@@ -321,7 +261,9 @@ class ErrorMeter:
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
             for sl in self._chunks():
-                self._world.append(_fk(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl]))
+                self._world.append(
+                    world_frames(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+                )
 
     @property
     def original_world(self) -> list[tuple[slice, np.ndarray, np.ndarray]]:

@@ -1,11 +1,17 @@
-"""Evaluate tracks exactly as the formats play them back.
+"""Playback: evaluate keys exactly as the formats play them back. The single definition of each formula.
 
-- LINEAR rotation: shortest-path slerp per key pair (USD ``quatf[]``, glTF LINEAR).
+- LINEAR rotation: shortest-path slerp per key pair (USD ``quatf[]``, glTF LINEAR): :func:`slerp`,
+  :func:`slerp_segments` (many samples of one key sequence), :func:`slerp_frame` (the plane of two keys).
 - LINEAR other: component-wise lerp (USD ``float3[]``/``half3[]``/``float[]``, glTF LINEAR).
 - STEP: the key's value holds until the next key (glTF STEP).
 - CUBICSPLINE: glTF Hermite, ``v(s) = (2s^3-3s^2+1) v_k + td (s^3-2s^2+s) b_k + (-2s^3+3s^2) v_k+1
-  + td (s^3-s^2) a_k+1`` with ``td`` the segment duration in seconds; rotations are normalized afterwards.
+  + td (s^3-s^2) a_k+1`` with ``td`` the segment duration in seconds (:func:`hermite_basis`); rotations are
+  normalized afterwards.
 - Before the first key and after the last, the end values hold (both formats).
+
+:func:`play_segments` is the per-segment kernel (one key pair per item, any segment parameters) that the key
+selection, the refit, the error metric and :func:`evaluate_keys` share; values are those decoded after storage
+(:func:`kfusd.storage.stored`), which callers apply first.
 """
 
 from __future__ import annotations
@@ -13,7 +19,10 @@ from __future__ import annotations
 import numpy as np
 
 from kfusd.model import Interpolation, Kind, Track
-from kfusd.quat import slerp_segments
+from kfusd.quat import dot, norm
+
+SLERP_LERP_BELOW = 1e-9
+"""Where the sine of the angle between two keys is below this, slerp falls back to lerp (near-parallel keys)."""
 
 
 def segment_index(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -29,6 +38,129 @@ def segment_index(times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndar
     t1 = times[k + 1]
     s = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
     return k, s
+
+
+# ---- slerp ------------------------------------------------------------------------------------------------
+
+
+def slerp_terms(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per key pair (…, 4): (q1 sign-aligned to q0, cosine of their angle (…, 1) clipped to [-1, 1], angle
+    theta (…, 1), the sine used as divisor (…, 1), lerp fallback flag (…, 1)). Shared by every slerp."""
+    d = dot(q0, q1)[..., None]
+    q1 = np.where(d < 0, -q1, q1)
+    d = np.abs(d)
+    n0 = norm(q0)[..., None]
+    n1 = norm(q1)[..., None]
+    cos = np.clip(d / (n0 * n1), -1.0, 1.0)
+    theta = np.arccos(cos)
+    sin = np.sin(theta)
+    small = sin < SLERP_LERP_BELOW
+    safe = np.where(small, 1.0, sin)
+    return q1, cos, theta, safe, small
+
+
+def _slerp_weights(
+    u: np.ndarray, theta: np.ndarray, safe: np.ndarray, small: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
+    w1 = np.where(small, u, np.sin(u * theta) / safe)
+    return w0, w1
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Shortest-path spherical interpolation, as USD and glTF play LINEAR rotations.
+
+    q0, q1 (…,4) and u (…) broadcast. The key lengths are kept (USD does not renormalize), so unit keys give
+    unit results. Near-parallel keys fall back to lerp.
+    """
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)[..., None]
+    q1, _, theta, safe, small = slerp_terms(q0, q1)
+    w0, w1 = _slerp_weights(u, theta, safe, small)
+    return w0 * q0 + w1 * q1
+
+
+def slerp_segments(keys: np.ndarray, k: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """:func:`slerp` between keys[k] and keys[k+1] at u, for many samples of one key sequence.
+
+    keys (N, ..., 4), k (M,) segment indices in [0, N-2], u (M,): (M, ..., 4). The per-segment terms (angle,
+    sine, shortest-path sign) are computed once per segment instead of once per sample; the arithmetic per
+    element is the same as :func:`slerp`, so the results are identical."""
+    q0 = keys[:-1]
+    q1, _, theta, safe, small = slerp_terms(q0, keys[1:])
+    u = np.asarray(u, dtype=np.float64)
+    out = q0[k]  # exact where u == 0 (a sample on a key): w0 = 1, w1 = 0
+    inner = np.flatnonzero(u > 0)
+    if len(inner) == 0:
+        return out
+    ki = k[inner]
+    uu = u[inner].reshape((-1,) + (1,) * (keys.ndim - 1))
+    w0, w1 = _slerp_weights(uu, theta[ki], safe[ki], small[ki])
+    out[inner] = w0 * q0[ki] + w1 * q1[ki]
+    return out
+
+
+def slerp_frame(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The plane slerp moves in, for key pairs q0, q1 (n, 4): (e1, e2, theta, cos) with e1 = q0 / |q0|, e2 the
+    unit part of the sign-aligned q1 orthogonal to e1 (0 for parallel keys), theta (n,) their angle and cos (n,)
+    its cosine; slerp of the unit keys at u is ``cos(u theta) e1 + sin(u theta) e2``."""
+    e1 = q0 / norm(q0)[:, None]
+    qj = q1 / norm(q1)[:, None]
+    c = dot(e1, qj)
+    qj = np.where(c[:, None] < 0, -qj, qj)
+    c = np.abs(c)
+    ortho = qj - c[:, None] * e1
+    on = norm(ortho)[:, None]
+    e2 = np.where(on > 1e-12, ortho / np.maximum(on, 1e-300), 0.0)
+    return e1, e2, np.arccos(np.minimum(c, 1.0)), c
+
+
+# ---- Hermite and the per-segment kernel -----------------------------------------------------------------
+
+
+def hermite_basis(s: np.ndarray, td: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """glTF's cubic Hermite weights of (v_k, b_k, v_k+1, a_k+1) at segment parameter s and segment duration
+    td (seconds; broadcast with s): ``2s^3-3s^2+1``, ``td (s^3-2s^2+s)``, ``-2s^3+3s^2``, ``td (s^3-s^2)``."""
+    s2 = s * s
+    s3 = s2 * s
+    return 2 * s3 - 3 * s2 + 1, td * (s3 - 2 * s2 + s), -2 * s3 + 3 * s2, td * (s3 - s2)
+
+
+def play_segments(
+    kind: Kind,
+    interpolation: Interpolation,
+    v0: np.ndarray,
+    v1: np.ndarray,
+    s: np.ndarray,
+    td: np.ndarray | None = None,
+    b0: np.ndarray | None = None,
+    a1: np.ndarray | None = None,
+    *,
+    min_norm: float = 0.0,
+) -> np.ndarray:
+    """Playback between keys v0 and v1 (…, C) at segment parameters s (…, 1), broadcast: lerp, STEP (v0 below
+    s = 1, v1 at it), slerp for LINEAR rotations, Hermite with out-tangent b0, in-tangent a1 and duration td
+    (…, 1) for CUBICSPLINE (rotations normalized, by at least ``min_norm``)."""
+    if interpolation == Interpolation.STEP:
+        return np.where(s >= 1.0, v1, v0)
+    if interpolation == Interpolation.CUBICSPLINE:
+        if b0 is None or a1 is None or td is None:
+            raise ValueError("CUBICSPLINE evaluation needs tangents")
+        h0, h1, h2, h3 = hermite_basis(s, td)
+        out = h0 * v0 + h1 * b0 + h2 * v1 + h3 * a1
+        if kind == Kind.ROTATION:
+            n = np.linalg.norm(out, axis=-1, keepdims=True)
+            out = out / (np.maximum(n, min_norm) if min_norm > 0 else n)
+        return out
+    if kind == Kind.ROTATION:
+        q1, _, theta, safe, small = slerp_terms(v0, v1)
+        w0, w1 = _slerp_weights(s, theta, safe, small)
+        return w0 * v0 + w1 * q1
+    return v0 + (v1 - v0) * s
+
+
+# ---- whole tracks ---------------------------------------------------------------------------------------
 
 
 def evaluate_keys(
@@ -59,27 +191,20 @@ def evaluate_keys(
     k, s = segment_index(times, t)
     if kind == Kind.ROTATION and interpolation == Interpolation.LINEAR:
         return slerp_segments(values, k, s)
-    v0 = values[k]
-    v1 = values[k + 1]
     extra = (1,) * (values.ndim - 1)
-    if interpolation == Interpolation.STEP:
-        # at s == 1 (only possible at or after the last key) the next key's value is used
-        return np.where(s.reshape(-1, *extra) >= 1.0, v1, v0)
-    if interpolation == Interpolation.CUBICSPLINE:
-        if in_tangents is None or out_tangents is None:
-            raise ValueError("CUBICSPLINE evaluation needs tangents")
-        td = (times[k + 1] - times[k]).reshape(-1, *extra)
-        ss = s.reshape(-1, *extra)
-        s2 = ss * ss
-        s3 = s2 * ss
-        b = np.asarray(out_tangents, dtype=np.float64)[k]
-        a = np.asarray(in_tangents, dtype=np.float64)[k + 1]
-        out = (2 * s3 - 3 * s2 + 1) * v0 + td * (s3 - 2 * s2 + ss) * b + (-2 * s3 + 3 * s2) * v1 + td * (s3 - s2) * a
-        if kind == Kind.ROTATION:
-            out = out / np.linalg.norm(out, axis=-1, keepdims=True)
-        return out
-    ss = s.reshape(-1, *extra)
-    return v0 + (v1 - v0) * ss
+    cubic = interpolation == Interpolation.CUBICSPLINE
+    if cubic and (in_tangents is None or out_tangents is None):
+        raise ValueError("CUBICSPLINE evaluation needs tangents")
+    return play_segments(
+        kind,
+        interpolation,
+        values[k],
+        values[k + 1],
+        s.reshape(-1, *extra),
+        (times[k + 1] - times[k]).reshape(-1, *extra) if cubic else None,
+        np.asarray(out_tangents, dtype=np.float64)[k] if cubic else None,
+        np.asarray(in_tangents, dtype=np.float64)[k + 1] if cubic else None,
+    )
 
 
 def evaluate(track: Track, t: np.ndarray) -> np.ndarray:

@@ -79,61 +79,6 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 4.0 * np.arctan2(norm(a - b), norm(a + b))
 
 
-def slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Shortest-path spherical interpolation, as USD and glTF play LINEAR rotations.
-
-    q0, q1 (…,4) and u (…) broadcast. The key lengths are kept (USD does not renormalize), so unit keys give
-    unit results. Near-parallel keys fall back to lerp.
-    """
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64)[..., None]
-    d = dot(q0, q1)[..., None]
-    q1 = np.where(d < 0, -q1, q1)
-    d = np.abs(d)
-    n0 = norm(q0)[..., None]
-    n1 = norm(q1)[..., None]
-    cos = np.clip(d / (n0 * n1), -1.0, 1.0)
-    theta = np.arccos(cos)
-    sin = np.sin(theta)
-    small = sin < 1e-9
-    safe = np.where(small, 1.0, sin)
-    w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
-    w1 = np.where(small, u, np.sin(u * theta) / safe)
-    return w0 * q0 + w1 * q1
-
-
-def slerp_segments(keys: np.ndarray, k: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """:func:`slerp` between keys[k] and keys[k+1] at u, for many samples of one key sequence.
-
-    keys (N, ..., 4), k (M,) segment indices in [0, N-2], u (M,): (M, ..., 4). The per-segment terms (angle,
-    sine, shortest-path sign) are computed once per segment instead of once per sample; the arithmetic per
-    element is the same as :func:`slerp`, so the results are identical."""
-    q0 = keys[:-1]
-    q1 = keys[1:]
-    d = dot(q0, q1)[..., None]
-    q1 = np.where(d < 0, -q1, q1)
-    d = np.abs(d)
-    n0 = norm(q0)[..., None]
-    n1 = norm(q1)[..., None]
-    theta = np.arccos(np.clip(d / (n0 * n1), -1.0, 1.0))
-    sin = np.sin(theta)
-    small = sin < 1e-9
-    safe = np.where(small, 1.0, sin)
-    u = np.asarray(u, dtype=np.float64)
-    out = q0[k]  # exact where u == 0 (a sample on a key): w0 = 1, w1 = 0
-    inner = np.flatnonzero(u > 0)
-    if len(inner) == 0:
-        return out
-    ki = k[inner]
-    uu = u[inner].reshape((-1,) + (1,) * (keys.ndim - 1))
-    th, sk, sm = theta[ki], safe[ki], small[ki]
-    w0 = np.where(sm, 1.0 - uu, np.sin((1.0 - uu) * th) / sk)
-    w1 = np.where(sm, uu, np.sin(uu * th) / sk)
-    out[inner] = w0 * q0[ki] + w1 * q1[ki]
-    return out
-
-
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices (…,3,3) for column vectors (v' = M @ v) from unit quaternions (…,4)."""
     x, y, z, w = np.moveaxis(normalize(q), -1, 0)

@@ -64,12 +64,19 @@ def encode(values: np.ndarray, storage: Storage) -> np.ndarray:
 def decode(raw: np.ndarray, storage: Storage) -> np.ndarray:
     """Float64 values a player reads from the stored array ``raw`` (inverse of :func:`encode` up to rounding)."""
     storage = Storage(storage)
-    raw = np.asarray(raw)
-    if storage in (Storage.FLOAT32, Storage.FLOAT16):
-        return raw.astype(np.float64)
-    scale, _, signed = _NORM_SCALE[storage]
-    out = raw.astype(np.float64) / scale
-    return np.maximum(out, -1.0) if signed else out
+    return decode_components(np.asarray(raw), storage not in (Storage.FLOAT32, Storage.FLOAT16))
+
+
+def decode_components(raw: np.ndarray, normalized: bool) -> np.ndarray:
+    """Float64 values of stored components of any numpy dtype, the one decoder of stored values: floats as they
+    are (signalling NaNs pass, callers check finiteness), integers as their value unless ``normalized``, then
+    per the glTF spec (signed: ``max(c / (2^(n-1) - 1), -1)``, unsigned: ``c / (2^n - 1)``)."""
+    if not normalized or raw.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            return raw.astype(np.float64)
+    info = np.iinfo(raw.dtype)
+    f = raw.astype(np.float64) / info.max
+    return np.maximum(f, -1.0) if info.min < 0 else f
 
 
 def stored(values: np.ndarray, storage: Storage) -> np.ndarray:

@@ -28,7 +28,7 @@ from kfusd.convert import convert, regroup, write_gltf, write_usd
 from kfusd.convert.regroup import STEP_EPSILON
 from kfusd.convert.to_usd import time_codes
 from kfusd.errors import InputError, UsageError
-from kfusd.interpolate import evaluate
+from kfusd.interpolate import evaluate, slerp
 from kfusd.io.bvh import CMU_METERS_PER_UNIT, read_bvh
 from kfusd.kinematics import clip_world_positions, local_pose, world_positions
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
@@ -283,7 +283,7 @@ def _irregular_clip() -> Clip:
     t_tr = np.cumsum(rng.uniform(0.02, 0.3, 7))
     t_sc = np.cumsum(rng.uniform(0.05, 0.3, 5))
     rot = quat.make_continuous(quat.normalize(rng.normal(size=(12, 4))))
-    rot = quat.slerp(np.tile(quat.IDENTITY, (12, 1)), rot, 0.5)  # under 180 degrees between keys
+    rot = slerp(np.tile(quat.IDENTITY, (12, 1)), rot, 0.5)  # under 180 degrees between keys
     tracks = [
         Track("root/translation", 0, Kind.TRANSLATION, t_tr, rng.normal(size=(7, 3))),
         Track("mid/rotation", 1, Kind.ROTATION, t_rot, rot),

@@ -15,6 +15,7 @@ import numpy as np
 from kfusd import limits
 from kfusd.errors import InputError
 from kfusd.model import Storage
+from kfusd.storage import decode_components
 from kfusd.storage import encode as storage_encode
 
 BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT, UNSIGNED_INT, FLOAT = 5120, 5121, 5122, 5123, 5125, 5126
@@ -246,14 +247,8 @@ def _check_decoding_memory(components: int, where: str) -> None:
 
 
 def dequantize(raw: np.ndarray, normalized: bool) -> np.ndarray:
-    """float64 values of stored components; normalized integers per the glTF spec (signed: max(c/(2^(n-1)-1), -1),
-    unsigned: c/(2^n-1))."""
-    if not normalized or raw.dtype.kind == "f":
-        with np.errstate(invalid="ignore"):  # signalling NaNs in float32 data; callers check finiteness
-            return raw.astype(np.float64)
-    info = np.iinfo(raw.dtype)
-    f = raw.astype(np.float64) / info.max
-    return np.maximum(f, -1.0) if info.min < 0 else f
+    """float64 values of stored glTF components: :func:`kfusd.storage.decode_components` (the one decoder)."""
+    return decode_components(raw, normalized)
 
 
 def quantize(values: np.ndarray, storage: Storage) -> np.ndarray:

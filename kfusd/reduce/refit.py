@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from kfusd import quat
-from kfusd.interpolate import evaluate, segment_index
+from kfusd.interpolate import evaluate, hermite_basis, segment_index
 from kfusd.model import Interpolation, Kind, Track
 
 if TYPE_CHECKING:  # scipy is imported where it is used: refit is opt-in, and scipy costs ~0.3 s to import
@@ -151,10 +151,9 @@ def refit_cubic(original: Track, reduced: Track, iterations: int = REFIT_ITERATI
         return reduced
     k, s = segment_index(keys, t)
     td = keys[k + 1] - keys[k]
-    s2, s3 = s * s, s * s * s
     # unknowns: values 0..n-1, out tangents n..2n-1, in tangents 2n..3n-1
     cols = np.stack([k, n + k, k + 1, 2 * n + k + 1], 1).ravel()
-    vals = np.stack([2 * s3 - 3 * s2 + 1, td * (s3 - 2 * s2 + s), -2 * s3 + 3 * s2, td * (s3 - s2)], 1).ravel()
+    vals = np.stack(hermite_basis(s, td), 1).ravel()
     rows = np.repeat(np.arange(len(t)), 4)
     # tiny ridge rows keep unused tangents (first in, last out) and flat stretches determined
     ridge = 1e-6

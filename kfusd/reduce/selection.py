@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kfusd import quat
-from kfusd.interpolate import evaluate
+from kfusd.interpolate import evaluate, play_segments, slerp_frame, slerp_terms
 from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.storage import stored
 
@@ -134,42 +134,30 @@ def _predict(
     bi: np.ndarray | None,
     aj: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Playback (n, L, C) between keys vi, vj (n, C) at segment parameters u (n, L), and a per-item flag
-    (n,) that is True where the edge may not be used at all (LINEAR rotation keys too far apart)."""
+    """Playback (n, L, C) between keys vi, vj (n, C) at segment parameters u (n, L) (interior: u < 1), by
+    :func:`kfusd.interpolate.play_segments`, and a per-item flag (n,) that is True where the edge may not be
+    used at all (LINEAR rotation keys too far apart, a CUBICSPLINE rotation passing through zero)."""
     bad = np.zeros(len(vi), dtype=bool)
     if interp == Interpolation.STEP:
         return np.broadcast_to(vi[:, None, :], (*u.shape, vi.shape[1])), bad
-    if interp == Interpolation.CUBICSPLINE:
-        s = u[..., None]
-        s2 = s * s
-        s3 = s2 * s
-        t = td[:, None, None]
-        out = (
-            (2 * s3 - 3 * s2 + 1) * vi[:, None]
-            + t * (s3 - 2 * s2 + s) * bi[:, None]
-            + (-2 * s3 + 3 * s2) * vj[:, None]
-            + t * (s3 - s2) * aj[:, None]
-        )
-        if kind == Kind.ROTATION:
-            norm = np.linalg.norm(out, axis=-1, keepdims=True)
-            bad = np.any(norm[..., 0] < 1e-6, axis=1)
-            out = out / np.maximum(norm, 1e-12)
-        return out, bad
-    if kind == Kind.ROTATION:
-        d = quat.dot(vi, vj)
-        vj = np.where(d[:, None] < 0, -vj, vj)
-        ni = quat.norm(vi)
-        nj = quat.norm(vj)
-        cos = np.clip(np.abs(d) / (ni * nj), -1.0, 1.0)
-        bad = cos < MIN_SEGMENT_DOT
-        theta = np.arccos(cos)[:, None]
-        sin = np.sin(theta)
-        small = sin < 1e-9
-        safe = np.where(small, 1.0, sin)
-        w0 = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / safe)
-        w1 = np.where(small, u, np.sin(u * theta) / safe)
-        return w0[..., None] * vi[:, None] + w1[..., None] * vj[:, None], bad
-    return vi[:, None] + u[..., None] * (vj - vi)[:, None], bad
+    cubic = interp == Interpolation.CUBICSPLINE
+    out = play_segments(
+        Kind.WEIGHTS if cubic else kind,  # a cubic rotation is normalized below, where its norm is checked
+        interp,
+        vi[:, None],
+        vj[:, None],
+        u[..., None],
+        td[:, None, None] if cubic else None,
+        bi[:, None] if cubic else None,
+        aj[:, None] if cubic else None,
+    )
+    if cubic and kind == Kind.ROTATION:
+        norm = np.linalg.norm(out, axis=-1, keepdims=True)
+        bad = np.any(norm[..., 0] < 1e-6, axis=1)
+        out = out / np.maximum(norm, 1e-12)
+    elif kind == Kind.ROTATION:
+        bad = slerp_terms(vi, vj)[1][:, 0] < MIN_SEGMENT_DOT
+    return out, bad
 
 
 def _error(kind: Kind, target: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -410,18 +398,8 @@ def _slerp_chord_errors(
     """Worst slerp error (radians) per item for ragged interiors, in the plane of the two keys: with
     e1 = q_i and e2 the unit part of q_j orthogonal to it, slerp(u) = cos(u theta) e1 + sin(u theta) e2, so the
     chord to a unit target q is sqrt(2 - 2 |q.slerp(u)|). Also flags items whose keys are too far apart."""
-    ni = quat.norm(vi)[:, None]
-    nj = quat.norm(vj)[:, None]
-    e1 = vi / ni
-    qj = vj / nj
-    c = quat.dot(e1, qj)
-    qj = np.where(c[:, None] < 0, -qj, qj)
-    c = np.abs(c)
+    e1, e2, theta, c = slerp_frame(vi, vj)
     bad = c < MIN_SEGMENT_DOT
-    ortho = qj - c[:, None] * e1
-    on = quat.norm(ortho)[:, None]
-    e2 = np.where(on > 1e-12, ortho / np.maximum(on, 1e-300), 0.0)
-    theta = np.arccos(np.minimum(c, 1.0))
     phi = u * theta[owner]
     a = quat.dot(target, e1[owner])
     b = quat.dot(target, e2[owner])
