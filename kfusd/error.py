@@ -29,6 +29,7 @@ from kfusd import quat
 from kfusd.interpolate import evaluate
 from kfusd.kinematics import subtrees, world_frames
 from kfusd.model import Clip, Kind, Track
+from kfusd.points import PointSet, virtual_offsets, virtual_points
 from kfusd.storage import stored_track
 
 DEFAULT_VIRTUAL_DISTANCE_M = 0.1
@@ -192,15 +193,19 @@ def _point_distances(
     R: np.ndarray,
     X0: np.ndarray,
     A0: np.ndarray,
-    d: float,
+    points: tuple[np.ndarray, np.ndarray],
     meters_per_unit: float,
     S: np.ndarray | None = None,
     chunk: int = _CHUNK_SAMPLES,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Metres (J, m): the worst of each joint's 4 points, and the joint origin alone, between the pose of
-    local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m); ``d``: virtual
-    distance in scene units."""
+    """Metres (J, m): the worst weighted point distance of each joint, and the joint origin alone, between the
+    pose of local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m). ``points``: the
+    padded point set (J, P, 3) in each joint's local frame and weights (J, P) (:meth:`PointSet.padded`)."""
     nj, m = T.shape[0], T.shape[2]
+    pts, wts = points
+    used = [(p, [k for k in range(3) if np.any(pts[:, p, k] != 0.0)]) for p in range(pts.shape[1])]
+    used = [(p, ks) for p, ks in used if np.any(wts[:, p] > 0)]
+    unit = bool(np.all(wts[wts > 0] == 1.0))
     worst = np.empty((nj, m))
     origin = np.empty((nj, m))
     for a in range(0, m, chunk):
@@ -209,13 +214,18 @@ def _point_distances(
         x0, a0 = X0[:, :, sl], A0[..., sl]
         dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
         o2 = dx * dx + dy * dy + dz * dz
-        w2 = o2
-        if d > 0:
-            for k in range(3):
-                vx = dx + d * (A1[k, :, 0] - a0[k, :, 0])
-                vy = dy + d * (A1[k, :, 1] - a0[k, :, 1])
-                vz = dz + d * (A1[k, :, 2] - a0[k, :, 2])
-                w2 = np.maximum(w2, vx * vx + vy * vy + vz * vz)
+        w2 = o2 if unit else o2 * (wts.max(axis=1, initial=0.0) ** 2)[:, None]
+        for p, ks in used:
+            if not ks:
+                continue  # the joint origin: o2
+            vx, vy, vz = dx, dy, dz
+            for k in ks:
+                o = pts[:, p, k, None]
+                vx = vx + o * (A1[k, :, 0] - a0[k, :, 0])
+                vy = vy + o * (A1[k, :, 1] - a0[k, :, 1])
+                vz = vz + o * (A1[k, :, 2] - a0[k, :, 2])
+            d2 = vx * vx + vy * vy + vz * vz
+            w2 = np.maximum(w2, d2 if unit else d2 * (wts[:, p] ** 2)[:, None])
         worst[:, sl] = np.sqrt(w2) * meters_per_unit
         origin[:, sl] = np.sqrt(o2) * meters_per_unit
     return worst, origin
@@ -243,7 +253,13 @@ class ErrorMeter:
     ``times`` default to ``original.sample_times()``. Used by :func:`measure` and, repeatedly, by reducers.
     """
 
-    def __init__(self, original: Clip, times: np.ndarray | None = None, virtual_distance_m: float = 0.1) -> None:
+    def __init__(
+        self,
+        original: Clip,
+        times: np.ndarray | None = None,
+        virtual_distance_m: float = DEFAULT_VIRTUAL_DISTANCE_M,
+        points: PointSet | None = None,
+    ) -> None:
         self.original = original
         self.times = original.sample_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
         self.virtual_distance_m = float(virtual_distance_m)
@@ -264,6 +280,17 @@ class ErrorMeter:
                 self._world.append(
                     world_frames(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
                 )
+        if points is None:
+            offsets = np.full((len(skel), 3), self._virtual_units)
+            if self._world and not self.rigid:  # world metres whatever scales lie above (issue 13 cause 1)
+                offsets = virtual_offsets(self._world[0][1][..., 0], self._virtual_units)
+            points = virtual_points(offsets)
+        elif len(points) != len(skel):
+            raise ValueError(f"clip {original.name}: a point set of {len(points)} joints for {len(skel)} joints")
+        self.points = points
+        """What the position bound covers (:class:`kfusd.points.PointSet`); default the joints and their virtual
+        points, ``virtual_distance_m`` away in world metres."""
+        self._padded = points.padded()
 
     @property
     def original_world(self) -> list[tuple[slice, np.ndarray, np.ndarray]]:
@@ -276,18 +303,23 @@ class ErrorMeter:
 
     @property
     def pair_reach_m(self) -> np.ndarray:
-        """(J, J): ``[k, j]`` is the farthest any of joint j's 4 points (origin and virtual points) gets from
-        joint k over the clip, in metres, for j in k's subtree (itself included); 0 elsewhere. Computed once."""
+        """(J, J): ``[k, j]`` is the farthest any of joint j's points gets from joint k over the clip, in metres
+        times the point's weight, for j in k's subtree (itself included); 0 elsewhere. Computed once."""
         if self._pair_reach is None:
             nj = len(self.parents)
             pair = np.zeros((nj, nj))
             subs = self._subtrees
-            d = self._virtual_units
+            pts_local, wts = self._padded
             for X, A in self._world:
-                pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)  # (J,4,3,m)
+                # (J, P, 3, m): X + sum_k p_k A_k
+                pts = np.repeat(X[:, None], max(pts_local.shape[1], 1), axis=1)
+                for k in range(3):
+                    if np.any(pts_local[:, :, k] != 0.0):
+                        pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
                 for k in range(nj):
                     rel = pts[subs[k]] - X[k, None, None]
-                    far = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=(1, 2))) * self.meters_per_unit
+                    dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[subs[k]]  # (len(sub), P)
+                    far = np.max(dist, axis=1, initial=0.0) * self.meters_per_unit
                     pair[k, subs[k]] = np.maximum(pair[k, subs[k]], far)
             self._pair_reach = pair
         return self._pair_reach
@@ -324,6 +356,8 @@ class ErrorMeter:
         ``deviations``: their :meth:`deviation` where known already."""
         if not self.rigid or not len(self.times) or not len(self.parents):
             return None
+        if np.any(self._padded[1] > 1.0):  # the chain bound's shift term assumes point weights <= 1
+            return None
         nj, m = len(self.parents), len(self.times)
         chord = np.zeros((nj, m))
         shift = np.zeros((nj, m))
@@ -356,7 +390,7 @@ class ErrorMeter:
                 [A[..., self._in_chunk(sl, cols)] for sl, (_, A) in zip(self._chunks(), self._world, strict=True)],
                 axis=3,
             )
-            worst, _ = _point_distances(self.parents, T, R, X0, A0, self._virtual_units, self.meters_per_unit)
+            worst, _ = _point_distances(self.parents, T, R, X0, A0, self._padded, self.meters_per_unit)
             per_joint = worst.max(axis=1)
         return ScreenedErrors(bool(np.all(per_joint <= max_error_m)), per_joint, len(cols))
 
@@ -400,7 +434,7 @@ class ErrorMeter:
                 R[:, :, sl],
                 X0,
                 A0,
-                self._virtual_units,
+                self._padded,
                 self.meters_per_unit,
                 None if S is None else S[:, :, sl],
             )
@@ -438,6 +472,29 @@ class ErrorMeter:
                 rest = {Kind.TRANSLATION: rest_t, Kind.ROTATION: rest_r, Kind.SCALE: rest_s}[t.kind][t.joint]
                 vals = np.broadcast_to(rest, self._values[t.id].shape)
             out[t.id] = track_error(t.kind, self._values[t.id], vals, self.meters_per_unit)
+        return out
+
+    def morph_errors_m(
+        self, reduced: Clip, *, already_stored: bool = False, values: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Per-sample error (M,) in world metres of every weights track the point set gives a scale
+        (:attr:`PointSet.morph_scale_m`): the largest over targets of |weight error| x the target's metres per
+        unit weight. A track missing from ``reduced`` plays weight 0."""
+        by_id = {t.id: t for t in reduced.tracks}
+        out = {}
+        for t in self.original.tracks:
+            scale = self.points.morph_scale_m.get(t.id)
+            if t.kind != Kind.WEIGHTS or scale is None:
+                continue
+            r = by_id.get(t.id)
+            if r is None:
+                vals = np.zeros_like(self._values[t.id])
+            elif values is not None:
+                vals = values[t.id]
+            else:
+                vals = self.track_values(r, already_stored=already_stored)
+            diff = np.abs(self._values[t.id] - vals) * np.asarray(scale, dtype=np.float64)[None, :]
+            out[t.id] = diff.max(axis=1, initial=0.0)
         return out
 
     def measure(self, reduced: Clip) -> ClipError:

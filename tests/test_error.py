@@ -212,14 +212,15 @@ def test_rigid_fast_path_matches_the_general_matrix_path() -> None:
     assert [j.max_m for j in a.joints] == pytest.approx([j.max_m for j in b.joints], rel=1e-9)
 
 
-def test_scaled_parent_scales_the_virtual_points() -> None:
-    """A child under a parent scaled x2: its virtual points sit 2 * d away in world space."""
+def test_scaled_parent_keeps_the_virtual_points_in_world_metres() -> None:
+    """A child under a parent scaled x2: its virtual points still sit d away in world space (issue 13 cause 1;
+    at abb0e7d they sat 2 * d away, and under a 0.01 armature d / 100)."""
     skel = Skeleton([Joint("p", -1, scale=np.array([2.0, 2.0, 2.0])), Joint("c", 0)])
     times = np.arange(3, dtype=np.float64)
     original = Clip("s", skel, [Track("r", 1, Kind.ROTATION, times, _z_rotations([0, 30, 0]))])
     reduced = original.with_tracks([original.tracks[0].subset([0])])
     err = measure(original, reduced, virtual_distance_m=0.1)
-    assert err.position_max_m == pytest.approx(2 * 0.2 * np.sin(np.radians(15)), rel=1e-6)
+    assert err.position_max_m == pytest.approx(2 * 0.1 * np.sin(np.radians(15)), rel=1e-6)
 
 
 @settings(max_examples=60, deadline=None)
