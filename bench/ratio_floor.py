@@ -35,7 +35,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
      pass. Measured on the default files: ``--dense 256`` or ``--stop 16`` change no count; ``--free 0``
      changes none on CesiumMan, Fox and CMU's channels but its two constant-finger ones (there it takes a
      minute each and finds 7 keys, not 3: its probes above 64 are spaced in keys, not in candidates).
-   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``_Planner``,
+   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``Planner``,
      ``select_keys`` at multiplier levels m = 2^(k/8) on kfusd's per-track base tolerances at E) searched for
      that one group alone: gallop up from m = 1 by doublings while the alone clip verifies, then bisect; the
      fewest keys of any verified level. It shows what kfusd's uniform local tolerance leaves against the
@@ -79,9 +79,12 @@ from kfusd.convert import convert  # noqa: E402
 from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
 from kfusd.interpolate import evaluate, slerp  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
-from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, LEVEL_STEP, _levels, _Planner, assemble, reduce_bounded  # noqa: E402
+from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402
-from kfusd.reduce.selection import DEFAULT_MAX_SPAN, prepare_groups  # noqa: E402
+from kfusd.reduce.build import assemble  # noqa: E402
+from kfusd.reduce.groups import prepare_groups  # noqa: E402
+from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid  # noqa: E402
+from kfusd.reduce.reach import DEFAULT_MAX_SPAN  # noqa: E402
 from kfusd.storage import stored_track  # noqa: E402
 
 DEFAULT_FILES = ("CesiumMan", "Fox", "cmu_01_03")
@@ -359,7 +362,7 @@ class _LevelSearch:
         self.groups = prepare_groups(clip, tolerances, meter.times)
         # as reduce_bounded, plus 3 doublings: a group alone may take far more than its first-order share
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0)))) + 3 * LEVEL_STEP
-        self.planner = _Planner(self.groups, _levels(-2 * LEVEL_STEP, top), DEFAULT_MAX_SPAN, batched=False)
+        self.planner = Planner(self.groups, multiplier_grid(-2 * LEVEL_STEP, top), DEFAULT_MAX_SPAN, batched=False)
         self.clip, self.meter, self.limit = clip, meter, limit
         self.index = {m.track.id: gi for gi, g in enumerate(self.groups) for m in g.members}
 

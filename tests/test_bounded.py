@@ -12,9 +12,10 @@ from kfusd.error import measure
 from kfusd.interpolate import evaluate
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
 from kfusd.reduce import reduce_bounded
-from kfusd.reduce.bounded import _levels, _Planner
+from kfusd.reduce.edges import MAX_SEGMENT_DEG, Tolerance
+from kfusd.reduce.groups import prepare_groups
 from kfusd.reduce.optimal import optimal_keys, reduce_optimal
-from kfusd.reduce.selection import MAX_SEGMENT_DEG, Tolerance, prepare_groups
+from kfusd.reduce.planner import Planner, multiplier_grid
 from kfusd.storage import stored
 
 # ---- random clips ------------------------------------------------------------------------------------------
@@ -356,8 +357,8 @@ def test_fast_selection_is_within_5_percent_of_the_exact_minimum() -> None:
         rng = np.random.default_rng(seed)
         tol = {t.id: Tolerance(float(rng.uniform(0.003, 0.05))) for t in clip.tracks}
         groups = prepare_groups(clip, tol, times)
-        levels = _levels(-16, 24)
-        planner = _Planner(groups, levels, 1024)
+        levels = multiplier_grid(-16, 24)
+        planner = Planner(groups, levels, 1024)
         for gi, g in enumerate(groups):
             for li in (0, 8, 16, 24):
                 f = planner.keys(gi, li)
@@ -423,7 +424,8 @@ def test_refit_keeps_key_times_pins_the_ends_and_subset_mode_keeps_original_valu
 def test_long_spans_are_probed_and_every_kept_edge_checks_out_exactly() -> None:
     """A slow drift over 600 frames reaches far beyond DENSE_SPAN: spans there are only probed, so each kept
     long edge must be re-verified (and replaced if it fails)."""
-    from kfusd.reduce.selection import DENSE_SPAN, edge_costs
+    from kfusd.reduce.edges import edge_costs
+    from kfusd.reduce.reach import DENSE_SPAN
 
     n = 600
     times = np.arange(n) / 60.0
@@ -432,8 +434,8 @@ def test_long_spans_are_probed_and_every_kept_edge_checks_out_exactly() -> None:
     drift += 0.0002 * np.cumsum(rng.normal(size=(n, 3)), axis=0) / np.sqrt(n)
     clip = Clip("slow", Skeleton([Joint("a", -1)]), [Track("t", 0, Kind.TRANSLATION, times, drift)])
     groups = prepare_groups(clip, {"t": Tolerance(0.001)}, clip.sample_times())
-    levels = _levels(-16, 40)
-    planner = _Planner(groups, levels, 1024)
+    levels = multiplier_grid(-16, 40)
+    planner = Planner(groups, levels, 1024)
     long_seen = False
     for li in (8, 16, 24, 32, 40):
         keys = planner.keys(0, li)
@@ -482,7 +484,9 @@ def test_degenerate_clips() -> None:
 
 
 def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
-    from kfusd.reduce.selection import DENSE_SPAN, edge_costs, select_keys
+    from kfusd.reduce.edges import edge_costs
+    from kfusd.reduce.path import select_keys
+    from kfusd.reduce.reach import DENSE_SPAN
 
     n = 100
     times = np.arange(n) / 30.0
@@ -506,14 +510,15 @@ def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int
     at the last level computed must give exactly what one call over every level gives."""
     from kfusd.error import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
-    from kfusd.reduce.selection import compute_reach, free_runs, restrict
+    from kfusd.reduce.candidates import free_runs, restrict
+    from kfusd.reduce.reach import compute_reach
 
     clip = make_clip(seed, frames=int(np.random.default_rng(seed).integers(3, 120)))
     meter = ErrorMeter(clip)
     tol = track_tolerances(
         clip, hierarchy_budget(meter, clip), max_error_m=1e-3, max_rotation_deg=None, max_weight_error=1e-3
     )
-    levels = _levels(-16, 32)
+    levels = multiplier_grid(-16, 32)
     split = min(split, len(levels) - 1)
     for g in prepare_groups(clip, tol, meter.times):
         view = restrict(g, free_runs(g))
@@ -530,7 +535,8 @@ def test_dense_skip_costs_equal_the_general_edge_costs(seed: int) -> None:
     values must be exactly those of edge_costs (every kind, interpolation and storage make_clip draws)."""
     from kfusd.error import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
-    from kfusd.reduce.selection import _dense_skip_costs, edge_costs
+    from kfusd.reduce.candidates import _dense_skip_costs
+    from kfusd.reduce.edges import edge_costs
 
     clip = make_clip(seed)
     meter = ErrorMeter(clip)

@@ -29,7 +29,7 @@ import numpy as np
 from kfusd.error import ErrorMeter
 from kfusd.kinematics import subtrees
 from kfusd.model import Clip, Kind
-from kfusd.reduce.selection import Tolerance
+from kfusd.reduce.edges import Tolerance
 
 
 @dataclass

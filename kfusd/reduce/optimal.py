@@ -1,7 +1,7 @@
 """Exact reference for the fast selection, for small inputs (tests and benchmarks; O(N^3) per group).
 
 Definition. For one group at multiplier ``m``, with the same per-track tolerances, the same format-true
-errors and the same constraints as :mod:`kfusd.reduce.selection` (every check time between two kept keys
+errors and the same constraints as :mod:`kfusd.reduce.edges` (every check time between two kept keys
 within each member's tolerance; no LINEAR rotation segment wider than ``MAX_SEGMENT_DEG``; first and last
 keys kept unless the group collapses to its constant), :func:`optimal_keys` returns a selection with the
 fewest keys over *all* subsets of the group's keys: a shortest path over every edge (i, j), i < j, with cost
@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 
 from kfusd.model import Clip
-from kfusd.reduce.bounded import BoundedResult, _Planner, reduce_bounded
-from kfusd.reduce.selection import Group, edge_costs
+from kfusd.reduce.bounded import BoundedResult, reduce_bounded
+from kfusd.reduce.edges import edge_costs
+from kfusd.reduce.groups import Group
+from kfusd.reduce.planner import Planner
 
 MAX_KEYS = 400
 """Refuse groups with more keys than this (the edge table has N^2/2 entries of O(N) work each)."""
@@ -67,10 +69,10 @@ def optimal_keys(group: Group, level: float, table: np.ndarray | None = None) ->
     return shortest_path(table <= level)
 
 
-class _OptimalPlanner(_Planner):
+class OptimalPlanner(Planner):
     """Drop-in for the fast planner: exact selections from each group's full edge table."""
 
-    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int) -> None:
+    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int, batched: bool = True) -> None:
         self.groups = groups
         self.levels = levels
         self.max_span = max_span
@@ -79,10 +81,10 @@ class _OptimalPlanner(_Planner):
         self.cache: dict[tuple[int, int], np.ndarray | None] = {}
         self.reach_seconds = 0.0
 
-    def _select(self, gi: int, level: int) -> np.ndarray | None:
+    def select(self, gi: int, level: int) -> np.ndarray | None:
         return optimal_keys(self.groups[gi], float(self.levels[level]), self.tables[gi])
 
 
 def reduce_optimal(clip: Clip, **options: Any) -> BoundedResult:
     """:func:`~kfusd.reduce.bounded.reduce_bounded` with exact per-group selections (small clips only)."""
-    return reduce_bounded(clip, _planner=_OptimalPlanner, **options)
+    return reduce_bounded(clip, planner=OptimalPlanner, **options)
