@@ -5,7 +5,7 @@ time curve from 1,000 to 20,000 frames; fast selection against the exact DP refe
     python bench/core_bench.py --skip-dp       # without the exact reference (the slow part)
     python bench/core_bench.py --max-error 0.5mm --frames 1000 20000
 
-Errors are re-measured independently with kfusd.error.measure against the input clip (joints and virtual
+Errors are re-measured independently with kfusd.metric.measure against the input clip (joints and virtual
 points 10 cm out, every original sample time, format-true playback after float32 storage).
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kfusd.error import measure  # noqa: E402
 from kfusd.io.bvh import read_bvh  # noqa: E402
+from kfusd.metric import measure  # noqa: E402
 from kfusd.model import Clip  # noqa: E402
 from kfusd.reduce import reduce_bounded  # noqa: E402
 from kfusd.reduce.optimal import reduce_optimal  # noqa: E402

@@ -27,8 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kfusd.error import measure  # noqa: E402
 from kfusd.io.bvh import read_bvh  # noqa: E402
+from kfusd.metric import measure  # noqa: E402
 from kfusd.model import Clip, Interpolation  # noqa: E402
 from kfusd.reduce import reduce_bounded  # noqa: E402
 from kfusd.reduce.refit import to_cubic  # noqa: E402

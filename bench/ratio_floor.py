@@ -14,7 +14,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
 3. The *alone floor*. For each key-sharing group (in glTF a sampler; here every group is one channel), the
    fewest keys that group can keep when it is the ONLY reduced group (every other track exact) and the clip
    still verifies within E (to 1e-6 relative: ``SLACK``) with kfusd's exact metric
-   (:class:`kfusd.error.ErrorMeter`: world space, joints and virtual points, every sample time, after storage
+   (:class:`kfusd.metric.ErrorMeter`: world space, joints and virtual points, every sample time, after storage
    rounding). Summed over the moving groups. Two searches:
 
    - ``floor`` (exact per group): with only one channel changed, each sample's world error depends only on
@@ -76,8 +76,8 @@ from peers import CMU_CLIPS, EXACT_M, TINY_M, corpus_files  # noqa: E402
 
 from kfusd import quat  # noqa: E402
 from kfusd.convert import convert  # noqa: E402
-from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
 from kfusd.interpolate import evaluate, slerp  # noqa: E402
+from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
 from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402

@@ -68,7 +68,7 @@ def check_file(
 
 
 def _check_against(path: Path, clips: list, source: Path, options: CompressOptions) -> CheckOutcome:
-    from kfusd.error import measure
+    from kfusd.metric import measure
 
     src_clips = {c.name: c for c in open_document(source, bvh_units=options.bvh_units).animations.clips}
     worst = 0.0

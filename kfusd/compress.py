@@ -1,7 +1,7 @@
 """The main job: open a file, reduce every clip, verify, write the thinned copy and the report.
 
 This module only orchestrates; formats live in ``kfusd.io``, algorithms in ``kfusd.reduce`` and
-``kfusd.paper``, the error metric in ``kfusd.error``, the report in ``kfusd.report``.
+``kfusd.paper``, the error metric in ``kfusd.metric``, the report in ``kfusd.report``.
 """
 
 from __future__ import annotations

@@ -67,8 +67,8 @@ def _slug(name: str) -> str:
 
 def point_errors_mm(res: ClipResult, virtual_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Sample times (M,) and world-space position error (M, J) in mm of the reduced clip against the original
-    (the worst of each joint and its virtual points; see :mod:`kfusd.error`)."""
-    from kfusd.error import ErrorMeter
+    (the worst of each joint and its virtual points; see :mod:`kfusd.metric`)."""
+    from kfusd.metric import ErrorMeter
 
     meter = ErrorMeter(res.original, virtual_distance_m=virtual_distance_m)
     worst, _origin = meter.point_errors(res.reduced)
@@ -274,7 +274,7 @@ def _joint_figure(
 
 
 def _weights_figure(result: CompressResult, res: ClipResult, track: Track, path: Path) -> Path:
-    from kfusd.error import track_error
+    from kfusd.metric import track_error
 
     Figure, Canvas = _matplotlib()
     clip = res.original

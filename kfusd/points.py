@@ -1,6 +1,6 @@
 """What the position bound covers: per joint, the points whose world positions must stay within the bound.
 
-A :class:`PointSet` is the seam between what a file shows and the error metric (:mod:`kfusd.error`):
+A :class:`PointSet` is the seam between what a file shows and the error metric (:mod:`kfusd.metric`):
 
 - ``local[j]`` (N_j, 3): points rigidly attached to joint j, in j's local frame (the coordinates that j's world
   transform maps to scene units: ``world = L_j @ p + t_j``). The metric measures each point's world distance

@@ -48,7 +48,7 @@ TRACK_UNIT = {Kind.ROTATION: "deg", Kind.TRANSLATION: "mm", Kind.SCALE: "scale",
 """The unit of each kind's track error in the report."""
 
 _TO_REPORT_UNIT = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
-"""From kfusd.error's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
+"""From kfusd.metric's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
 
 _COMPONENT_BYTES = {
     Storage.FLOAT32: 4,

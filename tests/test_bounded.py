@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kfusd import quat
-from kfusd.error import measure
 from kfusd.interpolate import evaluate
+from kfusd.metric import measure
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
 from kfusd.reduce import reduce_bounded
 from kfusd.reduce.edges import MAX_SEGMENT_DEG, Tolerance
@@ -508,7 +508,7 @@ def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
 def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int, split: int) -> None:
     """The planner computes reaches level range by level range (the search climbs); resuming from the reach
     at the last level computed must give exactly what one call over every level gives."""
-    from kfusd.error import ErrorMeter
+    from kfusd.metric import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
     from kfusd.reduce.candidates import free_runs, restrict
     from kfusd.reduce.reach import compute_reach
@@ -533,7 +533,7 @@ def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int
 def test_dense_skip_costs_equal_the_general_edge_costs(seed: int) -> None:
     """free_runs measures the edges (i-1, i+1) of groups whose check times are their key times on slices; the
     values must be exactly those of edge_costs (every kind, interpolation and storage make_clip draws)."""
-    from kfusd.error import ErrorMeter
+    from kfusd.metric import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
     from kfusd.reduce.candidates import _dense_skip_costs
     from kfusd.reduce.edges import edge_costs

@@ -223,7 +223,7 @@ def test_usd_error_is_bounded_in_world_metres_under_a_scaling_parent(
 def test_refit_keeps_fewer_keys_within_the_bound_and_survives_recompression(tmp_path: Path) -> None:
     """--refit moves key values (least squares); the output, read back, is still within the bound of the
     original, and compressing it again (provenance: only the budget left) does not drift past it."""
-    from kfusd.error import measure
+    from kfusd.metric import measure
 
     src = Path(__file__).resolve().parents[1] / "samples" / "cmu_131_01_short.glb"
     original = GltfDocument.open(src).animations.clips[0]

@@ -479,12 +479,12 @@ def test_cli_killed_at_random_moments_leaves_the_previous_output_or_a_complete_n
 def test_compressing_an_output_again_stays_within_the_bound_of_the_original(
     small_inputs: Path, tmp_path: Path, name: str, max_error: str
 ) -> None:
-    """original -> once -> twice -> thrice, each ``kfusd compress --max-error B``: kfusd.error.measure(original,
+    """original -> once -> twice -> thrice, each ``kfusd compress --max-error B``: kfusd.metric.measure(original,
     each) must stay within B (plus 1e-6 m of storage rounding), not grow towards 2B, 3B. Each USD and glTF output
     records what kfusd spent (Clip.prior, read back from the file), and that record is an honest upper bound of
     the measured error. (Before provenance, wave.glb at 5 mm measured 4.93, 6.06, 9.74 mm after three passes.)"""
-    from kfusd.error import measure
     from kfusd.io import open_document
+    from kfusd.metric import measure
     from kfusd.units import parse_length
 
     _copy_inputs(small_inputs, tmp_path)
@@ -588,7 +588,7 @@ def test_a_re_compression_keeps_the_budget_between_the_inputs_keys() -> None:
     reduced at 5 mm, is 5 mm off at those keys but ~70 mm off between them (the control). With the original's
     sample rate on record (100 Hz), the re-compression is held to the bound at every original sample time."""
     from kfusd.compress import CompressOptions, reduce_clip
-    from kfusd.error import measure
+    from kfusd.metric import measure
 
     options = CompressOptions(max_error_m=0.005)
     grid = np.arange(401) / 100.0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from builders.rigs import random_chain, under_armature
 
-from kfusd.error import ErrorMeter, measure
+from kfusd.metric import ErrorMeter, measure
 from kfusd.model import Clip, Joint, Kind, Skeleton, Track
 from kfusd.points import PointSet, virtual_points
 from kfusd.reduce import reduce_bounded

@@ -153,7 +153,7 @@ def test_glb_report_animation_bytes_and_units(tmp_path: Path, validator, method:
     out = data["output"]
     assert out["path"].endswith("wave.kf.glb") and out["bytes"] == (tmp_path / "wave.kf.glb").stat().st_size
     assert out["animation_bytes"]["bytes"] < anim_bytes
-    # units: mm and degrees from kfusd.error's metres and degrees
+    # units: mm and degrees from kfusd.metric's metres and degrees
     err = result.clips[0].error
     anim = data["animations"][0]
     assert anim["error"]["position_mm"]["max"] == pytest.approx(err.position_max_m * 1e3, rel=1e-5, abs=1e-9)

@@ -6,7 +6,7 @@ graph, over the key times, evaluated at every original frame. The error is the a
 original graph in graph units: degrees for H/P/B.
 
 This is the paper's Euler-curve error. It is not the playback error of a USD or glTF file, whose players slerp
-quaternions between the kept keys (notes section 10); measure that with ``kfusd.error`` / ``kfusd.interpolate``.
+quaternions between the kept keys (notes section 10); measure that with ``kfusd.metric`` / ``kfusd.interpolate``.
 """
 
 from __future__ import annotations

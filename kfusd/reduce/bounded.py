@@ -2,7 +2,7 @@
 
 The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.selection`):
 
-1. Measure the original once (:class:`kfusd.error.ErrorMeter`: world transforms of every joint at every
+1. Measure the original once (:class:`kfusd.metric.ErrorMeter`: world transforms of every joint at every
    sample time) and share the bound out over the tracks (:func:`~kfusd.reduce.budget.track_tolerances`):
    a base tolerance per track, in its own units, from each joint's reach and chain length.
 2. For every key-sharing group, compute once the prefix reach of every key at every multiplier level
@@ -20,7 +20,7 @@ The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.select
    (world-space error of joints and virtual points through the whole hierarchy, format-true playback after
    storage rounding, at every original sample time; plus the optional rotation cap and the weights bound).
    For rigs without scale the check runs forward kinematics only at the sample times where a chain bound
-   says the tolerance could break (:meth:`kfusd.error.ErrorMeter.screen`; same verdict, a fraction of the cost).
+   says the tolerance could break (:meth:`kfusd.metric.ErrorMeter.screen`; same verdict, a fraction of the cost).
    Starting at m = 1 (where the first-order budget holds), gallop upward while selections verify, then bisect
    between the last passing and the first failing level. The accepted selection with the fewest keys wins.
 5. If even m = 1 fails (second-order effects, storage rounding), repair: lower the level of the groups that
@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter
+from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter
 from kfusd.model import Clip
 from kfusd.points import PointSet
 from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
@@ -72,7 +72,7 @@ class BoundedResult:
     clip: Clip
     """Same track ids, groups, interpolation and storage as the input; fewer keys."""
     error: ClipError
-    """:func:`kfusd.error.measure` of ``clip`` against the input."""
+    """:func:`kfusd.metric.measure` of ``clip`` against the input."""
     iterations: int
     """Verifications run (each is a full error measurement)."""
     multiplier: float | None
@@ -102,7 +102,7 @@ def reduce_bounded(
     """Fewest keys such that, at every original sample time, every joint and every virtual point (at
     ``virtual_distance_m`` along each joint's axes) plays back within ``max_error_m`` metres of the original
     in world space; each rotation track within ``max_rotation_deg`` of its original (if given); each weights
-    track within ``max_weight_error``. Verified with :func:`kfusd.error.measure`'s metric; see the module
+    track within ``max_weight_error``. Verified with :func:`kfusd.metric.measure`'s metric; see the module
     docstring for the method.
 
     ``keep`` (0 < keep <= 1) switches to budget mode: exactly ``round(keep * N)`` keys per group that moves

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kfusd.error import ErrorMeter
 from kfusd.kinematics import subtrees
+from kfusd.metric import ErrorMeter
 from kfusd.model import Clip, Kind
 from kfusd.reduce.edges import Tolerance
 

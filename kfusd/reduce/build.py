@@ -7,8 +7,8 @@ import time
 import numpy as np
 
 from kfusd import quat
-from kfusd.error import track_error
 from kfusd.interpolate import evaluate
+from kfusd.metric import track_error
 from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.reduce.groups import Group
 from kfusd.reduce.refit import refit_cubic, refit_linear

@@ -2,7 +2,7 @@
 
 :func:`reduce_clip` is the step between a format reader and a writer: it runs the bounded reducer
 (:func:`kfusd.reduce.bounded.reduce_bounded`) or the paper's method (:func:`kfusd.paper.reduce_paper`), measures
-the result with the output's interpolation (:func:`kfusd.error.measure`) and records the provenance the writers
+the result with the output's interpolation (:func:`kfusd.metric.measure`) and records the provenance the writers
 store (``Clip.prior``). A clip that carries provenance (it was thinned by kfusd before) is re-compressed within
 what is left of the bound (:func:`_reduce_again`). Provenance is read from the file, so it is untrusted input:
 the grid of original sample times it asks for is capped (:data:`MAX_PRIOR_SAMPLES`,
@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from kfusd.error import measure
+from kfusd.metric import measure
 from kfusd.model import PRIOR_VERSION, Clip
 from kfusd.paper import reduce_paper
 from kfusd.reduce.bounded import reduce_bounded
@@ -52,7 +52,7 @@ class ClipResult:
     original: Clip
     reduced: Clip
     error: Any
-    """kfusd.error.ClipError of ``reduced`` against ``original``, measured with the output's interpolation."""
+    """kfusd.metric.ClipError of ``reduced`` against ``original``, measured with the output's interpolation."""
     seconds: float
     paper: Any = None
     """kfusd.paper.PaperResult when the paper method ran."""

@@ -28,7 +28,7 @@ class Attempt:
     keys: int
     position_max_m: float
     """Worst position error found, metres: exact when it breaks the bound; for rigs without scale otherwise the
-    worst at the sample times the screen measured (:meth:`kfusd.error.ErrorMeter.screen`), a lower estimate."""
+    worst at the sample times the screen measured (:meth:`kfusd.metric.ErrorMeter.screen`), a lower estimate."""
     passed: bool
 
     def to_dict(self) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Verification of a reduced clip with the exact metric (:class:`kfusd.error.ErrorMeter`), reusing evaluations of
+"""Verification of a reduced clip with the exact metric (:class:`kfusd.metric.ErrorMeter`), reusing evaluations of
 tracks unchanged since an earlier check."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kfusd.error import ClipError, ErrorMeter
+from kfusd.metric import ClipError, ErrorMeter
 from kfusd.model import Clip, Kind
 
 

@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 from test_bounded import make_clip  # random hierarchies and curves
 
 from kfusd import quat
-from kfusd.error import ErrorMeter, measure
+from kfusd.metric import ErrorMeter, measure
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
 from kfusd.storage import component_dtype, decode, encode, stored, stored_track
 
