@@ -369,7 +369,7 @@ class _LevelSearch:
     def search(self, track_id: str) -> tuple[int, float]:
         """(fewest keys of a verified level, its error in metres); every key if no level verifies."""
         gi = self.index[track_id]
-        top = len(self.planner.levels) - 1
+        top = len(self.planner.multipliers) - 1
         tried: dict[int, tuple[bool, int, float]] = {}
 
         def ok(level: int) -> bool:

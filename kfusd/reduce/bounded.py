@@ -162,7 +162,7 @@ def reduce_bounded(
                 "keys_before": before,
                 "keys_after": reduced.keys,
                 "group_multipliers": {
-                    g.name: float(plan.levels[lv]) for g, lv in zip(groups, group_levels, strict=True)
+                    g.name: float(plan.multipliers[lv]) for g, lv in zip(groups, group_levels, strict=True)
                 },
             }
     error = verify.report(reduced)

@@ -25,8 +25,8 @@ def _dense_skip_costs(group: Group) -> np.ndarray:
         err = _segment_errors(
             m.kind,
             m.interpolation,
-            m.keys[:-2],
-            m.keys[2:],
+            m.stored[:-2],
+            m.stored[2:],
             u,
             m.target[1:-1],
             one,
@@ -71,15 +71,15 @@ def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
     return np.flatnonzero(pinned | ~removable | (np.arange(n) == 0) | (np.arange(n) == n - 1))
 
 
-def restrict(group: Group, keys: np.ndarray) -> Group:
-    """The same group with only the key indices ``keys`` available (check times unchanged)."""
+def restrict(group: Group, kept: np.ndarray) -> Group:
+    """The same group with only the key indices ``kept`` available (check times unchanged)."""
     members = [
         Member(
             m.track,
             m.target,
-            m.keys[keys],
-            None if m.in_tangents is None else m.in_tangents[keys],
-            None if m.out_tangents is None else m.out_tangents[keys],
+            m.stored[kept],
+            None if m.in_tangents is None else m.in_tangents[kept],
+            None if m.out_tangents is None else m.out_tangents[kept],
             m.tolerance,
             m.const_value,
             m.travel,
@@ -87,16 +87,16 @@ def restrict(group: Group, keys: np.ndarray) -> Group:
         for m in group.members
     ]
     skip = None
-    if group.skip_cost is not None and len(keys) > 2:  # an edge (i, i+2) of the view that is one of the group's
-        skip = np.full(len(keys) - 2, np.nan)
-        same = keys[2:] - keys[:-2] == 2
-        skip[same] = group.skip_cost[keys[:-2][same]]
+    if group.skip_cost is not None and len(kept) > 2:  # an edge (i, i+2) of the view that is one of the group's
+        skip = np.full(len(kept) - 2, np.nan)
+        same = kept[2:] - kept[:-2] == 2
+        skip[same] = group.skip_cost[kept[:-2][same]]
     return Group(
         group.name,
         members,
-        group.times[keys],
+        group.times[kept],
         group.check_times,
-        group.check_of_key[keys],
+        group.check_of_key[kept],
         group.min_keys,
         group.const_cost,
         skip,

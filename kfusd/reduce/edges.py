@@ -122,7 +122,7 @@ class _Stack:
     kind: Kind
     interp: Interpolation
     target: np.ndarray  # (K, Mc, C)
-    keys: np.ndarray  # (K, N, C)
+    stored: np.ndarray  # (K, N, C) key values as stored
     tin: np.ndarray | None
     tout: np.ndarray | None
     base: np.ndarray  # (K,)
@@ -137,7 +137,7 @@ def _stacks(groups: list[Group]) -> list[_Stack]:
     classes: dict[tuple, list[tuple[int, Member]]] = {}
     for gi, g in enumerate(groups):
         for m in g.members:
-            classes.setdefault((m.kind, m.interpolation, m.keys.shape[1]), []).append((gi, m))
+            classes.setdefault((m.kind, m.interpolation, m.stored.shape[1]), []).append((gi, m))
     out = []
     for (kind, interp, _), items in classes.items():
         items.sort(key=lambda x: x[0])
@@ -151,7 +151,7 @@ def _stacks(groups: list[Group]) -> list[_Stack]:
                 kind,
                 interp,
                 np.stack([m.target for m in ms]),
-                np.stack([m.keys for m in ms]),
+                np.stack([m.stored for m in ms]),
                 np.stack([m.in_tangents for m in ms]) if cubic else None,
                 np.stack([m.out_tangents for m in ms]) if cubic else None,
                 np.array([m.tolerance.base for m in ms], dtype=np.float64),
@@ -198,8 +198,8 @@ def _stack_item_costs(
     ki, ii, jj = k[items], i[items], j[items]
     ti = times[ii]
     tj = times[jj]
-    vi = st.keys[ki, ii]
-    vj = st.keys[ki, jj]
+    vi = st.stored[ki, ii]
+    vj = st.stored[ki, jj]
     bi = st.tout[ki, ii] if st.tout is not None else None
     aj = st.tin[ki, jj] if st.tin is not None else None
     u = (check_times[s] - ti[owner]) / (tj - ti)[owner]
@@ -287,7 +287,7 @@ def _pair_costs(
         pairs = np.nonzero(cnt)[0]
         if len(pairs) == 0:
             continue
-        work = width[pairs] * cnt[pairs] * st.keys.shape[2]
+        work = width[pairs] * cnt[pairs] * st.stored.shape[2]
         chunk = (np.cumsum(work) - work) // _CHUNK_ELEMENTS
         cuts = np.concatenate([[0], np.flatnonzero(np.diff(chunk)) + 1, [len(pairs)]])
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):
@@ -333,12 +333,12 @@ def edge_worst(group: Group, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, 
     u = (group.check_times[s] - ti) / (tj - ti)
     per = np.zeros(len(s))
     for st in _stacks([group]):
-        for k in range(st.keys.shape[0]):
+        for k in range(st.stored.shape[0]):
             pred, bad = _predict(
                 st.kind,
                 st.interp,
-                st.keys[k, ii],
-                st.keys[k, jj],
+                st.stored[k, ii],
+                st.stored[k, jj],
                 u[:, None],
                 tj - ti,
                 None if st.tout is None else st.tout[k, ii],

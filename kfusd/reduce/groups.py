@@ -25,7 +25,7 @@ class Member:
     track: Track
     target: np.ndarray
     """The original's values at the group's check times (Mc, C); rotations unit length."""
-    keys: np.ndarray
+    stored: np.ndarray
     """Key values as stored (N, C); LINEAR rotations made sign-continuous (playback does not change)."""
     in_tangents: np.ndarray | None
     out_tangents: np.ndarray | None
@@ -74,15 +74,15 @@ class Group:
         return all(bool(np.all(m.track.values == m.track.values[0])) for m in self.members)
 
 
-def _const_value(track: Track, keys: np.ndarray) -> np.ndarray:
+def _const_value(track: Track, values: np.ndarray) -> np.ndarray:
     """An original key value that is close to all of a track's values: the one nearest the mid-range."""
     if track.kind == Kind.ROTATION:
-        mean = quat.normalize(np.sum(keys, axis=0))
+        mean = quat.normalize(np.sum(values, axis=0))
         if not np.all(np.isfinite(mean)):
-            return keys[0].copy()
-        return keys[int(np.argmax(np.abs(keys @ mean)))].copy()
-    mid = 0.5 * (keys.min(axis=0) + keys.max(axis=0))
-    return keys[int(np.argmin(np.max(np.abs(keys - mid), axis=-1)))].copy()
+            return values[0].copy()
+        return values[int(np.argmax(np.abs(values @ mean)))].copy()
+    mid = 0.5 * (values.min(axis=0) + values.max(axis=0))
+    return values[int(np.argmin(np.max(np.abs(values - mid), axis=-1)))].copy()
 
 
 def prepare_groups(clip: Clip, tolerances: dict[str, Tolerance], check_times: np.ndarray) -> list[Group]:
@@ -104,9 +104,9 @@ def prepare_groups(clip: Clip, tolerances: dict[str, Tolerance], check_times: np
             raise ValueError(f"group {name!r}: key times are not among the check times")
         members = []
         for t in tracks:
-            keys = stored(t.values, t.storage)
+            decoded = stored(t.values, t.storage)
             if t.kind == Kind.ROTATION and t.interpolation != Interpolation.CUBICSPLINE:
-                keys = quat.make_continuous(keys)
+                decoded = quat.make_continuous(decoded)
             same = len(times) == len(check_times)  # key times are among the check times: same means equal
             target = t.values.copy() if same else evaluate(t, check_times)
             if t.kind == Kind.ROTATION:
@@ -116,8 +116,8 @@ def prepare_groups(clip: Clip, tolerances: dict[str, Tolerance], check_times: np
             travel = None
             if t.kind == Kind.ROTATION and t.interpolation == Interpolation.LINEAR:
                 travel = np.concatenate([[0.0], np.cumsum(quat.angle(target[:-1], target[1:]))])
-            m = Member(t, target, keys, tin, tout, tolerances[t.id], travel=travel)
-            m.const_value = _const_value(t, keys)
+            m = Member(t, target, decoded, tin, tout, tolerances[t.id], travel=travel)
+            m.const_value = _const_value(t, decoded)
             members.append(m)
         cubic = any(t.interpolation == Interpolation.CUBICSPLINE for t in tracks)
         g = Group(name, members, times, check_times, idx.astype(np.int64), 2 if cubic and len(times) >= 2 else 1)

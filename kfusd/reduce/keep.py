@@ -49,7 +49,7 @@ def _smallest_level_within(planner: Planner, gi: int, target: int, start: int) -
     """Smallest level index whose selection of group gi has at most ``target`` keys (counts fall as the level
     rises), or the top level if none has. Steps up from ``start`` one doubling at a time, so the reach is only
     computed as high as needed (its scan cost grows fast with the level), or gallops down; then bisects."""
-    top = len(planner.levels) - 1
+    top = len(planner.multipliers) - 1
     if planner.count(gi, start) <= target:
         hi, step, lo = start, LEVEL_STEP, None
         while lo is None and hi > 0:
@@ -104,14 +104,14 @@ def _split_key(group: Group, a: int, b: int, sample: int) -> int:
     return min(cand, key=lambda k: abs(int(cok[k]) - sample))
 
 
-def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
-    """Add keys to the selection ``keys`` (sorted, first and last included) until it has ``target``: split the
+def add_keys(group: Group, kept: np.ndarray, target: int) -> np.ndarray:
+    """Add keys to the selection ``kept`` (sorted, first and last included) until it has ``target``: split the
     segments holding the worst check times, at the key nearest each (in rounds of up to half of what is
     still missing, worst segments first; a segment that cannot be used at all is split in the middle)."""
-    keys = np.asarray(keys, dtype=np.int64)
+    kept = np.asarray(kept, dtype=np.int64)
     known: dict[tuple[int, int], tuple[float, int]] = {}
-    while len(keys) < target:
-        a, b = keys[:-1], keys[1:]
+    while len(kept) < target:
+        a, b = kept[:-1], kept[1:]
         split_ok = np.flatnonzero(b - a >= 2)
         if len(split_ok) == 0:
             break
@@ -121,30 +121,30 @@ def add_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
             for q, c, w in zip(todo, cost, worst, strict=True):
                 known[(int(a[q]), int(b[q]))] = (float(c), int(w))
         costs = np.array([known[(int(a[q]), int(b[q]))][0] for q in split_ok])
-        take = split_ok[np.argsort(-costs, kind="stable")[: max(1, (target - len(keys) + 1) // 2)]]
+        take = split_ok[np.argsort(-costs, kind="stable")[: max(1, (target - len(kept) + 1) // 2)]]
         new = [_split_key(group, int(a[q]), int(b[q]), known[(int(a[q]), int(b[q]))][1]) for q in take]
-        keys = np.union1d(keys, new)
-    return keys
+        kept = np.union1d(kept, new)
+    return kept
 
 
-def remove_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
-    """Remove keys from ``keys`` (sorted, first and last kept) until ``target`` remain: the keys whose removal
+def remove_keys(group: Group, kept: np.ndarray, target: int) -> np.ndarray:
+    """Remove keys from ``kept`` (sorted, first and last kept) until ``target`` remain: the keys whose removal
     gives the cheapest merged segments, in rounds of up to half of the excess (never two neighbours in one
     round)."""
-    keys = np.asarray(keys, dtype=np.int64)
-    target = max(target, min(2, len(keys)))
+    kept = np.asarray(kept, dtype=np.int64)
+    target = max(target, min(2, len(kept)))
     known: dict[tuple[int, int], float] = {}
-    while len(keys) > target:
-        prev, nxt = keys[:-2], keys[2:]
+    while len(kept) > target:
+        prev, nxt = kept[:-2], kept[2:]
         todo = [q for q in range(len(prev)) if (int(prev[q]), int(nxt[q])) not in known]
         if todo:
             cost = edge_costs(group, prev[todo], nxt[todo])
             for q, c in zip(todo, cost, strict=True):
                 known[(int(prev[q]), int(nxt[q]))] = float(c)
         costs = np.array([known[(int(p), int(q))] for p, q in zip(prev, nxt, strict=True)])
-        limit = max(1, (len(keys) - target + 1) // 2)
+        limit = max(1, (len(kept) - target + 1) // 2)
         drop: list[int] = []
-        taken = np.zeros(len(keys), dtype=bool)
+        taken = np.zeros(len(kept), dtype=bool)
         for q in np.argsort(costs, kind="stable"):
             k = q + 1  # the interior key between prev[q] and nxt[q]
             if taken[k - 1] or taken[k + 1]:
@@ -153,5 +153,5 @@ def remove_keys(group: Group, keys: np.ndarray, target: int) -> np.ndarray:
             drop.append(k)
             if len(drop) >= limit:
                 break
-        keys = np.delete(keys, drop)
-    return keys
+        kept = np.delete(kept, drop)
+    return kept

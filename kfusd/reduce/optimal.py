@@ -57,24 +57,24 @@ def shortest_path(feasible: np.ndarray) -> np.ndarray:
     return np.array(path[::-1], dtype=np.int64)
 
 
-def optimal_keys(group: Group, level: float, table: np.ndarray | None = None) -> np.ndarray | None:
-    """Exact fewest-keys selection of ``group`` at multiplier ``level`` (see the module docstring); None
+def optimal_keys(group: Group, multiplier: float, table: np.ndarray | None = None) -> np.ndarray | None:
+    """Exact fewest-keys selection of ``group`` at ``multiplier`` (see the module docstring); None
     means the group collapses to its constant."""
-    if group.const_cost <= level:
+    if group.const_cost <= multiplier:
         return None
     if group.n <= 2:
         return np.arange(group.n, dtype=np.int64)
     if table is None:
         table = edge_table(group)
-    return shortest_path(table <= level)
+    return shortest_path(table <= multiplier)
 
 
 class OptimalPlanner(Planner):
     """Drop-in for the fast planner: exact selections from each group's full edge table."""
 
-    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int, batched: bool = True) -> None:
+    def __init__(self, groups: list[Group], multipliers: np.ndarray, max_span: int, batched: bool = True) -> None:
         self.groups = groups
-        self.levels = levels
+        self.multipliers = multipliers
         self.max_span = max_span
         self.cands = [np.arange(g.n) for g in groups]
         self.tables = [edge_table(g) if g.n > 2 else None for g in groups]
@@ -82,7 +82,7 @@ class OptimalPlanner(Planner):
         self.reach_seconds = 0.0
 
     def select(self, gi: int, level: int) -> np.ndarray | None:
-        return optimal_keys(self.groups[gi], float(self.levels[level]), self.tables[gi])
+        return optimal_keys(self.groups[gi], float(self.multipliers[level]), self.tables[gi])
 
 
 def reduce_optimal(clip: Clip, **options: Any) -> BoundedResult:

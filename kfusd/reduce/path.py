@@ -38,14 +38,14 @@ def jump_path(span: np.ndarray) -> np.ndarray:
     return orbit[: stop + 1]
 
 
-def select_keys(group: Group, span: np.ndarray | None, level: float) -> np.ndarray | None:
-    """Kept key indices of ``group`` at multiplier ``level``, given its prefix reach spans at that level
+def select_keys(group: Group, span: np.ndarray | None, multiplier: float) -> np.ndarray | None:
+    """Kept key indices of ``group`` at ``multiplier``, given its prefix reach spans at that multiplier
     (:func:`compute_reach`); None means "collapse to the constant" (the fewest keys the format allows).
 
     Edges longer than DENSE_SPAN were only probed: each one used is re-verified exactly, and one that fails is
     replaced by the fewest-keys path through that stretch using only fully tested spans.
     """
-    if group.const_cost <= level:
+    if group.const_cost <= multiplier:
         return None
     if group.n <= 2 or span is None:
         return np.arange(group.n, dtype=np.int64)
@@ -55,7 +55,7 @@ def select_keys(group: Group, span: np.ndarray | None, level: float) -> np.ndarr
     if len(long_edges) == 0:
         return path
     costs = edge_costs(group, path[long_edges], path[long_edges + 1])
-    failed = long_edges[costs > level]
+    failed = long_edges[costs > multiplier]
     if len(failed) == 0:
         return path
     dense = np.minimum(span.astype(np.int64), DENSE_SPAN)

@@ -1,9 +1,9 @@
 """The planner: selections of every group at every multiplier level, computing prefix reaches lazily.
 
-``Planner(groups, levels, max_span, batched=True)``; :meth:`Planner.keys` gives a group's kept key indices at a
+``Planner(groups, multipliers, max_span, batched=True)``; :meth:`Planner.keys` gives a group's kept key indices at a
 level index, :meth:`Planner.count` their number. Subclasses swap the selection by overriding
 :meth:`Planner.select` (the exact reference, :class:`kfusd.reduce.optimal.OptimalPlanner`). Levels are
-multipliers ``m = 2^(k / LEVEL_STEP)`` on the base tolerances (:func:`levels`).
+multipliers ``m = 2^(k / LEVEL_STEP)`` on the base tolerances (:func:`multiplier_grid`).
 """
 
 from __future__ import annotations
@@ -26,13 +26,16 @@ def multiplier_grid(lo_k: int, hi_k: int) -> np.ndarray:
 
 
 class Planner:
-    """Selections of every group at every level, computing prefix reaches lazily up to the levels asked."""
+    """Selections of every group at every level, computing prefix reaches lazily up to the levels asked.
 
-    def __init__(self, groups: list[Group], levels: np.ndarray, max_span: int, batched: bool = True) -> None:
+    Vocabulary: a *level* is an int, an index into :attr:`multipliers`; a *multiplier* is the float at that
+    index, by which the base tolerances are scaled."""
+
+    def __init__(self, groups: list[Group], multipliers: np.ndarray, max_span: int, batched: bool = True) -> None:
         self.groups = groups
-        self.levels = levels
+        self.multipliers = multipliers
         self.max_span = max_span
-        free = min(FREE_COST, float(levels[0]))
+        free = min(FREE_COST, float(multipliers[0]))
         self.cands = [free_runs(g, free) for g in groups]
         self.views = [restrict(g, c) for g, c in zip(groups, self.cands, strict=True)]
         # batched: groups on one grid are scanned together (they are asked for the same levels in bounded mode;
@@ -49,17 +52,17 @@ class Planner:
             return
         t0 = time.perf_counter()
         batch = self.batch_of[gi]
-        top = min(len(self.levels) - 1, max(level + LEVEL_STEP // 2, max(self.top[g] for g in batch)))
+        top = min(len(self.multipliers) - 1, max(level + LEVEL_STEP // 2, max(self.top[g] for g in batch)))
         views = [self.views[g] for g in batch]
         done = {self.top[g] for g in batch}
         old = done.pop() if len(done) == 1 else -1
         if old >= 0 and all(self.spans[g] is not None for g in batch):
             # extend: test only the spans beyond each key's reach at the highest level computed so far
             start = np.stack([self.spans[g][old] for g in batch])
-            more = compute_reach(views, self.levels[old + 1 : top + 1], self.max_span, start=start)
+            more = compute_reach(views, self.multipliers[old + 1 : top + 1], self.max_span, start=start)
             reach = np.concatenate([np.stack([self.spans[g] for g in batch]), more], axis=1)
         else:
-            reach = compute_reach(views, self.levels[: top + 1], self.max_span)
+            reach = compute_reach(views, self.multipliers[: top + 1], self.max_span)
         for q, g in enumerate(batch):
             self.spans[g] = reach[q]
             self.top[g] = top
@@ -79,7 +82,7 @@ class Planner:
 
     def select(self, gi: int, level: int) -> np.ndarray | None:
         """:meth:`keys` uncached (level >= 0); subclasses swap the selection here."""
-        m = float(self.levels[level])
+        m = float(self.multipliers[level])
         if self.groups[gi].const_cost <= m:
             return None
         self.ensure(gi, level)

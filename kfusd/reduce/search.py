@@ -64,8 +64,8 @@ def _search(
 ) -> tuple[Clip, float | None, list[Attempt], int]:
     """The level of lowest ``objective`` whose selection verifies: from m = 1, predict the bound's level from the
     errors seen so far (a secant on log error against log multiplier), then bisect the last bracket."""
-    levels = planner.levels
-    top = len(levels) - 1
+    multipliers = planner.multipliers
+    top = len(multipliers) - 1
     one = 2 * LEVEL_STEP  # index of m = 1
     target = 0.97 * verify.max_error_m
     attempts: list[Attempt] = []
@@ -76,7 +76,7 @@ def _search(
         nonlocal best
         if level not in results:
             sel = [planner.keys(gi, level) for gi in range(len(groups))]
-            reduced, check = _verified(build, verify, attempts, sel, float(levels[level]))
+            reduced, check = _verified(build, verify, attempts, sel, float(multipliers[level]))
             results[level] = (check.passed, check.position_max_m)
             price = objective.of_clip(reduced)
             if check.passed and (best is None or (price, level) < best[:2]):
@@ -93,8 +93,8 @@ def _search(
         if others:
             lv, e = min(others, key=lambda x: abs(x[0] - level))
             if abs(np.log(e / err)) > 1e-9:
-                slope = float(np.clip(np.log(e / err) / np.log(levels[lv] / levels[level]), 0.5, 2.0))
-        m = levels[level] * (target / err) ** (1.0 / slope)
+                slope = float(np.clip(np.log(e / err) / np.log(multipliers[lv] / multipliers[level]), 0.5, 2.0))
+        m = multipliers[level] * (target / err) ** (1.0 / slope)
         return int(np.clip(np.floor(LEVEL_STEP * np.log2(m) + 1e-9) + 2 * LEVEL_STEP, 0, top))
 
     good: int | None = None
@@ -124,7 +124,7 @@ def _search(
                 bad = mid
         assert best is not None  # `good` passed
         _, level, reduced = best
-        return reduced, float(levels[level]), attempts, level
+        return reduced, float(multipliers[level]), attempts, level
     reduced, rounds = _repair(clip, groups, planner, verify, build, attempts)
     return reduced, None, attempts, -rounds
 
@@ -152,7 +152,7 @@ def _refine(
         joints = {m.track.joint for m in g.members if m.kind != Kind.WEIGHTS and m.track.joint >= 0}
         moved.append(np.unique(np.concatenate([sub[j] for j in joints])) if joints else np.zeros(0, dtype=np.int64))
     lv = [level] * len(groups)
-    top = len(planner.levels) - 1
+    top = len(planner.multipliers) - 1
     ceiling = [top] * len(groups)  # below the lowest level a group was put back from
     per_joint = verify.joint_max(reduced)
     best = reduced
