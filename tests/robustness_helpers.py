@@ -13,7 +13,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
-from test_bvh import SMALL
+from builders.bvh import SMALL
 
 ROOT = Path(__file__).resolve().parents[1]
 

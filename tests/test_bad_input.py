@@ -520,7 +520,7 @@ def test_relative_uri_inside_the_folder_still_works(tmp_path: Path) -> None:
 
 
 def _usd_character(path: Path, n_frames: int = 12, joints: int = 3) -> Path:
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
 
     return dense_usd(path, n_frames=n_frames, n_joints=joints)
 

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from pipeline_fixtures import GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
+from builders.pipeline import GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"

@@ -116,7 +116,7 @@ def test_usd_layer_copy_over_another_input_is_refused_at_the_last_moment(tmp_pat
     """shot.usda references anim.usda, whose thinned copy the writer names anim.kf.usda: with anim.kf.usda
     itself an input of the same run, that copy would replace a file the run reads; the writer refuses it."""
     pxr = pytest.importorskip("pxr")
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
 
     dense_usd(tmp_path / "anim.usda")
     shot = pxr.Usd.Stage.CreateNew(str(tmp_path / "shot.usda"))
@@ -237,7 +237,7 @@ def test_output_that_cannot_be_written_leaves_nothing(tmp_path: Path) -> None:
 
 
 def test_tiny_time_codes_per_second_writes_nothing(tmp_path: Path) -> None:
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
 
     dense_usd(tmp_path / "walk.usda")
     text = (tmp_path / "walk.usda").read_text()

@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Usd, UsdGeom, UsdSkel
-from test_convert_support import (
+from builders.convert import (
     GltfFile,
     describe,
     make_bvh,
@@ -22,6 +21,7 @@ from test_convert_support import (
     usd_validation_errors,
     validate_gltf,
 )
+from pxr import Usd, UsdGeom, UsdSkel
 
 from kfusd import __version__, quat
 from kfusd.convert import convert, regroup, write_gltf, write_usd

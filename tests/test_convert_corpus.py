@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.convert import GltfFile, describe, usd_joint_positions, usd_validation_errors, validate_gltf
 from pxr import Tf, Usd, UsdGeom
-from test_convert_support import GltfFile, describe, usd_joint_positions, usd_validation_errors, validate_gltf
 
 from kfusd import quat
 from kfusd.convert import convert

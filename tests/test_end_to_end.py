@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_gltf_io import CORPUS_FILES as GLTF_FILES
-from test_gltf_io import validate  # one list of the corpus glTF files
+from builders.gltf import CORPUS_FILES as GLTF_FILES
+from builders.gltf import validate  # one list of the corpus glTF files
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.io.gltf import GltfDocument

@@ -4,7 +4,7 @@ The property: any bytes given to a reader are either read (and, for glTF, writte
 error) or refused with :class:`kfusd.errors.InputError`. Any other exception -- IndexError, KeyError,
 struct.error, ValueError, MemoryError, numpy errors -- is a failure.
 
-Seeds are small real files: those generated here (every glTF accessor encoding from tests/gltf_fixtures.py, a
+Seeds are small real files: those generated here (every glTF accessor encoding from tests/builders/gltf.py, a
 two-node clip, a BVH) and the ones in samples/. Mutations are byte-level (flip a bit, overwrite, insert or delete
 bytes, truncate, duplicate a span) and structure-aware (replace a JSON value in the glTF document, or a token of
 the BVH, with a hostile one), so that the fuzzer gets past the JSON and the BVH keywords into the readers' logic.
@@ -58,9 +58,9 @@ atexit.register(shutil.rmtree, _WORK, ignore_errors=True)
 
 @lru_cache(maxsize=1)
 def gltf_seeds() -> tuple[bytes, ...]:
-    """GLB seeds: the every-encoding scene of tests/gltf_fixtures.py, the two-node clip, and samples/*.glb
+    """GLB seeds: the every-encoding scene of tests/builders/gltf.py, the two-node clip, and samples/*.glb
     (only small ones, so one example stays fast)."""
-    from gltf_fixtures import build_scene
+    from builders.gltf import build_scene
 
     builder, _ = build_scene()
     doc, blob = small_gltf_doc()
@@ -72,7 +72,7 @@ def gltf_seeds() -> tuple[bytes, ...]:
 @lru_cache(maxsize=1)
 def gltf_json_seeds() -> tuple[tuple[dict, bytes], ...]:
     """(JSON document, binary buffer) pairs for structure-aware mutation."""
-    from gltf_fixtures import build_scene
+    from builders.gltf import build_scene
 
     builder, _ = build_scene()
     doc, blob = small_gltf_doc()
@@ -306,7 +306,7 @@ def test_usd_reader_reads_or_refuses_mutated_files(tmp_path: Path) -> None:
     seed; 240 of them (seed 1) found the non-UTF-8 message crash (tests/regressions/usd-non-utf8-byte.usda)."""
     import random
 
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
     from robustness_helpers import kfusd
 
     rng = random.Random(int(os.environ.get("KFUSD_FUZZ_USD_SEED", "1")))

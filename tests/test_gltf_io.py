@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gltf_fixtures import FLOAT, NODE_NAMES, SHORT, Builder, build_scene
+from builders.gltf import CORPUS_FILES, FLOAT, NODE_NAMES, SHORT, Builder, build_scene, validate
 
 from kfusd import quat
 from kfusd.errors import InputError, UsageError
@@ -24,37 +24,9 @@ from kfusd.model import Clip, Interpolation, Kind, Storage
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATE = ROOT / "tests" / "node" / "validate.mjs"
 MODES = {"glb": ".glb", "gltf": ".gltf", "data-octet": ".gltf", "data-gltf-buffer": ".gltf"}
-CORPUS_FILES = [
-    "AnimatedMorphCube.glb",
-    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
-    "BoxAnimated.glb",
-    "CesiumMan.glb",
-    "Fox.glb",
-    "InterpolationTest.glb",
-    "MorphStressTest.glb",
-    "RecursiveSkeletons.glb",
-    "RiggedFigure.glb",
-    "RiggedSimple.glb",
-    "SimpleSkin.gltf",
-    "derived/CesiumMan_int16_rotations.glb",
-    "derived/MorphStressTest_sparse.glb",
-]
 
 
 # --------------------------------------------------------------------------------------------- helpers
-
-
-def validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
-    """Khronos validator reports by file path (one node process for all files)."""
-    proc = subprocess.run(
-        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
-    )
-    reports = {}
-    for line in proc.stdout.splitlines():
-        report = json.loads(line)
-        reports[report["file"]] = report
-    assert len(reports) == len(files), proc.stderr
-    return reports
 
 
 def errors_of(report: dict) -> list[str]:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pipeline_fixtures import dense_gltf, dense_usd
+from builders.pipeline import dense_gltf, dense_usd
 from robustness_helpers import ROOT, bvh_text, digest, kfusd, reducer_available, tree
 
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track

@@ -6,8 +6,8 @@ import hashlib
 from pathlib import Path
 
 import pytest
-from report_fixtures import write_bvh, write_glb
-from usd_fixtures import JOINTS, character
+from builders.report import write_bvh, write_glb
+from builders.usd import JOINTS, character
 
 from kfusd.errors import InputError
 from kfusd.inspect import describe, inspect_file

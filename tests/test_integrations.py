@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from pipeline_fixtures import FRAMES, GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
+from builders.pipeline import FRAMES, GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
 
 import kfusd
 from kfusd.check import check_file

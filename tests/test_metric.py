@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from builders.clips import make_clip  # random hierarchies and curves
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from test_bounded import make_clip  # random hierarchies and curves
 
 from kfusd import quat
 from kfusd.metric import ErrorMeter, measure

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from report_fixtures import short_bvh, write_bvh
+from builders.report import short_bvh, write_bvh
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.errors import UsageError

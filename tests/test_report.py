@@ -10,8 +10,8 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from report_fixtures import referenced_shot, short_bvh, write_bvh, write_glb
-from usd_fixtures import JOINTS, author_animation, author_skeleton, character, new_stage
+from builders.report import referenced_shot, short_bvh, write_bvh, write_glb
+from builders.usd import JOINTS, author_animation, author_skeleton, character, new_stage
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.errors import InputError

@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdSkel, UsdUtils, Vt
-from usd_fixtures import (
+from builders.usd import (
     JOINTS,
     animation_attr_paths,
     author_animation,
@@ -21,6 +20,7 @@ from usd_fixtures import (
     diff_snapshots,
     new_stage,
 )
+from pxr import Gf, Sdf, Usd, UsdSkel, UsdUtils, Vt
 
 from kfusd.errors import InputError, UsageError
 from kfusd.interpolate import evaluate

@@ -124,7 +124,8 @@ def referenced_shot(folder: Path, n_times: int = 30) -> Path:
     """``shot.usda`` referencing ``anim.usda``, whose SkelAnimation holds the time samples (so a compress writes
     ``shot.kf.usda`` and a thinned copy ``anim.kf.usda``)."""
     from pxr import Sdf, UsdSkel
-    from usd_fixtures import JOINTS, author_animation, author_skeleton, new_stage
+
+    from builders.usd import JOINTS, author_animation, author_skeleton, new_stage
 
     anim_stage = new_stage(folder / "anim.usda")
     author_animation(anim_stage, "/Anim", JOINTS, range(1, n_times + 1))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import base64
 import json
 import struct
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -275,3 +276,36 @@ def build_scene() -> tuple[Builder, list[Expected]]:
     channels.append({"sampler": len(samplers) - 1, "target": {"path": "pointer", "extensions": pointer}})
     d["animations"].append({"name": "Second", "samplers": samplers, "channels": channels})
     return b, expected
+
+
+VALIDATE = Path(__file__).resolve().parents[1] / "node" / "validate.mjs"
+"""The Khronos validator's node driver."""
+
+CORPUS_FILES = [
+    "AnimatedMorphCube.glb",
+    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
+    "BoxAnimated.glb",
+    "CesiumMan.glb",
+    "Fox.glb",
+    "InterpolationTest.glb",
+    "MorphStressTest.glb",
+    "RecursiveSkeletons.glb",
+    "RiggedFigure.glb",
+    "RiggedSimple.glb",
+    "SimpleSkin.gltf",
+    "derived/CesiumMan_int16_rotations.glb",
+    "derived/MorphStressTest_sparse.glb",
+]
+
+
+def validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
+    """Khronos validator reports by file path (one node process for all files)."""
+    proc = subprocess.run(
+        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
+    )
+    reports = {}
+    for line in proc.stdout.splitlines():
+        report = json.loads(line)
+        reports[report["file"]] = report
+    assert len(reports) == len(files), proc.stderr
+    return reports
