@@ -271,7 +271,7 @@ class ErrorMeter:
         self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
-        self._pair_reach: np.ndarray | None = None
+        self._pair_reach: list[np.ndarray] | None = None
         self._subtrees = subtrees(self.parents)
         self._kinds = {t.id: t.kind for t in original.tracks}
         if len(skel) and len(self.times):
@@ -302,13 +302,14 @@ class ErrorMeter:
         return [(sl, X, A) for sl, (X, A) in zip(self._chunks(), self._world, strict=True)]
 
     @property
-    def pair_reach_m(self) -> np.ndarray:
-        """(J, J): ``[k, j]`` is the farthest any of joint j's points gets from joint k over the clip, in metres
-        times the point's weight, for j in k's subtree (itself included); 0 elsewhere. Computed once."""
+    def pair_reach_m(self) -> list[np.ndarray]:
+        """Per joint k, aligned with its subtree (``kfusd.kinematics.subtrees(parents)[k]``, itself included):
+        the farthest any point of each subtree joint j gets from joint k over the clip, in metres times the
+        point's weight. Stored per subtree, not as a (J, J) matrix: sum of subtree sizes = sum of joint depths
+        entries (a 12,000-sibling rig needs 24,000, not 144 million). Computed once."""
         if self._pair_reach is None:
-            nj = len(self.parents)
-            pair = np.zeros((nj, nj))
             subs = self._subtrees
+            pair = [np.zeros(len(sub)) for sub in subs]
             pts_local, wts = self._padded
             for X, A in self._world:
                 # (J, P, 3, m): X + sum_k p_k A_k
@@ -316,13 +317,17 @@ class ErrorMeter:
                 for k in range(3):
                     if np.any(pts_local[:, :, k] != 0.0):
                         pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
-                for k in range(nj):
-                    rel = pts[subs[k]] - X[k, None, None]
-                    dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[subs[k]]  # (len(sub), P)
+                for k, sub in enumerate(subs):
+                    rel = pts[sub] - X[k, None, None]
+                    dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[sub]  # (len(sub), P)
                     far = np.max(dist, axis=1, initial=0.0) * self.meters_per_unit
-                    pair[k, subs[k]] = np.maximum(pair[k, subs[k]], far)
+                    pair[k] = np.maximum(pair[k], far)
             self._pair_reach = pair
         return self._pair_reach
+
+    def reach_m(self) -> np.ndarray:
+        """(J,) the farthest any point of each joint's subtree gets from the joint over the clip, metres."""
+        return np.array([p.max(initial=0.0) for p in self.pair_reach_m])
 
     def deviation(self, track_id: str, values: np.ndarray) -> np.ndarray:
         """(M,) how far a reduced track's ``values`` (at the sample times) move its joint's frame, for
@@ -348,7 +353,7 @@ class ErrorMeter:
         it could fail; None for rigs with scale (use :meth:`point_errors`).
 
         For a rig without scale, a point P of joint j moves by at most
-        ``B_j(t) = sum over k on the path root..j of |dT_k(t)| + 2 sin(theta_k(t)/2) pair_reach[k, j]``
+        ``B_j(t) = sum over k on the path root..j of |dT_k(t)| + 2 sin(theta_k(t)/2) pair_reach(k, j)``
         (telescoping the chain one joint at a time; rigid parents preserve distances; dT, theta are the
         local translation and rotation errors). Times where every ``B_j`` is below the bound (with a 1e-6
         relative margin for rounding) need no kinematics; the others, and each joint's ``probe`` times of
@@ -371,7 +376,7 @@ class ErrorMeter:
         pair = self.pair_reach_m
         bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
         for k, sub in enumerate(self._subtrees):
-            bound[sub] += pair[k, sub, None] * chord[k] + shift[k]
+            bound[sub] += pair[k][:, None] * chord[k] + shift[k]
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
             flagged[:] = True

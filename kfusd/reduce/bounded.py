@@ -179,14 +179,16 @@ def reduce_bounded(
             "screened_samples": verify.screened_samples,
             "seconds_refit": build.seconds,
             "candidate_keys": int(sum(len(c) for c in plan.cands)),
-            "keys_per_group": {g.name: _group_keys(reduced, g) for g in groups},
+            "keys_per_group": _group_keys(reduced, groups),
         }
     )
     return BoundedResult(reduced, error, verify.count, multiplier, bound_met, attempts, diag)
 
 
-def _group_keys(clip: Clip, group: Group) -> int:
-    return clip.track(group.members[0].track.id).keys
+def _group_keys(clip: Clip, groups: list[Group]) -> dict[str, int]:
+    """Keys kept per group name (one lookup table, not a scan of the tracks per group)."""
+    keys = {t.id: t.keys for t in clip.tracks}
+    return {g.name: keys[g.members[0].track.id] for g in groups}
 
 
 def _budget_dict(clip: Clip, budget: HierarchyBudget) -> dict[str, Any]:

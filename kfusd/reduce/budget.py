@@ -57,7 +57,7 @@ def hierarchy_budget(meter: ErrorMeter, clip: Clip) -> HierarchyBudget:
     nj = len(skel)
     parents = skel.parents
     subs = subtrees(parents)
-    reach = meter.pair_reach_m.max(axis=1, initial=0.0)
+    reach = meter.reach_m()
     sigma = np.ones(nj)
     kappa = np.ones(nj)
     if not meter.rigid:

@@ -139,23 +139,11 @@ def constant_cost(group: Group) -> float:
     return cost
 
 
-def _same_grid(a: Group, b: Group) -> bool:
-    return (
-        a.n == b.n
-        and np.array_equal(a.times, b.times)
-        and len(a.check_times) == len(b.check_times)
-        and np.array_equal(a.check_times, b.check_times)
-    )
-
-
 def batches(groups: list[Group]) -> list[list[int]]:
-    """Indices of groups that share key and check times (they are scanned together)."""
-    out: list[list[int]] = []
+    """Indices of groups that share key and check times (they are scanned together), in first-seen order.
+    One pass over the groups (a rig of 12,000 samplers on as many grids compares no pair)."""
+    out: dict[tuple[bytes, bytes], list[int]] = {}
     for gi, g in enumerate(groups):
-        for b in out:
-            if _same_grid(groups[b[0]], g):
-                b.append(gi)
-                break
-        else:
-            out.append([gi])
-    return out
+        grid = (np.ascontiguousarray(g.times).tobytes(), np.ascontiguousarray(g.check_times).tobytes())
+        out.setdefault(grid, []).append(gi)
+    return list(out.values())

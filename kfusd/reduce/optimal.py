@@ -78,7 +78,7 @@ class OptimalPlanner(Planner):
         self.max_span = max_span
         self.cands = [np.arange(g.n) for g in groups]
         self.tables = [edge_table(g) if g.n > 2 else None for g in groups]
-        self.cache: dict[tuple[int, int], np.ndarray | None] = {}
+        self.cache: list[dict[int, np.ndarray | None]] = [{} for _ in groups]
         self.reach_seconds = 0.0
 
     def select(self, gi: int, level: int) -> np.ndarray | None:

@@ -44,7 +44,8 @@ class Planner:
         self.batch_of = {gi: b for b in self.batches for gi in b}
         self.top = [-1] * len(groups)
         self.spans: list[np.ndarray | None] = [None] * len(groups)
-        self.cache: dict[tuple[int, int], np.ndarray | None] = {}
+        self.cache: list[dict[int, np.ndarray | None]] = [{} for _ in groups]
+        """Selections by group, then level (a group's entries are dropped when its reach is recomputed)."""
         self.reach_seconds = 0.0
 
     def ensure(self, gi: int, level: int) -> None:
@@ -66,8 +67,7 @@ class Planner:
         for q, g in enumerate(batch):
             self.spans[g] = reach[q]
             self.top[g] = top
-            for key in [k for k in self.cache if k[0] == g]:
-                del self.cache[key]
+            self.cache[g].clear()
         self.reach_seconds += time.perf_counter() - t0
 
     def keys(self, gi: int, level: int) -> np.ndarray | None:
@@ -75,10 +75,10 @@ class Planner:
         g = self.groups[gi]
         if level < 0:
             return np.arange(g.n, dtype=np.int64)
-        key = (gi, level)
-        if key not in self.cache:
-            self.cache[key] = self.select(gi, level)
-        return self.cache[key]
+        cache = self.cache[gi]
+        if level not in cache:
+            cache[level] = self.select(gi, level)
+        return cache[level]
 
     def select(self, gi: int, level: int) -> np.ndarray | None:
         """:meth:`keys` uncached (level >= 0); subclasses swap the selection here."""
