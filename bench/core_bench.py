@@ -27,7 +27,7 @@ from kfusd.io.bvh import read_bvh  # noqa: E402
 from kfusd.model import Clip  # noqa: E402
 from kfusd.reduce import reduce_bounded  # noqa: E402
 from kfusd.reduce.optimal import reduce_optimal  # noqa: E402
-from kfusd.units import parse_length  # noqa: E402
+from kfusd.units import parse_length_m as parse_length  # noqa: E402
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 CMU = ["cmu_01_01", "cmu_01_03", "cmu_131_01", "cmu_131_03", "cmu_60_12_scaled"]

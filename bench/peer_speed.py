@@ -39,7 +39,7 @@ from common import (  # noqa: E402
 from kfusd.convert import write_gltf  # noqa: E402
 from kfusd.io.bvh import read_bvh  # noqa: E402
 from kfusd.model import Clip  # noqa: E402
-from kfusd.units import parse_length  # noqa: E402
+from kfusd.units import parse_length_m as parse_length  # noqa: E402
 
 CLIPS = ("cmu_01_01", "cmu_01_03", "cmu_131_01", "cmu_131_03")
 FPS = 120.0

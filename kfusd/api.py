@@ -16,10 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from kfusd.check import DEFAULT_MAX_SAVINGS, CheckOutcome, check_file
-from kfusd.compress import CompressOptions, CompressResult, compress_document, compress_file
+from kfusd.check import CheckOutcome, check_file
+from kfusd.compress import CompressResult, compress_document, compress_file
 from kfusd.errors import UsageError
-from kfusd.units import parse_length
+from kfusd.options import DEFAULT_MAX_SAVINGS, OPTIONS, CompressOptions, build_options, conflicts, parse_value
 
 
 @dataclass(frozen=True)
@@ -52,31 +52,30 @@ class Report:
         return json.dumps(self.data, indent=2) + "\n"
 
 
-def make_options(
-    *,
-    method: str = "bounded",
-    max_error: str | float = "1mm",
-    keep: float | None = None,
-    max_rotation: float | None = None,
-    max_weight_error: float = 0.001,
-    virtual_distance: str | float = "10cm",
-    threshold: float = 0.13,
-    units: float | str = "auto",
-) -> CompressOptions:
-    """CompressOptions from user-style values: lengths as "1mm"/"0.5cm"/"0.002m" or metres as numbers."""
-    try:
-        return CompressOptions(
-            method=method,
-            max_error_m=parse_length(max_error),
-            max_rotation_deg=max_rotation,
-            max_weight_error=max_weight_error,
-            keep=keep,
-            threshold=threshold,
-            virtual_distance_m=parse_length(virtual_distance),
-            bvh_units=units,
-        )
-    except ValueError as e:
-        raise UsageError(None, str(e)) from None
+API_KEYS = tuple(o.key for o in OPTIONS if "compress" in o.commands)
+"""The keyword arguments of :func:`make_options` (the config keys of :data:`kfusd.options.OPTIONS`)."""
+
+
+def make_options(**values: Any) -> CompressOptions:
+    """CompressOptions from user-style values, keyed like config files (see :data:`kfusd.options.OPTIONS`):
+    ``method``, ``max_error``, ``virtual_distance``, ``max_rotation``, ``max_weight_error``, ``keep``,
+    ``threshold``, ``refit``, ``units``. Lengths as ``"1mm"``, ``"0.5cm"``, ``"0.002m"`` or relative
+    ``"0.05%"`` of the skeleton's size; in Python a number for a length is metres (``max_error=0.002``). None
+    means the default. Contradictory values (``method="paper", max_error="1mm"``) raise UsageError like the CLI.
+    """
+    given: dict[str, Any] = {}
+    for key, raw in values.items():
+        if key not in API_KEYS:
+            raise UsageError(None, f"unknown option {key!r}; known: {', '.join(API_KEYS)}")
+        if raw is None:
+            continue
+        if key in ("max_error", "virtual_distance") and isinstance(raw, (int, float)) and not isinstance(raw, bool):
+            raw = f"{float(raw)!r}m"
+        given[key] = parse_value(key, raw)
+    problem = conflicts(given)
+    if problem:
+        raise UsageError(None, problem)
+    return build_options(given, {key: "option" for key in given})
 
 
 def _finish(result: CompressResult, report: str | Path | bool | None) -> Report:
@@ -102,7 +101,7 @@ def compress(
     ``output`` defaults to ``<stem>.kf.<ext>`` beside the input (BVH: none unless given as .usd*/.glb/.gltf);
     ``report`` None writes the sidecar beside the output, a path writes it there, False writes none.
     ``options`` are those of :func:`make_options` (method, max_error, keep, max_rotation, max_weight_error,
-    virtual_distance, threshold, units).
+    virtual_distance, threshold, refit, units).
     """
     opts = make_options(**options)
     result = compress_file(path, output, opts, in_place=in_place, dry_run=dry_run)

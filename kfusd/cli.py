@@ -16,11 +16,22 @@ from collections.abc import Sequence
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from kfusd import __version__
-from kfusd.check import DEFAULT_MAX_SAVINGS
 from kfusd.errors import KfusdError, UsageError
+from kfusd.options import (
+    BY_KEY,
+    DEFAULTS,
+    METHODS,
+    OPTIONS,
+    CompressOptions,
+    Option,
+    build_options,
+    conflicts,
+    dest,
+    parse_value,
+)
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -49,66 +60,57 @@ examples:
   kfusd convert clip.bvh shot.usdc --compress
 """
 
-BUILTIN_SETTINGS: dict[str, Any] = {
-    "method": "bounded",
-    "max_error": "1mm",
-    "virtual_distance": "10cm",
-    "max_rotation": None,
-    "max_weight_error": 0.001,
-    "keep": None,
-    "threshold": 0.13,
-    "units": "auto",
-    "refit": False,
-    "check_max_savings": DEFAULT_MAX_SAVINGS,
-}
+BUILTIN_SETTINGS: dict[str, Any] = dict(DEFAULTS)
+"""The built-in defaults of the reduction options, by config key (from :data:`kfusd.options.OPTIONS`)."""
 
 
-def _add_reduction_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("reduction (defaults from a config file, else as shown)")
-    g.add_argument(
-        "--method",
-        choices=("bounded", "paper"),
-        help="bounded: fewest keys within --max-error (default); paper: Matsuda & Kondo's keyframe extraction",
+def _argument_type(option: Option) -> Any:
+    """An argparse ``type`` that parses with the option's own parser (argparse then prints one line)."""
+
+    def parse(text: str) -> Any:
+        try:
+            return option.parse(text)
+        except ValueError as e:
+            message = str(e)
+            if message.startswith(option.flag):
+                message = message[len(option.flag) :].lstrip(": ")
+            raise argparse.ArgumentTypeError(message) from None
+
+    parse.__name__ = option.kind
+    return parse
+
+
+def _add_reduction_options(p: argparse.ArgumentParser, command: str) -> None:
+    """The options of :data:`kfusd.options.OPTIONS` that ``command`` takes, with their help and defaults."""
+    g = p.add_argument_group(
+        "reduction (defaults from a config file, else as shown; an option for the other method, or --keep with "
+        "a bound, is refused)"
     )
-    g.add_argument(
-        "--max-error",
-        metavar="LENGTH",
-        help="max world-space position error of joints and of virtual points around them, e.g. 1mm, 0.5cm, "
-        "0.002m (default 1mm)",
-    )
-    g.add_argument(
-        "--max-rotation", type=float, metavar="DEG", help="also cap each joint's local rotation error (degrees)"
-    )
-    g.add_argument("--max-weight-error", type=float, metavar="W", help="max morph/blend-shape weight error (0.001)")
-    g.add_argument(
-        "--keep",
-        type=float,
-        metavar="FRACTION",
-        help="budget mode: keep this share of keys per key-sharing group (e.g. 0.4) and minimize the error",
-    )
-    g.add_argument("--threshold", type=float, help="paper method: ISD refinement threshold (default 0.13)")
-    g.add_argument(
-        "--virtual-distance", metavar="LENGTH", help="distance of the virtual points around each joint (10cm)"
-    )
-    g.add_argument(
-        "--refit",
-        action="store_const",
-        const=True,
-        help="bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound; "
-        "off by default)",
-    )
-    g.add_argument(
-        "--units", metavar="M_PER_UNIT", help="BVH: metres per file unit, or 'auto' (guess from skeleton height)"
-    )
+    for o in OPTIONS:
+        if command not in o.commands:
+            continue
+        applies = "" if o.methods == METHODS else f"[--method {o.methods[0]}] "
+        text = f"{applies}{o.help} (default: {o.default_text})".replace("%", "%%")
+        if o.metavar is None:
+            g.add_argument(o.flag, dest=dest(o), action="store_const", const=True, default=None, help=text)
+        elif o.key == "method":
+            g.add_argument(o.flag, dest=dest(o), choices=METHODS, default=None, help=text)
+        else:
+            g.add_argument(o.flag, dest=dest(o), metavar=o.metavar, type=_argument_type(o), default=None, help=text)
     g.add_argument("--config", metavar="TOML", help="read defaults from this file instead of searching upward")
     g.add_argument("--no-config", action="store_true", help="ignore config files")
 
 
 def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], Path | None]:
-    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options."""
+    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options; every value
+    parsed (internal units) and checked once by its option. ``settings["sources"]`` says where each non-default
+    value came from ("option" or the config file). Options given together on the command line that contradict
+    each other (:func:`kfusd.options.conflicts`) are refused; config keys for another method are ignored."""
     from kfusd.config import find_config, load_config
 
-    merged = dict(BUILTIN_SETTINGS)
+    given = {o.key: getattr(args, dest(o)) for o in OPTIONS if getattr(args, dest(o), None) is not None}
+    merged: dict[str, Any] = {o.key: None if o.default is None else o.parse(o.default) for o in OPTIONS}
+    sources: dict[str, str] = {}
     source = None
     if not args.no_config:
         if args.config:
@@ -118,36 +120,24 @@ def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], 
             found = find_config(path)
         if found is not None:
             source, table = found
-            merged.update(table)
-    for key in BUILTIN_SETTINGS:
-        value = getattr(args, key, None)
-        if value is not None:
-            merged[key] = value
+            method = given.get("method", table.get("method", merged["method"]))
+            for key, value in table.items():
+                if method in BY_KEY[key].methods:
+                    merged[key] = parse_value(key, value, str(source))
+                    sources[key] = str(source)
+    merged.update(given)
+    problem = conflicts(given, merged, sources)
+    if problem:
+        raise UsageError(None, f"{problem} (see kfusd {args.command} --help)")
+    sources.update({key: "option" for key in given})
+    merged["sources"] = sources
     return merged, source
 
 
-def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
-    from kfusd.compress import CompressOptions
-    from kfusd.units import parse_length
-
-    try:
-        max_error = parse_length(settings["max_error"])
-        virtual = parse_length(settings["virtual_distance"])
-        units_raw = settings["units"]
-        units: float | str = "auto" if units_raw == "auto" else float(units_raw)
-    except ValueError as e:
-        raise UsageError(None, str(e)) from None
-    return CompressOptions(
-        method=settings["method"],
-        max_error_m=max_error,
-        max_rotation_deg=settings["max_rotation"],
-        max_weight_error=float(settings["max_weight_error"]),
-        keep=None if settings["keep"] is None else float(settings["keep"]),
-        threshold=float(settings["threshold"]),
-        virtual_distance_m=virtual,
-        bvh_units=units,
-        refit=bool(settings["refit"]),
-    )
+def options_from(settings: dict[str, Any]) -> CompressOptions:
+    """CompressOptions from the settings of :func:`settings_for`."""
+    values = {k: v for k, v in settings.items() if k in BY_KEY}
+    return build_options(values, settings.get("sources"))
 
 
 @dataclass
@@ -387,8 +377,17 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``kfusd compress: error: ... (see kfusd compress --help)``, exit 2, no
+    usage block (subcommand parsers are of this class too)."""
+
+    def error(self, message: str) -> NoReturn:
+        message = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"kfusd: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kfusd", description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"kfusd {__version__}")
@@ -422,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAMES",
         help="with --plot: comma-separated joints (default: the 3 with the largest error)",
     )
-    _add_reduction_options(p)
+    _add_reduction_options(p, "compress")
     p.set_defaults(func=_cmd_compress)
 
     p = sub.add_parser(
@@ -433,13 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-error. Writes nothing.",
     )
     p.add_argument("inputs", nargs="+", metavar="FILE")
-    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.2)")
     p.add_argument("--against", metavar="SOURCE", help="check the error of FILE (a thinned asset) against SOURCE")
     p.add_argument("--jobs", type=int, default=1, metavar="N")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
     p.set_defaults(func=_cmd_check, dry_run=True)
-    _add_reduction_options(p)
+    _add_reduction_options(p, "check")
 
     p = sub.add_parser(
         "convert",
@@ -451,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dest")
     p.add_argument("--compress", action="store_true", help="thin the keys too (with the reduction options)")
     p.add_argument("-q", "--quiet", action="store_true")
-    _add_reduction_options(p)
+    _add_reduction_options(p, "convert")
     p.set_defaults(func=_cmd_convert)
 
     p = sub.add_parser("inspect", help="print the animation content of files without changing them")

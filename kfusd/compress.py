@@ -18,6 +18,7 @@ import numpy as np
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.model import PRIOR_VERSION, Clip
+from kfusd.options import CompressOptions
 
 METHODS = ("bounded", "paper")
 
@@ -31,54 +32,6 @@ keys is kept as it is."""
 MAX_PRIOR_SAMPLES = 1 << 20
 """Most samples of the original's uniform grid (:func:`prior_times`) a re-compression measures at; a recorded
 sample rate asking for more is not used (a note says so)."""
-
-
-@dataclass(frozen=True)
-class CompressOptions:
-    """What to keep. Defaults are visually lossless on a human-size character (see docs/architecture.md)."""
-
-    method: str = "bounded"
-    """"bounded" (default: fewest keys for a guaranteed world-space error) or "paper" (Matsuda & Kondo)."""
-    max_error_m: float = 0.001
-    """Max world-space position error of joints and virtual points, metres (default 1 mm)."""
-    max_rotation_deg: float | None = None
-    """Optional cap on each joint's local rotation error, degrees (default: none, the position bound rules)."""
-    max_weight_error: float = 0.001
-    """Max morph/blend-shape weight error, weight units (default 0.001)."""
-    keep: float | None = None
-    """Budget mode: keep this share of keys per key-sharing group (0 < keep <= 1) and minimize the error."""
-    threshold: float = 0.13
-    """Paper method: the ISD refinement threshold (the paper's 0.13)."""
-    virtual_distance_m: float = 0.1
-    """Distance of the virtual points around each joint, metres (default 10 cm)."""
-    bvh_units: float | str = "auto"
-    """Metres per BVH unit, or "auto" to guess from the skeleton's height."""
-    refit: bool = False
-    """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
-    CMU mocap at the same verified bound, see bench/core_refit.py)."""
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise UsageError(None, f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
-        if self.keep is not None and not 0.0 < self.keep <= 1.0:
-            raise UsageError(None, f"--keep must be a fraction in (0, 1], got {self.keep}")
-        for name in ("max_error_m", "max_weight_error", "virtual_distance_m", "threshold"):
-            if not getattr(self, name) > 0:
-                raise UsageError(None, f"{name} must be positive")
-        if self.max_rotation_deg is not None and not self.max_rotation_deg > 0:
-            raise UsageError(None, "max_rotation_deg must be positive")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "method": self.method,
-            "max_error_m": self.max_error_m,
-            "max_rotation_deg": self.max_rotation_deg,
-            "max_weight_error": self.max_weight_error,
-            "keep": self.keep,
-            "threshold": self.threshold if self.method == "paper" else None,
-            "virtual_distance_m": self.virtual_distance_m,
-            "refit": self.refit if self.method == "bounded" else None,
-        }
 
 
 @dataclass

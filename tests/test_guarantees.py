@@ -485,7 +485,7 @@ def test_compressing_an_output_again_stays_within_the_bound_of_the_original(
     the measured error. (Before provenance, wave.glb at 5 mm measured 4.93, 6.06, 9.74 mm after three passes.)"""
     from kfusd.error import measure
     from kfusd.io import open_document
-    from kfusd.units import parse_length
+    from kfusd.units import parse_length_m as parse_length
 
     _copy_inputs(small_inputs, tmp_path)
     src = tmp_path / name

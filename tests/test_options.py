@@ -1,0 +1,267 @@
+"""The option schema (kfusd/options.py) and what users meet through it, run as users run kfusd: ``python -m kfusd``
+in a subprocess on real files. Each case here failed (wrong exit code, a usage block, a traceback, or a silently
+wrong result with exit 0) before the schema (issue 14 items 1, 5, 9; issue 16 item 7; issue 19 class 5)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pipeline_fixtures import dense_gltf, dense_usd
+
+import kfusd
+import kfusd.config
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "samples"
+
+
+def run(*args: str | Path, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """``python -m kfusd ARGS`` in ``cwd`` with this checkout importable, stdin closed."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    return subprocess.run(
+        [sys.executable, "-m", "kfusd", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> str:
+    """Assert exit 2 with exactly one ``kfusd: error:`` line on stderr (no usage block, no traceback)."""
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("kfusd: error: "), lines[0]
+    assert "Traceback" not in proc.stderr and "usage:" not in proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def walk(tmp_path: Path) -> Path:
+    """A dense USD character in tmp_path (with a kfusd.toml-free folder: --no-config is not needed)."""
+    return dense_usd(tmp_path / "walk.usda")
+
+
+@pytest.fixture
+def wave(tmp_path: Path) -> Path:
+    return dense_gltf(tmp_path / "wave.glb")
+
+
+# ------------------------------------------------------------------------------------------------ schema
+
+
+def test_readme_options_table_is_the_schema() -> None:
+    from kfusd.options import markdown_table
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = readme.index("<!-- options table: generated")
+    start = readme.index("\n", start) + 1
+    end = readme.index("<!-- end of options table -->")
+    assert readme[start:end] == markdown_table("compress")
+
+
+def test_every_option_is_on_the_command_line_in_config_files_and_in_make_options(tmp_path: Path) -> None:
+    from kfusd.options import OPTIONS
+
+    helps = {cmd: run(cmd, "--help", cwd=tmp_path).stdout for cmd in ("compress", "check", "convert")}
+    for o in OPTIONS:
+        for cmd in o.commands:
+            assert o.flag in helps[cmd], (cmd, o.flag)
+    config_doc = kfusd.config.__doc__ or ""
+    for o in OPTIONS:
+        assert o.key in config_doc, o.key
+    for o in OPTIONS:
+        if "compress" in o.commands and o.default is not None:
+            method = {} if o.key == "method" else {"method": o.methods[0]}
+            kfusd.make_options(**{o.key: o.default}, **method)
+
+
+def test_make_options_refit_works_and_reaches_the_report(walk: Path, tmp_path: Path) -> None:
+    options = kfusd.make_options(refit=True)
+    assert options.refit is True
+    report = kfusd.compress(walk, tmp_path / "out.usda", refit=True, report=False)
+    assert report.data["options"]["refit"] is True
+
+
+def test_make_options_refuses_what_the_cli_refuses() -> None:
+    from kfusd.compress import CompressOptions
+
+    with pytest.raises(kfusd.errors.UsageError, match="finite"):
+        kfusd.make_options(max_rotation=float("inf"))
+    with pytest.raises(kfusd.errors.UsageError, match="has no unit"):
+        kfusd.make_options(max_error="1")
+    with pytest.raises(kfusd.errors.UsageError, match="applies only to --method bounded"):
+        kfusd.make_options(method="paper", max_error="1mm")
+    with pytest.raises(kfusd.errors.UsageError, match="unknown option"):
+        kfusd.make_options(max_eror="1mm")
+    assert kfusd.make_options(max_error=0.002).max_error_m == pytest.approx(0.002)  # Python numbers are metres
+    with pytest.raises(kfusd.errors.UsageError):
+        CompressOptions(max_weight_error=float("nan"))
+
+
+# ------------------------------------------------------------------------------------------------ non-finite
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--max-rotation", "inf"], "--max-rotation: must be a finite number"),
+        (["--max-rotation", "nan"], "--max-rotation: must be a finite number"),
+        (["--max-weight-error", "1e400"], "--max-weight-error: must be a finite number"),
+        (["--max-error", "infmm"], "--max-error"),
+        (["--threshold", "-inf", "--method", "paper"], "--threshold"),
+    ],
+)
+def test_non_finite_options_are_refused_before_anything_is_written(
+    walk: Path, tmp_path: Path, args: list[str], needle: str
+) -> None:
+    before = files(tmp_path)
+    one_line_error(run("compress", walk.name, *args, cwd=tmp_path), needle, "see kfusd compress --help")
+    assert files(tmp_path) == before
+
+
+@pytest.mark.parametrize(
+    "line, needle",
+    [
+        ("max_weight_error = inf", "config key 'max_weight_error': must be a finite number"),
+        ("max_rotation = nan", "config key 'max_rotation': must be a finite number"),
+        ("keep = 1.5", "config key 'keep'"),
+        ('max_error = "-2mm"', "config key 'max_error'"),
+    ],
+)
+def test_non_finite_config_values_are_refused_naming_the_file(
+    walk: Path, tmp_path: Path, line: str, needle: str
+) -> None:
+    (tmp_path / "kfusd.toml").write_text(line + "\n", encoding="utf-8")
+    before = files(tmp_path)
+    text = one_line_error(run("compress", walk.name, cwd=tmp_path), needle)
+    assert "kfusd.toml" in text
+    assert files(tmp_path) == before
+
+
+# ------------------------------------------------------------------------------------------------ 14.1 units
+
+
+@pytest.mark.parametrize("value", ["1", "0.5", "2e-3"])
+def test_a_length_without_a_unit_is_refused_on_the_command_line(walk: Path, tmp_path: Path, value: str) -> None:
+    before = files(tmp_path)
+    one_line_error(
+        run("compress", walk.name, "--max-error", value, cwd=tmp_path), "has no unit", f"{value}mm", "--help"
+    )
+    one_line_error(run("compress", walk.name, "--virtual-distance", value, cwd=tmp_path), "has no unit")
+    assert files(tmp_path) == before
+
+
+@pytest.mark.parametrize("line", ["max_error = 5", 'max_error = "5"', "virtual_distance = 0.1"])
+def test_a_length_without_a_unit_is_refused_in_a_config_file(walk: Path, tmp_path: Path, line: str) -> None:
+    (tmp_path / "pyproject.toml").write_text(f"[tool.kfusd]\n{line}\n", encoding="utf-8")
+    before = files(tmp_path)
+    one_line_error(run("compress", walk.name, cwd=tmp_path), "pyproject.toml", "has no unit", "mm")
+    assert files(tmp_path) == before
+
+
+def test_lengths_with_units_still_work(walk: Path, tmp_path: Path) -> None:
+    proc = run("compress", walk.name, "--max-error", "0.5mm", "--virtual-distance", "5cm", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "walk.kf.report.json").read_text())
+    assert report["options"]["max_error_m"] == pytest.approx(0.0005)
+    assert report["options"]["virtual_distance_m"] == pytest.approx(0.05)
+    assert report["options"]["max_error_source"] == "option"
+
+
+def test_units_take_lengths_with_units(tmp_path: Path) -> None:
+    src = tmp_path / "clip.bvh"
+    src.write_bytes((SAMPLES / "cmu_131_01_short.bvh").read_bytes())
+    keys = {}
+    for units in ("cm", "0.01m", "10mm"):
+        proc = run("compress", src.name, "--units", units, "--report", "-", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        report = json.loads(proc.stdout)
+        assert report["options"]["bvh_units"] == pytest.approx(0.01)
+        keys[units] = report["keys_after"]
+    assert len(set(keys.values())) == 1, keys
+    one_line_error(run("compress", src.name, "--units", "0.01", cwd=tmp_path), "--units", "cm")
+    one_line_error(run("compress", src.name, "--units", "furlong", cwd=tmp_path), "--units")
+
+
+# ------------------------------------------------------------------------------------------------ 14.5 conflicts
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--method", "paper", "--max-error", "1mm"], "--max-error applies only to --method bounded"),
+        (["--method", "paper", "--refit"], "--refit applies only to --method bounded"),
+        (["--method", "paper", "--max-rotation", "2"], "--max-rotation applies only"),
+        (["--threshold", "0.2"], "--threshold applies only to --method paper"),
+        (["--keep", "0.3", "--max-error", "1mm"], "--keep and --max-error exclude each other"),
+        (["--keep", "0.3", "--max-weight-error", "0.01"], "--keep and --max-weight-error exclude each other"),
+    ],
+)
+def test_contradictory_options_are_refused_in_one_line(
+    walk: Path, tmp_path: Path, args: list[str], needle: str
+) -> None:
+    before = files(tmp_path)
+    one_line_error(run("compress", walk.name, *args, cwd=tmp_path), needle, "see kfusd compress --help")
+    assert files(tmp_path) == before
+
+
+def test_a_command_line_bound_against_a_config_method_is_refused_naming_the_file(walk: Path, tmp_path: Path) -> None:
+    (tmp_path / "kfusd.toml").write_text('method = "paper"\n', encoding="utf-8")
+    one_line_error(run("compress", walk.name, "--max-error", "1mm", cwd=tmp_path), "method in", "kfusd.toml")
+
+
+def test_config_keys_of_the_other_method_are_ignored(walk: Path, tmp_path: Path) -> None:
+    """A studio file may hold defaults for both methods: the ones for the method not in use do not apply."""
+    (tmp_path / "kfusd.toml").write_text('max_error = "2mm"\nthreshold = 0.2\n', encoding="utf-8")
+    proc = run("compress", walk.name, "--report", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["options"]["max_error_m"] == pytest.approx(0.002)
+    proc = run("compress", walk.name, "--method", "paper", "--report", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["options"]["threshold"] == pytest.approx(0.2)
+
+
+def test_help_says_which_options_apply_to_which_method(tmp_path: Path) -> None:
+    text = " ".join(run("compress", "--help", cwd=tmp_path).stdout.split())
+    assert "[--method paper] paper method: the ISD refinement threshold" in text
+    assert "ignores every bound" in text
+    assert "excludes --max-error" in text
+
+
+# ------------------------------------------------------------------------------------------------ 14.9 one line
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["compress", "walk.usda", "--max-error", "-1mm"], "--max-error"),
+        (["compress", "walk.usda", "--max-error=-1mm"], "must be a positive"),
+        (["compress", "walk.usda", "--keep", "30%"], "--keep"),
+        (["compress", "walk.usda", "--method", "fast"], "invalid choice"),
+        (["compress", "walk.usda", "--jobs", "two"], "--jobs"),
+        (["compress"], "required"),
+        (["compress", "walk.usda", "--frobnicate"], "unrecognized arguments"),
+        (["check", "walk.usda", "--max-savings", "2"], "--max-savings"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_argparse_errors_are_one_line_with_a_pointer_to_help(
+    walk: Path, tmp_path: Path, args: list[str], needle: str
+) -> None:
+    text = one_line_error(run(*args, cwd=tmp_path), needle)
+    assert text.endswith("--help)"), text
