@@ -31,7 +31,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from kfusd.errors import UsageError
+from kfusd.errors import KfusdError, UsageError
 from kfusd.options import BY_KEY, parse_value
 
 if sys.version_info >= (3, 11):
@@ -46,8 +46,9 @@ MAX_CONFIG_BYTES = 1 << 20
 """Longest config file read (1 MiB): a pyproject.toml is a few kB."""
 
 
-def read_regular_file(path: Path, max_bytes: int, what: str = "file") -> bytes:
-    """The bytes of ``path`` if it is a regular file of at most ``max_bytes``; else UsageError in one line.
+def read_regular_file(path: Path, max_bytes: int, what: str = "file", error: type[KfusdError] = UsageError) -> bytes:
+    """The bytes of ``path`` if it is a regular file of at most ``max_bytes``; else ``error`` (default
+    UsageError) in one line.
 
     Opened with ``O_NONBLOCK`` and checked with ``fstat`` before reading, so a FIFO, a device (``/dev/zero``) or
     a socket neither blocks nor streams forever."""
@@ -55,22 +56,22 @@ def read_regular_file(path: Path, max_bytes: int, what: str = "file") -> bytes:
     try:
         before = os.stat(path)
     except FileNotFoundError:
-        raise UsageError(path, f"no such {what}") from None
+        raise error(path, f"no such {what}") from None
     except OSError as e:
-        raise UsageError(path, f"cannot read {what}: {e.strerror or e}") from None
+        raise error(path, f"cannot read {what}: {e.strerror or e}") from None
     if not stat.S_ISREG(before.st_mode):
         kind = "a folder" if stat.S_ISDIR(before.st_mode) else "not a regular file (a FIFO, device or socket)"
-        raise UsageError(path, f"cannot read {what}: {kind}")
+        raise error(path, f"cannot read {what}: {kind}")
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as e:
-        raise UsageError(path, f"cannot read {what}: {e.strerror or e}") from None
+        raise error(path, f"cannot read {what}: {e.strerror or e}") from None
     try:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode):
-            raise UsageError(path, f"cannot read {what}: not a regular file")
+            raise error(path, f"cannot read {what}: not a regular file")
         if st.st_size > max_bytes:
-            raise UsageError(path, f"{what} too large ({st.st_size} bytes; at most {max_bytes})")
+            raise error(path, f"{what} too large ({st.st_size} bytes; at most {max_bytes})")
         chunks, total = [], 0
         while True:
             chunk = os.read(fd, min(1 << 16, max_bytes + 1 - total))
@@ -79,10 +80,10 @@ def read_regular_file(path: Path, max_bytes: int, what: str = "file") -> bytes:
             chunks.append(chunk)
             total += len(chunk)
             if total > max_bytes:
-                raise UsageError(path, f"{what} too large (more than {max_bytes} bytes)")
+                raise error(path, f"{what} too large (more than {max_bytes} bytes)")
         return b"".join(chunks)
     except OSError as e:
-        raise UsageError(path, f"cannot read {what}: {e.strerror or e}") from None
+        raise error(path, f"cannot read {what}: {e.strerror or e}") from None
     finally:
         os.close(fd)
 

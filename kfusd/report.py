@@ -732,16 +732,22 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+MAX_REPORT_BYTES = 256 << 20
+"""Largest JSON report ``kfusd report`` reads (256 MiB; a report of 200k channels is about 100 MB)."""
+
+
 def format_report_file(path: Path) -> str:
     """:func:`format_report` of the JSON report at ``path``; InputError if it is not a readable kfusd report of a
-    version this kfusd understands."""
+    version this kfusd understands. Only regular files are read (a FIFO or ``/dev/zero`` is refused unopened),
+    at most :data:`MAX_REPORT_BYTES`; JSON nested too deeply to parse is refused in one line."""
+    from kfusd.config import read_regular_file
+
     path = Path(path)
+    raw = read_regular_file(path, MAX_REPORT_BYTES, "report", InputError)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except OSError as e:
-        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+        data = json.loads(raw.decode("utf-8"))
+    except RecursionError:
+        raise InputError(path, "not a kfusd report: JSON nested too deeply") from None
     except (ValueError, UnicodeDecodeError) as e:
         raise InputError(path, f"not a JSON file: {e}") from None
     if not isinstance(data, dict) or "report_version" not in data:
@@ -750,5 +756,7 @@ def format_report_file(path: Path) -> str:
         raise InputError(path, f"report version {data['report_version']!r}; this kfusd reads version {REPORT_VERSION}")
     try:
         return format_report(data)
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except RecursionError:
+        raise InputError(path, "malformed kfusd report: nested too deeply") from None
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
         raise InputError(path, f"malformed kfusd report ({type(e).__name__}: {e})") from None

@@ -265,3 +265,51 @@ def test_argparse_errors_are_one_line_with_a_pointer_to_help(
 ) -> None:
     text = one_line_error(run(*args, cwd=tmp_path), needle)
     assert text.endswith("--help)"), text
+
+
+# ------------------------------------------------------------------------------------------------ 19.5 hostile
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("tool = 5\n", "[tool] must be a table"),
+        ("tool = [1, 2]\n", "[tool] must be a table"),
+        ("[tool]\nkfusd = 3\n", "the kfusd config must be a table"),
+        ("[tool.kfusd]\nmax_error = [1]\n", "config key 'max_error'"),
+        ("[tool.kfusd]\nx = " + "[" * 5000 + "]" * 5000 + "\n", "pyproject.toml"),
+    ],
+)
+def test_a_hostile_pyproject_above_the_input_is_one_line_exit_2(
+    wave: Path, tmp_path: Path, text: str, needle: str
+) -> None:
+    (tmp_path / "pyproject.toml").write_text(text, encoding="utf-8")
+    (tmp_path / "shots").mkdir()
+    src = wave.rename(tmp_path / "shots" / wave.name)
+    before = files(tmp_path)
+    one_line_error(run("compress", src, cwd=tmp_path), needle, "pyproject.toml")
+    assert files(tmp_path) == before
+
+
+def test_a_fifo_as_config_is_refused_without_blocking(wave: Path, tmp_path: Path) -> None:
+    fifo = tmp_path / "studio.toml"
+    os.mkfifo(fifo)
+    one_line_error(run("compress", wave.name, "--config", fifo.name, cwd=tmp_path, timeout=30), "not a regular file")
+    one_line_error(run("compress", wave.name, "--config", "/dev/zero", cwd=tmp_path, timeout=30), "not a regular file")
+    assert not (tmp_path / "wave.kf.glb").exists()
+
+
+def test_report_refuses_fifo_device_deep_json_and_folders_in_one_line(tmp_path: Path) -> None:
+    fifo = tmp_path / "r.json"
+    os.mkfifo(fifo)
+    one_line_error(run("report", fifo.name, cwd=tmp_path, timeout=30), "not a regular file")
+    one_line_error(run("report", "/dev/zero", cwd=tmp_path, timeout=30), "not a regular file")
+    (tmp_path / "zero.json").symlink_to("/dev/zero")
+    one_line_error(run("report", "zero.json", cwd=tmp_path, timeout=30), "not a regular file")
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
+    one_line_error(run("report", "deep.json", cwd=tmp_path, timeout=30), "nested too deeply")
+    deep_inside = '{"report_version": 2, "input": ' + "[" * 100_000 + "]" * 100_000 + "}"
+    (tmp_path / "inside.json").write_text(deep_inside, encoding="utf-8")
+    one_line_error(run("report", "inside.json", cwd=tmp_path, timeout=30), "inside.json")
+    (tmp_path / "folder.json").mkdir()
+    one_line_error(run("report", "folder.json", cwd=tmp_path, timeout=30), "a folder")
