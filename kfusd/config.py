@@ -56,7 +56,7 @@ def read_regular_file(path: Path, max_bytes: int, what: str = "file", error: typ
     try:
         before = os.stat(path)
     except FileNotFoundError:
-        raise error(path, f"no such {what}") from None
+        raise error(path, "no such file") from None
     except OSError as e:
         raise error(path, f"cannot read {what}: {e.strerror or e}") from None
     if not stat.S_ISREG(before.st_mode):
