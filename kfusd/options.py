@@ -366,6 +366,15 @@ class CompressOptions:
             return f"{format_length(self.max_error_m)} or {share}, whichever is smaller"
         return share
 
+    def bound_entry(self, animation: str) -> dict[str, Any]:
+        """The report's record of the bounds this clip was reduced with (after :func:`resolve`)."""
+        return {
+            "animation": animation,
+            "size_m": self.size_m,
+            "max_error_m": self.max_error_m,
+            "virtual_distance_m": self.virtual_distance_m,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """The options as the report records them (metres, degrees, weight units; see the report schema)."""
         out: dict[str, Any] = {
@@ -387,13 +396,17 @@ class CompressOptions:
         return out
 
 
-def resolve(options: CompressOptions, size_m: float) -> CompressOptions:
+def resolve(options: CompressOptions, size_m: float | None) -> CompressOptions:
     """``options`` with its relative lengths made absolute for a skeleton of ``size_m`` metres (see
     :func:`kfusd.size.skeleton_size_m`): the bound becomes ``max_error_m`` or ``max_error_share * size_m``,
     the smaller where both are set; the virtual distance ``virtual_distance_share * size_m`` where set. A
     skeleton without extent (a single joint, no joints) keeps the absolute lengths."""
-    if not (math.isfinite(size_m) and size_m > 0) or options.size_m is not None:
-        return options
+    if options.size_m is not None:
+        return options  # resolved already
+    if size_m is None or not (math.isfinite(size_m) and size_m > 0):
+        if not math.isfinite(options.max_error_m):
+            raise UsageError(None, f"--max-error {options.bound_text()} needs a skeleton, and this clip has none")
+        return replace(options, max_error_share=None, virtual_distance_share=None)
     bound = options.max_error_m
     if options.max_error_share is not None:
         bound = min(bound, options.max_error_share * size_m)

@@ -439,8 +439,9 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     """The report as a JSON-ready dict (see ``schemas/report.schema.json``). ``config``: the config file whose
     settings applied, if any. Its file sizes are those on disk now: after writing the output, call
     :func:`refresh_files` (cheap) instead of building it again."""
-    entries = [clip_entry(c, result.options) for c in result.clips]
+    entries = [clip_entry(c, c.options or result.options) for c in result.clips]
     options = result.options.to_dict()
+    options["bounds"] = [c.options.bound_entry(c.original.name) for c in result.clips if c.options is not None]
     if result.input_format == "bvh":
         options["bvh_units"] = result.options.bvh_units
     before = sum(c.original.keys for c in result.clips)
@@ -587,24 +588,65 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if report["output"] is not None and report["output"]["bytes"] is not None:
         size += f" -> {_size(report['output']['bytes'])}"
     lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
+    lines.append(f"  {bound_line(report['options'])}")
     for a in report["animations"]:
-        pos = a["error"]["position_mm"]
-        if pos is not None:
-            text = f"max position error {_mm(pos['max'])}"
-            if pos["joint"] is not None and pos["time_s"] is not None:
-                text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
-        elif "weights" in a["error"]:
-            w = a["error"]["weights"]
-            text = f"max weight error {w['max']:.3g} at t={w['time_s']:.3f}s"
-        else:
-            text = "no error measured"
-        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {text}")
+        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}")
     warnings = report["warnings"]
     for w in warnings[:max_warnings]:
         lines.append(f"  warning: {w['message']}")
     if len(warnings) > max_warnings:
         lines.append(f"  ({len(warnings) - max_warnings} more warning(s) in the report)")
     return lines
+
+
+def _source_text(source: str | None) -> str:
+    if source in (None, "default"):
+        return "default"
+    return "--max-error" if source == "option" else f"from {source}"
+
+
+def bound_line(opts: dict[str, Any]) -> str:
+    """What bounded the run and where the bound came from (option, config file, default), with the skeleton's
+    size and the bound in metres after relative lengths were resolved, e.g. ``bound 0.876 mm (default: 1 mm or
+    0.05% of the skeleton's size, whichever is smaller; skeleton 1.75 m)``."""
+    if opts.get("method") == "paper":
+        return "no bound: --method paper does not limit the error (measured and reported below)"
+    if opts.get("keep") is not None:
+        return f"no bound: budget mode keeps {100 * opts['keep']:g}% of keys per group and minimizes the error"
+    spec = opts.get("max_error") or _mm((opts.get("max_error_m") or 0.0) * 1e3)
+    bounds = opts.get("bounds") or []
+    used = sorted({b["max_error_m"] for b in bounds})
+    sizes = sorted({b["size_m"] for b in bounds if b.get("size_m")})
+
+    def span(values: list[float]) -> str:
+        return " to ".join(dict.fromkeys(_mm(v * 1e3) for v in (values[0], values[-1])))
+
+    source = _source_text(opts.get("max_error_source"))
+    text = f"bound {span(used)} ({source}: {spec}" if used else f"bound {spec} ({source}"
+    if sizes:
+        text += f"; skeleton {span(sizes)}"
+    text += f"); weights within {opts['max_weight_error']:g}" if opts.get("max_weight_error") is not None else ")"
+    return text
+
+
+def _error_text(a: dict[str, Any]) -> str:
+    """An animation's largest errors: world position for joints, weight error for morph targets (both when it
+    has both), with where they occur."""
+    kinds = {t["kind"] for g in a.get("groups", []) for t in g["tracks"]}
+    e = a["error"]
+    parts = []
+    pos = e.get("position_mm")
+    if pos is not None and (kinds - {"weights"} or "weights" not in e):
+        text = f"max position error {_mm(pos['max'])}"
+        if pos["joint"] is not None and pos["time_s"] is not None:
+            text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
+        parts.append(text)
+    if "weights" in e:
+        w = e["weights"]
+        where = f" at {w['track']}" if w.get("track") else ""
+        where += f" t={w['time_s']:.3f}s" if w.get("time_s") is not None else ""
+        parts.append(f"max weight error {w['max']:.3g}{where}")
+    return ", ".join(parts) if parts else "no error measured"
 
 
 def _table(head: list[str], rows: list[list[str]], align: str | None = None) -> list[str]:
@@ -739,7 +781,7 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     if opts["method"] == "paper":
         shown.append(f"threshold {opts.get('threshold')}")
     else:
-        shown.append(f"max error {_mm(opts['max_error_m'] * 1e3)}")
+        shown.append(f"max error {opts.get('max_error') or _mm(opts['max_error_m'] * 1e3)}")
         if opts.get("max_rotation_deg") is not None:
             shown.append(f"max rotation {opts['max_rotation_deg']:g} deg")
         shown.append(f"max weight error {opts['max_weight_error']:g}")
@@ -747,6 +789,7 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     if "bvh_units" in opts:
         shown.append(f"BVH units {opts['bvh_units']}")
     lines.append(f"options  {', '.join(shown)}")
+    lines.append(f"bound    {bound_line(opts)}")
     lines.append(f"config   {report.get('config') or '(none)'}")
     before, after = report["keys_before"], report["keys_after"]
     share = f" ({100 * after / before:.1f}% kept)" if before else ""

@@ -313,3 +313,68 @@ def test_report_refuses_fifo_device_deep_json_and_folders_in_one_line(tmp_path: 
     one_line_error(run("report", "inside.json", cwd=tmp_path, timeout=30), "inside.json")
     (tmp_path / "folder.json").mkdir()
     one_line_error(run("report", "folder.json", cwd=tmp_path, timeout=30), "a folder")
+
+
+# ------------------------------------------------------------------------------------------------ 14.11 sizes
+
+
+def scaled_usd(path: Path, meters_per_unit: float) -> Path:
+    """The dense USD character (0.9 m across in centimetres) with its stage's metersPerUnit rewritten, so the same
+    motion is 0.9 m * meters_per_unit / 0.01 across in the world."""
+    dense_usd(path, meters_per_unit=0.01)
+    text = path.read_text(encoding="utf-8")
+    assert "metersPerUnit = 0.01" in text
+    path.write_text(text.replace("metersPerUnit = 0.01", f"metersPerUnit = {meters_per_unit!r}"), encoding="utf-8")
+    return path
+
+
+def _bounds(report: dict) -> dict:
+    (entry,) = report["options"]["bounds"]
+    return entry
+
+
+def test_the_default_bound_fits_a_tiny_skeleton(tmp_path: Path) -> None:
+    """A skeleton 0.9 mm across (like a USD test asset): 1 mm would be more than its size; the default is 1/2000
+    of its size, and the verified error stays within it."""
+    src = scaled_usd(tmp_path / "tiny.usda", 1e-5)
+    proc = run("compress", src.name, "--report", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    bounds = _bounds(report)
+    assert 1e-4 < bounds["size_m"] < 1e-2
+    assert bounds["max_error_m"] == pytest.approx(bounds["size_m"] / 2000)
+    assert report["summary"]["max_position_error_mm"] / 1e3 <= bounds["max_error_m"] * (1 + 1e-9)
+    assert report["options"]["max_error_source"] == "default"
+    assert "bound " in proc.stderr and "skeleton" in proc.stderr and "(default" in proc.stderr
+
+
+def test_the_default_bound_is_1mm_on_a_large_skeleton(tmp_path: Path) -> None:
+    src = scaled_usd(tmp_path / "big.usda", 1.0)  # 90 m across
+    report = json.loads(run("compress", src.name, "--report", "-", "-q", cwd=tmp_path).stdout)
+    bounds = _bounds(report)
+    assert bounds["size_m"] > 10
+    assert bounds["max_error_m"] == pytest.approx(0.001)
+
+
+def test_relative_lengths_are_taken_of_the_skeleton_size(tmp_path: Path) -> None:
+    src = scaled_usd(tmp_path / "big.usda", 1.0)
+    proc = run("compress", src.name, "--max-error", "0.05%", "--virtual-distance", "5%", "--report", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    bounds = _bounds(report)
+    assert bounds["max_error_m"] == pytest.approx(bounds["size_m"] * 0.0005)  # no 1 mm cap when given relative
+    assert bounds["max_error_m"] > 0.001
+    assert bounds["virtual_distance_m"] == pytest.approx(bounds["size_m"] * 0.05)
+    assert report["options"]["max_error_source"] == "option"
+    assert report["summary"]["max_position_error_mm"] / 1e3 <= bounds["max_error_m"] * (1 + 1e-9)
+    assert "0.05% of the skeleton's size" in proc.stderr
+
+
+def test_the_bound_source_names_the_config_file(walk: Path, tmp_path: Path) -> None:
+    (tmp_path / "kfusd.toml").write_text('max_error = "3mm"\n', encoding="utf-8")
+    proc = run("compress", walk.name, "--report", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["options"]["max_error_source"].endswith("kfusd.toml")
+    assert _bounds(report)["max_error_m"] == pytest.approx(0.003)
+    assert "kfusd.toml" in proc.stderr.splitlines()[1] and "bound 3 mm" in proc.stderr

@@ -266,10 +266,11 @@ def test_summary_is_one_line_per_file_and_per_animation(tmp_path: Path) -> None:
     result = compress_file(src, None, BOUNDED)
     report = build_report(result)
     lines = summary_lines(result, report)
-    assert len(lines) == 2
+    assert len(lines) == 3
     assert lines[0].startswith(f"{src} -> {tmp_path / 'wave.kf.glb'}: keys 80 -> ")
+    assert lines[1].startswith("  bound ")  # the bound in use and where it came from
     pos = report["animations"][0]["error"]["position_mm"]
-    assert lines[1].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[1]
+    assert lines[2].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[2]
     assert summary_lines(result) == lines  # builds the report itself when not given
 
 

@@ -20,8 +20,10 @@ import numpy as np
 
 from kfusd.error import measure
 from kfusd.model import PRIOR_VERSION, Clip
+from kfusd.options import resolve
 from kfusd.paper import reduce_paper
 from kfusd.reduce.bounded import reduce_bounded
+from kfusd.size import skeleton_size_m
 from kfusd.units import format_length
 
 if TYPE_CHECKING:  # the options type only; kfusd.compress imports this module
@@ -58,6 +60,8 @@ class ClipResult:
     """kfusd.paper.PaperResult when the paper method ran."""
     notes: list[str] = field(default_factory=list)
     """What the user should know about this clip (an earlier kfusd run's budget, see :func:`reduce_clip`)."""
+    options: Any = None
+    """The CompressOptions as resolved for this clip (kfusd.options.resolve: absolute bounds, skeleton size)."""
 
 
 def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
@@ -74,12 +78,13 @@ def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
     total against the original.
     """
     t0 = time.perf_counter()
+    options = resolve(options, skeleton_size_m(clip))  # relative lengths -> metres for this skeleton
     if clip.prior is not None:
-        return _reduce_again(clip, options, t0)
+        return dataclasses.replace(_reduce_again(clip, options, t0), options=options)
     reduced, error, paper = _reduce(clip, options, options.max_error_m, options.max_weight_error)
     prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
     reduced = dataclasses.replace(reduced, prior=prior)
-    return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper)
+    return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, options=options)
 
 
 def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float) -> tuple:
