@@ -588,10 +588,13 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if report["output"] is not None and report["output"]["bytes"] is not None:
         size += f" -> {_size(report['output']['bytes'])}"
     lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
-    lines.append(f"  {bound_line(report['options'])}")
+    if report["animations"]:
+        lines.append(f"  {bound_line(report['options'])}")
     for a in report["animations"]:
         lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}")
-    warnings = report["warnings"]
+    warnings = list(report["warnings"])
+    if not report["animations"] and not any("nothing to reduce" in w["message"] for w in warnings):
+        warnings.insert(0, {"code": "note", "message": "no animation in the file: nothing to reduce"})
     for w in warnings[:max_warnings]:
         lines.append(f"  warning: {w['message']}")
     if len(warnings) > max_warnings:
@@ -691,11 +694,12 @@ def _paper_table_text(paper: dict[str, Any], title: str) -> str:
 
     def row(d: dict[str, Any]) -> PartRow:
         axes = tuple(float(d[k]) for k in ("H", "P", "B") if d.get(k) is not None)
-        return PartRow(d["name"], float(d["F"]), axes, float(d["Lap"]), float(d["Del"]))
+        return PartRow(d["name"], float(d["F"]), axes, float(d["Lap"]), float(d["Del"]), bool(d.get("still")))
 
     rows = tuple(row(r) for r in paper["rows"])
     avg = row(paper["average"]) if paper.get("average") else None
-    return PaperTable(rows, avg).format(title)
+    everything = row(paper["average_all"]) if paper.get("average_all") else None
+    return PaperTable(rows, avg, everything).format(title)
 
 
 def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:

@@ -378,3 +378,50 @@ def test_the_bound_source_names_the_config_file(walk: Path, tmp_path: Path) -> N
     assert report["options"]["max_error_source"].endswith("kfusd.toml")
     assert _bounds(report)["max_error_m"] == pytest.approx(0.003)
     assert "kfusd.toml" in proc.stderr.splitlines()[1] and "bound 3 mm" in proc.stderr
+
+
+# ------------------------------------------------------------------------------------------------ 14.10, 14.12
+
+
+def test_morph_animation_summary_shows_the_weight_error(tmp_path: Path, corpus: Path) -> None:
+    src = tmp_path / "cube.glb"
+    src.write_bytes((corpus / "gltf" / "AnimatedMorphCube.glb").read_bytes())
+    proc = run("compress", src.name, "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    animation = next(ln for ln in proc.stderr.splitlines() if ln.startswith("  Square:"))
+    assert "max weight error" in animation and "position error" not in animation, animation
+    assert "weights within 0.001" in proc.stderr
+
+
+def test_a_glb_without_animation_says_nothing_to_reduce(tmp_path: Path) -> None:
+    import struct
+
+    text = json.dumps({"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "scene": 0, "nodes": [{}]})
+    body = text.encode() + b" " * (-len(text) % 4)
+    (tmp_path / "still.glb").write_bytes(
+        struct.pack("<III", 0x46546C67, 2, 20 + len(body)) + struct.pack("<II", len(body), 0x4E4F534A) + body
+    )
+    proc = run("compress", "still.glb", "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: no animation in the file: nothing to reduce" in proc.stderr
+
+
+def test_paper_table_has_a_legend_and_averages_moving_joints(tmp_path: Path) -> None:
+    src = tmp_path / "clip.bvh"
+    src.write_bytes((SAMPLES / "cmu_131_01_short.bvh").read_bytes())
+    proc = run("compress", src.name, "--method", "paper", "--report", "r.json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert any("Ratio = (F - Del) / F, the share of frames REMOVED" in ln for ln in lines)
+    assert "no bound: --method paper does not limit the error" in proc.stderr
+    still = [ln for ln in lines if "(still)" in ln and "%" in ln]
+    assert still and all(ln.split()[-1].startswith("98") for ln in still), still  # 4/4/4 keys of 240
+    average = next(ln for ln in lines if ln.startswith("Average"))
+    everything = next(ln for ln in lines if ln.startswith("All joints"))
+    assert float(average.split()[-1].rstrip("%")) < float(everything.split()[-1].rstrip("%"))
+    paper = json.loads((tmp_path / "r.json").read_text())["animations"][0]["paper"]
+    moving = [r for r in paper["rows"] if not r["still"]]
+    assert paper["average"]["Del"] == pytest.approx(sum(r["Del"] for r in moving) / len(moving), rel=1e-5)
+    assert paper["average_all"]["F"] == pytest.approx(240)
+    shown = run("report", "r.json", cwd=tmp_path)
+    assert shown.returncode == 0 and "All joints" in shown.stdout and "(still)" in shown.stdout

@@ -18,6 +18,7 @@ kept frames (so they keep identical key times, as the formats need).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -83,15 +84,33 @@ class PaperTable:
 
     rows: tuple[PartRow, ...]
     average: PartRow | None
+    """Column means over the moving joints (all joints when none moves), as the paper averages body parts."""
+    average_all: PartRow | None = None
+    """Column means over every joint, still ones included (None when no joint is still)."""
+
+    @classmethod
+    def of(cls, rows: Sequence[PartRow]) -> PaperTable:
+        """The table of ``rows`` with its Average over moving joints and, if some are still, the all-joints row."""
+        rows = tuple(rows)
+        if not rows:
+            return cls(rows, None)
+        moving = [r for r in rows if not r.still] or list(rows)
+        everything = average_row(rows, "All joints") if len(moving) < len(rows) else None
+        return cls(rows, average_row(moving, "Average"), everything)
 
     def format(self, title: str | None = None) -> str:
-        """Plain text in the paper's layout."""
-        return _format_rows(self.rows, average=self.average, title=title)
+        """Plain text in the paper's layout: still joints marked ``(still)``, the Average over moving joints, the
+        all-joints row, and a legend."""
+        text = _format_rows(self.rows, average=self.average, title=title, extra=self.average_all)
+        return text + "\n" + "\n".join(legend(self))
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: one dict per row (name, F, H, P, B, Lap, Del, ratio) and the average row."""
+        """JSON-ready: one dict per row (name, F, H, P, B, Lap, Del, ratio, still) and the average rows."""
         avg = None if self.average is None else _row_dict(self.average)
-        return {"rows": [_row_dict(r) for r in self.rows], "average": avg}
+        out: dict[str, Any] = {"rows": [_row_dict(r) for r in self.rows], "average": avg}
+        if self.average_all is not None:
+            out["average_all"] = _row_dict(self.average_all)
+        return out
 
     def __str__(self) -> str:
         return self.format()
@@ -139,15 +158,30 @@ class PaperResult:
 def _row_dict(row: PartRow) -> dict[str, Any]:
     h, p, b = (list(row.axes) + [None, None, None])[:3]
     return {"name": row.name, "F": row.frames, "H": h, "P": p, "B": b, "Lap": row.lap, "Del": row.kept} | {
-        "ratio": row.ratio
+        "ratio": row.ratio,
+        "still": row.still,
     }
+
+
+def legend(table: PaperTable) -> list[str]:
+    """What the table's columns mean (its Ratio is the share *removed*, unlike the summary's "% kept")."""
+    lines = [
+        "  F: frames of the original; H/P/B: characteristic frames per graph; Lap: full keyframes; Del: keyframes kept",
+        '  Ratio = (F - Del) / F, the share of frames REMOVED (the summary\'s "% kept" is the share kept)',
+    ]
+    if table.average_all is not None:
+        lines.append(
+            f"  (still): joint whose graphs each move less than {STILL_RANGE_DEG:g} deg; Average is over moving "
+            "joints, All joints includes the still ones"
+        )
+    return lines
 
 
 def format_table(table: PaperTable | Sequence[PartRow], title: str | None = None) -> str:
     """Tables 1-2 layout of a :class:`PaperTable` (or of bare rows, averaged here)."""
     if isinstance(table, PaperTable):
         return table.format(title)
-    return _format_rows(list(table), title=title)
+    return PaperTable.of(list(table)).format(title)
 
 
 def track_graphs(track: Track, up_axis: str = "Y") -> tuple[np.ndarray, str | None, tuple[str, ...]]:
@@ -201,9 +235,23 @@ def reduce_paper(clip: Clip, *, threshold: float = ISD_THRESHOLD, keep: float | 
             TrackReduction(track.id, name, track.kind, order, labels, track.keys, used, ext, kept, clip_keys, err)
         )
         tracks.append(track.subset(clip_keys))
-    rows = tuple(r.row for r in results if r.kind == Kind.ROTATION)
-    table = PaperTable(rows, average_row(rows) if rows else None)
-    return PaperResult(clip.with_tracks(tracks), tuple(results), table)
+    still = {track.id: is_still(graphs) for track, graphs, *_ in partial if track.kind == Kind.ROTATION}
+    rows = tuple(dataclasses.replace(r.row, still=still[r.track_id]) for r in results if r.kind == Kind.ROTATION)
+    return PaperResult(clip.with_tracks(tracks), tuple(results), PaperTable.of(rows))
+
+
+STILL_RANGE_DEG = 0.5
+"""A joint is *still* when each of its H/P/B graphs spans less than this many degrees over the clip: its rows
+(4/4/4 keys, 92-99% removed) say nothing about the method, so the Average row leaves them out, as the paper's
+tables list moving body parts."""
+
+
+def is_still(graphs: np.ndarray) -> bool:
+    """Whether rotation graphs (N, 3) in degrees each span less than :data:`STILL_RANGE_DEG`."""
+    graphs = np.asarray(graphs, dtype=np.float64)
+    if graphs.size == 0:
+        return True
+    return bool(np.all(np.ptp(graphs, axis=0) < STILL_RANGE_DEG))
 
 
 def describe_order(order: str) -> str:

@@ -29,6 +29,8 @@ class PartRow:
     """Full keyframes (the overlap)."""
     kept: float
     """Keyframes after reduction ("Del")."""
+    still: bool = False
+    """The joint does not move (see :func:`kfusd.paper.is_still`); marked ``(still)`` in the table."""
 
     @property
     def ratio(self) -> float:
@@ -58,7 +60,8 @@ def _cells(row: PartRow, decimals: int, axis_width: int) -> list[str]:
         return f"{v:{width}.{decimals}f}" if decimals else f"{round(v):{width}d}"
 
     axes = "/".join(num(a, axis_width + (decimals + 1 if decimals else 0)) for a in row.axes)
-    return [row.name, num(row.frames), axes, num(row.lap), num(row.kept), f"{100.0 * row.ratio:.1f}%"]
+    name = f"{row.name} (still)" if row.still else row.name
+    return [name, num(row.frames), axes, num(row.lap), num(row.kept), f"{100.0 * row.ratio:.1f}%"]
 
 
 def format_table(
@@ -67,16 +70,18 @@ def format_table(
     average: PartRow | None = None,
     title: str | None = None,
     labels: Sequence[str] = ("H", "P", "B"),
+    extra: PartRow | None = None,
 ) -> str:
     """A plain-text table in the paper's layout: Parts, F, H/P/B (``15/ 9/20``), Lap, Del, Ratio, then the
-    Average row with one decimal (``average`` defaults to :func:`average_row` of ``rows``)."""
+    Average row with one decimal (``average`` defaults to :func:`average_row` of ``rows``) and ``extra`` (another
+    averaged row, e.g. over all joints) below it. Still rows are marked ``(still)``."""
     rows = list(rows)
     avg = average if average is not None else (average_row(rows) if rows else None)
-    counts = [a for r in rows for a in r.axes] + ([a for a in avg.axes] if avg else [])
+    averaged = [r for r in (avg, extra) if r is not None]
+    counts = [a for r in rows for a in r.axes] + [a for r in averaged for a in r.axes]
     axis_width = max([2] + [len(str(round(a))) for a in counts])
     cells = [_cells(r, 0, axis_width) for r in rows]
-    if avg is not None:
-        cells.append(_cells(avg, 1, axis_width))
+    cells += [_cells(r, 1, axis_width) for r in averaged]
     head = ["Parts", "F", "/".join(labels), "Lap", "Del", "Ratio"]
     widths = [max(len(c[i]) for c in cells + [head]) for i in range(len(head))]
 
