@@ -99,10 +99,10 @@ class PaperTable:
         return cls(rows, average_row(moving, "Average"), everything)
 
     def format(self, title: str | None = None) -> str:
-        """Plain text in the paper's layout: still joints marked ``(still)``, the Average over moving joints, the
-        all-joints row, and a legend."""
-        text = _format_rows(self.rows, average=self.average, title=title, extra=self.average_all)
-        return text + "\n" + "\n".join(legend(self))
+        """Plain text in the paper's layout: the title, a legend, the rows (still joints marked ``(still)``), the
+        Average over moving joints and the all-joints row."""
+        head = "\n".join(([title] if title else []) + legend(self))
+        return _format_rows(self.rows, average=self.average, title=head, extra=self.average_all)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: one dict per row (name, F, H, P, B, Lap, Del, ratio, still) and the average rows."""
@@ -166,12 +166,12 @@ def _row_dict(row: PartRow) -> dict[str, Any]:
 def legend(table: PaperTable) -> list[str]:
     """What the table's columns mean (its Ratio is the share *removed*, unlike the summary's "% kept")."""
     lines = [
-        "  F: frames of the original; H/P/B: characteristic frames per graph; Lap: full keyframes; Del: keyframes kept",
-        '  Ratio = (F - Del) / F, the share of frames REMOVED (the summary\'s "% kept" is the share kept)',
+        "F: frames of the original; H/P/B: characteristic frames per graph; Lap: full keyframes; Del: keyframes kept",
+        'Ratio = (F - Del) / F, the share of frames REMOVED (the summary\'s "% kept" is the share kept)',
     ]
     if table.average_all is not None:
         lines.append(
-            f"  (still): joint whose graphs each move less than {STILL_RANGE_DEG:g} deg; Average is over moving "
+            f"(still): joint whose graphs each move less than {STILL_RANGE_DEG:g} deg; Average is over moving "
             "joints, All joints includes the still ones"
         )
     return lines
