@@ -1,35 +1,54 @@
 """The ``kfusd`` command line: a thin layer over :mod:`kfusd.compress`, :mod:`kfusd.check`, :mod:`kfusd.convert`,
 :mod:`kfusd.inspect` and :mod:`kfusd.report`.
 
-Exit codes: 0 success; 1 a check failed; 2 bad usage, or an unreadable or invalid input; 3 an internal error
-(a bug: please report it with the output of ``--debug``); 130 interrupted. With several inputs, kfusd goes on
-past a failing file and exits with the highest code met.
+Exit codes: 0 success; 1 a check failed; 2 bad usage, an unreadable or invalid input, or the machine refusing a
+write (disk full, a file-size limit, a read-only folder); 3 an internal error (a bug: please report it with the
+output of ``--debug``); 130 interrupted (Ctrl-C); 143 terminated (SIGTERM). Interrupted or terminated, kfusd
+removes its temporary files and takes back an output whose report was not written. With several inputs, kfusd
+goes on past a failing file and exits with the highest code met.
 """
 
 from __future__ import annotations
 
 import argparse
-import errno
+import contextlib
+import dataclasses
 import json
+import signal
 import sys
+import threading
 import traceback
-from collections.abc import Sequence
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from kfusd import __version__
+from kfusd.batch import Job, expand_inputs, link_problem, plan_compress, run_jobs, worker_init
 from kfusd.check import DEFAULT_MAX_SAVINGS
-from kfusd.errors import KfusdError, UsageError
-from kfusd.paths import Use, buffer_files, is_regular_file
-
-EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
-
-OUT_OF_MEMORY = (
-    "out of memory: the input is larger than this machine can process "
-    "(see docs/robustness.md; KFUSD_MAX_MEMORY sets the budget kfusd checks before reading)"
+from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read from here by tests and tools)
+    EXIT_BAD_INPUT,
+    EXIT_CHECK_FAILED,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+    OUT_OF_MEMORY,
+    KfusdError,
+    Terminated,
+    UsageError,
+    environment_error,
+    error_text,
+    numeric_warnings_as_note,
+    one_line,
+    printable,
 )
+from kfusd.inspect import inspect_file
+from kfusd.io.atomic import write_bytes_atomic
+from kfusd.paths import buffer_files, default_output_for, is_regular_file
+from kfusd.plot import require_matplotlib
+from kfusd.progress import progress
+from kfusd.report import finite, format_report, format_report_file
 
 DESCRIPTION = """\
 kfusd thins the keys of skeletal and morph animation in USD (SkelAnimation), glTF 2.0 and BVH files while
@@ -39,7 +58,8 @@ original sample time.
 """
 
 EPILOG = """\
-exit codes: 0 success, 1 a check failed, 2 bad usage or an unreadable/invalid input, 3 internal error.
+exit codes: 0 success, 1 a check failed, 2 bad usage, an unreadable/invalid input or a failed write (disk full,
+file-size limit, read-only folder), 3 internal error, 130 interrupted, 143 terminated (SIGTERM).
 studio defaults: [tool.kfusd] in a pyproject.toml, or a kfusd.toml, found upward from each input
 (command-line options win); see docs/pipeline.md.
 examples:
@@ -152,178 +172,14 @@ def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
     )
 
 
-@dataclass
-class Job:
-    """One input of a batch, picklable for worker processes."""
-
-    command: str
-    path: Path
-    args: argparse.Namespace
-    report: Path | None = None
-    """Report path chosen by the planner (:func:`kfusd.batch.plan_compress`); None: none written."""
-    protect: tuple[Use, ...] = ()
-    """What the rest of the run reads and writes: this input's writers never replace one of these."""
-
-
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())
-
-
-def environment_error(path: Path | None, e: OSError) -> str:
-    """One line for an OSError met while reading or writing: the file, what the system said, and (for the
-    usual write failures) what it means; see docs/robustness.md "When the machine says no"."""
-    where = e.filename or path or "kfusd"
-    what = e.strerror or type(e).__name__
-    hint = {
-        errno.ENOSPC: "the disk is full",
-        errno.EFBIG: "a file-size limit (ulimit -f) stopped the write",
-        errno.EROFS: "the file system is read-only",
-        errno.EACCES: "no permission to write there",
-        errno.EPERM: "no permission to write there",
-        errno.EDQUOT: "the disk quota is used up",
-    }.get(e.errno or 0)
-    tail = f" ({hint}; nothing was written)" if hint else ""
-    return f"{where}: {what}{tail}"
-
-
-def _error_text(e: KfusdError) -> str:
-    """The one-line message without a "kfusd:" placeholder where no file is concerned (it follows "kfusd: error:")."""
-    return e.one_line() if e.path is not None else e.problem
-
-
-def run_job(job: Job) -> dict[str, Any]:
-    """Run one input; never raises (except KeyboardInterrupt): failures become rows with an exit code."""
-    row: dict[str, Any] = {"input": str(job.path), "status": "ok", "exit_code": EXIT_OK}
-    try:
-        if job.command == "compress":
-            row.update(_compress_one(job.path, job.args, job.report, job.protect))
-        else:
-            row.update(_check_one(job.path, job.args))
-    except KfusdError as e:
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=e.exit_code, message=_error_text(e))
-    except MemoryError:
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=f"{job.path}: {OUT_OF_MEMORY}")
-    except OSError as e:  # the environment's fault (disk full, a file-size limit, a read-only folder): exit 2
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=environment_error(job.path, e))
-    except Exception as e:  # a bug: one line, traceback under --debug
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(
-            status="error",
-            exit_code=EXIT_INTERNAL,
-            message=f"{job.path}: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)",
-        )
-    return row
-
-
-def _sig(x: float | None) -> float | None:
-    """``x`` to 6 significant digits (no 0.0009514580000000001 in JSON)."""
-    return None if x is None else float(f"{x:.6g}")
-
-
-def _worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
-    """The row of an input whose worker process failed outside :func:`run_job` (e.g. it crashed)."""
-    problem = "the worker process died" if isinstance(e, BrokenProcessPool) else f"{type(e).__name__}: {_one_line(e)}"
-    return {
-        "input": str(job.path),
-        "status": "error",
-        "exit_code": EXIT_INTERNAL,
-        "message": f"{job.path}: internal error: {problem} (rerun with --jobs 1 --debug)",
-    }
-
-
-def _compress_one(
-    path: Path, args: argparse.Namespace, report_path: Path | None = None, protect: tuple[Use, ...] = ()
-) -> dict[str, Any]:
-    from kfusd.compress import compress_file
-    from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
-    from kfusd.report import build_report, dumps, max_position_error_m, refresh_files, summary_lines
-
-    settings, config = settings_for(args, path)
-    options = options_from(settings)
-    if args.in_place and path.suffix.lower() == ".bvh":
-        raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
-    if report_path is not None:
-        protect = (*protect, Use(report_path, f"the report of {path}", path))
-    built: dict[str, dict[str, Any]] = {}
-
-    def prepare(result: Any) -> None:
-        """Build the report before anything is written: one that cannot be made stops the run first."""
-        built["report"] = build_report(result, config)
-        dumps(built["report"])
-
-    with all_or_nothing():  # the output files and the report stand together, or neither does
-        result = compress_file(
-            path,
-            args.output,
-            options,
-            in_place=args.in_place,
-            dry_run=args.dry_run,
-            protect=protect,
-            before_save=prepare,
-        )
-        report = refresh_files(built["report"], result)
-        text = dumps(report)
-        if report_path is not None:
-            write_bytes_atomic(report_path, text.encode("utf-8"))
-    if args.report == "-":
-        sys.stdout.write(text)
-    lines = summary_lines(result, report)
-    plots: list[str] = []
-    if getattr(args, "plot", None):
-        from kfusd.plot import plot_result
-
-        joints = [j.strip() for j in args.plot_joints.split(",") if j.strip()] if args.plot_joints else None
-        plots = [str(p) for p in plot_result(result, Path(args.plot), joints)]
-        lines.append(f"  plots: {len(plots)} PNG file(s) in {args.plot}")
-    if options.method == "paper":
-        from kfusd.paper import format_table
-
-        lines += [format_table(c.paper.table) for c in result.clips if c.paper is not None]
-    return {
-        "output": None if result.output is None or args.dry_run else str(result.output),
-        "would_write": str(result.output) if args.dry_run and result.output is not None else None,
-        "report": None if report_path is None else str(report_path),
-        "keys_before": report["keys_before"],
-        "keys_after": report["keys_after"],
-        "bytes_before": report["input"]["bytes"],
-        "bytes_after": None if report["output"] is None else report["output"]["bytes"],
-        "max_error_m": _sig(max_position_error_m(report)),
-        "seconds": report["wall_seconds"],
-        "config": report["config"],
-        "plots": plots,
-        "summary": lines,
-    }
-
-
-def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
-    from kfusd.check import check_file
-
-    settings, config = settings_for(args, path)
-    options = options_from(settings)
-    max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
-    if not 0.0 <= max_savings <= 1.0:
-        raise UsageError(None, f"--max-savings must be a share of keys in [0, 1], got {max_savings}")
-    outcome = check_file(path, options, max_savings=max_savings, against=args.against)
-    row: dict[str, Any] = outcome.to_dict()
-    row["config"] = None if config is None else str(config)
-    if not outcome.passed:
-        row.update(status="failed", exit_code=EXIT_CHECK_FAILED, message=f"{path}: FAIL: {outcome.reason}")
-    else:
-        row["message"] = f"{path}: ok: {outcome.reason}"
-    return row
-
-
 def _run_batch(command: str, args: argparse.Namespace) -> int:
-    from kfusd.batch import expand_inputs, plan_compress, run_parallel
-
-    paths = expand_inputs(args.inputs)
+    """Expand the inputs, plan every path (compress), resolve each input's settings, run the jobs (in worker
+    processes with ``--jobs N``) and print their rows."""
+    notes: list[str] = []
+    paths = expand_inputs(args.inputs, notes)
+    if not args.quiet:
+        for note in notes:
+            print(printable(f"kfusd: note: {note}"), file=sys.stderr)
     if getattr(args, "output", None) is not None and len(paths) > 1:
         raise UsageError(None, "-o/--output names one file; with several inputs, omit it")
     if getattr(args, "report", None) not in (None, "-") and len(paths) > 1:
@@ -338,9 +194,9 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     if getattr(args, "report", None) == "-" and args.json:
         raise UsageError(None, "--report - and --json both print on stdout; use one")
     if getattr(args, "plot", None):
-        from kfusd.plot import require_matplotlib
-
         require_matplotlib()
+    rows: list[dict[str, Any] | None] = []
+    jobs: list[Job] = []
     if command == "compress":
         planned, plan = plan_compress(
             paths,
@@ -351,43 +207,132 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
             dry_run=args.dry_run,
             report_to_stdout=args.report == "-",
         )
-        if args.in_place and args.backup and not args.dry_run:
-            for p in paths:
-                _take_backup(p)
-        jobs = [
-            Job(command, p, args, report=rep, protect=tuple(plan.protected(p)))
-            for p, (_out, rep) in zip(paths, planned, strict=True)
-        ]
-    else:
-        jobs = [Job(command, p, args) for p in paths]
+    for i, p in enumerate(paths):
+        try:
+            job = _job_for(command, p, args)
+            if command == "compress":
+                output, report = planned[i]
+                dest = p if args.in_place else (output or default_output_for(p) or p)
+                job = dataclasses.replace(job, output=output, report=report, protect=plan.protected(p, dest.parent))
+        except KfusdError as e:
+            rows.append({"input": str(p), "status": "error", "exit_code": e.exit_code, "message": error_text(e)})
+            continue
+        rows.append(None)
+        jobs.append(job)
+    if command == "compress" and args.in_place and args.backup and not args.dry_run:
+        for job in jobs:
+            _take_backup(job.path)
     show = not (args.quiet or args.debug or args.json)
-    if args.jobs <= 1 or len(jobs) <= 1:
-        from kfusd.progress import progress
 
-        rows = [run_job(j) for j in progress(jobs, len(jobs), command, show, describe=lambda j: j.path.name)]
+    def bar(items: Iterable[Job]) -> Iterable[Job]:
+        return progress(items, len(jobs), command, show, describe=lambda j: j.path.name)
+
+    if args.jobs <= 1 or len(jobs) <= 1:
+        done = run_jobs(jobs, None, bar)
     else:
-        rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed, progress_label=command if show else None)
+        done = _run_in_processes(jobs, min(args.jobs, len(jobs)), bar)
+    it = iter(done)
+    rows = [r if r is not None else next(it) for r in rows]
+    return _print_rows(command, args, [r for r in rows if r is not None])
+
+
+def _job_for(command: str, path: Path, args: argparse.Namespace) -> Job:
+    """The job of one input with its settings resolved (config file, options), before anything is read."""
+    problem = link_problem(path)
+    if problem is not None:
+        raise UsageError(path, f"is {problem}")
+    settings, config = settings_for(args, path)
+    options = options_from(settings)
+    if command == "check":
+        max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
+        return Job(
+            "check",
+            path,
+            options,
+            config=config,
+            max_savings=max_savings,
+            against=None if args.against is None else Path(args.against),
+            debug=args.debug,
+        )
+    if args.in_place and path.suffix.lower() == ".bvh":
+        raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
+    return Job(
+        "compress",
+        path,
+        options,
+        config=config,
+        report_to_stdout=args.report == "-",
+        in_place=args.in_place,
+        dry_run=args.dry_run,
+        plot=None if args.plot is None else Path(args.plot),
+        plot_joints=tuple(j.strip() for j in args.plot_joints.split(",") if j.strip()) if args.plot_joints else None,
+        debug=args.debug,
+    )
+
+
+def _run_in_processes(jobs: list[Job], workers: int, bar: Callable[[Iterable[Job]], Iterable[Job]]) -> list[dict]:
+    """:func:`run_jobs` in a ProcessPoolExecutor whose workers ignore SIGINT and clean up on SIGTERM; on Ctrl-C
+    or SIGTERM the parent cancels what has not started and terminates the workers (each removes its temporary
+    files and takes back a half-written output), then the interrupt propagates."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init)
+    try:
+        rows = run_jobs(jobs, pool, bar)
+    except BaseException:
+        # the pool's own processes (no public accessor; taken before shutdown clears them): SIGTERM makes each
+        # unwind its job (temporaries removed, a half-committed output taken back) and exit
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            with contextlib.suppress(Exception):
+                proc.terminate()
+        for proc in procs:
+            with contextlib.suppress(Exception):
+                proc.join(30)
+        raise
+    pool.shutdown(wait=True)
+    return rows
+
+
+def _print_rows(command: str, args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
+    """Errors, failures and summaries on stderr (each one line, control characters escaped); ``--json`` rows or
+    ``--report -`` JSON on stdout; returns the highest exit code."""
     for row in rows:
         summary = row.pop("summary", None)
+        report_json = row.pop("report_json", None)
+        if report_json is not None:
+            sys.stdout.write(report_json)
         if row["status"] == "error":
-            print(f"kfusd: error: {row['message']}", file=sys.stderr)
+            print(f"kfusd: error: {printable(row['message'])}", file=sys.stderr)
         elif row["status"] == "failed":
-            print(row["message"], file=sys.stderr)
+            print(printable(row["message"]), file=sys.stderr)
         elif not (args.quiet or args.json):
             for line in summary or [row.get("message", "")]:
-                print(line, file=sys.stderr)
+                print(printable(line), file=sys.stderr)
     if args.json:
-        from kfusd.report import finite
-
         sys.stdout.write(json.dumps(finite({"command": command, "results": rows}), indent=2, allow_nan=False) + "\n")
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
+
+
+def _lines(text: str) -> str:
+    """Multi-line text for a terminal: each line made printable (:func:`kfusd.errors.printable`), the line breaks
+    kept (a name with a newline in it cannot start a line of its own)."""
+    return "\n".join(printable(line) for line in text.split("\n"))
+
+
+def _printable_strings(value: Any) -> Any:
+    """``value`` (parsed JSON) with every string made :func:`~kfusd.errors.printable`."""
+    if isinstance(value, str):
+        return printable(value)
+    if isinstance(value, list):
+        return [_printable_strings(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _printable_strings(v) for k, v in value.items()}
+    return value
 
 
 def _take_backup(path: Path) -> None:
     """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite; for a .gltf, also each external
     buffer (``scene.bin`` -> ``scene.bin.bak``), since the rewrite may replace it. Restore by renaming back."""
-    from kfusd.io.atomic import write_bytes_atomic
-
     if is_regular_file(path):
         for f in buffer_files(path):
             if is_regular_file(f):
@@ -403,23 +348,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from kfusd.convert import convert
+    from kfusd.convert import convert  # imports pxr: loaded only for this command (start-up time)
 
     settings, _ = settings_for(args, Path(args.source))
     options = options_from(settings)
     convert(Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None)
     if not args.quiet:
-        print(f"{args.source} -> {args.dest}", file=sys.stderr)
+        print(printable(f"{args.source} -> {args.dest}"), file=sys.stderr)
     return EXIT_OK
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from kfusd.inspect import inspect_file
-
     status = EXIT_OK
     for f in args.files:
         try:
-            sys.stdout.write(inspect_file(Path(f)))
+            sys.stdout.write(_lines(inspect_file(Path(f))))
         except KfusdError as e:
             print(f"kfusd: error: {e.one_line()}", file=sys.stderr)
             status = max(status, e.exit_code)
@@ -427,9 +370,13 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from kfusd.report import format_report_file
-
-    sys.stdout.write(format_report_file(Path(args.report_file)))
+    path = Path(args.report_file)
+    text = format_report_file(path)  # refuses what is not a readable report
+    data = json.loads(path.read_text(encoding="utf-8"))
+    safe = _printable_strings(data)
+    if safe != data:  # names in the report that would forge or hide terminal lines: format them escaped
+        text = format_report(safe)
+    sys.stdout.write(text)
     return EXIT_OK
 
 
@@ -510,18 +457,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm)  # unwind like Ctrl-C: temporaries removed, no partial output
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        return args.func(args)
+        with numeric_warnings_as_note() as notes:  # numpy's RuntimeWarnings: one clean note, no source paths
+            code = args.func(args)
+        for note in notes:
+            print(f"kfusd: note: {note}", file=sys.stderr)
+        return code
     except KfusdError as e:
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: error: {_error_text(e)}", file=sys.stderr)
+        print(f"kfusd: error: {error_text(e)}", file=sys.stderr)
         return e.exit_code
     except MemoryError:
         if args.debug:
@@ -534,12 +491,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"kfusd: error: {environment_error(None, e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("kfusd: interrupted", file=sys.stderr)
-        return 130
+        print("kfusd: interrupted (temporary files removed; no partial output)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Terminated:
+        print("kfusd: terminated by SIGTERM (temporary files removed; no partial output)", file=sys.stderr)
+        return EXIT_TERMINATED
     except Exception as e:  # a bug: say so in one line, keep the traceback for --debug
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)", file=sys.stderr)
+        print(f"kfusd: internal error: {type(e).__name__}: {one_line(str(e))} (rerun with --debug)", file=sys.stderr)
         return EXIT_INTERNAL
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from kfusd.errors import printable
 from kfusd.io import open_document
 from kfusd.model import Clip, Skeleton
 from kfusd.report import _animation_bytes, _input_files
@@ -132,7 +133,7 @@ def _rate_text(a: dict[str, Any]) -> str:
 
 def _joint_names(names: list[str]) -> str:
     """The first names, USD joint paths shortened to their last element ("Hips/Torso" -> "Torso")."""
-    shown = ", ".join(n.rsplit("/", 1)[-1] for n in names[:_JOINTS_SHOWN])
+    shown = ", ".join(printable(n.rsplit("/", 1)[-1]) for n in names[:_JOINTS_SHOWN])
     return shown + (f", ... {len(names) - _JOINTS_SHOWN} more" if len(names) > _JOINTS_SHOWN else "")
 
 
@@ -140,11 +141,11 @@ def format_description(info: dict[str, Any], tracks: bool = False) -> str:
     """:func:`describe`'s dict as text; ``tracks`` also lists every track (id, joint, kind, keys, times)."""
     size = f"{info['bytes']} bytes"
     if len(info["files"]) > 1:
-        size += " (" + " + ".join(f"{Path(f['path']).name} {f['bytes']}" for f in info["files"]) + ")"
+        size += " (" + " + ".join(f"{printable(Path(f['path']).name)} {f['bytes']}" for f in info["files"]) + ")"
     ab = info["animation_bytes"]
     if ab:
         size += f", animation data {'~' if ab['estimate'] else ''}{ab['bytes']} bytes ({ab['method']})"
-    lines = [f"{info['path']}: {info['format']}, {size}"]
+    lines = [f"{printable(info['path'])}: {info['format']}, {size}"]
     lines.append(f"  {len(info['skeletons'])} skeleton(s), {len(info['animations'])} animation(s)")
     for i, s in enumerate(info["skeletons"]):
         lines.append(
@@ -184,8 +185,8 @@ def format_description(info: dict[str, Any], tracks: bool = False) -> str:
                 )
     counts = Counter(info["notes"])
     for n, k in counts.items():
-        lines.append(f"  note: {n}" + (f" (x{k})" if k > 1 else ""))
-    return "\n".join(lines) + "\n"
+        lines.append(f"  note: {printable(n)}" + (f" (x{k})" if k > 1 else ""))
+    return "\n".join(printable(line) for line in lines) + "\n"  # one line each, whatever the file's names hold
 
 
 def inspect_file(path: str | Path, tracks: bool = False) -> str:

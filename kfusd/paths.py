@@ -81,6 +81,7 @@ class PathPlan:
     """Keys of read paths their own input's output may replace (``--in-place``: the input and its .bin)."""
     outputs: set[int] = field(default_factory=set)
     """``id`` of the uses in ``writes`` that are outputs (only those may replace an in-place input)."""
+    _by_folder: dict[str, list[Use]] | None = field(default=None, repr=False)
 
     def read(self, path: Path, role: str, owner: Path) -> None:
         self.reads.append(Use(Path(path), role, Path(owner)))
@@ -126,10 +127,16 @@ class PathPlan:
                         continue
                     yield w, other
 
-    def protected(self, owner: Path) -> list[Use]:
-        """What a writer working for ``owner`` must not replace at the last moment: every path read and every
-        path planned for another input or another role."""
-        return self.reads + [w for w in self.writes if w.owner != owner]
+    def protected(self, owner: Path, folder: Path) -> tuple[Use, ...]:
+        """What a writer working for ``owner`` in ``folder`` (where its output and the USD writer's layer copies
+        go) must not replace at the last moment: every path read or planned for another input in that folder.
+        (Paths elsewhere are out of its reach; the plan itself already checked the planned ones.)"""
+        if self._by_folder is None:
+            self._by_folder = {}
+            for u in self.reads + self.writes:
+                self._by_folder.setdefault(path_key(u.path.parent), []).append(u)
+        here = self._by_folder.get(path_key(folder), [])
+        return tuple(u for u in here if u.owner != owner or u in self.reads)
 
 
 def refuse_overlap(path: Path, role: str, protected: Iterable[Use]) -> None:

@@ -456,7 +456,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
         "tool": {"name": "kfusd", "version": __version__},
         "options": options,
         "config": None if config is None else str(config),
-        "input": None,
+        "input": _input_block(result),
         "output": None,
         "wall_seconds": round(result.seconds, 4),
         "keys_before": before,
@@ -480,14 +480,33 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     return refresh_files(report, result)
 
 
-def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, Any]:
-    """Set the report's ``input``, ``output`` and ``warnings`` from the files on disk and ``result.written``
-    (after the output was written); returns ``report``."""
+def _input_block(result: CompressResult) -> dict[str, Any]:
+    """The report's ``input``: the files read (a .gltf's buffers) with their sizes and animation bytes."""
     in_paths = _input_files(result.input)
-    if result.input_format == "usd":
-        in_paths += [p for p in _usd_layer_sources(result.notes) if p not in in_paths]
     in_files = _file_rows(in_paths)
-    in_bytes = _total(in_files)
+    return {
+        "path": str(result.input),
+        "format": result.input_format,
+        "bytes": _total(in_files),
+        "files": in_files,
+        "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
+    }
+
+
+def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, Any]:
+    """Set the report's ``output`` and ``warnings`` from the files on disk and ``result.written`` (after the
+    output was written), and add the input layers the USD writer made copies of; returns ``report``.
+
+    The input's own files are measured once, by :func:`build_report` before anything is written, so an
+    in-place run reports the input's bytes, not the output's that replaced them."""
+    if report.get("input") is None:
+        report["input"] = _input_block(result)
+    if result.input_format == "usd":
+        known = {row["path"] for row in report["input"]["files"]}
+        extra = [p for p in _usd_layer_sources(result.notes) if str(p) not in known]
+        report["input"]["files"] += _file_rows(extra)
+        report["input"]["bytes"] = _total(report["input"]["files"])
+    in_bytes = report["input"]["bytes"]
     output = None
     out_bytes = None
     if result.output is not None:
@@ -507,13 +526,6 @@ def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, A
             if result.written
             else None,
         }
-    report["input"] = {
-        "path": str(result.input),
-        "format": result.input_format,
-        "bytes": in_bytes,
-        "files": in_files,
-        "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
-    }
     report["output"] = output
     report["wall_seconds"] = round(result.seconds, 4)
     report["warnings"] = _warnings(

@@ -411,17 +411,29 @@ def test_samples_batch(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------------ batch runner
 
 
-def _exit_on_two(x: int) -> int:
-    """A worker task that kills its process for 2 (as a crash in native code would)."""
-    if x == 2:
-        os._exit(7)
-    return x * 10
+def _die() -> None:
+    """A worker initializer that kills its process (as a crash in native code would)."""
+    os._exit(7)
 
 
-def test_run_parallel_keeps_order_and_turns_a_dead_worker_into_an_error_row() -> None:
-    from kfusd.batch import run_parallel
+def test_run_jobs_keeps_order_through_any_executor_and_turns_a_dead_worker_into_error_rows(assets: Path) -> None:
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-    assert run_parallel(abs, [-3, 1, -2, 5], 2) == [3, 1, 2, 5]
-    rows = run_parallel(_exit_on_two, [1, 2], 2, on_error=lambda item, e: ("error", item, type(e).__name__))
-    assert rows[1] == ("error", 2, "BrokenProcessPool")
-    assert rows[0] in (10, ("error", 1, "BrokenProcessPool"))
+    from kfusd.batch import Job, run_jobs
+    from kfusd.compress import CompressOptions
+
+    jobs = [
+        Job("compress", assets / name, CompressOptions(), dry_run=True)
+        for name in ("wave.glb", "absent.glb", "walk.usda")
+    ]
+    here = run_jobs(jobs, None)
+    assert [r["input"] for r in here] == [str(j.path) for j in jobs]
+    assert [r["status"] for r in here] == ["ok", "error", "ok"]
+    with ThreadPoolExecutor(1) as pool:  # USD captures fd 2: one document at a time
+        threaded = run_jobs(jobs, pool)
+    assert [(r["status"], r.get("keys_after")) for r in threaded] == [(r["status"], r.get("keys_after")) for r in here]
+    with ProcessPoolExecutor(1, initializer=_die) as pool:
+        dead = run_jobs(jobs, pool)
+    assert [r["status"] for r in dead] == ["error"] * 3
+    assert all("worker process died" in r["message"] and r["exit_code"] == 3 for r in dead)
+    assert [r["input"] for r in dead] == [str(j.path) for j in jobs]

@@ -249,3 +249,210 @@ def test_tiny_time_codes_per_second_writes_nothing(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
     assert proc.returncode == 2, proc.stderr
     assert tree(tmp_path) == before
+
+
+# ------------------------------------------------------------------------------ issue 14.7: in-place sizes
+
+
+@pytest.mark.parametrize("name", ["clip.glb", "scene.gltf"])
+def test_in_place_reports_the_inputs_bytes_before_it_was_replaced(tmp_path: Path, name: str) -> None:
+    doc, blob = small_gltf_doc(48)
+    if name.endswith(".glb"):
+        (tmp_path / name).write_bytes(glb_bytes(doc, bytes(blob)))
+        files = [tmp_path / name]
+    else:
+        write_gltf(tmp_path / name, doc, bytes(blob))
+        files = [tmp_path / name, tmp_path / "scene.bin"]
+    before = sum(f.stat().st_size for f in files)
+    proc = kfusd("compress", name, "--in-place", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    row = json.loads(proc.stdout)["results"][0]
+    after = sum(f.stat().st_size for f in files)
+    assert after != before  # the input was rewritten
+    assert row["bytes_before"] == before
+    assert row["bytes_after"] == after
+    report = json.loads((tmp_path / f"{Path(name).stem}.report.json").read_text())
+    assert report["input"]["bytes"] == before and report["output"]["bytes"] == after
+    assert sum(f["bytes"] for f in report["input"]["files"]) == before
+
+
+# ------------------------------------------------------------------------------ class 6: log injection
+
+FORGED = "\nkfusd: error: forged"
+
+
+def _assert_no_forged_line(text: str) -> None:
+    assert "\x1b" not in text and "\r" not in text
+    for line in text.splitlines():
+        assert not line.startswith("kfusd: error: forged"), text
+        assert not line.startswith("forged"), text
+
+
+def _crafted_glb(path: Path) -> Path:
+    doc, blob = small_gltf_doc(24)
+    doc["animations"][0]["name"] = "wave" + FORGED + "\x1b[2J\r\u202e"
+    doc["nodes"][1]["name"] = "arm" + FORGED + "\x1b]0;title\x07"
+    path.write_bytes(glb_bytes(doc, bytes(blob)))
+    return path
+
+
+def test_crafted_animation_and_joint_names_print_on_one_line(tmp_path: Path) -> None:
+    _crafted_glb(tmp_path / "in.glb")
+    proc = kfusd("compress", "in.glb", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    _assert_no_forged_line(proc.stderr)
+    assert "wave\\nkfusd: error: forged\\x1b[2J" in proc.stderr
+    proc = kfusd("inspect", "in.glb", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    _assert_no_forged_line(proc.stdout + proc.stderr)
+    proc = kfusd("report", "in.kf.report.json", cwd=tmp_path)
+    _assert_no_forged_line(proc.stdout + proc.stderr)
+
+
+def test_crafted_file_name_in_an_error_is_one_line(tmp_path: Path) -> None:
+    name = "x" + FORGED + "\x1b[31m.glb"
+    (tmp_path / name).write_bytes(b"not a glb")
+    proc = kfusd("compress", name, cwd=tmp_path)
+    line = assert_one_line_error(proc, 2)
+    assert "\\nkfusd: error: forged" in line
+    _assert_no_forged_line(proc.stderr)
+    proc = kfusd("inspect", name, cwd=tmp_path)
+    assert_one_line_error(proc, 2)
+
+
+def test_crafted_name_in_a_batch_of_two_and_in_json(tmp_path: Path) -> None:
+    _crafted_glb(tmp_path / "a.glb")
+    (tmp_path / ("b" + FORGED + ".glb")).write_bytes(b"junk")
+    proc = kfusd("compress", str(tmp_path), "--jobs", "2", cwd=tmp_path)
+    assert proc.returncode == 2
+    _assert_no_forged_line(proc.stderr)
+    assert sum(ln.startswith("kfusd: error:") for ln in proc.stderr.splitlines()) == 1
+    proc = kfusd("compress", str(tmp_path), "--json", "--dry-run", cwd=tmp_path)
+    rows = json.loads(proc.stdout)["results"]
+    assert any("forged" in r.get("message", "") for r in rows)
+
+
+def test_lone_surrogate_in_a_name_never_crashes_the_output(tmp_path: Path) -> None:
+    doc, blob = small_gltf_doc(24)
+    text = json.dumps(doc).replace('"wave"', '"wave\\ud800"')
+    doc2 = json.loads(text)
+    (tmp_path / "in.glb").write_bytes(glb_bytes(doc2, bytes(blob)))
+    for args in (("inspect", "in.glb"), ("compress", "in.glb")):
+        proc = kfusd(*args, cwd=tmp_path)
+        assert "Traceback" not in proc.stderr, proc.stderr
+        assert proc.returncode in (0, 2), proc.stderr
+        _assert_no_forged_line(proc.stdout + proc.stderr)
+
+
+# ------------------------------------------------------------------------------ classes 5, 9, 19.4: the machine
+
+
+def _peak_rss_mib(folder: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], float]:
+    """Run the CLI from a fresh Python whose only child is that kfusd process, so that its
+    ``getrusage(RUSAGE_CHILDREN).ru_maxrss`` is kfusd's own peak RSS (KiB on Linux); RLIMIT_AS 2 GiB."""
+    code = (
+        "import resource, subprocess, sys\n"
+        "lim = lambda: resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))\n"
+        "p = subprocess.run([sys.executable, '-m', 'kfusd', *sys.argv[1:]], capture_output=True, text=True,"
+        " preexec_fn=lim)\n"
+        "sys.stderr.write(p.stderr)\n"
+        "print(p.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=folder, env=env, capture_output=True, text=True, timeout=300
+    )
+    rc, rss = proc.stdout.split()
+    return subprocess.CompletedProcess(proc.args, int(rc), "", proc.stderr), int(rss) / 1024
+
+
+def test_forged_provenance_grid_is_capped_and_memory_stays_small(tmp_path: Path) -> None:
+    """extras.kfusd claiming a 1 Hz grid over 10^6 s on a 24-key, few-kB glb: the grid is not used (a note says so)
+    and kfusd's peak RSS stays that of a small file (abb0e7d: about 3.8 GB, issue 19.4)."""
+    import numpy as np
+
+    doc, blob = small_gltf_doc(24)
+    times = np.linspace(0.0, 1e6, 24).astype("<f4")
+    blob[0 : times.nbytes] = times.tobytes()
+    doc["accessors"][0]["min"], doc["accessors"][0]["max"] = [0.0], [1e6]
+    doc["animations"][0]["extras"] = {
+        "kfusd": {"version": 1, "max_error_m": 0.01, "error_m": 0.0001, "weights_error": 0.0, "sample_rate_hz": 1.0}
+    }
+    (tmp_path / "forged.glb").write_bytes(glb_bytes(doc, bytes(blob)))
+    assert (tmp_path / "forged.glb").stat().st_size < 10_000
+    proc, peak = _peak_rss_mib(tmp_path, "compress", "forged.glb", "--max-error", "1cm")
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.returncode == 0, proc.stderr
+    assert "recorded sample rate" in proc.stderr and "not used" in proc.stderr, proc.stderr
+    assert peak < 600, f"peak RSS {peak:.0f} MiB for a {(tmp_path / 'forged.glb').stat().st_size} B file"
+
+
+def test_numpy_warnings_on_odd_but_valid_input_become_one_clean_note(tmp_path: Path) -> None:
+    text = (ROOT / "samples" / "cmu_131_01_short.usda").read_text()
+    text, n = re.subn(r"metersPerUnit = [0-9.e-]+", "metersPerUnit = 1e-300", text)
+    assert n == 1
+    (tmp_path / "tiny_units.usda").write_text(text)
+    proc = kfusd("compress", "tiny_units.usda", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "RuntimeWarning" not in proc.stderr and ".py:" not in proc.stderr, proc.stderr
+    assert sum("floating point" in ln for ln in proc.stderr.splitlines()) <= 1
+
+
+def test_symlink_loops_in_a_folder_are_skipped_with_a_note_and_given_alone_are_one_line(tmp_path: Path) -> None:
+    _glb(tmp_path / "real.glb")
+    (tmp_path / "a.glb").symlink_to("b.glb")
+    (tmp_path / "b.glb").symlink_to("a.glb")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "up").symlink_to("..")
+    proc = kfusd("compress", ".", "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "skipped a.glb: a symlink loop" in proc.stderr.replace("./", "")
+    proc = kfusd("compress", "a.glb", cwd=tmp_path)
+    assert_one_line_error(proc, 2, "a.glb", "symlink loop")
+
+
+def _mount_tmpfs(where: Path, options: str) -> bool:
+    where.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)], capture_output=True)
+    return proc.returncode == 0
+
+
+@pytest.mark.parametrize("fmt", ["glb", "usda"])
+def test_disk_full_and_read_only_folder_are_one_short_line(tmp_path: Path, fmt: str) -> None:
+    """A tmpfs with room for the input and 24 kB more (disk full) and a read-only remount of it: one line, exit 2,
+    no pxr error dump, nothing left. Needs permission to mount (root in a container); otherwise a chmod 555
+    folder stands in for read-only."""
+    from pipeline_fixtures import dense_usd
+
+    src = tmp_path / f"src.{fmt}"
+    if fmt == "glb":
+        shutil.copy(ROOT / "samples" / "cmu_131_01_short.glb", src)
+    else:
+        dense_usd(src, n_frames=400)
+    disk = tmp_path / "disk"
+    mounted = os.geteuid() == 0 and _mount_tmpfs(disk, f"size={src.stat().st_size // 1024 + 28}k")
+    if not mounted:
+        if os.geteuid() == 0:
+            pytest.skip("cannot mount a tmpfs here, and root ignores folder permissions")
+        disk.mkdir(exist_ok=True)
+    try:
+        shutil.copy(src, disk / src.name)
+        if mounted:
+            proc = kfusd("compress", src.name, cwd=disk)
+            line = assert_one_line_error(proc, 2, "No space left")
+            assert len(line) < 400 and "pxrInternal" not in line, line
+            assert sorted(p.name for p in disk.iterdir()) == [src.name]
+            subprocess.run(["mount", "-o", "remount,ro", str(disk)], check=True)
+        else:
+            disk.chmod(0o555)
+        proc = kfusd("compress", src.name, cwd=disk)
+        line = assert_one_line_error(proc, 2)
+        assert "Read-only" in line or "Permission denied" in line, line
+        assert len(line) < 400 and "pxrInternal" not in line, line
+        assert sorted(p.name for p in disk.iterdir()) == [src.name]
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(disk)], check=False)
+        else:
+            disk.chmod(0o755)

@@ -89,9 +89,12 @@ def atomic_path(dest: str | os.PathLike[str], suffix: str | None = None) -> Iter
     (usd-core, pygltflib) write the right one.
     """
     dest = Path(dest)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{dest.name}.", suffix=suffix if suffix is not None else dest.suffix, dir=dest.parent
-    )
+    try:
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{dest.name}.", suffix=suffix if suffix is not None else dest.suffix, dir=dest.parent
+        )
+    except OSError as e:  # a read-only or full folder: name the file the user asked for, not the temporary
+        raise OSError(e.errno, e.strerror, str(dest)) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:

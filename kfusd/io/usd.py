@@ -62,6 +62,8 @@ Limits
 
 from __future__ import annotations
 
+import errno
+import os
 from pathlib import Path
 
 from pxr import Ar, Tf, Usd
@@ -161,10 +163,35 @@ class UsdDocument:
             protect = [*self.protect, *(Use(f, f"a layer {self.path} uses", self.path) for f in self.read_files())]
             for copy in the_plan.copies.values():
                 refuse_overlap(copy, f"the thinned layer copy for {self.path}", protect)
-            written = usd_write.write(self._stage, the_plan, dest, self.is_package)
+            try:
+                written = usd_write.write(self._stage, the_plan, dest, self.is_package)
+            except Tf.ErrorException as exc:
+                raise _write_error(dest, exc) from None
         self.write_notes = the_plan.notes + usd_diagnostic_notes(lines)
         self.animations.notes.extend(self.write_notes)
         return written
+
+
+_WRITE_ERRNO = {
+    "file too large": errno.EFBIG,
+    "no space left": errno.ENOSPC,
+    "read-only file system": errno.EROFS,
+    "permission denied": errno.EACCES,
+    "disk quota": errno.EDQUOT,
+}
+"""The system's words in USD's write errors, and the errno they stand for."""
+
+
+def _write_error(dest: Path, exc: BaseException) -> Exception:
+    """One short error for a USD write that failed: an OSError (the CLI's exit 2, "the machine said no") when
+    USD's first message is the system's (file too large, disk full, read-only, permission), else an InputError
+    with that first message only (USD repeats its error for every buffer it could not flush: 600 kB of text)."""
+    message, _line = tf_error_message(exc)
+    lowered = message.lower()
+    for words, code in _WRITE_ERRNO.items():
+        if words in lowered:
+            return OSError(code, os.strerror(code), str(dest))
+    return InputError(dest, f"USD failed while writing: {message}")
 
 
 def open_usd(path: str | Path) -> UsdDocument:

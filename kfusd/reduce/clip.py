@@ -20,7 +20,6 @@ import numpy as np
 
 from kfusd.error import measure
 from kfusd.model import PRIOR_VERSION, Clip
-from kfusd.paper import reduce_paper
 from kfusd.reduce.bounded import reduce_bounded
 from kfusd.units import format_length
 
@@ -85,6 +84,8 @@ def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
 def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float) -> tuple:
     """(reduced clip, its ClipError against ``clip``, PaperResult or None) with the chosen method."""
     if options.method == "paper":
+        from kfusd.paper import reduce_paper  # imports scipy: loaded only for the paper method (start-up time)
+
         paper = reduce_paper(clip, threshold=options.threshold, keep=options.keep)
         return paper.clip, measure(clip, paper.clip, virtual_distance_m=options.virtual_distance_m), paper
     result = reduce_bounded(
