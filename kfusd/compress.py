@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
@@ -151,11 +152,9 @@ def compress_document(
     dest = resolve_output(doc, output, in_place)
     if dest is not None and not dry_run and not dest.parent.is_dir():
         raise UsageError(dest, "the output folder does not exist")
-    clips = list(doc.animations.clips)
-    if src_format == "bvh" and dest is not None:
-        from kfusd.convert import regroup
-
-        clips = [regroup(c, format_of(dest)) for c in clips]
+    # another output format (or a BVH input, which kfusd never writes back): convert, thin, write anew
+    cross_format = dest is not None and (src_format == "bvh" or convert.output_format(dest) != src_format)
+    clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
     results = [reduce_clip(c, options) for c in clips]
     result = CompressResult(
         input=Path(doc.path),
@@ -165,7 +164,7 @@ def compress_document(
         options=options,
         clips=results,
         seconds=time.perf_counter() - t0,
-        notes=list(doc.animations.notes) + [n for r in results for n in r.notes],
+        notes=list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes],
     )
     if dest is not None and not dry_run:
         refuse_replacing_reads(doc, dest, in_place, protect)
@@ -174,9 +173,10 @@ def compress_document(
     if dest is not None and not dry_run:
         if protect and hasattr(doc, "protect"):
             doc.protect = list(protect)  # the USD writer checks its copies of other layers against these
-        saved = doc.save([r.reduced for r in results], dest)
+        reduced = [r.reduced for r in results]
+        saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
-        result.notes = list(doc.animations.notes) + [n for r in results for n in r.notes]
+        result.notes = list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes]
         result.seconds = time.perf_counter() - t0
     return result
 
