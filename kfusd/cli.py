@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import signal
 import sys
 import threading
@@ -26,6 +27,8 @@ from typing import Any
 from kfusd import __version__
 from kfusd.batch import Job, expand_inputs, link_problem, plan_compress, run_jobs, worker_init
 from kfusd.check import DEFAULT_MAX_SAVINGS
+from kfusd.compress import CompressOptions
+from kfusd.convert import convert
 from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read from here by tests and tools)
     EXIT_BAD_INPUT,
     EXIT_CHECK_FAILED,
@@ -243,6 +246,7 @@ def _job_for(command: str, path: Path, args: argparse.Namespace) -> Job:
         raise UsageError(path, f"is {problem}")
     settings, config = settings_for(args, path)
     options = options_from(settings)
+    _refuse_non_finite(options)
     if command == "check":
         max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
         return Job(
@@ -268,6 +272,16 @@ def _job_for(command: str, path: Path, args: argparse.Namespace) -> Job:
         plot_joints=tuple(j.strip() for j in args.plot_joints.split(",") if j.strip()) if args.plot_joints else None,
         debug=args.debug,
     )
+
+
+def _refuse_non_finite(options: CompressOptions) -> None:
+    """UsageError for an option that is inf or NaN (``--max-rotation inf``, ``max_weight_error = inf`` in a
+    config): refused before anything is read, so that no report can hold a number JSON has no word for."""
+    for name, value in options.to_dict().items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(None, f"{name} must be a finite number, got {value}")
+    if isinstance(options.bvh_units, float) and not math.isfinite(options.bvh_units):
+        raise UsageError(None, f"bvh_units must be a finite number, got {options.bvh_units}")
 
 
 def _run_in_processes(jobs: list[Job], workers: int, bar: Callable[[Iterable[Job]], Iterable[Job]]) -> list[dict]:
@@ -348,8 +362,6 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from kfusd.convert import convert  # imports pxr: loaded only for this command (start-up time)
-
     settings, _ = settings_for(args, Path(args.source))
     options = options_from(settings)
     convert(Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None)

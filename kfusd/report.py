@@ -26,11 +26,15 @@ import math
 import re
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
 from kfusd.errors import InputError
+from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
+from kfusd.io.gltf_accessors import AccessorError, accessor_parts
+from kfusd.io.gltf_read import load_container
 from kfusd.model import Clip, Kind, Storage, Track
 
 REPORT_VERSION = 2
@@ -106,8 +110,6 @@ def _input_files(path: Path) -> list[Path]:
             for b in data.get("buffers", []):
                 uri = b.get("uri") if isinstance(b, dict) else None
                 if isinstance(uri, str) and uri and not uri.startswith("data:"):
-                    from urllib.parse import unquote
-
                     files.append(path.parent / unquote(uri))
         except (OSError, ValueError, AttributeError):
             pass
@@ -145,9 +147,6 @@ def _usd_layer_sources(notes: list[str]) -> list[Path]:
 def gltf_animation_bytes(path: Path) -> int:
     """Packed bytes of the accessors animation samplers use in the glTF file ``path`` (each accessor once; sparse
     parts included). InputError if the file cannot be read."""
-    from kfusd.io.gltf_accessors import AccessorError, accessor_parts
-    from kfusd.io.gltf_read import load_container
-
     doc = load_container(path).doc
     accessors = doc.get("accessors") or []
     used: set[int] = set()
@@ -213,8 +212,6 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
 
 
 def _format_of(path: Path) -> str | None:
-    from kfusd.io import format_of
-
     try:
         return format_of(path)
     except InputError:
