@@ -250,6 +250,9 @@ class Job:
     """Print tracebacks (on the worker's stderr) as well as the one-line row."""
     protect: tuple[Use, ...] = field(default=())
     """What the rest of the run reads and writes where this input writes: its writers never replace one."""
+    run: str | None = None
+    """The batch run's id (files the plan could not know up front are claimed under it, see
+    :func:`kfusd.paths.claim`); the client removes the claims with :func:`kfusd.paths.release_claims`."""
 
 
 _IN_JOB = False
@@ -409,7 +412,14 @@ def _compress_one(job: Job) -> dict[str, Any]:
 
     with all_or_nothing():  # the output files and the report stand together, or neither does
         result = compress_file(
-            path, job.output, options, in_place=job.in_place, dry_run=job.dry_run, protect=protect, before_save=prepare
+            path,
+            job.output,
+            options,
+            in_place=job.in_place,
+            dry_run=job.dry_run,
+            protect=protect,
+            before_save=prepare,
+            run=job.run,
         )
         report = refresh_files(built["report"], result)
         text = dumps(report)

@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import secrets
 import signal
 import sys
 import threading
@@ -48,7 +49,7 @@ from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read f
 )
 from kfusd.inspect import inspect_file
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.paths import buffer_files, default_output_for, is_regular_file
+from kfusd.paths import buffer_files, default_output_for, is_regular_file, release_claims
 from kfusd.plot import require_matplotlib
 from kfusd.progress import progress
 from kfusd.report import finite, format_report, format_report_file
@@ -200,6 +201,8 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         require_matplotlib()
     rows: list[dict[str, Any] | None] = []
     jobs: list[Job] = []
+    run = secrets.token_hex(6)
+    folders: list[Path] = []
     if command == "compress":
         planned, plan = plan_compress(
             paths,
@@ -216,7 +219,10 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
             if command == "compress":
                 output, report = planned[i]
                 dest = p if args.in_place else (output or default_output_for(p) or p)
-                job = dataclasses.replace(job, output=output, report=report, protect=plan.protected(p, dest.parent))
+                folders.append(dest.parent)
+                job = dataclasses.replace(
+                    job, output=output, report=report, protect=plan.protected(p, dest.parent), run=run
+                )
         except KfusdError as e:
             rows.append({"input": str(p), "status": "error", "exit_code": e.exit_code, "message": error_text(e)})
             continue
@@ -230,10 +236,13 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     def bar(items: Iterable[Job]) -> Iterable[Job]:
         return progress(items, len(jobs), command, show, describe=lambda j: j.path.name)
 
-    if args.jobs <= 1 or len(jobs) <= 1:
-        done = run_jobs(jobs, None, bar)
-    else:
-        done = _run_in_processes(jobs, min(args.jobs, len(jobs)), bar)
+    try:
+        if args.jobs <= 1 or len(jobs) <= 1:
+            done = run_jobs(jobs, None, bar)
+        else:
+            done = _run_in_processes(jobs, min(args.jobs, len(jobs)), bar)
+    finally:
+        release_claims(folders, run)
     it = iter(done)
     rows = [r if r is not None else next(it) for r in rows]
     return _print_rows(command, args, [r for r in rows if r is not None])

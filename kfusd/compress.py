@@ -139,13 +139,15 @@ def compress_document(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Reduce every clip of an open document and write the thinned copy (unless ``dry_run``).
 
     Nothing the document read is replaced (except the input itself with ``in_place``), nor any of ``protect``
     (other paths of the run: see :func:`refuse_replacing_reads`). ``before_save`` is called with the result
     (``written`` still empty) after the reduction and before anything is written: the CLI builds the report
-    there, so that a report that cannot be made stops the run before it writes."""
+    there, so that a report that cannot be made stops the run before it writes. ``run``: the batch run's id, under
+    which the USD writer claims the layer copies it writes (see :func:`kfusd.paths.claim`)."""
     options = options or CompressOptions()
     t0 = time.perf_counter()
     src_format = format_of(doc.path)
@@ -171,8 +173,8 @@ def compress_document(
     if before_save is not None:
         before_save(result)
     if dest is not None and not dry_run:
-        if protect and hasattr(doc, "protect"):
-            doc.protect = list(protect)  # the USD writer checks its copies of other layers against these
+        if hasattr(doc, "protect"):  # the USD writer checks its copies of other layers against these
+            doc.protect, doc.run = list(protect), run
         reduced = [r.reduced for r in results]
         saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
@@ -190,6 +192,7 @@ def compress_file(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Open ``path``, reduce, write. The input is never modified unless ``in_place``; nor is any of ``protect``.
     ``before_save``: see :func:`compress_document`."""
@@ -199,5 +202,5 @@ def compress_file(
         raise InputError(path, "permission denied")
     doc = open_document(path, bvh_units=options.bvh_units)
     return compress_document(
-        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save
+        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save, run=run
     )

@@ -15,6 +15,7 @@ writes both, even on one that is not).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import stat
@@ -222,3 +223,39 @@ def default_report_for(input_path: Path, output: Path | None) -> Path:
     if output is not None:
         return output.with_name(output.stem + ".report.json")
     return input_path.with_name(input_path.stem + ".kf.report.json")
+
+
+CLAIM_SUFFIX = ".kfusd-claim"
+"""Hidden marker ``.<name>.<run>.kfusd-claim`` beside a file a run writes that the plan could not know up front."""
+
+
+def claim(path: Path, run: str, owner: Path) -> None:
+    """Claim ``path`` (about to be written for the input ``owner``) for the run ``run``, across processes: an
+    exclusive marker file beside it. UsageError naming both inputs when another input of the same run claimed
+    it first (two USD shots whose references lead to one layer would both write its thinned copy)."""
+    marker = path.with_name(f".{path.name}.{run}{CLAIM_SUFFIX}")
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except FileExistsError:
+        other = marker.read_text(encoding="utf-8", errors="replace")
+        if other == str(owner):
+            return
+        raise UsageError(
+            path,
+            f"is written for {other} in this run, and would be replaced by another version for {owner}; "
+            "compress them in separate runs or into separate folders",
+        ) from None
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(str(owner))
+
+
+def release_claims(folders: Iterable[Path], run: str) -> None:
+    """Remove the run's claim markers from ``folders`` (the folders its outputs went to)."""
+    for folder in {path_key(f): f for f in folders}.values():
+        try:
+            markers = list(folder.glob(f".*.{run}{CLAIM_SUFFIX}"))
+        except OSError:
+            continue
+        for m in markers:
+            with contextlib.suppress(OSError):
+                m.unlink()

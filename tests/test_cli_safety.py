@@ -139,6 +139,46 @@ def test_usd_layer_copy_over_another_input_is_refused_at_the_last_moment(tmp_pat
     assert not (tmp_path / "shot.kf.usda").exists()
 
 
+def _shot(folder: Path, name: str, anim: str = "anim.usda") -> None:
+    from pxr import Usd
+
+    stage = Usd.Stage.CreateNew(str(folder / name))
+    prim = stage.DefinePrim("/Char")
+    prim.GetReferences().AddReference(f"./{anim}")
+    stage.SetDefaultPrim(prim)
+    stage.GetRootLayer().Save()
+
+
+def _anim(folder: Path) -> None:
+    from pipeline_fixtures import dense_usd
+    from pxr import Usd
+
+    dense_usd(folder / "anim.usda")
+    src = Usd.Stage.Open(str(folder / "anim.usda"))
+    src.SetDefaultPrim(src.GetPseudoRoot().GetChildren()[0])
+    src.GetRootLayer().Save()
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_two_shots_of_one_batch_never_replace_each_others_layer_copy(tmp_path: Path, jobs: str) -> None:
+    """shotA.usda and shotB.usda reference one anim.usda: each run writes its thinned copy anim.kf.usda, which
+    the plan cannot know before opening the stages. The second input that needs it is refused in one line, the
+    first keeps a consistent output (its shot.kf.usda composes the copy made for it), no claim marker is left."""
+    pytest.importorskip("pxr")
+    _anim(tmp_path)
+    _shot(tmp_path, "shotA.usda")
+    _shot(tmp_path, "shotB.usda")
+    proc = kfusd("compress", "shotA.usda", "shotB.usda", "--jobs", jobs, "-q", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and "anim.kf.usda" in errors[0] and "shot" in errors[0], proc.stderr
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+    written = sorted(p.name for p in tmp_path.glob("shot*.kf.usda"))
+    assert len(written) == 1, written
+    owner = written[0].replace(".kf.usda", ".usda")
+    assert f"for {owner}" in errors[0] or owner in errors[0]
+
+
 # ------------------------------------------------------------------------------ class 2: partial output
 
 

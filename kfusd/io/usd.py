@@ -79,7 +79,7 @@ from kfusd.io.usd_read import (
     usd_diagnostic_notes,
 )
 from kfusd.model import Animations, Clip
-from kfusd.paths import Use, refuse_overlap, same_path
+from kfusd.paths import Use, claim, refuse_overlap, same_path
 
 __all__ = ["UsdDocument"]
 
@@ -109,6 +109,9 @@ class UsdDocument:
         self.write_notes = []
         self.protect: list[Use] = []
         """Paths the rest of the run reads or writes: :meth:`save` refuses to write a layer copy over one."""
+        self.run: str | None = None
+        """The batch run's id: :meth:`save` claims each layer copy for this document in that run (another input
+        of the run that needs the same copy is refused, see :func:`kfusd.paths.claim`)."""
 
     def read_files(self) -> list[Path]:
         """Every file the stage uses (its layers; a package once)."""
@@ -163,6 +166,8 @@ class UsdDocument:
             protect = [*self.protect, *(Use(f, f"a layer {self.path} uses", self.path) for f in self.read_files())]
             for copy in the_plan.copies.values():
                 refuse_overlap(copy, f"the thinned layer copy for {self.path}", protect)
+                if self.run is not None:
+                    claim(copy, self.run, self.path)
             try:
                 written = usd_write.write(self._stage, the_plan, dest, self.is_package)
             except Tf.ErrorException as exc:
