@@ -18,8 +18,10 @@ how much was needed and how much was available, and names the environment variab
 
 from __future__ import annotations
 
+import io
 import os
 import re
+import stat
 from pathlib import Path
 
 from kfusd.errors import InputError, UsageError
@@ -177,12 +179,36 @@ def memory_budget() -> int | None:
 # --------------------------------------------------------------------------------------------- checks
 
 
+def _kind_of(mode: int) -> str:
+    for test, name in (
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISDIR, "a folder"),
+    ):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_regular(path: str | os.PathLike[str], st: os.stat_result, what: str = "file") -> None:
+    """InputError unless ``st`` (of ``path``, symlinks followed) is a regular file. A FIFO or a device passes a
+    size check at 0 bytes and then blocks forever (a FIFO with no writer) or never ends (``/dev/zero``)."""
+    if not stat.S_ISREG(st.st_mode):
+        name = "it" if what == "file" else what
+        raise InputError(path, f"{name} is {_kind_of(st.st_mode)}; kfusd reads only regular files")
+
+
 def check_file_size(path: str | os.PathLike[str], what: str = "file") -> int:
-    """The size of ``path`` in bytes; InputError when it is over :func:`max_input_bytes` (or cannot be read)."""
+    """The size of ``path`` in bytes; InputError when it is not a regular file (:func:`check_regular`), is over
+    :func:`max_input_bytes`, or cannot be read."""
     try:
-        size = os.stat(path).st_size
+        st = os.stat(path)
     except OSError as e:
         raise InputError(path, f"cannot read {what}: {e.strerror or e}") from None
+    check_regular(path, st, what)
+    size = st.st_size
     limit = max_input_bytes()
     if size > limit:
         raise InputError(
@@ -212,3 +238,44 @@ def check_count(
     if count > limit:
         raise InputError(path, f"{what}: {count} elements is over kfusd's limit of {limit}")
     check_memory(path, count * bytes_per_element, f"{what} ({count} elements)")
+
+
+def read_regular_file(
+    path: str | os.PathLike[str], what: str = "file", length: int | None = None, *, at_most: int | None = None
+) -> bytes:
+    """The bytes of a regular file: all of them, the first ``length`` (InputError when the file is shorter) or at
+    most ``at_most`` (a header).
+
+    Checked like :func:`check_file_size`, and once more on the open descriptor: the file is opened with
+    ``O_NONBLOCK`` (a FIFO swapped in after the check does not block the open) and ``fstat`` must still say
+    regular file. Reads only ``length`` bytes, so a 2 GB file behind a 1.8 KB ``byteLength`` costs 1.8 KB."""
+    check_file_size(path, what)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError as e:
+        raise InputError(path, f"cannot read {what}: {e.strerror or e}") from None
+    try:
+        st = os.fstat(fd)
+        check_regular(path, st, what)
+        if st.st_size > max_input_bytes():
+            check_file_size(path, what)  # the file grew after the first check: the same refusal
+        wanted = st.st_size if length is None else length
+        if at_most is not None:
+            wanted = min(wanted, at_most)
+        if length is not None and st.st_size < length:
+            raise InputError(path, f"{what} has {st.st_size} bytes but {length} are declared")
+        with io.FileIO(fd, "r", closefd=False) as f:
+            data = f.read(wanted) or b""  # one allocation of ``wanted`` bytes, no copy
+            while len(data) < wanted:  # a short read (rare on regular files)
+                more = f.read(wanted - len(data))
+                if not more:
+                    break
+                data += more
+    except OSError as e:
+        raise InputError(path, f"cannot read {what}: {e.strerror or e}") from None
+    finally:
+        os.close(fd)
+    if length is not None and len(data) < length:
+        raise InputError(path, f"{what} has {len(data)} bytes but {length} are declared (it shrank while read)")
+    return data

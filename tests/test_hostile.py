@@ -6,12 +6,15 @@ Classes: units and rates (19.1), hangs on FIFOs and devices, quadratic time (19.
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
 import pytest
-from robustness_helpers import assert_one_line_error, kfusd, tree
+from robustness_helpers import MEMORY_LIMIT_BYTES, assert_one_line_error, kfusd, small_gltf_doc, tree, write_gltf
 from test_bad_input import _usd_character, refused
+
+ALLOW = "KFUSD_ALLOW_OUTSIDE"
 
 # --------------------------------------------------------------------------------------------- 19.1 units
 
@@ -50,3 +53,82 @@ def test_ordinary_units_still_pass(tmp_path: Path) -> None:
         proc = kfusd("compress", "char.usda", "--dry-run", cwd=tmp_path)
         assert proc.returncode == 0, (value, proc.stderr)
         assert "RuntimeWarning" not in proc.stderr, proc.stderr
+
+
+# --------------------------------------------------------------------------------------------- 19.3 hangs
+
+HANG_TIMEOUT = 60
+"""Seconds a run may take before the test calls it a hang (a FIFO with no writer blocks forever)."""
+
+
+def _no_hang(*args: str, cwd: Path, code: int = 2, **needles_env: object) -> str:
+    proc = kfusd(*args, cwd=cwd, timeout=HANG_TIMEOUT, **needles_env)  # TimeoutExpired: the regression hangs
+    return assert_one_line_error(proc, code)
+
+
+def _usd_with_arc(folder: Path, arc: str, target: str, name: str = "shot.usda") -> str:
+    """A root layer bringing in ``target`` by a sublayer, a reference, a payload or a reference in an unselected
+    variant. Built with Sdf only: composing it here would open ``target`` in the test process."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateNew(str(folder / name))
+    if arc == "sublayer":
+        layer.subLayerPaths.append(target)
+    else:
+        prim = Sdf.CreatePrimInLayer(layer, "/Prop")
+        prim.specifier = Sdf.SpecifierDef
+        if arc == "reference":
+            prim.referenceList.Prepend(Sdf.Reference(target))
+        elif arc == "payload":
+            prim.payloadList.Prepend(Sdf.Payload(target))
+        else:  # in a variant that is not selected: USD would open it once someone selects it
+            vset = Sdf.VariantSetSpec(prim, "look")
+            Sdf.VariantSpec(vset, "plain")
+            fancy = Sdf.VariantSpec(vset, "fancy")
+            fancy.primSpec.referenceList.Prepend(Sdf.Reference(target))
+            prim.variantSetNameList.Prepend("look")
+            prim.variantSelections["look"] = "plain"
+    layer.Save()
+    return name
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf", ".bvh", ".usda", ".usdc", ".usdz"])
+def test_a_fifo_as_the_input_is_refused_without_blocking(tmp_path: Path, suffix: str) -> None:
+    os.mkfifo(tmp_path / f"in{suffix}")
+    for command in (("compress", f"in{suffix}"), ("inspect", f"in{suffix}")):
+        line = _no_hang(*command, cwd=tmp_path)
+        assert f"in{suffix}" in line and "FIFO" in line, line
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".bvh", ".usdc"])
+def test_a_symlink_to_dev_zero_as_the_input_is_refused(tmp_path: Path, suffix: str) -> None:
+    """/dev/zero passes a size check at 0 bytes and never ends: it used to be read to 3.7 GB."""
+    os.symlink("/dev/zero", tmp_path / f"zero{suffix}")
+    line = _no_hang("compress", f"zero{suffix}", cwd=tmp_path, memory_limit=MEMORY_LIMIT_BYTES)
+    assert "character device" in line, line
+
+
+def test_a_fifo_as_a_gltf_buffer_is_refused_without_blocking(tmp_path: Path) -> None:
+    doc, blob = small_gltf_doc()
+    write_gltf(tmp_path / "scene.gltf", doc, blob, uri="pipe.bin")
+    os.mkfifo(tmp_path / "pipe.bin")
+    for command in ("compress", "inspect"):
+        line = _no_hang(command, "scene.gltf", cwd=tmp_path)
+        assert "buffer 0" in line and "FIFO" in line, line
+
+
+@pytest.mark.parametrize("arc", ["sublayer", "reference", "payload", "variant"])
+def test_a_fifo_as_a_usd_layer_is_refused_before_usd_opens_it(tmp_path: Path, arc: str) -> None:
+    os.mkfifo(tmp_path / "pipe.usda")
+    name = _usd_with_arc(tmp_path, arc, "./pipe.usda")
+    for command in ("compress", "inspect"):
+        line = _no_hang(command, name, cwd=tmp_path)
+        assert "@./pipe.usda@" in line and "FIFO" in line, line
+
+
+def test_a_device_inside_the_folder_as_a_usd_layer_is_refused(tmp_path: Path) -> None:
+    os.symlink("/dev/zero", tmp_path / "zero.usda")
+    line = _no_hang("compress", _usd_with_arc(tmp_path, "reference", "./zero.usda"), cwd=tmp_path)
+    assert "@./zero.usda@" in line, line
+    line = _no_hang("compress", _usd_with_arc(tmp_path, "reference", "./zero.usda"), cwd=tmp_path, env={ALLOW: "1"})
+    assert "character device" in line, line

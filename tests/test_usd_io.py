@@ -821,7 +821,8 @@ def test_usdz_with_animation_in_a_member_layer(tmp_path: Path) -> None:
     assert a.ExportToString() == b.ExportToString()
 
 
-def test_value_clips_written_to_another_folder(tmp_path: Path) -> None:
+def test_value_clips_written_to_another_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("KFUSD_ALLOW_OUTSIDE", "1")  # out/shot.usda reads ../clips: outside its folder (19.8)
     (tmp_path / "clips").mkdir()
     clip_stage = new_stage(tmp_path / "clips" / "c0.usda")
     author_animation(clip_stage, "/Anim", JOINTS, range(0, 11))

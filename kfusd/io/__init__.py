@@ -14,9 +14,12 @@ extension          adapter                                 writes
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 from typing import Protocol
 
+from kfusd import limits
 from kfusd.errors import InputError
 from kfusd.model import Animations, Clip
 
@@ -58,10 +61,15 @@ def open_document(path: str | Path, *, bvh_units: float | str = "auto") -> Docum
     """Open an animation file with the adapter for its extension. Raises InputError on anything unreadable."""
     path = Path(path)
     fmt = format_of(path)
-    if not path.exists():
-        raise InputError(path, "no such file")
-    if path.is_dir():
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(path, "no such file") from None
+    except OSError as e:  # a symlink loop, a name too long
+        raise InputError(path, f"cannot open: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
         raise InputError(path, "is a directory, not a file")
+    limits.check_regular(path, st)  # a FIFO or a device would block or never end
     if fmt == "usd":
         from kfusd.io.usd import UsdDocument
 

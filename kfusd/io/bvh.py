@@ -228,10 +228,7 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     path = Path(path)
     size = limits.check_file_size(path)
     limits.check_memory(path, size * limits.BVH_MEMORY_PER_BYTE, f"reading this {limits.format_bytes(size)} BVH")
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+    raw = limits.read_regular_file(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

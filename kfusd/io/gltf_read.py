@@ -35,6 +35,9 @@ GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
 CHUNK_BIN = 0x004E4942
 
+MAX_URI_LENGTH = 2048
+"""Longest buffer URI (characters) kfusd resolves as a file name; data URIs are not limited by it."""
+
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
 _PATH_KIND = {"translation": Kind.TRANSLATION, "rotation": Kind.ROTATION, "scale": Kind.SCALE, "weights": Kind.WEIGHTS}
 OUTPUT_TYPE = {Kind.TRANSLATION: "VEC3", Kind.ROTATION: "VEC4", Kind.SCALE: "VEC3", Kind.WEIGHTS: "SCALAR"}
@@ -89,10 +92,7 @@ def load_container(path: str | Path) -> Container:
     # a .gltf is all JSON; a GLB is read whole, then its chunks are copied out (JSON checked below)
     per_byte = limits.JSON_MEMORY_PER_BYTE if suffix == ".gltf" else 2
     limits.check_memory(path, size * per_byte, f"reading this {limits.format_bytes(size)} glTF")
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+    data = limits.read_regular_file(path)
     binary = suffix == ".glb" or (suffix != ".gltf" and data[:4] == GLB_MAGIC)
     if binary:
         json_bytes, bin_chunk = _parse_glb(path, data)
@@ -183,8 +183,14 @@ def resolve_relative_uri(path: Path, uri: str, what: str) -> Path:
         raise InputError(path, f"{what}: URI {uri[:60]!r} is not a relative file name inside the asset's folder")
     if ".." in PurePosixPath(rel).parts:
         raise InputError(path, f"{what}: URI {uri[:60]!r} points outside the asset's folder")
-    base = path.parent.resolve()
-    target = (base / rel).resolve()
+    if len(uri) > MAX_URI_LENGTH:
+        raise InputError(path, f"{what}: URI of {len(uri)} characters is longer than {MAX_URI_LENGTH}")
+    try:
+        base = path.parent.resolve()
+        target = (base / rel).resolve()
+    except (OSError, RuntimeError, ValueError) as e:  # a symlink loop, a name too long for the file system
+        why = "a symlink loop" if isinstance(e, RuntimeError) else (getattr(e, "strerror", None) or str(e))
+        raise InputError(path, f"{what}: URI {uri[:60]!r} cannot be resolved ({why})") from None
     if not target.is_relative_to(base):
         raise InputError(path, f"{what}: URI {uri[:60]!r} resolves outside the asset's folder")
     return target
@@ -228,20 +234,22 @@ def _load_buffers(path: Path, doc: dict, bin_chunk: bytes | None) -> list[bytes 
             data = decode_data_uri(path, uri, what)
         else:
             target = resolve_relative_uri(path, uri, what)
-            if target.is_file():
-                try:
-                    limits.check_file_size(target, f"file {uri[:60]!r}")
-                except InputError as e:
-                    raise InputError(path, f"{what}: {e.problem}") from None
-            try:
-                data = target.read_bytes()
-            except FileNotFoundError:
+            if not target.exists():
                 if is_meshopt_fallback(buffer):  # only loaders without meshopt support need it
                     out.append(None)
                     continue
-                raise InputError(path, f"{what}: file {uri!r} not found beside the asset") from None
-            except OSError as e:
-                raise InputError(path, f"{what}: cannot read {uri!r}: {e.strerror or e}") from None
+                raise InputError(path, f"{what}: file {uri[:60]!r} not found beside the asset")
+            name = f"file {uri[:60]!r}"
+            try:
+                size = limits.check_file_size(target, name)
+                if size < length:
+                    raise InputError(path, f"{what}: byteLength is {length} but only {size} bytes are present")
+                limits.check_memory(path, length, f"reading {what} ({limits.format_bytes(length)})")
+                data = limits.read_regular_file(target, name, length=length)  # only what byteLength declares
+            except InputError as e:
+                if e.path == str(path):
+                    raise
+                raise InputError(path, f"{what}: {e.problem}") from None
         if len(data) < length:
             raise InputError(path, f"{what}: byteLength is {length} but only {len(data)} bytes are present")
         out.append(data[:length] if len(data) > length else data)

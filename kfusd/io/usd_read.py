@@ -23,7 +23,7 @@ from kfusd.errors import InputError
 from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track, checked_prior
 
 try:
-    from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
+    from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdSkel
 except ImportError as exc:  # pragma: no cover - usd-core is a hard dependency
     raise ImportError("kfusd's USD support needs usd-core (pip install usd-core)") from exc
 
@@ -174,24 +174,30 @@ def tf_error_message(exc: BaseException) -> tuple[str, int | None]:
 # --------------------------------------------------------------------------------------------- opening
 
 
-def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
+def open_stage(path: Path, *, allow_outside: bool | None = None) -> tuple[Usd.Stage, list[str]]:
     """Open ``path`` with every payload loaded; InputError on anything USD cannot read. Returns the stage and
-    the notes made from USD's diagnostics while opening."""
+    the notes made from USD's diagnostics while opening.
+
+    Every layer the root reaches (sublayers, references, payloads, value clips, package members) is checked by
+    :func:`preflight_layers` before usd-core opens it: a regular file, within the size limit, a usdz whose
+    members cannot inflate past the limits, and inside the input's folder tree unless ``allow_outside`` (default:
+    the environment variable ``KFUSD_ALLOW_OUTSIDE=1``)."""
     if not path.exists():
         raise InputError(path, "no such file")
     if path.is_dir():
         raise InputError(path, "is a folder, not a USD file")
     if path.suffix.lower() not in USD_SUFFIXES:
         raise InputError(path, f"not a USD file (expected one of {', '.join(USD_SUFFIXES)})")
-    limits.check_file_size(path)  # the root layer or the .usdz package; USD opens the layers it uses itself
-    try:
-        with path.open("rb") as f:
-            head = f.read(16)
-    except OSError as exc:
-        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
+    limits.check_file_size(path)  # the root layer or the .usdz package; the layers it uses: see below
+    head = limits.read_regular_file(path, at_most=16)
     if not head:
         raise InputError(path, "empty file")
+    if allow_outside is None:
+        allow_outside = outside_allowed()
     with captured_stderr() as lines:
+        layers = preflight_layers(path, allow_outside)  # noqa: F841 - keeps the checked layers open for Open
+        if not allow_outside:
+            _CONFINED.add(os.path.realpath(path))
         try:
             stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
         except Tf.ErrorException as exc:
@@ -209,6 +215,178 @@ def open_stage(path: Path) -> tuple[Usd.Stage, list[str]]:
     notes = [n for n in usd_diagnostic_notes(lines) if not any(c[:80] in n for c in composition)]
     notes += [f"USD composition: {c}" for c in dict.fromkeys(composition)]
     return stage, notes
+
+
+ALLOW_OUTSIDE_ENV = "KFUSD_ALLOW_OUTSIDE"
+"""Set to 1 to let a USD input use layers outside its own folder tree (references, sublayers, payloads, clips
+with absolute paths or ``..``); by default they are refused."""
+
+
+def outside_allowed() -> bool:
+    """True when ``KFUSD_ALLOW_OUTSIDE`` is 1/true/yes."""
+    return os.environ.get(ALLOW_OUTSIDE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def _layer_assets(layer: Sdf.Layer) -> list[tuple[str, str]]:
+    """(kind, asset path) of every layer ``layer`` may make USD open: sublayers, references and payloads in every
+    variant, and value-clip layers (template clips are checked after reading, see :func:`check_used_layers`)."""
+    out = [("sublayer", p) for p in layer.subLayerPaths]
+    arcs = set(layer.GetCompositionAssetDependencies()) - set(layer.subLayerPaths)
+    out += [("reference or payload", p) for p in sorted(arcs)]
+
+    def visit(spec_path: Sdf.Path) -> None:
+        if not spec_path.IsPrimPath() and not spec_path.IsPrimVariantSelectionPath():
+            return
+        spec = layer.GetPrimAtPath(spec_path)
+        if spec is None or not spec.HasInfo("clips"):
+            return
+        for clip_set in dict(spec.GetInfo("clips")).values():
+            if not isinstance(clip_set, dict):
+                continue
+            paths = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
+            out.extend(("value clip", str(getattr(a, "path", a))) for a in paths if a)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return [(k, a) for k, a in out if a]
+
+
+def _check_layer_file(source: Path, file: str, where: str, root_dir: str, allow_outside: bool) -> None:
+    """The checks of :func:`preflight_layers` on one file a layer names."""
+    try:
+        st = os.stat(file)
+    except FileNotFoundError:
+        return  # USD reports the missing layer itself (a composition error)
+    except OSError as e:
+        raise InputError(source, f"{where}: cannot be opened ({e.strerror or e})") from None
+    if not allow_outside:
+        real = os.path.realpath(file)
+        if os.path.commonpath([real, root_dir]) != root_dir:
+            raise InputError(
+                source,
+                f"{where} lies outside the input's folder ({real}); set {ALLOW_OUTSIDE_ENV}=1 to allow it",
+            )
+    try:
+        limits.check_regular(file, st, "it")
+    except InputError as e:
+        raise InputError(source, f"{where}: {e.problem}") from None
+    try:
+        limits.check_file_size(file, "the layer")
+    except InputError as e:
+        raise InputError(source, f"{where}: {e.problem}") from None
+    if file.lower().endswith(".usdz"):
+        check_package(source, file, where)
+
+
+def preflight_layers(source: Path, allow_outside: bool) -> list[Sdf.Layer]:
+    """Open, one by one, every layer ``source`` reaches, each only after :func:`_check_layer_file` passed on its
+    file: so that usd-core (which opens layers itself, with blocking reads) never opens a FIFO, a device, a
+    file over the size limit, a zip bomb or (unless ``allow_outside``) a file outside ``source``'s folder tree.
+    Returns the opened layers (keep them alive while the stage opens: USD then finds them in its registry).
+    A layer that fails to open is left to ``Usd.Stage.Open``, which reports it as usual."""
+    root_dir = os.path.realpath(source.parent)
+    if source.suffix.lower() == ".usdz":
+        check_package(source, str(source), "the package")
+    resolver = Ar.GetResolver()
+    opened: list[Sdf.Layer] = []
+    seen: set[str] = set()
+    todo: list[str] = [str(source)]
+    while todo:
+        ident = todo.pop()
+        if ident in seen:
+            continue
+        seen.add(ident)
+        try:
+            layer = Sdf.Layer.FindOrOpen(ident)
+        except Tf.ErrorException:
+            layer = None
+        if layer is None:
+            continue
+        opened.append(layer)
+        for kind, asset in _layer_assets(layer):
+            where = f"{kind} @{asset[:200]}@ (in {Path(layer.realPath or layer.identifier).name})"
+            if asset.startswith("`"):
+                raise InputError(source, f"{where} is a variable expression; kfusd cannot check where it leads")
+            child = Sdf.ComputeAssetPathRelativeToLayer(layer, asset)
+            if not child or child in seen:
+                continue
+            if Ar.IsPackageRelativePath(child):
+                outer = Ar.SplitPackageRelativePathOuter(child)[0]
+                outer_file = str(resolver.Resolve(outer)) or outer
+                if not Ar.IsPackageRelativePath(outer_file):
+                    _check_layer_file(source, outer_file, where, root_dir, allow_outside)
+                todo.append(child)
+                continue
+            file = Sdf.Layer.SplitIdentifier(str(resolver.Resolve(child)) or child)[0]
+            _check_layer_file(source, file, where, root_dir, allow_outside)
+            todo.append(child)
+    return opened
+
+
+_CONFINED: set[str] = set()
+"""Real paths of the root layers :func:`open_stage` opened confined to their folder: :func:`read_stage` checks
+their used layers again after reading (value clips open lazily)."""
+
+
+def check_used_layers(stage: Usd.Stage, source: Path, allow_outside: bool | None = None) -> None:
+    """After reading: every layer the stage used (template value clips included, which USD opens lazily) lies in
+    ``source``'s folder tree unless allowed (InputError otherwise, before anything is written)."""
+    if allow_outside is None:
+        allow_outside = outside_allowed()
+    if allow_outside:
+        return
+    root_dir = os.path.realpath(source.parent)
+    for layer in stage.GetUsedLayers():
+        if layer.anonymous:
+            continue
+        file = layer.realPath
+        if Ar.IsPackageRelativePath(layer.identifier):
+            file = Ar.SplitPackageRelativePathOuter(layer.identifier)[0]
+        if not file:
+            continue
+        real = os.path.realpath(file)
+        if os.path.commonpath([real, root_dir]) != root_dir:
+            raise InputError(
+                source, f"layer {real} lies outside the input's folder; set {ALLOW_OUTSIDE_ENV}=1 to allow it"
+            )
+
+
+MAX_ZIP_RATIO = 100
+"""Largest inflated / compressed size of a compressed usdz member kfusd accepts (ordinary data deflates 2-10x;
+a zip bomb ~1000x). usdz members should be stored anyway."""
+
+
+def check_package(source: Path, file: str, where: str) -> None:
+    """InputError unless every member of the zip ``file`` is within the limits before anything inflates it: the
+    declared sizes together within :func:`kfusd.limits.max_input_bytes` and the memory budget, each stored
+    member's data inside the file, each compressed member's ratio within :data:`MAX_ZIP_RATIO`."""
+    try:
+        with zipfile.ZipFile(file) as z:
+            infos = z.infolist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return  # not a zip: USD says why
+    size = os.stat(file).st_size
+    total = 0
+    for info in infos:
+        name = f"{where}: member {info.filename[:100]!r}"
+        if info.compress_type == zipfile.ZIP_STORED:
+            if info.file_size != info.compress_size or info.header_offset + info.compress_size > size:
+                raise InputError(
+                    source, f"{name} declares {info.file_size} bytes that the {size}-byte package does not hold"
+                )
+        elif info.file_size > MAX_ZIP_RATIO * max(info.compress_size, 1):
+            raise InputError(
+                source,
+                f"{name} inflates {info.compress_size} bytes to {info.file_size} "
+                f"(over {MAX_ZIP_RATIO}x: a zip bomb?; usdz members should be stored uncompressed)",
+            )
+        total += info.file_size
+    if total > limits.max_input_bytes():
+        raise InputError(
+            source,
+            f"{where}: members add up to {limits.format_bytes(total)}; kfusd reads files up to "
+            f"{limits.format_bytes(limits.max_input_bytes())} (set KFUSD_MAX_INPUT_BYTES)",
+        )
+    limits.check_memory(source, total, f"{where}: its members ({limits.format_bytes(total)})")
 
 
 def _usdz_problem(path: Path) -> str | None:
@@ -321,6 +499,8 @@ def read_stage(stage: Usd.Stage, source: Path) -> ReadResult:
     for prim in anims:
         clip = _read_animation(prim, bound.get(prim.GetPath(), []), source, tcps, meters, up, notes, result)
         result.animations.clips.append(clip)
+    if os.path.realpath(source) in _CONFINED:
+        check_used_layers(stage, source, allow_outside=False)
     return result
 
 
