@@ -132,3 +132,64 @@ def test_a_device_inside_the_folder_as_a_usd_layer_is_refused(tmp_path: Path) ->
     assert "@./zero.usda@" in line, line
     line = _no_hang("compress", _usd_with_arc(tmp_path, "reference", "./zero.usda"), cwd=tmp_path, env={ALLOW: "1"})
     assert "character device" in line, line
+
+
+# --------------------------------------------------------------------------------------------- 19.8 outside
+
+
+@pytest.fixture
+def outside_layer(tmp_path: Path) -> tuple[Path, Path]:
+    """(the input's folder, a real animation layer outside it)."""
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "shot").mkdir()
+    return tmp_path / "shot", _usd_character(tmp_path / "elsewhere" / "anim.usda")
+
+
+@pytest.mark.parametrize("arc", ["sublayer", "reference", "payload", "variant"])
+@pytest.mark.parametrize("how", ["absolute", "dotdot", "symlink"])
+def test_a_usd_layer_outside_the_input_folder_is_refused_by_default(
+    outside_layer: tuple[Path, Path], arc: str, how: str
+) -> None:
+    """It used to be read, and its thinned copy written into the output folder."""
+    folder, anim = outside_layer
+    if how == "absolute":
+        target = str(anim)
+    elif how == "dotdot":
+        target = "../elsewhere/anim.usda"
+    else:
+        os.symlink(anim, folder / "link.usda")
+        target = "./link.usda"
+    name = _usd_with_arc(folder, arc, target)
+    before, outside_before = tree(folder), tree(anim.parent)
+    line = refused(folder, name, "outside the input's folder", f"@{target}@", ALLOW)
+    assert tree(folder) == before and tree(anim.parent) == outside_before, line
+
+
+def test_kfusd_allow_outside_lets_a_usd_input_use_outside_layers(outside_layer: tuple[Path, Path]) -> None:
+    folder, anim = outside_layer
+    name = _usd_with_arc(folder, "sublayer", str(anim))
+    proc = kfusd("compress", name, cwd=folder, env={ALLOW: "1"})
+    assert proc.returncode == 0, proc.stderr
+    assert (folder / "shot.kf.usda").is_file() and (folder / "anim.kf.usda").is_file()
+    assert not (anim.parent / "anim.kf.usda").exists()
+
+
+def test_layers_in_subfolders_of_the_input_folder_are_fine(tmp_path: Path) -> None:
+    (tmp_path / "anim").mkdir()
+    _usd_character(tmp_path / "anim" / "walk.usda")
+    name = _usd_with_arc(tmp_path, "sublayer", "./anim/walk.usda")
+    proc = kfusd("compress", name, "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_api_keyword_overrides_the_environment(outside_layer: tuple[Path, Path], monkeypatch) -> None:
+    from kfusd.errors import InputError
+    from kfusd.io.usd_read import open_stage
+
+    folder, anim = outside_layer
+    name = _usd_with_arc(folder, "reference", str(anim))
+    monkeypatch.delenv(ALLOW, raising=False)
+    with pytest.raises(InputError, match="outside the input's folder"):
+        open_stage(folder / name)
+    stage, _ = open_stage(folder / name, allow_outside=True)
+    assert stage.GetPrimAtPath("/Prop")
