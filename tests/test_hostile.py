@@ -10,8 +10,17 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
-from robustness_helpers import MEMORY_LIMIT_BYTES, assert_one_line_error, kfusd, small_gltf_doc, tree, write_gltf
+from robustness_helpers import (
+    MEMORY_LIMIT_BYTES,
+    assert_one_line_error,
+    glb_bytes,
+    kfusd,
+    small_gltf_doc,
+    tree,
+    write_gltf,
+)
 from test_bad_input import _usd_character, refused
 
 ALLOW = "KFUSD_ALLOW_OUTSIDE"
@@ -193,3 +202,137 @@ def test_api_keyword_overrides_the_environment(outside_layer: tuple[Path, Path],
         open_stage(folder / name)
     stage, _ = open_stage(folder / name, allow_outside=True)
     assert stage.GetPrimAtPath("/Prop")
+
+
+# --------------------------------------------------------------------------------------------- 19.4 memory
+
+
+def test_a_bin_much_longer_than_its_byte_length_is_read_only_as_far_as_declared(tmp_path: Path) -> None:
+    """The whole .bin used to be read whatever byteLength said (2.1 GB for a 1.8 KB buffer). A 3 GiB sparse
+    .bin behind a small byteLength now reads in a process limited to 1 GiB of address space."""
+    doc, blob = small_gltf_doc()
+    write_gltf(tmp_path / "scene.gltf", doc, blob)
+    with (tmp_path / "scene.bin").open("r+b") as f:
+        f.truncate(3 * 2**30)
+    proc = kfusd("compress", "scene.gltf", "--dry-run", cwd=tmp_path, memory_limit=MEMORY_LIMIT_BYTES)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_bin_shorter_than_its_byte_length_is_refused(tmp_path: Path) -> None:
+    doc, blob = small_gltf_doc()
+    write_gltf(tmp_path / "scene.gltf", doc, blob)
+    (tmp_path / "scene.bin").write_bytes(bytes(blob)[:-8])
+    refused(tmp_path, "scene.gltf", "buffer 0", f"byteLength is {len(blob)}")
+
+
+def _shared_accessor_gltf(path: Path, samplers: int, keys: int, own_outputs: bool = False) -> Path:
+    """``samplers`` translation samplers on one node's children; all share one ``keys``-key time accessor and
+    (unless ``own_outputs``: each its own, zero-filled, so the file stays small) one output accessor."""
+    times = (np.arange(keys) / 30.0).astype("<f4")
+    values = np.zeros((keys, 3), "<f4")
+    values[:, 0] = np.sin(np.arange(keys) / 7.0)
+    blob = times.tobytes() + values.tobytes()
+    accessors = [
+        {
+            "bufferView": 0,
+            "componentType": 5126,
+            "count": keys,
+            "type": "SCALAR",
+            "min": [0.0],
+            "max": [float(times[-1])],
+        },
+        {"bufferView": 1, "componentType": 5126, "count": keys, "type": "VEC3"},
+    ]
+    outputs = []
+    for _ in range(samplers):
+        if own_outputs:
+            accessors.append({"componentType": 5126, "count": keys, "type": "VEC3"})  # no bufferView: all zeros
+            outputs.append(len(accessors) - 1)
+        else:
+            outputs.append(1)
+    doc = {
+        "asset": {"version": "2.0"},
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "root", "children": list(range(1, samplers + 1))}]
+        + [{"name": f"n{i}"} for i in range(samplers)],
+        "accessors": accessors,
+        "bufferViews": [
+            {"buffer": 0, "byteLength": len(times.tobytes())},
+            {"buffer": 0, "byteOffset": len(times.tobytes()), "byteLength": len(values.tobytes())},
+        ],
+        "animations": [
+            {
+                "samplers": [{"input": 0, "output": o} for o in outputs],
+                "channels": [{"sampler": s, "target": {"node": s + 1, "path": "translation"}} for s in range(samplers)],
+            }
+        ],
+    }
+    path.write_bytes(glb_bytes(doc, blob))
+    return path
+
+
+def test_samplers_sharing_one_accessor_decode_it_once(tmp_path: Path) -> None:
+    """300 samplers sharing one 1M-key accessor reached 3.7 GB: each decoded its own copy. Scaled down: 300
+    samplers sharing a 50k-key accessor (0.8 MB of data) read in a process limited to 1 GiB (before: 1.4 GB
+    of decoded copies). (Clip.sample_times still concatenates every track's times: core, see the report.)"""
+    _shared_accessor_gltf(tmp_path / "shared.glb", samplers=300, keys=50_000)
+    proc = kfusd("inspect", "shared.glb", cwd=tmp_path, memory_limit=MEMORY_LIMIT_BYTES)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_accessor_memory_budget_is_cumulative_over_the_document(tmp_path: Path) -> None:
+    """Ten outputs of 1M keys each (72 MB planned each, all zeros: the file is 16 MB) pass a 300 MB budget one by
+    one, not together."""
+    _shared_accessor_gltf(tmp_path / "many.glb", samplers=10, keys=1_000_000, own_outputs=True)
+    before = tree(tmp_path)
+    proc = kfusd("inspect", "many.glb", cwd=tmp_path, env={"KFUSD_MAX_MEMORY": "300MB"})
+    assert_one_line_error(proc, 2, "many.glb", "needs about", "with the document's other accessors")
+    assert tree(tmp_path) == before
+
+
+def _usdz_with_member(folder: Path, member: bytes, compress: int) -> Path:
+    """A real usdz (its root layer stored first) with one more member ``junk.bin`` stored or deflated."""
+    import zipfile
+
+    layer = _usd_character(folder / "root.usdc").read_bytes()
+    (folder / "root.usdc").unlink()
+    path = folder / "char.usdz"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(zipfile.ZipInfo("root.usdc"), layer, compress_type=zipfile.ZIP_STORED)
+        z.writestr(zipfile.ZipInfo("junk.bin"), member, compress_type=compress)
+    return path
+
+
+def test_a_zip_bomb_member_in_a_usdz_is_refused_before_it_is_inflated(tmp_path: Path) -> None:
+    """A 1 MB usdz with a 1 GiB deflated member USD never reads used 2.2 GB and wrote a 1.07 GB output. Scaled
+    down: 256 MiB of zeros deflated to 256 KB (ratio ~1000), under a 1 GiB address-space limit."""
+    import zipfile
+
+    _usdz_with_member(tmp_path, bytes(256 * 2**20), zipfile.ZIP_DEFLATED)
+    refused(tmp_path, "char.usdz", "junk.bin", "zip bomb", memory_limit=MEMORY_LIMIT_BYTES)
+
+
+def test_a_usdz_member_claiming_more_than_the_package_holds_is_refused(tmp_path: Path) -> None:
+    import zipfile
+
+    path = _usdz_with_member(tmp_path, b"x" * 4096, zipfile.ZIP_STORED)
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo("junk.bin")
+    data = bytearray(path.read_bytes())
+    central = data.rfind(b"PK\x01\x02" + data[data.rfind(b"PK\x01\x02") + 4 : data.rfind(b"PK\x01\x02") + 4])
+    assert central > 0 and info.file_size == 4096
+    at = data.rfind(b"PK\x01\x02")  # the last central directory entry is junk.bin's
+    data[at + 20 : at + 28] = (2**31).to_bytes(4, "little") * 2  # compressed and uncompressed sizes
+    path.write_bytes(bytes(data))
+    refused(tmp_path, "char.usdz", "junk.bin")
+
+
+def test_a_usdz_with_a_modestly_compressed_member_is_still_repackaged(tmp_path: Path) -> None:
+    import zipfile
+
+    text = b"".join(f"line {i} {i * i}\n".encode() for i in range(2000))
+    _usdz_with_member(tmp_path, text, zipfile.ZIP_DEFLATED)
+    proc = kfusd("compress", "char.usdz", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    with zipfile.ZipFile(tmp_path / "char.kf.usdz") as z:
+        assert z.read("junk.bin") == text

@@ -17,6 +17,7 @@ What BVH defines, and how it maps to the model:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,12 +76,12 @@ def _floats(path: Path, toks: list[str], n: int, lineno: int, what: str) -> np.n
     if len(toks) != n:
         raise InputError(path, f"{what} needs {n} numbers, found {len(toks)}", line=lineno)
     try:
-        vals = np.array([float(t) for t in toks])
+        vals = [float(t) for t in toks]
     except ValueError:
         raise InputError(path, f"{what} has a non-numeric value", line=lineno) from None
-    if not np.all(np.isfinite(vals)):
+    if not all(math.isfinite(v) for v in vals):  # plain Python: called once per joint, numpy costs 10x more here
         raise InputError(path, f"{what} has a NaN or infinite value", line=lineno)
-    return vals
+    return np.array(vals)
 
 
 def _parse_hierarchy(src: _Lines) -> tuple[list[_Node], int]:
@@ -127,7 +128,7 @@ def _parse_hierarchy(src: _Lines) -> tuple[list[_Node], int]:
         if toks[0] != "OFFSET":
             raise InputError(path, f"expected OFFSET in {node.name!r}", line=ln)
         node.offset = _floats(path, toks[1:], 3, ln, "OFFSET")
-        if np.abs(node.offset).max() > MAX_COORDINATE:
+        if max(abs(float(v)) for v in node.offset) > MAX_COORDINATE:
             raise InputError(path, f"OFFSET of {node.name!r} is larger than {MAX_COORDINATE:g} units", line=ln)
         if not node.end_site:
             toks, ln = src.next("CHANNELS")
@@ -237,6 +238,11 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
         raise InputError(path, "not a text BVH file (contains NUL bytes)")
     src = _Lines(path, text.splitlines())
     nodes, nchan = _parse_hierarchy(src)
+    seen: set[str] = set()
+    for node in nodes:  # linear, and before the motion: a 60k-joint file with its duplicate at the end took 90 s
+        if node.name in seen:
+            raise InputError(path, f"joint name {node.name!r} is used twice")
+        seen.add(node.name)
     if nchan == 0:
         raise InputError(path, "HIERARCHY declares no channels")
     data, dt = _parse_motion(src, nchan)
@@ -244,11 +250,6 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     times = np.arange(frames, dtype=np.float64) * dt
 
     joints = [Joint(n.name, n.parent, translation=n.offset.copy()) for n in nodes]
-    seen: set[str] = set()
-    for j in joints:  # linear: a 60k-joint file with its duplicate at the end must not take minutes
-        if j.name in seen:
-            raise InputError(path, f"joint name {j.name!r} is used twice")
-        seen.add(j.name)
     notes: list[str] = []
     tracks: list[Track] = []
     for j, node in enumerate(nodes):

@@ -169,15 +169,45 @@ def _read_elements(
     return np.ascontiguousarray(rows).view(dtype).reshape(count, components)
 
 
-def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.ndarray:
-    """Accessor ``index`` as stored: (count, components) of its component dtype, sparse substitution applied."""
+@dataclass
+class DecodeBudget:
+    """The memory the accessor decodings of one document have planned so far, checked **cumulatively**: 300
+    samplers sharing one 1M-key accessor must not pass 300 separate checks (they reached 3.7 GB)."""
+
+    planned: int = 0
+    """Bytes planned so far (:data:`DECODED_BYTES_PER_COMPONENT` per component decoded)."""
+
+    def charge(self, components: int, where: str) -> None:
+        """Add one decoding of ``components`` values; AccessorError when the total would not fit the budget."""
+        self.planned += components * DECODED_BYTES_PER_COMPONENT
+        if self.planned < MEMORY_CHECK_FLOOR:
+            return
+        try:
+            limits.check_memory(
+                None,
+                self.planned,
+                f"decoding {where} ({components} components; {limits.format_bytes(self.planned)} "
+                "with the document's other accessors)",
+            )
+        except InputError as e:
+            raise AccessorError(e.problem) from None
+
+
+def read_accessor_raw(
+    doc: dict, buffers: list[bytes | None], index: int, budget: DecodeBudget | None = None
+) -> np.ndarray:
+    """Accessor ``index`` as stored: (count, components) of its component dtype, sparse substitution applied.
+    ``budget``: charge the decoding to a document's cumulative budget (else it is checked alone)."""
     fmt = accessor_format(doc, index)
     acc = doc["accessors"][index]
     where = f"accessor {index}"
     components = fmt.count * fmt.components
     if acc.get("bufferView") is None and components > MAX_ZERO_FILLED:
         raise AccessorError(f"{where}: count {fmt.count} without a bufferView is implausibly large")
-    _check_decoding_memory(components, where)
+    if budget is None:
+        _check_decoding_memory(components, where)
+    else:
+        budget.charge(components, where)
     if acc.get("bufferView") is not None:
         values = _read_elements(
             doc,

@@ -24,6 +24,7 @@ from kfusd.io.gltf_accessors import (
     MESHOPT,
     AccessorError,
     AccessorFormat,
+    DecodeBudget,
     accessor_format,
     dequantize,
     is_meshopt_fallback,
@@ -288,7 +289,9 @@ def node_forest(path: Path, doc: dict) -> tuple[list[int], list[int]]:
 
 
 def _vector(path: Path, node: dict, index: int, key: str, size: int, default: list[float]) -> np.ndarray:
-    value = node.get(key, default)
+    if key not in node:  # the common case, without numpy's checks (a file may have 100k nodes)
+        return np.array(default, dtype=np.float64)
+    value = node[key]
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -378,6 +381,8 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
 
     clips: list[Clip] = []
     sources: dict[tuple[str, str], ChannelSource] = {}
+    decoder = _Decoder(container)
+    decoded_samplers: dict[tuple, tuple] = {}  # over the document: samplers sharing accessors share arrays
     for a, (anim, clip_name) in enumerate(zip(doc.get("animations") or [], clip_names(doc), strict=True)):
         samplers = anim.get("samplers") or []
         channels = anim.get("channels") or []
@@ -386,7 +391,6 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
         label = f"animation {a}" + (f" ({anim['name']})" if isinstance(anim.get("name"), str) else "")
         tracks: list[Track] = []
         seen_targets: set[tuple[int, str]] = set()
-        decoded_samplers: dict[tuple[int, Kind, int], tuple] = {}
         for c, channel in enumerate(channels):
             if not isinstance(channel, dict):
                 raise InputError(path, f"{label} channel {c} is not an object")
@@ -418,9 +422,9 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
                 components = targets
             else:
                 components = kind.components or 0
-            key = (s, kind, components)
+            key = (*_sampler_key(samplers[s], a, s), kind, components)
             if key not in decoded_samplers:
-                decoded_samplers[key] = _read_sampler(container, a, label, s, kind, components, notes)
+                decoded_samplers[key] = _read_sampler(container, decoder, a, label, s, kind, components, notes)
             interp, times, raw, decoded, storage = decoded_samplers[key]
             track_id = f"anim{a}/ch{c}"
             cubic = interp == Interpolation.CUBICSPLINE
@@ -469,7 +473,35 @@ def _accessor_buffer_views(doc: dict, index: int) -> list[int]:
     return [v for v in views if isinstance(v, int) and 0 <= v < len(doc.get("bufferViews") or [])]
 
 
-def _decode(container: Container, index: int, label: str) -> tuple[AccessorFormat, np.ndarray]:
+def _sampler_key(sampler: object, a: int, s: int) -> tuple:
+    """What a sampler's decoding depends on (its accessors and interpolation), so that samplers naming the same
+    accessors are decoded once; a malformed sampler gets a key of its own (its error is raised when read)."""
+    if isinstance(sampler, dict):
+        parts = (sampler.get("input"), sampler.get("output"), sampler.get("interpolation", "LINEAR"))
+        if all(isinstance(p, (int, str)) and not isinstance(p, bool) for p in parts):
+            return ("shared", *parts)
+    return ("own", a, s)
+
+
+class _Decoder:
+    """Decodes each accessor of a container once, charging every decoding to one cumulative budget."""
+
+    def __init__(self, container: Container) -> None:
+        self.container = container
+        self.budget = DecodeBudget()
+        self.cache: dict[int, tuple[AccessorFormat, np.ndarray]] = {}
+
+    def decode(self, index: object, label: str) -> tuple[AccessorFormat, np.ndarray]:
+        if isinstance(index, int) and not isinstance(index, bool) and index in self.cache:
+            return self.cache[index]
+        result = _decode(self.container, index, label, self.budget)  # type: ignore[arg-type]
+        self.cache[index] = result  # type: ignore[index]
+        return result
+
+
+def _decode(
+    container: Container, index: int, label: str, budget: DecodeBudget | None = None
+) -> tuple[AccessorFormat, np.ndarray]:
     doc = container.doc
     try:
         fmt = accessor_format(doc, index)
@@ -479,13 +511,20 @@ def _decode(container: Container, index: int, label: str) -> tuple[AccessorForma
                     container.path,
                     f"{label}: animation data is {MESHOPT}-compressed (bufferView {bv}); kfusd cannot decode it",
                 )
-        return fmt, read_accessor_raw(doc, container.buffers, index)
+        return fmt, read_accessor_raw(doc, container.buffers, index, budget)
     except AccessorError as e:
         raise InputError(container.path, f"{label}: {e}") from None
 
 
 def _read_sampler(
-    container: Container, a: int, label: str, s: int, kind: Kind, components: int, notes: list[str]
+    container: Container,
+    decoder: _Decoder,
+    a: int,
+    label: str,
+    s: int,
+    kind: Kind,
+    components: int,
+    notes: list[str],
 ) -> tuple[Interpolation, np.ndarray, np.ndarray, np.ndarray, Storage]:
     path = container.path
     sampler = container.doc["animations"][a]["samplers"][s]
@@ -497,7 +536,7 @@ def _read_sampler(
         interp = Interpolation(interp_name)
     except ValueError:
         raise InputError(path, f"{where}: unknown interpolation {interp_name!r}") from None
-    in_fmt, times_raw = _decode(container, sampler.get("input"), f"{where} input")
+    in_fmt, times_raw = decoder.decode(sampler.get("input"), f"{where} input")
     if in_fmt.type != "SCALAR" or in_fmt.component_type != FLOAT:
         raise InputError(path, f"{where}: input accessor must be SCALAR float, got {_storage_name(in_fmt)}")
     times = dequantize(times_raw[:, 0], False)
@@ -520,7 +559,7 @@ def _read_sampler(
             path,
             f"{where}: output has {out_fmt.count} elements, expected {len(times)} keys x {elements_per_key}",
         )
-    _, raw = _decode(container, sampler["output"], f"{where} output")
+    _, raw = decoder.decode(sampler["output"], f"{where} output")
     raw = raw.reshape(len(times), per_key, components)
     decoded = dequantize(raw, out_fmt.normalized)
     if not np.all(np.isfinite(decoded)):

@@ -7,7 +7,7 @@ import os
 import struct
 import tempfile
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -533,8 +533,9 @@ def _write_package(root: Sdf.Layer, the_plan: Plan, tmp: Path) -> None:
         for ident, inner in the_plan.members.items():
             src = Sdf.Layer.Find(ident)
             replaced[inner] = _export_member(src, inner, the_plan.layer_edits.get(ident, []), Path(work))
-        entries = [(i, replaced[i.filename] if i.filename in replaced else zin.read(i)) for i in infos]
-    _write_zip(tmp, entries)
+        # one member in memory at a time (not the whole package); members are size-checked before (preflight)
+        entries = ((i, replaced[i.filename] if i.filename in replaced else zin.read(i)) for i in infos)
+        _write_zip(tmp, entries)
 
 
 def _export_member(src: Sdf.Layer, name: str, edits: list[Edit], work: Path) -> bytes:
@@ -543,7 +544,7 @@ def _export_member(src: Sdf.Layer, name: str, edits: list[Edit], work: Path) -> 
     return out.read_bytes()
 
 
-def _write_zip(dest: Path, entries: list[tuple[zipfile.ZipInfo, bytes]]) -> None:
+def _write_zip(dest: Path, entries: Iterable[tuple[zipfile.ZipInfo, bytes]]) -> None:
     """An uncompressed zip whose file data start on 64-byte boundaries (the usdz rules), deterministic."""
     with zipfile.ZipFile(dest, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
         for src_info, data in entries:
