@@ -273,10 +273,10 @@ def _shared_accessor_gltf(path: Path, samplers: int, keys: int, own_outputs: boo
 
 def test_samplers_sharing_one_accessor_decode_it_once(tmp_path: Path) -> None:
     """300 samplers sharing one 1M-key accessor reached 3.7 GB: each decoded its own copy. Scaled down: 300
-    samplers sharing a 50k-key accessor (0.8 MB of data) read in a process limited to 1 GiB (before: 1.4 GB
-    of decoded copies). (Clip.sample_times still concatenates every track's times: core, see the report.)"""
-    _shared_accessor_gltf(tmp_path / "shared.glb", samplers=300, keys=50_000)
-    proc = kfusd("inspect", "shared.glb", cwd=tmp_path, memory_limit=MEMORY_LIMIT_BYTES)
+    samplers sharing a 100k-key accessor (1.6 MB of data) read in a process limited to 1.5 GiB (measured: 0.57 GB
+    peak RSS; before: out of memory). What is left is Clip.sample_times concatenating every track's times (core)."""
+    _shared_accessor_gltf(tmp_path / "shared.glb", samplers=300, keys=100_000)
+    proc = kfusd("inspect", "shared.glb", cwd=tmp_path, memory_limit=3 * 2**29)
     assert proc.returncode == 0, proc.stderr
 
 
