@@ -148,8 +148,12 @@ def test_web_outputs_validate_and_are_smaller(outputs: dict[str, Path], node_mod
 def test_three_js_plays_web_outputs_within_the_bound(
     outputs: dict[str, Path], cesium: Path, node_modules: Path, tmp_path: Path, name: str
 ) -> None:
+    """three.js plays each output within the bound, and the error the output records (``extras.kfusd.error_m``:
+    reduction plus the writer's measured quantization deviation) is never below what three.js shows on joints."""
     original = GltfDocument.open(cesium)
-    assert three_error_m(node_modules, original, outputs[name], tmp_path) <= BOUND_M
+    shown = three_error_m(node_modules, original, outputs[name], tmp_path)
+    assert shown <= BOUND_M
+    assert GltfDocument.open(outputs[name]).animations.clips[0].prior["error_m"] >= shown
 
 
 @pytest.mark.node
