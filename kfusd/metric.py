@@ -273,6 +273,12 @@ class ErrorMeter:
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
         self._pair_reach: list[np.ndarray] | None = None
         self._subtrees = subtrees(self.parents)
+        self._subtree_index: list[slice | np.ndarray] = [
+            slice(int(sub[0]), int(sub[-1]) + 1) if int(sub[-1]) - int(sub[0]) + 1 == len(sub) else sub
+            for sub in self._subtrees
+        ]
+        """Each subtree as a slice where its joints are contiguous (depth-first joint orders: always), else its
+        index array: slices index without gathering (deep chains)."""
         self._kinds = {t.id: t.kind for t in original.tracks}
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
@@ -317,7 +323,7 @@ class ErrorMeter:
                 for k in range(3):
                     if np.any(pts_local[:, :, k] != 0.0):
                         pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
-                for k, sub in enumerate(subs):
+                for k, sub in enumerate(self._subtree_index):
                     rel = pts[sub] - X[k, None, None]
                     dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[sub]  # (len(sub), P)
                     far = np.max(dist, axis=1, initial=0.0) * self.meters_per_unit
@@ -375,7 +381,7 @@ class ErrorMeter:
             (chord if t.kind == Kind.ROTATION else shift)[t.joint] = dev
         pair = self.pair_reach_m
         bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
-        for k, sub in enumerate(self._subtrees):
+        for k, sub in enumerate(self._subtree_index):
             bound[sub] += pair[k][:, None] * chord[k] + shift[k]
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
