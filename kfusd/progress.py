@@ -1,11 +1,13 @@
-"""A dependency-free progress bar on stderr, for long files and batches, shown on a terminal only.
+"""Progress on stderr, for long files and batches, shown on a terminal only; drawn by ``tqdm``.
 
     for job in progress(jobs, total=len(jobs), label="compress", enabled=not args.quiet,
                         describe=lambda job: job.path.name):
         run(job)
 
-draws ``compress [########................] 3/10  30% 0:42 left  cmu_01_03.bvh 12s`` and keeps the last part
-(the item being worked on and for how long) ticking while one long file is processed.
+A batch draws ``compress  30%|###       | 3/10 [00:42<01:38] cmu_01_03.bvh: reduce 12s``; a single file draws no
+count (no ``0/1 0%``) but the stage it is in: ``compress cmu_01_03.bvh: reduce 12s``. The pipeline names its
+stages with :func:`stage` (``read``, ``reduce``, ``verify``, ``write``); the line keeps ticking while one long
+stage runs.
 
 - Drawn only when ``enabled`` and stderr is a terminal: never in logs, pipes, CI or under ``--quiet``.
 - Written to a duplicate of the terminal's file descriptor, taken when the bar starts, so code that redirects
@@ -16,6 +18,7 @@ draws ``compress [########................] 3/10  30% 0:42 left  cmu_01_03.bvh 1
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import sys
@@ -24,11 +27,18 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import IO, Any, TypeVar
 
+from tqdm import tqdm
+
 T = TypeVar("T")
 
-_BAR_MIN, _BAR_MAX = 10, 30
 TICK_SECONDS = 0.5
-"""How often the bar is redrawn while an item takes long."""
+"""How often the line is redrawn while an item takes long."""
+
+STAGES = ("read", "reduce", "verify", "write")
+"""The stages of one file, in order, as :func:`stage` names them."""
+
+_active: list[ProgressBar] = []
+"""The bars drawing now (innermost last); :func:`stage` reports to the last one."""
 
 
 def should_show(enabled: bool = True, stream: IO[str] | None = None) -> bool:
@@ -47,32 +57,17 @@ def _fmt_seconds(s: float) -> str:
     return f"{s // 60}:{s % 60:02d}" if s >= 60 else f"{s}s"
 
 
-def render(
-    done: int, total: int | None, label: str, elapsed: float, width: int, current: str = "", current_s: float = 0.0
-) -> str:
-    """One line of the bar, at most ``width`` characters:
-    ``label [#####.....] 3/10  30% 4s left  item 2s`` (without a total: ``label 3 done 12s  item 2s``)."""
-    head = f"{label} " if label else ""
-    item = f"  {current} {_fmt_seconds(current_s)}" if current else ""
-    if total:
-        frac = min(max(done / total, 0.0), 1.0)
-        tail = f" {done}/{total} {100 * frac:3.0f}%"
-        if 0 < done < total and elapsed > 0:
-            tail += f" {_fmt_seconds(elapsed * (total - done) / done)} left"
-        n = min(_BAR_MAX, width - len(head) - len(tail) - 2)
-        if n >= _BAR_MIN:
-            filled = int(frac * n)
-            line = f"{head}[{'#' * filled}{'.' * (n - filled)}]{tail}"
-        else:
-            line = f"{head.rstrip()}{tail}"
-    else:
-        line = f"{head}{done} done {_fmt_seconds(elapsed)}"
-    return (line + item)[: max(width, 1)]
+def stage(name: str) -> None:
+    """Say which stage of the current item is running (``read``, ``reduce``, ``verify``, ``write``); shown on the
+    active bar, if any (none off a terminal: then this costs nothing)."""
+    if _active:
+        _active[-1].set_stage(name)
 
 
 class ProgressBar:
     """A bar advanced by hand (``start_item`` / ``update``); ``close`` it (or use it as a context manager).
-    Draws nothing unless ``enabled`` and stderr (or the given ``stream``) is a terminal."""
+    Draws nothing unless ``enabled`` and stderr (or the given ``stream``) is a terminal. With ``total`` 1 it shows
+    the item and its stage instead of a count."""
 
     def __init__(
         self,
@@ -86,21 +81,34 @@ class ProgressBar:
         self.label = label
         self.done = 0
         self.current = ""
+        self.stage = ""
         self.active = should_show(enabled, stream)
         self._own_stream = False
         self.stream: IO[str] | None = None
-        if self.active:
-            self.stream, self._own_stream = self._open(stream)
-        self._start = self._item_start = time.monotonic()
-        self._drawn = 0
+        self._bar: tqdm | None = None
+        self._item_start = self._stage_start = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        if self.active:
-            self._draw()
-            if tick > 0:
-                self._thread = threading.Thread(target=self._ticker, args=(tick,), name="kfusd-progress", daemon=True)
-                self._thread.start()
+        if not self.active:
+            return
+        self.stream, self._own_stream = self._open(stream)
+        single = total is not None and total <= 1
+        self._bar = tqdm(
+            total=None if single else total,
+            desc=label,
+            file=self.stream,
+            leave=False,
+            ncols=max(40, shutil.get_terminal_size((80, 24)).columns - 1),
+            mininterval=0,
+            bar_format="{desc}{postfix}"
+            if single
+            else "{desc} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}]{postfix}",
+        )
+        _active.append(self)
+        if tick > 0:
+            self._thread = threading.Thread(target=self._ticker, args=(tick,), name="kfusd-progress", daemon=True)
+            self._thread.start()
 
     @staticmethod
     def _open(stream: IO[str] | None) -> tuple[IO[str], bool]:
@@ -117,34 +125,44 @@ class ProgressBar:
         while not self._stop.wait(tick):
             self._draw()
 
+    def _postfix(self) -> str:
+        if not self.current:
+            return ""
+        now = time.monotonic()
+        where = f"{self.current}: {self.stage}" if self.stage else self.current
+        return f" {where} {_fmt_seconds(now - (self._stage_start if self.stage else self._item_start))}"
+
     def _draw(self) -> None:
         with self._lock:
-            if not self.active or self.stream is None:
+            if self._bar is None:
                 return
-            now = time.monotonic()
-            width = max(20, shutil.get_terminal_size((80, 24)).columns - 1)
-            line = render(
-                self.done, self.total, self.label, now - self._start, width, self.current, now - self._item_start
-            )
-            pad = " " * max(0, self._drawn - len(line))
             try:
-                self.stream.write("\r" + line + pad)
-                self.stream.flush()
+                self._bar.set_postfix_str(self._postfix(), refresh=False)
+                self._bar.refresh()
             except (OSError, ValueError):
                 self.active = False
-                return
-            self._drawn = len(line)
+                self._bar = None
 
     def start_item(self, name: str) -> None:
         """Name the item now being worked on (shown with its elapsed time)."""
         self.current = name
+        self.stage = ""
         self._item_start = time.monotonic()
+        self._draw()
+
+    def set_stage(self, name: str) -> None:
+        """Name the stage of the current item (see :func:`stage`)."""
+        self.stage = name
+        self._stage_start = time.monotonic()
         self._draw()
 
     def update(self, n: int = 1) -> None:
         """Advance by ``n`` finished items."""
         self.done += n
-        self.current = ""
+        self.current = self.stage = ""
+        with self._lock:
+            if self._bar is not None and self._bar.total is not None:
+                self._bar.update(n)
         self._draw()
 
     def close(self) -> None:
@@ -154,14 +172,13 @@ class ProgressBar:
             self._thread.join()
             self._thread = None
         with self._lock:
-            if self.active and self.stream is not None and self._drawn:
-                try:
-                    self.stream.write("\r" + " " * self._drawn + "\r")
-                    self.stream.flush()
-                except (OSError, ValueError):
-                    pass
+            if self._bar is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    self._bar.close()  # leave=False: erases its line
+                self._bar = None
+            if self in _active:
+                _active.remove(self)
             self.active = False
-            self._drawn = 0
             if self._own_stream and self.stream is not None:
                 self.stream.close()
             self.stream = None

@@ -425,3 +425,41 @@ def test_paper_table_has_a_legend_and_averages_moving_joints(tmp_path: Path) -> 
     assert paper["average_all"]["F"] == pytest.approx(240)
     shown = run("report", "r.json", cwd=tmp_path)
     assert shown.returncode == 0 and "All joints" in shown.stdout and "(still)" in shown.stdout
+
+
+# ------------------------------------------------------------------------------------------------ 14.13 progress
+
+
+def test_progress_on_a_single_file_shows_the_file_not_0_of_1(walk: Path, tmp_path: Path) -> None:
+    """The real CLI on a pseudo-terminal: one file draws its name and time (and its stage), never ``0/1 0%``."""
+    import pty
+    import select
+
+    master, slave = pty.openpty()
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kfusd", "compress", walk.name],
+        cwd=tmp_path,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=slave,
+    )
+    os.close(slave)
+    out = b""
+    while True:
+        ready, _, _ = select.select([master], [], [], 60)
+        if not ready:
+            break
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.close(master)
+    assert proc.wait(timeout=60) == 0
+    text = out.decode(errors="replace")
+    assert "walk.usda" in text and "keys" in text
+    assert "0/1" not in text and " 0%" not in text

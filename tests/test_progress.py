@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from kfusd.progress import ProgressBar, progress, render, should_show
+from kfusd.progress import ProgressBar, progress, should_show, stage
 
 
 def read_all(fd: int) -> str:
@@ -27,11 +27,22 @@ def read_all(fd: int) -> str:
     return b"".join(chunks).decode()
 
 
-def test_render_line() -> None:
-    line = render(3, 10, "compress", elapsed=6.0, width=80, current="walk.bvh", current_s=2.0)
-    assert line.startswith("compress [") and " 3/10  30% 14s left  walk.bvh 2s" in line
-    assert len(render(5, 10, "x" * 200, 1.0, width=40)) <= 40
-    assert render(4, None, "files", 65.0, 80) == "files 4 done 1:05"
+def test_a_single_file_shows_its_stages_not_a_count() -> None:
+    """One file: no ``0/1 0%`` but the item and the stage it is in (issue 14.13)."""
+    master, slave = pty.openpty()
+    with os.fdopen(slave, "w") as tty:
+        for _ in progress(["walk.usda"], label="compress", stream=tty, describe=str, tick=0):
+            stage("reduce")
+            stage("write")
+        tty.flush()
+        out = read_all(master)
+    os.close(master)
+    assert "walk.usda: reduce" in out and "walk.usda: write" in out
+    assert "0/1" not in out and "%" not in out
+
+
+def test_stage_without_a_bar_does_nothing() -> None:
+    stage("read")  # off a terminal: no bar, no error
 
 
 def test_no_bar_off_a_terminal_or_when_disabled() -> None:
@@ -56,7 +67,7 @@ def test_bar_on_a_terminal_counts_and_is_erased() -> None:
         out = read_all(master)
     os.close(master)
     assert items == ["a.usda", "b.glb"]
-    assert "compress [" in out and "0/2" in out and "2/2 100%" in out and "a.usda" in out and "b.glb" in out
+    assert "compress" in out and "0/2" in out and "2/2" in out and "100%" in out and "a.usda" in out and "b.glb" in out
     last = out.rsplit("\r", 2)
     assert last[-1] == "" and last[-2].strip() == ""  # ends with the bar erased
 
