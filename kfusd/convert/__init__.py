@@ -38,10 +38,10 @@ from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
 from kfusd.convert.to_usd import USD_EXTENSIONS, time_codes, write_usd
-from kfusd.metric import measure
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
+from kfusd.metric import measure
 from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
