@@ -35,7 +35,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
      pass. Measured on the default files: ``--dense 256`` or ``--stop 16`` change no count; ``--free 0``
      changes none on CesiumMan, Fox and CMU's channels but its two constant-finger ones (there it takes a
      minute each and finds 7 keys, not 3: its probes above 64 are spaced in keys, not in candidates).
-   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``Planner``,
+   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/planner.py`` (``Planner``,
      ``select_keys`` at multiplier levels m = 2^(k/8) on kfusd's per-track base tolerances at E) searched for
      that one group alone: gallop up from m = 1 by doublings while the alone clip verifies, then bisect; the
      fewest keys of any verified level. It shows what kfusd's uniform local tolerance leaves against the

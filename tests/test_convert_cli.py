@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.convert import GltfFile, describe, validate_gltf
 from pxr import Usd, UsdGeom, UsdSkel
-from test_convert_support import GltfFile, describe, validate_gltf
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
@@ -371,7 +371,7 @@ def test_check_of_a_thinned_conversion_reports_the_error_compress_measured(sampl
 
 
 def test_check_against_another_clip_fails_in_one_line(sample_inputs, tmp_path):
-    from test_convert_support import make_bvh
+    from builders.convert import make_bvh
 
     (tmp_path / "other.bvh").write_text(make_bvh())
     assert kfusd("convert", sample_inputs[".bvh"], "out.glb", cwd=tmp_path).returncode == 0

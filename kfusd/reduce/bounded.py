@@ -1,13 +1,13 @@
 """kfusd's default reduction: the fewest keys whose playback stays within a world-space error bound.
 
-The algorithm (see also :mod:`kfusd.reduce.budget` and :mod:`kfusd.reduce.selection`):
+The algorithm (the flow and its files: docs/architecture.md, "The reduction core"):
 
 1. Measure the original once (:class:`kfusd.metric.ErrorMeter`: world transforms of every joint at every
    sample time) and share the bound out over the tracks (:func:`~kfusd.reduce.budget.track_tolerances`):
    a base tolerance per track, in its own units, from each joint's reach and chain length.
 2. For every key-sharing group, compute once the prefix reach of every key at every multiplier level
-   ``m = 2^(k/8)`` (:func:`~kfusd.reduce.selection.compute_reach`); the selection at a level is then the
-   fewest-keys path over the group's keys (:func:`~kfusd.reduce.selection.select_keys`), one key set for all
+   ``m = 2^(k/8)`` (:func:`~kfusd.reduce.reach.compute_reach`); the selection at a level is then the
+   fewest-keys path over the group's keys (:func:`~kfusd.reduce.path.select_keys`), one key set for all
    members of the group.
 3. Optional refit (``refit=True``; off by default): with the key times fixed, each LINEAR (CUBICSPLINE)
    track's key values (and tangents) are refit to every original sample -- least squares, one Lawson step
