@@ -24,6 +24,7 @@ relative is reported as rounding, not as a failure). Exit 1 on any failure.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -73,6 +74,10 @@ RUNS: dict[str, dict[str, Any]] = {
 }
 
 
+EXPLICIT_OFF: dict[str, Any] = {"max_error_share": None, "virtual_distance_share": None}
+"""Options added after abb0e7d that would change its results, set to what abb0e7d did (absolute lengths only)."""
+
+
 def corpus_files(only: list[str] | None = None) -> list[tuple[str, Path]]:
     """(name, path): every animated corpus file and sample, sorted; ``name`` is relative (corpus/..., samples/...)."""
     found: list[tuple[str, Path]] = []
@@ -92,7 +97,9 @@ def _options(run: str) -> Any:
         from kfusd.options import CompressOptions  # type: ignore[attr-defined]
     except ImportError:
         from kfusd.compress import CompressOptions
-    return CompressOptions(bvh_units="auto", **RUNS[run])
+    fields = {f.name for f in dataclasses.fields(CompressOptions)}
+    explicit = {k: v for k, v in EXPLICIT_OFF.items() if k in fields}  # options added since abb0e7d, turned off
+    return CompressOptions(bvh_units="auto", **RUNS[run], **explicit)
 
 
 def _destinations(path: Path, folder: Path) -> list[Path]:
