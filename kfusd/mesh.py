@@ -509,3 +509,29 @@ def morph_uniform_scales(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int | st
         total = float((lengths[driven].sum(axis=0) * per_vertex).max(initial=0.0)) * mesh_set.meters_per_unit
         out[morph.channel] = max(out.get(morph.channel, 0.0), total)
     return out
+
+
+def mesh_point_set(mesh_set: MeshSet, clip: Clip, max_points: int = DEFAULT_MAX_POINTS):
+    """The mesh bound of one clip as the metric's seam takes it (:class:`kfusd.points.PointSet`, label "mesh"):
+    :func:`point_arrays` (joint origins and hull points in joint-local units, weights 1, morph metres per unit
+    weight by weights-track id). Pass it as ``points`` to :func:`kfusd.reduce.bounded.reduce_bounded` or
+    :class:`kfusd.metric.ErrorMeter`; keep their default where ``mesh_set`` has no meshes or is incomplete."""
+    from kfusd.points import PointSet
+
+    local, weight, morph = point_arrays(mesh_set, clip, max_points)
+    return PointSet(local, weight, morph, label="mesh")
+
+
+def mesh_weight_bound(mesh_set: MeshSet, clip: Clip, max_error_m: float) -> float | None:
+    """The weight error that keeps every morphed vertex of ``clip`` within ``max_error_m`` metres when every
+    component of every weights track errs by at most it: ``max_error_m`` over the largest
+    :func:`morph_uniform_scales` of the channels the clip animates. None when the clip animates no morph."""
+    uniform = morph_uniform_scales(mesh_set, clip.skeleton)
+    scales = [
+        uniform[key]
+        for track in clip.tracks
+        if track.kind == Kind.WEIGHTS
+        for key in ((track.id,) if track.id in uniform else (track.joint,))
+        if key in uniform and uniform[key] > 0
+    ]
+    return max_error_m / max(scales) if scales else None

@@ -141,3 +141,61 @@ def test_usd_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) -
     original = UsdDocument.open(src)
     meshes, _ = read_stage_meshes(original.stage)
     _assert_within(meshes, original.animations.clips, UsdDocument.open(out).animations.clips)
+
+
+# --------------------------------------------------------------------------------------------- through the seam
+
+
+def _three_compare(node_modules: Path, a: Path, b: Path) -> dict:
+    script = Path(__file__).resolve().parent / "node" / "three_vertices.mjs"
+    cmd = ["node", str(script), str(node_modules), "compare", str(a), str(b), "--normalize-keys"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
+
+    return json.loads(proc.stdout)
+
+
+SEAM_CASES = ["CesiumMan.glb", "Fox.glb", "RiggedSimple.glb", "AnimatedMorphCube.glb", "Armature", "Inches"]
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+@pytest.mark.parametrize("case", SEAM_CASES)
+def test_reducing_with_the_mesh_point_set_keeps_three_js_vertices_within_1mm(
+    corpus: Path, node_modules: Path, tmp_path: Path, case: str
+) -> None:
+    """The wiring the metric needs, done here through core's seam: ``reduce_bounded(points=mesh_point_set(...),
+    max_weight_error=min(0.001, mesh_weight_bound(...)))``. The output, written as the CLI writes it and played
+    by three.js r187 at every key time and midpoint, keeps every vertex within 1 mm (+5 % between keys): the
+    files the strict xfails above catch pass once the metric is given the mesh."""
+    from builders.scaled_rigs import rigid_scaled_scene, scaled_cesium_man
+
+    from kfusd.mesh import mesh_point_set, mesh_weight_bound
+    from kfusd.reduce.bounded import reduce_bounded
+
+    if case == "Armature":
+        src = scaled_cesium_man(corpus / "gltf" / "CesiumMan.glb", tmp_path / "armature.glb")
+    elif case == "Inches":
+        src = rigid_scaled_scene(tmp_path / "inches.glb")
+    else:
+        src = corpus / "gltf" / case
+    doc = GltfDocument.open(src)
+    meshes = read_gltf_meshes(src)
+    assert meshes.complete and meshes.meshes
+    reduced = []
+    for clip in doc.animations.clips:
+        weight_bound = mesh_weight_bound(meshes, clip, BOUND_M)
+        result = reduce_bounded(
+            clip,
+            max_error_m=BOUND_M,
+            max_weight_error=min(1e-3, weight_bound or 1e-3),
+            points=mesh_point_set(meshes, clip),
+        )
+        assert result.clip.keys < clip.keys  # it still thins
+        reduced.append(result.clip)
+    out = tmp_path / f"out{src.suffix}"
+    doc.save(reduced, out)
+    played = _three_compare(node_modules, src, out)
+    assert played["vertex_max_m"] <= BOUND_M * MIDPOINT_SLACK, played
+    _assert_within(meshes, doc.animations.clips, GltfDocument.open(out).animations.clips)
