@@ -12,6 +12,10 @@ skinned corpus USD files, whose vertices are played by kfusd.mesh (equal to UsdS
 tests/test_mesh.py) at every original sample time and midpoint.
 
     python bench/vertex_error.py [--max-error 1mm] [--json OUT.json]
+
+A second table puts the cost of the honest bound beside: keys, animation bytes and seconds of the CLI (joints
+and virtual points) and of reduce_bounded given the mesh point set through the metric's seam (not wired into the
+CLI yet), each with three.js's worst vertex.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from builders.scaled_rigs import rigid_scaled_scene, scaled_cesium_man  # noqa: 
 from kfusd.io.gltf import GltfDocument  # noqa: E402
 from kfusd.io.gltf_mesh import read_gltf_meshes  # noqa: E402
 from kfusd.mesh import mesh_world_positions  # noqa: E402
+from kfusd.units import parse_length_m  # noqa: E402
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 NODE_MODULES = Path(os.environ.get("KFUSD_NODE_MODULES", ROOT / "tools" / "node_modules"))
@@ -87,6 +92,7 @@ def run(path: Path, out_dir: Path, max_error: str) -> dict:
     if proc.returncode != 0:
         return {"file": path.name, "error": proc.stderr.strip()[-300:]}
     rep = json.loads(report.read_text())
+    anim_bytes = rep["output"]["animation_bytes"]["bytes"]
     weights = max((a["error"].get("weights", {}).get("max") or 0.0 for a in rep["animations"]), default=0.0)
     times = times_of(path)
     request = out_dir / f"{path.stem}.times.json"
@@ -111,6 +117,8 @@ def run(path: Path, out_dir: Path, max_error: str) -> dict:
         "three_node_mm": cmp["node_max_m"] * 1e3,
         "numpy_vertex_mm": numpy_vertex_error(path, out, times) * 1e3,
         "samples": sum(a["samples"] for a in cmp["animations"]),
+        "animation_bytes": anim_bytes,
+        "seconds": rep["wall_seconds"],
     }
 
 
@@ -150,6 +158,49 @@ def run_usd(path: Path, out_dir: Path, max_error: str) -> list[dict]:
     return rows
 
 
+def run_mesh_bound(path: Path, out_dir: Path, max_error_m: float) -> dict:
+    """The mesh-aware bound through the metric's seam (what the CLI does not wire yet): reduce_bounded with
+    kfusd.mesh.mesh_point_set and mesh_weight_bound per clip, saved as the CLI saves, then three.js compares."""
+    import time
+
+    from kfusd.mesh import mesh_point_set, mesh_weight_bound
+    from kfusd.reduce.bounded import reduce_bounded
+    from kfusd.report import gltf_animation_bytes
+
+    t0 = time.perf_counter()
+    doc = GltfDocument.open(path)
+    meshes = read_gltf_meshes(path)
+    reduced = []
+    for clip in doc.animations.clips:
+        weights = mesh_weight_bound(meshes, clip, max_error_m)
+        reduced.append(
+            reduce_bounded(
+                clip,
+                max_error_m=max_error_m,
+                max_weight_error=min(1e-3, weights or 1e-3),
+                points=mesh_point_set(meshes, clip),
+            ).clip
+        )
+    out = out_dir / f"{path.stem}.mesh{path.suffix}"
+    doc.save(reduced, out)
+    seconds = time.perf_counter() - t0
+    request = out_dir / f"{path.stem}.times.json"
+    cmp = json.loads(
+        subprocess.run(
+            ["node", str(SCRIPT), str(NODE_MODULES), "compare", str(path), str(out), str(request), "--normalize-keys"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
+    return {
+        "keys": sum(c.keys for c in reduced),
+        "animation_bytes": gltf_animation_bytes(out),
+        "seconds": seconds,
+        "three_vertex_mm": cmp["vertex_max_m"] * 1e3,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--max-error", default="1mm")
@@ -165,6 +216,8 @@ def main() -> int:
             out_dir = tmp_dir / f.stem
             out_dir.mkdir(exist_ok=True)
             rows.append(run(f, out_dir, args.max_error))
+            if "error" not in rows[-1]:
+                rows[-1]["mesh_bound"] = run_mesh_bound(f, out_dir, parse_length_m(args.max_error))
             print(json.dumps(rows[-1]), file=sys.stderr)
         usd_rows = []
         for name in USD_FILES:
@@ -184,6 +237,21 @@ def main() -> int:
         print(
             f"| {r['file']} | {r['keys']} | {rep} | {r['three_vertex_mm']:.3f} mm | {r['three_vertex_at']} "
             f"| {r['three_joint_mm']:.3f} mm ({r['three_node_mm']:.3f} mm) | {r['numpy_vertex_mm']:.3f} mm |"
+        )
+    print()
+    print(
+        "| file | keys before | `--bound joints` (today): keys, animation bytes, seconds, three.js vertex "
+        "| mesh-aware (seam): keys, animation bytes, seconds, three.js vertex |"
+    )
+    print("|" + "---|" * 4)
+    for r in rows:
+        if "mesh_bound" not in r:
+            continue
+        m = r["mesh_bound"]
+        print(
+            f"| {r['file']} | {r['keys'].split(' -> ')[0]} | {r['keys'].split(' -> ')[1]}, {r['animation_bytes']} B, "
+            f"{r['seconds']:.2f} s, {r['three_vertex_mm']:.3f} mm | {m['keys']}, {m['animation_bytes']} B, "
+            f"{m['seconds']:.2f} s, {m['three_vertex_mm']:.3f} mm |"
         )
     print()
     print("| USD file, clip | keys | kfusd reports | UsdSkel (kfusd.mesh): worst vertex | at |")

@@ -31,8 +31,8 @@ TODAY_FAILS = {
     "Fox.glb": "262 mm: a 60 m fox, fur metres away from its joints",
     "RiggedSimple.glb": "3.99 mm: a 9 m cylinder on two joints",
     "AnimatedMorphCube.glb": "1.89 mm: weight error 0.001 times a 1.9 m morph displacement",
-    "CesiumMan_Armature.glb": "60.9 mm: virtual points in the 0.01 armature's units",
-    "RigidInches.glb": "44 mm: rigid boxes under a 0.0254 root",
+    "CesiumMan_Armature.glb": "2.95 mm (60.9 mm before world-metre virtual points): skin far from joints",
+    "RigidInches.glb": "2.37 mm (44 mm before world-metre virtual points): boxes beyond 10 cm",
     "RiggedSimple.usdz": "3.99 mm: the same cylinder through UsdSkel",
 }
 
