@@ -24,6 +24,7 @@ from kfusd.io.gltf_accessors import (
     MESHOPT,
     AccessorError,
     AccessorFormat,
+    DecodeBudget,
     accessor_format,
     dequantize,
     is_meshopt_fallback,
@@ -34,6 +35,9 @@ from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
 CHUNK_BIN = 0x004E4942
+
+MAX_URI_LENGTH = 2048
+"""Longest buffer URI (characters) kfusd resolves as a file name; data URIs are not limited by it."""
 
 _SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*:")
 _PATH_KIND = {"translation": Kind.TRANSLATION, "rotation": Kind.ROTATION, "scale": Kind.SCALE, "weights": Kind.WEIGHTS}
@@ -89,10 +93,7 @@ def load_container(path: str | Path) -> Container:
     # a .gltf is all JSON; a GLB is read whole, then its chunks are copied out (JSON checked below)
     per_byte = limits.JSON_MEMORY_PER_BYTE if suffix == ".gltf" else 2
     limits.check_memory(path, size * per_byte, f"reading this {limits.format_bytes(size)} glTF")
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+    data = limits.read_regular_file(path)
     binary = suffix == ".glb" or (suffix != ".gltf" and data[:4] == GLB_MAGIC)
     if binary:
         json_bytes, bin_chunk = _parse_glb(path, data)
@@ -177,8 +178,14 @@ def resolve_relative_uri(path: Path, uri: str, what: str) -> Path:
         raise InputError(path, f"{what}: URI {uri[:60]!r} is not a relative file name inside the asset's folder")
     if ".." in PurePosixPath(rel).parts:
         raise InputError(path, f"{what}: URI {uri[:60]!r} points outside the asset's folder")
-    base = path.parent.resolve()
-    target = (base / rel).resolve()
+    if len(uri) > MAX_URI_LENGTH:
+        raise InputError(path, f"{what}: URI of {len(uri)} characters is longer than {MAX_URI_LENGTH}")
+    try:
+        base = path.parent.resolve()
+        target = (base / rel).resolve()
+    except (OSError, RuntimeError, ValueError) as e:  # a symlink loop, a name too long for the file system
+        why = "a symlink loop" if isinstance(e, RuntimeError) else (getattr(e, "strerror", None) or str(e))
+        raise InputError(path, f"{what}: URI {uri[:60]!r} cannot be resolved ({why})") from None
     if not target.is_relative_to(base):
         raise InputError(path, f"{what}: URI {uri[:60]!r} resolves outside the asset's folder")
     return target
@@ -222,20 +229,22 @@ def _load_buffers(path: Path, doc: dict, bin_chunk: bytes | None) -> list[bytes 
             data = decode_data_uri(path, uri, what)
         else:
             target = resolve_relative_uri(path, uri, what)
-            if target.is_file():
-                try:
-                    limits.check_file_size(target, f"file {uri[:60]!r}")
-                except InputError as e:
-                    raise InputError(path, f"{what}: {e.problem}") from None
-            try:
-                data = target.read_bytes()
-            except FileNotFoundError:
+            if not target.exists():
                 if is_meshopt_fallback(buffer):  # only loaders without meshopt support need it
                     out.append(None)
                     continue
-                raise InputError(path, f"{what}: file {uri!r} not found beside the asset") from None
-            except OSError as e:
-                raise InputError(path, f"{what}: cannot read {uri!r}: {e.strerror or e}") from None
+                raise InputError(path, f"{what}: file {uri[:60]!r} not found beside the asset")
+            name = f"file {uri[:60]!r}"
+            try:
+                size = limits.check_file_size(target, name)
+                if size < length:
+                    raise InputError(path, f"{what}: byteLength is {length} but only {size} bytes are present")
+                limits.check_memory(path, length, f"reading {what} ({limits.format_bytes(length)})")
+                data = limits.read_regular_file(target, name, length=length)  # only what byteLength declares
+            except InputError as e:
+                if e.path == str(path):
+                    raise
+                raise InputError(path, f"{what}: {e.problem}") from None
         if len(data) < length:
             raise InputError(path, f"{what}: byteLength is {length} but only {len(data)} bytes are present")
         out.append(data[:length] if len(data) > length else data)
@@ -274,7 +283,9 @@ def node_forest(path: Path, doc: dict) -> tuple[list[int], list[int]]:
 
 
 def _vector(path: Path, node: dict, index: int, key: str, size: int, default: list[float]) -> np.ndarray:
-    value = node.get(key, default)
+    if key not in node:  # the common case, without numpy's checks (a file may have 100k nodes)
+        return np.array(default, dtype=np.float64)
+    value = node[key]
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -364,6 +375,8 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
 
     clips: list[Clip] = []
     sources: dict[tuple[str, str], ChannelSource] = {}
+    decoder = _Decoder(container)
+    decoded_samplers: dict[tuple, tuple] = {}  # over the document: samplers sharing accessors share arrays
     for a, (anim, clip_name) in enumerate(zip(doc.get("animations") or [], clip_names(doc), strict=True)):
         samplers = anim.get("samplers") or []
         channels = anim.get("channels") or []
@@ -372,7 +385,6 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
         label = f"animation {a}" + (f" ({anim['name']})" if isinstance(anim.get("name"), str) else "")
         tracks: list[Track] = []
         seen_targets: set[tuple[int, str]] = set()
-        decoded_samplers: dict[tuple[int, Kind, int], tuple] = {}
         for c, channel in enumerate(channels):
             if not isinstance(channel, dict):
                 raise InputError(path, f"{label} channel {c} is not an object")
@@ -404,9 +416,9 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
                 components = targets
             else:
                 components = kind.components or 0
-            key = (s, kind, components)
+            key = (*_sampler_key(samplers[s], a, s), kind, components)
             if key not in decoded_samplers:
-                decoded_samplers[key] = _read_sampler(container, a, label, s, kind, components, notes)
+                decoded_samplers[key] = _read_sampler(container, decoder, a, label, s, kind, components, notes)
             interp, times, raw, decoded, storage = decoded_samplers[key]
             track_id = f"anim{a}/ch{c}"
             cubic = interp == Interpolation.CUBICSPLINE
@@ -455,25 +467,60 @@ def _accessor_buffer_views(doc: dict, index: int) -> list[int]:
     return [v for v in views if isinstance(v, int) and 0 <= v < len(doc.get("bufferViews") or [])]
 
 
-def _decode(container: Container, index: int, label: str) -> tuple[AccessorFormat, np.ndarray]:
+def _sampler_key(sampler: object, a: int, s: int) -> tuple:
+    """What a sampler's decoding depends on (its accessors and interpolation), so that samplers naming the same
+    accessors are decoded once; a malformed sampler gets a key of its own (its error is raised when read)."""
+    if isinstance(sampler, dict):
+        parts = (sampler.get("input"), sampler.get("output"), sampler.get("interpolation", "LINEAR"))
+        if all(isinstance(p, (int, str)) and not isinstance(p, bool) for p in parts):
+            return ("shared", *parts)
+    return ("own", a, s)
+
+
+class _Decoder:
+    """Decodes each accessor of a container once, charging every decoding to one cumulative budget."""
+
+    def __init__(self, container: Container) -> None:
+        self.container = container
+        self.budget = DecodeBudget()
+        self.cache: dict[int, tuple[AccessorFormat, np.ndarray]] = {}
+
+    def decode(self, index: object, label: str) -> tuple[AccessorFormat, np.ndarray]:
+        if isinstance(index, int) and not isinstance(index, bool) and index in self.cache:
+            return self.cache[index]
+        result = _decode(self.container, index, label, self.budget)  # type: ignore[arg-type]
+        self.cache[index] = result  # type: ignore[index]
+        return result
+
+
+def _decode(
+    container: Container, index: int, label: str, budget: DecodeBudget | None = None
+) -> tuple[AccessorFormat, np.ndarray]:
     doc = container.doc
     try:
         fmt = accessor_format(doc, index)
         # --- web (issue 18): EXT_meshopt_compression animation data is decoded by kfusd.io.meshopt ---
         views = _accessor_buffer_views(doc, index)
         if any(MESHOPT in (doc["bufferViews"][bv].get("extensions") or {}) for bv in views):
-            from kfusd.io import meshopt
+            from kfusd.io import meshopt  # optional dependency (kfusd[web])
 
             meshopt.require()
             return fmt, meshopt.read_accessor_raw(doc, container.buffers, index)
         # --- end web ---
-        return fmt, read_accessor_raw(doc, container.buffers, index)
+        return fmt, read_accessor_raw(doc, container.buffers, index, budget)
     except AccessorError as e:
         raise InputError(container.path, f"{label}: {e}") from None
 
 
 def _read_sampler(
-    container: Container, a: int, label: str, s: int, kind: Kind, components: int, notes: list[str]
+    container: Container,
+    decoder: _Decoder,
+    a: int,
+    label: str,
+    s: int,
+    kind: Kind,
+    components: int,
+    notes: list[str],
 ) -> tuple[Interpolation, np.ndarray, np.ndarray, np.ndarray, Storage]:
     path = container.path
     sampler = container.doc["animations"][a]["samplers"][s]
@@ -485,7 +532,7 @@ def _read_sampler(
         interp = Interpolation(interp_name)
     except ValueError:
         raise InputError(path, f"{where}: unknown interpolation {interp_name!r}") from None
-    in_fmt, times_raw = _decode(container, sampler.get("input"), f"{where} input")
+    in_fmt, times_raw = decoder.decode(sampler.get("input"), f"{where} input")
     if in_fmt.type != "SCALAR" or in_fmt.component_type != FLOAT:
         raise InputError(path, f"{where}: input accessor must be SCALAR float, got {_storage_name(in_fmt)}")
     times = dequantize(times_raw[:, 0], False)
@@ -508,7 +555,7 @@ def _read_sampler(
             path,
             f"{where}: output has {out_fmt.count} elements, expected {len(times)} keys x {elements_per_key}",
         )
-    _, raw = _decode(container, sampler["output"], f"{where} output")
+    _, raw = decoder.decode(sampler["output"], f"{where} output")
     raw = raw.reshape(len(times), per_key, components)
     decoded = dequantize(raw, out_fmt.normalized)
     if not np.all(np.isfinite(decoded)):

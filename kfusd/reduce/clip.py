@@ -14,20 +14,16 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from kfusd.metric import measure
 from kfusd.model import PRIOR_VERSION, Clip
-from kfusd.options import resolve
-from kfusd.paper import reduce_paper
+from kfusd.options import CompressOptions, resolve
 from kfusd.reduce.bounded import reduce_bounded
 from kfusd.size import skeleton_size_m
 from kfusd.units import format_length
-
-if TYPE_CHECKING:  # the options type only; kfusd.compress imports this module
-    from kfusd.compress import CompressOptions
 
 PRIOR_BUDGET_FLOOR = 0.01
 """A clip kfusd thinned before is kept as it is when less than this share of a bound is left (1%)."""
@@ -90,6 +86,8 @@ def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
 def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float) -> tuple:
     """(reduced clip, its ClipError against ``clip``, PaperResult or None) with the chosen method."""
     if options.method == "paper":
+        from kfusd.paper import reduce_paper  # imports scipy: loaded only for the paper method (start-up time)
+
         paper = reduce_paper(clip, threshold=options.threshold, keep=options.keep)
         return paper.clip, measure(clip, paper.clip, virtual_distance_m=options.virtual_distance_m), paper
     result = reduce_bounded(
