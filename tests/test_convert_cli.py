@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.convert import GltfFile, describe, validate_gltf
 from pxr import Usd, UsdGeom, UsdSkel
-from test_convert_support import GltfFile, describe, validate_gltf
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
