@@ -606,11 +606,11 @@ def test_a_re_compression_that_cannot_keep_the_budget_between_keys_keeps_the_cli
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """With a single attempt (the first, at the whole budget, breaks it between the keys) the clip stays as read."""
-    import sys
+    import kfusd.reduce.clip
+    from kfusd.options import CompressOptions
+    from kfusd.reduce.clip import reduce_clip
 
-    from kfusd.compress import CompressOptions, reduce_clip
-
-    monkeypatch.setattr(sys.modules["kfusd.compress"], "PRIOR_ATTEMPTS", 1)
+    monkeypatch.setattr(kfusd.reduce.clip, "PRIOR_ATTEMPTS", 1)
     clip = _chain_clip(41, 10.0, cubic=True, prior=_prior(0.0, 100.0))
     res = reduce_clip(clip, CompressOptions(max_error_m=0.005))
     assert res.reduced is clip
