@@ -346,7 +346,9 @@ def kfusd_web(src: Path, dest: Path, quantize: bool, meshopt: bool) -> tuple[int
     best = None
     for share in WEB_SHARES:
         doc = GltfDocument.open(src)
-        res = compress_document(doc, None, CompressOptions(max_error_m=WEB_BOUND_M * share), dry_run=True)
+        res = compress_document(
+            doc, None, CompressOptions(max_error_m=WEB_BOUND_M * share, max_error_share=None), dry_run=True
+        )
         spent = max(r.error.position_max_m for r in res.clips)
         web = WebStorage(quantize=quantize, meshopt=meshopt, budget_m=WEB_BOUND_M - spent)
         c = doc._container

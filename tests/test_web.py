@@ -37,7 +37,7 @@ pytestmark = pytest.mark.corpus
 def write_web(src: Path, dest: Path, web: WebStorage | None, share: float = REDUCE_SHARE) -> tuple[GltfDocument, list]:
     """Reduce ``src`` at ``share`` of the bound and write it with ``web`` storage given the rest of the bound."""
     doc = GltfDocument.open(src)
-    res = compress_document(doc, None, CompressOptions(max_error_m=BOUND_M * share), dry_run=True)
+    res = compress_document(doc, None, CompressOptions(max_error_m=BOUND_M * share, max_error_share=None), dry_run=True)
     clips = [r.reduced for r in res.clips]
     spent = max(r.error.position_max_m for r in res.clips)
     if web is not None and web.budget_m is None:
@@ -109,7 +109,7 @@ def outputs(cesium: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str,
 
 def test_without_web_storage_the_output_is_byte_identical(cesium: Path, tmp_path: Path) -> None:
     doc = GltfDocument.open(cesium)
-    res = compress_document(doc, None, CompressOptions(), dry_run=True)
+    res = compress_document(doc, None, CompressOptions(max_error_share=None), dry_run=True)
     clips = [r.reduced for r in res.clips]
     saved = tmp_path / "saved.glb"
     doc.save(clips, saved)
@@ -280,7 +280,7 @@ def test_recompressing_a_quantized_output_keeps_the_budget(
         compress_file(outputs[name], again)
         assert three_error_m(node_modules, original, again, tmp_path) <= BOUND_M
         again_web = tmp_path / f"again-web-{name}.glb"
-        res = compress_document(doc, None, CompressOptions(), dry_run=True)
+        res = compress_document(doc, None, CompressOptions(max_error_share=None), dry_run=True)
         c = doc._container
         out, blob, _ = patch_document(
             c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=WebStorage(True, True)
