@@ -19,11 +19,12 @@ from pathlib import Path
 from typing import Any
 
 from kfusd import convert
-from kfusd.compress import CompressOptions, reduce_clip
 from kfusd.convert.match import Mismatch, in_source_terms
-from kfusd.error import ErrorMeter, measure
 from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
+from kfusd.metric import ErrorMeter, measure
+from kfusd.options import CompressOptions
+from kfusd.reduce.clip import reduce_clip
 from kfusd.units import format_length
 
 DEFAULT_MAX_SAVINGS = 0.20

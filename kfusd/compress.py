@@ -1,7 +1,7 @@
 """The main job: open a file, reduce every clip, verify, write the thinned copy and the report.
 
 This module only orchestrates; formats live in ``kfusd.io``, algorithms in ``kfusd.reduce`` and
-``kfusd.paper``, the error metric in ``kfusd.error``, the report in ``kfusd.report``.
+``kfusd.paper``, the error metric in ``kfusd.metric``, the report in ``kfusd.report``.
 """
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
+from kfusd.options import CompressOptions
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the report use them from here)
     MAX_PRIOR_SAMPLES,
@@ -28,54 +28,6 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
 )
 
 METHODS = ("bounded", "paper")
-
-
-@dataclass(frozen=True)
-class CompressOptions:
-    """What to keep. Defaults are visually lossless on a human-size character (see docs/architecture.md)."""
-
-    method: str = "bounded"
-    """"bounded" (default: fewest keys for a guaranteed world-space error) or "paper" (Matsuda & Kondo)."""
-    max_error_m: float = 0.001
-    """Max world-space position error of joints and virtual points, metres (default 1 mm)."""
-    max_rotation_deg: float | None = None
-    """Optional cap on each joint's local rotation error, degrees (default: none, the position bound rules)."""
-    max_weight_error: float = 0.001
-    """Max morph/blend-shape weight error, weight units (default 0.001)."""
-    keep: float | None = None
-    """Budget mode: keep this share of keys per key-sharing group (0 < keep <= 1) and minimize the error."""
-    threshold: float = 0.13
-    """Paper method: the ISD refinement threshold (the paper's 0.13)."""
-    virtual_distance_m: float = 0.1
-    """Distance of the virtual points around each joint, metres (default 10 cm)."""
-    bvh_units: float | str = "auto"
-    """Metres per BVH unit, or "auto" to guess from the skeleton's height."""
-    refit: bool = False
-    """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
-    CMU mocap at the same verified bound, see bench/core_refit.py)."""
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise UsageError(None, f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
-        if self.keep is not None and not 0.0 < self.keep <= 1.0:
-            raise UsageError(None, f"--keep must be a fraction in (0, 1], got {self.keep}")
-        for name in ("max_error_m", "max_weight_error", "virtual_distance_m", "threshold"):
-            if not getattr(self, name) > 0:
-                raise UsageError(None, f"{name} must be positive")
-        if self.max_rotation_deg is not None and not self.max_rotation_deg > 0:
-            raise UsageError(None, "max_rotation_deg must be positive")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "method": self.method,
-            "max_error_m": self.max_error_m,
-            "max_rotation_deg": self.max_rotation_deg,
-            "max_weight_error": self.max_weight_error,
-            "keep": self.keep,
-            "threshold": self.threshold if self.method == "paper" else None,
-            "virtual_distance_m": self.virtual_distance_m,
-            "refit": self.refit if self.method == "bounded" else None,
-        }
 
 
 @dataclass
@@ -139,13 +91,15 @@ def compress_document(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Reduce every clip of an open document and write the thinned copy (unless ``dry_run``).
 
     Nothing the document read is replaced (except the input itself with ``in_place``), nor any of ``protect``
     (other paths of the run: see :func:`refuse_replacing_reads`). ``before_save`` is called with the result
     (``written`` still empty) after the reduction and before anything is written: the CLI builds the report
-    there, so that a report that cannot be made stops the run before it writes."""
+    there, so that a report that cannot be made stops the run before it writes. ``run``: the batch run's id, under
+    which the USD writer claims the layer copies it writes (see :func:`kfusd.paths.claim`)."""
     options = options or CompressOptions()
     t0 = time.perf_counter()
     src_format = format_of(doc.path)
@@ -176,8 +130,8 @@ def compress_document(
     if before_save is not None:
         before_save(result)
     if dest is not None and not dry_run:
-        if protect and hasattr(doc, "protect"):
-            doc.protect = list(protect)  # the USD writer checks its copies of other layers against these
+        if hasattr(doc, "protect"):  # the USD writer checks its copies of other layers against these
+            doc.protect, doc.run = list(protect), run
         reduced = [r.reduced for r in results]
         saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
@@ -195,6 +149,7 @@ def compress_file(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Open ``path``, reduce, write. The input is never modified unless ``in_place``; nor is any of ``protect``.
     ``before_save``: see :func:`compress_document`."""
@@ -204,5 +159,5 @@ def compress_file(
         raise InputError(path, "permission denied")
     doc = open_document(path, bvh_units=options.bvh_units)
     return compress_document(
-        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save
+        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save, run=run
     )

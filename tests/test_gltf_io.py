@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gltf_fixtures import FLOAT, NODE_NAMES, SHORT, Builder, build_scene
+from builders.gltf import CORPUS_FILES, FLOAT, NODE_NAMES, SHORT, Builder, build_scene, validate
 
 from kfusd import quat
 from kfusd.errors import InputError, UsageError
@@ -24,37 +24,9 @@ from kfusd.model import Clip, Interpolation, Kind, Storage
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATE = ROOT / "tests" / "node" / "validate.mjs"
 MODES = {"glb": ".glb", "gltf": ".gltf", "data-octet": ".gltf", "data-gltf-buffer": ".gltf"}
-CORPUS_FILES = [
-    "AnimatedMorphCube.glb",
-    "AnimatedMorphCube_Quantized/AnimatedMorphCube.gltf",
-    "BoxAnimated.glb",
-    "CesiumMan.glb",
-    "Fox.glb",
-    "InterpolationTest.glb",
-    "MorphStressTest.glb",
-    "RecursiveSkeletons.glb",
-    "RiggedFigure.glb",
-    "RiggedSimple.glb",
-    "SimpleSkin.gltf",
-    "derived/CesiumMan_int16_rotations.glb",
-    "derived/MorphStressTest_sparse.glb",
-]
 
 
 # --------------------------------------------------------------------------------------------- helpers
-
-
-def validate(node_modules: Path, files: list[Path]) -> dict[str, dict]:
-    """Khronos validator reports by file path (one node process for all files)."""
-    proc = subprocess.run(
-        ["node", str(VALIDATE), str(node_modules), *map(str, files)], capture_output=True, text=True, timeout=300
-    )
-    reports = {}
-    for line in proc.stdout.splitlines():
-        report = json.loads(line)
-        reports[report["file"]] = report
-    assert len(reports) == len(files), proc.stderr
-    return reports
 
 
 def errors_of(report: dict) -> list[str]:
@@ -551,8 +523,6 @@ def _break_doc(b: Builder, how: str) -> None:
                 "mode": "ATTRIBUTES",
             }
         }
-    elif how == "meshopt required":
-        d["extensionsUsed"] = d["extensionsRequired"] = ["EXT_meshopt_compression"]
     else:
         raise AssertionError(how)
 
@@ -576,8 +546,7 @@ BROKEN_DOCS = {
     "cycle": "contains a cycle",
     "interpolation": "unknown interpolation 'BEZIER'",
     "translation as short": "not allowed for translation",
-    "meshopt animation view": "EXT_meshopt_compression-compressed",
-    "meshopt required": "EXT_meshopt_compression is required",
+    "meshopt animation view": "EXT_meshopt_compression: count 1 x byteStride 16 = 16 bytes, but the bufferView",
 }
 
 
@@ -690,10 +659,13 @@ def test_missing_bin_and_short_buffer_are_refused(tmp_path: Path) -> None:
     _expect_input_error(path, "buffer 0: file 'scene.bin' not found")
 
 
-def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) -> None:
+def test_gltfpack_meshopt_output_is_read(tmp_path: Path, node_modules: Path) -> None:
+    """EXT_meshopt_compression (required with -c, used with a fallback with -cf) is decoded, not refused (issue 18;
+    the thinning and its bound are tested in tests/test_web.py)."""
+    pytest.importorskip("meshopt", reason="the web extra is not installed")
     b, _ = build_scene()
     src = b.write(tmp_path / "scene.glb")
-    for flag, match in (("-c", "is required"), ("-cf", "-compressed (bufferView")):
+    for flag in ("-c", "-cf"):
         out = tmp_path / f"packed{flag}.glb"
         subprocess.run(
             ["node", str(node_modules / "gltfpack" / "cli.js"), "-i", str(src), "-o", str(out), flag],
@@ -701,7 +673,7 @@ def test_gltfpack_meshopt_output_is_refused(tmp_path: Path, node_modules: Path) 
             capture_output=True,
             timeout=120,
         )
-        _expect_input_error(out, match)
+        assert GltfDocument.open(out).animations.clips
 
 
 # --------------------------------------------------------------------------------------------- corpus

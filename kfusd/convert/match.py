@@ -23,7 +23,7 @@ import numpy as np
 
 from kfusd.convert.rig import reorient, scale_units
 from kfusd.convert.to_usd import _prim_name, joint_paths, time_codes
-from kfusd.error import stored_clip
+from kfusd.metric import stored_clip
 from kfusd.model import Clip, Interpolation, Kind, Skeleton, Storage, Track
 
 
@@ -50,7 +50,7 @@ def joint_keys(skeleton: Skeleton, fmt: str, *, written: bool) -> list[str]:
 
 
 def in_source_terms(asset: Clip, fmt: str, source: Clip) -> tuple[Clip, Clip]:
-    """``(source', asset')`` for :class:`~kfusd.error.ErrorMeter`: ``asset`` (read from a file of format ``fmt``
+    """``(source', asset')`` for :class:`~kfusd.metric.ErrorMeter`: ``asset`` (read from a file of format ``fmt``
     that the writers made from ``source``) on ``source``'s skeleton order, track ids, units, up axis and times,
     its values already decoded from storage (measure it with ``already_stored=True``); ``source'`` is ``source``
     plus one-key rest tracks for the channels only the asset animates. Raises :class:`Mismatch`."""
