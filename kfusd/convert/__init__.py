@@ -54,7 +54,7 @@ from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
-    from kfusd.compress import CompressOptions
+    from kfusd.options import CompressOptions
 
 __all__ = ["clips_for", "convert", "load_clip", "regroup", "save_as", "write_gltf", "write_usd"]
 
