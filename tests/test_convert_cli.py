@@ -25,7 +25,7 @@ SAMPLES = ROOT / "samples"
 FRAMES = 240
 """The samples are frames 0-239 of CMU 131_01 at 120 fps (samples/README.md)."""
 BOUND_M = 0.001
-"""kfusd's default bound (1 mm); joint origins are among the points it bounds."""
+"""kfusd's default bound is at most 1 mm (less on small skeletons); joint origins are among the points it bounds."""
 
 
 def kfusd(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -295,7 +295,7 @@ def test_three_re_compressions_of_a_bvh_sourced_output_stay_within_the_bound(sam
     proc = kfusd("compress", bvh, "-o", names[0], "-q", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     prior = prior_of(names[0])
-    assert prior is not None and 0 < prior["error_m"] <= BOUND_M and prior["max_error_m"] == BOUND_M
+    assert prior is not None and 0 < prior["error_m"] <= prior["max_error_m"] <= BOUND_M
     assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
     for a, b in zip(names, names[1:], strict=False):
         proc = kfusd("compress", a, "-o", b, "-q", cwd=tmp_path)

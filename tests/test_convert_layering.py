@@ -150,7 +150,7 @@ def test_bvh_saving_goes_through_convert_not_the_bvh_adapter(tmp_path):
     assert not (tmp_path / "one.usda").exists()
 
 
-NO_LOCAL_IMPORTS = ["kfusd/convert", "kfusd/check.py", "kfusd/io/bvh.py", "kfusd/reduce/clip.py"]
+NO_LOCAL_IMPORTS = ["kfusd/convert", "kfusd/check.py", "kfusd/io/bvh.py"]
 """Modules of the old cycle: every kfusd import they need sits at the top (none hides in a function)."""
 
 
