@@ -474,7 +474,8 @@ def test_convert_with_compress_thins_keys_within_the_bound(bvh, tmp_path, ext):
     from kfusd.compress import CompressOptions
 
     clip, ref, size = reference(bvh)
-    options = CompressOptions(max_error_m=0.05)  # the synthetic motion is large and fast: 2 mm keeps every key
+    # the synthetic motion is large and fast: 2 mm keeps every key; 5 cm alone (no share of the skeleton size)
+    options = CompressOptions(max_error_m=0.05, max_error_share=None)
     dest = tmp_path / f"thin{ext}"
     notes = convert(bvh, dest, compress=options)
     assert any("keys thinned" in n for n in notes)
