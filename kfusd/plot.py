@@ -124,19 +124,22 @@ def choose_joints(res: ClipResult, errors_mm: np.ndarray, count: int = DEFAULT_J
     return sorted(drawable, key=lambda j: (-peak[j], j))[:count]
 
 
-def _tolerance_mm(result: CompressResult) -> float | None:
-    o = result.options
+def _options(result: CompressResult, res: ClipResult) -> Any:
+    """The options a clip was reduced with: resolved for its skeleton (relative lengths, default bound)."""
+    return getattr(res, "options", None) or result.options
+
+
+def _tolerance_mm(o: Any) -> float | None:
     return o.max_error_m * 1e3 if o.method == "bounded" and o.keep is None else None
 
 
-def _method_text(result: CompressResult, weights: bool = False) -> str:
-    o = result.options
+def _method_text(o: Any, weights: bool = False) -> str:
     if o.method == "paper":
         text = f"paper method, threshold {o.threshold:g}"
     elif weights:
         text = f"bounded, max weight error {o.max_weight_error:g}"
     else:
-        text = f"bounded, max error {o.max_error_m * 1e3:g} mm"
+        text = f"bounded, max error {o.max_error_m * 1e3:.3g} mm"
     return text + (f", keep {o.keep:g}" if o.keep is not None else "")
 
 
@@ -146,6 +149,7 @@ def _save(fig: Any, canvas_cls: Any, path: Path) -> Path:
     from kfusd.io.atomic import write_bytes_atomic
 
     canvas_cls(fig)
+    _fit_left(fig)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=_DPI, metadata={"Software": None})
     write_bytes_atomic(path, buf.getvalue())
@@ -186,6 +190,28 @@ def _margins(fig: Any, top_in: float, bottom_in: float = 0.55, gap_in: float = 0
     )
 
 
+def _fit_left(fig: Any, pad_in: float = 0.08) -> None:
+    """Widen the left margin until every y label and tick label is inside the figure (none clipped), and line
+    the y labels up; measured on one draw."""
+    fig.align_ylabels(fig.axes)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    width_px = fig.get_figwidth() * fig.dpi
+    x0 = min((ax.get_tightbbox(renderer).x0 for ax in fig.axes), default=0.0)
+    need = pad_in * fig.dpi - x0
+    if need > 0:
+        left = fig.subplotpars.left + need / width_px
+        fig.subplots_adjust(left=min(left, 0.4))
+
+
+def _plain_ticks(ax: Any) -> None:
+    """y tick labels as plain values: no offset text (``1e-5-1.0721``) above a nearly constant translation."""
+    formatter = ax.yaxis.get_major_formatter()
+    if hasattr(formatter, "set_useOffset"):
+        formatter.set_useOffset(False)
+        formatter.set_scientific(False)
+
+
 def _headroom(ax: Any, top: float) -> None:
     """y from 0 to 15% above ``top`` (the max marker stays inside the axes)."""
     ax.set_ylim(0, top * 1.15 if top > 0 else 1.0)
@@ -219,6 +245,7 @@ _WHAT = {Kind.ROTATION: "rotation", Kind.TRANSLATION: "translation", Kind.SCALE:
 def _joint_figure(
     result: CompressResult, res: ClipResult, joint: int, times: np.ndarray, errors_mm: np.ndarray, path: Path
 ) -> Path:
+    opts = _options(result, res)
     Figure, Canvas = _matplotlib()
     from matplotlib.lines import Line2D
 
@@ -235,7 +262,7 @@ def _joint_figure(
         ", ".join(f"{_WHAT[p['track'].kind]} {p['track'].keys} -> {p['keys_after']} keys" for p in panels)
         or "no animated channel (its error comes from its parents)"
     )
-    fig.suptitle(f"{clip.name} - joint {name}: {keys}; {_method_text(result)}", fontsize=11, y=1 - 0.22 / height)
+    fig.suptitle(f"{clip.name} - joint {name}: {keys}; {_method_text(opts)}", fontsize=11, y=1 - 0.22 / height)
     err = errors_mm[:, joint]
     t_max = float(times[int(np.argmax(err))]) if len(err) else None
     for ax, (p, c) in zip(axes[:-1], rows, strict=True):
@@ -249,6 +276,7 @@ def _joint_figure(
         unit = f" ({p['unit']})" if p["unit"] else ""
         prefix = "" if track.kind == Kind.ROTATION else f"{_WHAT[track.kind]} "
         ax.set_ylabel(f"{prefix}{p['labels'][c]}{unit}")
+        _plain_ticks(ax)
         ax.grid(alpha=0.3)
     handles = [
         Line2D([], [], color=_ORIGINAL, lw=3.2, alpha=0.8, label="original (every key)"),
@@ -267,13 +295,20 @@ def _joint_figure(
     if rows:
         anchor = (0.5, 1 - 0.38 / height)
         fig.legend(handles=handles, loc="upper center", bbox_to_anchor=anchor, ncol=4, fontsize=9, frameon=False)
-    _error_axis(axes[-1], times, err, _tolerance_mm(result), f"{name}, world space (its parents' errors included)")
+    _error_axis(
+        axes[-1],
+        times,
+        err,
+        _tolerance_mm(opts),
+        f"{name}, world space (its parents' errors included)",
+    )
     axes[-1].set_xlabel("time (s)")
     _margins(fig, top_in=0.85 if rows else 0.45)
     return _save(fig, Canvas, path)
 
 
 def _weights_figure(result: CompressResult, res: ClipResult, track: Track, path: Path) -> Path:
+    opts = _options(result, res)
     from kfusd.error import track_error
 
     Figure, Canvas = _matplotlib()
@@ -287,7 +322,7 @@ def _weights_figure(result: CompressResult, res: ClipResult, track: Track, path:
     fig = Figure(figsize=(11, 6.5))
     ax, ax_err = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     fig.suptitle(
-        f"{clip.name} - {track.id}: weights, {track.keys} -> {n_after} keys; {_method_text(result, weights=True)}",
+        f"{clip.name} - {track.id}: weights, {track.keys} -> {n_after} keys; {_method_text(opts, weights=True)}",
         fontsize=11,
     )
     for c in range(before.shape[1]):
@@ -300,14 +335,8 @@ def _weights_figure(result: CompressResult, res: ClipResult, track: Track, path:
     ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8, title="o = kept keys", title_fontsize=8)
     err = track_error(Kind.WEIGHTS, track.values, played)
     ax_err.plot(track.times, err, color=_ERROR, lw=1.2, label="largest weight difference")
-    if result.options.method == "bounded" and result.options.keep is None:
-        ax_err.axhline(
-            result.options.max_weight_error,
-            color="black",
-            ls="--",
-            lw=0.9,
-            label=f"bound {result.options.max_weight_error:g}",
-        )
+    if opts.method == "bounded" and opts.keep is None:
+        ax_err.axhline(opts.max_weight_error, color="black", ls="--", lw=0.9, label=f"bound {opts.max_weight_error:g}")
     ax_err.set_ylabel("weight error")
     ax_err.set_xlabel("time (s)")
     ax_err.set_ylim(bottom=0)
@@ -332,12 +361,13 @@ def _overview_figure(
     for i, j in enumerate(joints):
         ax.plot(times, errors_mm[:, j], lw=1.0, color=f"C{i}", label=names[j])
     ax.plot([times[k]], [worst[k]], "v", color=_ERROR, ms=8, label=f"max {worst[k]:.3g} mm: {names[worst_joint[k]]}")
-    tol = _tolerance_mm(result)
+    opts = _options(result, res)
+    tol = _tolerance_mm(opts)
     if tol is not None:
         ax.axhline(tol, color="black", ls="--", lw=0.9, label=f"bound {tol:g} mm")
     ax.set_title(
         f"{clip.name}: world-space position error, {clip.keys} -> {res.reduced.keys} keys "
-        f"({100.0 * res.reduced.keys / max(clip.keys, 1):.1f}% kept); {_method_text(result)}",
+        f"({100.0 * res.reduced.keys / max(clip.keys, 1):.1f}% kept); {_method_text(opts)}",
         fontsize=11,
     )
     ax.set_xlabel("time (s)")
@@ -396,7 +426,7 @@ def plot_result(result: CompressResult, folder: Path, joints: list[str] | None =
         if not clip.tracks or not len(clip.sample_times()):
             continue
         if len(clip.skeleton):
-            times, errors_mm = point_errors_mm(res, result.options.virtual_distance_m)
+            times, errors_mm = point_errors_mm(res, _options(result, res).virtual_distance_m)
             chosen = choose_joints(res, errors_mm) if joints is None else named[a][0]
             if chosen:
                 written.append(_overview_figure(result, res, chosen, times, errors_mm, folder / f"{prefix}.error.png"))

@@ -93,3 +93,28 @@ def test_missing_matplotlib_is_a_usage_error(tmp_path: Path, monkeypatch: pytest
     with pytest.raises(UsageError, match=r"pip install 'kfusd\[plot\]'"):
         plot_result(result, tmp_path / "plots")
     assert not (tmp_path / "plots").exists()
+
+
+def test_translation_axes_have_no_offset_text_and_no_label_is_clipped(
+    corpus: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """CesiumMan's neck translation is nearly constant (-52.0398 mm +- 1e-4): its ticks read as plain values, not
+    ``1e-5-52.04`` offset text, and every y label and tick label lies inside the figure (issue 14.13)."""
+    import kfusd.plot as plot
+
+    figures = []
+    real_save = plot._save
+
+    def keep(fig, canvas_cls, path):
+        out = real_save(fig, canvas_cls, path)
+        figures.append(fig)
+        return out
+
+    monkeypatch.setattr(plot, "_save", keep)
+    result = compress_file(corpus / "gltf" / "CesiumMan.glb", None, CompressOptions(), dry_run=True)
+    plot.plot_result(result, tmp_path, ["Skeleton_neck_joint_2"])
+    fig = next(f for f in figures if any("translation" in ax.get_ylabel() for ax in f.axes))
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        assert ax.yaxis.get_offset_text().get_text() == "", ax.get_ylabel()
+        assert ax.get_tightbbox(renderer).x0 >= 0, ax.get_ylabel()
