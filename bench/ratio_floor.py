@@ -14,7 +14,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
 3. The *alone floor*. For each key-sharing group (in glTF a sampler; here every group is one channel), the
    fewest keys that group can keep when it is the ONLY reduced group (every other track exact) and the clip
    still verifies within E (to 1e-6 relative: ``SLACK``) with kfusd's exact metric
-   (:class:`kfusd.error.ErrorMeter`: world space, joints and virtual points, every sample time, after storage
+   (:class:`kfusd.metric.ErrorMeter`: world space, joints and virtual points, every sample time, after storage
    rounding). Summed over the moving groups. Two searches:
 
    - ``floor`` (exact per group): with only one channel changed, each sample's world error depends only on
@@ -35,7 +35,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
      pass. Measured on the default files: ``--dense 256`` or ``--stop 16`` change no count; ``--free 0``
      changes none on CesiumMan, Fox and CMU's channels but its two constant-finger ones (there it takes a
      minute each and finds 7 keys, not 3: its probes above 64 are spaced in keys, not in candidates).
-   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``_Planner``,
+   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``Planner``,
      ``select_keys`` at multiplier levels m = 2^(k/8) on kfusd's per-track base tolerances at E) searched for
      that one group alone: gallop up from m = 1 by doublings while the alone clip verifies, then bisect; the
      fewest keys of any verified level. It shows what kfusd's uniform local tolerance leaves against the
@@ -76,12 +76,15 @@ from peers import CMU_CLIPS, EXACT_M, TINY_M, corpus_files  # noqa: E402
 
 from kfusd import quat  # noqa: E402
 from kfusd.convert import convert  # noqa: E402
-from kfusd.error import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
-from kfusd.interpolate import evaluate  # noqa: E402
+from kfusd.interpolate import evaluate, slerp  # noqa: E402
+from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
-from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, LEVEL_STEP, _levels, _Planner, assemble, reduce_bounded  # noqa: E402
+from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402
-from kfusd.reduce.selection import DEFAULT_MAX_SPAN, prepare_groups  # noqa: E402
+from kfusd.reduce.build import assemble  # noqa: E402
+from kfusd.reduce.groups import prepare_groups  # noqa: E402
+from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid  # noqa: E402
+from kfusd.reduce.reach import DEFAULT_MAX_SPAN  # noqa: E402
 from kfusd.storage import stored_track  # noqa: E402
 
 DEFAULT_FILES = ("CesiumMan", "Fox", "cmu_01_03")
@@ -217,7 +220,7 @@ def _edge_costs(ch: _Channel, i: np.ndarray, k: np.ndarray) -> np.ndarray:
         idx = np.minimum(idx, len(ch.times) - 1)
         u = np.clip((ch.times[idx] - tk[ii][:, None]) / (tk[kk] - tk[ii])[:, None], 0.0, 1.0)
         k0, k1 = ch.keys[ii][:, None, :], ch.keys[kk][:, None, :]
-        pred = quat.slerp(k0, k1, u) if ch.track.kind == Kind.ROTATION else k0 + u[..., None] * (k1 - k0)
+        pred = slerp(k0, k1, u) if ch.track.kind == Kind.ROTATION else k0 + u[..., None] * (k1 - k0)
         err = _errors(ch.geo, ch.track.kind, pred, ch.target[idx], idx)
         out[s : s + step] = np.where(inside, err, 0.0).max(axis=1)
     return out
@@ -359,14 +362,14 @@ class _LevelSearch:
         self.groups = prepare_groups(clip, tolerances, meter.times)
         # as reduce_bounded, plus 3 doublings: a group alone may take far more than its first-order share
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0)))) + 3 * LEVEL_STEP
-        self.planner = _Planner(self.groups, _levels(-2 * LEVEL_STEP, top), DEFAULT_MAX_SPAN, batched=False)
+        self.planner = Planner(self.groups, multiplier_grid(-2 * LEVEL_STEP, top), DEFAULT_MAX_SPAN, batched=False)
         self.clip, self.meter, self.limit = clip, meter, limit
         self.index = {m.track.id: gi for gi, g in enumerate(self.groups) for m in g.members}
 
     def search(self, track_id: str) -> tuple[int, float]:
         """(fewest keys of a verified level, its error in metres); every key if no level verifies."""
         gi = self.index[track_id]
-        top = len(self.planner.levels) - 1
+        top = len(self.planner.multipliers) - 1
         tried: dict[int, tuple[bool, int, float]] = {}
 
         def ok(level: int) -> bool:

@@ -1,7 +1,7 @@
 """The main job: open a file, reduce every clip, verify, write the thinned copy and the report.
 
 This module only orchestrates; formats live in ``kfusd.io``, algorithms in ``kfusd.reduce`` and
-``kfusd.paper``, the error metric in ``kfusd.error``, the report in ``kfusd.report``.
+``kfusd.paper``, the error metric in ``kfusd.metric``, the report in ``kfusd.report``.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.options import CompressOptions
@@ -90,25 +91,30 @@ def compress_document(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Reduce every clip of an open document and write the thinned copy (unless ``dry_run``).
 
     Nothing the document read is replaced (except the input itself with ``in_place``), nor any of ``protect``
     (other paths of the run: see :func:`refuse_replacing_reads`). ``before_save`` is called with the result
     (``written`` still empty) after the reduction and before anything is written: the CLI builds the report
-    there, so that a report that cannot be made stops the run before it writes."""
+    there, so that a report that cannot be made stops the run before it writes. ``run``: the batch run's id, under
+    which the USD writer claims the layer copies it writes (see :func:`kfusd.paths.claim`)."""
     options = options or CompressOptions()
     t0 = time.perf_counter()
     src_format = format_of(doc.path)
     dest = resolve_output(doc, output, in_place)
     if dest is not None and not dry_run and not dest.parent.is_dir():
         raise UsageError(dest, "the output folder does not exist")
-    clips = list(doc.animations.clips)
-    if src_format == "bvh" and dest is not None:
-        from kfusd.convert import regroup
-
-        clips = [regroup(c, format_of(dest)) for c in clips]
+    # another output format (or a BVH input, which kfusd never writes back): convert, thin, write anew
+    cross_format = dest is not None and (src_format == "bvh" or convert.output_format(dest) != src_format)
+    clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
+    if dest is not None and dest.is_file() and dest != Path(doc.path):  # say so when a run replaces an output
+        conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
     results = [reduce_clip(c, options) for c in clips]
+    if cross_format:  # the original's sample rate as the output stores its times, for a later re-compression
+        for r in results:
+            r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
@@ -117,18 +123,19 @@ def compress_document(
         options=options,
         clips=results,
         seconds=time.perf_counter() - t0,
-        notes=list(doc.animations.notes) + [n for r in results for n in r.notes],
+        notes=list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes],
     )
     if dest is not None and not dry_run:
         refuse_replacing_reads(doc, dest, in_place, protect)
     if before_save is not None:
         before_save(result)
     if dest is not None and not dry_run:
-        if protect and hasattr(doc, "protect"):
-            doc.protect = list(protect)  # the USD writer checks its copies of other layers against these
-        saved = doc.save([r.reduced for r in results], dest)
+        if hasattr(doc, "protect"):  # the USD writer checks its copies of other layers against these
+            doc.protect, doc.run = list(protect), run
+        reduced = [r.reduced for r in results]
+        saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
-        result.notes = list(doc.animations.notes) + [n for r in results for n in r.notes]
+        result.notes = list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes]
         result.seconds = time.perf_counter() - t0
     return result
 
@@ -142,6 +149,7 @@ def compress_file(
     dry_run: bool = False,
     protect: Sequence[Use] = (),
     before_save: Callable[[CompressResult], object] | None = None,
+    run: str | None = None,
 ) -> CompressResult:
     """Open ``path``, reduce, write. The input is never modified unless ``in_place``; nor is any of ``protect``.
     ``before_save``: see :func:`compress_document`."""
@@ -151,5 +159,5 @@ def compress_file(
         raise InputError(path, "permission denied")
     doc = open_document(path, bvh_units=options.bvh_units)
     return compress_document(
-        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save
+        doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save, run=run
     )

@@ -26,11 +26,15 @@ import math
 import re
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
 from kfusd.errors import InputError
+from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
+from kfusd.io.gltf_accessors import AccessorError, accessor_parts
+from kfusd.io.gltf_read import load_container
 from kfusd.model import Clip, Kind, Storage, Track
 
 REPORT_VERSION = 2
@@ -48,7 +52,7 @@ TRACK_UNIT = {Kind.ROTATION: "deg", Kind.TRANSLATION: "mm", Kind.SCALE: "scale",
 """The unit of each kind's track error in the report."""
 
 _TO_REPORT_UNIT = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
-"""From kfusd.error's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
+"""From kfusd.metric's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
 
 _COMPONENT_BYTES = {
     Storage.FLOAT32: 4,
@@ -106,8 +110,6 @@ def _input_files(path: Path) -> list[Path]:
             for b in data.get("buffers", []):
                 uri = b.get("uri") if isinstance(b, dict) else None
                 if isinstance(uri, str) and uri and not uri.startswith("data:"):
-                    from urllib.parse import unquote
-
                     files.append(path.parent / unquote(uri))
         except (OSError, ValueError, AttributeError):
             pass
@@ -145,9 +147,6 @@ def _usd_layer_sources(notes: list[str]) -> list[Path]:
 def gltf_animation_bytes(path: Path) -> int:
     """Packed bytes of the accessors animation samplers use in the glTF file ``path`` (each accessor once; sparse
     parts included). InputError if the file cannot be read."""
-    from kfusd.io.gltf_accessors import AccessorError, accessor_parts
-    from kfusd.io.gltf_read import load_container
-
     doc = load_container(path).doc
     accessors = doc.get("accessors") or []
     used: set[int] = set()
@@ -213,8 +212,6 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
 
 
 def _format_of(path: Path) -> str | None:
-    from kfusd.io import format_of
-
     try:
         return format_of(path)
     except InputError:
@@ -457,7 +454,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
         "tool": {"name": "kfusd", "version": __version__},
         "options": options,
         "config": None if config is None else str(config),
-        "input": None,
+        "input": _input_block(result),
         "output": None,
         "wall_seconds": round(result.seconds, 4),
         "keys_before": before,
@@ -481,14 +478,33 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     return refresh_files(report, result)
 
 
-def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, Any]:
-    """Set the report's ``input``, ``output`` and ``warnings`` from the files on disk and ``result.written``
-    (after the output was written); returns ``report``."""
+def _input_block(result: CompressResult) -> dict[str, Any]:
+    """The report's ``input``: the files read (a .gltf's buffers) with their sizes and animation bytes."""
     in_paths = _input_files(result.input)
-    if result.input_format == "usd":
-        in_paths += [p for p in _usd_layer_sources(result.notes) if p not in in_paths]
     in_files = _file_rows(in_paths)
-    in_bytes = _total(in_files)
+    return {
+        "path": str(result.input),
+        "format": result.input_format,
+        "bytes": _total(in_files),
+        "files": in_files,
+        "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
+    }
+
+
+def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, Any]:
+    """Set the report's ``output`` and ``warnings`` from the files on disk and ``result.written`` (after the
+    output was written), and add the input layers the USD writer made copies of; returns ``report``.
+
+    The input's own files are measured once, by :func:`build_report` before anything is written, so an
+    in-place run reports the input's bytes, not the output's that replaced them."""
+    if report.get("input") is None:
+        report["input"] = _input_block(result)
+    if result.input_format == "usd":
+        known = {row["path"] for row in report["input"]["files"]}
+        extra = [p for p in _usd_layer_sources(result.notes) if str(p) not in known]
+        report["input"]["files"] += _file_rows(extra)
+        report["input"]["bytes"] = _total(report["input"]["files"])
+    in_bytes = report["input"]["bytes"]
     output = None
     out_bytes = None
     if result.output is not None:
@@ -508,13 +524,6 @@ def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, A
             if result.written
             else None,
         }
-    report["input"] = {
-        "path": str(result.input),
-        "format": result.input_format,
-        "bytes": in_bytes,
-        "files": in_files,
-        "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
-    }
     report["output"] = output
     report["wall_seconds"] = round(result.seconds, 4)
     report["warnings"] = _warnings(

@@ -27,6 +27,7 @@ glTF writer applies.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,17 +37,23 @@ from pxr import Usd, UsdGeom, UsdSkel
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
-from kfusd.convert.to_usd import USD_EXTENSIONS, write_usd
+from kfusd.convert.to_usd import USD_EXTENSIONS, time_codes, write_usd
 from kfusd.errors import InputError, UsageError
-from kfusd.model import Clip, Kind
+from kfusd.io import Document, open_document
+from kfusd.io.gltf_read import load_container, node_forest
+from kfusd.metric import measure
+from kfusd.model import PRIOR_VERSION, Clip, Kind
+from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
     from kfusd.compress import CompressOptions
 
-__all__ = ["convert", "load_clip", "regroup", "write_gltf", "write_usd"]
+__all__ = ["clips_for", "convert", "load_clip", "regroup", "save_as", "write_gltf", "write_usd"]
 
 BVH_EXTENSIONS = (".bvh",)
 CONVERSIONS = {("bvh", "usd"), ("bvh", "gltf"), ("usd", "gltf"), ("gltf", "usd")}
+WRITTEN_FORMATS = ".usda, .usdc, .usd, .usdz, .glb or .gltf"
+"""What kfusd writes (it reads BVH but never writes it), for messages."""
 
 
 def file_format(path: Path) -> str | None:
@@ -69,7 +76,7 @@ def convert(
 
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
-    format first, then reduced by :func:`kfusd.compress.reduce_clip`). Raises UsageError for an unsupported pair
+    format first, then reduced by :func:`kfusd.reduce.clip.reduce_clip`). Raises UsageError for an unsupported pair
     of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input or one without a
     convertible clip.
     """
@@ -87,11 +94,12 @@ def convert(
         raise UsageError(dest, "the output would overwrite the input")
     clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
     if compress is not None:
-        from kfusd.compress import reduce_clip
-
         result = reduce_clip(regroup(clip, dest_fmt), compress)
         notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
-        clip = result.reduced
+        notes += result.notes
+        clip = with_output_rate(result.reduced, result.original, dest_fmt)
+    else:
+        clip = with_conversion_provenance(clip, dest_fmt)
     if dest_fmt == "usd":
         write_usd(clip, dest)
     else:
@@ -101,27 +109,114 @@ def convert(
     return notes
 
 
+def output_sample_rate(clip: Clip, fmt: str) -> float | None:
+    """The uniform sample rate (Hz) of ``clip``'s sample times as the writer for ``fmt`` ("usd" or "gltf") will
+    store them, for provenance (``sample_rate_hz``), or None when they lie on no uniform grid. USD stores a frame
+    grid as time codes 0, 1, 2... at its rate; a BVH "Frame Time: .0083333" kept as times in glTF is a grid of
+    120.0005 Hz, which :func:`~kfusd.reduce.clip.uniform_rate` (snapping to 120 Hz) does not accept."""
+    times = clip.sample_times()
+    if fmt == "usd" and len(times):
+        tcps, codes = time_codes(times, clip.frame_rate)
+        times = codes / tcps
+    rate = uniform_rate(times)
+    if rate is None and len(times) >= 3 and times[-1] > times[0]:
+        fitted = (len(times) - 1) / float(times[-1] - times[0])
+        grid = times[0] + np.arange(len(times)) / fitted
+        tolerance = max(1e-3 / fitted, 4.0 * float(np.spacing(np.float32(np.abs(times).max()))))
+        rate = fitted if float(np.abs(times - grid).max()) <= tolerance else None
+    return rate
+
+
+def with_output_rate(result_clip: Clip, original: Clip, fmt: str) -> Clip:
+    """``result_clip`` (a reduction of ``original``) with the sample rate of its provenance filled in by
+    :func:`output_sample_rate` where the reducer found none."""
+    prior = result_clip.prior
+    if prior is None or prior.get("sample_rate_hz") is not None:
+        return result_clip
+    return replace(result_clip, prior={**prior, "sample_rate_hz": output_sample_rate(original, fmt)})
+
+
+def with_conversion_provenance(clip: Clip, fmt: str) -> Clip:
+    """``clip`` with the provenance (:attr:`~kfusd.model.Clip.prior`) of its conversion to ``fmt`` ("usd" or
+    "gltf"), so that a later ``kfusd compress`` of the output knows the original's sample rate and spends only
+    what is left of its bound: the error of the output's storage (float32, USD's half scales) against ``clip``,
+    measured at ``clip``'s sample times, added to what an earlier kfusd run spent (0 for a lossless conversion of
+    an original; ``max_error_m`` stays that run's bound, None for an original)."""
+    error = measure(clip, regroup(clip, fmt))
+    before = clip.prior or {}
+    prior = {
+        "version": PRIOR_VERSION,
+        "max_error_m": before.get("max_error_m"),
+        "error_m": float(before.get("error_m") or 0.0) + error.position_max_m,
+        "weights_error": float(before.get("weights_error") or 0.0) + error.weights_max,
+        "sample_rate_hz": before.get("sample_rate_hz") if before else output_sample_rate(clip, fmt),
+    }
+    return replace(clip, prior=prior)
+
+
 def load_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Clip, list[str]]:
-    """The clip :func:`convert` converts from ``src`` (see the module), and the reader's notes."""
+    """The clip :func:`convert` converts from ``src`` (see the module), and the reader's and converter's notes."""
     src = Path(src)
-    fmt = file_format(src)
+    if file_format(src) is None:
+        raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+    document = open_document(src, bvh_units=units)
+    clip, notes = document_clip(document)
+    return clip, list(document.animations.notes) + notes
+
+
+def document_clip(document: Document) -> tuple[Clip, list[str]]:
+    """The clip :func:`convert` converts from an open document (see the module), and what the choice left out
+    (the reader's own notes are in ``document.animations.notes``). InputError when there is none."""
+    fmt = file_format(Path(document.path))
     if fmt == "bvh":
-        from kfusd.io.bvh import read_bvh
-
-        animations = read_bvh(src, units=units)
-        return animations.clips[0], list(animations.notes)
+        return document.animations.clips[0], []
     if fmt == "usd":
-        return _usd_clip(src)
-    if fmt == "gltf":
-        return _gltf_clip(src)
-    raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
+        return _usd_clip(document)
+    return _gltf_clip(document)
 
 
-def _usd_clip(src: Path) -> tuple[Clip, list[str]]:
-    from kfusd.io.usd import UsdDocument
+def clips_for(document: Document, dest: str | Path) -> tuple[list[Clip], list[str]]:
+    """The clips a cross-format save of ``document`` to ``dest`` (:func:`save_as`) writes, before thinning: the
+    one clip :func:`convert` converts, regrouped for ``dest``'s format (so that a reducer keeps that format's
+    shared key times), and notes for the user. UsageError for a ``dest`` kfusd does not write (BVH, unknown)."""
+    dest = Path(dest)
+    dest_fmt = output_format(dest)
+    src_fmt = file_format(Path(document.path))
+    clip, notes = document_clip(document)
+    if src_fmt != "bvh":
+        notes.append(
+            f"converted {src_fmt} to {dest_fmt}: {dest.name} holds the skeleton, a bone mesh and this animation; "
+            f"meshes, materials and other scene content of {Path(document.path).name} are not carried over"
+        )
+    return [regroup(clip, dest_fmt)], notes
 
-    document = UsdDocument.open(src)
-    notes = list(document.animations.notes)
+
+def output_format(dest: Path) -> str:
+    """ "usd" or "gltf" for an output name; UsageError (one line, naming the formats kfusd writes) otherwise."""
+    fmt = file_format(dest)
+    if fmt == "bvh":
+        raise UsageError(dest, f"kfusd does not write BVH: name a {WRITTEN_FORMATS} output")
+    if fmt is None:
+        raise UsageError(dest, f"unknown output format {dest.suffix or '(none)'!r}: kfusd writes {WRITTEN_FORMATS}")
+    return fmt
+
+
+def save_as(clips: list[Clip], dest: str | Path) -> list[Path]:
+    """Write the first of ``clips`` (as :func:`clips_for` gives them, thinned or not) as a new file of
+    ``dest``'s format with :func:`write_usd` or :func:`write_gltf`, recording each clip's provenance
+    (:attr:`~kfusd.model.Clip.prior`). Atomic. Returns the files written (``dest`` first; a .gltf's ``.bin``)."""
+    dest = Path(dest)
+    if output_format(dest) == "usd":
+        write_usd(clips[0], dest)
+        return [dest]
+    write_gltf(clips[0], dest)
+    bin_path = dest.with_name(dest.stem + ".bin")
+    return [dest, bin_path] if dest.suffix.lower() == ".gltf" and bin_path.is_file() else [dest]
+
+
+def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
+    src = Path(document.path)
+    notes: list[str] = []
     stage = document.stage
     skeleton_of: dict[str, Usd.Prim] = {}
     for prim in stage.Traverse():
@@ -177,12 +272,9 @@ def _ancestors_and_self(prim: Usd.Prim) -> list[Usd.Prim]:
     return out
 
 
-def _gltf_clip(src: Path) -> tuple[Clip, list[str]]:
-    from kfusd.io.gltf import GltfDocument
-    from kfusd.io.gltf_read import load_container, node_forest
-
-    document = GltfDocument.open(src)
-    notes = list(document.animations.notes)
+def _gltf_clip(document: Document) -> tuple[Clip, list[str]]:
+    src = Path(document.path)
+    notes: list[str] = []
     doc = load_container(src).doc
     order, _ = node_forest(src, doc)
     joint_of_node = {node: j for j, node in enumerate(order)}

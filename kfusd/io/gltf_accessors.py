@@ -15,6 +15,7 @@ import numpy as np
 from kfusd import limits
 from kfusd.errors import InputError
 from kfusd.model import Storage
+from kfusd.storage import decode_components
 from kfusd.storage import encode as storage_encode
 
 BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT, UNSIGNED_INT, FLOAT = 5120, 5121, 5122, 5123, 5125, 5126
@@ -169,15 +170,45 @@ def _read_elements(
     return np.ascontiguousarray(rows).view(dtype).reshape(count, components)
 
 
-def read_accessor_raw(doc: dict, buffers: list[bytes | None], index: int) -> np.ndarray:
-    """Accessor ``index`` as stored: (count, components) of its component dtype, sparse substitution applied."""
+@dataclass
+class DecodeBudget:
+    """The memory the accessor decodings of one document have planned so far, checked **cumulatively**: 300
+    samplers sharing one 1M-key accessor must not pass 300 separate checks (they reached 3.7 GB)."""
+
+    planned: int = 0
+    """Bytes planned so far (:data:`DECODED_BYTES_PER_COMPONENT` per component decoded)."""
+
+    def charge(self, components: int, where: str) -> None:
+        """Add one decoding of ``components`` values; AccessorError when the total would not fit the budget."""
+        self.planned += components * DECODED_BYTES_PER_COMPONENT
+        if self.planned < MEMORY_CHECK_FLOOR:
+            return
+        try:
+            limits.check_memory(
+                None,
+                self.planned,
+                f"decoding {where} ({components} components; {limits.format_bytes(self.planned)} "
+                "with the document's other accessors)",
+            )
+        except InputError as e:
+            raise AccessorError(e.problem) from None
+
+
+def read_accessor_raw(
+    doc: dict, buffers: list[bytes | None], index: int, budget: DecodeBudget | None = None
+) -> np.ndarray:
+    """Accessor ``index`` as stored: (count, components) of its component dtype, sparse substitution applied.
+    ``budget``: charge the decoding to a document's cumulative budget (else it is checked alone)."""
     fmt = accessor_format(doc, index)
     acc = doc["accessors"][index]
     where = f"accessor {index}"
     components = fmt.count * fmt.components
     if acc.get("bufferView") is None and components > MAX_ZERO_FILLED:
         raise AccessorError(f"{where}: count {fmt.count} without a bufferView is implausibly large")
-    _check_decoding_memory(components, where)
+    if budget is None:
+        _check_decoding_memory(components, where)
+    else:
+        budget.charge(components, where)
     if acc.get("bufferView") is not None:
         values = _read_elements(
             doc,
@@ -246,14 +277,8 @@ def _check_decoding_memory(components: int, where: str) -> None:
 
 
 def dequantize(raw: np.ndarray, normalized: bool) -> np.ndarray:
-    """float64 values of stored components; normalized integers per the glTF spec (signed: max(c/(2^(n-1)-1), -1),
-    unsigned: c/(2^n-1))."""
-    if not normalized or raw.dtype.kind == "f":
-        with np.errstate(invalid="ignore"):  # signalling NaNs in float32 data; callers check finiteness
-            return raw.astype(np.float64)
-    info = np.iinfo(raw.dtype)
-    f = raw.astype(np.float64) / info.max
-    return np.maximum(f, -1.0) if info.min < 0 else f
+    """float64 values of stored glTF components: :func:`kfusd.storage.decode_components` (the one decoder)."""
+    return decode_components(raw, normalized)
 
 
 def quantize(values: np.ndarray, storage: Storage) -> np.ndarray:
