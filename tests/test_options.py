@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from pipeline_fixtures import dense_gltf, dense_usd
+from builders.pipeline import dense_gltf, dense_usd
 
 import kfusd
 import kfusd.config
