@@ -1,7 +1,7 @@
 """The Python API: what a publish tool or script calls instead of the CLI.
 
     import kfusd
-    report = kfusd.compress("shot.usda", output="shot.kf.usda", max_error="1mm")
+    report = kfusd.compress_asset("shot.usda", output="shot.kf.usda", max_error="1mm")
     print(report.keys_before, report.keys_after, report.max_error_m)
 
 The compress functions return a :class:`Report` (the same content as the JSON sidecar), :func:`check_asset`

@@ -4,7 +4,7 @@
                         describe=lambda job: job.path.name):
         run(job)
 
-A batch draws ``compress  30%|###       | 3/10 [00:42<01:38] cmu_01_03.bvh: reduce 12s``; a single file draws no
+A batch draws ``compress  30%|###       | 3/10 [00:42<01:38], cmu_01_03.bvh: reduce 12s``; a single file draws no
 count (no ``0/1 0%``) but the stage it is in: ``compress cmu_01_03.bvh: reduce 12s``. The pipeline names its
 stages with :func:`stage` (``read``, ``reduce``, ``verify``, ``write``); the line keeps ticking while one long
 stage runs.
@@ -86,6 +86,7 @@ class ProgressBar:
         self._own_stream = False
         self.stream: IO[str] | None = None
         self._bar: tqdm | None = None
+        self._single = False
         self._item_start = self._stage_start = time.monotonic()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -93,7 +94,7 @@ class ProgressBar:
         if not self.active:
             return
         self.stream, self._own_stream = self._open(stream)
-        single = total is not None and total <= 1
+        single = self._single = total is not None and total <= 1
         self._bar = tqdm(
             total=None if single else total,
             desc=label,
@@ -137,7 +138,10 @@ class ProgressBar:
             if self._bar is None:
                 return
             try:
-                self._bar.set_postfix_str(self._postfix(), refresh=False)
+                if self._single:  # the whole line is the label, the item and its stage
+                    self._bar.set_description_str(f"{self.label}{self._postfix()}", refresh=False)
+                else:
+                    self._bar.set_postfix_str(self._postfix().strip(), refresh=False)
                 self._bar.refresh()
             except (OSError, ValueError):
                 self.active = False

@@ -93,7 +93,7 @@ def test_every_option_is_on_the_command_line_in_config_files_and_in_make_options
 def test_make_options_refit_works_and_reaches_the_report(walk: Path, tmp_path: Path) -> None:
     options = kfusd.make_options(refit=True)
     assert options.refit is True
-    report = kfusd.compress(walk, tmp_path / "out.usda", refit=True, report=False)
+    report = kfusd.compress_asset(walk, tmp_path / "out.usda", refit=True, report=False)
     assert report.data["options"]["refit"] is True
 
 
