@@ -74,7 +74,7 @@ def test_api_compress_file_returns_the_report(work: Path) -> None:
     assert keys(report.output) == report.keys_after
     assert 0 <= report.max_error_m <= 0.001
     assert digest(src) == before
-    dry = kfusd.compress_asset(src, work / "never.usda", dry_run=True)
+    dry = kfusd.compress_asset(src, work / "never.usda", dry_run=True, max_error="1mm")
     assert dry.keys_after == report.keys_after and not (work / "never.usda").exists()
     with pytest.raises(kfusd.UsageError, match="not a length"):
         kfusd.compress_asset(src, max_error="a bit")
