@@ -293,11 +293,12 @@ def _strip_flag(key: str, message: str) -> str:
 
 @dataclass(frozen=True)
 class CompressOptions:
-    """What to keep; built by :func:`build_options` (or given directly: each value is checked).
+    """What to keep; built by :func:`build_options` (or given directly: each value is checked, and lengths mean
+    what they say: the fields' defaults are 1 mm and 10 cm, absolute).
 
-    Defaults are visually lossless on a skeleton of any size: the bound is 1 mm or 1/2000 of the skeleton's size,
-    whichever is smaller (see :mod:`kfusd.size`). Lengths given relative to the skeleton's size (``*_share``) are
-    made absolute per clip by :func:`resolve`.
+    The tool's defaults (:func:`default_options`) are visually lossless on a skeleton of any size: the bound is
+    1 mm or 1/2000 of the skeleton's size, whichever is smaller (see :mod:`kfusd.size`). Lengths given relative
+    to the skeleton's size (``*_share``) are made absolute per clip by :func:`resolve`.
     """
 
     method: str = "bounded"
@@ -305,8 +306,11 @@ class CompressOptions:
     max_error_m: float = DEFAULT_MAX_ERROR_M
     """Max world-space position error of joints and virtual points, metres (default 1 mm); with
     ``max_error_share`` also set, the bound is the smaller of the two (``math.inf`` here: the share alone)."""
-    max_error_share: float | None = DEFAULT_MAX_ERROR_SHARE
-    """The bound as a share of the skeleton's size (default 1/2000); None: ``max_error_m`` alone."""
+    max_error_share: float | None = None
+    """The bound as a share of the skeleton's size; None (the default here): ``max_error_m`` alone, so that
+    ``CompressOptions(max_error_m=0.002)`` means 2 mm. The tool's default (1 mm or 1/2000 of the size) is what
+    :func:`build_options` (CLI, config files, :func:`kfusd.make_options`) gives when no bound is set:
+    :func:`default_options`."""
     max_rotation_deg: float | None = None
     """Optional cap on each joint's local rotation error, degrees (default: none, the position bound rules)."""
     max_weight_error: float = DEFAULT_MAX_WEIGHT_ERROR
@@ -454,6 +458,12 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         refit=merged["refit"],
         sources=tuple(sorted((sources or {}).items())),
     )
+
+
+def default_options() -> CompressOptions:
+    """The options of ``kfusd compress`` without any option or config file: the bound 1 mm or 1/2000 of the
+    skeleton's size, whichever is smaller."""
+    return build_options({})
 
 
 def conflicts(
