@@ -407,8 +407,9 @@ def _peak_rss_mib(folder: Path, *args: str) -> tuple[subprocess.CompletedProcess
 
 
 def test_forged_provenance_grid_is_capped_and_memory_stays_small(tmp_path: Path) -> None:
-    """extras.kfusd claiming a 1 Hz grid over 10^6 s on a 24-key, few-kB glb: the grid is not used (a note says so)
-    and kfusd's peak RSS stays that of a small file (abb0e7d: about 3.8 GB, issue 19.4)."""
+    """extras.kfusd claiming a 1 Hz grid over 10^6 s on a 24-key, 1.8 kB glb: the grid is not used (a note says so)
+    and kfusd's peak RSS stays that of a small file: 124 MiB measured, against 544 MiB and 8 s at abb0e7d for
+    this two-joint file (3.8 GB for the issue's larger one, issue 19.4)."""
     import numpy as np
 
     doc, blob = small_gltf_doc(24)
@@ -424,7 +425,7 @@ def test_forged_provenance_grid_is_capped_and_memory_stays_small(tmp_path: Path)
     assert "Traceback" not in proc.stderr, proc.stderr
     assert proc.returncode == 0, proc.stderr
     assert "recorded sample rate" in proc.stderr and "not used" in proc.stderr, proc.stderr
-    assert peak < 600, f"peak RSS {peak:.0f} MiB for a {(tmp_path / 'forged.glb').stat().st_size} B file"
+    assert peak < 300, f"peak RSS {peak:.0f} MiB for a {(tmp_path / 'forged.glb').stat().st_size} B file"
 
 
 def test_numpy_warnings_on_odd_but_valid_input_become_one_clean_note(tmp_path: Path) -> None:

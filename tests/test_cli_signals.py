@@ -83,7 +83,7 @@ def test_sigterm_mid_run_exits_143_in_one_line_and_leaves_nothing_half_done(tmp_
     names = _inputs(tmp_path)
     log = tmp_path.parent / f"{tmp_path.name}.audit"
     proc = _start(tmp_path, log, *names)
-    _wait_until_reading(log, proc, "clip0.glb")
+    _wait_until_reading(log, proc, "clip0.glb", count=2)  # planned (its JSON), then opened by the reader
     time.sleep(delay)
     proc.send_signal(signal.SIGTERM)
     _out, err = proc.communicate(timeout=120)
@@ -98,7 +98,7 @@ def test_interrupt_with_jobs_2_prints_no_worker_traceback_and_cleans_up(tmp_path
     names = _inputs(tmp_path)
     log = tmp_path.parent / f"{tmp_path.name}.audit"
     proc = _start(tmp_path, log, *names, "--jobs", "2", "-q")
-    _wait_until_reading(log, proc, "clip1.glb")
+    _wait_until_reading(log, proc, "clip1.glb", count=2)  # planned in the parent, then read by a worker
     time.sleep(0.3)
     if sig == signal.SIGINT:
         os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C: the parent and its workers
