@@ -19,16 +19,25 @@ import secrets
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from kfusd import __version__
-from kfusd.batch import Job, expand_inputs, link_problem, plan_compress, run_jobs, worker_init
-from kfusd.check import DEFAULT_MAX_SAVINGS
-from kfusd.compress import CompressOptions
+from kfusd.batch import (
+    Job,
+    expand_inputs,
+    link_problem,
+    plan_compress,
+    run_job,
+    run_jobs,
+    worker_failed,
+    worker_init,
+)
+from kfusd.cluster import batch_summary
 from kfusd.convert import convert
 from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read from here by tests and tools)
     EXIT_BAD_INPUT,
@@ -49,10 +58,23 @@ from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read f
 )
 from kfusd.inspect import inspect_file
 from kfusd.io.atomic import write_bytes_atomic
+from kfusd.options import (
+    BY_KEY,
+    DEFAULTS,
+    METHODS,
+    OPTIONS,
+    CompressOptions,
+    Option,
+    build_options,
+    conflicts,
+    dest,
+    parse_value,
+)
 from kfusd.paths import buffer_files, default_output_for, is_regular_file, release_claims
 from kfusd.plot import require_matplotlib
 from kfusd.progress import progress
 from kfusd.report import finite, format_report, format_report_file
+from kfusd.resume import expected_for, skip_done
 
 DESCRIPTION = """\
 kfusd thins the keys of skeletal and morph animation in USD (SkelAnimation), glTF 2.0 and BVH files while
@@ -75,66 +97,57 @@ examples:
   kfusd convert clip.bvh shot.usdc --compress
 """
 
-BUILTIN_SETTINGS: dict[str, Any] = {
-    "method": "bounded",
-    "max_error": "1mm",
-    "virtual_distance": "10cm",
-    "max_rotation": None,
-    "max_weight_error": 0.001,
-    "keep": None,
-    "threshold": 0.13,
-    "units": "auto",
-    "refit": False,
-    "check_max_savings": DEFAULT_MAX_SAVINGS,
-}
+BUILTIN_SETTINGS: dict[str, Any] = dict(DEFAULTS)
+"""The built-in defaults of the reduction options, by config key (from :data:`kfusd.options.OPTIONS`)."""
 
 
-def _add_reduction_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("reduction (defaults from a config file, else as shown)")
-    g.add_argument(
-        "--method",
-        choices=("bounded", "paper"),
-        help="bounded: fewest keys within --max-error (default); paper: Matsuda & Kondo's keyframe extraction",
+def _argument_type(option: Option) -> Any:
+    """An argparse ``type`` that parses with the option's own parser (argparse then prints one line)."""
+
+    def parse(text: str) -> Any:
+        try:
+            return option.parse(text)
+        except ValueError as e:
+            message = str(e)
+            if message.startswith(option.flag):
+                message = message[len(option.flag) :].lstrip(": ")
+            raise argparse.ArgumentTypeError(message) from None
+
+    parse.__name__ = option.kind
+    return parse
+
+
+def _add_reduction_options(p: argparse.ArgumentParser, command: str) -> None:
+    """The options of :data:`kfusd.options.OPTIONS` that ``command`` takes, with their help and defaults."""
+    g = p.add_argument_group(
+        "reduction (defaults from a config file, else as shown; an option for the other method, or --keep with "
+        "a bound, is refused)"
     )
-    g.add_argument(
-        "--max-error",
-        metavar="LENGTH",
-        help="max world-space position error of joints and of virtual points around them, e.g. 1mm, 0.5cm, "
-        "0.002m (default 1mm)",
-    )
-    g.add_argument(
-        "--max-rotation", type=float, metavar="DEG", help="also cap each joint's local rotation error (degrees)"
-    )
-    g.add_argument("--max-weight-error", type=float, metavar="W", help="max morph/blend-shape weight error (0.001)")
-    g.add_argument(
-        "--keep",
-        type=float,
-        metavar="FRACTION",
-        help="budget mode: keep this share of keys per key-sharing group (e.g. 0.4) and minimize the error",
-    )
-    g.add_argument("--threshold", type=float, help="paper method: ISD refinement threshold (default 0.13)")
-    g.add_argument(
-        "--virtual-distance", metavar="LENGTH", help="distance of the virtual points around each joint (10cm)"
-    )
-    g.add_argument(
-        "--refit",
-        action="store_const",
-        const=True,
-        help="bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound; "
-        "off by default)",
-    )
-    g.add_argument(
-        "--units", metavar="M_PER_UNIT", help="BVH: metres per file unit, or 'auto' (guess from skeleton height)"
-    )
+    for o in OPTIONS:
+        if command not in o.commands:
+            continue
+        applies = "" if o.methods == METHODS else f"[--method {o.methods[0]}] "
+        text = f"{applies}{o.help} (default: {o.default_text})".replace("%", "%%")
+        if o.metavar is None:
+            g.add_argument(o.flag, dest=dest(o), action="store_const", const=True, default=None, help=text)
+        elif o.key == "method":
+            g.add_argument(o.flag, dest=dest(o), choices=METHODS, default=None, help=text)
+        else:
+            g.add_argument(o.flag, dest=dest(o), metavar=o.metavar, type=_argument_type(o), default=None, help=text)
     g.add_argument("--config", metavar="TOML", help="read defaults from this file instead of searching upward")
     g.add_argument("--no-config", action="store_true", help="ignore config files")
 
 
 def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], Path | None]:
-    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options."""
+    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options; every value
+    parsed (internal units) and checked once by its option. ``settings["sources"]`` says where each non-default
+    value came from ("option" or the config file). Options given together on the command line that contradict
+    each other (:func:`kfusd.options.conflicts`) are refused; config keys for another method are ignored."""
     from kfusd.config import find_config, load_config
 
-    merged = dict(BUILTIN_SETTINGS)
+    given = {o.key: getattr(args, dest(o)) for o in OPTIONS if getattr(args, dest(o), None) is not None}
+    merged: dict[str, Any] = {o.key: None if o.default is None else o.parse(o.default) for o in OPTIONS}
+    sources: dict[str, str] = {}
     source = None
     if not args.no_config:
         if args.config:
@@ -144,36 +157,24 @@ def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], 
             found = find_config(path)
         if found is not None:
             source, table = found
-            merged.update(table)
-    for key in BUILTIN_SETTINGS:
-        value = getattr(args, key, None)
-        if value is not None:
-            merged[key] = value
+            method = given.get("method", table.get("method", merged["method"]))
+            for key, value in table.items():
+                if method in BY_KEY[key].methods:
+                    merged[key] = parse_value(key, value, str(source))
+                    sources[key] = str(source)
+    merged.update(given)
+    problem = conflicts(given, merged, sources)
+    if problem:
+        raise UsageError(None, f"{problem} (see kfusd {args.command} --help)")
+    sources.update({key: "option" for key in given})
+    merged["sources"] = sources
     return merged, source
 
 
-def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
-    from kfusd.compress import CompressOptions
-    from kfusd.units import parse_length
-
-    try:
-        max_error = parse_length(settings["max_error"])
-        virtual = parse_length(settings["virtual_distance"])
-        units_raw = settings["units"]
-        units: float | str = "auto" if units_raw == "auto" else float(units_raw)
-    except ValueError as e:
-        raise UsageError(None, str(e)) from None
-    return CompressOptions(
-        method=settings["method"],
-        max_error_m=max_error,
-        max_rotation_deg=settings["max_rotation"],
-        max_weight_error=float(settings["max_weight_error"]),
-        keep=None if settings["keep"] is None else float(settings["keep"]),
-        threshold=float(settings["threshold"]),
-        virtual_distance_m=virtual,
-        bvh_units=units,
-        refit=bool(settings["refit"]),
-    )
+def options_from(settings: dict[str, Any]) -> CompressOptions:
+    """CompressOptions from the settings of :func:`settings_for`."""
+    values = {k: v for k, v in settings.items() if k in BY_KEY}
+    return build_options(values, settings.get("sources"))
 
 
 def _run_batch(command: str, args: argparse.Namespace) -> int:
@@ -232,20 +233,35 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
         for job in jobs:
             _take_backup(job.path)
     show = not (args.quiet or args.debug or args.json)
+    started, scheduler, resume = time.monotonic(), getattr(args, "scheduler", None), getattr(args, "resume", False)
+    expected = _expected(jobs, args) if scheduler or resume else [None] * len(jobs)
+    skipped = skip_done(expected) if resume else [None] * len(jobs)
+    todo = [(j, e) for j, e, s in zip(jobs, expected, skipped, strict=True) if s is None]
+    todo_jobs = [j for j, _ in todo]
 
     def bar(items: Iterable[Job]) -> Iterable[Job]:
-        return progress(items, len(jobs), command, show, describe=lambda j: j.path.name)
+        return progress(items, len(todo_jobs), command, show, describe=lambda j: j.path.name)
 
     try:
-        if args.jobs <= 1 or len(jobs) <= 1:
-            done = run_jobs(jobs, None, bar)
+        if scheduler and todo_jobs:
+            from kfusd.cluster import open_executor, run_on  # optional dependency (kfusd[dask])
+
+            with open_executor(scheduler) as executor:
+                done = run_on(executor, run_job, todo_jobs, [e for _, e in todo], worker_failed, command, show)
+        elif args.jobs <= 1 or len(todo_jobs) <= 1:
+            done = run_jobs(todo_jobs, None, bar)
         else:
-            done = _run_in_processes(jobs, min(args.jobs, len(jobs)), bar)
+            done = _run_in_processes(todo_jobs, min(args.jobs, len(todo_jobs)), bar)
     finally:
         release_claims(folders, run)
-    it = iter(done)
-    rows = [r if r is not None else next(it) for r in rows]
-    return _print_rows(command, args, [r for r in rows if r is not None])
+    left = iter(done)
+    job_rows = iter([s if s is not None else next(left) for s in skipped])
+    rows = [r if r is not None else next(job_rows) for r in rows]
+    final = [r for r in rows if r is not None]
+    status = _print_rows(command, args, final)
+    if show and command == "compress" and len(final) > 1:
+        print(batch_summary(final, time.monotonic() - started), file=sys.stderr)
+    return status
 
 
 def _job_for(command: str, path: Path, args: argparse.Namespace) -> Job:
@@ -336,6 +352,17 @@ def _print_rows(command: str, args: argparse.Namespace, rows: list[dict[str, Any
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
 
 
+def _expected(jobs: list[Job], args: argparse.Namespace) -> list[Any]:
+    """What each compress job leaves on disk (kfusd.resume.Expected), for --resume and cluster retries."""
+    if getattr(args, "scheduler", None) and args.jobs > 1:
+        raise UsageError(None, "--jobs and --scheduler exclude each other: the cluster's workers run the files")
+    if getattr(args, "resume", False) and getattr(args, "report", None) == "-":
+        raise UsageError(None, "--resume reads each output's report file: it cannot be used with --report -")
+    if getattr(args, "report", None) == "-" or args.dry_run:
+        return [None] * len(jobs)
+    return [expected_for(j.path, j.report, j.options, j.output, j.in_place) for j in jobs]
+
+
 def _lines(text: str) -> str:
     """Multi-line text for a terminal: each line made printable (:func:`kfusd.errors.printable`), the line breaks
     kept (a name with a newline in it cannot start a line of its own)."""
@@ -401,8 +428,17 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``kfusd compress: error: ... (see kfusd compress --help)``, exit 2, no
+    usage block (subcommand parsers are of this class too)."""
+
+    def error(self, message: str) -> NoReturn:
+        message = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"kfusd: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kfusd", description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"kfusd {__version__}")
@@ -423,6 +459,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="reduce and report what would be done; write nothing")
     p.add_argument("--report", metavar="PATH", help="report path (one input), or - for stdout")
     p.add_argument("--jobs", type=int, default=1, metavar="N", help="process N inputs in parallel (default 1)")
+    p.add_argument(
+        "--scheduler",
+        metavar="SPEC",
+        help="run the files on a Dask cluster: tcp://HOST:PORT, or local[:N] to start N worker processes "
+        "(needs pip install 'kfusd[dask]'; see docs/pipeline.md)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip inputs whose output is up to date: newer than the input, its report recording the same options",
+    )
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr (errors still print)")
     p.add_argument(
@@ -436,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAMES",
         help="with --plot: comma-separated joints (default: the 3 with the largest error)",
     )
-    _add_reduction_options(p)
+    _add_reduction_options(p, "compress")
     p.set_defaults(func=_cmd_compress)
 
     p = sub.add_parser(
@@ -447,13 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-error. Writes nothing.",
     )
     p.add_argument("inputs", nargs="+", metavar="FILE")
-    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.2)")
     p.add_argument("--against", metavar="SOURCE", help="check the error of FILE (a thinned asset) against SOURCE")
     p.add_argument("--jobs", type=int, default=1, metavar="N")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
     p.set_defaults(func=_cmd_check, dry_run=True)
-    _add_reduction_options(p)
+    _add_reduction_options(p, "check")
 
     p = sub.add_parser(
         "convert",
@@ -465,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dest")
     p.add_argument("--compress", action="store_true", help="thin the keys too (with the reduction options)")
     p.add_argument("-q", "--quiet", action="store_true")
-    _add_reduction_options(p)
+    _add_reduction_options(p, "convert")
     p.set_defaults(func=_cmd_convert)
 
     p = sub.add_parser("inspect", help="print the animation content of files without changing them")

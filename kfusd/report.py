@@ -52,7 +52,7 @@ TRACK_UNIT = {Kind.ROTATION: "deg", Kind.TRANSLATION: "mm", Kind.SCALE: "scale",
 """The unit of each kind's track error in the report."""
 
 _TO_REPORT_UNIT = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
-"""From kfusd.error's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
+"""From kfusd.metric's units (deg, m, scale, weight) to the report's (deg, mm, scale, weight)."""
 
 _COMPONENT_BYTES = {
     Storage.FLOAT32: 4,
@@ -436,8 +436,9 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     """The report as a JSON-ready dict (see ``schemas/report.schema.json``). ``config``: the config file whose
     settings applied, if any. Its file sizes are those on disk now: after writing the output, call
     :func:`refresh_files` (cheap) instead of building it again."""
-    entries = [clip_entry(c, result.options) for c in result.clips]
+    entries = [clip_entry(c, c.options or result.options) for c in result.clips]
     options = result.options.to_dict()
+    options["bounds"] = [c.options.bound_entry(c.original.name) for c in result.clips if c.options is not None]
     if result.input_format == "bvh":
         options["bvh_units"] = result.options.bvh_units
     before = sum(c.original.keys for c in result.clips)
@@ -596,24 +597,68 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if report["output"] is not None and report["output"]["bytes"] is not None:
         size += f" -> {_size(report['output']['bytes'])}"
     lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
+    if report["animations"]:
+        lines.append(f"  {bound_line(report['options'])}")
     for a in report["animations"]:
-        pos = a["error"]["position_mm"]
-        if pos is not None:
-            text = f"max position error {_mm(pos['max'])}"
-            if pos["joint"] is not None and pos["time_s"] is not None:
-                text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
-        elif "weights" in a["error"]:
-            w = a["error"]["weights"]
-            text = f"max weight error {w['max']:.3g} at t={w['time_s']:.3f}s"
-        else:
-            text = "no error measured"
-        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {text}")
-    warnings = report["warnings"]
+        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}")
+    warnings = list(report["warnings"])
+    if not report["animations"] and not any("nothing to reduce" in w["message"] for w in warnings):
+        warnings.insert(0, {"code": "note", "message": "no animation in the file: nothing to reduce"})
     for w in warnings[:max_warnings]:
         lines.append(f"  warning: {w['message']}")
     if len(warnings) > max_warnings:
         lines.append(f"  ({len(warnings) - max_warnings} more warning(s) in the report)")
     return lines
+
+
+def _source_text(source: str | None) -> str:
+    if source in (None, "default"):
+        return "default"
+    return "--max-error" if source == "option" else f"from {source}"
+
+
+def bound_line(opts: dict[str, Any]) -> str:
+    """What bounded the run and where the bound came from (option, config file, default), with the skeleton's
+    size and the bound in metres after relative lengths were resolved, e.g. ``bound 0.876 mm (default: 1 mm or
+    0.05% of the skeleton's size, whichever is smaller; skeleton 1.75 m)``."""
+    if opts.get("method") == "paper":
+        return "no bound: --method paper does not limit the error (measured and reported below)"
+    if opts.get("keep") is not None:
+        return f"no bound: budget mode keeps {100 * opts['keep']:g}% of keys per group and minimizes the error"
+    spec = opts.get("max_error") or _mm((opts.get("max_error_m") or 0.0) * 1e3)
+    bounds = opts.get("bounds") or []
+    used = sorted({b["max_error_m"] for b in bounds})
+    sizes = sorted({b["size_m"] for b in bounds if b.get("size_m")})
+
+    def span(values: list[float]) -> str:
+        return " to ".join(dict.fromkeys(_mm(v * 1e3) for v in (values[0], values[-1])))
+
+    source = _source_text(opts.get("max_error_source"))
+    text = f"bound {span(used)} ({source}: {spec}" if used else f"bound {spec} ({source}"
+    if sizes:
+        text += f"; skeleton {span(sizes)}"
+    text += f"); weights within {opts['max_weight_error']:g}" if opts.get("max_weight_error") is not None else ")"
+    return text
+
+
+def _error_text(a: dict[str, Any]) -> str:
+    """An animation's largest errors: world position for joints, weight error for morph targets (both when it
+    has both), with where they occur."""
+    kinds = {t["kind"] for g in a.get("groups", []) for t in g["tracks"]}
+    e = a["error"]
+    parts = []
+    pos = e.get("position_mm")
+    if pos is not None and (kinds - {"weights"} or "weights" not in e):
+        text = f"max position error {_mm(pos['max'])}"
+        if pos["joint"] is not None and pos["time_s"] is not None:
+            text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
+        parts.append(text)
+    if "weights" in e:
+        w = e["weights"]
+        where = f" at {w['track']}" if w.get("track") else ""
+        where += f" t={w['time_s']:.3f}s" if w.get("time_s") is not None else ""
+        parts.append(f"max weight error {w['max']:.3g}{where}")
+    return ", ".join(parts) if parts else "no error measured"
 
 
 def _table(head: list[str], rows: list[list[str]], align: str | None = None) -> list[str]:
@@ -658,11 +703,12 @@ def _paper_table_text(paper: dict[str, Any], title: str) -> str:
 
     def row(d: dict[str, Any]) -> PartRow:
         axes = tuple(float(d[k]) for k in ("H", "P", "B") if d.get(k) is not None)
-        return PartRow(d["name"], float(d["F"]), axes, float(d["Lap"]), float(d["Del"]))
+        return PartRow(d["name"], float(d["F"]), axes, float(d["Lap"]), float(d["Del"]), bool(d.get("still")))
 
     rows = tuple(row(r) for r in paper["rows"])
     avg = row(paper["average"]) if paper.get("average") else None
-    return PaperTable(rows, avg).format(title)
+    everything = row(paper["average_all"]) if paper.get("average_all") else None
+    return PaperTable(rows, avg, everything).format(title)
 
 
 def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
@@ -748,7 +794,7 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     if opts["method"] == "paper":
         shown.append(f"threshold {opts.get('threshold')}")
     else:
-        shown.append(f"max error {_mm(opts['max_error_m'] * 1e3)}")
+        shown.append(f"max error {opts.get('max_error') or _mm(opts['max_error_m'] * 1e3)}")
         if opts.get("max_rotation_deg") is not None:
             shown.append(f"max rotation {opts['max_rotation_deg']:g} deg")
         shown.append(f"max weight error {opts['max_weight_error']:g}")
@@ -756,6 +802,7 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     if "bvh_units" in opts:
         shown.append(f"BVH units {opts['bvh_units']}")
     lines.append(f"options  {', '.join(shown)}")
+    lines.append(f"bound    {bound_line(opts)}")
     lines.append(f"config   {report.get('config') or '(none)'}")
     before, after = report["keys_before"], report["keys_after"]
     share = f" ({100 * after / before:.1f}% kept)" if before else ""
@@ -772,16 +819,22 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+MAX_REPORT_BYTES = 256 << 20
+"""Largest JSON report ``kfusd report`` reads (256 MiB; a report of 200k channels is about 100 MB)."""
+
+
 def format_report_file(path: Path) -> str:
     """:func:`format_report` of the JSON report at ``path``; InputError if it is not a readable kfusd report of a
-    version this kfusd understands."""
+    version this kfusd understands. Only regular files are read (a FIFO or ``/dev/zero`` is refused unopened),
+    at most :data:`MAX_REPORT_BYTES`; JSON nested too deeply to parse is refused in one line."""
+    from kfusd.config import read_regular_file
+
     path = Path(path)
+    raw = read_regular_file(path, MAX_REPORT_BYTES, "report", InputError)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except OSError as e:
-        raise InputError(path, f"cannot read: {e.strerror or e}") from None
+        data = json.loads(raw.decode("utf-8"))
+    except RecursionError:
+        raise InputError(path, "not a kfusd report: JSON nested too deeply") from None
     except (ValueError, UnicodeDecodeError) as e:
         raise InputError(path, f"not a JSON file: {e}") from None
     if not isinstance(data, dict) or "report_version" not in data:
@@ -790,5 +843,7 @@ def format_report_file(path: Path) -> str:
         raise InputError(path, f"report version {data['report_version']!r}; this kfusd reads version {REPORT_VERSION}")
     try:
         return format_report(data)
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except RecursionError:
+        raise InputError(path, "malformed kfusd report: nested too deeply") from None
+    except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
         raise InputError(path, f"malformed kfusd report ({type(e).__name__}: {e})") from None

@@ -10,8 +10,8 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
-from report_fixtures import referenced_shot, short_bvh, write_bvh, write_glb
-from usd_fixtures import JOINTS, author_animation, author_skeleton, character, new_stage
+from builders.report import referenced_shot, short_bvh, write_bvh, write_glb
+from builders.usd import JOINTS, author_animation, author_skeleton, character, new_stage
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.errors import InputError
@@ -153,7 +153,7 @@ def test_glb_report_animation_bytes_and_units(tmp_path: Path, validator, method:
     out = data["output"]
     assert out["path"].endswith("wave.kf.glb") and out["bytes"] == (tmp_path / "wave.kf.glb").stat().st_size
     assert out["animation_bytes"]["bytes"] < anim_bytes
-    # units: mm and degrees from kfusd.error's metres and degrees
+    # units: mm and degrees from kfusd.metric's metres and degrees
     err = result.clips[0].error
     anim = data["animations"][0]
     assert anim["error"]["position_mm"]["max"] == pytest.approx(err.position_max_m * 1e3, rel=1e-5, abs=1e-9)
@@ -266,10 +266,11 @@ def test_summary_is_one_line_per_file_and_per_animation(tmp_path: Path) -> None:
     result = compress_file(src, None, BOUNDED)
     report = build_report(result)
     lines = summary_lines(result, report)
-    assert len(lines) == 2
+    assert len(lines) == 3
     assert lines[0].startswith(f"{src} -> {tmp_path / 'wave.kf.glb'}: keys 80 -> ")
+    assert lines[1].startswith("  bound ")  # the bound in use and where it came from
     pos = report["animations"][0]["error"]["position_mm"]
-    assert lines[1].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[1]
+    assert lines[2].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[2]
     assert summary_lines(result) == lines  # builds the report itself when not given
 
 

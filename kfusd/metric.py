@@ -27,8 +27,9 @@ import numpy as np
 
 from kfusd import quat
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import subtrees, world_transforms
+from kfusd.kinematics import subtrees, world_frames
 from kfusd.model import Clip, Kind, Track
+from kfusd.points import PointSet, virtual_offsets, virtual_points
 from kfusd.storage import stored_track
 
 DEFAULT_VIRTUAL_DISTANCE_M = 0.1
@@ -186,96 +187,45 @@ def _local_arrays(
     return T, R, S
 
 
-def _depth_levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joint indices by depth (roots first); parents come before children in the joint order."""
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j, p in enumerate(parents):
-        depth[j] = depth[p] + 1 if p >= 0 else 0
-    return [np.flatnonzero(depth == k) for k in range(int(depth.max(initial=-1)) + 1)]
-
-
-def _fk_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions X (J,3,m) and world axes A (3,J,3,m) (A[k] = image of local axis k) of a rig without
-    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding. All joints of
-    one depth are composed in one step."""
-    Q = np.empty_like(R)
-    X = np.empty_like(T)
-    levels = _depth_levels(parents)
-    roots = levels[0]
-    Q[roots] = R[roots]
-    X[roots] = T[roots]
-    for js in levels[1:]:
-        ps = parents[js]
-        a = Q[ps]
-        ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-        b = R[js]
-        bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-        q = np.empty_like(b)
-        q[:, 0] = aw * bx + ax * bw + ay * bz - az * by
-        q[:, 1] = aw * by - ax * bz + ay * bw + az * bx
-        q[:, 2] = aw * bz + ax * by - ay * bx + az * bw
-        q[:, 3] = aw * bw - ax * bx - ay * by - az * bz
-        Q[js] = q
-        v = T[js]
-        vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
-        tx = 2.0 * (ay * vz - az * vy)
-        ty = 2.0 * (az * vx - ax * vz)
-        tz = 2.0 * (ax * vy - ay * vx)
-        xp = X[ps]
-        x = np.empty_like(v)
-        x[:, 0] = xp[:, 0] + vx + aw * tx + (ay * tz - az * ty)
-        x[:, 1] = xp[:, 1] + vy + aw * ty + (az * tx - ax * tz)
-        x[:, 2] = xp[:, 2] + vz + aw * tz + (ax * ty - ay * tx)
-        X[js] = x
-    x, y, z, w = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    A = np.empty((3,) + T.shape)
-    A[0, :, 0], A[0, :, 1], A[0, :, 2] = 1 - 2 * (yy + zz), 2 * (xy + wz), 2 * (xz - wy)
-    A[1, :, 0], A[1, :, 1], A[1, :, 2] = 2 * (xy - wz), 1 - 2 * (xx + zz), 2 * (yz + wx)
-    A[2, :, 0], A[2, :, 1], A[2, :, 2] = 2 * (xz + wy), 2 * (yz - wx), 1 - 2 * (xx + yy)
-    return X, A
-
-
-def _fk(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (J,3,m) and world axes (3,J,3,m) (scaled by the world scale when S is given)."""
-    if S is None:
-        return _fk_rigid(parents, T, R)
-    WL, WT = world_transforms(parents, T.transpose(2, 0, 1), R.transpose(2, 0, 1), S.transpose(2, 0, 1))
-    return WT.transpose(1, 2, 0), np.ascontiguousarray(WL.transpose(3, 1, 2, 0))
-
-
 def _point_distances(
     parents: np.ndarray,
     T: np.ndarray,
     R: np.ndarray,
     X0: np.ndarray,
     A0: np.ndarray,
-    d: float,
+    points: tuple[np.ndarray, np.ndarray],
     meters_per_unit: float,
     S: np.ndarray | None = None,
     chunk: int = _CHUNK_SAMPLES,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Metres (J, m): the worst of each joint's 4 points, and the joint origin alone, between the pose of
-    local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m); ``d``: virtual
-    distance in scene units."""
+    """Metres (J, m): the worst weighted point distance of each joint, and the joint origin alone, between the
+    pose of local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m). ``points``: the
+    padded point set (J, P, 3) in each joint's local frame and weights (J, P) (:meth:`PointSet.padded`)."""
     nj, m = T.shape[0], T.shape[2]
+    pts, wts = points
+    used = [(p, [k for k in range(3) if np.any(pts[:, p, k] != 0.0)]) for p in range(pts.shape[1])]
+    used = [(p, ks) for p, ks in used if np.any(wts[:, p] > 0)]
+    unit = bool(np.all(wts[wts > 0] == 1.0))
     worst = np.empty((nj, m))
     origin = np.empty((nj, m))
     for a in range(0, m, chunk):
         sl = slice(a, min(a + chunk, m))
-        X1, A1 = _fk(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+        X1, A1 = world_frames(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
         x0, a0 = X0[:, :, sl], A0[..., sl]
         dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
         o2 = dx * dx + dy * dy + dz * dz
-        w2 = o2
-        if d > 0:
-            for k in range(3):
-                vx = dx + d * (A1[k, :, 0] - a0[k, :, 0])
-                vy = dy + d * (A1[k, :, 1] - a0[k, :, 1])
-                vz = dz + d * (A1[k, :, 2] - a0[k, :, 2])
-                w2 = np.maximum(w2, vx * vx + vy * vy + vz * vz)
+        w2 = o2 if unit else o2 * (wts.max(axis=1, initial=0.0) ** 2)[:, None]
+        for p, ks in used:
+            if not ks:
+                continue  # the joint origin: o2
+            vx, vy, vz = dx, dy, dz
+            for k in ks:
+                o = pts[:, p, k, None]
+                vx = vx + o * (A1[k, :, 0] - a0[k, :, 0])
+                vy = vy + o * (A1[k, :, 1] - a0[k, :, 1])
+                vz = vz + o * (A1[k, :, 2] - a0[k, :, 2])
+            d2 = vx * vx + vy * vy + vz * vz
+            w2 = np.maximum(w2, d2 if unit else d2 * (wts[:, p] ** 2)[:, None])
         worst[:, sl] = np.sqrt(w2) * meters_per_unit
         origin[:, sl] = np.sqrt(o2) * meters_per_unit
     return worst, origin
@@ -303,7 +253,13 @@ class ErrorMeter:
     ``times`` default to ``original.sample_times()``. Used by :func:`measure` and, repeatedly, by reducers.
     """
 
-    def __init__(self, original: Clip, times: np.ndarray | None = None, virtual_distance_m: float = 0.1) -> None:
+    def __init__(
+        self,
+        original: Clip,
+        times: np.ndarray | None = None,
+        virtual_distance_m: float = DEFAULT_VIRTUAL_DISTANCE_M,
+        points: PointSet | None = None,
+    ) -> None:
         self.original = original
         self.times = original.sample_times() if times is None else np.asarray(times, dtype=np.float64).reshape(-1)
         self.virtual_distance_m = float(virtual_distance_m)
@@ -315,13 +271,32 @@ class ErrorMeter:
         self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
-        self._pair_reach: np.ndarray | None = None
+        self._pair_reach: list[np.ndarray] | None = None
         self._subtrees = subtrees(self.parents)
+        self._subtree_index: list[slice | np.ndarray] = [
+            slice(int(sub[0]), int(sub[-1]) + 1) if int(sub[-1]) - int(sub[0]) + 1 == len(sub) else sub
+            for sub in self._subtrees
+        ]
+        """Each subtree as a slice where its joints are contiguous (depth-first joint orders: always), else its
+        index array: slices index without gathering (deep chains)."""
         self._kinds = {t.id: t.kind for t in original.tracks}
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
             for sl in self._chunks():
-                self._world.append(_fk(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl]))
+                self._world.append(
+                    world_frames(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
+                )
+        if points is None:
+            offsets = np.full((len(skel), 3), self._virtual_units)
+            if self._world and not self.rigid:  # world metres whatever scales lie above (issue 13 cause 1)
+                offsets = virtual_offsets(self._world[0][1][..., 0], self._virtual_units)
+            points = virtual_points(offsets)
+        elif len(points) != len(skel):
+            raise ValueError(f"clip {original.name}: a point set of {len(points)} joints for {len(skel)} joints")
+        self.points = points
+        """What the position bound covers (:class:`kfusd.points.PointSet`); default the joints and their virtual
+        points, ``virtual_distance_m`` away in world metres."""
+        self._padded = points.padded()
 
     @property
     def original_world(self) -> list[tuple[slice, np.ndarray, np.ndarray]]:
@@ -333,22 +308,32 @@ class ErrorMeter:
         return [(sl, X, A) for sl, (X, A) in zip(self._chunks(), self._world, strict=True)]
 
     @property
-    def pair_reach_m(self) -> np.ndarray:
-        """(J, J): ``[k, j]`` is the farthest any of joint j's 4 points (origin and virtual points) gets from
-        joint k over the clip, in metres, for j in k's subtree (itself included); 0 elsewhere. Computed once."""
+    def pair_reach_m(self) -> list[np.ndarray]:
+        """Per joint k, aligned with its subtree (``kfusd.kinematics.subtrees(parents)[k]``, itself included):
+        the farthest any point of each subtree joint j gets from joint k over the clip, in metres times the
+        point's weight. Stored per subtree, not as a (J, J) matrix: sum of subtree sizes = sum of joint depths
+        entries (a 12,000-sibling rig needs 24,000, not 144 million). Computed once."""
         if self._pair_reach is None:
-            nj = len(self.parents)
-            pair = np.zeros((nj, nj))
             subs = self._subtrees
-            d = self._virtual_units
+            pair = [np.zeros(len(sub)) for sub in subs]
+            pts_local, wts = self._padded
             for X, A in self._world:
-                pts = np.concatenate([X[:, None], X[:, None] + d * np.moveaxis(A, 0, 1)], axis=1)  # (J,4,3,m)
-                for k in range(nj):
-                    rel = pts[subs[k]] - X[k, None, None]
-                    far = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=(1, 2))) * self.meters_per_unit
-                    pair[k, subs[k]] = np.maximum(pair[k, subs[k]], far)
+                # (J, P, 3, m): X + sum_k p_k A_k
+                pts = np.repeat(X[:, None], max(pts_local.shape[1], 1), axis=1)
+                for k in range(3):
+                    if np.any(pts_local[:, :, k] != 0.0):
+                        pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
+                for k, sub in enumerate(self._subtree_index):
+                    rel = pts[sub] - X[k, None, None]
+                    dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[sub]  # (len(sub), P)
+                    far = np.max(dist, axis=1, initial=0.0) * self.meters_per_unit
+                    pair[k] = np.maximum(pair[k], far)
             self._pair_reach = pair
         return self._pair_reach
+
+    def reach_m(self) -> np.ndarray:
+        """(J,) the farthest any point of each joint's subtree gets from the joint over the clip, metres."""
+        return np.array([p.max(initial=0.0) for p in self.pair_reach_m])
 
     def deviation(self, track_id: str, values: np.ndarray) -> np.ndarray:
         """(M,) how far a reduced track's ``values`` (at the sample times) move its joint's frame, for
@@ -374,13 +359,15 @@ class ErrorMeter:
         it could fail; None for rigs with scale (use :meth:`point_errors`).
 
         For a rig without scale, a point P of joint j moves by at most
-        ``B_j(t) = sum over k on the path root..j of |dT_k(t)| + 2 sin(theta_k(t)/2) pair_reach[k, j]``
+        ``B_j(t) = sum over k on the path root..j of |dT_k(t)| + 2 sin(theta_k(t)/2) pair_reach(k, j)``
         (telescoping the chain one joint at a time; rigid parents preserve distances; dT, theta are the
         local translation and rotation errors). Times where every ``B_j`` is below the bound (with a 1e-6
         relative margin for rounding) need no kinematics; the others, and each joint's ``probe`` times of
         largest ``B_j``, are measured exactly. ``values``: the reduced tracks evaluated (:meth:`values`);
         ``deviations``: their :meth:`deviation` where known already."""
         if not self.rigid or not len(self.times) or not len(self.parents):
+            return None
+        if np.any(self._padded[1] > 1.0):  # the chain bound's shift term assumes point weights <= 1
             return None
         nj, m = len(self.parents), len(self.times)
         chord = np.zeros((nj, m))
@@ -394,8 +381,8 @@ class ErrorMeter:
             (chord if t.kind == Kind.ROTATION else shift)[t.joint] = dev
         pair = self.pair_reach_m
         bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
-        for k, sub in enumerate(self._subtrees):
-            bound[sub] += pair[k, sub, None] * chord[k] + shift[k]
+        for k, sub in enumerate(self._subtree_index):
+            bound[sub] += pair[k][:, None] * chord[k] + shift[k]
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
             flagged[:] = True
@@ -414,7 +401,7 @@ class ErrorMeter:
                 [A[..., self._in_chunk(sl, cols)] for sl, (_, A) in zip(self._chunks(), self._world, strict=True)],
                 axis=3,
             )
-            worst, _ = _point_distances(self.parents, T, R, X0, A0, self._virtual_units, self.meters_per_unit)
+            worst, _ = _point_distances(self.parents, T, R, X0, A0, self._padded, self.meters_per_unit)
             per_joint = worst.max(axis=1)
         return ScreenedErrors(bool(np.all(per_joint <= max_error_m)), per_joint, len(cols))
 
@@ -458,7 +445,7 @@ class ErrorMeter:
                 R[:, :, sl],
                 X0,
                 A0,
-                self._virtual_units,
+                self._padded,
                 self.meters_per_unit,
                 None if S is None else S[:, :, sl],
             )
@@ -496,6 +483,29 @@ class ErrorMeter:
                 rest = {Kind.TRANSLATION: rest_t, Kind.ROTATION: rest_r, Kind.SCALE: rest_s}[t.kind][t.joint]
                 vals = np.broadcast_to(rest, self._values[t.id].shape)
             out[t.id] = track_error(t.kind, self._values[t.id], vals, self.meters_per_unit)
+        return out
+
+    def morph_errors_m(
+        self, reduced: Clip, *, already_stored: bool = False, values: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Per-sample error (M,) in world metres of every weights track the point set gives a scale
+        (:attr:`PointSet.morph_scale_m`): the largest over targets of |weight error| x the target's metres per
+        unit weight. A track missing from ``reduced`` plays weight 0."""
+        by_id = {t.id: t for t in reduced.tracks}
+        out = {}
+        for t in self.original.tracks:
+            scale = self.points.morph_scale_m.get(t.id)
+            if t.kind != Kind.WEIGHTS or scale is None:
+                continue
+            r = by_id.get(t.id)
+            if r is None:
+                vals = np.zeros_like(self._values[t.id])
+            elif values is not None:
+                vals = values[t.id]
+            else:
+                vals = self.track_values(r, already_stored=already_stored)
+            diff = np.abs(self._values[t.id] - vals) * np.asarray(scale, dtype=np.float64)[None, :]
+            out[t.id] = diff.max(axis=1, initial=0.0)
         return out
 
     def measure(self, reduced: Clip) -> ClipError:
