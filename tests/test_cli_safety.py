@@ -150,7 +150,7 @@ def _shot(folder: Path, name: str, anim: str = "anim.usda") -> None:
 
 
 def _anim(folder: Path) -> None:
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
     from pxr import Usd
 
     dense_usd(folder / "anim.usda")
@@ -467,7 +467,7 @@ def test_disk_full_and_read_only_folder_are_one_short_line(tmp_path: Path, fmt: 
     """A tmpfs with room for the input and 24 kB more (disk full) and a read-only remount of it: one line, exit 2,
     no pxr error dump, nothing left. Needs permission to mount (root in a container); otherwise a chmod 555
     folder stands in for read-only."""
-    from pipeline_fixtures import dense_usd
+    from builders.pipeline import dense_usd
 
     src = tmp_path / f"src.{fmt}"
     if fmt == "glb":
