@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ from robustness_helpers import (
     tree,
     write_gltf,
 )
-from test_bad_input import _usd_character, refused
+from test_bad_input import Batch, _usd_character, refused
 
 ALLOW = "KFUSD_ALLOW_OUTSIDE"
 
@@ -336,3 +337,148 @@ def test_a_usdz_with_a_modestly_compressed_member_is_still_repackaged(tmp_path: 
     assert proc.returncode == 0, proc.stderr
     with zipfile.ZipFile(tmp_path / "char.kf.usdz") as z:
         assert z.read("junk.bin") == text
+
+
+# --------------------------------------------------------------------------------------------- 19.5 exit 2
+
+
+def _gltf_edit(edit: Callable[[dict], None], name: str = "bad.gltf") -> Callable[[Path], str]:
+    def build(folder: Path) -> str:
+        doc, blob = small_gltf_doc()
+        edit(doc)
+        write_gltf(folder / name, doc, blob)
+        return name
+
+    return build
+
+
+def _one_key_cubic(doc: dict) -> None:
+    doc["animations"][0]["samplers"][0]["interpolation"] = "CUBICSPLINE"
+    doc["accessors"][0]["count"], doc["accessors"][1]["count"], doc["accessors"][2]["count"] = 1, 3, 1
+
+
+def _deep_extras(where: str) -> Callable[[dict], None]:
+    def edit(doc: dict) -> None:
+        deep: dict = {}
+        cur = deep
+        for _ in range(700):
+            cur["a"] = {}
+            cur = cur["a"]
+        target = doc if where == "root" else doc["animations"][0]
+        target["extras"] = deep
+
+    return edit
+
+
+def _name(where: str, value: str) -> Callable[[dict], None]:
+    def edit(doc: dict) -> None:
+        (doc["nodes"][1] if where == "node" else doc["animations"][0])["name"] = value
+
+    return edit
+
+
+def _literal(folder: Path) -> str:
+    doc, blob = small_gltf_doc()
+    write_gltf(folder / "big.gltf", doc, blob)
+    text = (folder / "big.gltf").read_text()
+    text, n = re.subn(r'("translation": \[\s*)0\.0', r"\g<1>1e400", text, count=1)
+    assert n == 1
+    (folder / "big.gltf").write_text(text)
+    return "big.gltf"
+
+
+def _long_uri(folder: Path) -> str:
+    doc, blob = small_gltf_doc()
+    write_gltf(folder / "long.gltf", doc, blob, uri="a" * 5000 + ".bin")
+    return "long.gltf"
+
+
+def _uri_loop(folder: Path) -> str:
+    doc, blob = small_gltf_doc()
+    write_gltf(folder / "loop.gltf", doc, blob, uri="loop.bin")
+    os.symlink("loop2.bin", folder / "loop.bin")
+    os.symlink("loop.bin", folder / "loop2.bin")
+    return "loop.gltf"
+
+
+def _usd_rotations_as(type_text: str) -> Callable[[Path], str]:
+    def build(folder: Path) -> str:
+        path = _usd_character(folder / "char.usda")
+        text = path.read_text()
+        if type_text == "float":
+            text, n = re.subn(
+                r"quatf\[\] rotations\.timeSamples = \{.*?\n\s*\}",
+                "float rotations.timeSamples = {0: 1}",
+                text,
+                count=1,
+                flags=re.S,
+            )
+        else:
+            text, n = re.subn(r"quatf\[\] rotations", f"{type_text} rotations", text, count=1)
+        assert n == 1
+        path.write_text(text)
+        return path.name
+
+    return build
+
+
+EXIT_2_CASES: dict[str, tuple[Callable[[Path], str], tuple[str, ...]]] = {
+    "CUBICSPLINE with one key": (_gltf_edit(_one_key_cubic), ("CUBICSPLINE needs at least 2 keys",)),
+    "5000-character buffer URI": (_long_uri, ("buffer 0", "longer than")),
+    "symlink loop as a buffer URI": (_uri_loop, ("buffer 0", "symlink loop")),
+    "700-deep extras at the root": (_gltf_edit(_deep_extras("root")), ("nests deeper than",)),
+    "700-deep extras on an animation": (_gltf_edit(_deep_extras("animation")), ("nests deeper than",)),
+    "the literal 1e400": (_literal, ("1e400",)),
+    "lone surrogate in a node name": (_gltf_edit(_name("node", "\ud800")), ("lone surrogate",)),
+    "lone surrogate in an animation name": (_gltf_edit(_name("animation", "walk\udc00")), ("lone surrogate",)),
+    "float rotations in USD": (_usd_rotations_as("float"), ("rotations is float", "quatf[]")),
+    "float[] rotations in USD": (_usd_rotations_as("float[]"), ("rotations",)),  # tuples: a parse error
+    "float4[] rotations in USD": (_usd_rotations_as("float4[]"), ("rotations is float4[]",)),
+}
+
+
+@pytest.fixture(scope="module")
+def exit_2_batch(tmp_path_factory: pytest.TempPathFactory) -> Batch:
+    batch = Batch(tmp_path_factory.mktemp("exit2"))
+    for case, (build, needles) in EXIT_2_CASES.items():
+        batch.add(case, lambda folder, build=build, needles=needles: (build(folder), needles))
+    return batch.run()
+
+
+@pytest.mark.parametrize("case", list(EXIT_2_CASES))
+def test_reader_internal_errors_are_now_one_line_refusals(exit_2_batch: Batch, case: str) -> None:
+    """Each of these was an internal error (exit 3, "RecursionError", "UnicodeEncodeError", "TypeError")."""
+    exit_2_batch.check(case)
+
+
+def test_the_exit_2_batch_prints_nothing_but_the_errors(exit_2_batch: Batch) -> None:
+    exit_2_batch.check_stderr_is_only_these_errors()
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test_a_file_size_limit_while_usd_writes_is_one_short_line(tmp_path: Path, suffix: str) -> None:
+    """usd-core's failed write used to surface as up to 1.8 MB of repeated pxr errors on one line (exit 3)."""
+    import subprocess
+    import sys
+
+    from robustness_helpers import ROOT
+
+    _usd_character(tmp_path / f"big{suffix}", n_frames=300, joints=30)
+    code = (
+        "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (40000, 40000));"
+        "from kfusd.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    before = tree(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "compress", f"big{suffix}", "--max-error", "0.01mm"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.returncode in (2, 3), proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and len(lines[0]) < 400, proc.stderr[:2000]
+    assert "USD could not write" in lines[0] and "File too large" in lines[0], lines[0]
+    assert tree(tmp_path) == before

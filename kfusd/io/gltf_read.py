@@ -149,14 +149,54 @@ def _reject_constant(name: str) -> None:
     raise ValueError(f"{name} is not valid JSON")
 
 
+MAX_JSON_DEPTH = 128
+"""Deepest nesting of arrays and objects kfusd accepts in glTF JSON (a real glTF nests about 8 deep; 700-deep
+``extras`` made the writer's recursive copies fail)."""
+
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value in (float("inf"), float("-inf")):
+        raise ValueError(f"the number {text[:40]} does not fit a 64-bit float")
+    return value
+
+
+def _check_json_tree(path: Path, doc: object) -> None:
+    """InputError for nesting deeper than :data:`MAX_JSON_DEPTH` or a string holding a lone surrogate (``"\\ud800"``
+    is valid JSON but not Unicode text: it cannot be written back as UTF-8). Iterative: no recursion limit."""
+    stack: list[tuple[object, int]] = [(doc, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, dict):
+            items = list(node.items())
+            for k, _ in items:
+                if _SURROGATE.search(k):
+                    shown = k.encode("utf-8", "backslashreplace")[:60].decode("ascii", "replace")
+                    raise InputError(path, f'glTF JSON key "{shown}" holds a lone surrogate (not Unicode text)')
+            children = [v for _, v in items]
+        elif isinstance(node, list):
+            children = node
+        else:
+            if isinstance(node, str) and _SURROGATE.search(node):
+                shown = node.encode("utf-8", "backslashreplace")[:60].decode("ascii", "replace")
+                raise InputError(path, f'glTF JSON string "{shown}" holds a lone surrogate (not Unicode text)')
+            continue
+        if depth > MAX_JSON_DEPTH:
+            raise InputError(path, f"glTF JSON nests deeper than {MAX_JSON_DEPTH} levels")
+        stack.extend((c, depth + 1) for c in children if isinstance(c, (dict, list, str)))
+
+
 def _parse_json(path: Path, raw: bytes) -> dict:
     try:
-        text = raw.decode("utf-8-sig").rstrip(" \t\r\n\0")
-        doc = json.loads(text, parse_constant=_reject_constant)
+        text = bytes(raw).decode("utf-8-sig").rstrip(" \t\r\n\0")
+        doc = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
     except UnicodeDecodeError:
         raise InputError(path, "glTF JSON is not UTF-8 text") from None
     except (ValueError, RecursionError) as e:
-        raise InputError(path, f"invalid glTF JSON: {e}") from None
+        raise InputError(path, f"invalid glTF JSON: {str(e)[:200]}") from None
+    _check_json_tree(path, doc)
     if not isinstance(doc, dict):
         raise InputError(path, "glTF JSON is not an object")
     asset = doc.get("asset")
@@ -544,6 +584,8 @@ def _read_sampler(
         bad = int(np.argmax(np.diff(times) <= 0)) + 1
         raise InputError(path, f"{where}: key times are not strictly increasing (key {bad}: {times[bad]:g} s)")
     per_key = 3 if interp == Interpolation.CUBICSPLINE else 1
+    if interp == Interpolation.CUBICSPLINE and len(times) < 2:
+        raise InputError(path, f"{where}: CUBICSPLINE needs at least 2 keys (glTF 2.0 spec), this one has {len(times)}")
     try:
         out_fmt = accessor_format(container.doc, sampler.get("output"))
     except AccessorError as e:

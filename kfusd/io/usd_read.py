@@ -37,6 +37,15 @@ CHANNELS: dict[str, tuple[Kind, Storage, int | None]] = {
     "blendShapeWeights": (Kind.WEIGHTS, Storage.FLOAT32, None),
 }
 
+CHANNEL_TYPES: dict[str, tuple[str, ...]] = {
+    "rotations": ("quatf[]", "quath[]", "quatd[]"),
+    "translations": ("float3[]", "half3[]", "double3[]"),
+    "scales": ("half3[]", "float3[]", "double3[]"),
+    "blendShapeWeights": ("float[]", "half[]", "double[]"),
+}
+"""Value types kfusd reads and writes per SkelAnimation attribute (the schema's first; the others are what USD
+composes when a layer authors another precision). Anything else (``float rotations``, ``float4[]``) is refused."""
+
 _MIN_QUAT_NORM = 1e-6
 """Quaternions shorter than this are refused: they encode no rotation (UsdSkel would divide by ~0)."""
 
@@ -543,6 +552,12 @@ def _read_animation(
         codes = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
         if codes.size == 0:
             continue  # a default value only: nothing to reduce
+        type_name = _authored_type(attr)
+        if type_name not in CHANNEL_TYPES[name]:
+            raise InputError(
+                source,
+                f"{path}.{name} is {type_name or 'untyped'}; UsdSkel reads {' / '.join(CHANNEL_TYPES[name])} there",
+            )
         if kind is Kind.WEIGHTS:
             names = blend_shapes
             elements = len(blend_shapes) if blend_shapes else None
@@ -593,6 +608,16 @@ def read_prior(prim: Usd.Prim, notes: list[str]) -> dict | None:
     except ValueError as e:
         notes.append(f"{prim.GetPath()}: customData {PRIOR_KEY} ignored ({e}); reduced as if kfusd had not thinned it")
         return None
+
+
+def _authored_type(attr: Usd.Attribute) -> str:
+    """The value type the strongest layer authors for ``attr`` (the schema's when none does): USD composes the
+    authored values whatever the schema says, so ``float rotations`` gives floats, not quaternions."""
+    for spec in attr.GetPropertyStack(Usd.TimeCode.Default()):
+        type_name = getattr(spec, "typeName", None)
+        if type_name:
+            return str(type_name)
+    return str(attr.GetTypeName())
 
 
 def _is_half(attr: Usd.Attribute) -> bool:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import struct
 import tempfile
@@ -12,11 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Ar, Sdf, Usd, UsdUtils
+from pxr import Ar, Sdf, Tf, Usd, UsdUtils
 
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import atomic_path
-from kfusd.io.usd_read import PRIOR_KEY, USD_SUFFIXES, Channel
+from kfusd.io.usd_read import PRIOR_KEY, USD_SUFFIXES, Channel, tf_error_message
 from kfusd.model import Clip, Kind, Track, checked_prior
 
 # Sdf value type name -> numpy dtype its arrays are built from
@@ -429,8 +430,37 @@ def _export(src: Sdf.Layer, tmp: Path, edits: list[Edit], remap: Callable[[str],
                     layer.subLayerOffsets[i] = off
     apply_edits(layer, edits)
     args = {"format": fmt} if fmt and tmp.suffix.lower() == ".usd" else {}
-    if not layer.Export(str(tmp), comment="", args=args):
-        raise OSError(f"USD could not write {tmp}")
+    try:
+        ok = layer.Export(str(tmp), comment="", args=args)
+    except Tf.ErrorException as exc:
+        raise usd_write_error(tmp, exc) from None
+    if not ok:
+        raise OSError(f"USD could not write {tmp.name}")
+
+
+def usd_write_error(tmp: Path, exc: BaseException) -> OSError:
+    """One short OSError for a failed usd-core write (a full disk, a file-size limit, a read-only folder), instead
+    of the megabytes of repeated pxr errors the exception carries: its first error, shortened, with the errno
+    when the text names one (so the CLI can say "no space left" like for any other write)."""
+    msg, _ = tf_error_message(exc)
+    text = str(exc) if len(str(exc)) < 1_000_000 else str(exc)[:1_000_000]
+    code = None
+    for number, words in (
+        (errno.ENOSPC, "No space left"),
+        (errno.EFBIG, "File too large"),
+        (errno.EROFS, "Read-only file system"),
+        (errno.EACCES, "Permission denied"),
+        (errno.EDQUOT, "Disk quota exceeded"),
+    ):
+        if words.lower() in text.lower():
+            code = number
+            msg = os.strerror(number)
+            break
+    return (
+        OSError(code, f"USD could not write {tmp.name}: {msg}")
+        if code
+        else OSError(f"USD could not write {tmp.name}: {msg}")
+    )
 
 
 def apply_edits(layer: Sdf.Layer, edits: list[Edit]) -> None:
