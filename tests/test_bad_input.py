@@ -857,9 +857,9 @@ def test_without_the_memory_check_the_same_bvh_runs_out_of_memory(big_bvh: Path)
     proc = kfusd(
         "compress", big_bvh.name, cwd=big_bvh.parent, memory_limit=MEMORY_LIMIT_BYTES, env={"KFUSD_MAX_MEMORY": "100GB"}
     )
-    assert proc.returncode != 0, proc.stderr
-    ran_out = "out of memory" in proc.stderr or "MemoryError" in proc.stderr or proc.returncode < 0
-    assert ran_out and "needs about" not in proc.stderr, proc.stderr
+    # exactly 2 (bad input / the environment), one line: a mutation to exit 1 ("check failed") went unnoticed
+    assert_one_line_error(proc, 2, "out of memory")
+    assert "needs about" not in proc.stderr, proc.stderr
 
 
 def test_memory_budget_from_the_environment(tmp_path: Path) -> None:
