@@ -1,36 +1,80 @@
 """The ``kfusd`` command line: a thin layer over :mod:`kfusd.compress`, :mod:`kfusd.check`, :mod:`kfusd.convert`,
 :mod:`kfusd.inspect` and :mod:`kfusd.report`.
 
-Exit codes: 0 success; 1 a check failed; 2 bad usage, or an unreadable or invalid input; 3 an internal error
-(a bug: please report it with the output of ``--debug``); 130 interrupted. With several inputs, kfusd goes on
-past a failing file and exits with the highest code met.
+Exit codes: 0 success; 1 a check failed; 2 bad usage, an unreadable or invalid input, or the machine refusing a
+write (disk full, a file-size limit, a read-only folder); 3 an internal error (a bug: please report it with the
+output of ``--debug``); 130 interrupted (Ctrl-C); 143 terminated (SIGTERM). Interrupted or terminated, kfusd
+removes its temporary files and takes back an output whose report was not written. With several inputs, kfusd
+goes on past a failing file and exits with the highest code met.
 """
 
 from __future__ import annotations
 
 import argparse
-import errno
+import contextlib
+import dataclasses
 import json
+import math
+import secrets
+import signal
 import sys
+import threading
 import time
 import traceback
-from collections.abc import Sequence
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from kfusd import __version__
-from kfusd.check import DEFAULT_MAX_SAVINGS
-from kfusd.errors import KfusdError, UsageError
-from kfusd.paths import Use, buffer_files, is_regular_file
-
-EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
-
-OUT_OF_MEMORY = (
-    "out of memory: the input is larger than this machine can process "
-    "(see docs/robustness.md; KFUSD_MAX_MEMORY sets the budget kfusd checks before reading)"
+from kfusd.batch import (
+    Job,
+    expand_inputs,
+    link_problem,
+    plan_compress,
+    run_job,
+    run_jobs,
+    worker_failed,
+    worker_init,
 )
+from kfusd.cluster import batch_summary
+from kfusd.convert import convert
+from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read from here by tests and tools)
+    EXIT_BAD_INPUT,
+    EXIT_CHECK_FAILED,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+    OUT_OF_MEMORY,
+    KfusdError,
+    Terminated,
+    UsageError,
+    environment_error,
+    error_text,
+    numeric_warnings_as_note,
+    one_line,
+    printable,
+)
+from kfusd.inspect import inspect_file
+from kfusd.io.atomic import write_bytes_atomic
+from kfusd.options import (
+    BY_KEY,
+    DEFAULTS,
+    METHODS,
+    OPTIONS,
+    CompressOptions,
+    Option,
+    build_options,
+    conflicts,
+    dest,
+    parse_value,
+)
+from kfusd.paths import buffer_files, default_output_for, is_regular_file, release_claims
+from kfusd.plot import require_matplotlib
+from kfusd.progress import progress
+from kfusd.report import finite, format_report, format_report_file
+from kfusd.resume import expected_for, skip_done
 
 DESCRIPTION = """\
 kfusd thins the keys of skeletal and morph animation in USD (SkelAnimation), glTF 2.0 and BVH files while
@@ -40,7 +84,8 @@ original sample time.
 """
 
 EPILOG = """\
-exit codes: 0 success, 1 a check failed, 2 bad usage or an unreadable/invalid input, 3 internal error.
+exit codes: 0 success, 1 a check failed, 2 bad usage, an unreadable/invalid input or a failed write (disk full,
+file-size limit, read-only folder), 3 internal error, 130 interrupted, 143 terminated (SIGTERM).
 studio defaults: [tool.kfusd] in a pyproject.toml, or a kfusd.toml, found upward from each input
 (command-line options win); see docs/pipeline.md.
 examples:
@@ -52,66 +97,57 @@ examples:
   kfusd convert clip.bvh shot.usdc --compress
 """
 
-BUILTIN_SETTINGS: dict[str, Any] = {
-    "method": "bounded",
-    "max_error": "1mm",
-    "virtual_distance": "10cm",
-    "max_rotation": None,
-    "max_weight_error": 0.001,
-    "keep": None,
-    "threshold": 0.13,
-    "units": "auto",
-    "refit": False,
-    "check_max_savings": DEFAULT_MAX_SAVINGS,
-}
+BUILTIN_SETTINGS: dict[str, Any] = dict(DEFAULTS)
+"""The built-in defaults of the reduction options, by config key (from :data:`kfusd.options.OPTIONS`)."""
 
 
-def _add_reduction_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("reduction (defaults from a config file, else as shown)")
-    g.add_argument(
-        "--method",
-        choices=("bounded", "paper"),
-        help="bounded: fewest keys within --max-error (default); paper: Matsuda & Kondo's keyframe extraction",
+def _argument_type(option: Option) -> Any:
+    """An argparse ``type`` that parses with the option's own parser (argparse then prints one line)."""
+
+    def parse(text: str) -> Any:
+        try:
+            return option.parse(text)
+        except ValueError as e:
+            message = str(e)
+            if message.startswith(option.flag):
+                message = message[len(option.flag) :].lstrip(": ")
+            raise argparse.ArgumentTypeError(message) from None
+
+    parse.__name__ = option.kind
+    return parse
+
+
+def _add_reduction_options(p: argparse.ArgumentParser, command: str) -> None:
+    """The options of :data:`kfusd.options.OPTIONS` that ``command`` takes, with their help and defaults."""
+    g = p.add_argument_group(
+        "reduction (defaults from a config file, else as shown; an option for the other method, or --keep with "
+        "a bound, is refused)"
     )
-    g.add_argument(
-        "--max-error",
-        metavar="LENGTH",
-        help="max world-space position error of joints and of virtual points around them, e.g. 1mm, 0.5cm, "
-        "0.002m (default 1mm)",
-    )
-    g.add_argument(
-        "--max-rotation", type=float, metavar="DEG", help="also cap each joint's local rotation error (degrees)"
-    )
-    g.add_argument("--max-weight-error", type=float, metavar="W", help="max morph/blend-shape weight error (0.001)")
-    g.add_argument(
-        "--keep",
-        type=float,
-        metavar="FRACTION",
-        help="budget mode: keep this share of keys per key-sharing group (e.g. 0.4) and minimize the error",
-    )
-    g.add_argument("--threshold", type=float, help="paper method: ISD refinement threshold (default 0.13)")
-    g.add_argument(
-        "--virtual-distance", metavar="LENGTH", help="distance of the virtual points around each joint (10cm)"
-    )
-    g.add_argument(
-        "--refit",
-        action="store_const",
-        const=True,
-        help="bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound; "
-        "off by default)",
-    )
-    g.add_argument(
-        "--units", metavar="M_PER_UNIT", help="BVH: metres per file unit, or 'auto' (guess from skeleton height)"
-    )
+    for o in OPTIONS:
+        if command not in o.commands:
+            continue
+        applies = "" if o.methods == METHODS else f"[--method {o.methods[0]}] "
+        text = f"{applies}{o.help} (default: {o.default_text})".replace("%", "%%")
+        if o.metavar is None:
+            g.add_argument(o.flag, dest=dest(o), action="store_const", const=True, default=None, help=text)
+        elif o.key == "method":
+            g.add_argument(o.flag, dest=dest(o), choices=METHODS, default=None, help=text)
+        else:
+            g.add_argument(o.flag, dest=dest(o), metavar=o.metavar, type=_argument_type(o), default=None, help=text)
     g.add_argument("--config", metavar="TOML", help="read defaults from this file instead of searching upward")
     g.add_argument("--no-config", action="store_true", help="ignore config files")
 
 
 def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], Path | None]:
-    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options."""
+    """Built-in defaults, overridden by the config file for ``path``, overridden by explicit options; every value
+    parsed (internal units) and checked once by its option. ``settings["sources"]`` says where each non-default
+    value came from ("option" or the config file). Options given together on the command line that contradict
+    each other (:func:`kfusd.options.conflicts`) are refused; config keys for another method are ignored."""
     from kfusd.config import find_config, load_config
 
-    merged = dict(BUILTIN_SETTINGS)
+    given = {o.key: getattr(args, dest(o)) for o in OPTIONS if getattr(args, dest(o), None) is not None}
+    merged: dict[str, Any] = {o.key: None if o.default is None else o.parse(o.default) for o in OPTIONS}
+    sources: dict[str, str] = {}
     source = None
     if not args.no_config:
         if args.config:
@@ -121,211 +157,34 @@ def settings_for(args: argparse.Namespace, path: Path) -> tuple[dict[str, Any], 
             found = find_config(path)
         if found is not None:
             source, table = found
-            merged.update(table)
-    for key in BUILTIN_SETTINGS:
-        value = getattr(args, key, None)
-        if value is not None:
-            merged[key] = value
+            method = given.get("method", table.get("method", merged["method"]))
+            for key, value in table.items():
+                if method in BY_KEY[key].methods:
+                    merged[key] = parse_value(key, value, str(source))
+                    sources[key] = str(source)
+    merged.update(given)
+    problem = conflicts(given, merged, sources)
+    if problem:
+        raise UsageError(None, f"{problem} (see kfusd {args.command} --help)")
+    sources.update({key: "option" for key in given})
+    merged["sources"] = sources
     return merged, source
 
 
-def options_from(settings: dict[str, Any]):  # -> kfusd.compress.CompressOptions
-    from kfusd.compress import CompressOptions
-    from kfusd.units import parse_length
-
-    try:
-        max_error = parse_length(settings["max_error"])
-        virtual = parse_length(settings["virtual_distance"])
-        units_raw = settings["units"]
-        units: float | str = "auto" if units_raw == "auto" else float(units_raw)
-    except ValueError as e:
-        raise UsageError(None, str(e)) from None
-    return CompressOptions(
-        method=settings["method"],
-        max_error_m=max_error,
-        max_rotation_deg=settings["max_rotation"],
-        max_weight_error=float(settings["max_weight_error"]),
-        keep=None if settings["keep"] is None else float(settings["keep"]),
-        threshold=float(settings["threshold"]),
-        virtual_distance_m=virtual,
-        bvh_units=units,
-        refit=bool(settings["refit"]),
-    )
-
-
-@dataclass
-class Job:
-    """One input of a batch, picklable for worker processes."""
-
-    command: str
-    path: Path
-    args: argparse.Namespace
-    report: Path | None = None
-    """Report path chosen by the planner (:func:`kfusd.batch.plan_compress`); None: none written."""
-    protect: tuple[Use, ...] = ()
-    """What the rest of the run reads and writes: this input's writers never replace one of these."""
-
-
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())
-
-
-def environment_error(path: Path | None, e: OSError) -> str:
-    """One line for an OSError met while reading or writing: the file, what the system said, and (for the
-    usual write failures) what it means; see docs/robustness.md "When the machine says no"."""
-    where = e.filename or path or "kfusd"
-    what = e.strerror or type(e).__name__
-    hint = {
-        errno.ENOSPC: "the disk is full",
-        errno.EFBIG: "a file-size limit (ulimit -f) stopped the write",
-        errno.EROFS: "the file system is read-only",
-        errno.EACCES: "no permission to write there",
-        errno.EPERM: "no permission to write there",
-        errno.EDQUOT: "the disk quota is used up",
-    }.get(e.errno or 0)
-    tail = f" ({hint}; nothing was written)" if hint else ""
-    return f"{where}: {what}{tail}"
-
-
-def _error_text(e: KfusdError) -> str:
-    """The one-line message without a "kfusd:" placeholder where no file is concerned (it follows "kfusd: error:")."""
-    return e.one_line() if e.path is not None else e.problem
-
-
-def run_job(job: Job) -> dict[str, Any]:
-    """Run one input; never raises (except KeyboardInterrupt): failures become rows with an exit code."""
-    row: dict[str, Any] = {"input": str(job.path), "status": "ok", "exit_code": EXIT_OK}
-    try:
-        if job.command == "compress":
-            row.update(_compress_one(job.path, job.args, job.report, job.protect))
-        else:
-            row.update(_check_one(job.path, job.args))
-    except KfusdError as e:
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=e.exit_code, message=_error_text(e))
-    except MemoryError:
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=f"{job.path}: {OUT_OF_MEMORY}")
-    except OSError as e:  # the environment's fault (disk full, a file-size limit, a read-only folder): exit 2
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(status="error", exit_code=EXIT_BAD_INPUT, message=environment_error(job.path, e))
-    except Exception as e:  # a bug: one line, traceback under --debug
-        if job.args.debug:
-            traceback.print_exc()
-        row.update(
-            status="error",
-            exit_code=EXIT_INTERNAL,
-            message=f"{job.path}: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)",
-        )
-    return row
-
-
-def _sig(x: float | None) -> float | None:
-    """``x`` to 6 significant digits (no 0.0009514580000000001 in JSON)."""
-    return None if x is None else float(f"{x:.6g}")
-
-
-def _worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
-    """The row of an input whose worker process failed outside :func:`run_job` (e.g. it crashed)."""
-    problem = "the worker process died" if isinstance(e, BrokenProcessPool) else f"{type(e).__name__}: {_one_line(e)}"
-    return {
-        "input": str(job.path),
-        "status": "error",
-        "exit_code": EXIT_INTERNAL,
-        "message": f"{job.path}: internal error: {problem} (rerun with --jobs 1 --debug)",
-    }
-
-
-def _compress_one(
-    path: Path, args: argparse.Namespace, report_path: Path | None = None, protect: tuple[Use, ...] = ()
-) -> dict[str, Any]:
-    from kfusd.compress import compress_file
-    from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
-    from kfusd.report import build_report, dumps, max_position_error_m, refresh_files, summary_lines
-
-    settings, config = settings_for(args, path)
-    options = options_from(settings)
-    if args.in_place and path.suffix.lower() == ".bvh":
-        raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
-    if report_path is not None:
-        protect = (*protect, Use(report_path, f"the report of {path}", path))
-    built: dict[str, dict[str, Any]] = {}
-
-    def prepare(result: Any) -> None:
-        """Build the report before anything is written: one that cannot be made stops the run first."""
-        built["report"] = build_report(result, config)
-        dumps(built["report"])
-
-    with all_or_nothing():  # the output files and the report stand together, or neither does
-        result = compress_file(
-            path,
-            args.output,
-            options,
-            in_place=args.in_place,
-            dry_run=args.dry_run,
-            protect=protect,
-            before_save=prepare,
-        )
-        report = refresh_files(built["report"], result)
-        text = dumps(report)
-        if report_path is not None:
-            write_bytes_atomic(report_path, text.encode("utf-8"))
-    if args.report == "-":
-        sys.stdout.write(text)
-    lines = summary_lines(result, report)
-    plots: list[str] = []
-    if getattr(args, "plot", None):
-        from kfusd.plot import plot_result
-
-        joints = [j.strip() for j in args.plot_joints.split(",") if j.strip()] if args.plot_joints else None
-        plots = [str(p) for p in plot_result(result, Path(args.plot), joints)]
-        lines.append(f"  plots: {len(plots)} PNG file(s) in {args.plot}")
-    if options.method == "paper":
-        from kfusd.paper import format_table
-
-        lines += [format_table(c.paper.table) for c in result.clips if c.paper is not None]
-    return {
-        "output": None if result.output is None or args.dry_run else str(result.output),
-        "would_write": str(result.output) if args.dry_run and result.output is not None else None,
-        "report": None if report_path is None else str(report_path),
-        "keys_before": report["keys_before"],
-        "keys_after": report["keys_after"],
-        "bytes_before": report["input"]["bytes"],
-        "bytes_after": None if report["output"] is None else report["output"]["bytes"],
-        "max_error_m": _sig(max_position_error_m(report)),
-        "seconds": report["wall_seconds"],
-        "config": report["config"],
-        "plots": plots,
-        "summary": lines,
-    }
-
-
-def _check_one(path: Path, args: argparse.Namespace) -> dict[str, Any]:
-    from kfusd.check import check_file
-
-    settings, config = settings_for(args, path)
-    options = options_from(settings)
-    max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
-    if not 0.0 <= max_savings <= 1.0:
-        raise UsageError(None, f"--max-savings must be a share of keys in [0, 1], got {max_savings}")
-    outcome = check_file(path, options, max_savings=max_savings, against=args.against)
-    row: dict[str, Any] = outcome.to_dict()
-    row["config"] = None if config is None else str(config)
-    if not outcome.passed:
-        row.update(status="failed", exit_code=EXIT_CHECK_FAILED, message=f"{path}: FAIL: {outcome.reason}")
-    else:
-        row["message"] = f"{path}: ok: {outcome.reason}"
-    return row
+def options_from(settings: dict[str, Any]) -> CompressOptions:
+    """CompressOptions from the settings of :func:`settings_for`."""
+    values = {k: v for k, v in settings.items() if k in BY_KEY}
+    return build_options(values, settings.get("sources"))
 
 
 def _run_batch(command: str, args: argparse.Namespace) -> int:
-    from kfusd.batch import expand_inputs, plan_compress, run_parallel
-    from kfusd.resume import skip_done
-
-    paths = expand_inputs(args.inputs)
+    """Expand the inputs, plan every path (compress), resolve each input's settings, run the jobs (in worker
+    processes with ``--jobs N``) and print their rows."""
+    notes: list[str] = []
+    paths = expand_inputs(args.inputs, notes)
+    if not args.quiet:
+        for note in notes:
+            print(printable(f"kfusd: note: {note}"), file=sys.stderr)
     if getattr(args, "output", None) is not None and len(paths) > 1:
         raise UsageError(None, "-o/--output names one file; with several inputs, omit it")
     if getattr(args, "report", None) not in (None, "-") and len(paths) > 1:
@@ -340,9 +199,11 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     if getattr(args, "report", None) == "-" and args.json:
         raise UsageError(None, "--report - and --json both print on stdout; use one")
     if getattr(args, "plot", None):
-        from kfusd.plot import require_matplotlib
-
         require_matplotlib()
+    rows: list[dict[str, Any] | None] = []
+    jobs: list[Job] = []
+    run = secrets.token_hex(6)
+    folders: list[Path] = []
     if command == "compress":
         planned, plan = plan_compress(
             paths,
@@ -353,79 +214,175 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
             dry_run=args.dry_run,
             report_to_stdout=args.report == "-",
         )
-        if args.in_place and args.backup and not args.dry_run:
-            for p in paths:
-                _take_backup(p)
-        jobs = [
-            Job(command, p, args, report=rep, protect=tuple(plan.protected(p)))
-            for p, (_out, rep) in zip(paths, planned, strict=True)
-        ]
-    else:
-        jobs = [Job(command, p, args) for p in paths]
+    for i, p in enumerate(paths):
+        try:
+            job = _job_for(command, p, args)
+            if command == "compress":
+                output, report = planned[i]
+                dest = p if args.in_place else (output or default_output_for(p) or p)
+                folders.append(dest.parent)
+                job = dataclasses.replace(
+                    job, output=output, report=report, protect=plan.protected(p, dest.parent), run=run
+                )
+        except KfusdError as e:
+            rows.append({"input": str(p), "status": "error", "exit_code": e.exit_code, "message": error_text(e)})
+            continue
+        rows.append(None)
+        jobs.append(job)
+    if command == "compress" and args.in_place and args.backup and not args.dry_run:
+        for job in jobs:
+            _take_backup(job.path)
     show = not (args.quiet or args.debug or args.json)
     started, scheduler, resume = time.monotonic(), getattr(args, "scheduler", None), getattr(args, "resume", False)
     expected = _expected(jobs, args) if scheduler or resume else [None] * len(jobs)
-    done = skip_done(expected) if resume else [None] * len(jobs)
-    all_jobs, jobs = jobs, [j for j, d in zip(jobs, done, strict=True) if d is None]
-    if scheduler and jobs:
-        from kfusd.cluster import open_executor, run_on
+    skipped = skip_done(expected) if resume else [None] * len(jobs)
+    todo = [(j, e) for j, e, s in zip(jobs, expected, skipped, strict=True) if s is None]
+    todo_jobs = [j for j, _ in todo]
 
-        todo = [e for e, d in zip(expected, done, strict=True) if d is None]
-        with open_executor(scheduler) as executor:
-            rows = run_on(executor, run_job, jobs, todo, _worker_failed, command, show)
-    elif args.jobs <= 1 or len(jobs) <= 1:
-        from kfusd.progress import progress
+    def bar(items: Iterable[Job]) -> Iterable[Job]:
+        return progress(items, len(todo_jobs), command, show, describe=lambda j: j.path.name)
 
-        rows = [run_job(j) for j in progress(jobs, len(jobs), command, show, describe=lambda j: j.path.name)]
-    else:
-        rows = run_parallel(run_job, jobs, args.jobs, on_error=_worker_failed, progress_label=command if show else None)
-    left = iter(rows)
-    rows = [d if d is not None else next(left) for d in done]
+    try:
+        if scheduler and todo_jobs:
+            from kfusd.cluster import open_executor, run_on  # optional dependency (kfusd[dask])
+
+            with open_executor(scheduler) as executor:
+                done = run_on(executor, run_job, todo_jobs, [e for _, e in todo], worker_failed, command, show)
+        elif args.jobs <= 1 or len(todo_jobs) <= 1:
+            done = run_jobs(todo_jobs, None, bar)
+        else:
+            done = _run_in_processes(todo_jobs, min(args.jobs, len(todo_jobs)), bar)
+    finally:
+        release_claims(folders, run)
+    left = iter(done)
+    job_rows = iter([s if s is not None else next(left) for s in skipped])
+    rows = [r if r is not None else next(job_rows) for r in rows]
+    final = [r for r in rows if r is not None]
+    status = _print_rows(command, args, final)
+    if show and command == "compress" and len(final) > 1:
+        print(batch_summary(final, time.monotonic() - started), file=sys.stderr)
+    return status
+
+
+def _job_for(command: str, path: Path, args: argparse.Namespace) -> Job:
+    """The job of one input with its settings resolved (config file, options), before anything is read."""
+    problem = link_problem(path)
+    if problem is not None:
+        raise UsageError(path, f"is {problem}")
+    settings, config = settings_for(args, path)
+    options = options_from(settings)
+    _refuse_non_finite(options)
+    if command == "check":
+        max_savings = args.max_savings if args.max_savings is not None else float(settings["check_max_savings"])
+        return Job(
+            "check",
+            path,
+            options,
+            config=config,
+            max_savings=max_savings,
+            against=None if args.against is None else Path(args.against),
+            debug=args.debug,
+        )
+    if args.in_place and path.suffix.lower() == ".bvh":
+        raise UsageError(path, "--in-place cannot rewrite a BVH file: give -o shot.usda (or .usdc/.glb/...)")
+    return Job(
+        "compress",
+        path,
+        options,
+        config=config,
+        report_to_stdout=args.report == "-",
+        in_place=args.in_place,
+        dry_run=args.dry_run,
+        plot=None if args.plot is None else Path(args.plot),
+        plot_joints=tuple(j.strip() for j in args.plot_joints.split(",") if j.strip()) if args.plot_joints else None,
+        debug=args.debug,
+    )
+
+
+def _refuse_non_finite(options: CompressOptions) -> None:
+    """UsageError for an option that is inf or NaN (``--max-rotation inf``, ``max_weight_error = inf`` in a
+    config): refused before anything is read, so that no report can hold a number JSON has no word for."""
+    for name, value in options.to_dict().items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(None, f"{name} must be a finite number, got {value}")
+    if isinstance(options.bvh_units, float) and not math.isfinite(options.bvh_units):
+        raise UsageError(None, f"bvh_units must be a finite number, got {options.bvh_units}")
+
+
+def _run_in_processes(jobs: list[Job], workers: int, bar: Callable[[Iterable[Job]], Iterable[Job]]) -> list[dict]:
+    """:func:`run_jobs` in a ProcessPoolExecutor whose workers ignore SIGINT and clean up on SIGTERM; on Ctrl-C
+    or SIGTERM the parent cancels what has not started and terminates the workers (each removes its temporary
+    files and takes back a half-written output), then the interrupt propagates."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init)
+    try:
+        rows = run_jobs(jobs, pool, bar)
+    except BaseException:
+        # the pool's own processes (no public accessor; taken before shutdown clears them): SIGTERM makes each
+        # unwind its job (temporaries removed, a half-committed output taken back) and exit
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            with contextlib.suppress(Exception):
+                proc.terminate()
+        for proc in procs:
+            with contextlib.suppress(Exception):
+                proc.join(30)
+        raise
+    pool.shutdown(wait=True)
+    return rows
+
+
+def _print_rows(command: str, args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
+    """Errors, failures and summaries on stderr (each one line, control characters escaped); ``--json`` rows or
+    ``--report -`` JSON on stdout; returns the highest exit code."""
     for row in rows:
         summary = row.pop("summary", None)
+        report_json = row.pop("report_json", None)
+        if report_json is not None:
+            sys.stdout.write(report_json)
         if row["status"] == "error":
-            print(f"kfusd: error: {row['message']}", file=sys.stderr)
+            print(f"kfusd: error: {printable(row['message'])}", file=sys.stderr)
         elif row["status"] == "failed":
-            print(row["message"], file=sys.stderr)
+            print(printable(row["message"]), file=sys.stderr)
         elif not (args.quiet or args.json):
             for line in summary or [row.get("message", "")]:
-                print(line, file=sys.stderr)
-    if show and command == "compress" and len(all_jobs) > 1:
-        from kfusd.cluster import batch_summary
-
-        print(batch_summary(rows, time.monotonic() - started), file=sys.stderr)
+                print(printable(line), file=sys.stderr)
     if args.json:
-        from kfusd.report import finite
-
         sys.stdout.write(json.dumps(finite({"command": command, "results": rows}), indent=2, allow_nan=False) + "\n")
     return max((r["exit_code"] for r in rows), default=EXIT_OK)
 
 
 def _expected(jobs: list[Job], args: argparse.Namespace) -> list[Any]:
     """What each compress job leaves on disk (kfusd.resume.Expected), for --resume and cluster retries."""
-    from kfusd.resume import expected_for
-
     if getattr(args, "scheduler", None) and args.jobs > 1:
         raise UsageError(None, "--jobs and --scheduler exclude each other: the cluster's workers run the files")
     if getattr(args, "resume", False) and getattr(args, "report", None) == "-":
         raise UsageError(None, "--resume reads each output's report file: it cannot be used with --report -")
-    out = []
-    for j in jobs:
-        try:  # a bad config file: None here, and the job reports it
-            options = options_from(settings_for(j.args, j.path)[0])
-        except KfusdError:
-            out.append(None)
-            continue
-        output = None if args.output is None else Path(args.output)
-        out.append(None if args.report == "-" else expected_for(j.path, j.report, options, output, args.in_place))
-    return out
+    if getattr(args, "report", None) == "-" or args.dry_run:
+        return [None] * len(jobs)
+    return [expected_for(j.path, j.report, j.options, j.output, j.in_place) for j in jobs]
+
+
+def _lines(text: str) -> str:
+    """Multi-line text for a terminal: each line made printable (:func:`kfusd.errors.printable`), the line breaks
+    kept (a name with a newline in it cannot start a line of its own)."""
+    return "\n".join(printable(line) for line in text.split("\n"))
+
+
+def _printable_strings(value: Any) -> Any:
+    """``value`` (parsed JSON) with every string made :func:`~kfusd.errors.printable`."""
+    if isinstance(value, str):
+        return printable(value)
+    if isinstance(value, list):
+        return [_printable_strings(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _printable_strings(v) for k, v in value.items()}
+    return value
 
 
 def _take_backup(path: Path) -> None:
     """Copy ``path`` to ``path.bak`` (atomically) before an in-place rewrite; for a .gltf, also each external
     buffer (``scene.bin`` -> ``scene.bin.bak``), since the rewrite may replace it. Restore by renaming back."""
-    from kfusd.io.atomic import write_bytes_atomic
-
     if is_regular_file(path):
         for f in buffer_files(path):
             if is_regular_file(f):
@@ -441,23 +398,19 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from kfusd.convert import convert
-
     settings, _ = settings_for(args, Path(args.source))
     options = options_from(settings)
     convert(Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None)
     if not args.quiet:
-        print(f"{args.source} -> {args.dest}", file=sys.stderr)
+        print(printable(f"{args.source} -> {args.dest}"), file=sys.stderr)
     return EXIT_OK
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
-    from kfusd.inspect import inspect_file
-
     status = EXIT_OK
     for f in args.files:
         try:
-            sys.stdout.write(inspect_file(Path(f)))
+            sys.stdout.write(_lines(inspect_file(Path(f))))
         except KfusdError as e:
             print(f"kfusd: error: {e.one_line()}", file=sys.stderr)
             status = max(status, e.exit_code)
@@ -465,14 +418,27 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from kfusd.report import format_report_file
-
-    sys.stdout.write(format_report_file(Path(args.report_file)))
+    path = Path(args.report_file)
+    text = format_report_file(path)  # refuses what is not a readable report
+    data = json.loads(path.read_text(encoding="utf-8"))
+    safe = _printable_strings(data)
+    if safe != data:  # names in the report that would forge or hide terminal lines: format them escaped
+        text = format_report(safe)
+    sys.stdout.write(text)
     return EXIT_OK
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``kfusd compress: error: ... (see kfusd compress --help)``, exit 2, no
+    usage block (subcommand parsers are of this class too)."""
+
+    def error(self, message: str) -> NoReturn:
+        message = " ".join(message.split())
+        self.exit(EXIT_BAD_INPUT, f"kfusd: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kfusd", description=DESCRIPTION, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"kfusd {__version__}")
@@ -517,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAMES",
         help="with --plot: comma-separated joints (default: the 3 with the largest error)",
     )
-    _add_reduction_options(p)
+    _add_reduction_options(p, "compress")
     p.set_defaults(func=_cmd_compress)
 
     p = sub.add_parser(
@@ -528,13 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-error. Writes nothing.",
     )
     p.add_argument("inputs", nargs="+", metavar="FILE")
-    p.add_argument("--max-savings", type=float, metavar="FRACTION", help="allowed sheddable share of keys (0.2)")
     p.add_argument("--against", metavar="SOURCE", help="check the error of FILE (a thinned asset) against SOURCE")
     p.add_argument("--jobs", type=int, default=1, metavar="N")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="print only failures")
     p.set_defaults(func=_cmd_check, dry_run=True)
-    _add_reduction_options(p)
+    _add_reduction_options(p, "check")
 
     p = sub.add_parser(
         "convert",
@@ -546,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dest")
     p.add_argument("--compress", action="store_true", help="thin the keys too (with the reduction options)")
     p.add_argument("-q", "--quiet", action="store_true")
-    _add_reduction_options(p)
+    _add_reduction_options(p, "convert")
     p.set_defaults(func=_cmd_convert)
 
     p = sub.add_parser("inspect", help="print the animation content of files without changing them")
@@ -559,18 +524,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm)  # unwind like Ctrl-C: temporaries removed, no partial output
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        return args.func(args)
+        with numeric_warnings_as_note() as notes:  # numpy's RuntimeWarnings: one clean note, no source paths
+            code = args.func(args)
+        for note in notes:
+            print(f"kfusd: note: {note}", file=sys.stderr)
+        return code
     except KfusdError as e:
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: error: {_error_text(e)}", file=sys.stderr)
+        print(f"kfusd: error: {error_text(e)}", file=sys.stderr)
         return e.exit_code
     except MemoryError:
         if args.debug:
@@ -583,12 +558,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"kfusd: error: {environment_error(None, e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("kfusd: interrupted", file=sys.stderr)
-        return 130
+        print("kfusd: interrupted (temporary files removed; no partial output)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Terminated:
+        print("kfusd: terminated by SIGTERM (temporary files removed; no partial output)", file=sys.stderr)
+        return EXIT_TERMINATED
     except Exception as e:  # a bug: say so in one line, keep the traceback for --debug
         if args.debug:
             traceback.print_exc()
-        print(f"kfusd: internal error: {type(e).__name__}: {_one_line(e)} (rerun with --debug)", file=sys.stderr)
+        print(f"kfusd: internal error: {type(e).__name__}: {one_line(str(e))} (rerun with --debug)", file=sys.stderr)
         return EXIT_INTERNAL
 
 

@@ -4,83 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from builders.clips import make_clip
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from kfusd import quat
-from kfusd.error import measure
 from kfusd.interpolate import evaluate
-from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track
+from kfusd.metric import measure
+from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track
 from kfusd.reduce import reduce_bounded
-from kfusd.reduce.bounded import _levels, _Planner
+from kfusd.reduce.edges import MAX_SEGMENT_DEG, Tolerance
+from kfusd.reduce.groups import prepare_groups
 from kfusd.reduce.optimal import optimal_keys, reduce_optimal
-from kfusd.reduce.selection import MAX_SEGMENT_DEG, Tolerance, prepare_groups
-from kfusd.storage import stored
+from kfusd.reduce.planner import Planner, multiplier_grid
 
 # ---- random clips ------------------------------------------------------------------------------------------
-
-
-def make_clip(seed: int, *, frames: int | None = None, usd_groups: bool | None = None) -> Clip:
-    """A random hierarchy (1-5 joints, offsets up to 0.4 m) with smooth-plus-noise curves: rotations on most
-    joints (LINEAR, STEP or CUBICSPLINE), a root translation, sometimes a scale and a weights track.
-    ``usd_groups``: all rotations share one group (and translations another), as in a USD SkelAnimation."""
-    rng = np.random.default_rng(seed)
-    nj = int(rng.integers(1, 6))
-    parents = [-1] + [int(rng.integers(0, j)) for j in range(1, nj)]
-    mpu = float(rng.choice([1.0, 0.01]))
-    joints = [
-        Joint(f"j{j}", parents[j], translation=(rng.uniform(-0.4, 0.4, 3) / mpu if j else np.zeros(3)))
-        for j in range(nj)
-    ]
-    n = frames or int(rng.integers(2, 40))
-    dt = float(rng.uniform(1 / 120, 1 / 10))
-    steps = rng.uniform(0.5, 1.5, n - 1) if rng.random() < 0.5 else np.ones(n - 1)
-    times = np.concatenate([[0.0], np.cumsum(steps * dt)])
-    noise = float(rng.choice([0.0, 0.002, 0.02]))
-    usd = bool(rng.random() < 0.3) if usd_groups is None else usd_groups
-
-    def curve(c: int) -> np.ndarray:
-        f = rng.uniform(0.1, 2.0, c)
-        ph = rng.uniform(0, 2 * np.pi, c)
-        amp = rng.uniform(0, 1.0, c)
-        return amp * np.sin(2 * np.pi * f * times[:, None] + ph) + noise * rng.normal(size=(n, c))
-
-    tracks = []
-    for j in range(nj):
-        if rng.random() < 0.85:
-            interp = Interpolation.LINEAR
-            if not usd:
-                interp = Interpolation(str(rng.choice(["LINEAR"] * 6 + ["STEP", "CUBICSPLINE"])))
-            storage = Storage.INT16_NORM if rng.random() < 0.15 else Storage.FLOAT32
-            q = stored(quat.make_continuous(quat.from_euler(1.5 * curve(3), "ZYX")), storage)
-            kw = {}
-            if interp == Interpolation.CUBICSPLINE:
-                tan = stored(np.gradient(q, times, axis=0) if n > 1 else np.zeros_like(q), storage)
-                kw = {"in_tangents": tan, "out_tangents": tan}
-            group = "rotations" if usd else ""
-            tracks.append(Track(f"j{j}/rotation", j, Kind.ROTATION, times, q, interp, group, storage=storage, **kw))
-    if rng.random() < 0.7 or not tracks:
-        tracks.append(
-            Track(
-                "j0/translation", 0, Kind.TRANSLATION, times, 0.3 * curve(3) / mpu, group="translations" if usd else ""
-            )
-        )
-    if rng.random() < 0.15:
-        j = int(rng.integers(0, nj))
-        tracks.append(
-            Track(
-                f"j{j}/scale",
-                j,
-                Kind.SCALE,
-                times,
-                stored(1 + 0.2 * curve(3), Storage.FLOAT16),
-                storage=Storage.FLOAT16,
-            )
-        )
-    if rng.random() < 0.3:
-        w = np.clip(0.5 + curve(int(rng.integers(1, 4))), 0, 1)
-        tracks.append(Track("weights", -1, Kind.WEIGHTS, times, w))
-    return Clip(f"random{seed}", Skeleton(joints, meters_per_unit=mpu), tracks)
 
 
 def check_structure(original: Clip, reduced: Clip) -> None:
@@ -356,8 +294,8 @@ def test_fast_selection_is_within_5_percent_of_the_exact_minimum() -> None:
         rng = np.random.default_rng(seed)
         tol = {t.id: Tolerance(float(rng.uniform(0.003, 0.05))) for t in clip.tracks}
         groups = prepare_groups(clip, tol, times)
-        levels = _levels(-16, 24)
-        planner = _Planner(groups, levels, 1024)
+        levels = multiplier_grid(-16, 24)
+        planner = Planner(groups, levels, 1024)
         for gi, g in enumerate(groups):
             for li in (0, 8, 16, 24):
                 f = planner.keys(gi, li)
@@ -423,7 +361,8 @@ def test_refit_keeps_key_times_pins_the_ends_and_subset_mode_keeps_original_valu
 def test_long_spans_are_probed_and_every_kept_edge_checks_out_exactly() -> None:
     """A slow drift over 600 frames reaches far beyond DENSE_SPAN: spans there are only probed, so each kept
     long edge must be re-verified (and replaced if it fails)."""
-    from kfusd.reduce.selection import DENSE_SPAN, edge_costs
+    from kfusd.reduce.edges import edge_costs
+    from kfusd.reduce.reach import DENSE_SPAN
 
     n = 600
     times = np.arange(n) / 60.0
@@ -432,8 +371,8 @@ def test_long_spans_are_probed_and_every_kept_edge_checks_out_exactly() -> None:
     drift += 0.0002 * np.cumsum(rng.normal(size=(n, 3)), axis=0) / np.sqrt(n)
     clip = Clip("slow", Skeleton([Joint("a", -1)]), [Track("t", 0, Kind.TRANSLATION, times, drift)])
     groups = prepare_groups(clip, {"t": Tolerance(0.001)}, clip.sample_times())
-    levels = _levels(-16, 40)
-    planner = _Planner(groups, levels, 1024)
+    levels = multiplier_grid(-16, 40)
+    planner = Planner(groups, levels, 1024)
     long_seen = False
     for li in (8, 16, 24, 32, 40):
         keys = planner.keys(0, li)
@@ -482,7 +421,9 @@ def test_degenerate_clips() -> None:
 
 
 def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
-    from kfusd.reduce.selection import DENSE_SPAN, edge_costs, select_keys
+    from kfusd.reduce.edges import edge_costs
+    from kfusd.reduce.path import select_keys
+    from kfusd.reduce.reach import DENSE_SPAN
 
     n = 100
     times = np.arange(n) / 30.0
@@ -504,16 +445,17 @@ def test_a_probed_long_edge_that_fails_is_replaced_by_tested_spans() -> None:
 def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int, split: int) -> None:
     """The planner computes reaches level range by level range (the search climbs); resuming from the reach
     at the last level computed must give exactly what one call over every level gives."""
-    from kfusd.error import ErrorMeter
+    from kfusd.metric import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
-    from kfusd.reduce.selection import compute_reach, free_runs, restrict
+    from kfusd.reduce.candidates import free_runs, restrict
+    from kfusd.reduce.reach import compute_reach
 
     clip = make_clip(seed, frames=int(np.random.default_rng(seed).integers(3, 120)))
     meter = ErrorMeter(clip)
     tol = track_tolerances(
         clip, hierarchy_budget(meter, clip), max_error_m=1e-3, max_rotation_deg=None, max_weight_error=1e-3
     )
-    levels = _levels(-16, 32)
+    levels = multiplier_grid(-16, 32)
     split = min(split, len(levels) - 1)
     for g in prepare_groups(clip, tol, meter.times):
         view = restrict(g, free_runs(g))
@@ -528,9 +470,10 @@ def test_reach_extended_to_higher_levels_equals_reach_computed_at_once(seed: int
 def test_dense_skip_costs_equal_the_general_edge_costs(seed: int) -> None:
     """free_runs measures the edges (i-1, i+1) of groups whose check times are their key times on slices; the
     values must be exactly those of edge_costs (every kind, interpolation and storage make_clip draws)."""
-    from kfusd.error import ErrorMeter
+    from kfusd.metric import ErrorMeter
     from kfusd.reduce.budget import hierarchy_budget, track_tolerances
-    from kfusd.reduce.selection import _dense_skip_costs, edge_costs
+    from kfusd.reduce.candidates import _dense_skip_costs
+    from kfusd.reduce.edges import edge_costs
 
     clip = make_clip(seed)
     meter = ErrorMeter(clip)

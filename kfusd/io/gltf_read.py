@@ -542,7 +542,7 @@ def _decode(
         # --- web (issue 18): EXT_meshopt_compression animation data is decoded by kfusd.io.meshopt ---
         views = _accessor_buffer_views(doc, index)
         if any(MESHOPT in (doc["bufferViews"][bv].get("extensions") or {}) for bv in views):
-            from kfusd.io import meshopt
+            from kfusd.io import meshopt  # optional dependency (kfusd[web])
 
             meshopt.require()
             if budget is not None:  # hostile (19.4): meshopt decodings count against the same budget

@@ -18,8 +18,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-from gltf_fixtures import FLOAT, Builder
 
+from builders.gltf import FLOAT, Builder
 from kfusd.io.gltf_accessors import accessor_format, dequantize, read_accessor_raw
 from kfusd.io.gltf_read import load_container
 from kfusd.io.gltf_write import to_glb
