@@ -12,7 +12,8 @@ output (a USD stage, a glTF document) on the client.
 An output is **up to date** (:func:`up_to_date`) when its report
 
 - is a kfusd report of this report version, written by this kfusd version, with the same ``options`` as the
-  run's (the options after config files and command line, as recorded by :func:`options_record`);
+  run's (the options after config files and command line, as recorded by :func:`options_record`; what the
+  report adds there from the result, the bounds each animation resolved to, is not compared);
 - records the input's current size, and names output files that all exist with the sizes it records
   (the expected output, where ``-o`` or ``--in-place`` fixes it);
 - is not older than any output file, and (unless the output is the input, ``--in-place``) every output file is
@@ -107,7 +108,7 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
     try:
         if report is None or report.get("report_version") != REPORT_VERSION:
             return None
-        if report["tool"]["version"] != __version__ or report["options"] != expected.options:
+        if report["tool"]["version"] != __version__ or not _same_options(report["options"], expected.options):
             return None
         out = report["output"]
         in_place = out is not None and _same_file(Path(out["path"]), expected.input)
@@ -133,6 +134,12 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
     except (OSError, KeyError, TypeError, IndexError, ValueError):
         return None
     return report
+
+
+def _same_options(recorded: dict[str, Any], expected: dict[str, Any]) -> bool:
+    """Every option of ``expected`` recorded with the same value. What the report adds from the result (the
+    bounds each animation resolved to, ``bounds``) follows from the options and the input, which are checked."""
+    return all(k in recorded and recorded[k] == v for k, v in expected.items())
 
 
 def _same_file(a: Path, b: Path) -> bool:

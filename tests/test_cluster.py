@@ -211,7 +211,7 @@ def test_a_worker_killed_mid_task_is_retried_and_the_output_is_written_once(refe
 def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path: Path):
     """With Dask's allowed-failures at 0, the one death of the worker running BoxAnimated.glb fails that task
     for good: it is one row, "the worker process died" as with a local pool (exit 3), and the other file is
-    done."""
+    done. The inputs are given relative to the client's folder, which a LocalCluster's workers share."""
     need_dask()
     lib = tmp_path / "lib"
     lib.mkdir()
@@ -221,17 +221,13 @@ def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path
         "KFUSD_TEST_KILL_WORKER_ONCE": f"BoxAnimated.glb:{tmp_path / 'killed.txt'}",
         "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
     }
-    proc = kfusd("compress", lib, "--scheduler", "local:2", "--json", cwd=tmp_path, env=env)
+    proc = kfusd("compress", ".", "--scheduler", "local:2", "--json", cwd=lib, env=env)
     assert proc.returncode == 3, proc.stderr
     rows = rows_of(proc)
-    assert [(Path(r["input"]).name, r["status"]) for r in rows] == [
-        ("BoxAnimated.glb", "error"),
-        ("SimpleSkin.gltf", "ok"),
-    ]
-    assert (
-        rows[0]["message"]
-        == f"{lib / 'BoxAnimated.glb'}: internal error: the worker process died (rerun with --jobs 1 --debug)"
-    )
+    assert [(r["input"], r["status"]) for r in rows] == [("BoxAnimated.glb", "error"), ("SimpleSkin.gltf", "ok")]
+    died = "BoxAnimated.glb: internal error: the worker process died (rerun with --jobs 1 --debug)"
+    assert rows[0]["message"] == died
+    assert f"kfusd: error: {died}" in proc.stderr.splitlines()
     assert (lib / "SimpleSkin.kf.gltf").is_file()
 
 
