@@ -68,13 +68,16 @@ def digest(path: Path) -> str:
 
 def outputs(folder: Path) -> dict[str, str]:
     """Every file kfusd wrote below ``folder`` (``*.kf.*`` and reports), relative path -> content hash, with the
-    reports' timings left out (the only bytes that differ between two runs) and ``folder`` named LIBRARY in them."""
+    reports' timings left out (the only bytes that differ between two runs), and the note a run that replaced an
+    earlier output adds ("replaced X (written before)"), and ``folder`` named LIBRARY in them."""
     out = {}
     for p in sorted(folder.rglob("*")):
         if not p.is_file() or ".kf" not in p.name or p.name.startswith("."):
             continue
         if p.name.endswith(".report.json"):
-            report = json.dumps(without_timings(json.loads(p.read_text())))
+            data = without_timings(json.loads(p.read_text()))
+            data["warnings"] = [w for w in data["warnings"] if not w["message"].startswith("replaced ")]
+            report = json.dumps(data)
             out[str(p.relative_to(folder))] = report.replace(str(folder), "LIBRARY")
         else:
             out[str(p.relative_to(folder))] = digest(p)
