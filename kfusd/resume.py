@@ -49,7 +49,7 @@ class Expected:
     """:func:`options_record` of the job's options."""
     output: Path | None = None
     """The animation file the job writes when ``-o`` or ``--in-place`` fixes it; None: the one the report names
-    (kfusd's default ``<stem>.kf.<ext>``, or none for a BVH input)."""
+    (kfusd's default ``<stem>.kf.<ext>``)."""
     before: Stamp | None = None
     """:func:`stamp` of the report when the run was planned (None: absent)."""
 
@@ -66,7 +66,7 @@ def options_record(options: Any, input_path: Path) -> dict[str, Any]:
 def default_report(input_path: Path, output: Path | None, in_place: bool) -> Path:
     """The report path of a compress run without ``--report``: ``<output stem>.report.json`` beside the output
     (``shot.kf.report.json`` for kfusd's default ``shot.kf.usda``, ``shot.report.json`` in place), or
-    ``<input stem>.kf.report.json`` for a BVH input written without ``-o``."""
+    ``<input stem>.kf.report.json`` for a run that writes no animation file."""
     if in_place:
         return input_path.with_name(f"{input_path.stem}.report.json")
     if output is not None:
@@ -117,7 +117,7 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
             return None
         newest_input = max(os.stat(f).st_mtime_ns for f in inputs if f.exists())
         report_mtime = os.stat(expected.report).st_mtime_ns
-        if out is None:  # a BVH input compressed without -o writes only its report
+        if out is None:  # a run that wrote only its report (a BVH input, before kfusd wrote .kf.usda for it)
             if expected.output is not None or expected.input.suffix.lower() != ".bvh":
                 return None
             return report if report_mtime > newest_input else None

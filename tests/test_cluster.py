@@ -35,7 +35,7 @@ CORPUS_FILES = [
     "usd/openusd_bakeSkinning_lbs.usda",
 ]
 """Small files of every kind the writers handle: .glb, .gltf with embedded and with external buffers, .usdz,
-.usda (plus a BVH sample from samples/, which writes only its report)."""
+.usda, and a BVH sample from samples/ (written as .kf.usda)."""
 
 TIMINGS = ("seconds", "wall_seconds")
 
