@@ -140,6 +140,7 @@ def moved(rows: list[dict], old: Path, new: Path) -> list[dict]:
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_cluster_gives_the_rows_and_bytes_of_a_local_run(scheduler: str, reference, corpus: Path, tmp_path: Path):
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
@@ -153,6 +154,7 @@ def test_cluster_gives_the_rows_and_bytes_of_a_local_run(scheduler: str, referen
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_bad_file_among_good_ones_is_one_error_row(scheduler: str, reference, corpus: Path, tmp_path: Path):
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
@@ -173,6 +175,7 @@ def test_a_bad_file_among_good_ones_is_one_error_row(scheduler: str, reference, 
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_relative_inputs_on_workers_in_another_folder_are_refused_per_file(
     scheduler: str, corpus: Path, tmp_path: Path
 ):
@@ -188,6 +191,7 @@ def test_relative_inputs_on_workers_in_another_folder_are_refused_per_file(
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_worker_killed_mid_task_is_retried_and_the_output_is_written_once(reference, corpus: Path, tmp_path: Path):
     """The worker that finishes RiggedSimple.usdz kills its own process before returning the row (the output
     and report already renamed into place): the scheduler runs the task again on a worker, which finds the
@@ -211,6 +215,7 @@ def test_a_worker_killed_mid_task_is_retried_and_the_output_is_written_once(refe
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path: Path):
     """With Dask's allowed-failures at 0, the one death of the worker running BoxAnimated.glb fails that task
     for good: it is one row, "the worker process died" as with a local pool (exit 3), and the other file is
@@ -235,6 +240,7 @@ def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 @pytest.mark.parametrize("where", ["local", "cluster"])
 def test_resume_after_an_interrupted_run_does_only_the_rest(
     where: str, request: pytest.FixtureRequest, reference, corpus: Path, tmp_path: Path
