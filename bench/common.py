@@ -31,8 +31,8 @@ from kfusd import quat  # noqa: E402
 from kfusd.interpolate import evaluate  # noqa: E402
 from kfusd.io.gltf import GltfDocument  # noqa: E402
 from kfusd.kinematics import local_pose, world_transforms  # noqa: E402
-from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M  # noqa: E402
 from kfusd.model import Clip, Kind  # noqa: E402
+from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # noqa: E402
 
 NODE_BIN = ROOT / "tools" / "node_modules" / ".bin"
 GLTF_TRANSFORM = NODE_BIN / "gltf-transform"

@@ -77,9 +77,13 @@ from peers import CMU_CLIPS, EXACT_M, TINY_M, corpus_files  # noqa: E402
 from kfusd import quat  # noqa: E402
 from kfusd.convert import convert  # noqa: E402
 from kfusd.interpolate import evaluate, slerp  # noqa: E402
-from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
+from kfusd.metric import ErrorMeter  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
-from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, reduce_bounded  # noqa: E402
+from kfusd.options import (
+    DEFAULT_MAX_WEIGHT_ERROR,  # noqa: E402
+    DEFAULT_VIRTUAL_DISTANCE_M,  # noqa: E402
+)
+from kfusd.reduce.bounded import reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402
 from kfusd.reduce.build import assemble  # noqa: E402
 from kfusd.reduce.groups import prepare_groups  # noqa: E402

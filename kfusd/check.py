@@ -23,14 +23,9 @@ from kfusd.convert.match import Mismatch, in_source_terms
 from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
 from kfusd.metric import ErrorMeter, measure
-from kfusd.options import CompressOptions
+from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
 from kfusd.units import format_length
-
-DEFAULT_MAX_SAVINGS = 0.20
-"""Share of keys a published asset may still shed. Reduction is not idempotent: thinning kfusd's own output again
-at the same tolerance sheds a few more keys (0-12% on the corpus and samples at 1 mm, most under 5%), while the
-unthinned corpus files that can shed anything shed 14-97% (all but one, a 21-key clip, over 20%)."""
 
 
 @dataclass

@@ -29,11 +29,9 @@ from kfusd import quat
 from kfusd.interpolate import evaluate
 from kfusd.kinematics import subtrees, world_frames
 from kfusd.model import Clip, Kind, Track
+from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # declared once, with the other defaults
 from kfusd.points import PointSet, virtual_offsets, virtual_points
 from kfusd.storage import stored_track
-
-DEFAULT_VIRTUAL_DISTANCE_M = 0.1
-"""Virtual points sit 10 cm from each joint along its local axes: the size of a hand or a head."""
 
 UNITS = {Kind.ROTATION: "deg", Kind.TRANSLATION: "m", Kind.SCALE: "scale", Kind.WEIGHTS: "weight"}
 """The unit of each kind's track error."""

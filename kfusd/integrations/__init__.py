@@ -13,25 +13,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from kfusd.check import DEFAULT_MAX_SAVINGS
 from kfusd.errors import UsageError
+from kfusd.options import DEFAULT_MAX_SAVINGS, OPTIONS
 
-OPTION_KEYS = (
-    "method",
-    "max_error",
-    "virtual_distance",
-    "max_rotation",
-    "max_weight_error",
-    "keep",
-    "threshold",
-    "units",
-)
-"""Reduction settings, named as in config files and as keyword arguments of :func:`kfusd.compress`."""
+OPTION_KEYS = tuple(o.key for o in OPTIONS if "compress" in o.commands)
+"""Reduction settings, named as in config files and as keyword arguments of :func:`kfusd.compress_asset`."""
 
 
 @dataclass(frozen=True)
 class PipelineSettings:
-    """The settings for one file: ``options`` are keyword arguments for :func:`kfusd.compress` /
+    """The settings for one file: ``options`` are keyword arguments for :func:`kfusd.compress_asset` /
     :func:`kfusd.api.make_options`; ``max_savings`` is the check policy (share of keys, 0..1); ``config`` is the
     config file they came from (None: built-in defaults and overrides only)."""
 

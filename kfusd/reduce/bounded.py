@@ -42,8 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ClipError, ErrorMeter
+from kfusd.metric import ClipError, ErrorMeter
 from kfusd.model import Clip
+from kfusd.options import DEFAULT_MAX_ERROR_M, DEFAULT_MAX_WEIGHT_ERROR, DEFAULT_VIRTUAL_DISTANCE_M
 from kfusd.points import PointSet
 from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
 from kfusd.reduce.build import Builder
@@ -54,12 +55,6 @@ from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid
 from kfusd.reduce.reach import DEFAULT_MAX_SPAN
 from kfusd.reduce.search import Attempt, _refine, _search
 from kfusd.reduce.verify import Verifier
-
-DEFAULT_MAX_ERROR_M = 0.001
-"""1 mm: about half a pixel on a 1.8 m character filling a 1080p frame -- visually lossless."""
-
-DEFAULT_MAX_WEIGHT_ERROR = 0.001
-"""0.1% of a full blend shape."""
 
 BUDGET_SPAN_FACTOR = 8
 """Budget mode considers edges up to this many times the average span the budget leaves (N / target)."""
