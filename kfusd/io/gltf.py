@@ -27,6 +27,7 @@ from pathlib import Path
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import AccessorError, check_document
+from kfusd.io.gltf_mesh import read_meshes
 from kfusd.io.gltf_read import (
     ChannelSource,
     Container,
@@ -36,6 +37,7 @@ from kfusd.io.gltf_read import (
     read_animations,
 )
 from kfusd.io.gltf_write import patch_document, to_glb, to_json
+from kfusd.mesh import MeshSet
 from kfusd.model import Animations, Clip
 from kfusd.paths import gltf_external_files
 
@@ -98,6 +100,11 @@ class GltfDocument:
     def binary(self) -> bool:
         """True when the input is a GLB."""
         return self._container.binary
+
+    def mesh_set(self) -> MeshSet:
+        """Every mesh the document's nodes draw (:func:`kfusd.io.gltf_mesh.read_meshes`): what the mesh-aware
+        bound covers. ``MeshSet.complete`` is False where a primitive could not be read (Draco, meshopt, ...)."""
+        return read_meshes(self._container)
 
     def default_output(self) -> Path:
         """``<stem>.kf.glb`` (or ``.kf.gltf``) beside the input."""

@@ -78,6 +78,7 @@ from kfusd.io.usd_read import (
     tf_error_message,
     usd_diagnostic_notes,
 )
+from kfusd.mesh import MeshSet
 from kfusd.model import Animations, Clip
 from kfusd.paths import Use, claim, refuse_overlap, same_path
 
@@ -141,6 +142,13 @@ class UsdDocument:
     @property
     def stage(self) -> Usd.Stage:
         return self._stage
+
+    def mesh_sets(self) -> dict[str, MeshSet]:
+        """Per clip name (SkelAnimation prim path): the meshes its Skeleton deforms through UsdSkel
+        (:func:`kfusd.io.usd_mesh.read_stage_meshes`), what the mesh-aware bound covers."""
+        from kfusd.io.usd_mesh import read_stage_meshes
+
+        return read_stage_meshes(self._stage)[0]
 
     @property
     def is_package(self) -> bool:
