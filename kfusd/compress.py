@@ -15,8 +15,11 @@ from pathlib import Path
 from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
+from kfusd.mesh import Mesh, MeshSet, mesh_point_set
+from kfusd.model import Clip
 from kfusd.options import CompressOptions
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
+from kfusd.points import PointSet
 from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the report use them from here)
     MAX_PRIOR_SAMPLES,
     PRIOR_ATTEMPTS,
@@ -82,6 +85,49 @@ def refuse_replacing_reads(doc: Document, dest: Path, in_place: bool, protect: S
         refuse_overlap(path, role, [*own, *protect])
 
 
+def document_meshes(doc: Document, options: CompressOptions) -> MeshSet | dict[str, MeshSet] | None:
+    """The meshes of ``doc`` for the mesh-aware bound: a glTF's one :class:`~kfusd.mesh.MeshSet`, a USD stage's
+    sets by clip name, None for ``--bound joints`` and documents that carry no meshes (BVH)."""
+    if options.bound != "mesh":
+        return None
+    if hasattr(doc, "mesh_set"):
+        return doc.mesh_set()
+    if hasattr(doc, "mesh_sets"):
+        return doc.mesh_sets()
+    return None
+
+
+def mesh_bound(
+    meshes: MeshSet | dict[str, MeshSet] | None, clip: Clip, cross_format: bool = False
+) -> tuple[PointSet | None, MeshSet | None, list[str]]:
+    """What ``clip``'s position bound covers: (the mesh point set (:func:`kfusd.mesh.mesh_point_set`), the mesh
+    set, its reader's notes) when ``meshes`` (:func:`document_meshes`) hold meshes the clip drives and all of
+    them were read; else (None, None, a note saying why the joints and virtual points are bounded instead).
+    ``meshes`` None (``--bound joints``, BVH) gives (None, None, [])."""
+    if meshes is None:
+        return None, None, []
+    fallback = f"{clip.name}: --max-error bounds the joints and virtual points"
+    if cross_format:
+        return None, None, [f"{fallback} (converted to another format: its meshes are not carried over)"]
+    mesh_set = meshes.get(clip.name) if isinstance(meshes, dict) else meshes
+    if mesh_set is None or not any(_driven(m, clip) for m in mesh_set.meshes):
+        return None, None, [f"{fallback} (no mesh follows it)"]
+    if not mesh_set.complete:
+        why = "; ".join(mesh_set.notes) or "a mesh could not be read"
+        return None, None, [f"{fallback} (not every mesh was read: {why})"]
+    notes = [f"{clip.name}: {n}" for n in mesh_set.notes]
+    return mesh_point_set(mesh_set, clip), mesh_set, notes
+
+
+def _driven(mesh: Mesh, clip: Clip) -> bool:
+    """True when ``clip`` can move ``mesh``: skinned, under a node of the clip's skeleton, or morphed by one of
+    the clip's weights tracks."""
+    if mesh.skin is not None or mesh.node >= 0:
+        return True
+    channel = mesh.morph.channel if mesh.morph is not None else None
+    return any(t.id == channel or t.joint == channel for t in clip.tracks if channel is not None)
+
+
 def compress_document(
     doc: Document,
     output: str | Path | None = None,
@@ -111,7 +157,12 @@ def compress_document(
     clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
     if dest is not None and dest.is_file() and dest != Path(doc.path):  # say so when a run replaces an output
         conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
-    results = [reduce_clip(c, options) for c in clips]
+    meshes = document_meshes(doc, options)
+    bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
+    results = [
+        reduce_clip(c, options, points, mesh_set) for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
+    ]
+    conversion_notes += [n for _, _, notes in bounds for n in notes]
     if cross_format:  # the original's sample rate as the output stores its times, for a later re-compression
         for r in results:
             r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))

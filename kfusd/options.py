@@ -24,6 +24,9 @@ from kfusd.errors import UsageError
 from kfusd.units import LENGTH_UNITS_M, Length, OptionError, finite_number, format_length, parse_length
 
 METHODS = ("bounded", "paper")
+BOUNDS = ("mesh", "joints")
+"""What the position bound covers: the mesh vertices a viewer sees (default where a file has meshes) or the
+joints and their virtual points (issue 5's metric; what rigs without meshes get anyway)."""
 """The reduction methods: the error-bounded one (default) and Matsuda & Kondo's keyframe extraction."""
 
 DEFAULT_MAX_ERROR_M = 0.001
@@ -166,8 +169,8 @@ OPTIONS: tuple[Option, ...] = (
         "length",
         "auto",
         "1mm or 0.05% of the skeleton's size, whichever is smaller",
-        "max world-space position error of joints and of virtual points around them, with a unit (1mm, 0.5cm, "
-        "0.002m) or relative to the skeleton's size (0.05%)",
+        "max world-space position error of what --bound covers (mesh vertices, or joints and virtual points), "
+        "with a unit (1mm, 0.5cm, 0.002m) or relative to the skeleton's size (0.05%)",
         lambda raw: "auto" if raw == "auto" else parse_length(raw, "--max-error"),
         methods=("bounded",),
         budget=False,
@@ -206,6 +209,17 @@ OPTIONS: tuple[Option, ...] = (
         _positive("--max-weight-error"),
         methods=("bounded",),
         budget=False,
+    ),
+    Option(
+        "bound",
+        "--bound",
+        "{mesh,joints}",
+        "choice",
+        "mesh",
+        "mesh",
+        "what --max-error bounds: mesh, every vertex of the skinned, morphed and rigid meshes the clip drives "
+        "(where the file has meshes, all of them read); joints, the joints and their virtual points",
+        _choice("--bound", BOUNDS),
     ),
     Option(
         "keep",
@@ -325,6 +339,9 @@ class CompressOptions:
     refit: bool = False
     """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
     CMU mocap at the same verified bound, see bench/core_refit.py)."""
+    bound: str = "mesh"
+    """What the position bound covers: "mesh" (default: the vertices of the meshes a clip drives, where the file
+    has meshes and all were read; else the joints) or "joints" (joints and virtual points)."""
     sources: tuple[tuple[str, str], ...] = ()
     """Where each option given came from: (key, "option" or the config file's path); others are defaults."""
     size_m: float | None = None
@@ -337,6 +354,7 @@ class CompressOptions:
             ("threshold", self.threshold, _positive("threshold")),
             ("virtual_distance_m", self.virtual_distance_m, _positive("virtual_distance_m")),
             ("refit", self.refit, _boolean("refit")),
+            ("bound", self.bound, _choice("bound", BOUNDS)),
         ]
         if not (self.max_error_m == math.inf and self.max_error_share is not None):
             checks.append(("max_error_m", self.max_error_m, _positive("max_error_m")))
@@ -373,6 +391,7 @@ class CompressOptions:
             "size_m": self.size_m,
             "max_error_m": self.max_error_m,
             "virtual_distance_m": self.virtual_distance_m,
+            "max_weight_error": self.max_weight_error,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -386,6 +405,7 @@ class CompressOptions:
             "threshold": self.threshold if self.method == "paper" else None,
             "virtual_distance_m": self.virtual_distance_m,
             "refit": self.refit if self.method == "bounded" else None,
+            "bound": self.bound,
             "max_error_share": self.max_error_share,
             "virtual_distance_share": self.virtual_distance_share,
             "max_error": self.bound_text(),
@@ -452,6 +472,7 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         virtual_distance_share=virtual.share,
         bvh_units=merged["units"],
         refit=merged["refit"],
+        bound=merged["bound"],
         sources=tuple(sorted((sources or {}).items())),
     )
 

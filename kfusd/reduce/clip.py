@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from kfusd.metric import measure
+from kfusd.mesh import MeshSet, VertexError, mesh_weight_bound, vertex_error
+from kfusd.metric import ErrorMeter
 from kfusd.model import PRIOR_VERSION, Clip
 from kfusd.options import CompressOptions, resolve
+from kfusd.points import PointSet
 from kfusd.reduce.bounded import reduce_bounded
 from kfusd.size import skeleton_size_m
 from kfusd.units import format_length
@@ -58,9 +60,17 @@ class ClipResult:
     """What the user should know about this clip (an earlier kfusd run's budget, see :func:`reduce_clip`)."""
     options: Any = None
     """The CompressOptions as resolved for this clip (kfusd.options.resolve: absolute bounds, skeleton size)."""
+    bound: str = "joints"
+    """What the position bound covered: "mesh" (the vertices of the meshes the clip drives) or "joints" (joints
+    and virtual points)."""
+    vertex: VertexError | None = None
+    """The worst mesh vertex of ``reduced`` against ``original`` at every original sample time, world metres
+    (kfusd.mesh.vertex_error), when a mesh set was given."""
 
 
-def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
+def reduce_clip(
+    clip: Clip, options: CompressOptions, points: PointSet | None = None, mesh_set: MeshSet | None = None
+) -> ClipResult:
     """Reduce one clip with the chosen method and measure the result against the original.
 
     The reduced clip's :attr:`~kfusd.model.Clip.prior` records what was spent (the writers store it in the
@@ -72,24 +82,61 @@ def reduce_clip(clip: Clip, options: CompressOptions) -> ClipResult:
     at every original sample time (:func:`prior_times`): the triangle inequality then bounds the error against
     the original by the bound. The report's error is against this run's input; ``ClipResult.notes`` tell the
     total against the original.
+
+    ``points``: what the position bound covers (:class:`kfusd.points.PointSet`, e.g.
+    :func:`kfusd.mesh.mesh_point_set`; None: joints and virtual points). ``mesh_set``: the meshes the clip drives;
+    their morph targets tighten ``max_weight_error`` to :func:`kfusd.mesh.mesh_weight_bound` where smaller, and
+    the result names the worst vertex (``ClipResult.vertex``).
     """
     t0 = time.perf_counter()
     options = resolve(options, skeleton_size_m(clip))  # relative lengths -> metres for this skeleton
+    weight_bound = mesh_weight_bound(mesh_set, clip, options.max_error_m) if mesh_set is not None else None
+    if weight_bound is not None and weight_bound < options.max_weight_error:
+        options = dataclasses.replace(options, max_weight_error=weight_bound)
     if clip.prior is not None:
-        return dataclasses.replace(_reduce_again(clip, options, t0), options=options)
-    reduced, error, paper = _reduce(clip, options, options.max_error_m, options.max_weight_error)
-    prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
-    reduced = dataclasses.replace(reduced, prior=prior)
-    return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, options=options)
+        result = dataclasses.replace(_reduce_again(clip, options, t0, points), options=options)
+    else:
+        reduced, error, paper = _reduce(clip, options, options.max_error_m, options.max_weight_error, points)
+        prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
+        reduced = dataclasses.replace(reduced, prior=prior)
+        result = ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, options=options)
+    result.bound = points.label if points is not None else "joints"
+    if mesh_set is not None:
+        result.vertex = worst_vertex(mesh_set, clip, result.reduced)
+    return result
 
 
-def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float) -> tuple:
+VERTEX_CHUNK = 1 << 21
+"""Most (time, vertex) pairs :func:`worst_vertex` plays at once (memory: about 128 bytes per pair per influence)."""
+
+
+def worst_vertex(mesh_set: MeshSet, original: Clip, reduced: Clip) -> VertexError:
+    """:func:`kfusd.mesh.vertex_error` at every original sample time, played in chunks of times."""
+    times = original.sample_times()
+    vertices = max((len(m.positions) for m in mesh_set.meshes), default=1)
+    step = max(1, VERTEX_CHUNK // max(vertices, 1))
+    worst = VertexError(0.0, None, None, None)
+    for i in range(0, len(times), step):
+        found = vertex_error(mesh_set, original, reduced, times[i : i + step])
+        if found.max_m > worst.max_m:
+            worst = found
+    return worst
+
+
+def _measure(original: Clip, reduced: Clip, options: CompressOptions, points: PointSet | None, times=None):
+    """The ClipError of ``reduced`` with the bound's point set (kfusd.metric.ErrorMeter)."""
+    return ErrorMeter(original, times, options.virtual_distance_m, points).measure(reduced)
+
+
+def _reduce(
+    clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float, points: PointSet | None
+) -> tuple:
     """(reduced clip, its ClipError against ``clip``, PaperResult or None) with the chosen method."""
     if options.method == "paper":
         from kfusd.paper import reduce_paper  # imports scipy: loaded only for the paper method (start-up time)
 
         paper = reduce_paper(clip, threshold=options.threshold, keep=options.keep)
-        return paper.clip, measure(clip, paper.clip, virtual_distance_m=options.virtual_distance_m), paper
+        return paper.clip, _measure(clip, paper.clip, options, points), paper
     result = reduce_bounded(
         clip,
         max_error_m=max_error_m,
@@ -98,6 +145,7 @@ def _reduce(clip: Clip, options: CompressOptions, max_error_m: float, max_weight
         virtual_distance_m=options.virtual_distance_m,
         keep=options.keep,
         refit=options.refit,
+        points=points,
     )
     return result.clip, result.error, None
 
@@ -114,7 +162,7 @@ def _spent(options: CompressOptions, error_m: float, weights_error: float, rate:
     }
 
 
-def _reduce_again(clip: Clip, options: CompressOptions, t0: float) -> ClipResult:
+def _reduce_again(clip: Clip, options: CompressOptions, t0: float, points: PointSet | None) -> ClipResult:
     """:func:`reduce_clip` for a clip an earlier kfusd run thinned (``clip.prior`` set)."""
     prior = clip.prior or {}
     spent, spent_weights = prior["error_m"], prior.get("weights_error") or 0.0
@@ -131,15 +179,15 @@ def _reduce_again(clip: Clip, options: CompressOptions, t0: float) -> ClipResult
         left < PRIOR_BUDGET_FLOOR * options.max_error_m or left_weights < PRIOR_BUDGET_FLOOR * options.max_weight_error
     ):
         notes.append(f"{already}; no error budget left under {bound}; kept as it is")
-        return _unchanged(clip, options, t0, notes)
+        return _unchanged(clip, options, t0, notes, points)
     between = None
     scale = 1.0
     for _ in range(PRIOR_ATTEMPTS if bounded else 1):
         limit, limit_weights = (left * scale, left_weights * scale) if bounded else (1.0, 1.0)
-        reduced, error, paper = _reduce(clip, options, limit, limit_weights)
+        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points)
         if times is None or reduced.keys == clip.keys:
             break
-        between = measure(clip, reduced, times=times, virtual_distance_m=options.virtual_distance_m)
+        between = _measure(clip, reduced, options, points, times)
         if not bounded:
             break
         over = max(between.position_max_m / left, between.weights_max / left_weights)
@@ -151,7 +199,7 @@ def _reduce_again(clip: Clip, options: CompressOptions, t0: float) -> ClipResult
             f"{already}; new keys within the {format_length(left)} left under {bound} at its own keys broke it "
             "between them; kept as it is"
         )
-        return _unchanged(clip, options, t0, notes)
+        return _unchanged(clip, options, t0, notes, points)
     position = max(error.position_max_m, between.position_max_m if between is not None else 0.0)
     weights = max(error.weights_max, between.weights_max if between is not None else 0.0)
     total = _spent(options, spent + position, spent_weights + weights, rate)
@@ -168,8 +216,10 @@ def _reduce_again(clip: Clip, options: CompressOptions, t0: float) -> ClipResult
     return ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, notes)
 
 
-def _unchanged(clip: Clip, options: CompressOptions, t0: float, notes: list[str]) -> ClipResult:
-    error = measure(clip, clip, virtual_distance_m=options.virtual_distance_m)
+def _unchanged(
+    clip: Clip, options: CompressOptions, t0: float, notes: list[str], points: PointSet | None
+) -> ClipResult:
+    error = _measure(clip, clip, options, points)
     return ClipResult(clip, clip, error, time.perf_counter() - t0, None, notes)
 
 
