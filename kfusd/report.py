@@ -374,8 +374,28 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "joints_error": _joint_rows(err) if has_joints else [],
         "groups": _group_rows(clip, res.reduced, err),
         "paper": _paper_entry(res),
+        "bound": getattr(res, "bound", "joints"),
+        "vertex_error": _vertex_entry(getattr(res, "vertex", None)),
     }
     return entry
+
+
+def _vertex_entry(vertex: Any) -> dict[str, Any] | None:
+    """The worst mesh vertex (kfusd.mesh.VertexError) in the report's units, None without a mesh set."""
+    if vertex is None:
+        return None
+    return {
+        "max_mm": _sig(vertex.max_m * 1e3),
+        "mesh": vertex.mesh,
+        "vertex": vertex.vertex,
+        "time_s": _time(vertex.time),
+    }
+
+
+def _bound_used(entries: list[dict[str, Any]]) -> str | None:
+    """What the run's position bound covered: "mesh", "joints", "mesh and joints" (some clips each), None."""
+    used = sorted({e["bound"] for e in entries}, key=("mesh", "joints").index)
+    return " and ".join(used) if used else None
 
 
 # --------------------------------------------------------------------------------------------------- warnings
@@ -449,6 +469,8 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
         key=lambda e: e["error"]["position_mm"]["max"] or 0.0,
         default=None,
     )
+    vertices = [e for e in entries if e["vertex_error"] is not None]
+    worst_vertex = max(vertices, key=lambda e: e["vertex_error"]["max_mm"] or 0.0, default=None)
     report = {
         "report_version": REPORT_VERSION,
         "tool": {"name": "kfusd", "version": __version__},
@@ -471,6 +493,14 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
                 "time_s": worst["error"]["position_mm"]["time_s"],
             },
             "within_tolerance": all(tolerance) if tolerance else None,
+            "bound": _bound_used(entries),
+            "max_vertex_error_mm": None if worst_vertex is None else worst_vertex["vertex_error"]["max_mm"],
+            "max_vertex_error_at": None
+            if worst_vertex is None
+            else {
+                "animation": worst_vertex["name"],
+                **{k: worst_vertex["vertex_error"][k] for k in ("mesh", "vertex", "time_s")},
+            },
         },
         "animations": entries,
         "warnings": [],
@@ -598,9 +628,9 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
         size += f" -> {_size(report['output']['bytes'])}"
     lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
     if report["animations"]:
-        lines.append(f"  {bound_line(report['options'])}")
+        lines.append(f"  {bound_line(report['options'])}{_covers(report['summary'].get('bound'), report['options'])}")
     for a in report["animations"]:
-        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}")
+        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}{_vertex_text(a)}")
     warnings = list(report["warnings"])
     if not report["animations"] and not any("nothing to reduce" in w["message"] for w in warnings):
         warnings.insert(0, {"code": "note", "message": "no animation in the file: nothing to reduce"})
@@ -639,6 +669,26 @@ def bound_line(opts: dict[str, Any]) -> str:
         text += f"; skeleton {span(sizes)}"
     text += f"); weights within {opts['max_weight_error']:g}" if opts.get("max_weight_error") is not None else ")"
     return text
+
+
+def _covers(bound: str | None, opts: dict[str, Any]) -> str:
+    """``, on mesh vertices`` and the like: what the bound covered (the summary's ``bound``)."""
+    if bound is None or opts.get("method") == "paper" or opts.get("keep") is not None:
+        return ""
+    return {
+        "mesh": ", on the mesh vertices",
+        "joints": ", on joints and virtual points",
+        "mesh and joints": ", on the mesh vertices (joints and virtual points where no mesh applies)",
+    }.get(bound, "")
+
+
+def _vertex_text(a: dict[str, Any]) -> str:
+    """``; worst vertex 0.98 mm at Cesium_Man/0 #1234 t=0.500s`` (kfusd.mesh.vertex_error), or nothing."""
+    v = a.get("vertex_error")
+    if not v:
+        return ""
+    where = f" at {v['mesh']} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
+    return f"; worst vertex {_mm(v['max_mm'])}{where}"
 
 
 def _error_text(a: dict[str, Any]) -> str:
@@ -731,6 +781,10 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
         p = e["position_mm"]
         rows.append(["world position (joints + points)", "mm", _num(p["max"]), _num(p["mean"]), _where(p)])
         rows.append(["world position (joint origins)", "mm", _num(e["joint_origin_max_mm"]), "", ""])
+    if a.get("vertex_error") is not None:
+        v = a["vertex_error"]
+        where = f"{v['mesh']} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
+        rows.append(["world position (mesh vertices)", "mm", _num(v["max_mm"]), "", where])
     for q, (label, unit) in _QUANTITY_LABEL.items():
         if q in e:
             s = e[q]
@@ -802,7 +856,7 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
     if "bvh_units" in opts:
         shown.append(f"BVH units {opts['bvh_units']}")
     lines.append(f"options  {', '.join(shown)}")
-    lines.append(f"bound    {bound_line(opts)}")
+    lines.append(f"bound    {bound_line(opts)}{_covers(report['summary'].get('bound'), opts)}")
     lines.append(f"config   {report.get('config') or '(none)'}")
     before, after = report["keys_before"], report["keys_after"]
     share = f" ({100 * after / before:.1f}% kept)" if before else ""
