@@ -92,7 +92,7 @@ def _options(run: str) -> Any:
         from kfusd.options import CompressOptions  # type: ignore[attr-defined]
     except ImportError:
         from kfusd.compress import CompressOptions
-    return CompressOptions(bvh_units="auto", **RUNS[run])
+    return CompressOptions(bvh_units="auto", bound="joints", **RUNS[run])  # the figures recorded at the old metric
 
 
 def _destinations(path: Path, folder: Path) -> list[Path]:

@@ -3,10 +3,9 @@ mesh vertex of the output played against the input at every original key time (w
 (within 1.05 mm), in world metres.
 
 The playback is :mod:`kfusd.mesh` on the files as written (decoded as a player decodes them); tests/test_mesh.py
-shows it equals three.js r187 (glTF) and UsdSkel (USD). Files marked ``TODAY_FAILS`` exceed the bound with the
-joints-and-virtual-points metric (issue 13's causes: vertices far from joints, node scales above the skeleton,
-weight errors times large morph displacements); they are strict xfails, so the day the metric becomes
-mesh-aware they pass and the marks must go.
+shows it equals three.js r187 (glTF) and UsdSkel (USD). The files in ``JOINTS_BOUND_MISSES`` exceed the bound
+with ``--bound joints`` (issue 13's causes: vertices far from joints, node scales above the skeleton, weight errors
+times large morph displacements); the mesh-aware default keeps them within it.
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ from kfusd.model import Clip
 BOUND_M = 1e-3
 MIDPOINT_SLACK = 1.05
 
-TODAY_FAILS = {
+JOINTS_BOUND_MISSES = {
     "CesiumMan.glb": "2.27 mm: skin vertices lie farther from their joints than the 10 cm virtual points",
     "Fox.glb": "262 mm: a 60 m fox, fur metres away from its joints",
     "RiggedSimple.glb": "3.99 mm: a 9 m cylinder on two joints",
@@ -37,26 +36,13 @@ TODAY_FAILS = {
 }
 
 
-def _xfail_today(name: str) -> list:
-    reason = TODAY_FAILS.get(name)
-    return (
-        [
-            pytest.mark.xfail(
-                strict=True, raises=AssertionError, reason=f"issue 13 (metric not mesh-aware yet): {reason}"
-            )
-        ]
-        if reason
-        else []
-    )
-
-
 def _times(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
     keys = clip.sample_times()
     return keys, (keys[1:] + keys[:-1]) / 2
 
 
-def _compress(src: Path, dest: Path) -> None:
-    cmd = [sys.executable, "-m", "kfusd", "compress", str(src), "-o", str(dest), "--max-error", "1mm", "-q"]
+def _compress(src: Path, dest: Path, *extra: str) -> None:
+    cmd = [sys.executable, "-m", "kfusd", "compress", str(src), "-o", str(dest), "--max-error", "1mm", "-q", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
 
@@ -84,7 +70,7 @@ GLTF_FILES = [
 
 
 @pytest.mark.corpus
-@pytest.mark.parametrize("rel", [pytest.param(f, marks=_xfail_today(f)) for f in GLTF_FILES])
+@pytest.mark.parametrize("rel", GLTF_FILES)
 def test_gltf_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) -> None:
     src = corpus / "gltf" / rel
     out = tmp_path / f"out{src.suffix}"
@@ -95,7 +81,7 @@ def test_gltf_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) 
 
 
 @pytest.mark.corpus
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_xfail_today(n)) for n in ("CesiumMan_Armature.glb",)])
+@pytest.mark.parametrize("name", ["CesiumMan_Armature.glb"])
 def test_mixamo_scaled_vertices_within_the_bound(corpus: Path, tmp_path: Path, name: str) -> None:
     from builders.scaled_rigs import scaled_cesium_man
 
@@ -107,7 +93,7 @@ def test_mixamo_scaled_vertices_within_the_bound(corpus: Path, tmp_path: Path, n
     )
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_xfail_today(n)) for n in ("RigidInches.glb",)])
+@pytest.mark.parametrize("name", ["RigidInches.glb"])
 def test_rigid_scaled_scene_within_the_bound(tmp_path: Path, name: str) -> None:
     from builders.scaled_rigs import rigid_scaled_scene
 
@@ -117,6 +103,39 @@ def test_rigid_scaled_scene_within_the_bound(tmp_path: Path, name: str) -> None:
     _assert_within(
         read_gltf_meshes(src), GltfDocument.open(src).animations.clips, GltfDocument.open(out).animations.clips
     )
+
+
+def test_bound_joints_keeps_the_old_metric_and_the_report_says_which_bound(tmp_path: Path) -> None:
+    """``--bound joints`` bounds the joints and virtual points only: on the rigid inch scene its boxes go past
+    1 mm (issue 13's cause 2), and the report says so (bound "joints", no vertex figure); the default bounds the
+    vertices and names the worst one, whose distance kfusd.mesh measures again from the files."""
+    import json
+
+    from builders.scaled_rigs import rigid_scaled_scene
+
+    src = rigid_scaled_scene(tmp_path / "RigidInches.glb")
+    meshes = read_gltf_meshes(src)
+    original = GltfDocument.open(src).animations.clips
+    reports = {}
+    for bound in ("joints", "mesh"):
+        out, report = tmp_path / f"{bound}.glb", tmp_path / f"{bound}.json"
+        _compress(src, out, "--bound", bound, "--report", str(report))
+        reports[bound] = json.loads(report.read_text())
+        reduced = {c.name: c for c in GltfDocument.open(out).animations.clips}
+        worst = max(vertex_error(meshes, c, reduced[c.name], c.sample_times()).max_m for c in original)
+        if bound == "joints":
+            assert worst > BOUND_M * 1.5, worst
+        else:
+            assert worst <= BOUND_M * (1 + 1e-6), worst
+            at = reports[bound]["summary"]["max_vertex_error_at"]
+            assert at["mesh"] in {m.name for m in meshes.meshes} and at["vertex"] >= 0
+            assert reports[bound]["summary"]["max_vertex_error_mm"] == pytest.approx(worst * 1e3, rel=1e-3)
+    assert reports["joints"]["summary"]["bound"] == "joints"
+    assert reports["joints"]["summary"]["max_vertex_error_mm"] is None
+    assert reports["joints"]["options"]["bound"] == "joints"
+    assert reports["mesh"]["summary"]["bound"] == "mesh"
+    assert all(a["bound"] == "mesh" for a in reports["mesh"]["animations"])
+    assert reports["mesh"]["keys_after"] > reports["joints"]["keys_after"]  # the honest bound keeps more keys
 
 
 USD_FILES = [
@@ -130,7 +149,7 @@ USD_FILES = [
 
 
 @pytest.mark.corpus
-@pytest.mark.parametrize("rel", [pytest.param(f, marks=_xfail_today(f)) for f in USD_FILES])
+@pytest.mark.parametrize("rel", USD_FILES)
 def test_usd_vertices_within_the_bound(corpus: Path, tmp_path: Path, rel: str) -> None:
     from kfusd.io.usd import UsdDocument
     from kfusd.io.usd_mesh import read_stage_meshes
