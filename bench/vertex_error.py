@@ -13,9 +13,8 @@ tests/test_mesh.py) at every original sample time and midpoint.
 
     python bench/vertex_error.py [--max-error 1mm] [--json OUT.json]
 
-A second table puts the cost of the honest bound beside: keys, animation bytes and seconds of the CLI (joints
-and virtual points) and of reduce_bounded given the mesh point set through the metric's seam (not wired into the
-CLI yet), each with three.js's worst vertex.
+A second table puts the cost of the honest bound beside: keys, animation bytes and seconds of the CLI with
+``--bound joints`` (joints and virtual points) and with its mesh-aware default, each with three.js's worst vertex.
 """
 
 from __future__ import annotations
@@ -39,7 +38,6 @@ from builders.scaled_rigs import rigid_scaled_scene, scaled_cesium_man  # noqa: 
 from kfusd.io.gltf import GltfDocument  # noqa: E402
 from kfusd.io.gltf_mesh import read_gltf_meshes  # noqa: E402
 from kfusd.mesh import mesh_world_positions  # noqa: E402
-from kfusd.units import parse_length_m  # noqa: E402
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 NODE_MODULES = Path(os.environ.get("KFUSD_NODE_MODULES", ROOT / "tools" / "node_modules"))
@@ -84,10 +82,12 @@ def numpy_vertex_error(original: Path, reduced: Path, times: dict[int, list[floa
     return worst
 
 
-def run(path: Path, out_dir: Path, max_error: str) -> dict:
-    out = out_dir / f"{path.stem}.kf{path.suffix}"
-    report = out_dir / f"{path.stem}.report.json"
+def run(path: Path, out_dir: Path, max_error: str, bound: str = "mesh") -> dict:
+    """The CLI with ``--bound bound`` (mesh: the default), then three.js and kfusd.mesh play both files."""
+    out = out_dir / f"{path.stem}.{bound}{path.suffix}"
+    report = out_dir / f"{path.stem}.{bound}.report.json"
     cmd = [sys.executable, "-m", "kfusd", "compress", str(path), "-o", str(out), "--max-error", max_error]
+    cmd += ["--bound", bound]
     proc = subprocess.run(cmd + ["--report", str(report), "-q"], capture_output=True, text=True)
     if proc.returncode != 0:
         return {"file": path.name, "error": proc.stderr.strip()[-300:]}
@@ -111,6 +111,8 @@ def run(path: Path, out_dir: Path, max_error: str) -> dict:
         "reported_mm": rep["summary"]["max_position_error_mm"],
         "reported_weights": weights,
         "keys": f"{rep['keys_before']} -> {rep['keys_after']}",
+        "bound": rep["summary"].get("bound"),
+        "reported_vertex_mm": rep["summary"].get("max_vertex_error_mm"),
         "three_vertex_mm": cmp["vertex_max_m"] * 1e3,
         "three_vertex_at": f"{worst['mesh']} v{worst['vertex']} t={worst['time']:.4g}s" if worst["mesh"] else "-",
         "three_joint_mm": cmp["joint_max_m"] * 1e3,
@@ -122,15 +124,17 @@ def run(path: Path, out_dir: Path, max_error: str) -> dict:
     }
 
 
-def run_usd(path: Path, out_dir: Path, max_error: str) -> list[dict]:
-    """One row per SkelAnimation: kfusd's reported error and the worst vertex of its skinned meshes."""
+def run_usd(path: Path, out_dir: Path, max_error: str, bound: str = "mesh") -> list[dict]:
+    """One row per SkelAnimation: kfusd's reported error and the worst vertex of its skinned meshes, with
+    ``--bound bound``."""
     from kfusd.io.usd import UsdDocument
     from kfusd.io.usd_mesh import read_stage_meshes
     from kfusd.mesh import vertex_error
 
-    out = out_dir / f"{path.stem}.kf{path.suffix}"
-    report = out_dir / f"{path.stem}.report.json"
+    out = out_dir / f"{path.stem}.{bound}{path.suffix}"
+    report = out_dir / f"{path.stem}.{bound}.report.json"
     cmd = [sys.executable, "-m", "kfusd", "compress", str(path), "-o", str(out), "--max-error", max_error]
+    cmd += ["--bound", bound]
     proc = subprocess.run(cmd + ["--report", str(report), "-q"], capture_output=True, text=True)
     if proc.returncode != 0:
         return [{"file": path.name, "error": proc.stderr.strip()[-300:]}]
@@ -147,6 +151,7 @@ def run_usd(path: Path, out_dir: Path, max_error: str) -> list[dict]:
         rows.append(
             {
                 "file": f"{path.name} {'/'.join(clip.name.rsplit('/', 2)[-2:])}",
+                "bound": a.get("bound", bound),
                 "keys": f"{a['keys_before']} -> {a['keys_after']}",
                 "reported_mm": (a["error"].get("position_mm") or {}).get("max") or 0.0,
                 "vertex_mm": worst.max_m * 1e3,
@@ -156,49 +161,6 @@ def run_usd(path: Path, out_dir: Path, max_error: str) -> list[dict]:
             }
         )
     return rows
-
-
-def run_mesh_bound(path: Path, out_dir: Path, max_error_m: float) -> dict:
-    """The mesh-aware bound through the metric's seam (what the CLI does not wire yet): reduce_bounded with
-    kfusd.mesh.mesh_point_set and mesh_weight_bound per clip, saved as the CLI saves, then three.js compares."""
-    import time
-
-    from kfusd.mesh import mesh_point_set, mesh_weight_bound
-    from kfusd.reduce.bounded import reduce_bounded
-    from kfusd.report import gltf_animation_bytes
-
-    t0 = time.perf_counter()
-    doc = GltfDocument.open(path)
-    meshes = read_gltf_meshes(path)
-    reduced = []
-    for clip in doc.animations.clips:
-        weights = mesh_weight_bound(meshes, clip, max_error_m)
-        reduced.append(
-            reduce_bounded(
-                clip,
-                max_error_m=max_error_m,
-                max_weight_error=min(1e-3, weights or 1e-3),
-                points=mesh_point_set(meshes, clip),
-            ).clip
-        )
-    out = out_dir / f"{path.stem}.mesh{path.suffix}"
-    doc.save(reduced, out)
-    seconds = time.perf_counter() - t0
-    request = out_dir / f"{path.stem}.times.json"
-    cmp = json.loads(
-        subprocess.run(
-            ["node", str(SCRIPT), str(NODE_MODULES), "compare", str(path), str(out), str(request), "--normalize-keys"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout
-    )
-    return {
-        "keys": sum(c.keys for c in reduced),
-        "animation_bytes": gltf_animation_bytes(out),
-        "seconds": seconds,
-        "three_vertex_mm": cmp["vertex_max_m"] * 1e3,
-    }
 
 
 def main() -> int:
@@ -217,13 +179,14 @@ def main() -> int:
             out_dir.mkdir(exist_ok=True)
             rows.append(run(f, out_dir, args.max_error))
             if "error" not in rows[-1]:
-                rows[-1]["mesh_bound"] = run_mesh_bound(f, out_dir, parse_length_m(args.max_error))
+                rows[-1]["joints_bound"] = run(f, out_dir, args.max_error, "joints")
             print(json.dumps(rows[-1]), file=sys.stderr)
         usd_rows = []
         for name in USD_FILES:
             out_dir = tmp_dir / ("usd-" + Path(name).stem)
             out_dir.mkdir(exist_ok=True)
-            usd_rows += run_usd(CORPUS / "usd" / name, out_dir, args.max_error)
+            for bound in ("joints", "mesh"):
+                usd_rows += run_usd(CORPUS / "usd" / name, out_dir, args.max_error, bound)
             print(json.dumps(usd_rows[-1]), file=sys.stderr)
     head = "| file | keys | kfusd reports | three.js: worst vertex | at | three.js: worst joint (node) "
     head += "| numpy: worst vertex |"
@@ -240,27 +203,30 @@ def main() -> int:
         )
     print()
     print(
-        "| file | keys before | `--bound joints` (today): keys, animation bytes, seconds, three.js vertex "
-        "| mesh-aware (seam): keys, animation bytes, seconds, three.js vertex |"
+        "| file | keys before | `--bound joints`: keys, animation bytes, seconds, three.js vertex "
+        "| mesh-aware default: keys, animation bytes, seconds, three.js vertex |"
     )
     print("|" + "---|" * 4)
     for r in rows:
-        if "mesh_bound" not in r:
+        if "joints_bound" not in r or "error" in r["joints_bound"]:
             continue
-        m = r["mesh_bound"]
+        j = r["joints_bound"]
         print(
-            f"| {r['file']} | {r['keys'].split(' -> ')[0]} | {r['keys'].split(' -> ')[1]}, {r['animation_bytes']} B, "
-            f"{r['seconds']:.2f} s, {r['three_vertex_mm']:.3f} mm | {m['keys']}, {m['animation_bytes']} B, "
-            f"{m['seconds']:.2f} s, {m['three_vertex_mm']:.3f} mm |"
+            f"| {r['file']} | {r['keys'].split(' -> ')[0]} | {j['keys'].split(' -> ')[1]}, {j['animation_bytes']} B, "
+            f"{j['seconds']:.2f} s, {j['three_vertex_mm']:.3f} mm | {r['keys'].split(' -> ')[1]}, "
+            f"{r['animation_bytes']} B, {r['seconds']:.2f} s, {r['three_vertex_mm']:.3f} mm |"
         )
     print()
-    print("| USD file, clip | keys | kfusd reports | UsdSkel (kfusd.mesh): worst vertex | at |")
-    print("|" + "---|" * 5)
+    print("| USD file, clip | bound | keys | kfusd reports | UsdSkel (kfusd.mesh): worst vertex | at |")
+    print("|" + "---|" * 6)
     for r in usd_rows:
         if "error" in r:
             print(f"| {r['file']} | failed: {r['error']} ||||")
             continue
-        print(f"| {r['file']} | {r['keys']} | {r['reported_mm']:.3f} mm | {r['vertex_mm']:.3f} mm | {r['vertex_at']} |")
+        print(
+            f"| {r['file']} | {r['bound']} | {r['keys']} | {r['reported_mm']:.3f} mm | {r['vertex_mm']:.3f} mm "
+            f"| {r['vertex_at']} |"
+        )
     if args.json:
         args.json.write_text(json.dumps({"gltf": rows, "usd": usd_rows}, indent=1))
     return 0
