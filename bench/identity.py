@@ -74,7 +74,7 @@ RUNS: dict[str, dict[str, Any]] = {
 }
 
 
-EXPLICIT_OFF: dict[str, Any] = {"max_error_share": None, "virtual_distance_share": None}
+EXPLICIT_OFF: dict[str, Any] = {"max_error_share": None, "virtual_distance_share": None, "bound": "joints"}
 """Options added after abb0e7d that would change its results, set to what abb0e7d did (absolute lengths only)."""
 
 
