@@ -24,6 +24,9 @@ from kfusd.errors import UsageError
 from kfusd.units import LENGTH_UNITS_M, Length, OptionError, finite_number, format_length, parse_length
 
 METHODS = ("bounded", "paper")
+BOUNDS = ("mesh", "joints")
+"""What the position bound covers: the mesh vertices a viewer sees (default where a file has meshes) or the
+joints and their virtual points (issue 5's metric; what rigs without meshes get anyway)."""
 """The reduction methods: the error-bounded one (default) and Matsuda & Kondo's keyframe extraction."""
 
 DEFAULT_MAX_ERROR_M = 0.001
@@ -166,8 +169,8 @@ OPTIONS: tuple[Option, ...] = (
         "length",
         "auto",
         "1mm or 0.05% of the skeleton's size, whichever is smaller",
-        "max world-space position error of joints and of virtual points around them, with a unit (1mm, 0.5cm, "
-        "0.002m) or relative to the skeleton's size (0.05%)",
+        "max world-space position error of what --bound covers (mesh vertices, or joints and virtual points), "
+        "with a unit (1mm, 0.5cm, 0.002m) or relative to the skeleton's size (0.05%)",
         lambda raw: "auto" if raw == "auto" else parse_length(raw, "--max-error"),
         methods=("bounded",),
         budget=False,
@@ -206,6 +209,17 @@ OPTIONS: tuple[Option, ...] = (
         _positive("--max-weight-error"),
         methods=("bounded",),
         budget=False,
+    ),
+    Option(
+        "bound",
+        "--bound",
+        "{mesh,joints}",
+        "choice",
+        "mesh",
+        "mesh",
+        "what --max-error bounds: mesh, every vertex of the skinned, morphed and rigid meshes the clip drives "
+        "(where the file has meshes, all of them read); joints, the joints and their virtual points",
+        _choice("--bound", BOUNDS),
     ),
     Option(
         "keep",
@@ -293,11 +307,12 @@ def _strip_flag(key: str, message: str) -> str:
 
 @dataclass(frozen=True)
 class CompressOptions:
-    """What to keep; built by :func:`build_options` (or given directly: each value is checked).
+    """What to keep; built by :func:`build_options` (or given directly: each value is checked, and lengths mean
+    what they say: the fields' defaults are 1 mm and 10 cm, absolute).
 
-    Defaults are visually lossless on a skeleton of any size: the bound is 1 mm or 1/2000 of the skeleton's size,
-    whichever is smaller (see :mod:`kfusd.size`). Lengths given relative to the skeleton's size (``*_share``) are
-    made absolute per clip by :func:`resolve`.
+    The tool's defaults (:func:`default_options`) are visually lossless on a skeleton of any size: the bound is
+    1 mm or 1/2000 of the skeleton's size, whichever is smaller (see :mod:`kfusd.size`). Lengths given relative
+    to the skeleton's size (``*_share``) are made absolute per clip by :func:`resolve`.
     """
 
     method: str = "bounded"
@@ -305,8 +320,11 @@ class CompressOptions:
     max_error_m: float = DEFAULT_MAX_ERROR_M
     """Max world-space position error of joints and virtual points, metres (default 1 mm); with
     ``max_error_share`` also set, the bound is the smaller of the two (``math.inf`` here: the share alone)."""
-    max_error_share: float | None = DEFAULT_MAX_ERROR_SHARE
-    """The bound as a share of the skeleton's size (default 1/2000); None: ``max_error_m`` alone."""
+    max_error_share: float | None = None
+    """The bound as a share of the skeleton's size; None (the default here): ``max_error_m`` alone, so that
+    ``CompressOptions(max_error_m=0.002)`` means 2 mm. The tool's default (1 mm or 1/2000 of the size) is what
+    :func:`build_options` (CLI, config files, :func:`kfusd.make_options`) gives when no bound is set:
+    :func:`default_options`."""
     max_rotation_deg: float | None = None
     """Optional cap on each joint's local rotation error, degrees (default: none, the position bound rules)."""
     max_weight_error: float = DEFAULT_MAX_WEIGHT_ERROR
@@ -325,6 +343,9 @@ class CompressOptions:
     refit: bool = False
     """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
     CMU mocap at the same verified bound, see bench/core_refit.py)."""
+    bound: str = "mesh"
+    """What the position bound covers: "mesh" (default: the vertices of the meshes a clip drives, where the file
+    has meshes and all were read; else the joints) or "joints" (joints and virtual points)."""
     sources: tuple[tuple[str, str], ...] = ()
     """Where each option given came from: (key, "option" or the config file's path); others are defaults."""
     size_m: float | None = None
@@ -337,6 +358,7 @@ class CompressOptions:
             ("threshold", self.threshold, _positive("threshold")),
             ("virtual_distance_m", self.virtual_distance_m, _positive("virtual_distance_m")),
             ("refit", self.refit, _boolean("refit")),
+            ("bound", self.bound, _choice("bound", BOUNDS)),
         ]
         if not (self.max_error_m == math.inf and self.max_error_share is not None):
             checks.append(("max_error_m", self.max_error_m, _positive("max_error_m")))
@@ -373,6 +395,7 @@ class CompressOptions:
             "size_m": self.size_m,
             "max_error_m": self.max_error_m,
             "virtual_distance_m": self.virtual_distance_m,
+            "max_weight_error": self.max_weight_error,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -386,6 +409,7 @@ class CompressOptions:
             "threshold": self.threshold if self.method == "paper" else None,
             "virtual_distance_m": self.virtual_distance_m,
             "refit": self.refit if self.method == "bounded" else None,
+            "bound": self.bound,
             "max_error_share": self.max_error_share,
             "virtual_distance_share": self.virtual_distance_share,
             "max_error": self.bound_text(),
@@ -452,8 +476,15 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         virtual_distance_share=virtual.share,
         bvh_units=merged["units"],
         refit=merged["refit"],
+        bound=merged["bound"],
         sources=tuple(sorted((sources or {}).items())),
     )
+
+
+def default_options() -> CompressOptions:
+    """The options of ``kfusd compress`` without any option or config file: the bound 1 mm or 1/2000 of the
+    skeleton's size, whichever is smaller."""
+    return build_options({})
 
 
 def conflicts(

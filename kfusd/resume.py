@@ -12,7 +12,8 @@ output (a USD stage, a glTF document) on the client.
 An output is **up to date** (:func:`up_to_date`) when its report
 
 - is a kfusd report of this report version, written by this kfusd version, with the same ``options`` as the
-  run's (the options after config files and command line, as recorded by :func:`options_record`);
+  run's (the options after config files and command line, as recorded by :func:`options_record`; what the
+  report adds there from the result, the bounds each animation resolved to, is not compared);
 - records the input's current size, and names output files that all exist with the sizes it records
   (the expected output, where ``-o`` or ``--in-place`` fixes it);
 - is not older than any output file, and (unless the output is the input, ``--in-place``) every output file is
@@ -48,7 +49,7 @@ class Expected:
     """:func:`options_record` of the job's options."""
     output: Path | None = None
     """The animation file the job writes when ``-o`` or ``--in-place`` fixes it; None: the one the report names
-    (kfusd's default ``<stem>.kf.<ext>``, or none for a BVH input)."""
+    (kfusd's default ``<stem>.kf.<ext>``)."""
     before: Stamp | None = None
     """:func:`stamp` of the report when the run was planned (None: absent)."""
 
@@ -65,7 +66,7 @@ def options_record(options: Any, input_path: Path) -> dict[str, Any]:
 def default_report(input_path: Path, output: Path | None, in_place: bool) -> Path:
     """The report path of a compress run without ``--report``: ``<output stem>.report.json`` beside the output
     (``shot.kf.report.json`` for kfusd's default ``shot.kf.usda``, ``shot.report.json`` in place), or
-    ``<input stem>.kf.report.json`` for a BVH input written without ``-o``."""
+    ``<input stem>.kf.report.json`` for a run that writes no animation file."""
     if in_place:
         return input_path.with_name(f"{input_path.stem}.report.json")
     if output is not None:
@@ -107,7 +108,7 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
     try:
         if report is None or report.get("report_version") != REPORT_VERSION:
             return None
-        if report["tool"]["version"] != __version__ or report["options"] != expected.options:
+        if report["tool"]["version"] != __version__ or not _same_options(report["options"], expected.options):
             return None
         out = report["output"]
         in_place = out is not None and _same_file(Path(out["path"]), expected.input)
@@ -116,7 +117,7 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
             return None
         newest_input = max(os.stat(f).st_mtime_ns for f in inputs if f.exists())
         report_mtime = os.stat(expected.report).st_mtime_ns
-        if out is None:  # a BVH input compressed without -o writes only its report
+        if out is None:  # a run that wrote only its report (a BVH input, before kfusd wrote .kf.usda for it)
             if expected.output is not None or expected.input.suffix.lower() != ".bvh":
                 return None
             return report if report_mtime > newest_input else None
@@ -133,6 +134,12 @@ def up_to_date(expected: Expected) -> dict[str, Any] | None:
     except (OSError, KeyError, TypeError, IndexError, ValueError):
         return None
     return report
+
+
+def _same_options(recorded: dict[str, Any], expected: dict[str, Any]) -> bool:
+    """Every option of ``expected`` recorded with the same value. What the report adds from the result (the
+    bounds each animation resolved to, ``bounds``) follows from the options and the input, which are checked."""
+    return all(k in recorded and recorded[k] == v for k, v in expected.items())
 
 
 def _same_file(a: Path, b: Path) -> bool:
