@@ -222,16 +222,24 @@ def test_usd_error_is_bounded_in_world_metres_under_a_scaling_parent(
 
 def test_refit_keeps_fewer_keys_within_the_bound_and_survives_recompression(tmp_path: Path) -> None:
     """--refit moves key values (least squares); the output, read back, is still within the bound of the
-    original, and compressing it again (provenance: only the budget left) does not drift past it."""
-    from kfusd.metric import measure
+    original, and compressing it again (provenance: only the budget left) does not drift past it. The file has
+    a bone mesh, so the default bound covers its vertices (issue 13): measured with the mesh point set."""
+    from kfusd.mesh import mesh_point_set, vertex_error
+    from kfusd.metric import ErrorMeter
 
     src = Path(__file__).resolve().parents[1] / "samples" / "cmu_131_01_short.glb"
     original = GltfDocument.open(src).animations.clips[0]
+    meshes = GltfDocument.open(src).mesh_set()
+    assert meshes.complete and meshes.meshes
+    meter = ErrorMeter(original, points=mesh_point_set(meshes, original))
     plain = compress_file(src, tmp_path / "plain.glb", CompressOptions(max_error_m=TOLERANCE_M))
     once = compress_file(src, tmp_path / "once.glb", CompressOptions(max_error_m=TOLERANCE_M, refit=True))
     assert once.clips[0].reduced.keys < plain.clips[0].reduced.keys
     twice = tmp_path / "twice.glb"
     compress_file(tmp_path / "once.glb", twice, CompressOptions(max_error_m=TOLERANCE_M, refit=True))
     for path in (tmp_path / "once.glb", twice):
-        err = measure(original, GltfDocument.open(path).animations.clips[0]).position_max_m
+        reduced = GltfDocument.open(path).animations.clips[0]
+        err = meter.measure(reduced).position_max_m
         assert err <= TOLERANCE_M * (1 + 1e-6), f"{path.name}: {err * 1e3:.4f} mm"
+        vertex = vertex_error(meshes, original, reduced, original.sample_times()).max_m
+        assert vertex <= TOLERANCE_M * (1 + 1e-6), f"{path.name}: vertex {vertex * 1e3:.4f} mm"
