@@ -35,7 +35,7 @@ do that, or whether the data itself puts a floor above 0.5. Per file:
      pass. Measured on the default files: ``--dense 256`` or ``--stop 16`` change no count; ``--free 0``
      changes none on CesiumMan, Fox and CMU's channels but its two constant-finger ones (there it takes a
      minute each and finds 7 keys, not 3: its probes above 64 are spaced in keys, not in candidates).
-   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/bounded.py`` (``Planner``,
+   - ``kf-level`` (kfusd's own selection family): the planner of ``kfusd/reduce/planner.py`` (``Planner``,
      ``select_keys`` at multiplier levels m = 2^(k/8) on kfusd's per-track base tolerances at E) searched for
      that one group alone: gallop up from m = 1 by doublings while the alone clip verifies, then bisect; the
      fewest keys of any verified level. It shows what kfusd's uniform local tolerance leaves against the
@@ -77,9 +77,13 @@ from peers import CMU_CLIPS, EXACT_M, TINY_M, corpus_files  # noqa: E402
 from kfusd import quat  # noqa: E402
 from kfusd.convert import convert  # noqa: E402
 from kfusd.interpolate import evaluate, slerp  # noqa: E402
-from kfusd.metric import DEFAULT_VIRTUAL_DISTANCE_M, ErrorMeter  # noqa: E402
+from kfusd.metric import ErrorMeter  # noqa: E402
 from kfusd.model import Clip, Interpolation, Kind, Track  # noqa: E402
-from kfusd.reduce.bounded import DEFAULT_MAX_WEIGHT_ERROR, reduce_bounded  # noqa: E402
+from kfusd.options import (
+    DEFAULT_MAX_WEIGHT_ERROR,  # noqa: E402
+    DEFAULT_VIRTUAL_DISTANCE_M,  # noqa: E402
+)
+from kfusd.reduce.bounded import reduce_bounded  # noqa: E402
 from kfusd.reduce.budget import hierarchy_budget, subtrees, track_tolerances  # noqa: E402
 from kfusd.reduce.build import assemble  # noqa: E402
 from kfusd.reduce.groups import prepare_groups  # noqa: E402

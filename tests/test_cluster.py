@@ -35,7 +35,7 @@ CORPUS_FILES = [
     "usd/openusd_bakeSkinning_lbs.usda",
 ]
 """Small files of every kind the writers handle: .glb, .gltf with embedded and with external buffers, .usdz,
-.usda (plus a BVH sample from samples/, which writes only its report)."""
+.usda, and a BVH sample from samples/ (written as .kf.usda)."""
 
 TIMINGS = ("seconds", "wall_seconds")
 
@@ -68,13 +68,16 @@ def digest(path: Path) -> str:
 
 def outputs(folder: Path) -> dict[str, str]:
     """Every file kfusd wrote below ``folder`` (``*.kf.*`` and reports), relative path -> content hash, with the
-    reports' timings left out (the only bytes that differ between two runs) and ``folder`` named LIBRARY in them."""
+    reports' timings left out (the only bytes that differ between two runs), and the note a run that replaced an
+    earlier output adds ("replaced X (written before)"), and ``folder`` named LIBRARY in them."""
     out = {}
     for p in sorted(folder.rglob("*")):
         if not p.is_file() or ".kf" not in p.name or p.name.startswith("."):
             continue
         if p.name.endswith(".report.json"):
-            report = json.dumps(without_timings(json.loads(p.read_text())))
+            data = without_timings(json.loads(p.read_text()))
+            data["warnings"] = [w for w in data["warnings"] if not w["message"].startswith("replaced ")]
+            report = json.dumps(data)
             out[str(p.relative_to(folder))] = report.replace(str(folder), "LIBRARY")
         else:
             out[str(p.relative_to(folder))] = digest(p)
@@ -137,6 +140,7 @@ def moved(rows: list[dict], old: Path, new: Path) -> list[dict]:
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_cluster_gives_the_rows_and_bytes_of_a_local_run(scheduler: str, reference, corpus: Path, tmp_path: Path):
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
@@ -150,6 +154,7 @@ def test_cluster_gives_the_rows_and_bytes_of_a_local_run(scheduler: str, referen
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_bad_file_among_good_ones_is_one_error_row(scheduler: str, reference, corpus: Path, tmp_path: Path):
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
@@ -170,6 +175,7 @@ def test_a_bad_file_among_good_ones_is_one_error_row(scheduler: str, reference, 
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_relative_inputs_on_workers_in_another_folder_are_refused_per_file(
     scheduler: str, corpus: Path, tmp_path: Path
 ):
@@ -185,6 +191,7 @@ def test_relative_inputs_on_workers_in_another_folder_are_refused_per_file(
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_worker_killed_mid_task_is_retried_and_the_output_is_written_once(reference, corpus: Path, tmp_path: Path):
     """The worker that finishes RiggedSimple.usdz kills its own process before returning the row (the output
     and report already renamed into place): the scheduler runs the task again on a worker, which finds the
@@ -208,10 +215,11 @@ def test_a_worker_killed_mid_task_is_retried_and_the_output_is_written_once(refe
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path: Path):
     """With Dask's allowed-failures at 0, the one death of the worker running BoxAnimated.glb fails that task
     for good: it is one row, "the worker process died" as with a local pool (exit 3), and the other file is
-    done."""
+    done. The inputs are given relative to the client's folder, which a LocalCluster's workers share."""
     need_dask()
     lib = tmp_path / "lib"
     lib.mkdir()
@@ -221,21 +229,18 @@ def test_a_file_whose_workers_keep_dying_is_one_error_row(corpus: Path, tmp_path
         "KFUSD_TEST_KILL_WORKER_ONCE": f"BoxAnimated.glb:{tmp_path / 'killed.txt'}",
         "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
     }
-    proc = kfusd("compress", lib, "--scheduler", "local:2", "--json", cwd=tmp_path, env=env)
+    proc = kfusd("compress", ".", "--scheduler", "local:2", "--json", cwd=lib, env=env)
     assert proc.returncode == 3, proc.stderr
     rows = rows_of(proc)
-    assert [(Path(r["input"]).name, r["status"]) for r in rows] == [
-        ("BoxAnimated.glb", "error"),
-        ("SimpleSkin.gltf", "ok"),
-    ]
-    assert (
-        rows[0]["message"]
-        == f"{lib / 'BoxAnimated.glb'}: internal error: the worker process died (rerun with --jobs 1 --debug)"
-    )
+    assert [(r["input"], r["status"]) for r in rows] == [("BoxAnimated.glb", "error"), ("SimpleSkin.gltf", "ok")]
+    died = "BoxAnimated.glb: internal error: the worker process died (rerun with --jobs 1 --debug)"
+    assert rows[0]["message"] == died
+    assert f"kfusd: error: {died}" in proc.stderr.splitlines()
     assert (lib / "SimpleSkin.kf.gltf").is_file()
 
 
 @pytest.mark.corpus
+@pytest.mark.dask
 @pytest.mark.parametrize("where", ["local", "cluster"])
 def test_resume_after_an_interrupted_run_does_only_the_rest(
     where: str, request: pytest.FixtureRequest, reference, corpus: Path, tmp_path: Path
