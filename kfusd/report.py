@@ -346,6 +346,9 @@ def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
     err = res.error
     slack = 1.0 + _TOLERANCE_SLACK
     ok = err.position_max_m <= options.max_error_m * slack and err.weights_max <= options.max_weight_error * slack
+    vertex = getattr(res, "vertex", None)  # the mesh points are a hull, thinned past 64 per joint: check the vertices
+    if vertex is not None:
+        ok = ok and vertex.max_m <= options.max_error_m * slack
     if options.max_rotation_deg is not None:
         ok = ok and err.rotation_max_deg <= options.max_rotation_deg * slack
     return bool(ok)
