@@ -155,8 +155,8 @@ def plan_compress(
 ) -> tuple[list[tuple[Path | None, Path | None]], PathPlan]:
     """Every path a ``compress`` batch reads and writes, before anything is read for reduction or written.
 
-    Returns, per input, ``(output, report)`` as it will be written (``output`` None: the document's default,
-    which for BVH is none; ``report`` None: no report file, with ``--report -`` or ``--dry-run``), and the
+    Returns, per input, ``(output, report)`` as it will be written (``output`` None: the document's default;
+    ``report`` None: no report file, with ``--report -`` or ``--dry-run``), and the
     :class:`~kfusd.paths.PathPlan`. Raises UsageError (one line naming both paths) when a written path is a
     read path or another written path, when an output, report or backup path is a folder, or when its folder
     does not exist. ``report`` is the user's ``--report`` path (one input only), None for the defaults (which

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kfusd.errors import UsageError
+from kfusd.io.bvh import default_output as bvh_default_output
 
 MAX_PLANNED_JSON_BYTES = 64 * 1024 * 1024
 """Largest glTF JSON (a .gltf, or a GLB's JSON chunk) the planner parses for external file URIs (64 MiB); a larger
@@ -215,6 +216,8 @@ def default_output_for(path: Path) -> Path | None:
         return path.with_name(f"{path.stem}.kf{path.suffix}")
     if suffix in (".glb", ".gltf"):
         return path.with_name(f"{path.stem}.kf{suffix}")
+    if suffix == ".bvh":
+        return bvh_default_output(path)
     return None
 
 

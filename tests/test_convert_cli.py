@@ -248,11 +248,6 @@ def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_outputs(tmp_path):
     assert Path(usd["output"]["path"]).name in ("clip.kf.usda", "clip.bvh.kf.usda")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kfusd/paths.py default_output_for (the run's path plan) still says BVH writes nothing, so the BVH run "
-    "plans its report as clip.kf.report.json; fixed when it returns kfusd.io.bvh.default_output(path)",
-)
 def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_reports(tmp_path):
     _one_stem_runs(tmp_path)
     assert {p.name for p in tmp_path.glob("*.kf.*")} == {
