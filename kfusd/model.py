@@ -243,10 +243,13 @@ class Clip:
         return replace(self, tracks=tracks)
 
     def sample_times(self) -> np.ndarray:
-        """Sorted union of every track's key times (seconds): where errors are measured."""
+        """Sorted union of every track's key times (seconds): where errors are measured. Tracks that share one
+        times array (glTF samplers sharing an input accessor) contribute it once, so the union's memory follows
+        the distinct key times, not the track count."""
         if not self.tracks:
             return np.zeros(0)
-        return np.unique(np.concatenate([t.times for t in self.tracks]))
+        distinct = {id(t.times): t.times for t in self.tracks}
+        return np.unique(np.concatenate(list(distinct.values())))
 
     @property
     def keys(self) -> int:
