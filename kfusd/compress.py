@@ -20,6 +20,7 @@ from kfusd.model import Clip
 from kfusd.options import CompressOptions
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 from kfusd.points import PointSet
+from kfusd.progress import stage
 from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the report use them from here)
     MAX_PRIOR_SAMPLES,
     PRIOR_ATTEMPTS,
@@ -159,6 +160,7 @@ def compress_document(
         conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
     meshes = document_meshes(doc, options)
     bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
+    stage("reduce")
     results = [
         reduce_clip(c, options, points, mesh_set) for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
@@ -184,6 +186,7 @@ def compress_document(
         if hasattr(doc, "protect"):  # the USD writer checks its copies of other layers against these
             doc.protect, doc.run = list(protect), run
         reduced = [r.reduced for r in results]
+        stage("write")
         saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
         result.notes = list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes]
@@ -208,6 +211,7 @@ def compress_file(
     path = Path(path)
     if not os.access(path, os.R_OK) and path.exists():
         raise InputError(path, "permission denied")
+    stage("read")
     doc = open_document(path, bvh_units=options.bvh_units)
     return compress_document(
         doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save, run=run

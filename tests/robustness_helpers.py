@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -215,3 +216,60 @@ def bvh_text(frames: int = 30, seed: int = 0) -> str:
     motion = amp * np.sin(2 * np.pi * 0.7 * t + phase)
     lines = [" ".join(f"{v:.4f}" for v in row) for row in motion]
     return head + f"Frames: {frames}\nFrame Time: 0.0333333\n" + "\n".join(lines) + "\n"
+
+
+def refused(folder: Path, name: str, *needles: str, args: tuple[str, ...] = (), **run: object) -> str:
+    """Run ``kfusd compress name`` in ``folder``; assert the one-line exit-2 refusal naming ``name`` and every
+    needle, and that no file in the folder was added, removed or changed. Returns the error line."""
+    before = tree(folder)
+    proc = kfusd("compress", name, *args, cwd=folder, **run)
+    line = assert_one_line_error(proc, 2, name, *needles)
+    assert tree(folder) == before, "the folder changed"
+    return line
+
+
+class Batch:
+    """Many bad files, each in its own folder, refused by ONE ``kfusd compress --json`` run (a batch goes on past
+    a failing file; each file gets its own row with its own exit code and its own one-line error on stderr), so
+    that dozens of cases cost one interpreter start. :meth:`check` asserts one case."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.cases: dict[str, tuple[str, tuple[str, ...], Path, dict[str, str]]] = {}
+        self.proc = None
+        self.rows: dict[str, dict] = {}
+
+    def add(self, case: str, build: Callable[[Path], tuple[str, tuple[str, ...]]]) -> None:
+        folder = self.root / f"case{len(self.cases):02d}"
+        folder.mkdir()
+        name, needles = build(folder)
+        self.cases[case] = (f"{folder.name}/{name}", needles, folder, tree(folder))
+
+    def run(self, **run: object) -> Batch:
+        self.proc = kfusd("compress", "--json", *[rel for rel, *_ in self.cases.values()], cwd=self.root, **run)
+        assert self.proc.returncode == 2, self.proc.stderr
+        assert "Traceback" not in self.proc.stderr, self.proc.stderr
+        self.rows = {row["input"]: row for row in json.loads(self.proc.stdout)["results"]}
+        return self
+
+    def check(self, case: str) -> str:
+        rel, needles, folder, before = self.cases[case]
+        row = self.rows[rel]
+        assert (row["status"], row["exit_code"]) == ("error", 2), row
+        lines = [ln for ln in self.proc.stderr.splitlines() if ln.startswith(f"kfusd: error: {rel}:")]
+        assert len(lines) == 1, self.proc.stderr
+        assert lines[0] == f"kfusd: error: {row['message']}" and "\n" not in row["message"]
+        for needle in needles:
+            assert needle in lines[0], (needle, lines[0])
+        assert tree(folder) == before, "the folder changed"
+        return lines[0]
+
+    def check_stderr_is_only_these_errors(self) -> None:
+        lines = [ln for ln in self.proc.stderr.splitlines() if ln.strip()]
+        assert len(lines) == len(self.cases) and all(ln.startswith("kfusd: error: ") for ln in lines), lines
+
+
+def _usd_character(path: Path, n_frames: int = 12, joints: int = 3) -> Path:
+    from builders.pipeline import dense_usd
+
+    return dense_usd(path, n_frames=n_frames, n_joints=joints)

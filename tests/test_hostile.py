@@ -15,14 +15,16 @@ import numpy as np
 import pytest
 from robustness_helpers import (
     MEMORY_LIMIT_BYTES,
+    Batch,
+    _usd_character,
     assert_one_line_error,
     glb_bytes,
     kfusd,
+    refused,
     small_gltf_doc,
     tree,
     write_gltf,
 )
-from test_bad_input import Batch, _usd_character, refused
 
 ALLOW = "KFUSD_ALLOW_OUTSIDE"
 
