@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from robustness_helpers import ROOT, glb_bytes, kfusd, small_gltf_doc
-from test_bad_input import _usd_character
+from robustness_helpers import ROOT, _usd_character, glb_bytes, kfusd, small_gltf_doc
 
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_accessors import read_accessor_raw
