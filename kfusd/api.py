@@ -11,7 +11,7 @@ returns the verdict of ``kfusd check``; all raise :class:`kfusd.errors.KfusdErro
 
 from __future__ import annotations
 
-import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,6 +20,7 @@ from kfusd.check import CheckOutcome, check_file
 from kfusd.compress import CompressResult, compress_document, compress_file
 from kfusd.errors import UsageError
 from kfusd.options import DEFAULT_MAX_SAVINGS, OPTIONS, CompressOptions, build_options, conflicts, parse_value
+from kfusd.paths import Use, default_output_for, default_report_for
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,10 @@ class Report:
         return self.result.output
 
     def to_json(self) -> str:
-        return json.dumps(self.data, indent=2) + "\n"
+        """The report as JSON text (never ``Infinity`` or ``NaN``: non-finite numbers are null)."""
+        from kfusd.report import dumps
+
+        return dumps(self.data)
 
 
 API_KEYS = tuple(o.key for o in OPTIONS if "compress" in o.commands)
@@ -78,12 +82,41 @@ def make_options(**values: Any) -> CompressOptions:
     return build_options(given, {key: "option" for key in given})
 
 
-def _finish(result: CompressResult, report: str | Path | bool | None) -> Report:
-    from kfusd.report import build_report, default_report_path, write_report
+def _default_report(output: str | Path) -> Path:
+    """The sidecar of an in-memory document written to ``output``: ``<output stem>.report.json`` beside it."""
+    return default_report_for(Path(output), Path(output))
 
-    data = build_report(result)
-    if report is not False:
-        write_report(data, default_report_path(result) if report in (None, True) else Path(report))
+
+def _report_path(report: str | Path | bool | None, default: Path | None) -> Path | None:
+    """Where the sidecar goes: ``report`` None or True beside the output (``default``), a path there, False none."""
+    if report is False:
+        return None
+    return default if report in (None, True) else Path(report)  # type: ignore[arg-type]
+
+
+def _compress_and_report(
+    run: Callable[..., CompressResult], report_path: Path | None, protect: tuple[Use, ...] = ()
+) -> Report:
+    """``run(protect=..., before_save=...)`` and the sidecar report, written together or not at all (as the CLI
+    does, :func:`kfusd.batch._compress_one`): the report is built before anything is written, so one that cannot
+    be made stops the run first, and a report that cannot be written takes the output back."""
+    from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
+    from kfusd.report import build_report, dumps, refresh_files
+
+    built: dict[str, dict[str, Any]] = {}
+
+    def prepare(result: CompressResult) -> None:
+        built["report"] = build_report(result)
+        dumps(built["report"])
+
+    if report_path is not None:
+        protect = (*protect, Use(report_path, "the report", report_path))
+    with all_or_nothing():
+        result = run(protect=protect, before_save=prepare)
+        data = refresh_files(built["report"], result) if "report" in built else build_report(result)
+        text = dumps(data)
+        if report_path is not None:
+            write_bytes_atomic(report_path, text.encode("utf-8"))
     return Report(data, result)
 
 
@@ -98,14 +131,32 @@ def compress(
 ) -> Report:
     """Thin the animation of a USD, glTF or BVH file, like ``kfusd compress``.
 
-    ``output`` defaults to ``<stem>.kf.<ext>`` beside the input (BVH: none unless given as .usd*/.glb/.gltf);
-    ``report`` None writes the sidecar beside the output, a path writes it there, False writes none.
-    ``options`` are those of :func:`make_options` (method, max_error, keep, max_rotation, max_weight_error,
-    virtual_distance, threshold, refit, units).
+    ``output`` defaults to ``<stem>.kf.<ext>`` beside the input (BVH: ``<stem>.kf.usda``); ``report`` None writes
+    the sidecar beside the output, a path writes it there, False writes none. Every path written is planned first,
+    as on the command line: an output or report that would replace the input, one of its buffers or layers, or
+    each other, is refused (UsageError) before anything is read. ``options`` are those of :func:`make_options`.
     """
+    from kfusd.batch import plan_compress
+
     opts = make_options(**options)
-    result = compress_file(path, output, opts, in_place=in_place, dry_run=dry_run)
-    return _finish(result, False if dry_run else report)
+    path = Path(path)
+    wanted = None if report in (None, True, False) else Path(report)  # type: ignore[arg-type]
+    planned, plan = plan_compress(
+        [path],
+        output=None if output is None else Path(output),
+        report=wanted,
+        in_place=in_place,
+        backup=False,
+        dry_run=dry_run,
+        report_to_stdout=report is False,
+    )
+    _, report_path = planned[0]
+    dest = path if in_place else (Path(output) if output is not None else default_output_for(path) or path)
+    return _compress_and_report(
+        lambda **kw: compress_file(path, output, opts, in_place=in_place, dry_run=dry_run, **kw),
+        None if dry_run else report_path,
+        tuple(plan.protected(path, dest.parent)),
+    )
 
 
 def compress_stage(
@@ -118,8 +169,10 @@ def compress_stage(
     from kfusd.io.usd import UsdDocument
 
     doc = UsdDocument.from_stage(stage)
-    result = compress_document(doc, output, make_options(**options))
-    return _finish(result, report)
+    opts = make_options(**options)
+    return _compress_and_report(
+        lambda **kw: compress_document(doc, output, opts, **kw), _report_path(report, _default_report(output))
+    )
 
 
 def compress_gltf(gltf: Any, output: str | Path, *, report: str | Path | bool | None = None, **options: Any) -> Report:
@@ -129,8 +182,10 @@ def compress_gltf(gltf: Any, output: str | Path, *, report: str | Path | bool | 
     from kfusd.io.gltf import GltfDocument
 
     doc = GltfDocument.from_pygltflib(gltf)
-    result = compress_document(doc, output, make_options(**options))
-    return _finish(result, report)
+    opts = make_options(**options)
+    return _compress_and_report(
+        lambda **kw: compress_document(doc, output, opts, **kw), _report_path(report, _default_report(output))
+    )
 
 
 def check_asset(
