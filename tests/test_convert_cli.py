@@ -313,7 +313,9 @@ def test_kfusd_convert_outputs_carry_provenance_with_zero_spent(sample_inputs, t
     assert prior["error_m"] < 1e-6 and prior.get("max_error_m") is None
     assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
     thinned = tmp_path / f"v{ext}"
-    proc = kfusd("compress", out, "-o", thinned, "-q", cwd=tmp_path)
+    # --bound joints: `check --against` a source of another format (BVH, no mesh) measures joints and virtual
+    # points; the converted file's bone mesh would otherwise be what compress bounds (see docs/pipeline.md)
+    proc = kfusd("compress", out, "-o", thinned, "-q", "--bound", "joints", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert prior_of(thinned)["error_m"] <= BOUND_M
     code, row = check_row(thinned, "--against", sample_inputs[".bvh"], cwd=tmp_path)
