@@ -248,11 +248,6 @@ def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_outputs(tmp_path):
     assert Path(usd["output"]["path"]).name in ("clip.kf.usda", "clip.bvh.kf.usda")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kfusd/paths.py default_output_for (the run's path plan) still says BVH writes nothing, so the BVH run "
-    "plans its report as clip.kf.report.json; fixed when it returns kfusd.io.bvh.default_output(path)",
-)
 def test_bvh_and_usd_of_one_stem_do_not_replace_each_others_reports(tmp_path):
     _one_stem_runs(tmp_path)
     assert {p.name for p in tmp_path.glob("*.kf.*")} == {
@@ -318,7 +313,9 @@ def test_kfusd_convert_outputs_carry_provenance_with_zero_spent(sample_inputs, t
     assert prior["error_m"] < 1e-6 and prior.get("max_error_m") is None
     assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
     thinned = tmp_path / f"v{ext}"
-    proc = kfusd("compress", out, "-o", thinned, "-q", cwd=tmp_path)
+    # --bound joints: `check --against` a source of another format (BVH, no mesh) measures joints and virtual
+    # points; the converted file's bone mesh would otherwise be what compress bounds (see docs/pipeline.md)
+    proc = kfusd("compress", out, "-o", thinned, "-q", "--bound", "joints", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert prior_of(thinned)["error_m"] <= BOUND_M
     code, row = check_row(thinned, "--against", sample_inputs[".bvh"], cwd=tmp_path)
