@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 from kfusd import quat  # noqa: E402
 from kfusd.interpolate import evaluate  # noqa: E402
 from kfusd.io.gltf import GltfDocument  # noqa: E402
+from kfusd.io.gltf_accessors import animation_bytes  # noqa: E402,F401  (one definition; peers.py imports it from here)
 from kfusd.kinematics import local_pose, world_transforms  # noqa: E402
 from kfusd.model import Clip, Kind  # noqa: E402
 from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # noqa: E402
@@ -39,8 +40,6 @@ GLTF_TRANSFORM = NODE_BIN / "gltf-transform"
 GLTFPACK = NODE_BIN / "gltfpack"
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 _CHUNK = 4096
-_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
 
 
 # ------------------------------------------------------------------------------------------------ processes
@@ -183,54 +182,6 @@ def file_bytes(path: Path) -> int:
             uri = item.get("uri")
             if isinstance(uri, str) and not uri.startswith("data:"):
                 total += (path.parent / urllib.parse.unquote(uri)).stat().st_size
-    return total
-
-
-def animation_bytes(doc: dict) -> int:
-    """Bytes of the data the animation samplers use: the union of the byte ranges of every input and output
-    accessor (and sparse index/value arrays), padding and unrelated data sharing a bufferView excluded. A
-    bufferView stored with EXT_meshopt_compression counts its compressed size."""
-    ranges: dict[int, list[tuple[int, int]]] = {}
-    views = doc.get("bufferViews") or []
-    accessors = doc.get("accessors") or []
-    compressed: dict[int, int] = {}
-
-    def add(view_index: int, offset: int, length: int) -> None:
-        view = views[view_index]
-        meshopt = (view.get("extensions") or {}).get("EXT_meshopt_compression")
-        if meshopt is not None:
-            compressed[view_index] = int(meshopt["byteLength"])
-            return
-        start = int(view.get("byteOffset", 0)) + offset
-        ranges.setdefault(int(view.get("buffer", 0)), []).append((start, start + length))
-
-    used = set()
-    for anim in doc.get("animations") or []:
-        for sampler in anim.get("samplers") or []:
-            used.update((sampler["input"], sampler["output"]))
-    for a in sorted(used):
-        acc = accessors[a]
-        elem = _COMPONENTS[acc["type"]] * _COMPONENT_BYTES[acc["componentType"]]
-        count = int(acc["count"])
-        if acc.get("bufferView") is not None:
-            stride = int(views[acc["bufferView"]].get("byteStride") or elem)
-            add(acc["bufferView"], int(acc.get("byteOffset", 0)), stride * (count - 1) + elem if count else 0)
-        sparse = acc.get("sparse")
-        if sparse:
-            n = int(sparse["count"])
-            ind, val = sparse["indices"], sparse["values"]
-            add(ind["bufferView"], int(ind.get("byteOffset", 0)), n * _COMPONENT_BYTES[ind["componentType"]])
-            add(val["bufferView"], int(val.get("byteOffset", 0)), n * elem)
-    total = sum(compressed.values())
-    for spans in ranges.values():
-        end = -1
-        for a, b in sorted(spans):
-            if a > end:
-                total += b - a
-                end = b
-            elif b > end:
-                total += b - end
-                end = b
     return total
 
 

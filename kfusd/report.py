@@ -33,7 +33,7 @@ from kfusd.compress import ClipResult, CompressResult
 from kfusd.errors import InputError
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.io.gltf_accessors import AccessorError, accessor_parts
+from kfusd.io.gltf_accessors import animation_bytes
 from kfusd.io.gltf_read import load_container
 from kfusd.model import Clip, Kind, Storage, Track
 
@@ -145,24 +145,14 @@ def _usd_layer_sources(notes: list[str]) -> list[Path]:
 
 
 def gltf_animation_bytes(path: Path) -> int:
-    """Packed bytes of the accessors animation samplers use in the glTF file ``path`` (each accessor once; sparse
-    parts included). InputError if the file cannot be read."""
+    """Bytes of the data the animation samplers use in the glTF file ``path``
+    (:func:`kfusd.io.gltf_accessors.animation_bytes`: each byte once, compressed size where meshopt). InputError
+    if the file cannot be read."""
     doc = load_container(path).doc
-    accessors = doc.get("accessors") or []
-    used: set[int] = set()
-    for anim in doc.get("animations") or []:
-        for sampler in anim.get("samplers") or [] if isinstance(anim, dict) else []:
-            for key in ("input", "output"):
-                index = sampler.get(key) if isinstance(sampler, dict) else None
-                if isinstance(index, int) and 0 <= index < len(accessors):
-                    used.add(index)
-    total = 0
-    for i in sorted(used):
-        try:
-            total += sum(length for _part, length in accessor_parts(accessors[i]))
-        except (AccessorError, KeyError, TypeError) as e:
-            raise InputError(path, f"accessor {i}: {e}") from None
-    return total
+    try:
+        return animation_bytes(doc)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
 
 
 def bvh_motion_bytes(path: Path) -> int:

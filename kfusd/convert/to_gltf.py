@@ -33,7 +33,6 @@ identical input.
 from __future__ import annotations
 
 import json
-import struct
 import urllib.parse
 from dataclasses import replace
 from pathlib import Path
@@ -45,6 +44,7 @@ from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import bone_mesh, reorient, rest_world_matrices, scale_units, skeleton_size
 from kfusd.errors import UsageError
 from kfusd.io.atomic import write_bytes_atomic
+from kfusd.io.gltf_write import to_glb
 from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
 
 GLTF_EXTENSIONS = (".glb", ".gltf")
@@ -119,24 +119,13 @@ def write_gltf(clip: Clip, dest: str | Path, *, with_mesh: bool = True) -> None:
         raise UsageError(dest, "not a glTF file name: expected .glb or .gltf")
     doc, blob = build_document(clip, with_mesh=with_mesh)
     if ext == ".glb":
-        write_bytes_atomic(dest, glb_bytes(doc, blob))
+        write_bytes_atomic(dest, to_glb(doc, blob))
         return
     if blob:
         bin_name = dest.stem + ".bin"
         doc["buffers"][0]["uri"] = urllib.parse.quote(bin_name)
         write_bytes_atomic(dest.with_name(bin_name), blob)
     write_bytes_atomic(dest, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode("utf-8"))
-
-
-def glb_bytes(doc: dict, blob: bytes) -> bytes:
-    """A GLB container: the JSON chunk (space-padded) and, if ``blob`` is not empty, the BIN chunk."""
-    js = json.dumps(doc, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
-    js += b" " * (-len(js) % 4)
-    chunks = struct.pack("<II", len(js), 0x4E4F534A) + js
-    if blob:
-        blob += b"\0" * (-len(blob) % 4)
-        chunks += struct.pack("<II", len(blob), 0x004E4942) + blob
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(chunks)) + chunks
 
 
 def prepare(clip: Clip) -> Clip:

@@ -430,3 +430,53 @@ def accessor_parts(acc: dict) -> Iterator[tuple[dict, int]]:
             raise AccessorError(f"sparse indices componentType {ictype!r} is not an unsigned integer")
         yield indices, count * COMPONENT_DTYPES[ictype].itemsize
         yield values, count * element
+
+
+def animation_bytes(doc: dict) -> int:
+    """Bytes of the data the animation samplers use: the union of the byte ranges of every input and output
+    accessor (and sparse index/value arrays), padding and unrelated data sharing a bufferView excluded. A
+    bufferView stored with EXT_meshopt_compression counts its compressed size. This is the one definition of a
+    glTF file's animation bytes (the report's and the benchmarks'). Raises KeyError, TypeError, ValueError or
+    IndexError on a malformed document (callers name the file)."""
+    ranges: dict[int, list[tuple[int, int]]] = {}
+    views = doc.get("bufferViews") or []
+    accessors = doc.get("accessors") or []
+    compressed: dict[int, int] = {}
+
+    def add(view_index: int, offset: int, length: int) -> None:
+        view = views[view_index]
+        meshopt = (view.get("extensions") or {}).get("EXT_meshopt_compression")
+        if meshopt is not None:
+            compressed[view_index] = int(meshopt["byteLength"])
+            return
+        start = int(view.get("byteOffset", 0)) + offset
+        ranges.setdefault(int(view.get("buffer", 0)), []).append((start, start + length))
+
+    used = set()
+    for anim in doc.get("animations") or []:
+        for sampler in anim.get("samplers") or []:
+            used.update((sampler["input"], sampler["output"]))
+    for a in sorted(used):
+        acc = accessors[a]
+        elem = TYPE_COMPONENTS[acc["type"]] * COMPONENT_DTYPES[acc["componentType"]].itemsize
+        count = int(acc["count"])
+        if acc.get("bufferView") is not None:
+            stride = int(views[acc["bufferView"]].get("byteStride") or elem)
+            add(acc["bufferView"], int(acc.get("byteOffset", 0)), stride * (count - 1) + elem if count else 0)
+        sparse = acc.get("sparse")
+        if sparse:
+            n = int(sparse["count"])
+            ind, val = sparse["indices"], sparse["values"]
+            add(ind["bufferView"], int(ind.get("byteOffset", 0)), n * COMPONENT_DTYPES[ind["componentType"]].itemsize)
+            add(val["bufferView"], int(val.get("byteOffset", 0)), n * elem)
+    total = sum(compressed.values())
+    for spans in ranges.values():
+        end = -1
+        for a, b in sorted(spans):
+            if a > end:
+                total += b - a
+                end = b
+            elif b > end:
+                total += b - end
+                end = b
+    return total
