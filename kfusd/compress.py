@@ -17,7 +17,7 @@ from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
 from kfusd.model import Clip
-from kfusd.options import CompressOptions
+from kfusd.options import QUANTIZE_SHARE, CompressOptions
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 from kfusd.points import PointSet
 from kfusd.progress import stage
@@ -29,6 +29,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     prior_times,
     reduce_clip,
     uniform_rate,
+    with_storage,
 )
 
 METHODS = ("bounded", "paper")
@@ -129,6 +130,44 @@ def _driven(mesh: Mesh, clip: Clip) -> bool:
     return any(t.id == channel or t.joint == channel for t in clip.tracks if channel is not None)
 
 
+def web_storage(options: CompressOptions, dest: Path | None) -> object | None:
+    """The :class:`kfusd.io.gltf_write.WebStorage` a run writes ``dest`` with: for glTF outputs of the bounded
+    method (not budget mode: it has no bound to quantize within) with ``--quantize`` (default) or ``--meshopt``;
+    None for USD outputs and ``--no-quantize``. UsageError when ``--meshopt`` needs the missing meshopt package."""
+    if dest is None or convert.file_format(dest) != "gltf":
+        return None
+    if options.method != "bounded" or options.keep is not None or not (options.quantize or options.meshopt):
+        return None
+    from kfusd.io.gltf_write import WebStorage
+
+    if options.meshopt:
+        from kfusd.io import meshopt
+
+        meshopt.require()
+    return WebStorage(quantize=options.quantize, meshopt=options.meshopt)
+
+
+def _plan_storage(doc: Document, results: list[ClipResult], bounds: list, web: object, cross_format: bool) -> list:
+    """Each result as the glTF output will store it (:func:`kfusd.reduce.clip.with_storage`), planned before the
+    report is made so that its error includes the quantization as three.js plays it."""
+    import dataclasses
+
+    from kfusd.io.gltf_write import plan_web
+
+    out = []
+    for r, (points, _, _) in zip(results, bounds, strict=True):
+        storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m)  # type: ignore
+        if r.options.max_weight_error is not None and r.reduced.prior is not None:
+            left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
+            storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
+        if cross_format:
+            plan = plan_web(r.reduced, storage, r.original.sample_times())
+        else:
+            plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
+        out.append(with_storage(r, plan))
+    return out
+
+
 def compress_document(
     doc: Document,
     output: str | Path | None = None,
@@ -160,14 +199,25 @@ def compress_document(
         conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")
     meshes = document_meshes(doc, options)
     bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
+    web = web_storage(options, dest)
+    if web is not None and cross_format:  # BVH -> glTF and the like: the converter writes floats (see the note)
+        conversion_notes.append(
+            f"{Path(dest).name}: a converted glTF is written in float32 (no quantization); compress it again to "
+            "quantize it"
+        )
+        web = None
+    reserve = QUANTIZE_SHARE if web is not None else 0.0
     stage("reduce")
     results = [
-        reduce_clip(c, options, points, mesh_set) for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
+        reduce_clip(c, options, points, mesh_set, reserve=reserve)
+        for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
     conversion_notes += [n for _, _, notes in bounds for n in notes]
     if cross_format:  # the original's sample rate as the output stores its times, for a later re-compression
         for r in results:
             r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))
+    if web is not None:
+        results = _plan_storage(doc, results, bounds, web, cross_format)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
@@ -187,7 +237,13 @@ def compress_document(
             doc.protect, doc.run = list(protect), run
         reduced = [r.reduced for r in results]
         stage("write")
-        saved = convert.save_as(reduced, dest) if cross_format else doc.save(reduced, dest)
+        if cross_format:
+            saved = convert.save_as(reduced, dest)
+        elif web is not None:
+            plans = {r.reduced.name: r.storage for r in results if r.storage is not None}
+            saved = doc.save(reduced, dest, web=web, plans=plans)  # type: ignore[call-arg]
+        else:
+            saved = doc.save(reduced, dest)
         result.written = [Path(p) for p in saved] if isinstance(saved, (list, tuple)) else [dest]
         result.notes = list(doc.animations.notes) + conversion_notes + [n for r in results for n in r.notes]
         result.seconds = time.perf_counter() - t0

@@ -13,6 +13,9 @@ each sets, and are checked by the same parsers::
     keep = 0.4                  # --keep
     threshold = 0.13            # --threshold
     refit = false               # --refit
+    quantize = true             # --quantize (glTF outputs; false: as --no-quantize)
+    no_quantize = false         # --no-quantize
+    meshopt = false             # --meshopt (glTF outputs: EXT_meshopt_compression)
     units = "auto"              # --units (BVH: "cm", "0.01m", or "auto")
     check_max_savings = 0.2     # kfusd check --max-savings
 

@@ -41,6 +41,11 @@ DEFAULT_THRESHOLD = 0.13
 """The paper method's ISD refinement threshold (the paper's 0.13)."""
 DEFAULT_MAX_SAVINGS = 0.2
 """``kfusd check``: the share of keys an asset may still shed at the tolerance before it fails."""
+QUANTIZE_SHARE = 0.1
+"""The share of each bound (``--max-error``, ``--max-weight-error``) the reduction leaves to the glTF writer's
+quantization (``--quantize``, ``--meshopt``): 10%. The reduction keeps keys within the other 90%; the writer
+quantizes within what the reduction left (at least this share) as three.js plays the file, and the reported
+error adds the measured quantization deviation."""
 
 
 # --------------------------------------------------------------------------------------------------- parsers
@@ -255,6 +260,48 @@ OPTIONS: tuple[Option, ...] = (
         methods=("bounded",),
     ),
     Option(
+        "quantize",
+        "--quantize",
+        None,
+        "switch",
+        True,
+        "on",
+        "glTF outputs: store rotations as normalized SHORT/BYTE, weights as normalized UNSIGNED_SHORT/BYTE and "
+        "translations/scales as float with low mantissa bits zeroed, per channel where three.js plays the result "
+        "within the bound; the reduction leaves 10% of each bound to it and the reported error includes it",
+        _boolean("--quantize"),
+        methods=("bounded",),
+        commands=("compress",),
+        budget=False,
+    ),
+    Option(
+        "no_quantize",
+        "--no-quantize",
+        None,
+        "switch",
+        False,
+        "off",
+        "glTF outputs: keep the input's component types (no quantization; the reduction uses the whole bound)",
+        _boolean("--no-quantize"),
+        methods=("bounded",),
+        commands=("compress",),
+    ),
+    Option(
+        "meshopt",
+        "--meshopt",
+        None,
+        "switch",
+        False,
+        "off",
+        "glTF outputs: EXT_meshopt_compression for the animation data (QUATERNION filter for rotations, "
+        "EXPONENTIAL for translations, scales and times, bits per channel within the bound; the extension is "
+        "required, so loaders need a meshopt decoder); needs pip install 'kfusd[web]'",
+        _boolean("--meshopt"),
+        methods=("bounded",),
+        commands=("compress",),
+        budget=False,
+    ),
+    Option(
         "units",
         "--units",
         "LENGTH|auto",
@@ -346,6 +393,12 @@ class CompressOptions:
     bound: str = "mesh"
     """What the position bound covers: "mesh" (default: the vertices of the meshes a clip drives, where the file
     has meshes and all were read; else the joints) or "joints" (joints and virtual points)."""
+    quantize: bool = True
+    """glTF outputs: bounded quantization of the animation outputs (default on; see :mod:`kfusd.io.gltf_quantize`):
+    the reduction leaves :data:`QUANTIZE_SHARE` of each bound to it. False keeps the input's component types."""
+    meshopt: bool = False
+    """glTF outputs: EXT_meshopt_compression for the animation data (default off; needs the ``meshopt`` package,
+    extra ``kfusd[web]``); the reduction leaves :data:`QUANTIZE_SHARE` of each bound to it."""
     sources: tuple[tuple[str, str], ...] = ()
     """Where each option given came from: (key, "option" or the config file's path); others are defaults."""
     size_m: float | None = None
@@ -359,6 +412,8 @@ class CompressOptions:
             ("virtual_distance_m", self.virtual_distance_m, _positive("virtual_distance_m")),
             ("refit", self.refit, _boolean("refit")),
             ("bound", self.bound, _choice("bound", BOUNDS)),
+            ("quantize", self.quantize, _boolean("quantize")),
+            ("meshopt", self.meshopt, _boolean("meshopt")),
         ]
         if not (self.max_error_m == math.inf and self.max_error_share is not None):
             checks.append(("max_error_m", self.max_error_m, _positive("max_error_m")))
@@ -414,6 +469,8 @@ class CompressOptions:
             "virtual_distance_share": self.virtual_distance_share,
             "max_error": self.bound_text(),
             "max_error_source": self.source("max_error"),
+            "quantize": self.quantize,
+            "meshopt": self.meshopt,
         }
         if self.size_m is not None:
             out["size_m"] = self.size_m
@@ -477,6 +534,8 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         bvh_units=merged["units"],
         refit=merged["refit"],
         bound=merged["bound"],
+        quantize=bool(merged["quantize"]) and not merged["no_quantize"],
+        meshopt=bool(merged["meshopt"]),
         sources=tuple(sorted((sources or {}).items())),
     )
 
@@ -510,6 +569,8 @@ def conflicts(
             why = " (the paper method does not bound the error)" if method == "paper" else ""
             via = "" if "method" in given or "method" not in sources else f" ({origin('method')})"
             return f"{o.flag} applies only to --method {' or '.join(o.methods)}, not to --method {method}{via}{why}"
+    if given.get("quantize") and given.get("no_quantize"):
+        return "--quantize and --no-quantize exclude each other; give one"
     if settings.get("keep") is not None:
         for key in given:
             if not BY_KEY[key].budget and given[key] is not None:

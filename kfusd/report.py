@@ -21,6 +21,7 @@ animation level holds the aggregates (worst track of each kind, world-space erro
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import re
@@ -33,7 +34,7 @@ from kfusd.compress import ClipResult, CompressResult
 from kfusd.errors import InputError
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.io.gltf_accessors import animation_bytes
+from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
 from kfusd.io.gltf_read import load_container
 from kfusd.model import Clip, Kind, Storage, Track
 
@@ -155,6 +156,27 @@ def gltf_animation_bytes(path: Path) -> int:
         raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
 
 
+def gltf_animation_bytes_by_kind(path: Path) -> dict[str, int]:
+    """:func:`gltf_animation_bytes` by kind of data (times, rotation, translation, scale, weights, other; see
+    :func:`kfusd.io.gltf_accessors.animation_bytes_by_kind`)."""
+    doc = load_container(path).doc
+    try:
+        return animation_bytes_by_kind(doc)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
+
+
+def gzip_bytes(paths: list[Path]) -> int | None:
+    """What a web server sends: the sum over ``paths`` (a .glb, or a .gltf and its .bin) of each file's size
+    after ``gzip -9`` (deterministic: mtime 0, no file name); None when a file is missing."""
+    total = 0
+    for p in dict.fromkeys(paths):
+        if not p.is_file():
+            return None
+        total += len(gzip.compress(p.read_bytes(), compresslevel=9, mtime=0))
+    return total
+
+
 def bvh_motion_bytes(path: Path) -> int:
     """Bytes of the MOTION section of a BVH file (from the ``MOTION`` line to the end)."""
     data = path.read_bytes()
@@ -187,6 +209,7 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
                 "bytes": gltf_animation_bytes(main),
                 "method": "glTF accessors of animation samplers, packed, each counted once",
                 "estimate": False,
+                "by_kind": gltf_animation_bytes_by_kind(main),
             }
         if fmt == "bvh" and main is not None and main.is_file():
             return {"bytes": bvh_motion_bytes(main), "method": "BVH MOTION section", "estimate": False}
@@ -369,8 +392,26 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "paper": _paper_entry(res),
         "bound": getattr(res, "bound", "joints"),
         "vertex_error": _vertex_entry(getattr(res, "vertex", None)),
+        "storage": _storage_entry(res),
     }
     return entry
+
+
+def _storage_entry(res: ClipResult) -> dict[str, Any] | None:
+    """How a glTF output stores the clip's keys (quantized, meshopt; kfusd.io.gltf_write.WebPlan), None when
+    stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``."""
+    plan = getattr(res, "storage", None)
+    if plan is None:
+        return None
+    kinds = {t.id: t.kind.value for t in res.reduced.tracks}
+    return {
+        "deviation_mm": _sig(plan.deviation_m * 1e3),
+        "joint_deviation_mm": _sig(plan.joint_deviation_m * 1e3),
+        "weights_deviation": _sig(plan.weights_deviation),
+        "budget_mm": _sig(plan.budget_m * 1e3),
+        "time_bits": plan.time_bits,
+        "channels": [{"track": i, "kind": kinds.get(i), "storage": name} for i, name in sorted(plan.storage().items())],
+    }
 
 
 def _vertex_entry(vertex: Any) -> dict[str, Any] | None:
@@ -511,6 +552,7 @@ def _input_block(result: CompressResult) -> dict[str, Any]:
         "bytes": _total(in_files),
         "files": in_files,
         "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
+        "gzip_bytes": gzip_bytes(in_paths) if result.input_format == "gltf" else None,
     }
 
 
@@ -546,6 +588,7 @@ def refresh_files(report: dict[str, Any], result: CompressResult) -> dict[str, A
             "animation_bytes": _animation_bytes(out_format or "", out_paths, [c.reduced for c in result.clips])
             if result.written
             else None,
+            "gzip_bytes": gzip_bytes(out_paths) if result.written and out_format == "gltf" else None,
         }
     report["output"] = output
     report["wall_seconds"] = round(result.seconds, 4)
@@ -620,6 +663,9 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if report["output"] is not None and report["output"]["bytes"] is not None:
         size += f" -> {_size(report['output']['bytes'])}"
     lines = [f"{result.input} -> {dest}: keys {before} -> {after} ({share} kept), {size}, {result.seconds:.2f} s"]
+    web = _web_line(report)
+    if web:
+        lines.append(f"  {web}")
     if report["animations"]:
         lines.append(f"  {bound_line(report['options'])}{_covers(report['summary'].get('bound'), report['options'])}")
     for a in report["animations"]:
@@ -632,6 +678,31 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if len(warnings) > max_warnings:
         lines.append(f"  ({len(warnings) - max_warnings} more warning(s) in the report)")
     return lines
+
+
+def _web_line(report: dict[str, Any]) -> str | None:
+    """Animation bytes by kind before and after and the gzip sizes, for glTF outputs written; else None."""
+    out, inp = report.get("output"), report.get("input") or {}
+    if not out or out.get("format") != "gltf" or not out.get("animation_bytes"):
+        return None
+    after = out["animation_bytes"]
+    before = inp.get("animation_bytes") or {}
+    kinds_after = after.get("by_kind") or {}
+    kinds_before = before.get("by_kind") or {}
+    parts = [
+        f"{k} {_size(kinds_before[k]) + ' -> ' if k in kinds_before else ''}{_size(v)}"
+        for k, v in kinds_after.items()
+        if v or kinds_before.get(k)
+    ]
+    text = f"animation {_size(before.get('bytes'))} -> {_size(after['bytes'])}"
+    if parts:
+        text += f" ({', '.join(parts)})"
+    if out.get("gzip_bytes") is not None:
+        text += f"; gzip -9 {_size(inp.get('gzip_bytes'))} -> {_size(out['gzip_bytes'])}"
+    stored = sorted({c["storage"] for a in report["animations"] for c in (a.get("storage") or {}).get("channels", [])})
+    if stored:
+        text += f"; stored as {', '.join(stored)}"
+    return text
 
 
 def _source_text(source: str | None) -> str:

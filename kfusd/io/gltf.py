@@ -24,6 +24,8 @@ import re
 import urllib.parse
 from pathlib import Path
 
+import numpy as np
+
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import AccessorError, check_document
@@ -36,10 +38,11 @@ from kfusd.io.gltf_read import (
     node_forest,
     read_animations,
 )
-from kfusd.io.gltf_write import patch_document, to_glb, to_json
+from kfusd.io.gltf_write import WebPlan, WebStorage, patch_document, plan_web, to_glb, to_json
 from kfusd.mesh import MeshSet
 from kfusd.model import Animations, Clip
 from kfusd.paths import gltf_external_files
+from kfusd.points import PointSet
 
 
 class GltfDocument:
@@ -110,7 +113,24 @@ class GltfDocument:
         """``<stem>.kf.glb`` (or ``.kf.gltf``) beside the input."""
         return self.path.with_name(f"{self.path.stem}.kf{'.glb' if self.binary else '.gltf'}")
 
-    def save(self, clips: list[Clip], dest: str | os.PathLike[str], *, binary: bool | None = None) -> list[Path]:
+    def plan_web(self, clip: Clip, web: WebStorage, points: PointSet | None = None) -> WebPlan:
+        """How :meth:`save` with ``web`` stores ``clip`` (:func:`kfusd.io.gltf_write.plan_web`), measured at the
+        input's key times of the clip's channels (the original's sample times) and their midpoints; pass the
+        result to :meth:`save` as ``plans``."""
+        tracks = [t for t in clip.tracks if (clip.name, t.id) in self._sources]
+        times = [self._sources[(clip.name, t.id)].times for t in tracks]
+        at = np.unique(np.concatenate(times)) if times else np.zeros(0)
+        return plan_web(clip, web, at, points, only=tracks)
+
+    def save(
+        self,
+        clips: list[Clip],
+        dest: str | os.PathLike[str],
+        *,
+        binary: bool | None = None,
+        web: WebStorage | None = None,
+        plans: dict[str, WebPlan] | None = None,
+    ) -> list[Path]:
         """Write a copy of the original with each clip's tracks replacing their channels' samplers.
 
         Clips are matched by name to the animations read, tracks by id; channels without a given track keep
@@ -119,14 +139,18 @@ class GltfDocument:
         at every moment the .gltf in place and the .bin it names are one complete output). A ``<dest stem>.bin``
         that the input reads is refused (UsageError) unless ``dest`` is the input itself. Same input and clips
         give identical bytes. Returns the files written (``dest`` first). Notes (see :attr:`save_notes`) are
-        also appended to ``animations.notes``.
+        also appended to ``animations.notes``. ``web``: quantized and/or meshopt-compressed animation data
+        (:class:`kfusd.io.gltf_write.WebStorage`; default None, stored as read); ``plans`` by clip name, from
+        :meth:`plan_web` (else planned here).
         """
         dest = Path(dest)
         if binary is None:
             binary = {".glb": True, ".gltf": False}.get(dest.suffix.lower(), self.binary)
         if not binary:
             self._refuse_overwriting_an_input_buffer(dest.with_suffix(".bin"), dest)
-        doc, blob, notes = patch_document(self._container.doc, self._container.buffers, self._sources, clips)
+        doc, blob, notes = patch_document(
+            self._container.doc, self._container.buffers, self._sources, clips, web=web, plans=plans
+        )
         notes += self._uri_notes(doc, dest)
         if binary:
             write_bytes_atomic(dest, to_glb(doc, blob))

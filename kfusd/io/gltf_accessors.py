@@ -480,3 +480,51 @@ def animation_bytes(doc: dict) -> int:
                 total += b - end
                 end = b
     return total
+
+
+CHANNEL_KINDS = ("rotation", "translation", "scale", "weights", "times")
+"""The kinds of animation data :func:`animation_bytes_by_kind` counts (the channel target paths, and the key
+times of the sampler inputs)."""
+
+
+def animation_bytes_by_kind(doc: dict) -> dict[str, int]:
+    """:func:`animation_bytes` split by what the data is: ``times`` (sampler inputs), and the outputs by their
+    channels' target path (``rotation``, ``translation``, ``scale``, ``weights``; ``other`` for channels without
+    a node path, e.g. KHR_animation_pointer). An accessor shared by several kinds counts under the first (inputs
+    first); a meshopt-compressed bufferView's compressed size is shared among its accessors by their decoded
+    bytes. Each kind's figure counts its own byte ranges once, so the kinds add up to :func:`animation_bytes`
+    unless accessors of different kinds overlap. Raises like :func:`animation_bytes` on a malformed document."""
+    kind_of: dict[int, str] = {}
+    for anim in doc.get("animations") or []:
+        samplers = anim.get("samplers") or []
+        for sampler in samplers:
+            kind_of.setdefault(sampler["input"], "times")
+        for channel in anim.get("channels") or []:
+            path = (channel.get("target") or {}).get("path")
+            kind = path if path in CHANNEL_KINDS[:4] else "other"
+            kind_of.setdefault(samplers[channel["sampler"]]["output"], kind)
+        for sampler in samplers:
+            kind_of.setdefault(sampler["output"], "other")
+    views = doc.get("bufferViews") or []
+    accessors = doc.get("accessors") or []
+    out = {k: 0 for k in CHANNEL_KINDS}
+    by_kind: dict[str, list[int]] = {}
+    for a, kind in kind_of.items():
+        by_kind.setdefault(kind, []).append(a)
+    for kind, members in sorted(by_kind.items()):
+        plain: list[int] = []
+        for a in members:
+            view = accessors[a].get("bufferView")
+            meshopt = (views[view].get("extensions") or {}).get(MESHOPT) if view is not None else None
+            if meshopt is None:
+                plain.append(a)
+                continue
+            acc = accessors[a]
+            elem = TYPE_COMPONENTS[acc["type"]] * COMPONENT_DTYPES[acc["componentType"]].itemsize
+            share = elem * int(acc["count"]) / max(1, int(views[view]["byteLength"]))
+            out[kind] = out.get(kind, 0) + round(share * int(meshopt["byteLength"]))
+        if plain:
+            sub = {"bufferViews": views, "accessors": accessors}
+            sub["animations"] = [{"samplers": [{"input": a, "output": a} for a in plain]}]
+            out[kind] = out.get(kind, 0) + animation_bytes(sub)
+    return out

@@ -38,6 +38,7 @@ import numpy as np
 from kfusd.interpolate import evaluate
 from kfusd.kinematics import local_pose, world_transforms
 from kfusd.model import Clip, Interpolation, Kind, Storage, Track
+from kfusd.points import PointSet
 
 NORM_MAX = {Storage.INT8_NORM: 127, Storage.UINT8_NORM: 255, Storage.INT16_NORM: 32767, Storage.UINT16_NORM: 65535}
 NORM_DTYPE = {Storage.INT8_NORM: np.int8, Storage.UINT8_NORM: np.uint8, Storage.INT16_NORM: np.int16,
@@ -411,6 +412,72 @@ def reference_world(clip: Clip, times: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return world_transforms(clip.skeleton.parents, *local_pose(clip, np.asarray(times, dtype=np.float64)))
 
 
+@dataclass(frozen=True)
+class Deviation:
+    """How far three.js's playback of quantized keys lies from the float clip (see :func:`three_deviation`)."""
+
+    position_m: float
+    """Worst world distance of what the bound covers (joints and virtual points, or a point set), metres; with a
+    point set's morph scales, plus the worst sum of weight deviation times metres per weight."""
+    joint_m: float
+    """Worst world distance of the joint origins alone, metres."""
+    weights: float
+    """Worst weight difference, weight units."""
+
+
+POINT_CHUNK = 1 << 21
+"""Most (time, joint, point) triples :func:`three_deviation` measures at once (about 100 bytes each)."""
+
+
+def three_deviation(
+    clip: Clip,
+    played: dict[str, np.ndarray],
+    times: np.ndarray,
+    virtual_distance_m: float,
+    key_times: dict[str, np.ndarray] | None = None,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+    points: PointSet | None = None,
+) -> Deviation:
+    """The deviation between ``clip`` as kfusd plays it in float and as three.js plays it with ``played`` keys
+    (at ``key_times`` where given), at ``times`` (seconds): of the joints and their virtual points, or of
+    ``points`` (:class:`kfusd.points.PointSet`, e.g. the mesh bound's vertices, weighted as the metric weighs
+    them). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`), when the
+    caller measures several candidates."""
+    key_times = key_times or {}
+    mpu = clip.skeleton.error_meters_per_unit
+    times = np.asarray(times, dtype=np.float64)
+    WL0, WT0 = reference if reference is not None else reference_world(clip, times)
+    WL1, WT1 = three_world(clip, played, times, key_times)
+    dp = WT1 - WT0
+    dL = WL1 - WL0
+    origins = np.linalg.norm(dp, axis=-1)
+    joint = float(origins.max(initial=0.0)) * mpu
+    morph = np.zeros(len(times))
+    weights = 0.0
+    for t in clip.tracks:
+        if t.kind == Kind.WEIGHTS and t.id in played:
+            got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
+            dw = np.abs(got - evaluate(t, times))
+            weights = max(weights, float(dw.max(initial=0.0)))
+            if points is not None and t.id in points.morph_scale_m:
+                morph += dw @ np.asarray(points.morph_scale_m[t.id], dtype=np.float64)
+    if points is None:
+        vd = virtual_distance_m / mpu
+        worst = origins
+        for axis in range(3):
+            worst = np.maximum(worst, np.linalg.norm(dp + vd * dL[..., :, axis], axis=-1))
+        position = float(worst.max(initial=0.0)) * mpu
+    else:
+        pts, wts = points.padded()  # (J, P, 3), (J, P)
+        step = max(1, POINT_CHUNK // max(1, pts.shape[0] * pts.shape[1]))
+        per_time = np.zeros(len(times))
+        for i in range(0, len(times), step):
+            d = np.einsum("mjab,jpb->mjpa", dL[i : i + step], pts) + dp[i : i + step, :, None, :]
+            per_time[i : i + step] = (np.linalg.norm(d, axis=-1) * wts[None]).max(axis=(1, 2), initial=0.0)
+        position = float((per_time * mpu + morph).max(initial=0.0))
+    return Deviation(position, joint, weights)
+
+
 def world_deviation(
     clip: Clip,
     played: dict[str, np.ndarray],
@@ -418,28 +485,12 @@ def world_deviation(
     virtual_distance_m: float,
     key_times: dict[str, np.ndarray] | None = None,
     reference: tuple[np.ndarray, np.ndarray] | None = None,
+    points: PointSet | None = None,
 ) -> tuple[float, float]:
-    """(worst distance in metres of any joint or virtual point, worst weight difference) between ``clip`` as kfusd
-    plays it in float and as three.js plays it with ``played`` keys (at ``key_times`` where given), at ``times``
-    (seconds). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`), when the
-    caller measures several candidates."""
-    key_times = key_times or {}
-    mpu = clip.skeleton.error_meters_per_unit
-    vd = virtual_distance_m / mpu
-    times = np.asarray(times, dtype=np.float64)
-    WL0, WT0 = reference if reference is not None else reference_world(clip, times)
-    WL1, WT1 = three_world(clip, played, times, key_times)
-    dp = WT1 - WT0
-    worst = np.linalg.norm(dp, axis=-1)
-    dL = WL1 - WL0
-    for axis in range(3):
-        worst = np.maximum(worst, np.linalg.norm(dp + vd * dL[..., :, axis], axis=-1))
-    weights = 0.0
-    for t in clip.tracks:
-        if t.kind == Kind.WEIGHTS and t.id in played:
-            got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
-            weights = max(weights, float(np.abs(got - evaluate(t, times)).max(initial=0.0)))
-    return float(worst.max(initial=0.0)) * mpu, weights
+    """(worst distance in metres of any joint or virtual point, or of ``points``; worst weight difference) of
+    :func:`three_deviation`."""
+    d = three_deviation(clip, played, times, virtual_distance_m, key_times, reference, points)
+    return d.position_m, d.weights
 
 
 def exponential_times(times: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray] | None:

@@ -53,6 +53,7 @@ from kfusd.io.gltf_accessors import (
 )
 from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
 from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
+from kfusd.points import PointSet
 
 KNOWN_EXTENSIONS = {
     "KHR_mesh_quantization",
@@ -253,19 +254,74 @@ class WebStorage:
 DEFAULT_WEIGHT_BOUND = 0.001
 
 
+@dataclass
+class WebPlan:
+    """How one clip is stored for the web (:func:`plan_web`), decided before anything is written so that the
+    report can include it."""
+
+    clip: Clip
+    """The clip, its provenance (``prior.error_m``, ``weights_error``) raised by the measured deviation."""
+    tracks: dict[str, object] = field(default_factory=dict)
+    """Per track id the chosen :class:`kfusd.io.gltf_quantize.Quantized` (empty: stored as it is)."""
+    deviation_m: float = 0.0
+    """Worst world distance three.js's playback of the stored keys lies from the float keys, metres (joints and
+    virtual points, or the point set given to :func:`plan_web`), at the measured times and their midpoints."""
+    joint_deviation_m: float = 0.0
+    """The same for the joint origins alone, metres."""
+    weights_deviation: float = 0.0
+    """Worst weight difference, weight units."""
+    budget_m: float = 0.0
+    """The error quantization was allowed to add, metres."""
+    time_bits: int = 0
+    """EXPONENTIAL mantissa bits of the key times (``--meshopt``; 0: times stored exactly)."""
+    notes: list[str] = field(default_factory=list)
+
+    def storage(self) -> dict[str, str]:
+        """Per planned track id, its storage as the report names it (``int16_norm``, ``float32+exponential14``,
+        ``float32+mantissa12`` for zeroed mantissa bits)."""
+        out = {}
+        for i, q in self.tracks.items():
+            name = q.storage.value  # type: ignore[attr-defined]
+            if q.filter != "NONE":  # type: ignore[attr-defined]
+                name += f"+{q.filter.lower()}{q.bits}"  # type: ignore[attr-defined]
+            elif q.bits:  # type: ignore[attr-defined]
+                name += f"+mantissa{23 - q.bits}"  # type: ignore[attr-defined]
+            out[i] = name
+        return out
+
+
 def _web_plan(
     clip: Clip,
     sources: dict[tuple[str, str], ChannelSource],
     web: WebStorage,
     notes: list[str],
 ) -> tuple[dict[str, object], Clip]:
-    """Per track id the chosen :class:`kfusd.io.gltf_quantize.Quantized`, and the clip with its provenance
-    raised by the measured deviation. Empty (and the clip as it is) when there is no budget or the measured
-    deviation breaks it even at a quarter of the first tolerances."""
+    """:func:`plan_web` measured at the input's key times of the clip's channels (and the clip's own)."""
+    tracks = [t for t in clip.tracks if (clip.name, t.id) in sources]
+    times = [sources[(clip.name, t.id)].times for t in tracks] + [t.times for t in tracks]
+    plan = plan_web(clip, web, np.unique(np.concatenate(times)) if times else np.zeros(0), only=tracks)
+    notes.extend(plan.notes)
+    return plan.tracks, plan.clip
+
+
+def plan_web(
+    clip: Clip,
+    web: WebStorage,
+    times: np.ndarray,
+    points: PointSet | None = None,
+    *,
+    only: list[Track] | None = None,
+) -> WebPlan:
+    """The storage of each track of ``clip`` (or of the tracks ``only``) within the web budget (see
+    :class:`WebStorage`), measured as three.js plays it at ``times`` (seconds: the original's sample times) and
+    their midpoints, on the joints and virtual points or on ``points`` (the mesh bound's point set). No
+    quantization (an empty plan, the clip as it is) when there is no budget or the measured deviation breaks it
+    even at a quarter of the first tolerances."""
     import dataclasses
 
     from kfusd.io import gltf_quantize as gq
 
+    notes: list[str] = []
     prior = clip.prior or {}
     budget = web.budget_m
     if budget is None:
@@ -275,11 +331,11 @@ def _web_plan(
     if wbudget is None:
         wbudget = DEFAULT_WEIGHT_BOUND - (prior.get("weights_error") or 0.0)
     # CUBICSPLINE tracks keep float storage and exact times (three.js's cubic interpolant is not modelled)
-    tracks = [t for t in clip.tracks if (clip.name, t.id) in sources and t.interpolation != Interpolation.CUBICSPLINE]
+    tracks = [t for t in (clip.tracks if only is None else only) if t.interpolation != Interpolation.CUBICSPLINE]
     if not tracks or budget <= 0:
         notes.append(f"{clip.name}: no error budget left for quantization; keys stored as they were")
-        return {}, clip
-    times = np.unique(np.concatenate([sources[(clip.name, t.id)].times for t in tracks] + [t.times for t in tracks]))
+        return WebPlan(clip, notes=notes)
+    times = np.unique(np.concatenate([np.asarray(times, dtype=np.float64)] + [t.times for t in tracks]))
     times = np.sort(np.concatenate([times, (times[1:] + times[:-1]) / 2])) if len(times) > 1 else times
     wbudget = max(wbudget, 0.0)
     tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget)
@@ -292,36 +348,37 @@ def _web_plan(
     for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
         played = {i: q.played[:, 0] for i, q in plan.items()}
-        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, reference=reference)
-        if dev <= budget and wdev <= wbudget:
-            found = plan, dev, wdev
+        dev = gq.three_deviation(clip, played, times, web.virtual_distance_m, reference=reference, points=points)
+        if dev.position_m <= budget and dev.weights <= wbudget:
+            found = plan, dev
             break
     if found is None:
         notes.append(f"{clip.name}: quantization did not stay within {budget * 1e3:.4g} mm; keys stored as float")
-        return {}, clip
-    plan, dev, wdev = found
+        return WebPlan(clip, budget_m=budget, notes=notes)
+    plan, dev = found
     time_bits = 0
     if web.meshopt:
-        time_bits, dev, wdev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, (dev, wdev), reference)
+        time_bits, dev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, dev, reference, points)
         if time_bits:
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
                 plan[t.id].time_rows, plan[t.id].times = rows, decoded  # type: ignore[attr-defined]
+    result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
-    for q in plan.values():
-        name = q.storage.value + (f"+{q.filter.lower()}{q.bits}" if q.filter != "NONE" else "")
+    for name in result.storage().values():
         kinds[name] = kinds.get(name, 0) + 1
     notes.append(
         f"{clip.name}: stored for the web ({', '.join(f'{n} x{k}' for n, k in sorted(kinds.items()))}); three.js "
-        f"plays it within {dev * 1e3:.4g} mm (weights {wdev:.3g}) of the float keys, budget {budget * 1e3:.4g} mm"
+        f"plays it within {dev.position_m * 1e3:.4g} mm (weights {dev.weights:.3g}) of the float keys, budget "
+        f"{budget * 1e3:.4g} mm"
     )
     if clip.prior is not None:
         new_prior = dict(clip.prior)
-        new_prior["error_m"] = float(new_prior["error_m"]) + dev
+        new_prior["error_m"] = float(new_prior["error_m"]) + dev.position_m
         if new_prior.get("weights_error") is not None:
-            new_prior["weights_error"] = float(new_prior["weights_error"]) + wdev
-        clip = dataclasses.replace(clip, prior=new_prior)
-    return plan, clip
+            new_prior["weights_error"] = float(new_prior["weights_error"]) + dev.weights
+        result.clip = dataclasses.replace(clip, prior=new_prior)
+    return result
 
 
 def _time_bits(
@@ -332,26 +389,28 @@ def _time_bits(
     budget: float,
     wbudget: float,
     web: WebStorage,
-    without: tuple[float, float],
+    without: object,
     reference: tuple[np.ndarray, np.ndarray],
-) -> tuple[int, float, float]:
+    points: PointSet | None = None,
+) -> tuple[int, object]:
     """The fewest EXPONENTIAL mantissa bits (10..22) for every key time of the clip such that three.js plays the
-    quantized clip, times included, within the budget; (0, deviation without) when none does."""
+    quantized clip, times included, within the budget, with its :class:`kfusd.io.gltf_quantize.Deviation`;
+    (0, ``without``) when none does."""
     from kfusd.io import gltf_quantize as gq
 
     played = {i: q.played[:, 0] for i, q in plan.items()}
 
-    def measure(bits: int) -> tuple[float, float] | None:
+    def measure(bits: int) -> object | None:
         key_times = {}
         for t in tracks:
             got = gq.exponential_times(t.times, bits)
             if got is None:
                 return None
             key_times[t.id] = got[1]
-        dev, wdev = gq.world_deviation(clip, played, times, web.virtual_distance_m, key_times, reference)
-        return (dev, wdev) if dev <= budget and wdev <= wbudget else None
+        dev = gq.three_deviation(clip, played, times, web.virtual_distance_m, key_times, reference, points)
+        return dev if dev.position_m <= budget and dev.weights <= wbudget else None
 
-    best: tuple[int, float, float] = (0, *without)
+    best: tuple[int, object] = (0, without)
     lo, hi = 10, 22
     while lo <= hi:
         mid = (lo + hi) // 2
@@ -359,7 +418,7 @@ def _time_bits(
         if got is None:
             lo = mid + 1
         else:
-            best, hi = (mid, *got), mid - 1
+            best, hi = (mid, got), mid - 1
     return best
 
 
@@ -409,11 +468,13 @@ def patch_document(
     clips: list[Clip],
     *,
     web: WebStorage | None = None,
+    plans: dict[str, WebPlan] | None = None,
 ) -> tuple[dict, bytes, list[str]]:
     """A new JSON document and its single binary buffer with the clips' tracks written in. ``doc_in`` must have
     passed :func:`check_document`. The returned document's main buffer (index 0) has ``byteLength`` set and no
     ``uri``; the caller adds one for .gltf output. ``web`` (off by default) quantizes and/or meshopt-compresses
-    the animation data (see :class:`WebStorage`)."""
+    the animation data (see :class:`WebStorage`); ``plans`` by clip name: the storage :func:`plan_web` chose
+    before (so that the report could include it), used instead of planning again."""
     notes: list[str] = []
     web = web if web is not None and web.active else None
     doc = copy.deepcopy(doc_in)
@@ -474,7 +535,9 @@ def patch_document(
         a = names.index(clip.name)
         encoded: dict[int, _Encoded] = {}
         plan: dict[str, object] = {}
-        if web is not None:
+        if web is not None and plans and clip.name in plans:
+            plan, clip = plans[clip.name].tracks, plans[clip.name].clip
+        elif web is not None:
             plan, clip = _web_plan(clip, sources, web, notes)
         for track in clip.tracks:
             source = sources.get((clip.name, track.id))

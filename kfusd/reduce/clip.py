@@ -20,7 +20,7 @@ import numpy as np
 
 from kfusd.mesh import MeshSet, VertexError, mesh_weight_bound, vertex_error
 from kfusd.metric import ErrorMeter
-from kfusd.model import PRIOR_VERSION, Clip
+from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.options import CompressOptions, resolve
 from kfusd.points import PointSet
 from kfusd.reduce.bounded import reduce_bounded
@@ -66,10 +66,18 @@ class ClipResult:
     vertex: VertexError | None = None
     """The worst mesh vertex of ``reduced`` against ``original`` at every original sample time, world metres
     (kfusd.mesh.vertex_error), when a mesh set was given."""
+    storage: Any = None
+    """kfusd.io.gltf_write.WebPlan: how a glTF output stores the keys (quantized, meshopt), when it does; then
+    ``error`` and ``vertex`` include its measured deviation (:func:`with_storage`)."""
 
 
 def reduce_clip(
-    clip: Clip, options: CompressOptions, points: PointSet | None = None, mesh_set: MeshSet | None = None
+    clip: Clip,
+    options: CompressOptions,
+    points: PointSet | None = None,
+    mesh_set: MeshSet | None = None,
+    *,
+    reserve: float = 0.0,
 ) -> ClipResult:
     """Reduce one clip with the chosen method and measure the result against the original.
 
@@ -87,16 +95,23 @@ def reduce_clip(
     :func:`kfusd.mesh.mesh_point_set`; None: joints and virtual points). ``mesh_set``: the meshes the clip drives;
     their morph targets tighten ``max_weight_error`` to :func:`kfusd.mesh.mesh_weight_bound` where smaller, and
     the result names the worst vertex (``ClipResult.vertex``).
+
+    ``reserve``: the share of each bound (of what is left of it, for a clip thinned before) the reduction leaves
+    to the writer's storage (:data:`kfusd.options.QUANTIZE_SHARE` for quantized glTF outputs; default 0): the
+    keys are chosen within the rest, the provenance records the whole bound, so that the writer may spend
+    ``max_error_m - error_m`` (see :func:`with_storage`).
     """
     t0 = time.perf_counter()
     options = resolve(options, skeleton_size_m(clip))  # relative lengths -> metres for this skeleton
     weight_bound = mesh_weight_bound(mesh_set, clip, options.max_error_m) if mesh_set is not None else None
     if weight_bound is not None and weight_bound < options.max_weight_error:
         options = dataclasses.replace(options, max_weight_error=weight_bound)
+    keep = 1.0 - reserve
     if clip.prior is not None:
-        result = dataclasses.replace(_reduce_again(clip, options, t0, points), options=options)
+        result = dataclasses.replace(_reduce_again(clip, options, t0, points, keep), options=options)
     else:
-        reduced, error, paper = _reduce(clip, options, options.max_error_m, options.max_weight_error, points)
+        limit, limit_weights = options.max_error_m * keep, options.max_weight_error * keep
+        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points)
         prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
         reduced = dataclasses.replace(reduced, prior=prior)
         result = ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, options=options)
@@ -104,6 +119,27 @@ def reduce_clip(
     if mesh_set is not None:
         result.vertex = worst_vertex(mesh_set, clip, result.reduced)
     return result
+
+
+def with_storage(result: ClipResult, plan: Any) -> ClipResult:
+    """``result`` as its output stores it: the reduced clip with the storage plan's provenance
+    (:class:`kfusd.io.gltf_write.WebPlan`), and the error raised by the plan's measured deviation (three.js's
+    playback of the stored keys against the float keys): position, joint origins, weights tracks and the worst
+    vertex. By the triangle inequality the sum bounds the error of the stored file against the original."""
+    err = result.error
+    dev, joint, weights = plan.deviation_m, plan.joint_deviation_m, plan.weights_deviation
+    if err is not None and (dev or joint or weights):
+        tracks = [dataclasses.replace(t, max=t.max + weights) if t.kind == Kind.WEIGHTS else t for t in err.tracks]
+        err = dataclasses.replace(
+            err,
+            position_max_m=err.position_max_m + dev,
+            joint_position_max_m=err.joint_position_max_m + joint,
+            tracks=tracks,
+        )
+    vertex = result.vertex
+    if vertex is not None and dev:
+        vertex = dataclasses.replace(vertex, max_m=vertex.max_m + dev)
+    return dataclasses.replace(result, reduced=plan.clip, error=err, vertex=vertex, storage=plan)
 
 
 VERTEX_CHUNK = 1 << 21
@@ -162,7 +198,9 @@ def _spent(options: CompressOptions, error_m: float, weights_error: float, rate:
     }
 
 
-def _reduce_again(clip: Clip, options: CompressOptions, t0: float, points: PointSet | None) -> ClipResult:
+def _reduce_again(
+    clip: Clip, options: CompressOptions, t0: float, points: PointSet | None, keep: float = 1.0
+) -> ClipResult:
     """:func:`reduce_clip` for a clip an earlier kfusd run thinned (``clip.prior`` set)."""
     prior = clip.prior or {}
     spent, spent_weights = prior["error_m"], prior.get("weights_error") or 0.0
@@ -183,7 +221,7 @@ def _reduce_again(clip: Clip, options: CompressOptions, t0: float, points: Point
     between = None
     scale = 1.0
     for _ in range(PRIOR_ATTEMPTS if bounded else 1):
-        limit, limit_weights = (left * scale, left_weights * scale) if bounded else (1.0, 1.0)
+        limit, limit_weights = (left * scale * keep, left_weights * scale * keep) if bounded else (1.0, 1.0)
         reduced, error, paper = _reduce(clip, options, limit, limit_weights, points)
         if times is None or reduced.keys == clip.keys:
             break
