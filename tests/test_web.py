@@ -28,23 +28,29 @@ HERE = Path(__file__).resolve().parent
 PLAYBACK = HERE / "node" / "three_playback.mjs"
 VALIDATE = HERE / "node" / "validate.mjs"
 BOUND_M = 1e-3
-REDUCE_SHARE = 0.8
-"""The reduction gets 80% of the bound, quantization what the reduction left (until the core plans both)."""
+SLACK_M = 1e-6
+"""three.js plays in float32: node positions a few 1e-7 m off a float64 evaluation of the same keys."""
+WEB = {
+    "plain": {"quantize": False},
+    "quantized": {},
+    "meshopt": {"quantize": False, "meshopt": True},
+    "both": {"meshopt": True},
+}
+"""The outputs measured: --no-quantize, the default (quantized), --meshopt --no-quantize, --meshopt."""
 
 pytestmark = pytest.mark.corpus
 
 
-def write_web(src: Path, dest: Path, web: WebStorage | None, share: float = REDUCE_SHARE) -> tuple[GltfDocument, list]:
-    """Reduce ``src`` at ``share`` of the bound and write it with ``web`` storage given the rest of the bound."""
-    doc = GltfDocument.open(src)
-    res = compress_document(doc, None, CompressOptions(max_error_m=BOUND_M * share, max_error_share=None), dry_run=True)
-    clips = [r.reduced for r in res.clips]
-    spent = max(r.error.position_max_m for r in res.clips)
-    if web is not None and web.budget_m is None:
-        web = WebStorage(web.quantize, web.meshopt, budget_m=BOUND_M - spent)
-    out, blob, notes = patch_document(doc._container.doc, doc._container.buffers, doc._sources, clips, web=web)
-    dest.write_bytes(to_glb(out, blob))
-    return doc, notes
+def options(**web: bool) -> CompressOptions:
+    return CompressOptions(max_error_m=BOUND_M, max_error_share=None, **web)
+
+
+def write_web(src: Path, dest: Path, **web: bool) -> dict:
+    """``kfusd compress src -o dest --max-error 1mm`` with the web options, in process; the report as a dict."""
+    from kfusd.report import build_report, refresh_files
+
+    result = compress_file(src, dest, options(**web))
+    return refresh_files(build_report(result), result)
 
 
 def glb_json(path: Path) -> dict:
@@ -73,11 +79,13 @@ def three_positions(node_modules: Path, path: Path, times: np.ndarray, tmp: Path
     return {int(n): np.asarray(p) for n, p in anim["positions"].items()}
 
 
-def three_error_m(node_modules: Path, original: GltfDocument, path: Path, tmp: Path) -> float:
+def three_error_m(
+    node_modules: Path, original: GltfDocument, path: Path, tmp: Path, times: np.ndarray | None = None
+) -> float:
     """Worst distance (metres) between the nodes three.js shows for ``path`` and the original's (kfusd's float
-    evaluation) at every original key time and midpoint of the first animation."""
+    evaluation) at ``times`` (default: every original key time and midpoint) of the first animation."""
     clip = original.animations.clips[0]
-    times = key_times_and_midpoints(clip)
+    times = key_times_and_midpoints(clip) if times is None else times
     ours = clip_world_positions(clip, times)
     played = three_positions(node_modules, path, times, tmp)
     worst = 0.0
@@ -93,18 +101,16 @@ def cesium(corpus: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def outputs(cesium: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def web_runs(cesium: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict]]:
     folder = tmp_path_factory.mktemp("web")
-    out = {}
-    for name, web in (
-        ("plain", None),
-        ("quantized", WebStorage(quantize=True)),
-        ("meshopt", WebStorage(meshopt=True)),
-        ("both", WebStorage(quantize=True, meshopt=True)),
-    ):
-        out[name] = folder / f"{name}.glb"
-        write_web(cesium, out[name], web)
-    return out
+    return {
+        name: (folder / f"{name}.glb", write_web(cesium, folder / f"{name}.glb", **web)) for name, web in WEB.items()
+    }
+
+
+@pytest.fixture(scope="module")
+def outputs(web_runs: dict[str, tuple[Path, dict]]) -> dict[str, Path]:
+    return {name: path for name, (path, _) in web_runs.items()}
 
 
 def test_without_web_storage_the_output_is_byte_identical(cesium: Path, tmp_path: Path) -> None:
@@ -117,6 +123,25 @@ def test_without_web_storage_the_output_is_byte_identical(cesium: Path, tmp_path
     for web in (None, WebStorage(), WebStorage(budget_m=1.0)):
         out, blob, _ = patch_document(c.doc, c.buffers, doc._sources, clips, web=web)
         assert to_glb(out, blob) == saved.read_bytes()
+
+
+def test_no_quantize_keeps_the_input_component_types(web_runs: dict[str, tuple[Path, dict]], cesium: Path) -> None:
+    """--no-quantize: every animation accessor keeps the input's componentType (CesiumMan: FLOAT) and no storage
+    is planned; the default stores rotations as normalized integers and reports the storage per channel."""
+    source = glb_json(cesium)
+    types = lambda d: {  # noqa: E731
+        (d["accessors"][s["output"]]["componentType"], bool(d["accessors"][s["output"]].get("normalized")))
+        for a in d["animations"]
+        for s in a["samplers"]
+    }
+    path, report = web_runs["plain"]
+    assert types(glb_json(path)) == types(source) == {(5126, False)}
+    assert report["animations"][0]["storage"] is None
+    path, report = web_runs["quantized"]
+    assert (5122, True) in types(glb_json(path)) or (5120, True) in types(glb_json(path))
+    channels = report["animations"][0]["storage"]["channels"]
+    assert {c["kind"] for c in channels} == {"rotation", "translation", "scale"}
+    assert all(c["storage"] in ("int16n", "int8n") for c in channels if c["kind"] == "rotation")
 
 
 @pytest.mark.node
@@ -146,14 +171,26 @@ def test_web_outputs_validate_and_are_smaller(outputs: dict[str, Path], node_mod
 @pytest.mark.node
 @pytest.mark.parametrize("name", ["plain", "quantized", "meshopt", "both"])
 def test_three_js_plays_web_outputs_within_the_bound(
-    outputs: dict[str, Path], cesium: Path, node_modules: Path, tmp_path: Path, name: str
+    web_runs: dict[str, tuple[Path, dict]], cesium: Path, node_modules: Path, tmp_path: Path, name: str
 ) -> None:
-    """three.js plays each output within the bound, and the error the output records (``extras.kfusd.error_m``:
-    reduction plus the writer's measured quantization deviation) is never below what three.js shows on joints."""
+    """three.js (GLTFLoader with MeshoptDecoder set, AnimationMixer) plays each output within the bound at every
+    original key time (+5% at the midpoints, where the reduction is not measured), and never further from the
+    original on a joint than the joint error kfusd reports (reduction plus the quantization as three.js plays it)
+    at the key times (+5% at midpoints); the recorded provenance (``extras.kfusd.error_m``) is never below it."""
+    path, report = web_runs[name]
     original = GltfDocument.open(cesium)
-    shown = three_error_m(node_modules, original, outputs[name], tmp_path)
-    assert shown <= BOUND_M
-    assert GltfDocument.open(outputs[name]).animations.clips[0].prior["error_m"] >= shown
+    clip = original.animations.clips[0]
+    keys = clip.sample_times()
+    mids = (keys[1:] + keys[:-1]) / 2
+    reported_m = report["animations"][0]["error"]["joint_origin_max_mm"] / 1e3
+    at_keys = three_error_m(node_modules, original, path, tmp_path, keys)
+    at_mids = three_error_m(node_modules, original, path, tmp_path, mids)
+    assert at_keys <= BOUND_M and at_mids <= 1.05 * BOUND_M, (at_keys, at_mids)
+    assert at_keys <= reported_m + SLACK_M and at_mids <= 1.05 * reported_m + SLACK_M, (at_keys, at_mids, reported_m)
+    assert GltfDocument.open(path).animations.clips[0].prior["error_m"] + SLACK_M >= max(at_keys, at_mids / 1.05)
+    if name != "plain":  # the reported error includes the quantization's measured deviation
+        storage = report["animations"][0]["storage"]
+        assert 0 < storage["deviation_mm"] <= storage["budget_mm"] and storage["budget_mm"] >= 0.1 * BOUND_M * 1e3
 
 
 @pytest.mark.node
@@ -246,13 +283,10 @@ def test_thinning_a_gltfpack_compressed_output(
     packed = gltfpack(node_modules, cesium, tmp_path / "packed.glb", *flags)
     before = packed.read_bytes()
     packed_doc = GltfDocument.open(packed)
-    for name, web in (("plain", None), ("meshopt", WebStorage(quantize=True, meshopt=True))):
+    for name in ("quantized", "both"):
         dest = tmp_path / f"thin-{name}.glb"
-        if web is None:
-            result = compress_file(packed, dest)
-            assert result.clips[0].reduced.keys < result.clips[0].original.keys
-        else:
-            write_web(packed, dest, web)
+        report = write_web(packed, dest, **WEB[name])
+        assert report["keys_after"] < report["keys_before"]
         assert packed.read_bytes() == before
         assert validate(node_modules, dest)["numErrors"] == 0
         assert three_error_m(node_modules, packed_doc, dest, tmp_path) <= BOUND_M
@@ -269,25 +303,17 @@ def test_thinning_a_gltfpack_compressed_output(
 def test_recompressing_a_quantized_output_keeps_the_budget(
     outputs: dict[str, Path], cesium: Path, node_modules: Path, tmp_path: Path
 ) -> None:
-    """The quantized output records what reduction and quantization spent; compressing it again (plain, and
-    with web storage) spends only what is left, so three.js still plays it within the bound of the original."""
+    """The quantized output records what reduction and quantization spent; compressing it again (default:
+    quantized; and --meshopt) spends only what is left, so three.js still plays it within the bound of the
+    original, and the provenance stays within the bound."""
     original = GltfDocument.open(cesium)
     for name in ("quantized", "both"):
-        doc = GltfDocument.open(outputs[name])
-        prior = doc.animations.clips[0].prior
+        prior = GltfDocument.open(outputs[name]).animations.clips[0].prior
         assert prior is not None and prior["error_m"] <= BOUND_M
         again = tmp_path / f"again-{name}.glb"
-        compress_file(outputs[name], again)
+        write_web(outputs[name], again, **WEB[name])
         assert three_error_m(node_modules, original, again, tmp_path) <= BOUND_M
-        again_web = tmp_path / f"again-web-{name}.glb"
-        res = compress_document(doc, None, CompressOptions(max_error_share=None), dry_run=True)
-        c = doc._container
-        out, blob, _ = patch_document(
-            c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=WebStorage(True, True)
-        )
-        again_web.write_bytes(to_glb(out, blob))
-        assert three_error_m(node_modules, original, again_web, tmp_path) <= BOUND_M
-        assert GltfDocument.open(again_web).animations.clips[0].prior["error_m"] <= BOUND_M
+        assert prior["error_m"] <= GltfDocument.open(again).animations.clips[0].prior["error_m"] <= BOUND_M
 
 
 def _corrupt(src: Path, dest: Path, how: str) -> Path:
