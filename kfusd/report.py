@@ -699,9 +699,13 @@ def _web_line(report: dict[str, Any]) -> str | None:
         text += f" ({', '.join(parts)})"
     if out.get("gzip_bytes") is not None:
         text += f"; gzip -9 {_size(inp.get('gzip_bytes'))} -> {_size(out['gzip_bytes'])}"
-    stored = sorted({c["storage"] for a in report["animations"] for c in (a.get("storage") or {}).get("channels", [])})
+    stored: dict[str, int] = {}
+    for a in report["animations"]:
+        for c in (a.get("storage") or {}).get("channels", []):
+            family = re.sub(r"\d+$", "", c["storage"])  # int16n+quaternion12 -> int16n+quaternion
+            stored[family] = stored.get(family, 0) + 1
     if stored:
-        text += f"; stored as {', '.join(stored)}"
+        text += f"; stored as {', '.join(f'{k} x{n}' for k, n in sorted(stored.items()))}"
     return text
 
 

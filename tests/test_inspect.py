@@ -65,11 +65,13 @@ def test_inspect_lists_a_gltf_bin_buffer(corpus: Path) -> None:
 def test_inspect_glb_counts_animation_accessors_once(tmp_path: Path) -> None:
     path, anim_bytes = write_glb(tmp_path / "wave.glb", keys=40)
     info = describe(path)
+    by_kind = info["animation_bytes"].pop("by_kind")  # times and outputs by channel path, adding up to the total
     assert info["animation_bytes"] == {
         "bytes": anim_bytes,
         "method": "glTF accessors of animation samplers, packed, each counted once",
         "estimate": False,
     }
+    assert sum(by_kind.values()) == anim_bytes and by_kind["times"] > 0
     (a,) = info["animations"]
     assert (a["name"], a["tracks"], a["keys"], a["groups"], a["animated_joints"]) == ("wave", 2, 80, 2, 2)
     assert a["frame_rate"] is None and a["key_rate"] == pytest.approx(24.0, rel=1e-4)

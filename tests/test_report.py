@@ -145,11 +145,13 @@ def test_glb_report_animation_bytes_and_units(tmp_path: Path, validator, method:
     src, anim_bytes = write_glb(tmp_path / "wave.glb", keys=40)
     result = compress_file(src, None, CompressOptions(method=method))
     data = valid(validator, build_report(result))
+    by_kind = data["input"]["animation_bytes"].pop("by_kind")  # times and outputs by channel path, adding up to the total
     assert data["input"]["animation_bytes"] == {
         "bytes": anim_bytes,
         "method": "glTF accessors of animation samplers, packed, each counted once",
         "estimate": False,
     }
+    assert sum(by_kind.values()) == anim_bytes and by_kind["times"] > 0
     out = data["output"]
     assert out["path"].endswith("wave.kf.glb") and out["bytes"] == (tmp_path / "wave.kf.glb").stat().st_size
     assert out["animation_bytes"]["bytes"] < anim_bytes
@@ -266,11 +268,13 @@ def test_summary_is_one_line_per_file_and_per_animation(tmp_path: Path) -> None:
     result = compress_file(src, None, BOUNDED)
     report = build_report(result)
     lines = summary_lines(result, report)
-    assert len(lines) == 3
+    assert len(lines) == 4
     assert lines[0].startswith(f"{src} -> {tmp_path / 'wave.kf.glb'}: keys 80 -> ")
-    assert lines[1].startswith("  bound ")  # the bound in use and where it came from
+    # a glTF output: its animation bytes by kind, gzip -9 sizes and the storage chosen
+    assert lines[1].startswith("  animation ") and "gzip -9" in lines[1] and "stored as" in lines[1]
+    assert lines[2].startswith("  bound ")  # the bound in use and where it came from
     pos = report["animations"][0]["error"]["position_mm"]
-    assert lines[2].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[2]
+    assert lines[3].startswith("  wave: 80 -> ") and f"at {pos['joint']} t={pos['time_s']:.3f}s" in lines[3]
     assert summary_lines(result) == lines  # builds the report itself when not given
 
 
