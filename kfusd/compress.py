@@ -147,25 +147,50 @@ def web_storage(options: CompressOptions, dest: Path | None) -> object | None:
     return WebStorage(quantize=options.quantize, meshopt=options.meshopt)
 
 
-def _plan_storage(doc: Document, results: list[ClipResult], bounds: list, web: object, cross_format: bool) -> list:
+def converted_gltf(clip: Clip, dest: Path) -> Document:
+    """The glTF document a cross-format save writes for ``clip`` (:func:`kfusd.convert.to_gltf.build_document`),
+    open in memory as if read from ``dest``, so that its stored keys can be planned and saved with web storage."""
+    import json
+
+    from kfusd.convert.to_gltf import build_document
+    from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_read import container_from_json
+
+    doc, blob = build_document(clip)
+    text = json.dumps(doc, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    return GltfDocument._from_container(container_from_json(dest, text, blob or None, True))
+
+
+def _plan_storage(
+    doc: Document, results: list[ClipResult], bounds: list, web: object, dest: Path, cross_format: bool
+) -> tuple[list[ClipResult], Document | None]:
     """Each result as the glTF output will store it (:func:`kfusd.reduce.clip.with_storage`), planned before the
-    report is made so that its error includes the quantization as three.js plays it."""
+    report is made so that its error includes the quantization as three.js plays it; with ``cross_format``
+    (BVH or USD to glTF) also the converted document it is planned on and saved from."""
     import dataclasses
 
-    from kfusd.io.gltf_write import plan_web
+    import numpy as np
 
     out = []
+    converted = converted_gltf(results[0].reduced, dest) if cross_format and results else None
     for r, (points, _, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m)  # type: ignore
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
-        if cross_format:
-            plan = plan_web(r.reduced, storage, r.original.sample_times())
-        else:
-            plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
+        if converted is not None:  # the one converted clip, its times as the converter stores them
+            clip = converted.animations.clips[0]
+            shift = min((float(t.times[0]) for t in clip.tracks), default=0.0) - min(
+                (float(t.times[0]) for t in r.reduced.tracks), default=0.0
+            )
+            at = np.union1d(r.original.sample_times() + shift, clip.sample_times())
+            plan = converted.plan_web(clip, storage, times=at)  # type: ignore[attr-defined]
+            out.append(with_storage(r, plan, reduced=dataclasses.replace(r.reduced, prior=plan.clip.prior)))
+            converted.plans = {clip.name: plan}  # type: ignore[attr-defined]
+            break
+        plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
         out.append(with_storage(r, plan))
-    return out
+    return out, converted
 
 
 def compress_document(
@@ -200,12 +225,6 @@ def compress_document(
     meshes = document_meshes(doc, options)
     bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
     web = web_storage(options, dest)
-    if web is not None and cross_format:  # BVH -> glTF and the like: the converter writes floats (see the note)
-        conversion_notes.append(
-            f"{Path(dest).name}: a converted glTF is written in float32 (no quantization); compress it again to "
-            "quantize it"
-        )
-        web = None
     reserve = QUANTIZE_SHARE if web is not None else 0.0
     stage("reduce")
     results = [
@@ -216,8 +235,9 @@ def compress_document(
     if cross_format:  # the original's sample rate as the output stores its times, for a later re-compression
         for r in results:
             r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))
-    if web is not None:
-        results = _plan_storage(doc, results, bounds, web, cross_format)
+    converted = None
+    if web is not None and dest is not None:
+        results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
@@ -237,7 +257,9 @@ def compress_document(
             doc.protect, doc.run = list(protect), run
         reduced = [r.reduced for r in results]
         stage("write")
-        if cross_format:
+        if converted is not None:  # BVH or USD to glTF with web storage: the converted document, planned above
+            saved = converted.save([converted.animations.clips[0]], dest, web=web, plans=converted.plans)  # type: ignore
+        elif cross_format:
             saved = convert.save_as(reduced, dest)
         elif web is not None:
             plans = {r.reduced.name: r.storage for r in results if r.storage is not None}

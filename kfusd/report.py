@@ -702,7 +702,7 @@ def _web_line(report: dict[str, Any]) -> str | None:
     stored: dict[str, int] = {}
     for a in report["animations"]:
         for c in (a.get("storage") or {}).get("channels", []):
-            family = re.sub(r"\d+$", "", c["storage"])  # int16n+quaternion12 -> int16n+quaternion
+            family = re.sub(r"(\+[a-z]+)\d+$", r"\1", c["storage"])  # int16n+quaternion12 -> int16n+quaternion
             stored[family] = stored.get(family, 0) + 1
     if stored:
         text += f"; stored as {', '.join(f'{k} x{n}' for k, n in sorted(stored.items()))}"

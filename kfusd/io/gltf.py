@@ -113,13 +113,15 @@ class GltfDocument:
         """``<stem>.kf.glb`` (or ``.kf.gltf``) beside the input."""
         return self.path.with_name(f"{self.path.stem}.kf{'.glb' if self.binary else '.gltf'}")
 
-    def plan_web(self, clip: Clip, web: WebStorage, points: PointSet | None = None) -> WebPlan:
-        """How :meth:`save` with ``web`` stores ``clip`` (:func:`kfusd.io.gltf_write.plan_web`), measured at the
-        input's key times of the clip's channels (the original's sample times) and their midpoints; pass the
-        result to :meth:`save` as ``plans``."""
+    def plan_web(
+        self, clip: Clip, web: WebStorage, points: PointSet | None = None, *, times: np.ndarray | None = None
+    ) -> WebPlan:
+        """How :meth:`save` with ``web`` stores ``clip`` (:func:`kfusd.io.gltf_write.plan_web`), measured at
+        ``times`` (seconds; default the input's key times of the clip's channels: the original's sample times)
+        and their midpoints; pass the result to :meth:`save` as ``plans``."""
         tracks = [t for t in clip.tracks if (clip.name, t.id) in self._sources]
-        times = [self._sources[(clip.name, t.id)].times for t in tracks]
-        at = np.unique(np.concatenate(times)) if times else np.zeros(0)
+        found = [self._sources[(clip.name, t.id)].times for t in tracks]
+        at = times if times is not None else np.unique(np.concatenate(found)) if found else np.zeros(0)
         return plan_web(clip, web, at, points, only=tracks)
 
     def save(

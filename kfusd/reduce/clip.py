@@ -121,11 +121,13 @@ def reduce_clip(
     return result
 
 
-def with_storage(result: ClipResult, plan: Any) -> ClipResult:
+def with_storage(result: ClipResult, plan: Any, reduced: Clip | None = None) -> ClipResult:
     """``result`` as its output stores it: the reduced clip with the storage plan's provenance
     (:class:`kfusd.io.gltf_write.WebPlan`), and the error raised by the plan's measured deviation (three.js's
     playback of the stored keys against the float keys): position, joint origins, weights tracks and the worst
-    vertex. By the triangle inequality the sum bounds the error of the stored file against the original."""
+    vertex. By the triangle inequality the sum bounds the error of the stored file against the original.
+    ``reduced``: the reduced clip to keep (default the plan's clip; a converted file's plan holds the converted
+    clip, whose track ids are the output's)."""
     err = result.error
     dev, joint, weights = plan.deviation_m, plan.joint_deviation_m, plan.weights_deviation
     if err is not None and (dev or joint or weights):
@@ -139,7 +141,8 @@ def with_storage(result: ClipResult, plan: Any) -> ClipResult:
     vertex = result.vertex
     if vertex is not None and dev:
         vertex = dataclasses.replace(vertex, max_m=vertex.max_m + dev)
-    return dataclasses.replace(result, reduced=plan.clip, error=err, vertex=vertex, storage=plan)
+    reduced = plan.clip if reduced is None else reduced
+    return dataclasses.replace(result, reduced=reduced, error=err, vertex=vertex, storage=plan)
 
 
 VERTEX_CHUNK = 1 << 21
