@@ -145,7 +145,9 @@ def test_glb_report_animation_bytes_and_units(tmp_path: Path, validator, method:
     src, anim_bytes = write_glb(tmp_path / "wave.glb", keys=40)
     result = compress_file(src, None, CompressOptions(method=method))
     data = valid(validator, build_report(result))
-    by_kind = data["input"]["animation_bytes"].pop("by_kind")  # times and outputs by channel path, adding up to the total
+    by_kind = data["input"]["animation_bytes"].pop(
+        "by_kind"
+    )  # times and outputs by channel path, adding up to the total
     assert data["input"]["animation_bytes"] == {
         "bytes": anim_bytes,
         "method": "glTF accessors of animation samplers, packed, each counted once",
