@@ -74,7 +74,13 @@ RUNS: dict[str, dict[str, Any]] = {
 }
 
 
-EXPLICIT_OFF: dict[str, Any] = {"max_error_share": None, "virtual_distance_share": None, "bound": "joints"}
+EXPLICIT_OFF: dict[str, Any] = {
+    "max_error_share": None,
+    "virtual_distance_share": None,
+    "bound": "joints",
+    "quantize": False,
+    "meshopt": False,
+}
 """Options added after abb0e7d that would change its results, set to what abb0e7d did (absolute lengths only)."""
 
 
