@@ -129,7 +129,11 @@ def test_bound_joints_keeps_the_old_metric_and_the_report_says_which_bound(tmp_p
             assert worst <= BOUND_M * (1 + 1e-6), worst
             at = reports[bound]["summary"]["max_vertex_error_at"]
             assert at["mesh"] in {m.name for m in meshes.meshes} and at["vertex"] >= 0
-            assert reports[bound]["summary"]["max_vertex_error_mm"] == pytest.approx(worst * 1e3, rel=1e-3)
+            # the reported figure is the reduction's worst vertex plus the quantization's measured deviation
+            # (glTF outputs are quantized by default): an upper bound of the file's, within twice that deviation
+            reported = reports[bound]["summary"]["max_vertex_error_mm"]
+            quantization = max(a["storage"]["deviation_mm"] for a in reports[bound]["animations"])
+            assert worst * 1e3 * (1 - 1e-6) <= reported <= worst * 1e3 + 2 * quantization + 1e-6
     assert reports["joints"]["summary"]["bound"] == "joints"
     assert reports["joints"]["summary"]["max_vertex_error_mm"] is None
     assert reports["joints"]["options"]["bound"] == "joints"
