@@ -534,10 +534,18 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         bvh_units=merged["units"],
         refit=merged["refit"],
         bound=merged["bound"],
-        quantize=bool(merged["quantize"]) and not merged["no_quantize"],
+        quantize=_quantize(merged, sources or {}),
         meshopt=bool(merged["meshopt"]),
         sources=tuple(sorted((sources or {}).items())),
     )
+
+
+def _quantize(merged: dict[str, Any], sources: dict[str, str]) -> bool:
+    """``--quantize`` and ``--no-quantize`` as one setting: off when ``no_quantize`` is set, unless ``--quantize``
+    was given on the command line and ``no_quantize`` came from a config file (the command line wins)."""
+    if sources.get("quantize") == "option" and sources.get("no_quantize") != "option":
+        return bool(merged["quantize"])
+    return bool(merged["quantize"]) and not merged["no_quantize"]
 
 
 def default_options() -> CompressOptions:

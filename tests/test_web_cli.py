@@ -117,6 +117,12 @@ def test_quantize_and_no_quantize_exclude_each_other() -> None:
 
     assert "exclude each other" in (conflicts({"quantize": True, "no_quantize": True}) or "")
     assert conflicts({"no_quantize": True}) is None
+    from kfusd.options import build_options
+
+    assert build_options({}).quantize is True  # on by default
+    assert build_options({"no_quantize": True}, {"no_quantize": "option"}).quantize is False
+    config = {"quantize": "option", "no_quantize": "kfusd.toml"}  # the command line wins over a config file
+    assert build_options({"quantize": True, "no_quantize": True}, config).quantize is True
 
 
 @pytest.mark.node
