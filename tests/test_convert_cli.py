@@ -378,7 +378,13 @@ def test_check_of_a_thinned_conversion_reports_the_error_compress_measured(sampl
     measured = json.loads(proc.stdout)["results"][0]["max_error_m"]
     code, row = check_row(out, "--against", sample_inputs[src], cwd=tmp_path)
     assert code == 0, row["reason"]
-    assert row["max_error_m"] == pytest.approx(measured, rel=0.02)
+    report = json.loads(out.with_name(out.stem + ".report.json").read_text())
+    storage = [a["storage"] for a in report["animations"] if a["storage"] is not None]
+    if storage:  # a quantized glTF: compress reports reduction + the quantization's deviation, an upper bound
+        deviation = max(s["deviation_mm"] for s in storage) / 1e3
+        assert measured - 2 * deviation - 1e-9 <= row["max_error_m"] <= measured * 1.02
+    else:
+        assert row["max_error_m"] == pytest.approx(measured, rel=0.02)
     code, row = check_row(out, "--against", sample_inputs[src], "--max-error", "0.3mm", cwd=tmp_path)
     assert code == 1
     assert "over the 0.3 mm budget" in row["reason"] and " at t=" in row["reason"]
