@@ -40,7 +40,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
 
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
@@ -54,6 +53,8 @@ from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
+    from pxr import Usd
+
     from kfusd.options import CompressOptions
 
 __all__ = ["clips_for", "convert", "load_clip", "regroup", "save_as", "write_gltf", "write_usd"]
@@ -223,6 +224,8 @@ def save_as(clips: list[Clip], dest: str | Path) -> list[Path]:
 
 
 def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
+    from pxr import UsdSkel  # usd-core only where a USD file is read (start-up time of every kfusd command)
+
     src = Path(document.path)
     notes: list[str] = []
     stage = document.stage
@@ -248,6 +251,8 @@ def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
 def _with_skeleton_transform(clip: Clip, skel_prim: Usd.Prim, stage: Usd.Stage, notes: list[str]) -> Clip:
     """``clip`` (skeleton space) with the Skeleton prim's local-to-world transform applied: folded into the roots
     when fixed, as an extra animated root joint when the prim or a parent has time-sampled xformOps."""
+    from pxr import Usd, UsdGeom
+
     xformable = UsdGeom.Xformable(skel_prim)
     codes: set[float] = set()
     for prim in _ancestors_and_self(skel_prim):

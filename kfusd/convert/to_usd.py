@@ -38,17 +38,19 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from kfusd import __version__
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import bone_mesh, reorient, rest_local_matrices, rest_world_matrices, scale_units
 from kfusd.errors import UsageError
 from kfusd.io.atomic import atomic_path
-from kfusd.io.usd_read import PRIOR_KEY
 from kfusd.model import Clip, Kind, Skeleton, Track, checked_prior
+
+if TYPE_CHECKING:  # usd-core is imported where a USD file is written or named (start-up time of every command)
+    from pxr import Sdf, Usd, UsdSkel
 
 USD_EXTENSIONS = (".usda", ".usdc", ".usd", ".usdz")
 DEFAULT_TIME_CODES_PER_SECOND = 24.0
@@ -57,7 +59,6 @@ BONE_COLOR = (0.85, 0.62, 0.25)
 USDZ_ENTRY_DATE = (2000, 1, 1, 0, 0, 0)
 """Date and time (local, as zip stores it) written for the layer inside a .usdz, so that packages are reproducible."""
 
-_VT_ARRAY = {Kind.ROTATION: Vt.QuatfArray, Kind.TRANSLATION: Vt.Vec3fArray, Kind.SCALE: Vt.Vec3hArray}
 _NP_TYPE = {Kind.ROTATION: np.float32, Kind.TRANSLATION: np.float32, Kind.SCALE: np.float16}
 
 
@@ -95,6 +96,8 @@ def write_usd(
 def joint_paths(skeleton: Skeleton) -> list[str]:
     """UsdSkel joint tokens: each joint's name made a valid identifier (the part after any "/"), prefixed by
     its parent's path; siblings with equal identifiers get "_2", "_3"..."""
+    from pxr import Tf
+
     paths: list[str] = []
     used: set[str] = set()
     for joint in skeleton.joints:
@@ -139,6 +142,8 @@ def _grid_frames(times: np.ndarray, rate: float) -> np.ndarray | None:
 
 def _prim_name(name: str, fallback: str) -> str:
     """``name`` made a valid prim name; of a path such as "/Root/Anim" (a USD clip name) its first element."""
+    from pxr import Tf
+
     name = next((part for part in name.split("/") if part), "")
     ident = Tf.MakeValidIdentifier(name) if name else ""
     return ident if ident and ident != "_" else fallback
@@ -151,6 +156,11 @@ def _gf_rows(m: np.ndarray) -> np.ndarray:
 
 def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
     """An anonymous layer holding the UsdSkel scene of an already regrouped (``regroup(clip, "usd")``) clip."""
+    from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+    from kfusd.io.usd_read import PRIOR_KEY  # imports usd-core
+
+    vt_array = {Kind.ROTATION: Vt.QuatfArray, Kind.TRANSLATION: Vt.Vec3fArray, Kind.SCALE: Vt.Vec3hArray}
     skeleton = clip.skeleton
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
@@ -199,7 +209,7 @@ def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
         if kind == Kind.ROTATION:
             base = base / np.linalg.norm(base, axis=-1, keepdims=True)
         if not tracks:
-            creators[kind](_VT_ARRAY[kind].FromNumpy(np.ascontiguousarray(base, dtype=_NP_TYPE[kind])))
+            creators[kind](vt_array[kind].FromNumpy(np.ascontiguousarray(base, dtype=_NP_TYPE[kind])))
             continue
         times = _shared_times(tracks)
         values = np.broadcast_to(base, (len(times),) + base.shape).copy()
@@ -209,7 +219,7 @@ def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
                 v = v / np.linalg.norm(v, axis=-1, keepdims=True)
             values[:, column[t.joint]] = v
         attr = creators[kind]()
-        samples.append((attr.GetPath(), times, values.astype(_NP_TYPE[kind]), _VT_ARRAY[kind]))
+        samples.append((attr.GetPath(), times, values.astype(_NP_TYPE[kind]), vt_array[kind]))
 
     weights = [t for t in clip.tracks if t.kind == Kind.WEIGHTS]
     if weights:
@@ -238,6 +248,8 @@ def _shared_times(tracks: list[Track]) -> np.ndarray:
 
 
 def _add_bones(stage: Usd.Stage, path: Sdf.Path, skel: UsdSkel.Skeleton, skeleton: Skeleton) -> None:
+    from pxr import Gf, UsdGeom, UsdSkel, Vt
+
     bones = bone_mesh(skeleton)
     if len(bones.points) == 0:
         return
@@ -263,6 +275,8 @@ def _save(layer: Sdf.Layer, dest: Path) -> None:
             if not layer.Export(str(tmp)):
                 raise OSError(f"{dest}: usd-core could not write the layer")
         return
+    from pxr import Sdf
+
     inner_name = _prim_name(dest.stem, "scene") + ".usdc"
     with tempfile.TemporaryDirectory(prefix="kfusd-usdz-") as folder:
         inner = Path(folder) / inner_name

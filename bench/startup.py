@@ -1,0 +1,62 @@
+"""Start-up cost of the ``kfusd`` command: the import time of ``kfusd.cli``, and the wall time of
+``kfusd --version`` and of ``kfusd compress`` on the small sample glb, each the median of a few fresh processes.
+
+    python bench/startup.py [--repeat 5]
+
+Prints seconds: wall time, and the CPU time (user + system) of the process, which a loaded machine disturbs
+less. Timings depend on the machine's load: print ``uptime`` next to them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "samples" / "cmu_131_01_short.glb"
+
+
+def timed(argv: list[str]) -> tuple[float, float]:
+    """Wall and CPU seconds of one fresh process running ``argv`` to completion (exit 0 required)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    subprocess.run(argv, check=True, capture_output=True)
+    elapsed = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def median(argv: list[str], repeat: int) -> tuple[float, float]:
+    runs = [timed(argv) for _ in range(repeat)]
+    return statistics.median(w for w, _ in runs), statistics.median(c for _, c in runs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "out.glb"
+        rows = [
+            ("python -c pass", [py, "-c", "pass"]),
+            ("import kfusd.cli", [py, "-c", "import kfusd.cli"]),
+            ("kfusd --version", [py, "-m", "kfusd", "--version"]),
+            ("kfusd compress sample.glb", [py, "-m", "kfusd", "compress", str(SAMPLE), "-o", str(out), "-q"]),
+        ]
+        print(f"{'':28s} {'wall':>8s} {'cpu':>8s}")
+        for name, argv in rows:
+            w, c = median(argv, args.repeat)
+            print(f"{name:28s} {w:7.3f}s {c:7.3f}s")
+    probe = "import sys, kfusd.cli; print('pxr imported' if 'pxr' in sys.modules else 'pxr not imported')"
+    print("import kfusd.cli:", subprocess.run([py, "-c", probe], capture_output=True, text=True).stdout.strip())
+
+
+if __name__ == "__main__":
+    main()
