@@ -400,9 +400,14 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_convert(args: argparse.Namespace) -> int:
     settings, _ = settings_for(args, Path(args.source))
     options = options_from(settings)
-    convert(Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None)
-    if not args.quiet:
-        print(printable(f"{args.source} -> {args.dest}"), file=sys.stderr)
+    notes = convert(
+        Path(args.source), Path(args.dest), units=options.bvh_units, compress=options if args.compress else None
+    )
+    if not args.quiet:  # what was written, then the notes (units guessed, keys thinned, ...), as compress prints
+        summary, *rest = notes or [""]
+        print(printable(f"{args.source} -> {args.dest}: {summary}"), file=sys.stderr)
+        for note in rest:
+            print(printable(f"  note: {note}"), file=sys.stderr)
     return EXIT_OK
 
 

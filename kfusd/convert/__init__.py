@@ -35,6 +35,7 @@ source for ``kfusd check --against``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -81,7 +82,8 @@ def convert(
     units: float | str = "auto",
     compress: CompressOptions | None = None,
 ) -> list[str]:
-    """Convert ``src`` to ``dest``, formats chosen by extension (see the module). Returns notes for the user.
+    """Convert ``src`` to ``dest``, formats chosen by extension (see the module). Returns notes for the user, the
+    first saying what was written (:func:`conversion_summary`).
 
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
@@ -104,7 +106,15 @@ def convert(
     clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
     if compress is not None:
         result = reduce_clip(regroup(clip, dest_fmt), compress)
-        notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
+        worst = result.error.position_max_m * 1000.0
+        where = f" at {result.error.position_max_joint}" if result.error.position_max_joint else ""
+        bound = getattr(result.options, "max_error_m", None)
+        bounded = result.paper is None and bound is not None and math.isfinite(bound)  # the paper method has none
+        within = f" (bound {bound * 1000.0:.3g} mm)" if bounded else ""
+        notes.append(
+            f"keys thinned from {result.original.keys} to {result.reduced.keys}, max position error {worst:.3g} mm"
+            f"{where}{within}"
+        )
         notes += result.notes
         clip = with_output_rate(result.reduced, result.original, dest_fmt)
     else:
@@ -115,7 +125,18 @@ def convert(
         write_gltf(clip, dest)
         if clip.skeleton.up_axis.upper() == "Z":
             notes.append(f"{src.name} is Z-up: the glTF root joints were turned -90 degrees about X to make it Y-up")
-    return notes
+    return [conversion_summary(clip, src_fmt, dest_fmt), *notes]
+
+
+def conversion_summary(clip: Clip, src_fmt: str, dest_fmt: str) -> str:
+    """What :func:`convert` wrote, for the user: the formats, joints, animated tracks, keys and sample times of the
+    written clip (``clip``, after any thinning)."""
+    times = clip.sample_times()
+    span = f" over {float(times[-1] - times[0]):.3g} s" if len(times) > 1 else ""
+    return (
+        f"converted {src_fmt} to {dest_fmt}: {len(clip.skeleton.joints)} joints, {len(clip.tracks)} animated "
+        f"tracks, {clip.keys} keys at {len(times)} sample times{span}"
+    )
 
 
 def output_sample_rate(clip: Clip, fmt: str) -> float | None:
