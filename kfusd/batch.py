@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import errno
 import glob
+import json
 import os
 import re
 import signal
@@ -174,7 +175,11 @@ def plan_compress(
         planned.append((output, None if no_report else (report or default_report_for(p, dest))))
     if report is None and not (dry_run or report_to_stdout):
         dests = [p if in_place else (output if output is not None else default_output_for(p)) for p in paths]
-        planned = [(o, r) for (o, _), r in zip(planned, separate_reports(paths, dests), strict=True)]
+        reports = [
+            r if dest is None else kept_apart_from_other_outputs(r, dest)
+            for r, dest in zip(separate_reports(paths, dests), dests, strict=True)
+        ]
+        planned = [(o, r) for (o, _), r in zip(planned, reports, strict=True)]
     if dry_run:
         return planned, plan
     for p, (out, rep) in zip(paths, planned, strict=True):
@@ -216,6 +221,42 @@ def separate_reports(paths: list[Path], outputs: list[Path | None]) -> list[Path
         p.with_name(f"{p.name}.kf.report.json") if count[path_key(r)] > 1 else r
         for p, r in zip(paths, defaults, strict=True)
     ]
+
+
+def kept_apart_from_other_outputs(report: Path, output: Path) -> Path:
+    """``report`` (a default report path of ``output``), unless it is already the report of another output that
+    still exists beside it: ``-o a.glb`` and later ``-o a.usda`` (or ``walk.kf.glb`` and ``walk.kf.usda``) would
+    both write ``a.report.json``, the second silently replacing the first's. Then ``<output name>.report.json``
+    (``a.usda.report.json``). Stable across runs: the first output keeps ``a.report.json`` and an output whose
+    report was kept apart keeps ``<output name>.report.json``, so ``--resume`` finds each report where it was
+    written."""
+    apart = output.with_name(f"{output.name}.report.json")
+    if apart != report and (_recorded_output(apart) or "").casefold() == output.name.casefold():
+        return apart  # kept apart by an earlier run: stays there
+    recorded = _recorded_output(report)
+    if recorded is None or recorded.casefold() == output.name.casefold():
+        return report
+    if not is_regular_file(report.parent / recorded):
+        return report  # that other output is gone: its report is stale, and replacing it loses nothing
+    return apart
+
+
+MAX_PLANNED_REPORT_BYTES = 64 * 1024 * 1024
+"""Largest existing report file the planner reads for the output it names (64 MiB); a larger one is replaced."""
+
+
+def _recorded_output(report: Path) -> str | None:
+    """The file name of the output a kfusd report at ``report`` describes; None when there is no such report (or
+    it names no output, or cannot be read)."""
+    try:
+        if not is_regular_file(report) or report.stat().st_size > MAX_PLANNED_REPORT_BYTES:
+            return None
+        data = json.loads(report.read_text(encoding="utf-8"))
+        out = data.get("output") if isinstance(data, dict) and data.get("tool", {}).get("name") == "kfusd" else None
+        path = out.get("path") if isinstance(out, dict) else None
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError, AttributeError):
+        return None
+    return Path(path).name if isinstance(path, str) and path else None
 
 
 # --------------------------------------------------------------------------------------------- jobs

@@ -1,13 +1,16 @@
 """Small CLI defects found while timing the suite: ``kfusd convert`` says what it wrote and prints the
-converter's notes (as ``compress`` does); run in-process (``kfusd.cli.main``), the stderr text is the point."""
+converter's notes (as ``compress`` does); two outputs differing only in extension keep one report each. Run
+in-process (``kfusd.cli.main``): the stderr text and the files are the point, not the process."""
 
 from __future__ import annotations
 
+import json
 import signal
 from pathlib import Path
 
 import pytest
 from builders.convert import make_bvh
+from builders.pipeline import dense_gltf
 
 from kfusd.cli import main
 
@@ -56,3 +59,37 @@ def test_convert_compress_prints_keys_and_error(run_cli, bvh, tmp_path):
 def test_convert_quiet_prints_nothing(run_cli, bvh, tmp_path):
     code, out, err = run_cli("convert", bvh, tmp_path / "walk.glb", "--quiet", "--no-config")
     assert (code, out, err) == (0, "", "")
+
+
+# ------------------------------------------------- two outputs differing only in extension: one report each
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory) -> Path:
+    return dense_gltf(tmp_path_factory.mktemp("report_apart") / "chain.glb", n_frames=30, n_joints=3)
+
+
+def _output_of(report: Path) -> str:
+    return Path(json.loads(report.read_text(encoding="utf-8"))["output"]["path"]).name
+
+
+def test_outputs_differing_in_extension_keep_their_own_reports(run_cli, chain, tmp_path):
+    """``-o a.glb`` then ``-o a.gltf``: both default to ``a.report.json``; the second run used to replace the
+    first's report. Now the second gets ``a.gltf.report.json``, and a --resume of the first still finds its own."""
+    first, second = tmp_path / "a.glb", tmp_path / "a.gltf"
+    assert run_cli("compress", chain, "-o", first, "-q", "--no-config")[0] == 0
+    assert _output_of(tmp_path / "a.report.json") == "a.glb"
+    code, out, _ = run_cli("compress", chain, "-o", second, "--json", "--no-config")
+    assert code == 0 and second.is_file()
+    assert json.loads(out)["results"][0]["report"] == str(tmp_path / "a.gltf.report.json")
+    assert _output_of(tmp_path / "a.report.json") == "a.glb"  # untouched
+    assert _output_of(tmp_path / "a.gltf.report.json") == "a.gltf"
+    code, out, _ = run_cli("compress", chain, "-o", first, "--resume", "--json", "--no-config")
+    assert code == 0 and json.loads(out)["results"][0]["status"] == "skipped"
+    code, out, _ = run_cli("compress", chain, "-o", second, "--resume", "--json", "--no-config")
+    assert code == 0 and json.loads(out)["results"][0]["status"] == "skipped"  # found where it was kept apart
+    # a report whose output is gone is stale: a new output of that name replaces it, as before
+    (tmp_path / "a.gltf.report.json").unlink()
+    first.unlink()
+    assert run_cli("compress", chain, "-o", second, "-q", "--no-config")[0] == 0
+    assert _output_of(tmp_path / "a.report.json") == "a.gltf"
