@@ -1,6 +1,10 @@
-"""The ``kfusd`` command line, run for real as ``python -m kfusd`` in a subprocess on generated and sample files:
-outputs and reports, batches (files, folders, globs, --jobs), --dry-run, --in-place --backup, --json, config
-files, exit codes and one-line errors, and ``kfusd check``."""
+"""The ``kfusd`` command line on generated and sample files: outputs and reports, batches (files, folders, globs,
+--jobs), --dry-run, --in-place --backup, --json, config files, exit codes and one-line errors, and ``kfusd check``.
+
+Run through ``kfusd.cli.main`` in this process (:func:`builders.cli.kfusd_in_process`: argument parsing to exit
+code, stdout and stderr apart, as ``python -m kfusd`` runs it), except the help and usage-error tests, which run
+the real ``python -m kfusd`` process (:func:`builders.cli.kfusd_process`) so that the entry point itself and a
+process's exit status stay checked here."""
 
 from __future__ import annotations
 
@@ -9,10 +13,10 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from builders.cli import kfusd_in_process, kfusd_process
 from builders.pipeline import GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,11 +41,9 @@ CHECK_FIELDS = {"input", "status", "exit_code", "passed", "reason", "message", "
 
 
 def kfusd(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
-    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run(
-        [sys.executable, "-m", "kfusd", *map(str, args)], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
-    )
+    """``kfusd ARGS`` in ``cwd``, in this process (:func:`builders.cli.kfusd_in_process`: the same code from argument
+    parsing to exit code as ``python -m kfusd``, without a new interpreter's import time)."""
+    return kfusd_in_process(*args, cwd=cwd)
 
 
 def digest(path: Path) -> str:
@@ -97,7 +99,7 @@ def keys_of(path: Path, cwd: Path) -> int:
 
 
 def test_help_documents_commands_options_and_exit_codes(tmp_path: Path) -> None:
-    top = kfusd("--help", cwd=tmp_path)
+    top = kfusd_process("--help", cwd=tmp_path)  # the real entry point, python -m kfusd
     assert top.returncode == 0
     for word in ("compress", "check", "convert", "inspect", "exit codes", "pyproject.toml", "kfusd.toml"):
         assert word in top.stdout
@@ -107,7 +109,7 @@ def test_help_documents_commands_options_and_exit_codes(tmp_path: Path) -> None:
     chk = kfusd("check", "--help", cwd=tmp_path)
     for option in ("--max-savings", "--against", "--jobs", "--json"):
         assert option in chk.stdout
-    bare = kfusd(cwd=tmp_path)
+    bare = kfusd_process(cwd=tmp_path)
     assert bare.returncode == 2 and "usage" in bare.stderr
 
 
@@ -306,7 +308,7 @@ def test_bad_usage_exits_2_with_one_line_and_writes_nothing(
 
 
 def test_unknown_option_is_usage_exit_2(tmp_path: Path) -> None:
-    proc = kfusd("compress", "x.usda", "--frobnicate", cwd=tmp_path)
+    proc = kfusd_process("compress", "x.usda", "--frobnicate", cwd=tmp_path)  # the process's own exit status
     assert proc.returncode == 2 and "unrecognized arguments: --frobnicate" in proc.stderr
     assert "Traceback" not in proc.stderr
 
