@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -34,24 +35,48 @@ def kfusd_process(*args: str | Path, cwd: Path, timeout: float = 300) -> subproc
 
 
 def kfusd_in_process(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
-    """``kfusd ARGS`` run by :func:`kfusd.cli.main` in this process with ``cwd`` as the working folder, its
-    stdout and stderr captured apart, and the exit code ``python -m kfusd`` would give (argparse's ``--help``,
-    ``--version`` and usage errors end in SystemExit, whose code is taken). The working folder and the SIGTERM
-    handler main installs are put back afterwards."""
+    """``kfusd ARGS`` run by :func:`kfusd.cli.main` in this process with ``cwd`` as the working folder, and the
+    exit code ``python -m kfusd`` would give (argparse's ``--help``, ``--version`` and usage errors end in
+    SystemExit, whose code is taken).
+
+    stdout and stderr are captured apart at the file-descriptor level, as a subprocess's pipes would be: what
+    Python prints and what native code (usd-core's diagnostics) or a forked ``--jobs`` worker writes to fd 1 or 2
+    land in one stream each, in the order written (Python's streams write through), encoded as a UTF-8 child's
+    (stderr with ``backslashreplace``) and decoded like ``subprocess.run(text=True)``. The working folder, the
+    file descriptors and the SIGTERM handler main installs are put back afterwards."""
     from kfusd.cli import main
 
     argv = [str(a) for a in args]
-    out, err = io.StringIO(), io.StringIO()
     handler = signal.getsignal(signal.SIGTERM)
     before = os.getcwd()
-    os.chdir(cwd)
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            try:
-                code = main(argv)
-            except SystemExit as e:
-                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    finally:
-        os.chdir(before)
-        signal.signal(signal.SIGTERM, handler)
-    return subprocess.CompletedProcess(["kfusd", *argv], code, out.getvalue(), err.getvalue())
+    with tempfile.TemporaryFile() as out_file, tempfile.TemporaryFile() as err_file:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = os.dup(1), os.dup(2)
+        os.dup2(out_file.fileno(), 1)
+        os.dup2(err_file.fileno(), 2)
+        out = io.TextIOWrapper(os.fdopen(os.dup(1), "wb"), encoding="utf-8", write_through=True)
+        err = io.TextIOWrapper(
+            os.fdopen(os.dup(2), "wb"), encoding="utf-8", errors="backslashreplace", write_through=True
+        )
+        os.chdir(cwd)
+        try:
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = main(argv)
+                except SystemExit as e:
+                    code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        finally:
+            os.chdir(before)
+            signal.signal(signal.SIGTERM, handler)
+            out.close()
+            err.close()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+        texts = []
+        for f in (out_file, err_file):
+            f.seek(0)
+            texts.append(io.TextIOWrapper(io.BytesIO(f.read()), encoding="utf-8").read())
+    return subprocess.CompletedProcess(["kfusd", *argv], code, texts[0], texts[1])
