@@ -1,5 +1,7 @@
 """The CLI never replaces a file it reads, never writes two things to one path, and never leaves a partial
-output: every case runs the real ``kfusd`` command line in a subprocess (issue 19, classes 1 and 2)."""
+output: every case runs the real ``kfusd`` command line (``kfusd.cli.main``, in this process with stdout and stderr
+captured at the file-descriptor level; in a subprocess where a process limit is the point) (issue 19, classes 1
+and 2)."""
 
 from __future__ import annotations
 
@@ -12,7 +14,18 @@ import sys
 from pathlib import Path
 
 import pytest
-from robustness_helpers import ROOT, assert_one_line_error, glb_bytes, kfusd, small_gltf_doc, tree, write_gltf
+from builders.cli import kfusd_in_process
+from robustness_helpers import ROOT, assert_one_line_error, glb_bytes, small_gltf_doc, tree, write_gltf
+from robustness_helpers import kfusd as kfusd_process
+
+
+def kfusd(*args: str | os.PathLike[str], cwd: Path, **process: object) -> subprocess.CompletedProcess[str]:
+    """``kfusd ARGS`` in ``cwd``: in this process (:func:`builders.cli.kfusd_in_process`, stdout and stderr captured
+    at the file-descriptor level as a subprocess's would be), or, when a process setting is asked for (a memory
+    limit, an audit log, an environment), a fresh audited Python (:func:`robustness_helpers.kfusd`)."""
+    if process:
+        return kfusd_process(*args, cwd=cwd, **process)  # type: ignore[arg-type]
+    return kfusd_in_process(*args, cwd=cwd)
 
 
 def _glb(path: Path, n_keys: int = 24) -> Path:
