@@ -1,4 +1,5 @@
-"""``kfusd compress IN -o OUT`` where OUT is another format, run for real as ``python -m kfusd`` (issue 14.2, 14.6).
+"""``kfusd compress IN -o OUT`` where OUT is another format, run through the real command line (``kfusd.cli.main``,
+in-process; tests/test_cli.py runs the ``python -m kfusd`` entry point itself) (issue 14.2, 14.6).
 
 Every input/output pair (glTF <-> USD .usda/.usdc/.usdz/.usd, BVH -> any, and the container changes within one
 format) converts and thins, or is refused in one line: never a file whose bytes disagree with its name. Outputs
@@ -9,14 +10,13 @@ by numpy forward kinematics on the glTF nodes, stay within the bound of the clip
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from builders.convert import GltfFile, describe, validate_gltf
 from pxr import Usd, UsdGeom, UsdSkel
 
@@ -29,11 +29,9 @@ BOUND_M = 0.001
 
 
 def kfusd(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
-    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run(
-        [sys.executable, "-m", "kfusd", *map(str, args)], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
+    """``kfusd ARGS`` in ``cwd``, through ``kfusd.cli.main`` in this process (:func:`builders.cli.kfusd_in_process`:
+    exit code, and stdout and stderr captured apart at the file-descriptor level, as ``python -m kfusd`` gives)."""
+    return kfusd_in_process(*args, cwd=cwd)
 
 
 def one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
