@@ -136,17 +136,36 @@ def reference(sample_inputs) -> np.ndarray:
     return usd_positions(sample_inputs[".usda"])
 
 
+@pytest.fixture(scope="module")
+def compressed(sample_inputs, tmp_path_factory):
+    """``compressed(src, ext)``: ``kfusd compress SAMPLE{src} -o from_{src}{ext} --json --quiet``, run once per pair
+    for the module (the conversion test and the validator test read the same outputs); returns the process
+    result, the output path, and whether the input's bytes were left unchanged."""
+    folder = tmp_path_factory.mktemp("compressed")
+    done: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], Path, bool]] = {}
+
+    def run(src: str, ext: str) -> tuple[subprocess.CompletedProcess[str], Path, bool]:
+        if (src, ext) not in done:
+            source = sample_inputs[src]
+            before = source.read_bytes()
+            where = folder / ext[1:]  # one folder per output kind: each output's report and .bin its own
+            where.mkdir(exist_ok=True)
+            out = where / f"from_{src[1:]}{ext}"
+            proc = kfusd("compress", source, "-o", out, "--json", "--quiet", cwd=where)
+            done[(src, ext)] = (proc, out, source.read_bytes() == before)
+        return done[(src, ext)]
+
+    return run
+
+
 @pytest.mark.parametrize(("src", "ext"), PAIRS, ids=[f"{a[1:]}->{b[1:]}" for a, b in PAIRS])
-def test_compress_to_another_format_converts_and_thins(sample_inputs, reference, tmp_path, src, ext):
-    source = sample_inputs[src]
-    before = source.read_bytes()
-    out = tmp_path / f"out{ext}"
-    proc = kfusd("compress", source, "-o", out, "--json", "--quiet", cwd=tmp_path)
+def test_compress_to_another_format_converts_and_thins(compressed, reference, src, ext):
+    proc, out, untouched = compressed(src, ext)
     assert proc.returncode == 0, proc.stderr
     row = json.loads(proc.stdout)["results"][0]
     assert row["output"] == str(out)
     assert row["keys_after"] < row["keys_before"]  # thinned, not just copied
-    assert source.read_bytes() == before
+    assert untouched
     assert_bytes_match_name(out)
     moved = np.linalg.norm(positions(out) - reference, axis=-1)
     assert moved.max() <= BOUND_M * 1.0001, moved.max()
@@ -154,11 +173,10 @@ def test_compress_to_another_format_converts_and_thins(sample_inputs, reference,
 
 
 @pytest.mark.parametrize("ext", [".glb", ".gltf"])
-def test_gltf_outputs_of_other_formats_pass_the_khronos_validator(sample_inputs, node_modules, tmp_path, ext):
+def test_gltf_outputs_of_other_formats_pass_the_khronos_validator(compressed, node_modules, tmp_path, ext):
     outs = []
     for src in (".bvh", ".usda", ".usdz"):
-        out = tmp_path / f"from_{src[1:]}{ext}"
-        proc = kfusd("compress", sample_inputs[src], "-o", out, "--quiet", cwd=tmp_path)
+        proc, out, _ = compressed(src, ext)  # the outputs the conversion test checks (the same command and options)
         assert proc.returncode == 0, proc.stderr
         outs.append(out)
     for name, issues in validate_gltf(node_modules, outs, tmp_path).items():
