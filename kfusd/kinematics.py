@@ -1,4 +1,7 @@
-"""Forward kinematics over a whole clip at once (numpy, vectorized over time): the single definition.
+"""Forward kinematics over a whole clip at once: the single definition.
+
+One pass over the joints in their order (parents first; numba kernels in :mod:`kfusd.kinematics_kernels`),
+vectorized over time inside: linear in joints x times whatever the depth.
 
 Joint-local transforms compose as ``T * R * S``; a joint's world transform is its parent's world transform
 times its local one. Positions are in the skeleton's scene units (multiply by ``meters_per_unit`` for metres).
@@ -58,66 +61,27 @@ def world_transforms(parents: np.ndarray, T: np.ndarray, R: np.ndarray, S: np.nd
     ``parents`` (J,) must list parents before children (-1 for roots). Column-vector convention:
     a local point p maps to ``L @ p + t``.
     """
-    L = _rotation_scale(R, S)  # (3,3,J,M)
-    Tj = np.moveaxis(T, (0, 1, 2), (2, 0, 1))  # (J,3,M)
-    J = len(parents)
-    WL = np.empty((J, 3, 3) + L.shape[3:])
+    from kfusd.kinematics_kernels import compose_affine
+
+    L = np.ascontiguousarray(_rotation_scale(R, S))  # (3,3,J,M)
+    Tj = np.ascontiguousarray(np.moveaxis(T, (0, 1, 2), (2, 0, 1)), dtype=np.float64)  # (J,3,M)
+    WL = np.empty((len(parents), 3, 3) + L.shape[3:])
     WT = np.empty_like(Tj)
-    for j, p in enumerate(parents):
-        B = L[:, :, j]
-        if p < 0:
-            WL[j] = B
-            WT[j] = Tj[j]
-            continue
-        A = WL[p]
-        for a in range(3):
-            for c in range(3):
-                WL[j, a, c] = A[a, 0] * B[0, c] + A[a, 1] * B[1, c] + A[a, 2] * B[2, c]
-            WT[j, a] = A[a, 0] * Tj[j, 0] + A[a, 1] * Tj[j, 1] + A[a, 2] * Tj[j, 2] + WT[p, a]
+    compose_affine(np.ascontiguousarray(parents, dtype=np.int64), L, Tj, WL, WT)
     return np.moveaxis(WL, 3, 0), np.moveaxis(WT, 2, 0)
-
-
-def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joint indices by depth (roots first); parents come before children in the joint order."""
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j, p in enumerate(parents):
-        depth[j] = depth[p] + 1 if p >= 0 else 0
-    return [np.flatnonzero(depth == k) for k in range(int(depth.max(initial=-1)) + 1)]
 
 
 def rigid_world_frames(parents: np.ndarray, T: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World positions X (J,3,m) and world axes A (3,J,3,m) (A[k] = image of local axis k) of a rig without
-    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding. All joints of
-    one depth are composed in one step."""
+    scale, from local T (J,3,m) and unit R (J,4,m): quaternion composition, exact to rounding, one pass over
+    the joints in their order (:func:`kfusd.kinematics_kernels.compose_rigid`)."""
+    from kfusd.kinematics_kernels import compose_rigid
+
+    T = np.ascontiguousarray(T, dtype=np.float64)
+    R = np.ascontiguousarray(R, dtype=np.float64)
     Q = np.empty_like(R)
     X = np.empty_like(T)
-    levels = depth_levels(parents)
-    roots = levels[0]
-    Q[roots] = R[roots]
-    X[roots] = T[roots]
-    for js in levels[1:]:
-        ps = parents[js]
-        a = Q[ps]
-        ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-        b = R[js]
-        bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-        q = np.empty_like(b)
-        q[:, 0] = aw * bx + ax * bw + ay * bz - az * by
-        q[:, 1] = aw * by - ax * bz + ay * bw + az * bx
-        q[:, 2] = aw * bz + ax * by - ay * bx + az * bw
-        q[:, 3] = aw * bw - ax * bx - ay * by - az * bz
-        Q[js] = q
-        v = T[js]
-        vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
-        tx = 2.0 * (ay * vz - az * vy)
-        ty = 2.0 * (az * vx - ax * vz)
-        tz = 2.0 * (ax * vy - ay * vx)
-        xp = X[ps]
-        x = np.empty_like(v)
-        x[:, 0] = xp[:, 0] + vx + aw * tx + (ay * tz - az * ty)
-        x[:, 1] = xp[:, 1] + vy + aw * ty + (az * tx - ax * tz)
-        x[:, 2] = xp[:, 2] + vz + aw * tz + (ax * ty - ay * tx)
-        X[js] = x
+    compose_rigid(np.ascontiguousarray(parents, dtype=np.int64), T, R, Q, X)
     x, y, z, w = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -153,13 +117,36 @@ def clip_world_positions(clip: Clip, t: np.ndarray) -> np.ndarray:
 
 
 def subtrees(parents: np.ndarray) -> list[np.ndarray]:
-    """Each joint's subtree (itself and every descendant), sorted joint indices."""
-    children: list[list[int]] = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            children[p].append(j)
-    sub: list[list[int]] = [[j] for j in range(len(parents))]
-    for j in range(len(parents) - 1, -1, -1):
-        for c in children[j]:
-            sub[j].extend(sub[c])
-    return [np.array(sorted(s), dtype=np.int64) for s in sub]
+    """Each joint's subtree (itself and every descendant), sorted joint indices (int64), read only.
+
+    Linear in joints for a depth-first joint order (glTF readers, BVH, USD's path order: the usual case): each
+    subtree is then a contiguous run, returned as a view of one shared ``arange`` (a 5,000-deep chain's
+    subtrees hold 12.5 million indices; as views they cost nothing). Other orders get sorted copies of their
+    runs in the depth-first order (children in index order)."""
+    from kfusd.kinematics_kernels import subtree_sizes
+
+    parents = np.ascontiguousarray(parents, dtype=np.int64)
+    nj = len(parents)
+    size = subtree_sizes(parents)
+    children: list[list[int]] = [[] for _ in range(nj)]
+    roots: list[int] = []
+    for j, p in enumerate(parents.tolist()):
+        (children[p] if p >= 0 else roots).append(j)
+    pre: list[int] = []
+    stack = roots[::-1]
+    while stack:
+        j = stack.pop()
+        pre.append(j)
+        stack.extend(children[j][::-1])
+    order = np.array(pre, dtype=np.int64)
+    order.setflags(write=False)
+    if np.array_equal(order, np.arange(nj)):
+        return [order[j : j + int(size[j])] for j in range(nj)]
+    pos = np.empty(nj, dtype=np.int64)
+    pos[order] = np.arange(nj)
+    out = []
+    for j in range(nj):
+        s = np.sort(order[pos[j] : pos[j] + size[j]])
+        s.setflags(write=False)
+        out.append(s)
+    return out
