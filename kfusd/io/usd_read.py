@@ -8,6 +8,7 @@ divided by its ``timeCodesPerSecond``.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import re
 import tempfile
@@ -238,7 +239,8 @@ def outside_allowed() -> bool:
 
 def _layer_assets(layer: Sdf.Layer) -> list[tuple[str, str]]:
     """(kind, asset path) of every layer ``layer`` may make USD open: sublayers, references and payloads in every
-    variant, and value-clip layers (template clips are checked after reading, see :func:`check_used_layers`)."""
+    variant, value-clip layers, and template value clips (kind ``template value clip (N clips)``, the asset
+    path the template with its ``#`` signs: :func:`template_clip_files` finds the files)."""
     out = [("sublayer", p) for p in layer.subLayerPaths]
     arcs = set(layer.GetCompositionAssetDependencies()) - set(layer.subLayerPaths)
     out += [("reference or payload", p) for p in sorted(arcs)]
@@ -254,9 +256,52 @@ def _layer_assets(layer: Sdf.Layer) -> list[tuple[str, str]]:
                 continue
             paths = list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]
             out.extend(("value clip", str(getattr(a, "path", a))) for a in paths if a)
+            template = clip_set.get("templateAssetPath")
+            if template:
+                out.append((f"template value clip ({template_clip_count(clip_set)} clips)", str(template)))
 
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return [(k, a) for k, a in out if a]
+
+
+MAX_TEMPLATE_CLIPS = 100_000
+"""Most layers one template value clip set may name (``templateStartTime..templateEndTime`` by
+``templateStride``): usd-core builds that many clip paths (and opens each)."""
+
+_TEMPLATE_HASHES = re.compile(r"#+(?:\.#+)?")
+
+
+def template_clip_count(clip_set: dict) -> int:
+    """How many clips a template clip set names (USD: start to end by stride); -1 when the numbers make no
+    sense (not finite, stride not positive), which usd-core rejects itself."""
+    try:
+        start = float(clip_set.get("templateStartTime", 0.0))
+        end = float(clip_set.get("templateEndTime", 0.0))
+        stride = float(clip_set.get("templateStride", 0.0))
+    except (TypeError, ValueError):
+        return -1
+    if not (math.isfinite(start) and math.isfinite(end) and math.isfinite(stride)) or stride <= 0 or end < start:
+        return -1
+    return int((end - start) // stride) + 1
+
+
+def template_clip_files(template_file: str) -> list[str]:
+    """Every existing entry of the template's folder whose name the template (``clip.###.usda``, ``c.##.###.usd``)
+    matches, the ``#`` runs read as digits (with an optional sign): a superset of what usd-core may open from
+    it, found without formatting times the way USD does. Sorted."""
+    folder, name = os.path.split(template_file)
+    runs = list(_TEMPLATE_HASHES.finditer(name))
+    if not runs:
+        return []
+    run = runs[-1]
+    pattern = re.compile(
+        re.escape(name[: run.start()]) + r"-?\d+(?:\.\d+)?" + re.escape(name[run.end() :]) + r"\Z", re.IGNORECASE
+    )
+    try:
+        entries = os.listdir(folder or ".")
+    except OSError:
+        return []  # USD reports the missing clips itself
+    return sorted(os.path.join(folder, e) for e in entries if pattern.match(e))
 
 
 def _check_layer_file(source: Path, file: str, where: str, root_dir: str, allow_outside: bool) -> None:
@@ -284,6 +329,25 @@ def _check_layer_file(source: Path, file: str, where: str, root_dir: str, allow_
         raise InputError(source, f"{where}: {e.problem}") from None
     if file.lower().endswith(".usdz"):
         check_package(source, file, where)
+
+
+def _template_layers(
+    source: Path, layer: Sdf.Layer, kind: str, template: str, where: str, root_dir: str, allow_outside: bool
+) -> list[str]:
+    """The files a template value clip set of ``layer`` may make usd-core open, each checked like any layer
+    (:func:`_check_layer_file`); InputError for more than :data:`MAX_TEMPLATE_CLIPS` clips."""
+    count = int(kind.rsplit("(", 1)[1].split()[0])
+    if count > MAX_TEMPLATE_CLIPS:
+        raise InputError(source, f"{where} names {count} clips; kfusd reads at most {MAX_TEMPLATE_CLIPS}")
+    anchored = Sdf.ComputeAssetPathRelativeToLayer(layer, template)
+    if not anchored or Ar.IsPackageRelativePath(anchored) or "://" in anchored:
+        return []  # inside a usdz (checked with its package) or a resolver URI USD handles itself
+    files = template_clip_files(anchored)
+    if len(files) > MAX_TEMPLATE_CLIPS:
+        raise InputError(source, f"{where}: {len(files)} files match; kfusd reads at most {MAX_TEMPLATE_CLIPS}")
+    for file in files:
+        _check_layer_file(source, file, f"{where[:-1]}, {os.path.basename(file)})", root_dir, allow_outside)
+    return files
 
 
 def preflight_layers(source: Path, allow_outside: bool) -> list[Sdf.Layer]:
@@ -315,6 +379,9 @@ def preflight_layers(source: Path, allow_outside: bool) -> list[Sdf.Layer]:
             where = f"{kind} @{asset[:200]}@ (in {Path(layer.realPath or layer.identifier).name})"
             if asset.startswith("`"):
                 raise InputError(source, f"{where} is a variable expression; kfusd cannot check where it leads")
+            if kind.startswith("template value clip"):
+                todo.extend(_template_layers(source, layer, kind, asset, where, root_dir, allow_outside))
+                continue
             child = Sdf.ComputeAssetPathRelativeToLayer(layer, asset)
             if not child or child in seen:
                 continue
