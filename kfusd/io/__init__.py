@@ -57,8 +57,11 @@ def format_of(path: str | Path) -> str:
     raise InputError(path, f"unsupported file type {suffix or '(none)'!r}: kfusd reads {', '.join(SUPPORTED_SUFFIXES)}")
 
 
-def open_document(path: str | Path, *, bvh_units: float | str = "auto") -> Document:
-    """Open an animation file with the adapter for its extension. Raises InputError on anything unreadable."""
+def open_document(path: str | Path, *, bvh_units: float | str = "auto", allow_outside: bool | None = None) -> Document:
+    """Open an animation file with the adapter for its extension. Raises InputError on anything unreadable.
+
+    ``allow_outside``: let a USD input use layers outside its folder tree (default None: the environment
+    variable ``KFUSD_ALLOW_OUTSIDE=1``, else refused); glTF buffers are always confined."""
     path = Path(path)
     fmt = format_of(path)
     try:
@@ -73,7 +76,7 @@ def open_document(path: str | Path, *, bvh_units: float | str = "auto") -> Docum
     if fmt == "usd":
         from kfusd.io.usd import UsdDocument
 
-        return UsdDocument.open(path)
+        return UsdDocument.open(path, allow_outside=allow_outside)
     if fmt == "gltf":
         from kfusd.io.gltf import GltfDocument
 

@@ -126,10 +126,11 @@ class UsdDocument:
         return files
 
     @classmethod
-    def open(cls, path: str | Path) -> UsdDocument:
-        """Open a .usda/.usdc/.usd/.usdz file (all payloads loaded); InputError on bad input."""
+    def open(cls, path: str | Path, *, allow_outside: bool | None = None) -> UsdDocument:
+        """Open a .usda/.usdc/.usd/.usdz file (all payloads loaded); InputError on bad input. ``allow_outside``:
+        let it use layers outside its folder tree (default None: ``KFUSD_ALLOW_OUTSIDE=1``, else refused)."""
         path = Path(path)
-        stage, notes = open_stage(path)
+        stage, notes = open_stage(path, allow_outside=allow_outside)
         return cls(stage, path, notes)
 
     @classmethod
@@ -207,6 +208,6 @@ def _write_error(dest: Path, exc: BaseException) -> Exception:
     return InputError(dest, f"USD failed while writing: {message}")
 
 
-def open_usd(path: str | Path) -> UsdDocument:
+def open_usd(path: str | Path, *, allow_outside: bool | None = None) -> UsdDocument:
     """Shorthand for :meth:`UsdDocument.open`."""
-    return UsdDocument.open(path)
+    return UsdDocument.open(path, allow_outside=allow_outside)
