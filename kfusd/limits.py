@@ -46,6 +46,16 @@ CMU clips of the corpus (the text, its lines, one Python float per value, the fl
 JSON_MEMORY_PER_BYTE = 12
 """Peak memory of :func:`json.loads` per byte of JSON (dicts, lists, floats, strings), rounded up."""
 
+JOINT_PATH_CHARS_PER_BYTE = 128
+"""Most characters the joints' full paths (``Hips/Spine/.../Hand``: how UsdSkel names every joint, in the
+Skeleton's and the SkelAnimation's ``joints``) may add up to per byte of a BVH file, plus
+:data:`JOINT_PATH_CHARS_FREE`. The sum grows with the square of a chain's depth: a 1.6 MB BVH holding a
+10,000-deep chain made 300 million characters per array, a 587 MB usda and a 1.9 GB peak; a 5,000-deep chain
+(1 MB) stays under it."""
+
+JOINT_PATH_CHARS_FREE = 16 * 2**20
+"""Joint path characters any file may use whatever its size (16 Mi)."""
+
 _UNITS = {"": 1, "b": 1, "k": 1000, "kb": 1000, "kib": 1024, "m": 1000**2, "mb": 1000**2, "mib": MiB}
 _UNITS |= {"g": 1000**3, "gb": 1000**3, "gib": GiB, "t": 1000**4, "tb": 1000**4, "tib": 1024**4}
 

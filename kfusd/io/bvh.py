@@ -231,7 +231,7 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     limits.check_memory(path, size * limits.BVH_MEMORY_PER_BYTE, f"reading this {limits.format_bytes(size)} BVH")
     raw = limits.read_regular_file(path)
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark (Windows editors write one) is not content
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
     if "\x00" in text:
@@ -245,6 +245,7 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
         seen.add(node.name)
     if nchan == 0:
         raise InputError(path, "HIERARCHY declares no channels")
+    _check_joint_paths(path, nodes, size)
     data, dt = _parse_motion(src, nchan)
     frames = data.shape[0]
     times = np.arange(frames, dtype=np.float64) * dt
@@ -307,6 +308,30 @@ def _rest_world_positions(skeleton: Skeleton) -> np.ndarray:
     for i, j in enumerate(skeleton.joints):
         pos[i] = j.translation + (pos[j.parent] if j.parent >= 0 else 0.0)
     return pos
+
+
+def _check_joint_paths(path: Path, nodes: list, size: int) -> None:
+    """InputError when the joints' full paths (UsdSkel's joint names, which a USD output writes twice) add up to
+    more than :data:`kfusd.limits.JOINT_PATH_CHARS_PER_BYTE` per byte of the file (plus
+    :data:`~kfusd.limits.JOINT_PATH_CHARS_FREE`): quadratic in a chain's depth, so a small file could make a
+    huge output. Linear; before the motion is parsed."""
+    length = [0] * len(nodes)
+    total = 0
+    for j, node in enumerate(nodes):
+        length[j] = len(node.name) + (length[node.parent] + 1 if node.parent >= 0 else 0)
+        total += length[j]
+    allowed = limits.JOINT_PATH_CHARS_PER_BYTE * size + limits.JOINT_PATH_CHARS_FREE
+    if total > allowed:
+        depth = [0] * len(nodes)
+        for j, node in enumerate(nodes):
+            depth[j] = depth[node.parent] + 1 if node.parent >= 0 else 1
+        raise InputError(
+            path,
+            f"the joints' full paths (how USD names joints) add up to {total} characters, more than "
+            f"{limits.JOINT_PATH_CHARS_PER_BYTE} per byte of this file ({allowed}): the hierarchy is "
+            f"{max(depth)} joints deep",
+        )
+    limits.check_memory(path, 8 * total, "the joints' full paths of this BVH")
 
 
 class BvhDocument:

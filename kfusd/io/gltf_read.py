@@ -425,6 +425,7 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
         label = f"animation {a}" + (f" ({anim['name']})" if isinstance(anim.get("name"), str) else "")
         tracks: list[Track] = []
         seen_targets: set[tuple[int, str]] = set()
+        twice: list[tuple[int, int, str]] = []  # (channel, node, path) of targets an earlier channel animates
         for c, channel in enumerate(channels):
             if not isinstance(channel, dict):
                 raise InputError(path, f"{label} channel {c} is not an object")
@@ -447,7 +448,7 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
                 raise InputError(path, f"{label} channel {c}: target node {node_index!r} out of range")
             kind = _PATH_KIND[target_path]
             if (node_index, target_path) in seen_targets:
-                notes.append(f"{label} channel {c}: node {node_index} {target_path} is animated twice")
+                twice.append((c, node_index, target_path))
             seen_targets.add((node_index, target_path))
             if kind == Kind.WEIGHTS:
                 targets = morph_target_count(path, doc, node_index)
@@ -480,6 +481,10 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
             sources[(clip_name, track_id)] = ChannelSource(
                 a, c, s, kind, interp, storage, components, times, raw, decoded, "sparse" in output
             )
+        if twice:  # one note, however many (a crafted file: 200k channels on one node made 200k warnings)
+            c, n, what = twice[0]
+            more = f"; {len(twice) - 1} more channel(s) of it repeat a target" if len(twice) > 1 else ""
+            notes.append(f"{label} channel {c}: node {n} {what} is animated twice (glTF forbids it){more}")
         clips.append(Clip(clip_name, skeleton, tracks, prior=read_prior(anim, label, notes)))
     animations = Animations(clips, source=str(path), format="gltf", notes=notes)
     return animations, sources
