@@ -116,13 +116,13 @@ def clip_world_positions(clip: Clip, t: np.ndarray) -> np.ndarray:
     return world_positions(clip.skeleton.parents, *local_pose(clip, t))
 
 
-def subtrees(parents: np.ndarray) -> list[np.ndarray]:
-    """Each joint's subtree (itself and every descendant), sorted joint indices (int64), read only.
+def subtree_runs(parents: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every joint's subtree (itself and every descendant, sorted) as a run of one array: subtree k is
+    ``members[start[k] : start[k] + size[k]]`` (int64 arrays, read only).
 
     Linear in joints for a depth-first joint order (glTF readers, BVH, USD's path order: the usual case): each
-    subtree is then a contiguous run, returned as a view of one shared ``arange`` (a 5,000-deep chain's
-    subtrees hold 12.5 million indices; as views they cost nothing). Other orders get sorted copies of their
-    runs in the depth-first order (children in index order)."""
+    subtree is then a contiguous run of ``members = arange(J)`` (a 5,000-deep chain's subtrees hold 12.5 million
+    indices; as runs of one array they cost nothing). Other orders get their sorted subtrees concatenated."""
     from kfusd.kinematics_kernels import subtree_sizes
 
     parents = np.ascontiguousarray(parents, dtype=np.int64)
@@ -139,14 +139,21 @@ def subtrees(parents: np.ndarray) -> list[np.ndarray]:
         pre.append(j)
         stack.extend(children[j][::-1])
     order = np.array(pre, dtype=np.int64)
-    order.setflags(write=False)
     if np.array_equal(order, np.arange(nj)):
-        return [order[j : j + int(size[j])] for j in range(nj)]
-    pos = np.empty(nj, dtype=np.int64)
-    pos[order] = np.arange(nj)
-    out = []
-    for j in range(nj):
-        s = np.sort(order[pos[j] : pos[j] + size[j]])
-        s.setflags(write=False)
-        out.append(s)
-    return out
+        members, start = order, order.copy()
+    else:
+        pos = np.empty(nj, dtype=np.int64)
+        pos[order] = np.arange(nj)
+        runs = [np.sort(order[pos[j] : pos[j] + size[j]]) for j in range(nj)]
+        members = np.concatenate(runs) if runs else np.zeros(0, dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64) if nj else np.zeros(0, np.int64)
+    for a in (members, start, size):
+        a.setflags(write=False)
+    return members, start, size
+
+
+def subtrees(parents: np.ndarray) -> list[np.ndarray]:
+    """Each joint's subtree (itself and every descendant), sorted joint indices (int64), read only: views of
+    :func:`subtree_runs`' one array (a deep chain's subtrees cost nothing)."""
+    members, start, size = subtree_runs(parents)
+    return [members[int(a) : int(a) + int(n)] for a, n in zip(start.tolist(), size.tolist(), strict=True)]

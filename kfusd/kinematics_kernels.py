@@ -22,8 +22,12 @@ def compose_affine(parents: np.ndarray, L: np.ndarray, Tj: np.ndarray, WL: np.nd
     convention: world = parent_world @ local."""
     nj = parents.shape[0]
     m = Tj.shape[2]
+    if L.shape[2] != nj or L.shape[3] != m or Tj.shape[0] != nj or WL.shape[0] != nj or WT.shape[0] != nj:
+        raise ValueError("compose_affine: arrays of different joint or time counts")
     for j in range(nj):
         p = parents[j]
+        if p >= j:
+            raise ValueError("compose_affine: a parent does not precede its child")
         if p < 0:
             for a in range(3):
                 for c in range(3):
@@ -53,8 +57,12 @@ def compose_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray, Q: np.ndarr
     and unit R (J,4,m): quaternion composition ``Q_j = Q_p R_j``, ``X_j = X_p + Q_p T_j``."""
     nj = parents.shape[0]
     m = T.shape[2]
+    if T.shape[0] != nj or R.shape[0] != nj or R.shape[2] != m or Q.shape[0] != nj or X.shape[0] != nj:
+        raise ValueError("compose_rigid: arrays of different joint or time counts")
     for j in range(nj):
         p = parents[j]
+        if p >= j:
+            raise ValueError("compose_rigid: a parent does not precede its child")
         if p < 0:
             for t in range(m):
                 for c in range(4):
@@ -88,3 +96,92 @@ def subtree_sizes(parents: np.ndarray) -> np.ndarray:
         if p >= 0:
             size[p] += size[j]
     return size
+
+
+@njit(cache=True)
+def subtree_pair_reach(
+    members: np.ndarray,
+    start: np.ndarray,
+    size: np.ndarray,
+    offset: np.ndarray,
+    pts: np.ndarray,
+    X: np.ndarray,
+    wts: np.ndarray,
+    meters_per_unit: float,
+    out: np.ndarray,
+) -> None:
+    """For each joint k and each joint j of its subtree (``members[start[k] : start[k] + size[k]]``): the largest
+    weighted distance of a point of j from joint k over the times, in metres, maxed into
+    ``out[offset[k] + i]`` (i: j's place in the subtree). ``pts`` (J,P,3,m) the world points of each joint,
+    ``X`` (J,3,m) the joint positions, ``wts`` (J,P) the point weights. The arithmetic of
+    ``kfusd.metric.ErrorMeter.pair_reach_m`` (sum of the three squared differences in order, max over time,
+    root, weight, max over points with 0 as the floor), in one pass: no (subtree, P, 3, m) temporaries."""
+    nj = start.shape[0]
+    npts = pts.shape[1]
+    m = pts.shape[3]
+    _check_runs(members, start, size, offset, out.shape[0], pts.shape[0])
+    if X.shape[0] != nj or X.shape[2] != m or wts.shape[0] != nj or wts.shape[1] != npts or pts.shape[0] != nj:
+        raise ValueError("subtree_pair_reach: arrays of different joint, point or time counts")
+    for k in range(nj):
+        for i in range(size[k]):
+            j = members[start[k] + i]
+            far = 0.0
+            for p in range(npts):
+                best = -np.inf
+                for t in range(m):
+                    dx = pts[j, p, 0, t] - X[k, 0, t]
+                    dy = pts[j, p, 1, t] - X[k, 1, t]
+                    dz = pts[j, p, 2, t] - X[k, 2, t]
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 > best:
+                        best = d2
+                d = np.sqrt(best) * wts[j, p]
+                if d > far:
+                    far = d
+            far = far * meters_per_unit
+            if far > out[offset[k] + i]:
+                out[offset[k] + i] = far
+
+
+@njit(cache=True)
+def ancestor_bound(
+    members: np.ndarray,
+    start: np.ndarray,
+    size: np.ndarray,
+    offset: np.ndarray,
+    pair: np.ndarray,
+    chord: np.ndarray,
+    shift: np.ndarray,
+    bound: np.ndarray,
+) -> None:
+    """``bound[j, t] += pair[offset[k] + i] * chord[k, t] + shift[k, t]`` for every joint k (in index order) and
+    the i-th joint j of its subtree: the chain bound of ``kfusd.metric.ErrorMeter.screen`` summed over each
+    joint's ancestors, in the order and with the rounding of its numpy loop."""
+    nj = start.shape[0]
+    m = bound.shape[1]
+    _check_runs(members, start, size, offset, pair.shape[0], bound.shape[0])
+    if chord.shape[0] != nj or shift.shape[0] != nj or chord.shape[1] != m or shift.shape[1] != m:
+        raise ValueError("ancestor_bound: arrays of different joint or time counts")
+    for k in range(nj):
+        for i in range(size[k]):
+            j = members[start[k] + i]
+            v = pair[offset[k] + i]
+            for t in range(m):
+                bound[j, t] += v * chord[k, t] + shift[k, t]
+
+
+@njit(cache=True)
+def _check_runs(
+    members: np.ndarray, start: np.ndarray, size: np.ndarray, offset: np.ndarray, n_out: int, n_joints: int
+) -> None:
+    """ValueError unless every run and output slot lies inside its array (numba does not check indices)."""
+    if size.shape[0] != start.shape[0] or offset.shape[0] != start.shape[0] or start.shape[0] != n_joints:
+        raise ValueError("subtree runs: start, size and offset differ in length from the joints")
+    for k in range(start.shape[0]):
+        if start[k] < 0 or size[k] < 0 or start[k] + size[k] > members.shape[0]:
+            raise ValueError("subtree runs: a run lies outside members")
+        if offset[k] < 0 or offset[k] + size[k] > n_out:
+            raise ValueError("subtree runs: an output slot lies outside the output")
+    for i in range(members.shape[0]):
+        if members[i] < 0 or members[i] >= n_joints:
+            raise ValueError("subtree runs: a member is not a joint index")

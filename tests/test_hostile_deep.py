@@ -205,3 +205,38 @@ def test_a_deep_chain_compresses_at_the_cli_within_its_bound(tmp_path, fmt: str)
     X1 = _reference_world_transforms(b.skeleton.parents, *local_pose(b, t))[1]
     worst = float(np.max(np.linalg.norm(X1 - X0, axis=-1))) * a.skeleton.error_meters_per_unit
     assert worst <= 2e-3 * (1 + 1e-6)
+
+
+@pytest.mark.parametrize(("shape", "seed"), RIGS[::2])
+def test_the_subtree_kernels_give_the_metrics_numpy_loops_results_bit_for_bit(shape: str, seed: int) -> None:
+    """``subtree_pair_reach`` and ``ancestor_bound`` (offered to ``kfusd.metric``, whose per-subtree numpy loops
+    are quadratic in a chain's depth with a large constant) against those loops, copied from metric.py."""
+    from kfusd.kinematics import subtree_runs
+    from kfusd.kinematics_kernels import ancestor_bound, subtree_pair_reach
+
+    rng = np.random.default_rng(100 + seed)
+    n, m, npts = int(rng.integers(1, 60)), int(rng.integers(1, 6)), int(rng.integers(1, 5))
+    parents = _random_parents(rng, n, shape)
+    X, A = rng.normal(size=(n, 3, m)), rng.normal(size=(3, n, 3, m))
+    pts_local, wts = rng.normal(size=(n, npts, 3)), rng.uniform(0.0, 1.0, size=(n, npts))
+    pts = np.repeat(X[:, None], npts, axis=1)
+    for k in range(3):
+        pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
+    subs = subtrees(parents)
+    want = [np.zeros(len(s)) for s in subs]
+    for k, sub in enumerate(subs):
+        rel = pts[sub] - X[k, None, None]
+        dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[sub]
+        want[k] = np.maximum(want[k], np.max(dist, axis=1, initial=0.0) * 0.01)
+    members, start, size = subtree_runs(parents)
+    offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+    got = np.zeros(int(size.sum()))
+    subtree_pair_reach(members, start, size, offset, pts, X, wts, 0.01, got)
+    assert np.array_equal(got, np.concatenate(want))
+    chord, shift = rng.uniform(0, 0.1, size=(n, m)), rng.uniform(0, 0.01, size=(n, m))
+    bound_want = np.zeros((n, m))
+    for k, sub in enumerate(subs):
+        bound_want[sub] += want[k][:, None] * chord[k] + shift[k]
+    bound_got = np.zeros((n, m))
+    ancestor_bound(members, start, size, offset, got, chord, shift, bound_got)
+    assert np.array_equal(bound_got, bound_want)
