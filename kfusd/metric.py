@@ -163,6 +163,11 @@ def track_error(kind: Kind, a: np.ndarray, b: np.ndarray, meters_per_unit: float
     return np.max(np.abs(a - b), axis=-1) if a.shape[-1] else np.zeros(a.shape[0])
 
 
+def _scales(track: Track) -> bool:
+    """True when ``track`` is a scale track with a key other than exactly (1, 1, 1)."""
+    return track.kind == Kind.SCALE and not bool(np.all(track.values == 1.0))
+
+
 def _local_arrays(
     clip: Clip, values: dict[str, np.ndarray], m: int, rigid: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -266,7 +271,10 @@ class ErrorMeter:
         self.meters_per_unit = float(skel.error_meters_per_unit)
         self._virtual_units = self.virtual_distance_m / self.meters_per_unit
         _, _, rest_s = skel.rest_pose()
-        self.rigid = bool(np.all(rest_s == 1.0)) and not any(t.kind == Kind.SCALE for t in original.tracks)
+        self.rigid = bool(np.all(rest_s == 1.0)) and not any(_scales(t) for t in original.tracks)
+        """No joint is ever scaled: unit rest scales and every scale track 1 at every key (a constant unit
+        scale track, as most exporters write one, is not a scaled rig). Quaternion kinematics and the
+        chain bound of :meth:`screen` then apply."""
         self._values = {t.id: evaluate(t, self.times) for t in original.tracks}
         self._world: list[tuple[np.ndarray, np.ndarray]] = []
         self._pair_reach: list[np.ndarray] | None = None
@@ -365,6 +373,8 @@ class ErrorMeter:
         ``deviations``: their :meth:`deviation` where known already."""
         if not self.rigid or not len(self.times) or not len(self.parents):
             return None
+        if any(_scales(t) for t in reduced.tracks):  # the original is rigid, this version is not
+            return None
         if np.any(self._padded[1] > 1.0):  # the chain bound's shift term assumes point weights <= 1
             return None
         nj, m = len(self.parents), len(self.times)
@@ -435,7 +445,8 @@ class ErrorMeter:
             return worst, origin
         if values is None:
             values = self.values(reduced, already_stored=already_stored)
-        T, R, S = _local_arrays(reduced, values, m, self.rigid)
+        rigid = self.rigid and not any(_scales(t) for t in reduced.tracks)
+        T, R, S = _local_arrays(reduced, values, m, rigid)
         for sl, (X0, A0) in zip(self._chunks(), self._world, strict=True):
             w, o = _point_distances(
                 self.parents,

@@ -48,26 +48,3 @@ def test_fast_reach_equals_the_exact_reference(seed: int, n: int, interpolation:
         exact = reach.exact_reach(group, levels, max_span)
         assert fast.dtype == exact.dtype
         np.testing.assert_array_equal(fast, exact)
-
-
-def test_reach_kernel_is_swappable() -> None:
-    """compute_reach runs whatever REACH_KERNEL holds (the seam a compiled kernel plugs into)."""
-    clip = _clip(1, 12, Interpolation.LINEAR)
-    group = prepare_groups(
-        clip, {"r": Tolerance(0.01), "t": Tolerance(0.02), "w": Tolerance(0.01)}, clip.sample_times()
-    )[0]
-    levels = multiplier_grid(-8, 8)
-    calls = []
-
-    def exact_kernel(groups, lv, max_span, start=None):  # noqa: ANN001, ANN202 - a kernel of the seam's signature
-        calls.append(len(groups))
-        return np.stack([reach.exact_reach(g, lv, max_span) for g in groups])
-
-    saved = reach.REACH_KERNEL
-    reach.REACH_KERNEL = exact_kernel
-    try:
-        got = reach.compute_reach([group], levels)
-    finally:
-        reach.REACH_KERNEL = saved
-    assert calls == [1]
-    np.testing.assert_array_equal(got[0], reach.numpy_reach([group], levels)[0])

@@ -1,24 +1,26 @@
-"""The reach scan, behind one seam: for each start key and each multiplier level, how far a group can jump.
+"""The reach scan: for each start key and each multiplier level, how far a group can jump.
 
 The *prefix reach* of key i at level m is the largest span d such that every edge (i, i+1..i+d) costs <= m
-(:mod:`kfusd.reduce.edges`). :func:`compute_reach` is the scan the planner calls; today's implementation is
-:func:`numpy_reach` (spans d = 2, 3, ... vectorized over every (group, start) pair still alive; a pair dies
-when its running cost exceeds the top level, or at ``max_span``; spans above :data:`DENSE_SPAN` are probed at
-~12% steps on :data:`PROBE_SAMPLES` interior samples and re-verified when used). :func:`exact_reach` is the
-reference: the same definition from every edge's exact cost, for small groups (tests). A compiled kernel (the
-speed issue) replaces :data:`REACH_KERNEL` and must give :func:`exact_reach`'s answer wherever every span is
-tested densely (``n - 1 <= DENSE_SPAN``).
+(:mod:`kfusd.reduce.edges`). :func:`compute_reach` is the scan the planner calls, compiled
+(:func:`kfusd.reduce.kernels.reach_scan`): per (group, start key) spans d = 2, 3, ... DENSE_SPAN, then ~12%
+steps up to ``max_span`` probed on :data:`PROBE_SAMPLES` interior samples (re-verified when used); a pair stops
+at its first edge above its highest live level, an edge at its first sample that puts it there.
+:func:`exact_reach` is the reference: the same definition from every edge's exact cost, for small groups
+(tests); the scan gives its answer wherever every span is tested densely (``n - 1 <= DENSE_SPAN``).
 
-Cost is about (keys x mean reach^2 x members), linear in frames for a given tolerance.
+Cost per start key is bounded (at most DENSE_SPAN^2 / 2 + PROBE_SAMPLES x ~30 samples per member), so linear in
+frames whatever the span lengths.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-from kfusd.reduce.edges import _pair_costs, _stacks, edge_costs
+from kfusd.model import Interpolation, Kind
+from kfusd.reduce import kernels
+from kfusd.reduce.edges import _MAX_TRAVEL, MIN_SEGMENT_DOT, edge_costs
 from kfusd.reduce.groups import Group
 
 DEFAULT_MAX_SPAN = 1024
@@ -42,107 +44,157 @@ def _spans_to_test(n: int, max_span: int) -> list[int]:
     return spans
 
 
-def numpy_reach(
-    groups: list[Group], levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN, start: np.ndarray | None = None
-) -> np.ndarray:
-    """Prefix reach spans (G, L, N) for groups sharing one grid: ``reach[g, l, i]`` is the largest tested d
-    such that every tested edge (i, i+1..i+d) of group g costs <= ``levels[l]`` (>= 1; 0 for the last key).
-    Spans above DENSE_SPAN are tested at ~12% steps, each on PROBE_SAMPLES of its interior (see :func:`select_keys`).
-
-    Levels at or above a group's constant cost are not computed (the group collapses there).
-
-    ``start`` (G, N): resume from an earlier call, whose reach at its highest level (below every level asked
-    now) was ``start``. Every edge up to ``start[g, i]`` then costs less than any level asked, so only longer
-    spans are tested: extending the levels costs only the new work.
-    """
-    levels = np.asarray(levels, dtype=np.float64)
-    G, L = len(groups), len(levels)
-    n = groups[0].n
-    times, check_times, cok = groups[0].times, groups[0].check_times, groups[0].check_of_key
-    dtype = np.int16 if max_span < 32767 else np.int32
-    # Each pair's span is a non-decreasing step function of the level. Only the last level of each step is
-    # written; a reverse cumulative minimum over levels fills the rest at the end.
-    unset = np.iinfo(dtype).max
-    reach = np.full((G, L, n), unset, dtype=dtype)
-    reach[:, :, n - 1] = 0
-    reach[:, :, n - 2] = 1
-    if n <= 2:
-        return reach
-    stacks = _stacks(groups)
-    live_levels = np.array([int(np.searchsorted(levels, g.const_cost, side="left")) for g in groups])
-    gg, ii = np.meshgrid(np.arange(G), np.arange(n - 2), indexing="ij")
-    gg, ii = gg.ravel(), ii.ravel()
-    keep = live_levels[gg] > 0
-    gg, ii = gg[keep], ii[keep]
-    lo = np.zeros(len(gg), dtype=np.int64)  # lowest level still alive
-    run = np.zeros(len(gg))  # running max cost over the spans tested so far
-    known = np.zeros(len(gg), dtype=np.int64) if start is None else np.asarray(start, dtype=np.int64)[gg, ii]
-    skip = None
-    if all(g.skip_cost is not None for g in groups):
-        skip = np.stack([g.skip_cost for g in groups])
-
-    def fill(g: np.ndarray, i: np.ndarray, lo_: np.ndarray, hi_: np.ndarray, span: np.ndarray | int) -> None:
-        """reach[g, lo:hi, i] = span for each pair (written at hi - 1; see above)."""
-        sel = hi_ > lo_
-        span = np.broadcast_to(np.asarray(span), g.shape)
-        reach[g[sel], hi_[sel] - 1, i[sel]] = span[sel]
-
-    prev = 1
-    for d in _spans_to_test(n, max_span):
-        if not len(gg):
-            break
-        at_end = ii + d > n - 1
-        if at_end.any():  # these reached the last key with an earlier span: alive levels keep it
-            fill(gg[at_end], ii[at_end], lo[at_end], live_levels[gg[at_end]], n - 1 - ii[at_end])
-            keep_ = ~at_end
-            gg, ii, lo, run, known = gg[keep_], ii[keep_], lo[keep_], run[keep_], known[keep_]
-            if not len(gg):
-                break
-        test = known < d  # edges up to `known` passed every level asked in an earlier call
-        if d == 2 and skip is not None:  # measured already by free_runs where the view kept the group's keys
-            measured = test & ~np.isnan(skip[gg, ii])
-            run[measured] = np.maximum(run[measured], skip[gg[measured], ii[measured]])
-            test &= ~measured
-        probe = PROBE_SAMPLES if d > DENSE_SPAN else None  # long spans are probed, and re-verified when used
-        if test.all():
-            run = np.maximum(run, _pair_costs(stacks, gg, ii, ii + d, times, check_times, cok, probe))
-        elif test.any():
-            costs = _pair_costs(stacks, gg[test], ii[test], ii[test] + d, times, check_times, cok, probe)
-            run[test] = np.maximum(run[test], costs)
-        new_lo = np.minimum(np.searchsorted(levels, run, side="left"), live_levels[gg])
-        died = new_lo > lo
-        if died.any():  # levels [lo, new_lo) stop at the previous span tested
-            fill(gg[died], ii[died], lo[died], new_lo[died], prev)
-        lo = new_lo
-        alive = lo < live_levels[gg]
-        gg, ii, lo, run, known = gg[alive], ii[alive], lo[alive], run[alive], known[alive]
-        prev = d
-    if len(gg):  # still alive at the longest span tested
-        fill(gg, ii, lo, live_levels[gg], np.minimum(prev, n - 1 - ii))
-    reach = np.minimum.accumulate(reach[:, ::-1], axis=1)[:, ::-1]
-    return np.ascontiguousarray(reach)
+_KIND_CODE = {Kind.ROTATION: kernels.ROTATION, Kind.TRANSLATION: kernels.TRANSLATION, Kind.SCALE: kernels.SCALE}
+_INTERP_CODE = {
+    Interpolation.LINEAR: kernels.LINEAR,
+    Interpolation.STEP: kernels.STEP,
+    Interpolation.CUBICSPLINE: kernels.CUBICSPLINE,
+}
 
 
-ReachKernel = Callable[..., np.ndarray]
-"""``(groups, levels, max_span=..., start=None) -> reach (G, L, N)``: the signature of a reach scan."""
+@dataclass
+class PackedMembers:
+    """The members of groups sharing one grid, flattened for :func:`kfusd.reduce.kernels.reach_scan`: group g's
+    members are ``member_start[g]:member_start[g + 1]``; per member its codes, component count, and offsets
+    into the flat float64 arrays (stored keys and tangents N x C, original at the check times Mc x C,
+    cumulative turn Mc; -1: none)."""
 
-REACH_KERNEL: ReachKernel = numpy_reach
-"""The reach scan :func:`compute_reach` runs (a compiled kernel may take its place; see the module docstring)."""
+    member_start: np.ndarray
+    kinds: np.ndarray
+    interps: np.ndarray
+    ncomps: np.ndarray
+    s_offs: np.ndarray
+    t_offs: np.ndarray
+    tv_offs: np.ndarray
+    bases: np.ndarray
+    scaleds: np.ndarray
+    caps: np.ndarray
+    stored: np.ndarray
+    tin: np.ndarray
+    tout: np.ndarray
+    target: np.ndarray
+    travel: np.ndarray
+
+
+def pack_members(groups: list[Group]) -> PackedMembers:
+    """Flatten the members of ``groups`` (one grid) for the kernel (copies their key and target arrays once)."""
+    members = [m for g in groups for m in g.members]
+    count = np.array([len(g.members) for g in groups], dtype=np.int64)
+    stored_parts, tin_parts, tout_parts, target_parts, travel_parts = [], [], [], [], []
+    s_offs, t_offs, tv_offs = [], [], []
+    s_at = t_at = tv_at = 0
+    cubic = any(m.interpolation == Interpolation.CUBICSPLINE for m in members)
+    for m in members:
+        s_offs.append(s_at)
+        stored_parts.append(m.stored.ravel())
+        if cubic:
+            zeros = np.zeros(m.stored.size)
+            tin_parts.append(zeros if m.in_tangents is None else m.in_tangents.ravel())
+            tout_parts.append(zeros if m.out_tangents is None else m.out_tangents.ravel())
+        s_at += m.stored.size
+        t_offs.append(t_at)
+        target_parts.append(m.target.ravel())
+        t_at += m.target.size
+        if m.travel is None:
+            tv_offs.append(-1)
+        else:
+            tv_offs.append(tv_at)
+            travel_parts.append(m.travel)
+            tv_at += len(m.travel)
+
+    def flat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.ascontiguousarray(np.concatenate(parts), dtype=np.float64) if parts else np.zeros(1)
+
+    return PackedMembers(
+        np.concatenate([[0], np.cumsum(count)]).astype(np.int64),
+        np.array([_KIND_CODE.get(m.kind, kernels.WEIGHTS) for m in members], dtype=np.int64),
+        np.array([_INTERP_CODE[m.interpolation] for m in members], dtype=np.int64),
+        np.array([m.stored.shape[1] for m in members], dtype=np.int64),
+        np.array(s_offs, dtype=np.int64),
+        np.array(t_offs, dtype=np.int64),
+        np.array(tv_offs, dtype=np.int64),
+        np.array([m.tolerance.base for m in members], dtype=np.float64),
+        np.array([m.tolerance.scaled for m in members], dtype=np.bool_),
+        np.array([m.tolerance.cap for m in members], dtype=np.float64),
+        flat(stored_parts),
+        flat(tin_parts),
+        flat(tout_parts),
+        flat(target_parts),
+        flat(travel_parts),
+    )
 
 
 def compute_reach(
     groups: list[Group], levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN, start: np.ndarray | None = None
 ) -> np.ndarray:
-    """Prefix reach spans (G, L, N) of groups sharing one grid at each of ``levels`` (ascending), by
-    :data:`REACH_KERNEL`; see :func:`numpy_reach` for the exact contract (``start``: resume)."""
-    return REACH_KERNEL(groups, levels, max_span, start=start)
+    """Prefix reach spans (G, L, N) for groups sharing one grid: ``reach[g, l, i]`` is the largest tested d
+    such that every tested edge (i, i+1..i+d) of group g costs <= ``levels[l]`` (ascending; >= 1; 0 for the
+    last key). Spans above DENSE_SPAN are tested at ~12% steps, each on PROBE_SAMPLES of its interior (see
+    :func:`kfusd.reduce.path.select_keys`). Compiled: :func:`kfusd.reduce.kernels.reach_scan`.
+
+    Levels at or above a group's constant cost are not computed (the group collapses there; left at the
+    dtype's maximum).
+
+    ``start`` (G, N): resume from an earlier call, whose reach at its highest level (below every level asked
+    now) was ``start``. Every edge up to ``start[g, i]`` then costs less than any level asked, so only longer
+    spans are tested: extending the levels costs only the new work.
+    """
+    levels = np.ascontiguousarray(levels, dtype=np.float64)
+    G, L = len(groups), len(levels)
+    n = groups[0].n
+    dtype = np.int16 if max_span < 32767 else np.int32
+    reach = np.full((G, L, n), np.iinfo(dtype).max, dtype=dtype)
+    reach[:, :, n - 1] = 0
+    if n >= 2:
+        reach[:, :, n - 2] = 1
+    if n <= 2:
+        return reach
+    live_levels = np.array([int(np.searchsorted(levels, g.const_cost, side="left")) for g in groups], dtype=np.int64)
+    if not live_levels.any():
+        return reach
+    known = np.zeros((G, n), dtype=np.int64) if start is None else np.ascontiguousarray(start, dtype=np.int64)
+    has_skip = all(g.skip_cost is not None for g in groups)
+    skip = np.stack([g.skip_cost for g in groups]) if has_skip else np.zeros((G, 1))
+    packed = pack_members(groups)
+    kernels.reach_scan(
+        reach,
+        levels,
+        live_levels,
+        np.array(_spans_to_test(n, max_span), dtype=np.int64),
+        DENSE_SPAN,
+        PROBE_SAMPLES,
+        known,
+        np.ascontiguousarray(skip, dtype=np.float64),
+        has_skip,
+        packed.member_start,
+        packed.kinds,
+        packed.interps,
+        packed.ncomps,
+        packed.s_offs,
+        packed.t_offs,
+        packed.tv_offs,
+        packed.bases,
+        packed.scaleds,
+        packed.caps,
+        packed.stored,
+        packed.tin,
+        packed.tout,
+        packed.target,
+        packed.travel,
+        np.ascontiguousarray(groups[0].times, dtype=np.float64),
+        np.ascontiguousarray(groups[0].check_times, dtype=np.float64),
+        np.ascontiguousarray(groups[0].check_of_key, dtype=np.int64),
+        MIN_SEGMENT_DOT,
+        _MAX_TRAVEL,
+    )
+    return reach
 
 
 def exact_reach(group: Group, levels: np.ndarray, max_span: int = DEFAULT_MAX_SPAN) -> np.ndarray:
     """The reference reach (L, N) of one group from the exact cost of every edge (i, j) with j - i <= max_span:
     the largest d such that every edge (i, i+1..i+d) costs <= the level (1 for the second-to-last key, 0 for
     the last; levels at or above the group's constant cost are not defined and left at the dtype's maximum, as
-    :func:`numpy_reach` leaves them). O(N^2) edges: small groups only."""
+    :func:`compute_reach` leaves them). O(N^2) edges: small groups only."""
     levels = np.asarray(levels, dtype=np.float64)
     n = group.n
     dtype = np.int16 if max_span < 32767 else np.int32
