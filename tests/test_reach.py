@@ -48,3 +48,17 @@ def test_fast_reach_equals_the_exact_reference(seed: int, n: int, interpolation:
         exact = reach.exact_reach(group, levels, max_span)
         assert fast.dtype == exact.dtype
         np.testing.assert_array_equal(fast, exact)
+
+
+def test_resumed_reach_equals_one_scan() -> None:
+    """The planner extends levels with ``start`` (the reach at the highest level computed so far): the resumed
+    scan gives the one-call scan's answer, here on a group longer than DENSE_SPAN (probed spans included)."""
+    clip = _clip(3, 400, Interpolation.LINEAR)
+    tolerances = {"r": Tolerance(0.2), "t": Tolerance(0.5), "w": Tolerance(0.3)}
+    levels = multiplier_grid(-8, 16)
+    groups = prepare_groups(clip, tolerances, clip.sample_times())  # the rotation group: spans up to ~60 keys
+    whole = reach.compute_reach(groups[:1], levels)
+    low = reach.compute_reach(groups[:1], levels[:10])
+    high = reach.compute_reach(groups[:1], levels[10:], start=low[:, 9])
+    np.testing.assert_array_equal(np.concatenate([low, high], axis=1), whole)
+    assert whole[whole < np.iinfo(whole.dtype).max].max() > reach.DENSE_SPAN  # long spans were probed
