@@ -1,4 +1,6 @@
-"""Speed of ``kfusd compress`` against ``gltf-transform resample`` on long mocap glTF (issue 5), in one run.
+"""Speed of ``kfusd compress`` against ``gltf-transform resample`` on long glTF clips (issues 5 and 17), in one run.
+
+``--clip cmu`` (default):
 
 Builds one long 120 fps clip by concatenating CMU 01_01, 01_03, 131_01 and 131_03 (9,359 frames; same 38-node
 hierarchy with 31 animated joints; subject 131 has other joint names and bone lengths, so the first clip's
@@ -9,6 +11,21 @@ RSS (GNU time), kfusd's own in-process seconds (its report) and keys kept. Media
 printed, never asserted.
 
     python bench/peer_speed.py [--frames 1000 2000 5000 10000 20000] [--repeat 3] [--max-error 1mm]
+
+``--clip smooth`` / ``--clip noisy`` (issue 17): a synthetic 27-joint rig (:func:`synthetic_clip`), 120 fps,
+every channel keyed at every frame as most exporters write them: a rotation per joint (sums of slow sines
+about slowly turning axes; ``noisy`` adds 0.002 quaternion-component noise), a translation per joint (the root
+moves, ``noisy`` adds 0.5 mm noise; the others hold their rest offset), and a unit scale track per joint. Written
+bones-only (no mesh), so ``--max-error`` bounds the joints and their virtual points.
+
+    python bench/peer_speed.py --clip smooth noisy --frames 20000 --repeat 3           # the issue 17 ratios
+    python bench/peer_speed.py --clip smooth --frames 1000 3000 10000 30000 100000 --repeat 1   # growth table
+    python bench/peer_speed.py --clip smooth --frames 20000 --repeat 1 --compile       # + cold/warm numba cache
+
+``--compile`` first runs kfusd once with an empty ``NUMBA_CACHE_DIR`` (cold: the kernels compile) and once more
+with that cache filled (warm), and prints both; ``--imports`` prints the whole-process time of
+``python -c "import kfusd.cli"`` and of ``import kfusd.cli, kfusd.reduce.kernels`` (the part of kfusd's wall
+time that is interpreter start-up and imports).
 """
 
 from __future__ import annotations
@@ -31,14 +48,16 @@ from common import (  # noqa: E402
     compare,
     gltf_transform_resample,
     kfusd_compress,
+    kfusd_env,
     kfusd_report_seconds,
     node_tools_present,
     reducer_present,
+    run,
 )
 
 from kfusd.convert import write_gltf  # noqa: E402
 from kfusd.io.bvh import read_bvh  # noqa: E402
-from kfusd.model import Clip  # noqa: E402
+from kfusd.model import Clip, Joint, Kind, Skeleton, Track  # noqa: E402
 from kfusd.units import parse_length_m as parse_length  # noqa: E402
 
 CLIPS = ("cmu_01_01", "cmu_01_03", "cmu_131_01", "cmu_131_03")
@@ -70,6 +89,72 @@ def long_clip(frames: int) -> tuple[Clip, str]:
     return clip, note
 
 
+SYNTHETIC_JOINTS = 27
+
+
+def synthetic_clip(frames: int, noisy: bool, joints: int = SYNTHETIC_JOINTS, seed: int = 0) -> tuple[Clip, str]:
+    """A ``joints``-joint rig at 120 fps with every channel keyed at every frame (module docstring), and a line
+    describing it. Deterministic for a seed."""
+    rng = np.random.default_rng(seed)
+    parents = [-1] + [(i - 1) // 2 if i < 7 else i - 3 for i in range(1, joints)]
+    skeleton = Skeleton(
+        [Joint(f"j{i}", p, translation=np.array([0.0, 0.1 if i else 1.0, 0.0])) for i, p in enumerate(parents)]
+    )
+    t = np.arange(frames) / FPS
+    tracks = []
+    for i, joint in enumerate(skeleton.joints):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        f = rng.uniform(0.1, 0.6, size=3)
+        ph = rng.uniform(0.0, 2.0 * np.pi, size=3)
+        angle = 0.4 * np.sin(2 * np.pi * f[0] * t + ph[0]) + 0.2 * np.sin(2 * np.pi * f[1] * t + ph[1])
+        ax = np.stack(
+            [axis[0] + 0.3 * np.sin(2 * np.pi * f[2] * t + ph[2]), np.full(frames, axis[1]), np.full(frames, axis[2])],
+            1,
+        )
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        q = np.concatenate([ax * np.sin(angle / 2)[:, None], np.cos(angle / 2)[:, None]], axis=1)
+        if noisy:
+            q = q + rng.normal(scale=0.002, size=q.shape)
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+        tr = np.tile(joint.translation, (frames, 1))
+        if i == 0:
+            tr = tr + np.stack([0.5 * np.sin(0.3 * t), 0.02 * np.sin(2.0 * t), 0.5 * t], axis=1)
+            if noisy:
+                tr = tr + rng.normal(scale=0.0005, size=tr.shape)
+        tracks.append(Track(f"j{i}.rotation", i, Kind.ROTATION, t, q))
+        tracks.append(Track(f"j{i}.translation", i, Kind.TRANSLATION, t, tr))
+        tracks.append(Track(f"j{i}.scale", i, Kind.SCALE, t, np.ones((frames, 3))))
+    kind = "noisy" if noisy else "smooth"
+    note = f"synthetic {kind} rig, {joints} joints, {frames} frames at {FPS:g} fps"
+    note += ", rotation + translation + unit scale keyed at every frame"
+    return Clip(f"synthetic_{kind}_{frames}", skeleton, tracks, frame_rate=FPS), note
+
+
+def kfusd_cold_warm(src: Path, dest: Path, max_error_m: float, cache: Path) -> tuple[Run, Run]:
+    """kfusd once with an empty numba cache (``NUMBA_CACHE_DIR=cache``: every kernel compiles), then once with
+    it filled: the first run on a machine, and every later one."""
+    shutil.rmtree(cache, ignore_errors=True)
+    env = kfusd_env()
+    env["NUMBA_CACHE_DIR"] = str(cache)
+    argv = [sys.executable, "-m", "kfusd", "compress", src, "-o", dest, "--no-config", "-q", "--max-error"]
+    argv.append(f"{max_error_m!r}m")
+    return run(argv, env=env), run(argv, env=env)
+
+
+def import_seconds(repeat: int) -> list[tuple[str, float]]:
+    """Median whole-process wall seconds of a bare interpreter and of importing what ``kfusd compress`` needs."""
+    out = []
+    for label, code in (
+        ("python -c pass", "pass"),
+        ("import kfusd.cli", "import kfusd.cli"),
+        ("import kfusd.cli + kernels", "import kfusd.cli, kfusd.reduce.kernels"),
+    ):
+        times = [run([sys.executable, "-c", code], env=kfusd_env()).seconds for _ in range(repeat)]
+        out.append((label, statistics.median(times)))
+    return out
+
+
 def keys_of(path: Path) -> int:
     """Keys stored: sum of sampler input counts over every channel."""
     return sum(ch.keys for anim in GltfFile.load(path).animations for ch in anim.channels)
@@ -90,7 +175,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, nargs="*", default=[1000, 2000, 5000, 10000, 20000])
     parser.add_argument("--repeat", type=int, default=3, help="runs per tool and size, alternating tools")
     parser.add_argument("--max-error", default="1mm", help="kfusd --max-error (default 1mm)")
+    parser.add_argument("--clip", nargs="*", choices=["cmu", "smooth", "noisy"], default=["cmu"])
+    parser.add_argument("--compile", action="store_true", help="also time kfusd with a cold and a warm numba cache")
+    parser.add_argument("--imports", action="store_true", help="also time interpreter start-up and imports")
     args = parser.parse_args(argv)
+    status = 0
+    for which in args.clip:
+        status |= measure(which, args)
+    if args.imports:
+        print("\n  start-up (whole process, median of 5):")
+        for label, seconds in import_seconds(5):
+            print(f"    {label:<28} {seconds:.2f} s")
+    return status
+
+
+def measure(which: str, args: argparse.Namespace) -> int:
+    """The tables for one clip family (see the module docstring)."""
     if not node_tools_present():
         print("node tools missing: run `bash scripts/setup-node.sh`", file=sys.stderr)
         return 1
@@ -102,14 +202,14 @@ def main(argv: list[str] | None = None) -> int:
     folder = tempfile.mkdtemp(prefix="kfusd-speed-")
     work = Path(folder)
     try:
-        clip, note = long_clip(max(sizes))
+        clip, note = long_clip(max(sizes)) if which == "cmu" else synthetic_clip(max(sizes), which == "noisy")
         animated = len({t.joint for t in clip.tracks})
         print(f"input: {note}; {len(clip.skeleton)} nodes, {animated} animated joints, {len(clip.tracks)} channels")
         print(f"kfusd: compress --max-error {args.max_error}; gltf-transform: resample (tolerance 1e-4)")
         files = {}
         for n in sizes:
             dest = work / f"concat_{n}.glb"
-            write_gltf(clip.with_tracks([t.subset(np.arange(n)) for t in clip.tracks]), dest)
+            write_gltf(clip.with_tracks([t.subset(np.arange(n)) for t in clip.tracks]), dest, with_mesh=which == "cmu")
             files[n] = dest
         print(f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9}")
         curve: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
@@ -187,6 +287,21 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  wall runs: kfusd {', '.join(f'{s:.2f}' for s in kf)}; gltf-transform "
                 f"{', '.join(f'{s:.2f}' for s in gt)}; target kfusd <= gltf-transform: {verdict}"
+            )
+            wall_ratio = statistics.median(kf) / statistics.median(gt)
+            rss_ratio = med(peak, "kfusd", largest) / med(peak, "gltf-transform", largest)
+            print(
+                f"  issue 17 ({which}, {largest} frames): wall ratio {wall_ratio:.2f}x (target <= 1.0x: "
+                f"{'met' if wall_ratio <= 1.0 else 'NOT met'}), peak RSS ratio {rss_ratio:.2f}x (target <= 1.5x: "
+                f"{'met' if rss_ratio <= 1.5 else 'NOT met'})"
+            )
+        if args.compile:
+            cold, warm = kfusd_cold_warm(files[largest], work / "compile.glb", max_error_m, work / "numba-cache")
+            print(
+                f"\n  numba cache at {largest} frames: cold (empty NUMBA_CACHE_DIR, kernels compile) "
+                f"{cold.seconds:.2f} s wall, {cold.peak_mib:.0f} MiB; "
+                f"warm {warm.seconds:.2f} s wall, {warm.peak_mib:.0f} MiB; "
+                f"compile cost {cold.seconds - warm.seconds:.2f} s"
             )
     finally:
         shutil.rmtree(folder, ignore_errors=True)
