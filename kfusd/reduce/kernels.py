@@ -10,7 +10,7 @@ error puts the pair above its highest live level (the pair dies there whatever t
 and a pair stops at its first such edge. Per start key the work is at most DENSE_SPAN^2 / 2 samples plus
 PROBE_SAMPLES per probed span (~30 spans up to 1,024 keys): bounded, whatever the span length.
 
-Members are passed flattened (see :func:`kfusd.reduce.reach.pack_members`): per member its kind and
+Members are passed flattened (:func:`pack_members`): per member its kind and
 interpolation codes, component count, and offsets into flat arrays of stored keys (N x C), tangents (N x C),
 original values at the check times (Mc x C) and cumulative turn (Mc).
 
@@ -22,9 +22,16 @@ compiles (a few seconds), later runs load.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
+
+from kfusd.model import Interpolation, Kind
+
+if TYPE_CHECKING:
+    from kfusd.reduce.groups import Group
 
 ROTATION, TRANSLATION, SCALE, WEIGHTS = 0, 1, 2, 3
 """Kind codes (:class:`kfusd.model.Kind`)."""
@@ -91,58 +98,52 @@ def edge_cost(
     if kind == ROTATION and interp == LINEAR:
         if tv_off >= 0 and travel[tv_off + cok[j]] - travel[tv_off + c0] >= max_travel:
             return math.inf
-        # slerp plane of the two keys (kfusd.interpolate.slerp_frame)
-        n0 = 0.0
-        n1 = 0.0
-        for c in range(4):
-            n0 += stored[vi + c] * stored[vi + c]
-            n1 += stored[vj + c] * stored[vj + c]
-        n0 = math.sqrt(n0)
-        n1 = math.sqrt(n1)
-        e1 = np.empty(4)
-        qj = np.empty(4)
-        cth = 0.0
-        for c in range(4):
-            e1[c] = stored[vi + c] / n0
-            qj[c] = stored[vj + c] / n1
-        for c in range(4):
-            cth += e1[c] * qj[c]
+        # slerp plane of the two keys (kfusd.interpolate.slerp_frame), in scalars (no allocation per edge)
+        ax, ay, az, aw = stored[vi], stored[vi + 1], stored[vi + 2], stored[vi + 3]
+        bx, by, bz, bw = stored[vj], stored[vj + 1], stored[vj + 2], stored[vj + 3]
+        n0 = math.sqrt(ax * ax + ay * ay + az * az + aw * aw)
+        n1 = math.sqrt(bx * bx + by * by + bz * bz + bw * bw)
+        ax, ay, az, aw = ax / n0, ay / n0, az / n0, aw / n0
+        bx, by, bz, bw = bx / n1, by / n1, bz / n1, bw / n1
+        cth = ax * bx + ay * by + az * bz + aw * bw
         if cth < 0.0:
-            for c in range(4):
-                qj[c] = -qj[c]
+            bx, by, bz, bw = -bx, -by, -bz, -bw
             cth = -cth
         if cth < min_dot:
             return math.inf
-        e2 = np.empty(4)
-        on = 0.0
-        for c in range(4):
-            e2[c] = qj[c] - cth * e1[c]
-            on += e2[c] * e2[c]
-        on = math.sqrt(on)
-        for c in range(4):
-            e2[c] = e2[c] / max(on, 1e-300) if on > 1e-12 else 0.0
+        ox, oy, oz, ow = bx - cth * ax, by - cth * ay, bz - cth * az, bw - cth * aw
+        on = math.sqrt(ox * ox + oy * oy + oz * oz + ow * ow)
+        if on > 1e-12:
+            d = max(on, 1e-300)
+            ox, oy, oz, ow = ox / d, oy / d, oz / d, ow / d
+        else:
+            ox, oy, oz, ow = 0.0, 0.0, 0.0, 0.0
         theta = math.acos(min(cth, 1.0))
-        # the chord at which the angle passes `limit`: angle = 4 asin(chord / 2)
-        chord_limit = 2.0 * math.sin(limit / 4.0) if limit < 2.0 * math.pi else math.inf
-        worst_chord = 0.0
+        # the chord is sqrt(max(2 - 2 |dot|, 0)), decreasing in |dot|: track the smallest |dot|; the angle
+        # 4 asin(chord / 2) passes `limit` about where |dot| falls below dot_limit (pre-check; _over decides)
+        chord_limit = 2.0 * math.sin(limit / 4.0) if limit < 2.0 * math.pi else 2.0
+        dot_limit = 1.0 - 0.5 * chord_limit * chord_limit
+        least = math.inf
         for q in range(w):
             qq = q if w == full else (q * (full - 1)) // max(w - 1, 1)
             s = c0 + qq + 1
-            u = (check_times[s] - ti) / td
-            phi = u * theta
+            phi = ((check_times[s] - ti) / td) * theta
             o = t_off + s * 4
-            a = target[o] * e1[0] + target[o + 1] * e1[1] + target[o + 2] * e1[2] + target[o + 3] * e1[3]
-            b = target[o] * e2[0] + target[o + 1] * e2[1] + target[o + 2] * e2[2] + target[o + 3] * e2[3]
+            tx, ty, tz, tw = target[o], target[o + 1], target[o + 2], target[o + 3]
+            a = tx * ax + ty * ay + tz * az + tw * aw
+            b = tx * ox + ty * oy + tz * oz + tw * ow
             dt = abs(a * math.cos(phi) + b * math.sin(phi))
-            chord = math.sqrt(max(2.0 - 2.0 * dt, 0.0))
-            if chord != chord:
+            if dt != dt:
                 nan = True
-            elif chord > worst_chord:
-                worst_chord = chord
-                if chord > chord_limit:
-                    if _over(4.0 * math.asin(min(chord * 0.5, 1.0)), base, scaled, cap, stop):
+            elif dt < least:
+                least = dt
+                if dt < dot_limit:
+                    if _over(
+                        4.0 * math.asin(min(math.sqrt(max(2.0 - 2.0 * dt, 0.0)) * 0.5, 1.0)), base, scaled, cap, stop
+                    ):
                         return math.inf
-                    chord_limit = chord
+                    dot_limit = dt
+        worst_chord = math.sqrt(max(2.0 - 2.0 * least, 0.0)) if least < math.inf else 0.0
         worst = 4.0 * math.asin(min(worst_chord * 0.5, 1.0))
     else:
         pred = np.empty(ncomp)
@@ -329,3 +330,83 @@ def reach_scan(
                 prev = d
             if not done:  # alive at the longest span tested
                 _fill(reach, g, i, lo, live, min(prev, n - 1 - i))
+
+
+_KIND_CODE = {Kind.ROTATION: ROTATION, Kind.TRANSLATION: TRANSLATION, Kind.SCALE: SCALE}
+_INTERP_CODE = {
+    Interpolation.LINEAR: LINEAR,
+    Interpolation.STEP: STEP,
+    Interpolation.CUBICSPLINE: CUBICSPLINE,
+}
+
+
+@dataclass
+class PackedMembers:
+    """The members of groups sharing one grid, flattened for :func:`kfusd.reduce.reach_scan`: group g's
+    members are ``member_start[g]:member_start[g + 1]``; per member its codes, component count, and offsets
+    into the flat float64 arrays (stored keys and tangents N x C, original at the check times Mc x C,
+    cumulative turn Mc; -1: none)."""
+
+    member_start: np.ndarray
+    kinds: np.ndarray
+    interps: np.ndarray
+    ncomps: np.ndarray
+    s_offs: np.ndarray
+    t_offs: np.ndarray
+    tv_offs: np.ndarray
+    bases: np.ndarray
+    scaleds: np.ndarray
+    caps: np.ndarray
+    stored: np.ndarray
+    tin: np.ndarray
+    tout: np.ndarray
+    target: np.ndarray
+    travel: np.ndarray
+
+
+def pack_members(groups: list[Group]) -> PackedMembers:
+    """Flatten the members of ``groups`` (one grid) for the kernel (copies their key and target arrays once)."""
+    members = [m for g in groups for m in g.members]
+    count = np.array([len(g.members) for g in groups], dtype=np.int64)
+    stored_parts, tin_parts, tout_parts, target_parts, travel_parts = [], [], [], [], []
+    s_offs, t_offs, tv_offs = [], [], []
+    s_at = t_at = tv_at = 0
+    cubic = any(m.interpolation == Interpolation.CUBICSPLINE for m in members)
+    for m in members:
+        s_offs.append(s_at)
+        stored_parts.append(m.stored.ravel())
+        if cubic:
+            zeros = np.zeros(m.stored.size)
+            tin_parts.append(zeros if m.in_tangents is None else m.in_tangents.ravel())
+            tout_parts.append(zeros if m.out_tangents is None else m.out_tangents.ravel())
+        s_at += m.stored.size
+        t_offs.append(t_at)
+        target_parts.append(m.target.ravel())
+        t_at += m.target.size
+        if m.travel is None:
+            tv_offs.append(-1)
+        else:
+            tv_offs.append(tv_at)
+            travel_parts.append(m.travel)
+            tv_at += len(m.travel)
+
+    def flat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.ascontiguousarray(np.concatenate(parts), dtype=np.float64) if parts else np.zeros(1)
+
+    return PackedMembers(
+        np.concatenate([[0], np.cumsum(count)]).astype(np.int64),
+        np.array([_KIND_CODE.get(m.kind, WEIGHTS) for m in members], dtype=np.int64),
+        np.array([_INTERP_CODE[m.interpolation] for m in members], dtype=np.int64),
+        np.array([m.stored.shape[1] for m in members], dtype=np.int64),
+        np.array(s_offs, dtype=np.int64),
+        np.array(t_offs, dtype=np.int64),
+        np.array(tv_offs, dtype=np.int64),
+        np.array([m.tolerance.base for m in members], dtype=np.float64),
+        np.array([m.tolerance.scaled for m in members], dtype=np.bool_),
+        np.array([m.tolerance.cap for m in members], dtype=np.float64),
+        flat(stored_parts),
+        flat(tin_parts),
+        flat(tout_parts),
+        flat(target_parts),
+        flat(travel_parts),
+    )

@@ -14,11 +14,8 @@ frames whatever the span lengths.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from kfusd.model import Interpolation, Kind
 from kfusd.reduce import kernels
 from kfusd.reduce.edges import _MAX_TRAVEL, MIN_SEGMENT_DOT, edge_costs
 from kfusd.reduce.groups import Group
@@ -42,86 +39,6 @@ def _spans_to_test(n: int, max_span: int) -> list[int]:
         d = min(max(d + 1, int(d * 1.125)), max_span, n - 1)
         spans.append(d)
     return spans
-
-
-_KIND_CODE = {Kind.ROTATION: kernels.ROTATION, Kind.TRANSLATION: kernels.TRANSLATION, Kind.SCALE: kernels.SCALE}
-_INTERP_CODE = {
-    Interpolation.LINEAR: kernels.LINEAR,
-    Interpolation.STEP: kernels.STEP,
-    Interpolation.CUBICSPLINE: kernels.CUBICSPLINE,
-}
-
-
-@dataclass
-class PackedMembers:
-    """The members of groups sharing one grid, flattened for :func:`kfusd.reduce.kernels.reach_scan`: group g's
-    members are ``member_start[g]:member_start[g + 1]``; per member its codes, component count, and offsets
-    into the flat float64 arrays (stored keys and tangents N x C, original at the check times Mc x C,
-    cumulative turn Mc; -1: none)."""
-
-    member_start: np.ndarray
-    kinds: np.ndarray
-    interps: np.ndarray
-    ncomps: np.ndarray
-    s_offs: np.ndarray
-    t_offs: np.ndarray
-    tv_offs: np.ndarray
-    bases: np.ndarray
-    scaleds: np.ndarray
-    caps: np.ndarray
-    stored: np.ndarray
-    tin: np.ndarray
-    tout: np.ndarray
-    target: np.ndarray
-    travel: np.ndarray
-
-
-def pack_members(groups: list[Group]) -> PackedMembers:
-    """Flatten the members of ``groups`` (one grid) for the kernel (copies their key and target arrays once)."""
-    members = [m for g in groups for m in g.members]
-    count = np.array([len(g.members) for g in groups], dtype=np.int64)
-    stored_parts, tin_parts, tout_parts, target_parts, travel_parts = [], [], [], [], []
-    s_offs, t_offs, tv_offs = [], [], []
-    s_at = t_at = tv_at = 0
-    cubic = any(m.interpolation == Interpolation.CUBICSPLINE for m in members)
-    for m in members:
-        s_offs.append(s_at)
-        stored_parts.append(m.stored.ravel())
-        if cubic:
-            zeros = np.zeros(m.stored.size)
-            tin_parts.append(zeros if m.in_tangents is None else m.in_tangents.ravel())
-            tout_parts.append(zeros if m.out_tangents is None else m.out_tangents.ravel())
-        s_at += m.stored.size
-        t_offs.append(t_at)
-        target_parts.append(m.target.ravel())
-        t_at += m.target.size
-        if m.travel is None:
-            tv_offs.append(-1)
-        else:
-            tv_offs.append(tv_at)
-            travel_parts.append(m.travel)
-            tv_at += len(m.travel)
-
-    def flat(parts: list[np.ndarray]) -> np.ndarray:
-        return np.ascontiguousarray(np.concatenate(parts), dtype=np.float64) if parts else np.zeros(1)
-
-    return PackedMembers(
-        np.concatenate([[0], np.cumsum(count)]).astype(np.int64),
-        np.array([_KIND_CODE.get(m.kind, kernels.WEIGHTS) for m in members], dtype=np.int64),
-        np.array([_INTERP_CODE[m.interpolation] for m in members], dtype=np.int64),
-        np.array([m.stored.shape[1] for m in members], dtype=np.int64),
-        np.array(s_offs, dtype=np.int64),
-        np.array(t_offs, dtype=np.int64),
-        np.array(tv_offs, dtype=np.int64),
-        np.array([m.tolerance.base for m in members], dtype=np.float64),
-        np.array([m.tolerance.scaled for m in members], dtype=np.bool_),
-        np.array([m.tolerance.cap for m in members], dtype=np.float64),
-        flat(stored_parts),
-        flat(tin_parts),
-        flat(tout_parts),
-        flat(target_parts),
-        flat(travel_parts),
-    )
 
 
 def compute_reach(
@@ -155,7 +72,7 @@ def compute_reach(
     known = np.zeros((G, n), dtype=np.int64) if start is None else np.ascontiguousarray(start, dtype=np.int64)
     has_skip = all(g.skip_cost is not None for g in groups)
     skip = np.stack([g.skip_cost for g in groups]) if has_skip else np.zeros((G, 1))
-    packed = pack_members(groups)
+    packed = kernels.pack_members(groups)
     kernels.reach_scan(
         reach,
         levels,
