@@ -186,7 +186,8 @@ def test_stored_track_rounds_tangents_too() -> None:
 
 
 def test_rigid_fast_path_matches_the_general_matrix_path() -> None:
-    """Unscaled rigs use quaternion FK; adding an all-ones scale track forces the matrix path (kinematics)."""
+    """Unscaled rigs use quaternion FK; a scale track forces the matrix path (kinematics). One of 1 + 1e-12 at every
+    key: a scale track of exact ones keeps the rig rigid (issue 17.2); this one moves points by ~1e-13 m."""
     rng = np.random.default_rng(9)
     n = 25
     times = np.arange(n) / 30.0
@@ -203,7 +204,7 @@ def test_rigid_fast_path_matches_the_general_matrix_path() -> None:
     ]
     tr = Track("t", 0, Kind.TRANSLATION, times, rng.normal(size=(n, 3)))
     rigid = Clip("x", skel, rot + [tr])
-    scaled = Clip("x", skel, rot + [tr, Track("s", 1, Kind.SCALE, times, np.ones((n, 3)))])
+    scaled = Clip("x", skel, rot + [tr, Track("s", 1, Kind.SCALE, times, np.full((n, 3), 1.0 + 1e-12))])
     keep = np.arange(0, n, 4)
     a = measure(rigid, rigid.with_tracks([t.subset(keep) for t in rigid.tracks]))
     b = measure(scaled, scaled.with_tracks([t.subset(keep) for t in scaled.tracks]))
