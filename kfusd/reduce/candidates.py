@@ -46,6 +46,9 @@ def free_runs(group: Group, threshold: float = FREE_COST) -> np.ndarray:
     n = group.n
     if n <= 2:
         return np.arange(n, dtype=np.int64)
+    if group.still:  # no member moves (a unit scale track, a held offset): every edge costs 0, keep the ends
+        group.skip_cost = np.zeros(n - 2)
+        return np.array([0, n - 1], dtype=np.int64)
     inner = np.arange(1, n - 1)
     removable = np.zeros(n, dtype=bool)
     dense = len(group.check_times) == n  # every check time is a key time: edge (i-1, i+1) checks sample i
