@@ -3,6 +3,12 @@
 - LINEAR rotation: shortest-path slerp per key pair (USD ``quatf[]``, glTF LINEAR): :func:`slerp`,
   :func:`slerp_segments` (many samples of one key sequence), :func:`slerp_frame` (the plane of two keys).
 - LINEAR other: component-wise lerp (USD ``float3[]``/``half3[]``/``float[]``, glTF LINEAR).
+- Half-precision LINEAR tracks (``Storage.FLOAT16``: USD ``half3[]``, ``half[]``) play as usd-core computes them,
+  rounding to half on the way (:func:`half_lerp`; checked against ``Usd.Attribute.Get`` at times between samples):
+  ``half3`` is ``GfLerp`` in ``GfVec3h`` arithmetic, ``half((1-s) v0) + half(s v1)`` rounded to half again, each
+  product in float32 (a lerp between 1.0 and 1.00098 reads back as exactly 1.0 at s = 0.5); ``half[]`` is the
+  double lerp rounded to float32, then to half. (``quath[]`` rotations, outside the UsdSkel schema, are played as
+  the float slerp of their stored keys: usd-core's half slerp differs from it by up to one half step.)
 - STEP: the key's value holds until the next key (glTF STEP).
 - CUBICSPLINE: glTF Hermite, ``v(s) = (2s^3-3s^2+1) v_k + td (s^3-2s^2+s) b_k + (-2s^3+3s^2) v_k+1
   + td (s^3-s^2) a_k+1`` with ``td`` the segment duration in seconds (:func:`hermite_basis`); rotations are
@@ -18,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kfusd.model import Interpolation, Kind, Track
+from kfusd.model import Interpolation, Kind, Storage, Track
 from kfusd.quat import dot, norm
 
 SLERP_LERP_BELOW = 1e-9
@@ -116,6 +122,31 @@ def slerp_frame(q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return e1, e2, np.arccos(np.minimum(c, 1.0)), c
 
 
+# ---- half precision (USD) ----------------------------------------------------------------------------
+
+
+def half_lerp(kind: Kind, v0: np.ndarray, v1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """usd-core's linear interpolation of half-precision keys v0, v1 (…, C) at s (…, 1), broadcast, float64.
+
+    Vectors (``half3[]``: translations, scales; ``GfLerp`` on ``GfVec3h``): ``half(half(float32(1 - s) v0) +
+    half(float32(s) v1))``, every operation in float32 rounded to half. Scalars (``half[]``: weights):
+    ``half(float32((1 - s) v0 + s v1))``, the lerp in double."""
+    s = np.asarray(s, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if kind == Kind.WEIGHTS:
+            out = ((1.0 - s) * v0 + s * v1).astype(np.float32).astype(np.float16)
+        else:
+            p0 = (np.asarray(v0, dtype=np.float32) * (1.0 - s).astype(np.float32)).astype(np.float16)
+            p1 = (np.asarray(v1, dtype=np.float32) * s.astype(np.float32)).astype(np.float16)
+            out = (p0.astype(np.float32) + p1.astype(np.float32)).astype(np.float16)
+    return out.astype(np.float64)
+
+
+def plays_half(kind: Kind, interpolation: Interpolation, storage: Storage | None) -> bool:
+    """Whether a track plays through :func:`half_lerp` (half-precision LINEAR translations, scales, weights)."""
+    return storage == Storage.FLOAT16 and interpolation == Interpolation.LINEAR and kind != Kind.ROTATION
+
+
 # ---- Hermite and the per-segment kernel -----------------------------------------------------------------
 
 
@@ -138,10 +169,12 @@ def play_segments(
     a1: np.ndarray | None = None,
     *,
     min_norm: float = 0.0,
+    storage: Storage | None = None,
 ) -> np.ndarray:
     """Playback between keys v0 and v1 (…, C) at segment parameters s (…, 1), broadcast: lerp, STEP (v0 below
     s = 1, v1 at it), slerp for LINEAR rotations, Hermite with out-tangent b0, in-tangent a1 and duration td
-    (…, 1) for CUBICSPLINE (rotations normalized, by at least ``min_norm``)."""
+    (…, 1) for CUBICSPLINE (rotations normalized, by at least ``min_norm``). ``storage``: the keys' storage;
+    half-precision LINEAR keys then play as USD rounds them (:func:`half_lerp`; None: as floats)."""
     if interpolation == Interpolation.STEP:
         return np.where(s >= 1.0, v1, v0)
     if interpolation == Interpolation.CUBICSPLINE:
@@ -157,6 +190,8 @@ def play_segments(
         q1, _, theta, safe, small = slerp_terms(v0, v1)
         w0, w1 = _slerp_weights(s, theta, safe, small)
         return w0 * v0 + w1 * q1
+    if plays_half(kind, interpolation, storage):
+        return half_lerp(kind, v0, v1, s)
     return v0 + (v1 - v0) * s
 
 
@@ -171,11 +206,12 @@ def evaluate_keys(
     t: np.ndarray,
     in_tangents: np.ndarray | None = None,
     out_tangents: np.ndarray | None = None,
+    storage: Storage | None = None,
 ) -> np.ndarray:
     """Values (M, C) at query times t (M,) of keys (times (N,), values (N, C)) played as the format plays them.
 
     ``values`` may carry extra leading key-parallel axes after the first, e.g. (N, J, C) for a whole USD
-    array; the result is then (M, J, C).
+    array; the result is then (M, J, C). ``storage``: see :func:`play_segments` (half-precision keys).
     """
     times = np.asarray(times, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)
@@ -204,11 +240,20 @@ def evaluate_keys(
         (times[k + 1] - times[k]).reshape(-1, *extra) if cubic else None,
         np.asarray(out_tangents, dtype=np.float64)[k] if cubic else None,
         np.asarray(in_tangents, dtype=np.float64)[k + 1] if cubic else None,
+        storage=storage,
     )
 
 
 def evaluate(track: Track, t: np.ndarray) -> np.ndarray:
-    """Values (M, C) of ``track`` at times t (seconds), as its format plays it back."""
+    """Values (M, C) of ``track`` at times t (seconds), as its format plays it back (half-precision keys as
+    USD rounds them, :func:`half_lerp`)."""
     return evaluate_keys(
-        track.kind, track.interpolation, track.times, track.values, t, track.in_tangents, track.out_tangents
+        track.kind,
+        track.interpolation,
+        track.times,
+        track.values,
+        t,
+        track.in_tangents,
+        track.out_tangents,
+        track.storage,
     )
