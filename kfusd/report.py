@@ -178,6 +178,20 @@ def usd_sample_bytes(clips: list[Clip]) -> int:
     return total
 
 
+def usd_sample_bytes_by_kind(clips: list[Clip]) -> dict[str, int]:
+    """:func:`usd_sample_bytes` by kind of data, keyed as glTF's ``by_kind``: ``times`` (8 bytes per time code of
+    each attribute), then each attribute's values by the kind it animates (``rotation``: quatf[] 16 bytes or
+    quath[] 8 per joint; ``translation``: float3[] 12; ``scale``: half3[] 6; ``weights``: float[] 4 or half[] 2
+    per blend shape), as kfusd writes them (each attribute keeps its authored value type)."""
+    out: dict[str, int] = {"times": 0}
+    for clip in clips:
+        for tracks in clip.groups().values():
+            out["times"] += 8 * tracks[0].keys
+            for t in tracks:
+                out[t.kind.value] = out.get(t.kind.value, 0) + track_payload_bytes(t)
+    return out
+
+
 def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str, Any] | None:
     """``{"bytes", "method", "estimate"}`` for a file of format ``fmt`` holding ``clips``; None if unknown."""
     main = files[0] if files else None
@@ -197,6 +211,7 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
             "bytes": usd_sample_bytes(clips),
             "method": "USD time samples: key times x (8-byte time code + elements x components x component bytes)",
             "estimate": True,
+            "by_kind": usd_sample_bytes_by_kind(clips),
         }
     return None
 
