@@ -7,7 +7,11 @@ Builds the walk from the corpus (CMU 131_01 "Start Walk Stop", 120 fps BVH: ever
 ``UsdSkel.SkeletonQuery.ComputeJointWorldTransforms`` plays both files: every joint and its 3 virtual points
 (10 cm along its axes), at every original time code and every midpoint.
 
-    python bench/usd_walk.py [--corpus ../shared/corpus] [--max-error 1mm] [--clip cmu_131_01] [--keep-dir DIR]
+``--floors`` also prints, per attribute, the fewest samples it keeps when every other attribute keeps every sample
+(:func:`group_floors`).
+
+    python bench/usd_walk.py [--corpus ../shared/corpus] [--max-error 1mm] [--clip cmu_131_01] [--scale-noise S]
+                             [--floors] [--keep-dir DIR]
 """
 
 from __future__ import annotations
@@ -100,15 +104,53 @@ def time_samples(path: Path) -> dict[str, int]:
     }
 
 
+def group_floors(path: Path, max_error_m: float) -> dict[str, tuple[int, int]]:
+    """Per key-sharing group (USD attribute): (time samples, the fewest it keeps when every other group keeps
+    every sample and so spends none of the bound): the floor any trade of the budget between the groups, or
+    between the joints of one attribute at the verified multiplier, starts from. Bisects the group's level
+    with the real planner and verifier (joints and virtual points)."""
+    from kfusd.io import open_document
+    from kfusd.metric import ErrorMeter
+    from kfusd.reduce.budget import hierarchy_budget, track_tolerances
+    from kfusd.reduce.build import Builder
+    from kfusd.reduce.groups import prepare_groups
+    from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid
+    from kfusd.reduce.verify import Verifier
+
+    clip = open_document(path).animations.clips[0]
+    meter = ErrorMeter(clip)
+    budget = hierarchy_budget(meter, clip)
+    tol = track_tolerances(clip, budget, max_error_m=max_error_m, max_rotation_deg=None, max_weight_error=1e-3)
+    groups = prepare_groups(clip, tol, meter.times)
+    plan = Planner(groups, multiplier_grid(-2 * LEVEL_STEP, 8 * LEVEL_STEP), 1024)
+    verify = Verifier(meter, clip, max_error_m, None, 1e-3)
+    build = Builder(clip, groups, False)
+    out = {}
+    for gi, g in enumerate(groups):
+        levels = [-1] * len(groups)
+        lo, hi, best = 0, len(plan.multipliers) - 1, g.n
+        while lo <= hi:
+            levels[gi] = mid = (lo + hi) // 2
+            if verify(build([plan.keys(k, levels[k]) for k in range(len(groups))])).passed:
+                best, lo = plan.count(gi, mid), mid + 1
+            else:
+                hi = mid - 1
+        out[g.name.rsplit(".", 1)[-1]] = (g.n, best)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--corpus", default=os.environ.get("KFUSD_CORPUS", str(ROOT.parent / "shared" / "corpus")))
     ap.add_argument("--clip", default="cmu_131_01")
     ap.add_argument("--max-error", default="1mm")
     ap.add_argument("--scale-noise", type=float, default=SCALE_NOISE, help="0: no scales authored")
+    ap.add_argument("--floors", action="store_true", help="also each attribute's floor (see group_floors)")
     ap.add_argument("--keep-dir", default=None, help="write the files here (default: a temporary folder)")
     args = ap.parse_args()
     from pxr import Usd
+
+    from kfusd.units import parse_length_m
 
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.keep_dir or tmp)
@@ -137,6 +179,9 @@ def main() -> int:
         print(f"  UsdSkel error at original times: {on * 1e3:.4f} mm ({joint}, t={at:g})")
         print(f"  UsdSkel error at midpoints:      {mid * 1e3:.4f} mm ({mjoint}, t={mat:g})")
         print(f"  kfusd compress wall time {wall:.2f} s (one run, machine shared: noisy)")
+        if args.floors:
+            for name, (n, floor) in group_floors(src, parse_length_m(args.max_error)).items():
+                print(f"  floor of {name}: {floor} of {n} samples when every other attribute keeps every sample")
     return 0
 
 
