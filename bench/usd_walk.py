@@ -11,7 +11,7 @@ Builds the walk from the corpus (CMU 131_01 "Start Walk Stop", 120 fps BVH: ever
 (:func:`group_floors`).
 
     python bench/usd_walk.py [--corpus ../shared/corpus] [--max-error 1mm] [--clip cmu_131_01] [--scale-noise S]
-                             [--floors] [--keep-dir DIR]
+                             [--refit] [--floors] [--keep-dir DIR]
 """
 
 from __future__ import annotations
@@ -145,6 +145,7 @@ def main() -> int:
     ap.add_argument("--clip", default="cmu_131_01")
     ap.add_argument("--max-error", default="1mm")
     ap.add_argument("--scale-noise", type=float, default=SCALE_NOISE, help="0: no scales authored")
+    ap.add_argument("--refit", action="store_true", help="compress with --refit (key values refit)")
     ap.add_argument("--floors", action="store_true", help="also each attribute's floor (see group_floors)")
     ap.add_argument("--keep-dir", default=None, help="write the files here (default: a temporary folder)")
     args = ap.parse_args()
@@ -163,7 +164,8 @@ def main() -> int:
         dest = work / f"{args.clip}_60.kf.usda"
         t0 = time.perf_counter()
         cmd = [sys.executable, "-m", "kfusd", "compress", str(src), "-o", str(dest)]
-        subprocess.run([*cmd, "--max-error", args.max_error, "--bound", "joints", "-q"], check=True)
+        cmd += ["--max-error", args.max_error, "--bound", "joints", "-q"] + (["--refit"] if args.refit else [])
+        subprocess.run(cmd, check=True)
         wall = time.perf_counter() - t0
         before, after = time_samples(src), time_samples(dest)
         stage = Usd.Stage.Open(str(src))
