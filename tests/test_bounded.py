@@ -121,7 +121,9 @@ def test_storage_floor_below_the_bound_keeps_every_key_and_says_so() -> None:
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10**6), keep=st.sampled_from([0.05, 0.2, 0.37, 0.5, 0.9, 1.0]))
-def test_budget_mode_keeps_exactly_the_asked_count_per_group(seed: int, keep: float) -> None:
+def test_budget_mode_keeps_the_asked_share_of_the_whole_file(seed: int, keep: float) -> None:
+    """round(keep * all keys) in all, to within one key time of a group (issue 17.5); a group that does not move
+    keeps the format minimum and its share goes to the others."""
     clip = make_clip(seed)
     if seed % 3 == 0:  # and a track that does not move
         n = clip.tracks[0].keys
@@ -129,19 +131,24 @@ def test_budget_mode_keeps_exactly_the_asked_count_per_group(seed: int, keep: fl
         clip = clip.with_tracks([*clip.tracks, still]) if all(t.kind != Kind.SCALE for t in clip.tracks) else clip
     result = reduce_bounded(clip, keep=keep)
     check_structure(clip, result.clip)
-    extra = []
-    for name, tracks in clip.groups().items():
-        n = tracks[0].keys
+    floor = ceiling = widest = 0
+    for tracks in clip.groups().values():
+        n, width = tracks[0].keys, len(tracks)
         minimum = 2 if any(t.interpolation == Interpolation.CUBICSPLINE for t in tracks) and n >= 2 else 1
-        want = min(max(int(np.floor(keep * n + 0.5)), minimum), n)
-        if all(np.all(t.values == t.values[0]) for t in tracks):
-            want = minimum  # a group that does not move keeps the format minimum
+        moves = not all(np.all(t.values == t.values[0]) for t in tracks)
+        floor += minimum * width
+        ceiling += (n if moves else minimum) * width
+        if moves and n > minimum:
+            widest = max(widest, width)
         got = {result.clip.track(t.id).keys for t in tracks}
-        assert len(got) == 1, name
-        if got != {want}:
-            extra.append((name, want, got.pop()))
-    # the one exception: when every group collapses to 1 key, one keeps a 2nd so the clip's range is kept
-    assert extra == [] or (len(extra) == 1 and extra[0][1:] == (1, 2))
+        assert len(got) == 1
+        if not moves:
+            assert got.pop() <= 2  # the format minimum (or the 2nd key that keeps the clip's range)
+    want = min(max(int(np.floor(keep * clip.keys + 0.5)), floor), ceiling)
+    # below by less than one key time of a group; above only by the key that keeps a collapsed clip's range
+    assert want - max(widest, 1) < result.clip.keys <= want + max(len(t) for t in clip.groups().values())
+    if result.clip.keys > want:
+        assert all(t.keys <= 2 for t in result.clip.tracks)
     assert measure(clip, result.clip).position_max_m == pytest.approx(result.error.position_max_m, abs=1e-12)
 
 

@@ -29,9 +29,8 @@ The algorithm (the flow and its files: docs/architecture.md, "The reduction core
    a damped share of the verified headroom of the joints it moves, verify, put back the raised groups on
    chains that fail, repeat while a round saves >= 0.5% of the keys. Only verified states are kept.
 
-Budget mode (``keep``): per group, the smallest level whose selection has at most ``round(keep * N)`` keys,
-then keys are added where the normalized error is worst (or removed where merging costs least) until the
-count is exact. The error is reported, not bounded.
+Budget mode (``keep``): a whole-file budget of ``round(keep * all keys)`` keys, spread over the groups to
+minimize the largest normalized error (:mod:`kfusd.reduce.keep`). The error is reported, not bounded.
 """
 
 from __future__ import annotations
@@ -49,15 +48,12 @@ from kfusd.points import PointSet
 from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
 from kfusd.reduce.build import Builder
 from kfusd.reduce.groups import Group, prepare_groups
-from kfusd.reduce.keep import _budget_selection, _target
+from kfusd.reduce.keep import budget_planner, whole_file_selection
 from kfusd.reduce.objective import KEY_COUNT, Objective
 from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid
 from kfusd.reduce.reach import DEFAULT_MAX_SPAN
 from kfusd.reduce.search import Attempt, _refine, _search
 from kfusd.reduce.verify import Verifier
-
-BUDGET_SPAN_FACTOR = 8
-"""Budget mode considers edges up to this many times the average span the budget leaves (N / target)."""
 
 
 @dataclass
@@ -100,10 +96,11 @@ def reduce_bounded(
     track within ``max_weight_error``. Verified with :func:`kfusd.metric.measure`'s metric; see the module
     docstring for the method.
 
-    ``keep`` (0 < keep <= 1) switches to budget mode: exactly ``round(keep * N)`` keys per group that moves
-    (at least the format's minimum, at most N), chosen to minimize the error; the bound is then not
-    enforced. A group that does not move at all keeps the format's minimum. (And if that leaves a single key
-    in every group, one group keeps a second key at the clip's end so the clip's time range does not change.)
+    ``keep`` (0 < keep <= 1) switches to budget mode: ``round(keep * clip.keys)`` keys in all (to within one
+    key time of a group), spread over the groups to minimize the largest normalized error
+    (:func:`kfusd.reduce.keep.whole_file_selection`); the bound is then not enforced. A group that does not
+    move at all keeps the format's minimum. (And if that leaves a single key in every group, one group keeps a
+    second key at the clip's end so the clip's time range does not change.)
     ``max_span``: longest edge considered, in keys. ``refine``: after the global multiplier, raise groups
     that have verified headroom (step 6 of the module docstring). ``refit``: after selecting key times, refit
     the values of LINEAR and CUBICSPLINE tracks to the original samples (kfusd.reduce.refit) before each
@@ -134,16 +131,11 @@ def reduce_bounded(
     build = Builder(clip, groups, refit)
     diag: dict[str, Any] = {"budget": _budget_dict(clip, budget)}
     if keep is not None:
-        # spans far longer than the average a budget allows are never worth their (quadratic) scan
-        budget_span = max((int(np.ceil(BUDGET_SPAN_FACTOR * g.n / _target(keep, g))) for g in groups), default=2)
-        span = min(max_span, max(budget_span, 2))
-        grid = multiplier_grid(-10 * LEVEL_STEP, 10 * LEVEL_STEP)
-        plan = planner(groups, grid, span, batched=False)
-        selection = _budget_selection(plan, keep)
+        plan = budget_planner(planner, groups, keep, max_span)
+        selection, diag["keep"] = whole_file_selection(plan, keep, clip.keys)
         reduced = build(selection)
         multiplier = None
         attempts: list[Attempt] = []
-        diag["targets"] = [_target(keep, g) for g in groups]
     else:
         # levels from m = 1/4 up to twice the longest chain (each channel then alone may take the whole bound)
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0))))
