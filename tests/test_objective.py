@@ -43,5 +43,6 @@ def test_search_under_the_bytes_objective_keeps_the_bound() -> None:
     by_bytes = reduce_bounded(clip, max_error_m=0.002, objective=gltf_bytes())
     assert by_bytes.error.position_max_m <= 0.002
     assert by_bytes.clip.keys < clip.keys
-    # every price falls with the level as the key count does: on this chain the same level wins
-    assert by_bytes.clip.keys == by_keys.clip.keys
+    # within one group every price falls with the level as the key count does; between groups the bytes
+    # objective may share time sets (kfusd/reduce/timesets.py), so it never prices higher than the fewest keys
+    assert gltf_bytes().of_clip(by_bytes.clip) <= gltf_bytes().of_clip(by_keys.clip)

@@ -53,6 +53,7 @@ from kfusd.reduce.objective import KEY_COUNT, Objective
 from kfusd.reduce.planner import LEVEL_STEP, Planner, multiplier_grid
 from kfusd.reduce.reach import DEFAULT_MAX_SPAN
 from kfusd.reduce.search import Attempt, _refine, _search
+from kfusd.reduce.timesets import share_time_sets
 from kfusd.reduce.verify import Verifier
 
 
@@ -152,6 +153,9 @@ def reduce_bounded(
                     g.name: float(plan.multipliers[lv]) for g, lv in zip(groups, group_levels, strict=True)
                 },
             }
+        reduced, diag["time_sets"] = share_time_sets(
+            clip, reduced, objective, tolerances, verify, planner, plan.multipliers, max_span, refine, refit
+        )
     error = verify.report(reduced)
     bound_met = (
         error.position_max_m <= max_error_m

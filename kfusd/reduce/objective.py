@@ -10,16 +10,22 @@ kept key costs the same.
 - :class:`StoredBytes`: bytes of the animation data a writer stores: per kept key, a time (``time_bytes``) per
   distinct set of key times, where the format shares one time accessor between samplers with identical times
   (``share_times``; glTF writers may, a USD array is one attribute anyway), and each member's components at
-  the bytes of its storage (:func:`kfusd.storage.component_dtype`), three times for CUBICSPLINE (tangents).
-  :func:`gltf_bytes` and :func:`usd_bytes` are the adapters' figures.
+  the bytes of its storage (:func:`kfusd.storage.component_dtype`) or, where the writer will store a kind
+  otherwise (glTF rotations as normalized SHORT: 2), at ``component_bytes[kind]``; three times for
+  CUBICSPLINE (tangents). :func:`gltf_bytes` and :func:`usd_bytes` are the adapters' figures;
+  :func:`objective_for` is the one a caller picks by the format it writes.
+
+Under a :class:`StoredBytes` objective that shares times, the bounded method also chooses key times from few
+shared time sets where that is smaller (:mod:`kfusd.reduce.timesets`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
-from kfusd.model import Clip, Interpolation, Track
+from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.storage import component_dtype
 
 if TYPE_CHECKING:
@@ -57,8 +63,10 @@ KEY_COUNT = KeyCount()
 """The default objective: key count."""
 
 
-def _value_bytes(track: Track) -> int:
-    per_key = track.components * component_dtype(track.storage).itemsize
+def _value_bytes(track: Track, component_bytes: Mapping[Kind, int] | None = None) -> int:
+    """Bytes of one key's value (and tangents) of ``track``: its storage's, or ``component_bytes[kind]``."""
+    size = (component_bytes or {}).get(track.kind)
+    per_key = track.components * (component_dtype(track.storage).itemsize if size is None else int(size))
     return per_key * (3 if track.interpolation == Interpolation.CUBICSPLINE else 1)
 
 
@@ -70,7 +78,14 @@ class StoredBytes:
     """Bytes of one key time (glTF float32: 4; USD time codes are doubles: 8)."""
     share_times: bool = True
     """Groups whose kept times are identical pay their times once (a shared time accessor)."""
+    component_bytes: Mapping[Kind, int] = field(default_factory=dict)
+    """Bytes of one stored component per track kind where the writer will not use the track's own storage
+    (e.g. ``{Kind.ROTATION: 2}`` for normalized SHORT quaternions); kinds not named use ``Track.storage``."""
     name: str = "bytes"
+
+    def value_bytes(self, track: Track) -> int:
+        """Bytes of one key's value of ``track`` as the writer stores it (tangents included)."""
+        return _value_bytes(track, self.component_bytes)
 
     def of_clip(self, clip: Clip) -> float:
         total = 0
@@ -81,18 +96,35 @@ class StoredBytes:
             if not self.share_times or key not in seen:
                 total += self.time_bytes * len(times)
                 seen.add(key)
-            total += sum(_value_bytes(t) * t.keys for t in tracks)
+            total += sum(self.value_bytes(t) * t.keys for t in tracks)
         return float(total)
 
     def of_group(self, group: Group, keys: int) -> float:
-        return float(keys * (self.time_bytes + sum(_value_bytes(m.track) for m in group.members)))
+        return float(keys * (self.time_bytes + sum(self.value_bytes(m.track) for m in group.members)))
+
+    def time_sets(self, clip: Clip) -> int:
+        """Distinct sets of key times among the groups of ``clip`` (the time accessors a glTF writer stores)."""
+        return len({tracks[0].times.tobytes() for tracks in clip.groups().values()})
 
 
-def gltf_bytes() -> StoredBytes:
-    """glTF: float32 times in sampler input accessors, shared between samplers with identical times."""
-    return StoredBytes(time_bytes=4, share_times=True)
+def gltf_bytes(component_bytes: Mapping[Kind, int] | None = None) -> StoredBytes:
+    """glTF: float32 times in sampler input accessors, shared between samplers with identical times; values at
+    their storage's size, or at ``component_bytes[kind]`` (``{Kind.ROTATION: 2}``: normalized SHORT)."""
+    return StoredBytes(time_bytes=4, share_times=True, component_bytes=dict(component_bytes or {}))
 
 
 def usd_bytes() -> StoredBytes:
     """USD: one double time code per sample of each attribute (a group is one attribute)."""
     return StoredBytes(time_bytes=8, share_times=False)
+
+
+def objective_for(fmt: str, component_bytes: Mapping[Kind, int] | None = None) -> Objective:
+    """The objective of the format a caller writes (:func:`kfusd.io.format_of`'s names): glTF's bytes
+    (``"gltf"``, ``"glb"``; ``component_bytes`` as in :func:`gltf_bytes`), USD's bytes (``"usd"``, ``"usda"``,
+    ``"usdc"``, ``"usdz"``: every key time is shared by the whole attribute array anyway), else the key count."""
+    fmt = fmt.lower().lstrip(".")
+    if fmt in ("gltf", "glb"):
+        return gltf_bytes(component_bytes)
+    if fmt.startswith("usd"):
+        return usd_bytes()
+    return KEY_COUNT

@@ -1,0 +1,157 @@
+"""Few shared time sets where that is smaller: the key times of several glTF samplers chosen as one set.
+
+A glTF writer stores one time accessor per distinct set of key times (samplers whose float32 times are
+byte-identical share it, :mod:`kfusd.io.gltf_write`), so under a bytes objective that shares times
+(:class:`kfusd.reduce.objective.StoredBytes`, ``share_times``) a channel's own irregular time set costs a time
+per key on top of its values. This pass, run by the bounded method after its search (:func:`share_time_sets`):
+
+1. Clusters the key-sharing groups of the reduced clip (:func:`cluster_groups`): greedily merges the two
+   clusters whose merge saves the most priced bytes, estimating a merged cluster's keys by the union of its
+   members' kept key times (an upper bound of what one selection for all of them needs), while a merge saves
+   bytes. Only groups with identical original key times and the same interpolation merge (one selection must
+   be able to serve them).
+2. Reduces the clip again with each cluster as one key-sharing group, exactly as the bounded method does (the
+   same base tolerances, multiplier search, refinement and verifier: every original sample time, format-true
+   playback after storage rounding, :class:`kfusd.reduce.verify.Verifier`), so each cluster keeps one set of
+   key times good for every member (often fewer than the union: a key serves the channels whose keys were a
+   frame apart).
+3. Keeps the verified result the objective prices lowest, with the original groups restored; up to
+   :data:`MAX_ROUNDS` rounds, each clustering the clusters of the last kept result again.
+
+USD arrays already share every key time over the attribute (``share_times`` False: the pass does nothing), and
+the key-count objective never runs it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from kfusd.model import Clip
+from kfusd.reduce.build import Builder
+from kfusd.reduce.edges import Tolerance
+from kfusd.reduce.groups import prepare_groups
+from kfusd.reduce.objective import Objective, StoredBytes
+from kfusd.reduce.planner import Planner
+from kfusd.reduce.search import _refine, _search
+from kfusd.reduce.verify import Verifier
+
+MAX_MASK_CELLS = 1 << 24
+"""Most (group, original key) cells :func:`cluster_groups` holds (16 MB of masks); beyond, the pass is skipped
+(the diagnostics say so)."""
+
+MAX_ROUNDS = 3
+"""Clustering rounds: each starts from the last verified clustered reduction (whose shared selections are often
+smaller than the unions the estimate assumed, so more merges may pay)."""
+
+MAX_GROUPS = 2048
+"""Most groups :func:`cluster_groups` pairs up (a 32 MB matrix of pair savings); beyond, the pass is skipped."""
+
+
+def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> dict[str, str]:
+    """Group name -> cluster name (the name of its first group) for ``original``'s groups, from the key times
+    ``reduced`` keeps (see the module docstring, step 1). Groups that stay alone map to themselves."""
+    groups = original.groups()
+    names = list(groups)
+    n = max((len(tracks[0].times) for tracks in groups.values()), default=0)
+    masks = np.zeros((len(names), n), dtype=bool)
+    bucket = np.zeros(len(names), dtype=np.int64)
+    kinds: dict[tuple[bytes, str], int] = {}
+    value = np.zeros(len(names))
+    kept_of = {t.id: t.times for t in reduced.tracks}
+    for gi, name in enumerate(names):
+        tracks = groups[name]
+        times = tracks[0].times
+        kept = kept_of[tracks[0].id]
+        masks[gi, np.searchsorted(times, kept)] = True
+        bucket[gi] = kinds.setdefault((times.tobytes(), str(tracks[0].interpolation)), len(kinds))
+        value[gi] = sum(objective.value_bytes(t) for t in tracks)
+    tb = float(objective.time_bytes)
+    count = masks.sum(axis=1).astype(np.float64)
+    alive = np.ones(len(names), dtype=bool)
+    members = [[gi] for gi in range(len(names))]
+
+    def savings(a: int) -> np.ndarray:
+        """Bytes saved by merging cluster a with each cluster (-inf where they cannot merge)."""
+        union = np.count_nonzero(masks | masks[a], axis=1).astype(np.float64)
+        out = (tb + value[a]) * count[a] + (tb + value) * count - (tb + value[a] + value) * union
+        out[~alive | (bucket != bucket[a])] = -np.inf
+        out[a] = -np.inf
+        return out
+
+    gain = np.full((len(names), len(names)), -np.inf)
+    for a in range(len(names)):
+        gain[a] = savings(a)
+    while len(names) > 1:
+        a, b = np.unravel_index(int(np.argmax(gain)), gain.shape)
+        if not gain[a, b] > 0:
+            break
+        a, b = int(min(a, b)), int(max(a, b))
+        masks[a] |= masks[b]
+        count[a] = float(np.count_nonzero(masks[a]))
+        value[a] += value[b]
+        members[a] += members[b]
+        alive[b] = False
+        gain[b, :] = gain[:, b] = -np.inf
+        gain[a] = savings(a)
+        gain[:, a] = gain[a]
+    return {names[gi]: names[members[root][0]] for root in np.flatnonzero(alive) for gi in members[root]}
+
+
+def share_time_sets(
+    clip: Clip,
+    reduced: Clip,
+    objective: Objective,
+    tolerances: dict[str, Tolerance],
+    verify: Verifier,
+    planner: type[Planner],
+    multipliers: np.ndarray,
+    max_span: int,
+    refine: bool,
+    refit: bool,
+) -> tuple[Clip, dict[str, Any] | None]:
+    """The reduced clip of ``clip`` whose groups keep key times from few shared time sets where the objective
+    prices that lower (the module docstring), else ``reduced``; and what was done (priced bytes, time sets and
+    keys before and after, the clusters), None when the objective does not share times.
+
+    ``tolerances``, ``verify``, ``planner``, ``multipliers``, ``max_span``, ``refine``, ``refit``: the bounded
+    method's own (:func:`kfusd.reduce.bounded.reduce_bounded`), so a clustered reduction is searched and
+    verified exactly as the first one."""
+    if not isinstance(objective, StoredBytes) or not objective.share_times or len(clip.groups()) < 2:
+        return reduced, None
+    before = {
+        "bytes": objective.of_clip(reduced),
+        "time_sets": objective.time_sets(reduced),
+        "keys": reduced.keys,
+    }
+    info: dict[str, Any] = {"objective": objective.name, "before": before, "after": before, "clusters": None}
+    width = max(len(tracks[0].times) for tracks in clip.groups().values())
+    if len(clip.groups()) * width > MAX_MASK_CELLS or len(clip.groups()) > MAX_GROUPS:
+        info["skipped"] = "too many groups times keys to cluster"
+        return reduced, info
+    own = {t.id: t.group for t in clip.tracks}
+    best, base, kept = reduced, clip, reduced  # best result; its grouping; the kept times clustering starts from
+    info["verifications"] = 0
+    for _ in range(MAX_ROUNDS):
+        cluster = cluster_groups(base, kept, objective)
+        if len(set(cluster.values())) == len(cluster):
+            break
+        merged = base.with_tracks([dataclasses.replace(t, group=cluster[t.group]) for t in base.tracks])
+        groups = prepare_groups(merged, tolerances, verify.meter.times)
+        build = Builder(merged, groups, refit)
+        plan = planner(groups, multipliers, max_span)
+        trial, multiplier, attempts, level = _search(merged, groups, plan, verify, build, objective)
+        if multiplier is not None and refine:
+            trial, _ = _refine(merged, groups, plan, verify, build, attempts, level, trial, objective)
+        info["verifications"] += len(attempts) + 1
+        if not verify(trial).passed or not objective.of_clip(trial) < objective.of_clip(best):
+            break
+        best, base, kept = trial, merged, trial
+        info["clusters"] = len(merged.groups())
+    if best is reduced:
+        return reduced, info
+    best = best.with_tracks([dataclasses.replace(t, group=own[t.id]) for t in best.tracks])
+    info["after"] = {"bytes": objective.of_clip(best), "time_sets": objective.time_sets(best), "keys": best.keys}
+    return best, info
