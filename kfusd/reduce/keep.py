@@ -84,10 +84,13 @@ def _smallest_level_within(planner: Planner, gi: int, target: int, start: int) -
     return _smallest_level(lambda level: planner.count(gi, level), len(planner.multipliers) - 1, target, start)
 
 
-def _smallest_level(count: Callable[[int], int], top: int, target: int, start: int) -> int:
+def _smallest_level(
+    count: Callable[[int], int], top: int, target: int, start: int, max_step: int = 2 * LEVEL_STEP
+) -> int:
     """Smallest level in 0..top whose ``count`` is at most ``target`` (counts fall as the level rises), or
     ``top`` if none is. Steps up from ``start`` one doubling at a time, so the reach is only computed as high as
-    needed (its scan cost grows fast with the level), or gallops down; then bisects."""
+    needed (its scan cost grows fast with the level; at most ``max_step`` levels a step), or gallops down; then
+    bisects."""
     if count(start) <= target:
         hi, step, lo = start, LEVEL_STEP, None
         while lo is None and hi > 0:
@@ -107,7 +110,7 @@ def _smallest_level(count: Callable[[int], int], top: int, target: int, start: i
                 (l1, c1), (l2, c2) = seen[-2], seen[-1]
                 slope = (np.log(c2) - np.log(c1)) / (l2 - l1)
                 if slope < 0:
-                    step = int(np.clip(np.floor(0.9 * np.log(max(target, 1) / c2) / slope), 1, 2 * LEVEL_STEP))
+                    step = int(np.clip(np.floor(0.9 * np.log(max(target, 1) / c2) / slope), 1, max_step))
             nxt = min(lo + step, top)
             got = count(nxt)
             seen.append((nxt, got))
@@ -140,7 +143,8 @@ def whole_file_selection(planner: Planner, keep: float, total_keys: int) -> tupl
         return sum((g.min_keys if still[gi] else planner.count(gi, level)) * width[gi] for gi, g in enumerate(groups))
 
     top = len(planner.multipliers) - 1
-    level = _smallest_level(total, top, target, start=-BUDGET_LEVELS[0])  # from m = 1
+    # from m = 1, a doubling at most per step: the whole clip's reach is scanned as high as a step overshoots
+    level = _smallest_level(total, top, target, start=-BUDGET_LEVELS[0], max_step=LEVEL_STEP)
     selection = [None if still[gi] else planner.keys(gi, level) for gi in range(len(groups))]
     have = total(level)
     info = {"target_keys": target, "multiplier": float(planner.multipliers[level]), "added": 0, "removed": 0}
