@@ -152,6 +152,9 @@ def whole_file_selection(planner: Planner, keep: float, total_keys: int) -> tupl
         selection, info["added"] = _fill(groups, selection, width, target - have, still)
     elif have > target:
         selection, info["removed"] = _trim(groups, selection, width, have - target)
+    for gi, g in enumerate(groups):  # at the format's 2-key minimum: the constant, or first and last if better
+        if not still[gi] and g.min_keys == 2 and g.n >= 2 and (selection[gi] is None or len(selection[gi]) == 2):
+            selection[gi] = _best_two(g)
     info["keys"] = have + info["added"] - info["removed"]
     return selection, info
 
