@@ -15,10 +15,11 @@ from kfusd.io import open_document
 from kfusd.io.gltf_accessors import animation_bytes
 from kfusd.io.gltf_read import load_container
 from kfusd.metric import measure
-from kfusd.model import Clip, Joint, Kind, Skeleton, Track
+from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track
 from kfusd.reduce import reduce_bounded
 from kfusd.reduce.bounded import BoundedResult
 from kfusd.reduce.objective import KEY_COUNT, gltf_bytes, objective_for, usd_bytes
+from kfusd.reduce.timesets import cluster_groups
 
 MAX_ERROR_M = 0.002
 SHORT_ROTATIONS = gltf_bytes({Kind.ROTATION: 2})  # rotations as normalized SHORT, as the writer will store them
@@ -106,3 +107,25 @@ def test_the_writer_stores_the_time_accessors_and_bytes_the_objective_priced(
         assert inputs[label] == gltf_bytes().time_sets(reduced)
         assert animation_bytes(gltf) == gltf_bytes().of_clip(reduced)  # float32 storage as the input's
     assert inputs["bytes"] < inputs["keys"]
+
+
+def test_clusters_join_only_samplers_one_selection_can_serve() -> None:
+    """Same original times and interpolation, overlapping kept times: one cluster; another grid or another
+    interpolation: never (prepare_groups needs shared key times, playback one rule per group)."""
+    t = np.arange(10) / 10.0
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (10, 1))
+    step = Interpolation.STEP
+
+    def track(name: str, times: np.ndarray, interpolation: Interpolation = Interpolation.LINEAR) -> Track:
+        return Track(name, 0, Kind.ROTATION, times, rot[: len(times)], interpolation)
+
+    original = Clip(
+        "c", Skeleton([Joint("a", -1)]), [track("a", t), track("b", t), track("c", t[:8]), track("d", t, step)]
+    )
+    kept = {"a": [0, 3, 6, 9], "b": [0, 3, 6, 8, 9], "c": [0, 3, 7], "d": [0, 3, 7, 9]}
+    reduced = original.with_tracks([tr.subset(np.array(kept[tr.id])) for tr in original.tracks])
+    cluster, merges = cluster_groups(original, reduced, SHORT_ROTATIONS)
+    assert merges == 1 and cluster == {"a": "a", "b": "a", "c": "c", "d": "d"}
+    # identical kept times already share an accessor: one cluster, no merge to search for
+    same = original.with_tracks([tr.subset(np.array([0, 3, 7])) for tr in original.tracks])
+    assert cluster_groups(original, same, SHORT_ROTATIONS) == ({"a": "a", "b": "a", "c": "c", "d": "d"}, 0)

@@ -50,28 +50,42 @@ MAX_GROUPS = 2048
 """Most groups :func:`cluster_groups` pairs up (a 32 MB matrix of pair savings); beyond, the pass is skipped."""
 
 
-def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> dict[str, str]:
+def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> tuple[dict[str, str], int]:
     """Group name -> cluster name (the name of its first group) for ``original``'s groups, from the key times
-    ``reduced`` keeps (see the module docstring, step 1). Groups that stay alone map to themselves."""
+    ``reduced`` keeps (see the module docstring, step 1), and the number of merges that are expected to save
+    bytes. Groups that keep identical times already share them (one cluster each set, no merge counted)."""
     groups = original.groups()
-    names = list(groups)
-    n = max((len(tracks[0].times) for tracks in groups.values()), default=0)
-    masks = np.zeros((len(names), n), dtype=bool)
-    bucket = np.zeros(len(names), dtype=np.int64)
-    kinds: dict[tuple[bytes, str], int] = {}
-    value = np.zeros(len(names))
     kept_of = {t.id: t.times for t in reduced.tracks}
-    for gi, name in enumerate(names):
-        tracks = groups[name]
-        times = tracks[0].times
+    n = max((len(tracks[0].times) for tracks in groups.values()), default=0)
+    first: dict[tuple[bytes, str, bytes], int] = {}  # (original times, interpolation, kept times) -> cluster
+    members: list[list[str]] = []
+    rows: list[np.ndarray] = []
+    buckets: list[tuple[bytes, str]] = []
+    values: list[float] = []
+    for name, tracks in groups.items():
+        times, interpolation = tracks[0].times, str(tracks[0].interpolation)
         kept = kept_of[tracks[0].id]
-        masks[gi, np.searchsorted(times, kept)] = True
-        bucket[gi] = kinds.setdefault((times.tobytes(), str(tracks[0].interpolation)), len(kinds))
-        value[gi] = sum(objective.value_bytes(t) for t in tracks)
+        key = (times.tobytes(), interpolation, kept.tobytes())
+        value = float(sum(objective.value_bytes(t) for t in tracks))
+        if key in first:
+            members[first[key]].append(name)
+            values[first[key]] += value
+            continue
+        first[key] = len(members)
+        members.append([name])
+        row = np.zeros(n, dtype=bool)
+        row[np.searchsorted(times, kept)] = True
+        rows.append(row)
+        buckets.append(key[:2])
+        values.append(value)
+    size = len(members)
+    masks = np.array(rows, dtype=bool).reshape(size, n)
+    kinds: dict[tuple[bytes, str], int] = {}
+    bucket = np.array([kinds.setdefault(k, len(kinds)) for k in buckets], dtype=np.int64)
+    value = np.array(values, dtype=np.float64)
     tb = float(objective.time_bytes)
     count = masks.sum(axis=1).astype(np.float64)
-    alive = np.ones(len(names), dtype=bool)
-    members = [[gi] for gi in range(len(names))]
+    alive = np.ones(size, dtype=bool)
 
     def savings(a: int) -> np.ndarray:
         """Bytes saved by merging cluster a with each cluster (-inf where they cannot merge)."""
@@ -81,10 +95,11 @@ def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> dic
         out[a] = -np.inf
         return out
 
-    gain = np.full((len(names), len(names)), -np.inf)
-    for a in range(len(names)):
+    gain = np.full((size, size), -np.inf)
+    for a in range(size):
         gain[a] = savings(a)
-    while len(names) > 1:
+    merges = 0
+    while size > 1:
         a, b = np.unravel_index(int(np.argmax(gain)), gain.shape)
         if not gain[a, b] > 0:
             break
@@ -97,7 +112,8 @@ def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> dic
         gain[b, :] = gain[:, b] = -np.inf
         gain[a] = savings(a)
         gain[:, a] = gain[a]
-    return {names[gi]: names[members[root][0]] for root in np.flatnonzero(alive) for gi in members[root]}
+        merges += 1
+    return {name: members[root][0] for root in np.flatnonzero(alive) for name in members[root]}, merges
 
 
 def share_time_sets(
@@ -135,8 +151,8 @@ def share_time_sets(
     best, base, kept = reduced, clip, reduced  # best result; its grouping; the kept times clustering starts from
     info["verifications"] = 0
     for _ in range(MAX_ROUNDS):
-        cluster = cluster_groups(base, kept, objective)
-        if len(set(cluster.values())) == len(cluster):
+        cluster, merges = cluster_groups(base, kept, objective)
+        if not merges:
             break
         merged = base.with_tracks([dataclasses.replace(t, group=cluster[t.group]) for t in base.tracks])
         groups = prepare_groups(merged, tolerances, verify.meter.times)
