@@ -83,7 +83,17 @@ def test_shared_time_sets_cost_fewer_bytes_within_the_verified_bound(
 
 def test_usd_and_key_count_objectives_leave_time_sets_alone(rig: Clip, by_keys: BoundedResult) -> None:
     assert "time_sets" not in by_keys.diagnostics or by_keys.diagnostics["time_sets"] is None
-    assert reduce_bounded(rig, max_error_m=MAX_ERROR_M, objective=usd_bytes()).diagnostics["time_sets"] is None
+    usd = reduce_bounded(rig, max_error_m=MAX_ERROR_M, objective=usd_bytes())
+    info = usd.diagnostics["time_sets"]  # priced, but a USD array shares its times anyway: nothing to share
+    assert (
+        info["before"]
+        == info["after"]
+        == {
+            "bytes": usd_bytes().of_clip(usd.clip),
+            "time_sets": usd_bytes().time_sets(usd.clip),
+            "keys": usd.clip.keys,
+        }
+    )
 
 
 def test_the_writer_stores_the_time_accessors_and_bytes_the_objective_priced(

@@ -129,13 +129,14 @@ def share_time_sets(
     refit: bool,
 ) -> tuple[Clip, dict[str, Any] | None]:
     """The reduced clip of ``clip`` whose groups keep key times from few shared time sets where the objective
-    prices that lower (the module docstring), else ``reduced``; and what was done (priced bytes, time sets and
-    keys before and after, the clusters), None when the objective does not share times.
+    prices that lower (the module docstring), else ``reduced``; and what was done under a bytes objective (its
+    priced bytes, time sets and keys ``before`` and ``after`` the pass, equal where it did nothing, e.g. for
+    USD; the number of ``clusters`` kept), None under the key count.
 
     ``tolerances``, ``verify``, ``planner``, ``multipliers``, ``max_span``, ``refine``, ``refit``: the bounded
     method's own (:func:`kfusd.reduce.bounded.reduce_bounded`), so a clustered reduction is searched and
     verified exactly as the first one."""
-    if not isinstance(objective, StoredBytes) or not objective.share_times or len(clip.groups()) < 2:
+    if not isinstance(objective, StoredBytes):
         return reduced, None
     before = {
         "bytes": objective.of_clip(reduced),
@@ -143,6 +144,8 @@ def share_time_sets(
         "keys": reduced.keys,
     }
     info: dict[str, Any] = {"objective": objective.name, "before": before, "after": before, "clusters": None}
+    if not objective.share_times or len(clip.groups()) < 2:
+        return reduced, info  # a USD array shares every time anyway: priced, nothing to share
     width = max(len(tracks[0].times) for tracks in clip.groups().values())
     if len(clip.groups()) * width > MAX_MASK_CELLS or len(clip.groups()) > MAX_GROUPS:
         info["skipped"] = "too many groups times keys to cluster"
