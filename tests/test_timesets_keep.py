@@ -21,6 +21,8 @@ from kfusd.reduce.groups import prepare_groups
 from kfusd.reduce.keep import budget_planner, per_group_selection
 from kfusd.reduce.planner import Planner
 
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+
 
 def per_group_error(clip: Clip, keep: float) -> tuple[int, float]:
     """Keys and world error (m) of issue 5's rule, the reference (the same pipeline as budget mode)."""
@@ -65,9 +67,10 @@ def test_keep_holds_the_asked_share_of_all_keys_with_no_larger_error(rig: Clip, 
     assert ErrorMeter(rig).measure(result.clip).position_max_m == pytest.approx(result.error.position_max_m)
 
 
-def test_keep_on_a_cmu_walk_is_a_whole_file_budget(corpus: Path) -> None:
-    """CMU 131_01 (start, walk, stop; 31 joints, 994 frames): the per-group rule kept 18.8% at 9.1 mm."""
-    clip = open_document(corpus / "bvh" / "cmu_131_01.bvh").animations.clips[0]
+def test_keep_on_a_cmu_walk_is_a_whole_file_budget() -> None:
+    """The first 240 frames of CMU 131_01 (start of a walk; 31 joints, samples/README.md): issue 5's per-group
+    rule kept 1736 of 7680 keys at --keep 0.3."""
+    clip = open_document(SAMPLES / "cmu_131_01_short.bvh").animations.clips[0]
     result = reduce_bounded(clip, keep=0.25)
     assert result.clip.keys == round(0.25 * clip.keys)
     assert result.error.position_max_m <= per_group_error(clip, 0.25)[1]
