@@ -19,10 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from kfusd import convert
-from kfusd.convert.match import Mismatch, in_source_terms
+from kfusd.convert.match import Mismatch, gltf_joint_keys, in_source_terms, processed_clip_pairs, processed_terms
 from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
-from kfusd.metric import ErrorMeter, measure
+from kfusd.io.gltf_accessors import DRACO
+from kfusd.io.gltf_read import load_container
+from kfusd.metric import ClipError, ErrorMeter, measure
+from kfusd.model import Clip
 from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
 from kfusd.units import format_length
@@ -53,7 +56,7 @@ def check_file(
     doc = open_document(path, bvh_units=options.bvh_units)
     clips = doc.animations.clips
     if against is not None:
-        return _check_against(path, doc, Path(against), options)
+        return _with_mesh_note(_check_against(path, doc, Path(against), options))
     before = sum(c.keys for c in clips)
     if before == 0:
         return CheckOutcome(path, True, "no animation to check", {"keys": 0})
@@ -77,20 +80,63 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
         outcome = _check_same_format(path, doc.animations.clips, source_doc.animations.clips, source, options)
         if outcome is not None:
             return outcome
+    processed: str | None = None
+    if fmt == source_fmt == "gltf":  # rewritten by gltfpack / gltf-transform (other node order, extra nodes)
+        try:
+            return _check_processed(path, doc, source, source_doc, options)
+        except (Mismatch, InputError, ValueError) as e:
+            processed = " ".join(str(getattr(e, "problem", None) or e).split())
     # another format (a conversion), or one format with other names (glTF -> USD -> glTF): match as convert names
     try:
         asset_clip, _ = convert.document_clip(doc)
         source_clip, _ = convert.document_clip(source_doc)
         original, asset = in_source_terms(asset_clip, fmt, source_clip)
-        meter = ErrorMeter(original, virtual_distance_m=options.virtual_distance_m)
-        values = meter.values(asset, already_stored=True)
-        worst, origin = meter.point_errors(asset, already_stored=True, values=values)
-        err = meter.summarize(asset, worst, origin, meter.track_errors(asset, already_stored=True, values=values))
+        err = _measure_matched(original, asset, options)
     except (Mismatch, InputError, ValueError) as e:
+        if processed is not None:
+            return CheckOutcome(path, False, f"is not a version of {source}: {processed}")
         problem = " ".join(str(getattr(e, "problem", None) or e).split())
         return CheckOutcome(path, False, f"is not a conversion of {source} as kfusd names it: {problem}")
     where = f"{source_clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
     return _verdict(path, source, err.position_max_m, where, options)
+
+
+def _with_mesh_note(outcome: CheckOutcome) -> CheckOutcome:
+    """Say what was measured where a glTF's meshes are Draco-compressed: the check measures joints and their
+    virtual points only (never vertices), and kfusd cannot decode KHR_draco_mesh_compression."""
+    if format_of(outcome.path) != "gltf" or "max_error_m" not in outcome.figures:
+        return outcome
+    used = load_container(outcome.path).doc.get("extensionsUsed") or []
+    if DRACO not in used:
+        return outcome
+    outcome.figures["meshes"] = f"{DRACO} (not decoded)"
+    outcome.reason += f" (joints and their virtual points; its meshes use {DRACO}, which kfusd does not decode)"
+    return outcome
+
+
+def _measure_matched(original: Clip, asset: Clip, options: CompressOptions) -> ClipError:
+    """The error of ``asset`` (values already as played, on ``original``'s joints and track ids)."""
+    meter = ErrorMeter(original, virtual_distance_m=options.virtual_distance_m)
+    values = meter.values(asset, already_stored=True)
+    worst, origin = meter.point_errors(asset, already_stored=True, values=values)
+    return meter.summarize(asset, worst, origin, meter.track_errors(asset, already_stored=True, values=values))
+
+
+def _check_processed(
+    path: Path, doc: Document, source: Path, source_doc: Document, options: CompressOptions
+) -> CheckOutcome:
+    """A glTF another tool rewrote from a glTF version of SOURCE (gltfpack, gltf-transform: nodes renumbered,
+    reordered or added, constant channels dropped, quantized or meshopt-compressed keys): every clip of SOURCE,
+    nodes matched by name (:func:`kfusd.convert.match.processed_terms`). Raises Mismatch."""
+    asset_keys, source_keys = gltf_joint_keys(path), gltf_joint_keys(source)
+    worst, where = 0.0, ""
+    for asset_clip, source_clip in processed_clip_pairs(doc.animations.clips, source_doc.animations.clips):
+        original, asset = processed_terms(asset_clip, asset_keys, source_clip, source_keys)
+        err = _measure_matched(original, asset, options)
+        if err.position_max_m >= worst:
+            worst = err.position_max_m
+            where = f"{source_clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
+    return _verdict(path, source, worst, where, options)
 
 
 def _check_same_format(
@@ -103,7 +149,15 @@ def _check_same_format(
     if not clips or names != set(src_clips):
         return None
     for clip in clips:
-        if {t.id for t in src_clips[clip.name].tracks} - {t.id for t in clip.tracks}:
+        src = src_clips[clip.name]
+        if {t.id for t in src.tracks} - {t.id for t in clip.tracks}:
+            return None
+        # a tool that renumbers nodes or channels (gltfpack) can keep every id: then they mean other things
+        same_nodes = [(j.name, j.parent) for j in clip.skeleton.joints] == [
+            (j.name, j.parent) for j in src.skeleton.joints
+        ]
+        by_id = {t.id: (t.joint, t.kind) for t in src.tracks}
+        if not same_nodes or any(by_id.get(t.id, (t.joint, t.kind)) != (t.joint, t.kind) for t in clip.tracks):
             return None
     worst = 0.0
     where = ""

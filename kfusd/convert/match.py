@@ -18,11 +18,13 @@ Channels that the asset animates and the source does not are compared with the s
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
 from kfusd.convert.rig import reorient, scale_units
 from kfusd.convert.to_usd import _prim_name, joint_paths, time_codes
+from kfusd.io.gltf_read import load_container, node_forest
 from kfusd.metric import stored_clip
 from kfusd.model import Clip, Interpolation, Kind, Skeleton, Storage, Track
 
@@ -111,6 +113,115 @@ def in_source_terms(asset: Clip, fmt: str, source: Clip) -> tuple[Clip, Clip]:
             track_id = f"{source.skeleton.names[j]}/{t.kind.value} (rest)"
             value = np.asarray(rest[t.kind][j], dtype=np.float64)[None]
             added.append(Track(track_id, j, t.kind, source.sample_times()[:1], value, Interpolation.LINEAR))
+        tracks.append(replace(t, id=track_id, group="", joint=j, storage=Storage.FLOAT32))
+    source_plus = source.with_tracks(list(source.tracks) + added) if added else source
+    return source_plus, replace(played, name=source.name, skeleton=skeleton, tracks=tracks)
+
+
+# ------------------------------------------------------------------- glTF processed by other tools (issue 18.6)
+
+
+def gltf_joint_keys(path: str | Path) -> list[str]:
+    """Per joint of a clip the glTF reader reads from ``path`` (its node order, see
+    :func:`kfusd.io.gltf_read.node_forest`), a key that other tools' rewrites keep: the node's name where it is
+    unique in the file, else ``<parent key>/<name>#<k>`` with k its rank among its siblings of that name (unnamed
+    nodes have the name ""; roots in scene order). gltfpack and gltf-transform renumber, reorder and add nodes,
+    but keep names."""
+    path = Path(path)
+    doc = load_container(path).doc
+    order, parent = node_forest(path, doc)
+    nodes = doc.get("nodes") or []
+    names = [n.get("name") if isinstance(n.get("name"), str) else "" for n in nodes]
+    counts: dict[str, int] = {}
+    for name in names:
+        counts[name] = counts.get(name, 0) + 1
+    keys = [""] * len(nodes)
+    seen: dict[tuple[int, str], int] = {}
+    for n in order:  # parents precede children, siblings in file order
+        name = names[n]
+        if name and counts[name] == 1:
+            keys[n] = name
+        else:
+            rank = seen.get((parent[n], name), 0)
+            seen[(parent[n], name)] = rank + 1
+            keys[n] = f"{keys[parent[n]] if parent[n] >= 0 else ''}/{name}#{rank}"
+    return [keys[n] for n in order]
+
+
+def processed_clip_pairs(assets: list[Clip], sources: list[Clip]) -> list[tuple[Clip, Clip]]:
+    """``(asset, source)`` per clip of SOURCE: by animation name, or by position where the names are the reader's
+    defaults ("animation 3") or repeated. Raises :class:`Mismatch` when SOURCE has a clip the asset lacks."""
+    by_name = {c.name: c for c in assets}
+    names_usable = len(by_name) == len(assets) and len({c.name for c in sources}) == len(sources)
+    pairs = []
+    for i, src in enumerate(sources):
+        if names_usable and src.name in by_name:
+            pairs.append((by_name[src.name], src))
+        elif i < len(assets) and (not names_usable or src.name.startswith("animation ")):
+            pairs.append((assets[i], src))
+        else:
+            raise Mismatch(f"animation {src.name!r} of the source is not in the file")
+    return pairs
+
+
+def processed_terms(asset: Clip, asset_keys: list[str], source: Clip, source_keys: list[str]) -> tuple[Clip, Clip]:
+    """``(source', asset')`` for :class:`~kfusd.metric.ErrorMeter`, for a glTF that another tool (gltfpack,
+    gltf-transform) rewrote from a glTF version of ``source``: joints matched by :func:`gltf_joint_keys`, the
+    asset's clip rebuilt on ``source``'s joint order and track ids, values as a player decodes them (measure with
+    ``already_stored=True``). The asset may have nodes the source lacks where no source joint lies below them
+    (gltfpack moves each mesh into a new child node); morph weights animated on such a node count for its nearest
+    matched ancestor (gltfpack retargets them there). Channels the tool dropped play the asset's rest value, those
+    only the asset animates are compared with the source's rest value. Raises :class:`Mismatch`."""
+    where: dict[str, int] = {}
+    for a, key in enumerate(asset_keys):
+        where.setdefault(key, a)
+    mapping: list[int] = []
+    for j, key in enumerate(source_keys):
+        if key not in where:
+            raise Mismatch(f"node {source.skeleton.names[j]!r} has no counterpart in the file")
+        mapping.append(where[key])
+    back = {a: j for j, a in enumerate(mapping)}
+    parents = asset.skeleton.parents
+    for j, a in enumerate(mapping):  # an extra node above a matched one would move it unseen
+        want = source.skeleton.joints[j].parent
+        if int(parents[a]) != (mapping[want] if want >= 0 else -1):
+            raise Mismatch(f"node {source.skeleton.names[j]!r} has another parent in the file")
+
+    def matched(a: int) -> int:
+        while a >= 0 and a not in back:
+            a = int(parents[a])
+        return back.get(a, -1)
+
+    played = stored_clip(asset)
+    joints = [
+        replace(played.skeleton.joints[a], name=joint.name, parent=joint.parent)
+        for a, joint in zip(mapping, source.skeleton.joints, strict=True)
+    ]
+    skeleton = replace(played.skeleton, joints=joints)
+    ids = {(t.joint, t.kind): t for t in source.tracks}
+    rest = dict(zip((Kind.TRANSLATION, Kind.ROTATION, Kind.SCALE), source.skeleton.rest_pose(), strict=True))
+    tracks: list[Track] = []
+    added: list[Track] = []
+    used: set[str] = set()
+    for t in played.tracks:
+        j = back.get(t.joint, -1) if t.kind != Kind.WEIGHTS else matched(t.joint)
+        if j < 0:  # TRS of a node only the asset has (a mesh node below the skeleton): moves no source node
+            continue
+        src = ids.get((j, t.kind))
+        if src is None and t.kind == Kind.WEIGHTS:
+            raise Mismatch(f"node {source.skeleton.names[j]!r} animates morph weights the source does not animate")
+        if src is not None and src.id in used:
+            raise Mismatch(f"node {source.skeleton.names[j]!r} has two {t.kind.value} channels in the file")
+        if src is not None and src.components != t.components:
+            raise Mismatch(f"node {source.skeleton.names[j]!r}: {t.components} morph weights, the source has "
+                           f"{src.components}")  # fmt: skip
+        if src is None:  # the source leaves this channel at rest: compare with that
+            track_id = f"{source.skeleton.names[j]}/{t.kind.value} (rest)"
+            value = np.asarray(rest[t.kind][j], dtype=np.float64)[None]
+            added.append(Track(track_id, j, t.kind, source.sample_times()[:1], value, Interpolation.LINEAR))
+        else:
+            track_id = src.id
+            used.add(track_id)
         tracks.append(replace(t, id=track_id, group="", joint=j, storage=Storage.FLOAT32))
     source_plus = source.with_tracks(list(source.tracks) + added) if added else source
     return source_plus, replace(played, name=source.name, skeleton=skeleton, tracks=tracks)
