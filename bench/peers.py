@@ -28,6 +28,7 @@ smallest of a few shares is shown.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import shutil
@@ -291,16 +292,89 @@ def print_summary(results: list[dict]) -> None:
         print(f"  {res['file'][:44]:<44}" + "".join(f" {cells.get(t, '-'):>22}" for t in tools))
 
 
-# ------------------------------------------------------------------------------------------------ --web (issue 18)
+# ------------------------------------------------------------------------------------------------ issue 18 (default)
 
 PLAYBACK = Path(__file__).resolve().parents[1] / "tests" / "node" / "three_playback.mjs"
+VALIDATE = Path(__file__).resolve().parents[1] / "tests" / "node" / "validate.mjs"
+NODE_MODULES = Path(__file__).resolve().parents[1] / "tools" / "node_modules"
 WEB_BOUND_M = 1e-3
+MID_SLACK = 1.05
+"""Issue 18: within the bound at every original key time, within 5% more at the midpoints between them."""
+UNCOMPRESSED_PEERS = ("gltfpack -af 0", "gltf-transform resample")
+ALL_PEERS = (*UNCOMPRESSED_PEERS, "gltfpack -af 0 -c", "gltf-transform resample+meshopt")
+KFUSD_ROWS = {"kfusd": (False, UNCOMPRESSED_PEERS), "kfusd --meshopt": (True, ALL_PEERS)}
+"""kfusd's rows: (meshopt?, the peers it is compared with)."""
 WEB_SHARES = (0.9, 0.75, 0.6)
-"""Shares of the bound the reduction gets in kfusd's web rows; quantization gets the measured rest."""
+"""Without the CLI's --meshopt (before branch web is merged): shares of the bound the reduction gets when kfusd's
+rows are written through the writer's ``WebStorage`` API; quantization gets the measured rest; the smallest is
+shown."""
+
+
+@dataclass
+class WebRow:
+    tool: str
+    path: Path | None
+    anim_bytes: int | None = None
+    file_bytes: int | None = None
+    gzip_bytes: int | None = None
+    validator_errors: int | None = None
+    key_mm: float | None = None
+    """Worst node distance three.js shows, output against original, at the original key times (mm)."""
+    mid_mm: float | None = None
+    """The same at the midpoints between consecutive key times (mm)."""
+    reported_mm: float | None = None
+    note: str = ""
+
+    @property
+    def error_m(self) -> float:
+        return max(self.key_mm or 0.0, self.mid_mm or 0.0) / 1e3
+
+    def within(self, bound_m: float) -> bool:
+        return (
+            self.key_mm is not None
+            and self.key_mm <= bound_m * 1e3 * (1 + 1e-9)
+            and (self.mid_mm or 0.0) <= bound_m * 1e3 * MID_SLACK
+        )
+
+
+def tool_versions() -> dict[str, str]:
+    """Versions of the node tools run (from their package.json in tools/node_modules) and of gltfpack's binary."""
+    import subprocess
+
+    out = {}
+    for name, pkg in (
+        ("gltfpack", "gltfpack"),
+        ("gltf-transform", "@gltf-transform/cli"),
+        ("three.js", "three"),
+        ("gltf-validator", "gltf-validator"),
+        ("meshoptimizer (PyPI meshopt)", None),
+    ):
+        try:
+            if pkg is None:
+                from importlib.metadata import version
+
+                out[name] = version("meshopt")
+            else:
+                out[name] = json.loads((NODE_MODULES / pkg / "package.json").read_text())["version"]
+        except Exception:  # noqa: BLE001  (a version we cannot read is printed as unknown)
+            out[name] = "unknown"
+    proc = subprocess.run([str(NODE_MODULES / ".bin" / "gltfpack"), "-v"], capture_output=True, text=True)
+    out["gltfpack binary"] = (proc.stdout + proc.stderr).strip().splitlines()[0] if proc.stdout + proc.stderr else "?"
+    try:
+        argv = ["git", "-C", str(ROOT_DIR), "rev-parse", "--short", "HEAD"]
+        head = subprocess.run(argv, capture_output=True, text=True)
+        out["kfusd"] = head.stdout.strip() or "?"
+    except OSError:
+        out["kfusd"] = "?"
+    return out
+
+
+ROOT_DIR = Path(__file__).resolve().parents[1]
 
 
 def three_positions(path: Path, times: dict[int, np.ndarray], work: Path) -> dict[int, dict[str, np.ndarray]]:
-    """Per animation index: node key (see common._node_keys) -> (M, 3) world positions three.js shows."""
+    """Per animation index: node key (see common._node_keys) -> (M, 3) world positions three.js r187 shows
+    (GLTFLoader with MeshoptDecoder, AnimationMixer; tests/node/three_playback.mjs)."""
     import subprocess
 
     from common import _node_keys, read_container
@@ -314,8 +388,12 @@ def three_positions(path: Path, times: dict[int, np.ndarray], work: Path) -> dic
     keys = _node_keys(doc, parent)
     request = work / f"{path.stem}.times.json"
     request.write_text(json.dumps({str(a): t.tolist() for a, t in times.items()}))
-    nm = Path(__file__).resolve().parents[1] / "tools" / "node_modules"
-    proc = subprocess.run(["node", str(PLAYBACK), str(nm), str(path), str(request)], capture_output=True, text=True)
+    proc = subprocess.run(
+        ["node", "--max-old-space-size=4096", str(PLAYBACK), str(NODE_MODULES), str(path), str(request)],
+        capture_output=True,
+        text=True,
+    )
+    request.unlink()
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "three.js failed")
     out = {}
@@ -324,101 +402,229 @@ def three_positions(path: Path, times: dict[int, np.ndarray], work: Path) -> dic
     return out
 
 
-def three_error_m(reference: dict, played: dict) -> float:
-    """Worst distance between the same nodes in two three.js playbacks (scene units; glTF is metres)."""
+def three_error_m(reference: dict, played: dict, mask: dict[int, np.ndarray] | None = None) -> float:
+    """Worst distance between the same nodes in two three.js playbacks (scene units; glTF is metres), over the
+    samples where ``mask[animation]`` is True (all without a mask). A node or animation missing from ``played``
+    is an infinite error."""
     worst = 0.0
     for a, nodes in reference.items():
-        got = played.get(a, {})
+        got = played.get(a)
+        if got is None:
+            return math.inf
+        use = mask[a] if mask is not None else slice(None)
         for key, pos in nodes.items():
-            if key in got and got[key].shape == pos.shape:
-                worst = max(worst, float(np.linalg.norm(got[key] - pos, axis=-1).max(initial=0.0)))
+            if key not in got or got[key].shape != pos.shape:
+                return math.inf
+            d = np.linalg.norm(got[key][use] - pos[use], axis=-1)
+            worst = max(worst, float(d.max(initial=0.0)))
     return worst
 
 
-def kfusd_web(src: Path, dest: Path, quantize: bool, meshopt: bool) -> tuple[int, str]:
-    """kfusd's smallest web output over WEB_SHARES (animation bytes), written to ``dest``; (bytes, note)."""
-    from common import animation_bytes, read_container
+def validator_errors(paths: list[Path]) -> dict[Path, int]:
+    """The Khronos glTF-Validator's error count of each file (one node process for all)."""
+    import subprocess
 
+    proc = subprocess.run(["node", str(VALIDATE), str(NODE_MODULES), *map(str, paths)], capture_output=True, text=True)
+    out = {}
+    for line in proc.stdout.splitlines():
+        if line.startswith("{"):
+            r = json.loads(line)
+            out[Path(r["file"])] = int(r["numErrors"])
+    return out
+
+
+def cli_has_web_flags() -> bool:
+    """True once ``kfusd compress`` takes ``--meshopt`` (branch web, merged into main around 19:45)."""
+    import subprocess
+
+    from common import kfusd_env
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "kfusd", "compress", "--help"], capture_output=True, text=True, env=kfusd_env()
+    )
+    return "--meshopt" in proc.stdout
+
+
+def kfusd_cli(src: Path, dest: Path, max_error_m: float, meshopt: bool) -> str:
+    """``kfusd compress src -o dest --max-error <m>m [--meshopt]`` (glTF default: bounded quantization)."""
+    from common import kfusd_env, run
+
+    argv: list[str | Path] = [sys.executable, "-m", "kfusd", "compress", src, "-o", dest, "--no-config", "-q"]
+    argv += ["--max-error", f"{max_error_m!r}m"] + (["--meshopt"] if meshopt else [])
+    r = run(argv, env=kfusd_env())
+    if not r.ok:
+        raise RuntimeError(r.failure())
+    return f"{r.seconds:.1f} s"
+
+
+def kfusd_api(src: Path, dest: Path, max_error_m: float, meshopt: bool) -> str:
+    """Before the CLI has --meshopt: the smallest of WEB_SHARES through ``WebStorage`` (quantized, meshopt)."""
     from kfusd.compress import CompressOptions, compress_document
     from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_accessors import animation_bytes
     from kfusd.io.gltf_write import WebStorage, patch_document, to_glb
 
+    if not meshopt:  # the CLI's default is what a user gets: unquantized until branch web lands
+        return kfusd_cli(src, dest, max_error_m, False)
     best = None
     for share in WEB_SHARES:
         doc = GltfDocument.open(src)
         res = compress_document(
-            doc, None, CompressOptions(max_error_m=WEB_BOUND_M * share, max_error_share=None), dry_run=True
+            doc, None, CompressOptions(max_error_m=max_error_m * share, max_error_share=None), dry_run=True
         )
         spent = max(r.error.position_max_m for r in res.clips)
-        web = WebStorage(quantize=quantize, meshopt=meshopt, budget_m=WEB_BOUND_M - spent)
+        web = WebStorage(quantize=True, meshopt=True, budget_m=max_error_m - spent)
         c = doc._container
-        out, blob, notes = patch_document(c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=web)
-        data = to_glb(out, blob)
-        tmp = dest.with_suffix(".try.glb")
-        tmp.write_bytes(data)
-        size = animation_bytes(read_container(tmp)[0])
+        out, blob, _ = patch_document(c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=web)
+        size = animation_bytes(out)
         if best is None or size < best[0]:
-            best = (size, data, f"reduce {share:g} of 1 mm")
-        tmp.unlink()
+            best = (size, to_glb(out, blob), share)
     assert best is not None
     dest.write_bytes(best[1])
-    return best[0], best[2]
+    return f"API WebStorage, reduction {best[2]:g} of the bound"
 
 
-def web_file(src: Path, label: str, work: Path) -> list[tuple]:
+def measure_row(row: WebRow, reference: dict, times: dict, is_key: dict, work: Path) -> None:
     import gzip
 
-    from common import GltfFile, animation_bytes, read_container
+    from common import file_bytes, read_container
 
+    from kfusd.io.gltf_accessors import animation_bytes
+
+    doc, _ = read_container(row.path)
+    row.anim_bytes = animation_bytes(doc)
+    row.file_bytes = file_bytes(row.path)
+    row.gzip_bytes = len(gzip.compress(row.path.read_bytes(), 9, mtime=0))
+    played = three_positions(row.path, times, work)
+    row.key_mm = three_error_m(reference, played, is_key) * 1e3
+    row.mid_mm = three_error_m(reference, played, {a: ~m for a, m in is_key.items()}) * 1e3
+    report = row.path.with_name(row.path.stem + ".report.json")
+    if report.exists():
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            row.reported_mm = float(json.loads(report.read_text())["summary"]["max_position_error_mm"])
+
+
+def web_file(src: Path, label: str, work: Path, kfusd_run) -> dict:
+    """Every tool on one file: rows measured, kfusd's ratios against its peers (see KFUSD_ROWS)."""
     original = GltfFile.load(src)
-    times = {}
+    times, is_key = {}, {}
     for a, anim in enumerate(original.animations):
         keys = anim.clip.sample_times()
-        times[a] = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2]))
-    samples = sum(len(t) for t in times.values())
-    print(f"\n== {label}: {len(times)} animation(s), {samples} key times and midpoints; error = worst node distance "
-          "three.js shows, output against the original")  # fmt: skip
+        t = np.unique(np.concatenate([keys, (keys[1:] + keys[:-1]) / 2]))
+        times[a], is_key[a] = t, np.isin(t, keys)
+    n_keys = sum(int(m.sum()) for m in is_key.values())
+    print(
+        f"\n== {label}: {len(times)} animation(s), {n_keys} key times + {sum(len(t) for t in times.values()) - n_keys}"
+        f" midpoints, {len(original.node_keys)} nodes, scene extent {extent_m(original):.3g} m"
+    )
     reference = three_positions(src, times, work)
     stem = "".join(ch if ch.isalnum() else "_" for ch in label.split(" ")[0])
-    jobs: list[tuple[str, Path, object]] = []
-    gp0, gpc, gt, gtm = (work / f"{stem}.{t}.glb" for t in ("gp0", "gpc", "gt", "gtm"))
-    kf, kfq, kfm = (work / f"{stem}.{t}.glb" for t in ("kf", "kfq", "kfm"))
-    notes: dict[str, str] = {}
-
-    def kf_web(dest: Path, q: bool, m: bool):
-        def job():
-            _, note = kfusd_web(src, dest, q, m)
-            notes[dest.name] = note
-
-        return job
-
+    dest = {t: work / f"{stem}.{t}.glb" for t in ("kf", "kfm", "gp0", "gpc", "gt", "gtm")}
     jobs = [
         ("original", src, None),
-        ("kfusd 1mm (default)", kf, lambda: kfusd_compress(src, kf, WEB_BOUND_M)),
-        ("kfusd --quantize", kfq, kf_web(kfq, True, False)),
-        ("kfusd --meshopt", kfm, kf_web(kfm, True, True)),
-        ("gltfpack -af 0", gp0, lambda: gltfpack(src, gp0, "-af", "0")),
-        ("gltfpack -af 0 -c", gpc, lambda: gltfpack(src, gpc, "-af", "0", "-c")),
-        ("gltf-transform resample", gt, lambda: gltf_transform_resample(src, gt)),
-        ("gltf-transform resample+meshopt", gtm, lambda: _gt_meshopt(gt, gtm)),
+        ("kfusd", dest["kf"], lambda: kfusd_run(src, dest["kf"], WEB_BOUND_M, False)),
+        ("kfusd --meshopt", dest["kfm"], lambda: kfusd_run(src, dest["kfm"], WEB_BOUND_M, True)),
+        ("gltfpack -af 0", dest["gp0"], lambda: gltfpack(src, dest["gp0"], "-af", "0")),
+        ("gltfpack -af 0 -c", dest["gpc"], lambda: gltfpack(src, dest["gpc"], "-af", "0", "-c")),
+        ("gltf-transform resample", dest["gt"], lambda: gltf_transform_resample(src, dest["gt"])),
+        ("gltf-transform resample+meshopt", dest["gtm"], lambda: _gt_meshopt(dest["gt"], dest["gtm"])),
     ]
-    rows = []
-    print(f"  {'tool':<32} {'anim B':>9} {'gzip -9 B':>10} {'three.js mm':>12}  notes")
-    for name, dest, job in jobs:
+    rows: dict[str, WebRow] = {}
+    for name, path, job in jobs:
+        row = WebRow(name, path)
+        rows[name] = row
         try:
             if job is not None:
-                job()
-            doc, _ = read_container(dest)
-            anim_b = animation_bytes(doc)
-            gz = len(gzip.compress(dest.read_bytes(), 9, mtime=0))
-            err = three_error_m(reference, three_positions(dest, times, work)) * 1e3
-            note = notes.get(dest.name, "")
-            rows.append((label, name, anim_b, gz, err))
-            print(f"  {name:<32} {anim_b:>9} {gz:>10} {err:>12.4f}  {note}")
+                r = job()
+                if isinstance(r, Run) and not r.ok:
+                    raise RuntimeError(r.failure())
+                row.note = r if isinstance(r, str) else ""
+            measure_row(row, reference, times, is_key, work)
         except Exception as e:  # a tool failing is a finding, not a crash of the bench
-            rows.append((label, name, None, None, None))
-            print(f"  {name:<32} failed: {type(e).__name__}: {str(e)[:100]}")
-    return rows
+            row.path, row.note = None, f"failed: {type(e).__name__}: {str(e)[:120]}"
+    errors = validator_errors([r.path for r in rows.values() if r.path is not None])
+    for r in rows.values():
+        if r.path is not None:
+            r.validator_errors = errors.get(r.path)
+    print_web_rows(list(rows.values()))
+    verdicts = {}
+    for kf_name, (meshopt, peers) in KFUSD_ROWS.items():
+        verdicts[kf_name] = ratio_against(src, rows[kf_name], [rows[p] for p in peers], meshopt, work, stem, kfusd_run,
+                                          reference, times, is_key)  # fmt: skip
+    o = rows["original"]
+    share = o.anim_bytes / o.file_bytes if o.anim_bytes is not None and o.file_bytes else float("nan")
+    return {"file": label, "rows": rows, "verdicts": verdicts, "anim_share": share}
+
+
+def ratio_against(src, kf: WebRow, peers: list[WebRow], meshopt: bool, work, stem, kfusd_run, reference, times,
+                  is_key) -> dict:  # fmt: skip
+    """Issue 18's target for one kfusd row: animation bytes (and gzip bytes) over the smallest peer output that
+    three.js plays within 1 mm; where no peer is within 1 mm, kfusd again at each peer's own measured error, and
+    the worst of those ratios."""
+    ok_peers = [p for p in peers if p.anim_bytes is not None and p.within(WEB_BOUND_M)]
+    name = kf.tool
+    if kf.anim_bytes is None:
+        return {"kind": "failed"}
+    if ok_peers:
+        best = min(ok_peers, key=lambda p: p.anim_bytes)
+        best_gz = min(ok_peers, key=lambda p: p.gzip_bytes)
+        line = {
+            "kind": "1 mm",
+            "peer": best.tool,
+            "ratio": kf.anim_bytes / best.anim_bytes,
+            "gzip_peer": best_gz.tool,
+            "gzip_ratio": kf.gzip_bytes / best_gz.gzip_bytes,
+            "kf_within": kf.within(WEB_BOUND_M),
+            "kf_valid": kf.validator_errors == 0,
+        }
+        print(
+            f"  {name}: animation bytes / smallest peer within 1 mm ({best.tool}) = {line['ratio']:.3f}; gzip / "
+            f"smallest within 1 mm ({best_gz.tool}) = {line['gzip_ratio']:.3f}; kfusd within 1 mm (+5% mid): "
+            f"{'yes' if line['kf_within'] else 'NO'}; target <= 0.5: {'met' if line['ratio'] <= 0.5 else 'NOT met'}"
+        )
+        return line
+    worst = None
+    for p in peers:
+        if p.anim_bytes is None or not math.isfinite(p.error_m):
+            continue
+        e = p.error_m
+        row = WebRow(f"{name} @{p.tool}", work / f"{stem}.at.{len(p.tool)}.{int(meshopt)}.glb")
+        try:
+            row.note = kfusd_run(src, row.path, e, meshopt)
+            measure_row(row, reference, times, is_key, work)
+        except Exception as ex:  # noqa: BLE001
+            print(f"  {name} at {p.tool}'s error {e * 1e3:.4f} mm: failed: {type(ex).__name__}: {str(ex)[:120]}")
+            continue
+        r, g = row.anim_bytes / p.anim_bytes, row.gzip_bytes / p.gzip_bytes
+        print(
+            f"  {name} --max-error {e * 1e3:.4f}mm ({p.tool}'s three.js error): anim B {row.anim_bytes} vs "
+            f"{p.anim_bytes} = {r:.3f}, gzip {row.gzip_bytes} vs {p.gzip_bytes} = {g:.3f}, three.js keys / mid "
+            f"{fmt(row.key_mm, 4)} / {fmt(row.mid_mm, 4)} mm (within: {'yes' if row.within(e) else 'NO'})"
+        )
+        if worst is None or r > worst["ratio"]:
+            worst = {"kind": "peer's error", "peer": p.tool, "ratio": r, "gzip_peer": p.tool, "gzip_ratio": g,
+                     "kf_within": row.within(e), "kf_valid": None, "at_mm": e * 1e3}  # fmt: skip
+    if worst is None:
+        return {"kind": "failed"}
+    print(f"  {name}: no peer within 1 mm; worst ratio at a peer's own error: {worst['ratio']:.3f} "
+          f"({worst['peer']}); target <= 0.5: {'met' if worst['ratio'] <= 0.5 else 'NOT met'}")  # fmt: skip
+    return worst
+
+
+def print_web_rows(rows: list[WebRow]) -> None:
+    print(
+        f"  {'tool':<32} {'anim B':>9} {'file B':>10} {'gzip -9 B':>10} {'valid. err':>10} {'keys mm':>9} "
+        f"{'mid mm':>9} {'reported':>9}  notes"
+    )
+    for r in rows:
+        if r.anim_bytes is None:
+            print(f"  {r.tool:<32} {r.note}")
+            continue
+        print(
+            f"  {r.tool:<32} {r.anim_bytes:>9} {r.file_bytes:>10} {r.gzip_bytes:>10} "
+            f"{'-' if r.validator_errors is None else r.validator_errors:>10} {fmt(r.key_mm, 4):>9} "
+            f"{fmt(r.mid_mm, 4):>9} {fmt(r.reported_mm, 4):>9}  {r.note}"
+        )
 
 
 def _gt_meshopt(src: Path, dest: Path) -> Run:
@@ -428,21 +634,47 @@ def _gt_meshopt(src: Path, dest: Path) -> Run:
 
 
 def web_main(inputs: list[tuple[Path, str]], work: Path) -> None:
-    results = []
-    for src, label in inputs:
-        results.extend(web_file(src, label, work))
-    print("\n== summary (animation bytes / gzip -9 file bytes / three.js error mm)")
-    for label, name, a, g, e in results:
-        cell = "failed" if a is None else f"{a} / {g} / {e:.4f}"
-        print(f"  {label[:36]:<36} {name:<32} {cell}")
+    kfusd_run = kfusd_cli if cli_has_web_flags() else kfusd_api
+    print("issue 18: bytes a web page downloads beside the error three.js shows")
+    print("  versions: " + ", ".join(f"{k} {v}" for k, v in tool_versions().items()))
+    how = "the CLI (--meshopt)" if kfusd_run is kfusd_cli else "the WebStorage API (the CLI has no --meshopt yet)"
+    print(f"  kfusd driven by: {how}")
+    results = [web_file(src, label, work, kfusd_run) for src, label in inputs]
+    print("\n== summary, issue 18 (animation bytes; ratio = kfusd / smallest peer three.js plays within 1 mm, or kfusd "
+          "at the peer's own error where none is)")  # fmt: skip
+    print(
+        f"  {'file':<34} {'kfusd row':<16} {'anim B':>9} {'keys/mid mm':>15} {'val':>4} {'vs':<32} {'ratio':>6} "
+        f"{'gzip ratio':>10} {'anim share':>10}  target <= 0.5 (bytes; gzip where animation is most of the file)"
+    )
+    for res in results:
+        for kf_name, v in res["verdicts"].items():
+            r = res["rows"][kf_name]
+            if v.get("kind") == "failed" or r.anim_bytes is None:
+                print(f"  {res['file'][:34]:<34} {kf_name:<16} failed")
+                continue
+            vs = v["peer"] + (f" @{v['at_mm']:.3g}mm" if "at_mm" in v else "")
+            err = f"{fmt(r.key_mm, 3)}/{fmt(r.mid_mm, 3)}"
+            share = res["anim_share"]
+            target = "met" if v["ratio"] <= 0.5 else "NOT met"
+            if share > 0.5:
+                target += "; gzip " + ("met" if v["gzip_ratio"] <= 0.5 else "NOT met")
+            print(
+                f"  {res['file'][:34]:<34} {kf_name:<16} {r.anim_bytes:>9} {err:>15} {r.validator_errors!s:>4} "
+                f"{vs[:32]:<32} {v['ratio']:>6.3f} {v['gzip_ratio']:>10.3f} {share:>10.2f}  {target}"
+            )
+
+
+WEB_FILES = ("CesiumMan.glb", "Fox.glb", "RiggedFigure.glb")
+WEB_CMU = ("cmu_01_01", "cmu_01_03", "cmu_131_01", "cmu_131_03", "cmu_60_12_scaled")
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", help="names (stems) of the files to run, e.g. CesiumMan cmu_01_03")
-    parser.add_argument("--repeat", type=int, default=1, help="runs per tool; the fastest successful one is shown")
+    parser.add_argument("--keys", action="store_true", help="issue 5's tables (keys at equal error) instead")
+    parser.add_argument("--repeat", type=int, default=1, help="with --keys: runs per tool; the fastest is shown")
     parser.add_argument("--keep-outputs", type=Path, help="folder to keep every tool's output in")
-    parser.add_argument("--web", action="store_true", help="issue 18's table: bytes on the wire and three.js error")
+    parser.add_argument("--smooth-frames", type=int, default=20_000, help="frames of the baked walk (120 fps)")
     args = parser.parse_args(argv)
     if not node_tools_present():
         print("node tools missing: run `bash scripts/setup-node.sh`", file=sys.stderr)
@@ -452,25 +684,35 @@ def main(argv: list[str] | None = None) -> int:
         print("kfusd.reduce is not present yet: kfusd rows are skipped", file=sys.stderr)
     work_dir = tempfile.mkdtemp(prefix="kfusd-peers-")
     work = Path(work_dir)
+    wanted = (lambda stem: stem in args.only) if args.only else (lambda stem: True)
     try:
-        inputs: list[tuple[Path, str]] = [(p, str(p.relative_to(CORPUS / "gltf"))) for p in corpus_files()]
-        for name in CMU_CLIPS:
+        if args.keys:
+            inputs: list[tuple[Path, str]] = [(p, str(p.relative_to(CORPUS / "gltf"))) for p in corpus_files()]
+            clips = CMU_CLIPS
+        else:
+            inputs = [(CORPUS / "gltf" / n, n) for n in WEB_FILES if (CORPUS / "gltf" / n).exists()]
+            clips = WEB_CMU
+        inputs = [(p, label) for p, label in inputs if wanted(p.stem)]
+        for name in clips:
             bvh = CORPUS / "bvh" / f"{name}.bvh"
-            if bvh.exists():
+            if bvh.exists() and wanted(name):
                 dest = work / f"{name}.glb"
                 convert(bvh, dest)
-                inputs.append((dest, f"{name}.glb (from BVH)"))
-        if args.only:
-            inputs = [(p, label) for p, label in inputs if p.stem in args.only]
-        if args.web:
+                inputs.append((dest, f"{name}.glb (kfusd convert)"))
+        if not args.keys and wanted("smooth_walk"):
+            from smooth_clip import build
+
+            dest = work / "smooth_walk.glb"
+            build(CORPUS / "gltf" / "CesiumMan.glb", dest, args.smooth_frames)
+            inputs.append((dest, f"smooth_walk.glb (CesiumMan, 120 fps, {args.smooth_frames} frames)"))
+        if not args.keys:
             web_main(inputs, work)
-            inputs = []
-        results = []
-        for src, label in inputs:
-            res = bench_file(src, label, work, args.repeat, have_kfusd)
-            if res is not None:
-                results.append(res)
-        if results or not args.web:
+        else:
+            results = []
+            for src, label in inputs:
+                res = bench_file(src, label, work, args.repeat, have_kfusd)
+                if res is not None:
+                    results.append(res)
             print_summary(results)
         if args.keep_outputs:
             args.keep_outputs.mkdir(parents=True, exist_ok=True)
