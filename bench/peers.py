@@ -1,28 +1,26 @@
-"""kfusd against the tools web developers use, in one run (issue 4 figures, issue 5 "half the keys at equal error").
+"""kfusd against the tools web developers use, in one run: issue 18's bytes and three.js error (default), issue 5's
+keys at equal error (``--keys``).
 
-For each glTF file with a moving animation (CesiumMan, Fox, MorphStressTest and every other corpus glTF that
-moves, plus long CMU clips converted to .glb by kfusd), it runs, each as its own process:
+Default (issue 18), per file (CesiumMan, Fox, RiggedFigure from the corpus, the CMU clips converted to .glb by
+``kfusd.convert``, and a 20,000-frame 120 fps baked walk built by ``bench/smooth_clip.py`` at run time), each tool
+its own process: ``kfusd compress`` (default, and ``--meshopt``) at 1 mm beside ``gltfpack -af 0``, ``gltfpack -af
+0 -c``, ``gltf-transform resample`` and ``gltf-transform resample`` then ``gltf-transform meshopt``. For each output:
+animation bytes (:func:`kfusd.io.gltf_accessors.animation_bytes`, compressed size where meshopt), file and gzip -9
+bytes, the Khronos validator's error count, and the worst distance between the world positions of the same node
+in three.js r187's playback (GLTFLoader with MeshoptDecoder set, AnimationMixer; tests/node/three_playback.mjs) of
+the output and of the original, at every original key time and (separately) at the midpoints. Then kfusd's
+animation bytes over the smallest peer output that three.js plays within 1 mm (+5% at midpoints): the default
+against the uncompressed peers, ``--meshopt`` against all four; where no peer is within 1 mm, kfusd runs again
+with ``--max-error`` = each peer's own three.js error and the worst ratio is shown. The gzip ratio likewise.
+Before the CLI has ``--meshopt`` (branch web), kfusd's meshopt row is written through the writer's ``WebStorage``
+API. Figures are printed, never asserted.
 
-- ``gltf-transform resample`` (default tolerance 1e-4),
-- ``gltfpack -i in -o out`` (default: resample to 30 Hz) and ``gltfpack -af 0`` (original times); no ``-c``,
-- ``kfusd compress --max-error 1mm`` (the default),
-- ``kfusd compress --max-error E`` where E is the max world-space error measured on gltf-transform's output
-  (and, for morph files, ``--max-weight-error`` = its measured weight error): issue 5's equal-error comparison,
+``--keys`` (issue 4/5): every moving corpus glTF and long CMU clips, ``gltf-transform resample``, ``gltfpack``,
+``gltfpack -af 0``, ``kfusd compress --max-error 1mm`` and ``--max-error E`` (E = gltf-transform's error measured by
+kfusd's metric): keys, bytes, world-space error, wall time (see ``bench/README.md``).
 
-then decodes every output with kfusd and measures it against the original at every original sample time with
-the file's own interpolation (see ``bench/common.py`` and ``bench/README.md``). Figures are printed, never
-asserted.
-
-``--web`` (issue 18) prints instead, per file, the bytes a web page downloads beside the error three.js shows:
-kfusd (default, quantized, meshopt) beside ``gltfpack -af 0``, ``gltfpack -af 0 -c``, ``gltf-transform resample``
-and ``gltf-transform resample`` then ``gltf-transform meshopt``: animation bytes (the bufferViews of animation
-accessors, compressed size where meshopt), gzip -9 of the whole file, and the worst node distance between what
-three.js r187 (GLTFLoader with MeshoptDecoder set, AnimationMixer) shows for the output and for the original, at
-every original key time and midpoint. kfusd's web rows are written through the writer's ``WebStorage`` API (the
-CLI options are pending): the reduction gets a share of the 1 mm bound, quantization the measured rest; the
-smallest of a few shares is shown.
-
-    python bench/peers.py [--only CesiumMan Fox] [--repeat 1] [--keep-outputs DIR] [--web]
+    python bench/peers.py [--only CesiumMan Fox] [--keep-outputs DIR] [--smooth-frames 20000]
+    python bench/peers.py --keys [--only CesiumMan] [--repeat 3]
 """
 
 from __future__ import annotations
