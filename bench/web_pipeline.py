@@ -17,6 +17,7 @@ import argparse
 import gzip
 import json
 import shlex
+import struct
 import subprocess
 import sys
 import tempfile
@@ -88,6 +89,30 @@ def run_step(command: str, src: Path, work: Path, meshopt_ok: bool) -> Path:
     return work / out
 
 
+def without_draco(path: Path, work: Path) -> Path:
+    """``path`` itself, or for a file with KHR_draco_mesh_compression a copy without the extension: three.js's
+    DRACOLoader decodes in a browser worker, which node lacks. The Draco primitives then load their accessors
+    (without bufferViews: zeros); node world positions, which is what is measured, do not depend on mesh data."""
+    doc, buffers = read_container(path)
+    if "KHR_draco_mesh_compression" not in (doc.get("extensionsUsed") or []):
+        return path
+    for key in ("extensionsUsed", "extensionsRequired"):
+        if key in doc:
+            doc[key] = [e for e in doc[key] if e != "KHR_draco_mesh_compression"] or None
+            if doc[key] is None:
+                del doc[key]
+    for mesh in doc.get("meshes") or []:
+        for prim in mesh.get("primitives") or []:
+            (prim.get("extensions") or {}).pop("KHR_draco_mesh_compression", None)
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    blob = buffers[0] + b"\0" * (-len(buffers[0]) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
+    dest = work / f"{path.stem}.nodraco.glb"
+    dest.write_bytes(struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body)
+    return dest
+
+
 def check(final: Path, src: Path) -> tuple[str, float | None]:
     argv = [sys.executable, "-m", "kfusd", "check", str(final), "--against", str(src), "--no-config", "--json"]
     proc = subprocess.run(argv, capture_output=True, text=True, env=kfusd_env())
@@ -127,7 +152,7 @@ def pipeline_file(src: Path, label: str, work: Path, meshopt_ok: bool) -> None:
         doc, _ = read_container(final)
         verdict, err_m = check(final, src)
         try:
-            three = f"{three_error_m(reference, three_positions(final, times, work)) * 1e3:.4f}"
+            three = f"{three_error_m(reference, three_positions(without_draco(final, work), times, work)) * 1e3:.4f}"
         except RuntimeError as e:
             three = f"failed: {str(e)[:60]}"
         print(
