@@ -29,9 +29,11 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import shutil
 import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -636,13 +638,15 @@ def web_main(inputs: list[tuple[Path, str]], work: Path) -> None:
     print("issue 18: bytes a web page downloads beside the error three.js shows")
     print("  versions: " + ", ".join(f"{k} {v}" for k, v in tool_versions().items()))
     how = "the CLI (--meshopt)" if kfusd_run is kfusd_cli else "the WebStorage API (the CLI has no --meshopt yet)"
-    print(f"  kfusd driven by: {how}")
+    print(f"  kfusd driven by: {how}; load at start: {os.getloadavg()[0]:.1f} (2 cores, shared)")
+    start = time.monotonic()
     results = [web_file(src, label, work, kfusd_run) for src, label in inputs]
     print("\n== summary, issue 18 (animation bytes; ratio = kfusd / smallest peer three.js plays within 1 mm, or kfusd "
           "at the peer's own error where none is)")  # fmt: skip
     print(
         f"  {'file':<34} {'kfusd row':<16} {'anim B':>9} {'keys/mid mm':>15} {'val':>4} {'vs':<32} {'ratio':>6} "
-        f"{'gzip ratio':>10} {'anim share':>10}  target <= 0.5 (bytes; gzip where animation is most of the file)"
+        f"{'gzip ratio':>10} {'anim share':>10} {'rep>=3js':>8}  target <= 0.5 (bytes; gzip where animation is most "
+        "of the file)"
     )
     for res in results:
         for kf_name, v in res["verdicts"].items():
@@ -656,10 +660,16 @@ def web_main(inputs: list[tuple[Path, str]], work: Path) -> None:
             target = "met" if v["ratio"] <= 0.5 else "NOT met"
             if share > 0.5:
                 target += "; gzip " + ("met" if v["gzip_ratio"] <= 0.5 else "NOT met")
+            honest = "-" if r.reported_mm is None else ("yes" if r.reported_mm >= r.key_mm else "NO")
             print(
                 f"  {res['file'][:34]:<34} {kf_name:<16} {r.anim_bytes:>9} {err:>15} {r.validator_errors!s:>4} "
-                f"{vs[:32]:<32} {v['ratio']:>6.3f} {v['gzip_ratio']:>10.3f} {share:>10.2f}  {target}"
+                f"{vs[:32]:<32} {v['ratio']:>6.3f} {v['gzip_ratio']:>10.3f} {share:>10.2f} {honest:>8}  {target}"
             )
+    print(
+        "  anim share: the original's animation bytes / file bytes; rep>=3js: kfusd's reported error is at least "
+        "what three.js shows at the key times"
+    )
+    print(f"  {time.monotonic() - start:.0f} s wall; load at end: {os.getloadavg()[0]:.1f}")
 
 
 WEB_FILES = ("CesiumMan.glb", "Fox.glb", "RiggedFigure.glb")
