@@ -21,10 +21,10 @@ animation level holds the aggregates (worst track of each kind, world-space erro
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
 import re
+import zlib
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote
@@ -166,15 +166,29 @@ def gltf_animation_bytes_by_kind(path: Path) -> dict[str, int]:
         raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
 
 
+GZIP_MAX_BYTES = 1 << 28
+"""Largest total (256 MiB) of files :func:`gzip_bytes` compresses; beyond it the figure is None (a report must not
+take minutes, nor read a huge .bin that declares a small byteLength)."""
+
+
 def gzip_bytes(paths: list[Path]) -> int | None:
     """What a web server sends: the sum over ``paths`` (a .glb, or a .gltf and its .bin) of each file's size
-    after ``gzip -9`` (deterministic: mtime 0, no file name); None when a file is missing."""
-    total = 0
-    for p in dict.fromkeys(paths):
-        if not p.is_file():
+    after ``gzip -9`` (deterministic: mtime 0, no file name; streamed in 1 MiB pieces); None when a file is
+    missing or together they exceed :data:`GZIP_MAX_BYTES`."""
+    files = list(dict.fromkeys(paths))
+    try:
+        if sum(p.stat().st_size for p in files) > GZIP_MAX_BYTES:
             return None
-        total += len(gzip.compress(p.read_bytes(), compresslevel=9, mtime=0))
-    return total
+        total = 0
+        for p in files:
+            packer = zlib.compressobj(9, zlib.DEFLATED, 31)  # gzip container: 10-byte header (mtime 0), 8-byte trailer
+            with p.open("rb") as f:
+                while chunk := f.read(1 << 20):
+                    total += len(packer.compress(chunk))
+            total += len(packer.flush())
+        return total
+    except OSError:
+        return None
 
 
 def bvh_motion_bytes(path: Path) -> int:
