@@ -290,8 +290,10 @@ def measure(which: str, args: argparse.Namespace) -> int:
             )
             wall_ratio = statistics.median(kf) / statistics.median(gt)
             rss_ratio = med(peak, "kfusd", largest) / med(peak, "gltf-transform", largest)
+            cpu_ratio = med(cpu, "kfusd", largest) / med(cpu, "gltf-transform", largest)
             print(
-                f"  issue 17 ({which}, {largest} frames): wall ratio {wall_ratio:.2f}x (target <= 1.0x: "
+                f"  issue 17 ({which}, {largest} frames): CPU ratio {cpu_ratio:.2f}x (fair on a loaded machine); "
+                f"wall ratio {wall_ratio:.2f}x (target <= 1.0x: "
                 f"{'met' if wall_ratio <= 1.0 else 'NOT met'}), peak RSS ratio {rss_ratio:.2f}x (target <= 1.5x: "
                 f"{'met' if rss_ratio <= 1.5 else 'NOT met'})"
             )
@@ -299,9 +301,10 @@ def measure(which: str, args: argparse.Namespace) -> int:
             cold, warm = kfusd_cold_warm(files[largest], work / "compile.glb", max_error_m, work / "numba-cache")
             print(
                 f"\n  numba cache at {largest} frames: cold (empty NUMBA_CACHE_DIR, kernels compile) "
-                f"{cold.seconds:.2f} s wall, {cold.peak_mib:.0f} MiB; "
-                f"warm {warm.seconds:.2f} s wall, {warm.peak_mib:.0f} MiB; "
-                f"compile cost {cold.seconds - warm.seconds:.2f} s"
+                f"{cold.seconds:.2f} s wall, {cold.cpu_seconds:.2f} s CPU, {cold.peak_mib:.0f} MiB; "
+                f"warm {warm.seconds:.2f} s wall, {warm.cpu_seconds:.2f} s CPU, {warm.peak_mib:.0f} MiB; "
+                f"compile cost {cold.seconds - warm.seconds:.2f} s wall, "
+                f"{cold.cpu_seconds - warm.cpu_seconds:.2f} s CPU"
             )
     finally:
         shutil.rmtree(folder, ignore_errors=True)
