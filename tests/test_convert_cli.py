@@ -1,4 +1,5 @@
-"""``kfusd compress IN -o OUT`` where OUT is another format, run for real as ``python -m kfusd`` (issue 14.2, 14.6).
+"""``kfusd compress IN -o OUT`` where OUT is another format, run through the real command line (``kfusd.cli.main``,
+in-process; tests/test_cli.py runs the ``python -m kfusd`` entry point itself) (issue 14.2, 14.6).
 
 Every input/output pair (glTF <-> USD .usda/.usdc/.usdz/.usd, BVH -> any, and the container changes within one
 format) converts and thins, or is refused in one line: never a file whose bytes disagree with its name. Outputs
@@ -9,14 +10,13 @@ by numpy forward kinematics on the glTF nodes, stay within the bound of the clip
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from builders.convert import GltfFile, describe, validate_gltf
 from pxr import Usd, UsdGeom, UsdSkel
 
@@ -29,11 +29,9 @@ BOUND_M = 0.001
 
 
 def kfusd(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess[str]:
-    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run(
-        [sys.executable, "-m", "kfusd", *map(str, args)], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
-    )
+    """``kfusd ARGS`` in ``cwd``, through ``kfusd.cli.main`` in this process (:func:`builders.cli.kfusd_in_process`:
+    exit code, and stdout and stderr captured apart at the file-descriptor level, as ``python -m kfusd`` gives)."""
+    return kfusd_in_process(*args, cwd=cwd)
 
 
 def one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
@@ -138,17 +136,36 @@ def reference(sample_inputs) -> np.ndarray:
     return usd_positions(sample_inputs[".usda"])
 
 
+@pytest.fixture(scope="module")
+def compressed(sample_inputs, tmp_path_factory):
+    """``compressed(src, ext)``: ``kfusd compress SAMPLE{src} -o from_{src}{ext} --json --quiet``, run once per pair
+    for the module (the conversion test and the validator test read the same outputs); returns the process
+    result, the output path, and whether the input's bytes were left unchanged."""
+    folder = tmp_path_factory.mktemp("compressed")
+    done: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], Path, bool]] = {}
+
+    def run(src: str, ext: str) -> tuple[subprocess.CompletedProcess[str], Path, bool]:
+        if (src, ext) not in done:
+            source = sample_inputs[src]
+            before = source.read_bytes()
+            where = folder / ext[1:]  # one folder per output kind: each output's report and .bin its own
+            where.mkdir(exist_ok=True)
+            out = where / f"from_{src[1:]}{ext}"
+            proc = kfusd("compress", source, "-o", out, "--json", "--quiet", cwd=where)
+            done[(src, ext)] = (proc, out, source.read_bytes() == before)
+        return done[(src, ext)]
+
+    return run
+
+
 @pytest.mark.parametrize(("src", "ext"), PAIRS, ids=[f"{a[1:]}->{b[1:]}" for a, b in PAIRS])
-def test_compress_to_another_format_converts_and_thins(sample_inputs, reference, tmp_path, src, ext):
-    source = sample_inputs[src]
-    before = source.read_bytes()
-    out = tmp_path / f"out{ext}"
-    proc = kfusd("compress", source, "-o", out, "--json", "--quiet", cwd=tmp_path)
+def test_compress_to_another_format_converts_and_thins(compressed, reference, src, ext):
+    proc, out, untouched = compressed(src, ext)
     assert proc.returncode == 0, proc.stderr
     row = json.loads(proc.stdout)["results"][0]
     assert row["output"] == str(out)
     assert row["keys_after"] < row["keys_before"]  # thinned, not just copied
-    assert source.read_bytes() == before
+    assert untouched
     assert_bytes_match_name(out)
     moved = np.linalg.norm(positions(out) - reference, axis=-1)
     assert moved.max() <= BOUND_M * 1.0001, moved.max()
@@ -156,11 +173,10 @@ def test_compress_to_another_format_converts_and_thins(sample_inputs, reference,
 
 
 @pytest.mark.parametrize("ext", [".glb", ".gltf"])
-def test_gltf_outputs_of_other_formats_pass_the_khronos_validator(sample_inputs, node_modules, tmp_path, ext):
+def test_gltf_outputs_of_other_formats_pass_the_khronos_validator(compressed, node_modules, tmp_path, ext):
     outs = []
     for src in (".bvh", ".usda", ".usdz"):
-        out = tmp_path / f"from_{src[1:]}{ext}"
-        proc = kfusd("compress", sample_inputs[src], "-o", out, "--quiet", cwd=tmp_path)
+        proc, out, _ = compressed(src, ext)  # the outputs the conversion test checks (the same command and options)
         assert proc.returncode == 0, proc.stderr
         outs.append(out)
     for name, issues in validate_gltf(node_modules, outs, tmp_path).items():

@@ -35,12 +35,12 @@ source for ``kfusd check --against``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
 
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
@@ -54,6 +54,8 @@ from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
+    from pxr import Usd
+
     from kfusd.options import CompressOptions
 
 __all__ = ["clips_for", "convert", "load_clip", "regroup", "save_as", "write_gltf", "write_usd"]
@@ -80,7 +82,8 @@ def convert(
     units: float | str = "auto",
     compress: CompressOptions | None = None,
 ) -> list[str]:
-    """Convert ``src`` to ``dest``, formats chosen by extension (see the module). Returns notes for the user.
+    """Convert ``src`` to ``dest``, formats chosen by extension (see the module). Returns notes for the user, the
+    first saying what was written (:func:`conversion_summary`).
 
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
@@ -103,7 +106,15 @@ def convert(
     clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
     if compress is not None:
         result = reduce_clip(regroup(clip, dest_fmt), compress)
-        notes.append(f"keys thinned from {result.original.keys} to {result.reduced.keys}")
+        worst = result.error.position_max_m * 1000.0
+        where = f" at {result.error.position_max_joint}" if result.error.position_max_joint else ""
+        bound = getattr(result.options, "max_error_m", None)
+        bounded = result.paper is None and bound is not None and math.isfinite(bound)  # the paper method has none
+        within = f" (bound {bound * 1000.0:.3g} mm)" if bounded else ""
+        notes.append(
+            f"keys thinned from {result.original.keys} to {result.reduced.keys}, max position error {worst:.3g} mm"
+            f"{where}{within}"
+        )
         notes += result.notes
         clip = with_output_rate(result.reduced, result.original, dest_fmt)
     else:
@@ -114,7 +125,18 @@ def convert(
         write_gltf(clip, dest)
         if clip.skeleton.up_axis.upper() == "Z":
             notes.append(f"{src.name} is Z-up: the glTF root joints were turned -90 degrees about X to make it Y-up")
-    return notes
+    return [conversion_summary(clip, src_fmt, dest_fmt), *notes]
+
+
+def conversion_summary(clip: Clip, src_fmt: str, dest_fmt: str) -> str:
+    """What :func:`convert` wrote, for the user: the formats, joints, animated tracks, keys and sample times of the
+    written clip (``clip``, after any thinning)."""
+    times = clip.sample_times()
+    span = f" over {float(times[-1] - times[0]):.3g} s" if len(times) > 1 else ""
+    return (
+        f"converted {src_fmt} to {dest_fmt}: {len(clip.skeleton.joints)} joints, {len(clip.tracks)} animated "
+        f"tracks, {clip.keys} keys at {len(times)} sample times{span}"
+    )
 
 
 def output_sample_rate(clip: Clip, fmt: str) -> float | None:
@@ -223,6 +245,8 @@ def save_as(clips: list[Clip], dest: str | Path) -> list[Path]:
 
 
 def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
+    from pxr import UsdSkel  # usd-core only where a USD file is read (start-up time of every kfusd command)
+
     src = Path(document.path)
     notes: list[str] = []
     stage = document.stage
@@ -248,6 +272,8 @@ def _usd_clip(document: Document) -> tuple[Clip, list[str]]:
 def _with_skeleton_transform(clip: Clip, skel_prim: Usd.Prim, stage: Usd.Stage, notes: list[str]) -> Clip:
     """``clip`` (skeleton space) with the Skeleton prim's local-to-world transform applied: folded into the roots
     when fixed, as an extra animated root joint when the prim or a parent has time-sampled xformOps."""
+    from pxr import Usd, UsdGeom
+
     xformable = UsdGeom.Xformable(skel_prim)
     codes: set[float] = set()
     for prim in _ancestors_and_self(skel_prim):
