@@ -173,10 +173,8 @@ def _stack_item_costs(
     times: np.ndarray,
     check_times: np.ndarray,
     cok: np.ndarray,
-    probe: int | None = None,
 ) -> np.ndarray:
-    """Normalized cost (n,) of edges (i, j) for stack members k: worst over the interior check times (with
-    ``probe``: over at most that many of them, evenly spread, first and last interior included).
+    """Normalized cost (n,) of edges (i, j) for stack members k: worst over the interior check times.
 
     Interiors may differ in length (ragged): they are flattened, evaluated, and reduced per item."""
     n = len(k)
@@ -187,13 +185,10 @@ def _stack_item_costs(
     if not has.any():
         return out
     items = np.nonzero(has)[0]
-    full = width[items]
-    w = full if probe is None else np.minimum(full, probe)
+    w = width[items]
     first = np.concatenate([[0], np.cumsum(w)[:-1]])
     owner = np.repeat(np.arange(len(items)), w)
     q = np.arange(int(w.sum())) - first[owner]  # 0..w-1 within each item
-    if probe is not None:  # spread w of the full interior's positions 0..full-1
-        q = (q * (full[owner] - 1)) // np.maximum(w[owner] - 1, 1)
     s = c0[items][owner] + q + 1
     ki, ii, jj = k[items], i[items], j[items]
     ti = times[ii]
@@ -274,14 +269,11 @@ def _pair_costs(
     times: np.ndarray,
     check_times: np.ndarray,
     cok: np.ndarray,
-    probe: int | None = None,
 ) -> np.ndarray:
-    """Cost (A,) of edges (i, j) of groups g: the worst member of each group (``probe``: see
-    :func:`_stack_item_costs`)."""
+    """Cost (A,) of edges (i, j) of groups g: the worst member of each group. (The reach scan's probed costs
+    are the compiled kernel's, :mod:`kfusd.reduce.kernels`.)"""
     cost = np.zeros(len(g))
     width = np.maximum(cok[j] - cok[i] - 1, 1)
-    if probe is not None:
-        width = np.minimum(width, probe)
     for st in stacks:
         cnt = st.count[g]
         pairs = np.nonzero(cnt)[0]
@@ -296,7 +288,7 @@ def _pair_costs(
             rep = np.repeat(np.arange(len(pp)), c)
             first = np.concatenate([[0], np.cumsum(c)[:-1]])
             k = st.offset[g[pp]][rep] + (np.arange(len(rep)) - first[rep])
-            item = _stack_item_costs(st, k, i[pp][rep], j[pp][rep], times, check_times, cok, probe)
+            item = _stack_item_costs(st, k, i[pp][rep], j[pp][rep], times, check_times, cok)
             cost[pp] = np.maximum(cost[pp], np.maximum.reduceat(item, first))
     return cost
 
