@@ -43,3 +43,12 @@ def test_glb_compress_does_not_import_usd_core(tmp_path: Path) -> None:
     # the probe sees pxr once a USD file is touched (read here), so the two checks above can fail
     assert seen["inspect_exit"] == 0
     assert seen["after_usd_read"] is True
+
+
+def test_the_converter_writes_the_provenance_key_the_usd_reader_reads() -> None:
+    """kfusd.convert.to_usd keeps its own copy of the customData key (importing kfusd.io.usd_read would import
+    pxr at start-up): it must be the reader's."""
+    from kfusd.convert import to_usd
+    from kfusd.io import usd_read
+
+    assert to_usd.PRIOR_KEY == usd_read.PRIOR_KEY

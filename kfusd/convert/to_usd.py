@@ -59,6 +59,10 @@ BONE_COLOR = (0.85, 0.62, 0.25)
 USDZ_ENTRY_DATE = (2000, 1, 1, 0, 0, 0)
 """Date and time (local, as zip stores it) written for the layer inside a .usdz, so that packages are reproducible."""
 
+PRIOR_KEY = "kfusd"
+"""The SkelAnimation customData key of the provenance, as :data:`kfusd.io.usd_read.PRIOR_KEY` reads it (equal,
+checked by tests/test_suite_imports.py): not imported from there, since kfusd.io.usd_read imports usd-core at its
+top and this module is imported by every ``kfusd`` command."""
 _NP_TYPE = {Kind.ROTATION: np.float32, Kind.TRANSLATION: np.float32, Kind.SCALE: np.float16}
 
 
@@ -157,8 +161,6 @@ def _gf_rows(m: np.ndarray) -> np.ndarray:
 def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
     """An anonymous layer holding the UsdSkel scene of an already regrouped (``regroup(clip, "usd")``) clip."""
     from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
-
-    from kfusd.io.usd_read import PRIOR_KEY  # imports usd-core
 
     vt_array = {Kind.ROTATION: Vt.QuatfArray, Kind.TRANSLATION: Vt.Vec3fArray, Kind.SCALE: Vt.Vec3hArray}
     skeleton = clip.skeleton
