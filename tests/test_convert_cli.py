@@ -298,13 +298,13 @@ def check_row(*args: str | Path, cwd: Path) -> tuple[int, dict]:
 
 
 @pytest.mark.parametrize("ext", [".glb", ".usda"])
-def test_three_re_compressions_of_a_bvh_sourced_output_stay_within_the_bound(sample_inputs, tmp_path, ext):
+def test_three_re_compressions_of_a_bvh_sourced_output_stay_within_the_bound(sample_inputs, compressed, tmp_path, ext):
     """The issue's chain: ``compress clip.bvh -o a.glb``, then a -> b -> c; ``check c --against clip.bvh`` said
     1.34 mm over a 1 mm budget (the converted outputs carried no provenance, so each pass spent 1 mm again)."""
     bvh = sample_inputs[".bvh"]
-    names = [tmp_path / f"{x}{ext}" for x in "abc"]
-    proc = kfusd("compress", bvh, "-o", names[0], "-q", cwd=tmp_path)
+    proc, first, _ = compressed(".bvh", ext)  # compress clip.bvh -o a{ext}, shared with the tests above
     assert proc.returncode == 0, proc.stderr
+    names = [first] + [tmp_path / f"{x}{ext}" for x in "bc"]
     prior = prior_of(names[0])
     assert prior is not None and 0 < prior["error_m"] <= prior["max_error_m"] <= BOUND_M
     assert prior["sample_rate_hz"] == pytest.approx(120.0, rel=1e-4)
@@ -317,12 +317,29 @@ def test_three_re_compressions_of_a_bvh_sourced_output_stay_within_the_bound(sam
     assert prior_of(names[2])["error_m"] <= BOUND_M
 
 
+@pytest.fixture(scope="module")
+def converted(sample_inputs, tmp_path_factory):
+    """``converted(src, ext)``: ``kfusd convert SAMPLE{src} from_{src}{ext}``, run once per pair for the module;
+    returns the process result and the output path."""
+    folder = tmp_path_factory.mktemp("converted")
+    done: dict[tuple[str, str], tuple[subprocess.CompletedProcess[str], Path]] = {}
+
+    def run(src: str, ext: str) -> tuple[subprocess.CompletedProcess[str], Path]:
+        if (src, ext) not in done:
+            where = folder / ext[1:]  # one folder per output kind: each output's .bin its own
+            where.mkdir(exist_ok=True)
+            out = where / f"from_{src[1:]}{ext}"
+            done[(src, ext)] = (kfusd("convert", sample_inputs[src], out, cwd=where), out)
+        return done[(src, ext)]
+
+    return run
+
+
 @pytest.mark.parametrize("ext", [".glb", ".usda", ".usdz"])
-def test_kfusd_convert_outputs_carry_provenance_with_zero_spent(sample_inputs, tmp_path, ext):
+def test_kfusd_convert_outputs_carry_provenance_with_zero_spent(sample_inputs, converted, tmp_path, ext):
     """A lossless conversion records error ~0 (float32 storage) and the original's rate, so that compressing
     the converted file later measures at the original's frames and spends the whole bound only once."""
-    out = tmp_path / f"u{ext}"
-    proc = kfusd("convert", sample_inputs[".bvh"], out, cwd=tmp_path)
+    proc, out = converted(".bvh", ext)  # shared with the check --against test below
     assert proc.returncode == 0, proc.stderr
     prior = prior_of(out)
     assert prior is not None
@@ -365,10 +382,10 @@ CONVERSIONS = [
 
 
 @pytest.mark.parametrize(("src", "ext"), CONVERSIONS, ids=[f"{a[1:]}->{b[1:]}" for a, b in CONVERSIONS])
-def test_check_against_the_source_passes_for_an_unthinned_conversion(sample_inputs, tmp_path, src, ext):
+def test_check_against_the_source_passes_for_an_unthinned_conversion(sample_inputs, converted, tmp_path, src, ext):
     """``check --against clip.bvh`` always failed ("lacks 32 tracks", "not in cmu_131_01.bvh")."""
-    out = tmp_path / f"out{ext}"
-    assert kfusd("convert", sample_inputs[src], out, cwd=tmp_path).returncode == 0
+    proc, out = converted(src, ext)
+    assert proc.returncode == 0, proc.stderr
     code, row = check_row(out, "--against", sample_inputs[src], cwd=tmp_path)
     assert code == 0, row["reason"]
     assert row["max_error_m"] < 1e-5  # float32 storage only
@@ -387,9 +404,10 @@ def test_check_matches_a_round_trip_through_another_format(sample_inputs, tmp_pa
 
 
 @pytest.mark.parametrize(("src", "ext"), [(".bvh", ".glb"), (".bvh", ".usda"), (".glb", ".usdc"), (".usda", ".glb")])
-def test_check_of_a_thinned_conversion_reports_the_error_compress_measured(sample_inputs, tmp_path, src, ext):
-    out = tmp_path / f"thin{ext}"
-    proc = kfusd("compress", sample_inputs[src], "-o", out, "--json", "-q", cwd=tmp_path)
+def test_check_of_a_thinned_conversion_reports_the_error_compress_measured(
+    sample_inputs, compressed, tmp_path, src, ext
+):
+    proc, out, _ = compressed(src, ext)  # kfusd compress SAMPLE -o OUT --json -q, shared with the tests above
     assert proc.returncode == 0, proc.stderr
     measured = json.loads(proc.stdout)["results"][0]["max_error_m"]
     code, row = check_row(out, "--against", sample_inputs[src], cwd=tmp_path)
