@@ -56,6 +56,13 @@ Skeleton's and the SkelAnimation's ``joints``) may add up to per byte of a BVH f
 JOINT_PATH_CHARS_FREE = 16 * 2**20
 """Joint path characters any file may use whatever its size (16 Mi)."""
 
+REDUCTION_BYTES_PER_TRACK = 24 * 1024
+"""What the reduction and error measurement hold per track whatever its length (its arrays, candidates, report
+rows): a lower estimate, measured at about 39 KB per track on 20,000 channels sharing one sampler."""
+
+REDUCTION_BYTES_PER_SAMPLE_COMPONENT = 100
+"""And per component of each track at each of its clip's sample times (every track is evaluated there)."""
+
 _UNITS = {"": 1, "b": 1, "k": 1000, "kb": 1000, "kib": 1024, "m": 1000**2, "mb": 1000**2, "mib": MiB}
 _UNITS |= {"g": 1000**3, "gb": 1000**3, "gib": GiB, "t": 1000**4, "tb": 1000**4, "tib": 1024**4}
 
@@ -289,3 +296,26 @@ def read_regular_file(
     if length is not None and len(data) < length:
         raise InputError(path, f"{what} has {len(data)} bytes but {length} are declared (it shrank while read)")
     return data
+
+
+def reduction_memory(clips: list) -> int:
+    """Bytes the reduction of ``clips`` (:class:`kfusd.model.Clip`) needs at least: per track
+    :data:`REDUCTION_BYTES_PER_TRACK`, plus :data:`REDUCTION_BYTES_PER_SAMPLE_COMPONENT` per component at each
+    sample time of its clip. Linear in tracks; a lower estimate (the chain bound's depth^2/2 entries and a mesh
+    bound's vertices come on top)."""
+    total = 0
+    for clip in clips:
+        components = sum(t.components for t in clip.tracks)
+        samples = len(clip.sample_times()) if clip.tracks else 0
+        total += (
+            len(clip.tracks) * REDUCTION_BYTES_PER_TRACK + samples * components * REDUCTION_BYTES_PER_SAMPLE_COMPONENT
+        )
+    return total
+
+
+def check_reduction_memory(path: str | os.PathLike[str] | None, clips: list) -> None:
+    """InputError when reducing ``clips`` needs more than :func:`memory_budget` (:func:`reduction_memory`):
+    before the core allocates anything (20,000 channels on one 30-key sampler, a 2.4 MB glb, peak at 910 MB;
+    200,000 in a 25 MB glb went past 2.3 GB)."""
+    tracks = sum(len(c.tracks) for c in clips)
+    check_memory(path, reduction_memory(clips), f"reducing these {tracks} tracks")

@@ -14,7 +14,7 @@ import copy
 from pathlib import Path
 
 import pytest
-from robustness_helpers import bvh_text, glb_bytes, kfusd, small_gltf_doc, tree
+from robustness_helpers import assert_one_line_error, bvh_text, glb_bytes, kfusd, small_gltf_doc, tree
 
 
 def _deep_chain_bvh(path: Path, depth: int) -> None:
@@ -56,3 +56,23 @@ def test_channels_repeating_a_target_make_one_warning(batch: str) -> None:
 
 def test_a_bvh_with_a_utf8_byte_order_mark_is_read(batch: str) -> None:
     assert "bom.bvh -> bom.kf.usda (dry run" in batch, batch
+
+
+def test_a_file_whose_reduction_cannot_fit_is_refused_before_reducing(tmp_path: Path) -> None:
+    """600 channels sharing one sampler in a 70 kB glb: each track costs the core tens of kB whatever its data
+    (200,000 such channels in 25 MB went past 2.3 GB). Estimated (``limits.reduction_memory``) and checked
+    against the budget before anything is reduced: here a 10 MB budget."""
+    doc, blob = small_gltf_doc()
+    doc = copy.deepcopy(doc)
+    doc["nodes"][0]["children"] = list(range(1, 601))
+    doc["nodes"][1:] = [{"name": f"n{i}", "translation": [0.0, 0.1, 0.0]} for i in range(600)]
+    doc["animations"][0]["samplers"] = doc["animations"][0]["samplers"][:1]
+    doc["animations"][0]["channels"] = [
+        {"sampler": 0, "target": {"node": i, "path": "rotation"}} for i in range(1, 601)
+    ]
+    (tmp_path / "many.glb").write_bytes(glb_bytes(doc, blob))
+    before = tree(tmp_path)
+    proc = kfusd("compress", "many.glb", cwd=tmp_path, env={"KFUSD_MAX_MEMORY": "10MB"})
+    line = assert_one_line_error(proc, 2, "many.glb", "reducing these 600 tracks needs about")
+    assert "KFUSD_MAX_MEMORY" in line
+    assert tree(tmp_path) == before

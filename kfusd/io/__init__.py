@@ -57,8 +57,17 @@ def format_of(path: str | Path) -> str:
     raise InputError(path, f"unsupported file type {suffix or '(none)'!r}: kfusd reads {', '.join(SUPPORTED_SUFFIXES)}")
 
 
-def open_document(path: str | Path, *, bvh_units: float | str = "auto", allow_outside: bool | None = None) -> Document:
+def open_document(
+    path: str | Path,
+    *,
+    bvh_units: float | str = "auto",
+    allow_outside: bool | None = None,
+    plan_reduction: bool = True,
+) -> Document:
     """Open an animation file with the adapter for its extension. Raises InputError on anything unreadable.
+
+    ``plan_reduction`` (default): also InputError when reducing its clips would need more memory than kfusd
+    has (:func:`kfusd.limits.check_reduction_memory`, before anything is reduced); ``inspect`` needs not.
 
     ``allow_outside``: let a USD input use layers outside its folder tree (default None: the environment
     variable ``KFUSD_ALLOW_OUTSIDE=1``, else refused); glTF buffers are always confined."""
@@ -73,14 +82,19 @@ def open_document(path: str | Path, *, bvh_units: float | str = "auto", allow_ou
     if stat.S_ISDIR(st.st_mode):
         raise InputError(path, "is a directory, not a file")
     limits.check_regular(path, st)  # a FIFO or a device would block or never end
+    doc: Document
     if fmt == "usd":
         from kfusd.io.usd import UsdDocument
 
-        return UsdDocument.open(path, allow_outside=allow_outside)
-    if fmt == "gltf":
+        doc = UsdDocument.open(path, allow_outside=allow_outside)
+    elif fmt == "gltf":
         from kfusd.io.gltf import GltfDocument
 
-        return GltfDocument.open(path)
-    from kfusd.io.bvh import BvhDocument
+        doc = GltfDocument.open(path)
+    else:
+        from kfusd.io.bvh import BvhDocument
 
-    return BvhDocument.open(path, units=bvh_units)
+        doc = BvhDocument.open(path, units=bvh_units)
+    if plan_reduction:
+        limits.check_reduction_memory(path, doc.animations.clips)
+    return doc
