@@ -50,24 +50,15 @@ def test_fast_reach_equals_the_exact_reference(seed: int, n: int, interpolation:
         np.testing.assert_array_equal(fast, exact)
 
 
-def test_reach_kernel_is_swappable() -> None:
-    """compute_reach runs whatever REACH_KERNEL holds (the seam a compiled kernel plugs into)."""
-    clip = _clip(1, 12, Interpolation.LINEAR)
-    group = prepare_groups(
-        clip, {"r": Tolerance(0.01), "t": Tolerance(0.02), "w": Tolerance(0.01)}, clip.sample_times()
-    )[0]
-    levels = multiplier_grid(-8, 8)
-    calls = []
-
-    def exact_kernel(groups, lv, max_span, start=None):  # noqa: ANN001, ANN202 - a kernel of the seam's signature
-        calls.append(len(groups))
-        return np.stack([reach.exact_reach(g, lv, max_span) for g in groups])
-
-    saved = reach.REACH_KERNEL
-    reach.REACH_KERNEL = exact_kernel
-    try:
-        got = reach.compute_reach([group], levels)
-    finally:
-        reach.REACH_KERNEL = saved
-    assert calls == [1]
-    np.testing.assert_array_equal(got[0], reach.numpy_reach([group], levels)[0])
+def test_resumed_reach_equals_one_scan() -> None:
+    """The planner extends levels with ``start`` (the reach at the highest level computed so far): the resumed
+    scan gives the one-call scan's answer, here on a group longer than DENSE_SPAN (probed spans included)."""
+    clip = _clip(3, 400, Interpolation.LINEAR)
+    tolerances = {"r": Tolerance(0.2), "t": Tolerance(0.5), "w": Tolerance(0.3)}
+    levels = multiplier_grid(-8, 16)
+    groups = prepare_groups(clip, tolerances, clip.sample_times())  # the rotation group: spans up to ~60 keys
+    whole = reach.compute_reach(groups[:1], levels)
+    low = reach.compute_reach(groups[:1], levels[:10])
+    high = reach.compute_reach(groups[:1], levels[10:], start=low[:, 9])
+    np.testing.assert_array_equal(np.concatenate([low, high], axis=1), whole)
+    assert whole[whole < np.iinfo(whole.dtype).max].max() > reach.DENSE_SPAN  # long spans were probed
