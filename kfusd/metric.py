@@ -27,7 +27,8 @@ import numpy as np
 
 from kfusd import quat
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import subtrees, world_frames
+from kfusd.kinematics import subtree_runs, subtrees, world_frames
+from kfusd.kinematics_kernels import ancestor_bound, subtree_pair_reach
 from kfusd.model import Clip, Kind, Track
 from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # declared once, with the other defaults
 from kfusd.points import PointSet, virtual_offsets, virtual_points
@@ -320,21 +321,28 @@ class ErrorMeter:
         point's weight. Stored per subtree, not as a (J, J) matrix: sum of subtree sizes = sum of joint depths
         entries (a 12,000-sibling rig needs 24,000, not 144 million). Computed once."""
         if self._pair_reach is None:
-            subs = self._subtrees
-            pair = [np.zeros(len(sub)) for sub in subs]
+            members, start, size = subtree_runs(self.parents)
+            offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+            flat = np.zeros(int(size.sum()))
             pts_local, wts = self._padded
-            for X, A in self._world:
-                # (J, P, 3, m): X + sum_k p_k A_k
-                pts = np.repeat(X[:, None], max(pts_local.shape[1], 1), axis=1)
+            for X, A in self._world if pts_local.shape[1] else []:
+                pts = np.repeat(X[:, None], pts_local.shape[1], axis=1)  # (J, P, 3, m): X + sum_k p_k A_k
                 for k in range(3):
                     if np.any(pts_local[:, :, k] != 0.0):
                         pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
-                for k, sub in enumerate(self._subtree_index):
-                    rel = pts[sub] - X[k, None, None]
-                    dist = np.sqrt(np.max(np.sum(rel * rel, axis=2), axis=2)) * wts[sub]  # (len(sub), P)
-                    far = np.max(dist, axis=1, initial=0.0) * self.meters_per_unit
-                    pair[k] = np.maximum(pair[k], far)
-            self._pair_reach = pair
+                subtree_pair_reach(
+                    members,
+                    start,
+                    size,
+                    offset,
+                    np.ascontiguousarray(pts),
+                    np.ascontiguousarray(X),
+                    np.ascontiguousarray(wts, dtype=np.float64),
+                    self.meters_per_unit,
+                    flat,
+                )
+            self._pair_runs = (members, start, size, offset, flat)
+            self._pair_reach = [flat[o : o + n] for o, n in zip(offset.tolist(), size.tolist(), strict=True)]
         return self._pair_reach
 
     def reach_m(self) -> np.ndarray:
@@ -387,10 +395,9 @@ class ErrorMeter:
             if dev is None:
                 dev = self.deviation(t.id, values[t.id])
             (chord if t.kind == Kind.ROTATION else shift)[t.joint] = dev
-        pair = self.pair_reach_m
-        bound = np.zeros((nj, m))  # (J, M); summed per ancestor (no BLAS: its thread start-up costs more here)
-        for k, sub in enumerate(self._subtree_index):
-            bound[sub] += pair[k][:, None] * chord[k] + shift[k]
+        _ = self.pair_reach_m  # computes self._pair_runs once
+        bound = np.zeros((nj, m))  # (J, M); summed per ancestor, one kernel pass
+        ancestor_bound(*self._pair_runs, chord, shift, bound)
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
             flagged[:] = True
