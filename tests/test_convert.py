@@ -306,7 +306,9 @@ def test_regroup_usd_shares_key_times_per_attribute_and_plays_the_same():
     assert {t.storage for t in usd.tracks if t.kind != Kind.SCALE} == {Storage.FLOAT32}
     fine = np.linspace(0.0, 3.0, 301)
     for before, after in zip(clip.tracks, usd.tracks, strict=True):
-        np.testing.assert_allclose(evaluate(after, fine), evaluate(before, fine), atol=1e-12)
+        # half3 scales play as usd-core rounds them (to half on the way): within two half steps of the float lerp
+        rtol = 2.0**-9 if after.storage == Storage.FLOAT16 else 0.0
+        np.testing.assert_allclose(evaluate(after, fine), evaluate(before, fine), rtol=rtol, atol=1e-12)
     gltf = regroup(usd, "gltf")
     assert [t.group for t in gltf.tracks] == [t.id for t in gltf.tracks]
     with pytest.raises(ValueError):
