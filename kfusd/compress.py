@@ -290,7 +290,7 @@ def compress_file(
     if not os.access(path, os.R_OK) and path.exists():
         raise InputError(path, "permission denied")
     stage("read")
-    doc = open_document(path, bvh_units=options.bvh_units)
+    doc = open_document(path, bvh_units=options.bvh_units, allow_outside=options.allow_outside or None)
     return compress_document(
         doc, output, options, in_place=in_place, dry_run=dry_run, protect=protect, before_save=before_save, run=run
     )

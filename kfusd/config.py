@@ -16,6 +16,7 @@ each sets, and are checked by the same parsers::
     quantize = true             # --quantize (glTF outputs; false: as --no-quantize)
     no_quantize = false         # --no-quantize
     meshopt = false             # --meshopt (glTF outputs: EXT_meshopt_compression)
+    # allow_outside             # not here: --allow-outside is taken from the command line only
     units = "auto"              # --units (BVH: "cm", "0.01m", or "auto")
     check_max_savings = 0.2     # kfusd check --max-savings
 

@@ -302,6 +302,18 @@ OPTIONS: tuple[Option, ...] = (
         budget=False,
     ),
     Option(
+        "allow_outside",
+        "--allow-outside",
+        None,
+        "switch",
+        False,
+        "off",
+        "USD inputs: let them use layers (sublayers, references, payloads, value clips) outside the input's folder "
+        "tree, as KFUSD_ALLOW_OUTSIDE=1 does; command line only (a config file found beside an input cannot set it)",
+        _boolean("--allow-outside"),
+        commands=("compress",),
+    ),
+    Option(
         "units",
         "--units",
         "LENGTH|auto",
@@ -399,6 +411,9 @@ class CompressOptions:
     meshopt: bool = False
     """glTF outputs: EXT_meshopt_compression for the animation data (default off; needs the ``meshopt`` package,
     extra ``kfusd[web]``); the reduction leaves :data:`QUANTIZE_SHARE` of each bound to it."""
+    allow_outside: bool = False
+    """USD inputs: read layers outside the input's folder tree (default off: refused unless
+    ``KFUSD_ALLOW_OUTSIDE=1``). Never taken from a config file (see :func:`build_options`)."""
     sources: tuple[tuple[str, str], ...] = ()
     """Where each option given came from: (key, "option" or the config file's path); others are defaults."""
     size_m: float | None = None
@@ -536,8 +551,18 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         bound=merged["bound"],
         quantize=_quantize(merged, sources or {}),
         meshopt=bool(merged["meshopt"]),
+        allow_outside=_allow_outside(merged, sources or {}),
         sources=tuple(sorted((sources or {}).items())),
     )
+
+
+def _allow_outside(merged: dict[str, Any], sources: dict[str, str]) -> bool:
+    """``--allow-outside`` from the command line or the API only: a config file (which may sit in the folder of
+    an input someone handed over) cannot widen what an input may read."""
+    source = sources.get("allow_outside")
+    if merged["allow_outside"] and source not in (None, "option"):
+        raise UsageError(None, f"allow_outside in {source}: only the --allow-outside flag can allow that")
+    return bool(merged["allow_outside"])
 
 
 def _quantize(merged: dict[str, Any], sources: dict[str, str]) -> bool:

@@ -42,3 +42,32 @@ def test_the_api_refuses_an_outside_layer_unless_allowed(
     monkeypatch.setenv("KFUSD_ALLOW_OUTSIDE", "1")
     with pytest.raises(InputError, match="outside the input's folder"):
         open_document(shot_with_outside_reference, allow_outside=False)
+
+
+def test_the_cli_flag_allows_an_outside_layer_and_a_config_file_cannot(
+    shot_with_outside_reference: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--allow-outside`` on the command line reads the outside layer; without it the run is refused (exit 2, one
+    line naming the flag); ``allow_outside = true`` in a pyproject.toml beside the input is refused, since a
+    crafted folder could carry its own config."""
+    from builders.cli import kfusd_in_process
+    from robustness_helpers import assert_one_line_error
+
+    monkeypatch.delenv("KFUSD_ALLOW_OUTSIDE", raising=False)
+    shot = shot_with_outside_reference
+    folder = shot.parent
+    out = folder / "out.usda"
+    refused = kfusd_in_process("compress", shot, "-o", out, "--bound", "joints", cwd=folder)
+    assert_one_line_error(refused, 2, "outside the input's folder", "--allow-outside")
+    assert not out.exists()
+    done = kfusd_in_process("compress", shot, "-o", out, "--bound", "joints", "--allow-outside", "-q", cwd=folder)
+    assert done.returncode == 0, done.stderr
+    assert out.exists()
+    out.unlink()
+    (folder / "pyproject.toml").write_text("[tool.kfusd]\nallow_outside = true\n", encoding="utf-8")
+    try:
+        by_config = kfusd_in_process("compress", shot, "-o", out, "--bound", "joints", cwd=folder)
+    finally:
+        (folder / "pyproject.toml").unlink()
+    assert_one_line_error(by_config, 2, "allow_outside", "only the --allow-outside flag")
+    assert not out.exists()
