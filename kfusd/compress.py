@@ -16,7 +16,7 @@ from kfusd import convert
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
-from kfusd.model import Clip
+from kfusd.model import Clip, Kind
 from kfusd.options import QUANTIZE_SHARE, CompressOptions
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 from kfusd.points import PointSet
@@ -31,6 +31,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     uniform_rate,
     with_storage,
 )
+from kfusd.reduce.objective import KEY_COUNT, Objective, objective_for
 
 METHODS = ("bounded", "paper")
 
@@ -147,6 +148,16 @@ def web_storage(options: CompressOptions, dest: Path | None) -> object | None:
     return WebStorage(quantize=options.quantize, meshopt=options.meshopt)
 
 
+def _objective(web: object | None) -> Objective:
+    """What the reduction minimizes for an output written with ``web`` storage (:func:`web_storage`): with
+    ``--meshopt``, the glTF output's bytes (rotations priced as normalized SHORT, 2 bytes a component), so that
+    samplers share time sets where that is smaller (:mod:`kfusd.reduce.timesets`); otherwise the key count.
+    Measured on samples/cmu_131_01_short.glb: with --meshopt, animation 16.5 -> 15.6 kB and gzip -9 19.1 -> 18.8 kB;
+    quantized without meshopt, animation 32.1 -> 30.7 kB but gzip 28.5 -> 29.0 kB (the extra keys gzip worse than
+    the irregular times they save), so there the key count stays; USD shares every key time of an attribute."""
+    return objective_for("glb", {Kind.ROTATION: 2}) if getattr(web, "meshopt", False) else KEY_COUNT
+
+
 def converted_gltf(clip: Clip, dest: Path) -> Document:
     """The glTF document a cross-format save writes for ``clip`` (:func:`kfusd.convert.to_gltf.build_document`),
     open in memory as if read from ``dest``, so that its stored keys can be planned and saved with web storage."""
@@ -226,9 +237,10 @@ def compress_document(
     bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
     web = web_storage(options, dest)
     reserve = QUANTIZE_SHARE if web is not None else 0.0
+    objective = _objective(web)
     stage("reduce")
     results = [
-        reduce_clip(c, options, points, mesh_set, reserve=reserve)
+        reduce_clip(c, options, points, mesh_set, reserve=reserve, objective=objective)
         for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
     conversion_notes += [n for _, _, notes in bounds for n in notes]

@@ -99,7 +99,7 @@ def describe(path: str | Path) -> dict[str, Any]:
     skeletons (deduplicated by joint names and parents), animations with their channels and tracks, notes.
     Raises InputError on unreadable input; never writes."""
     path = Path(path)
-    doc = open_document(path)
+    doc = open_document(path, plan_reduction=False)  # inspect reduces nothing: no reduction-memory refusal
     anims = doc.animations
     files = [p for p in _input_files(path) if p.is_file()]
     skeletons: list[Skeleton] = []

@@ -233,8 +233,8 @@ OPTIONS: tuple[Option, ...] = (
         "fraction",
         None,
         "none",
-        "budget mode: keep this share of keys per key-sharing group (0.3 keeps 30%) and minimize the error; no "
-        "bound is enforced, so it excludes --max-error, --max-rotation and --max-weight-error",
+        "budget mode: keep this share of all keys of the file (0.3 keeps 30%), spread over the channels to minimize "
+        "the largest error; no bound is enforced, so it excludes --max-error, --max-rotation and --max-weight-error",
         _fraction("--keep"),
     ),
     Option(

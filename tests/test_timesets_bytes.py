@@ -4,6 +4,7 @@ glTF writer stores exactly the time accessors and bytes the objective priced."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -139,3 +140,39 @@ def test_clusters_join_only_samplers_one_selection_can_serve() -> None:
     # identical kept times already share an accessor: one cluster, no merge to search for
     same = original.with_tracks([tr.subset(np.array([0, 3, 7])) for tr in original.tracks])
     assert cluster_groups(original, same, SHORT_ROTATIONS) == ({"a": "a", "b": "a", "c": "c", "d": "d"}, 0)
+
+
+def test_the_cli_shares_time_sets_with_meshopt_and_keeps_the_key_count_without(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``kfusd compress --meshopt`` reduces under glTF's bytes objective (fewer distinct time accessors and fewer
+    animation bytes than the same run under the key count, the default's objective), within the bound it
+    reports; the default quantized output is unchanged by the objective (key count)."""
+    pytest.importorskip("meshopt")
+    from builders.cli import kfusd_in_process
+
+    from kfusd.compress import _objective
+    from kfusd.io.gltf_write import WebStorage
+
+    assert _objective(WebStorage(quantize=True, meshopt=False)) is KEY_COUNT
+    assert _objective(None) is KEY_COUNT
+    sample = Path(__file__).resolve().parents[1] / "samples" / "cmu_131_01_short.glb"
+    out = tmp_path / "m.glb"
+    done = kfusd_in_process("compress", sample, "-o", out, "--meshopt", "-q", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    shared = load_container(out)
+    inputs = {s["input"] for a in shared.doc["animations"] for s in a["samplers"]}
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["animations"][0]["within_tolerance"] and report["animations"][0]["error"]["position_mm"]["max"] <= 1.0
+
+    # the same run with the key count as the objective
+    import kfusd.compress as compress_module
+
+    keyed = tmp_path / "k.glb"
+    monkeypatch.setattr(compress_module, "_objective", lambda web: KEY_COUNT)
+    again = kfusd_in_process("compress", sample, "-o", keyed, "--meshopt", "-q", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    alone = load_container(keyed)
+    alone_inputs = {s["input"] for a in alone.doc["animations"] for s in a["samplers"]}
+    assert len(inputs) < len(alone_inputs)
+    assert animation_bytes(shared.doc) < animation_bytes(alone.doc)

@@ -317,7 +317,8 @@ def _check_layer_file(source: Path, file: str, where: str, root_dir: str, allow_
         if os.path.commonpath([real, root_dir]) != root_dir:
             raise InputError(
                 source,
-                f"{where} lies outside the input's folder ({real}); pass --allow-outside (or set {ALLOW_OUTSIDE_ENV}=1) to allow it",
+                f"{where} lies outside the input's folder ({real}); pass --allow-outside (or set "
+                f"{ALLOW_OUTSIDE_ENV}=1) to allow it",
             )
     try:
         limits.check_regular(file, st, "it")
@@ -422,7 +423,9 @@ def check_used_layers(stage: Usd.Stage, source: Path, allow_outside: bool | None
         real = os.path.realpath(file)
         if os.path.commonpath([real, root_dir]) != root_dir:
             raise InputError(
-                source, f"layer {real} lies outside the input's folder; pass --allow-outside (or set {ALLOW_OUTSIDE_ENV}=1) to allow it"
+                source,
+                f"layer {real} lies outside the input's folder; pass --allow-outside (or set {ALLOW_OUTSIDE_ENV}=1) "
+                "to allow it",
             )
 
 

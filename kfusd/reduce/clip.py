@@ -24,6 +24,7 @@ from kfusd.model import PRIOR_VERSION, Clip, Kind
 from kfusd.options import CompressOptions, resolve
 from kfusd.points import PointSet
 from kfusd.reduce.bounded import reduce_bounded
+from kfusd.reduce.objective import KEY_COUNT, Objective
 from kfusd.size import skeleton_size_m
 from kfusd.units import format_length
 
@@ -78,6 +79,7 @@ def reduce_clip(
     mesh_set: MeshSet | None = None,
     *,
     reserve: float = 0.0,
+    objective: Objective = KEY_COUNT,
 ) -> ClipResult:
     """Reduce one clip with the chosen method and measure the result against the original.
 
@@ -100,6 +102,9 @@ def reduce_clip(
     to the writer's storage (:data:`kfusd.options.QUANTIZE_SHARE` for quantized glTF outputs; default 0): the
     keys are chosen within the rest, the provenance records the whole bound, so that the writer may spend
     ``max_error_m - error_m`` (see :func:`with_storage`).
+
+    ``objective``: what the bounded method minimizes (:mod:`kfusd.reduce.objective`; default the key count; a
+    glTF output's bytes, :func:`kfusd.reduce.objective.objective_for`, also shares time sets between samplers).
     """
     t0 = time.perf_counter()
     options = resolve(options, skeleton_size_m(clip))  # relative lengths -> metres for this skeleton
@@ -108,10 +113,10 @@ def reduce_clip(
         options = dataclasses.replace(options, max_weight_error=weight_bound)
     keep = 1.0 - reserve
     if clip.prior is not None:
-        result = dataclasses.replace(_reduce_again(clip, options, t0, points, keep), options=options)
+        result = dataclasses.replace(_reduce_again(clip, options, t0, points, keep, objective), options=options)
     else:
         limit, limit_weights = options.max_error_m * keep, options.max_weight_error * keep
-        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points)
+        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points, objective)
         prior = _spent(options, error.position_max_m, error.weights_max, uniform_rate(clip.sample_times()))
         reduced = dataclasses.replace(reduced, prior=prior)
         result = ClipResult(clip, reduced, error, time.perf_counter() - t0, paper, options=options)
@@ -168,7 +173,12 @@ def _measure(original: Clip, reduced: Clip, options: CompressOptions, points: Po
 
 
 def _reduce(
-    clip: Clip, options: CompressOptions, max_error_m: float, max_weight_error: float, points: PointSet | None
+    clip: Clip,
+    options: CompressOptions,
+    max_error_m: float,
+    max_weight_error: float,
+    points: PointSet | None,
+    objective: Objective = KEY_COUNT,
 ) -> tuple:
     """(reduced clip, its ClipError against ``clip``, PaperResult or None) with the chosen method."""
     if options.method == "paper":
@@ -185,6 +195,7 @@ def _reduce(
         keep=options.keep,
         refit=options.refit,
         points=points,
+        objective=objective,
     )
     return result.clip, result.error, None
 
@@ -202,7 +213,12 @@ def _spent(options: CompressOptions, error_m: float, weights_error: float, rate:
 
 
 def _reduce_again(
-    clip: Clip, options: CompressOptions, t0: float, points: PointSet | None, keep: float = 1.0
+    clip: Clip,
+    options: CompressOptions,
+    t0: float,
+    points: PointSet | None,
+    keep: float = 1.0,
+    objective: Objective = KEY_COUNT,
 ) -> ClipResult:
     """:func:`reduce_clip` for a clip an earlier kfusd run thinned (``clip.prior`` set)."""
     prior = clip.prior or {}
@@ -225,7 +241,7 @@ def _reduce_again(
     scale = 1.0
     for _ in range(PRIOR_ATTEMPTS if bounded else 1):
         limit, limit_weights = (left * scale * keep, left_weights * scale * keep) if bounded else (1.0, 1.0)
-        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points)
+        reduced, error, paper = _reduce(clip, options, limit, limit_weights, points, objective)
         if times is None or reduced.keys == clip.keys:
             break
         between = _measure(clip, reduced, options, points, times)
