@@ -9,7 +9,11 @@ Two rules, each failing with one line that says why:
   tracks do not match SOURCE's. A thinned copy in SOURCE's format is matched by clip name and track id; an
   asset in another format (``kfusd convert`` or ``kfusd compress -o`` output: BVH -> glTF/USD, USD <-> glTF)
   is matched the way the converter names joints and clips (:mod:`kfusd.convert.match`), in SOURCE's units,
-  up axis and time.
+  up axis and time. A glTF that gltfpack or gltf-transform rewrote (nodes renumbered or added, channels dropped,
+  keys quantized or meshopt-compressed) is matched by node name (:func:`kfusd.convert.match.processed_terms`).
+  What is measured is what compress bounds: with ``bound="mesh"`` (default) and a glTF SOURCE whose meshes kfusd
+  reads, every vertex of SOURCE's meshes skinned by the asset's joints, and the joint origins; else the joints
+  and their virtual points.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
 from kfusd.io.gltf_accessors import DRACO
 from kfusd.io.gltf_read import load_container
-from kfusd.metric import ClipError, ErrorMeter, measure
+from kfusd.mesh import MeshSet, VertexError, vertex_error
+from kfusd.metric import ClipError, ErrorMeter, measure, stored_clip
 from kfusd.model import Clip
 from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
@@ -77,7 +82,9 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
     source_doc = open_document(source, bvh_units=options.bvh_units)
     fmt, source_fmt = format_of(path), format_of(source)
     if fmt == source_fmt:
-        outcome = _check_same_format(path, doc.animations.clips, source_doc.animations.clips, source, options)
+        clips, source_clips = doc.animations.clips, source_doc.animations.clips
+        meshes = _source_meshes(source_doc, options) if fmt == "gltf" else None
+        outcome = _check_same_format(path, clips, source_clips, source, options, meshes)
         if outcome is not None:
             return outcome
     processed: str | None = None
@@ -102,15 +109,19 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
 
 
 def _with_mesh_note(outcome: CheckOutcome) -> CheckOutcome:
-    """Say what was measured where a glTF's meshes are Draco-compressed: the check measures joints and their
-    virtual points only (never vertices), and kfusd cannot decode KHR_draco_mesh_compression."""
+    """Say what was measured where a glTF's meshes are Draco-compressed: kfusd cannot decode
+    KHR_draco_mesh_compression, so the file's joints drive SOURCE's meshes (or, without them, the joints and
+    their virtual points are measured)."""
     if format_of(outcome.path) != "gltf" or "max_error_m" not in outcome.figures:
         return outcome
     used = load_container(outcome.path).doc.get("extensionsUsed") or []
     if DRACO not in used:
         return outcome
     outcome.figures["meshes"] = f"{DRACO} (not decoded)"
-    outcome.reason += f" (joints and their virtual points; its meshes use {DRACO}, which kfusd does not decode)"
+    measured = outcome.figures.get("measured", "joints and their virtual points")
+    if measured.startswith("mesh"):
+        measured = "the source's mesh vertices moved by its joints"
+    outcome.reason += f" ({measured}; its meshes use {DRACO}, which kfusd does not decode)"
     return outcome
 
 
@@ -129,18 +140,54 @@ def _check_processed(
     reordered or added, constant channels dropped, quantized or meshopt-compressed keys): every clip of SOURCE,
     nodes matched by name (:func:`kfusd.convert.match.processed_terms`). Raises Mismatch."""
     asset_keys, source_keys = gltf_joint_keys(path), gltf_joint_keys(source)
+    meshes = _source_meshes(source_doc, options)
     worst, where = 0.0, ""
     for asset_clip, source_clip in processed_clip_pairs(doc.animations.clips, source_doc.animations.clips):
         original, asset = processed_terms(asset_clip, asset_keys, source_clip, source_keys)
         err = _measure_matched(original, asset, options)
-        if err.position_max_m >= worst:
-            worst = err.position_max_m
-            where = f"{source_clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
-    return _verdict(path, source, worst, where, options)
+        value, at = _bounded_error(err, meshes, original, asset)
+        if value >= worst:
+            worst, where = value, f"{source_clip.name}: {at}"
+    return _verdict(path, source, worst, where, options, measured=_measured(meshes))
+
+
+VERTEX_CHUNK = 512
+"""Sample times per vertex playback (memory: one mesh x this many times)."""
+
+
+def _source_meshes(source_doc: Document, options: CompressOptions) -> MeshSet | None:
+    """SOURCE's meshes where the check measures vertices: with the mesh bound (the default), a glTF SOURCE whose
+    every mesh kfusd reads. The asset's joints drive SOURCE's meshes (the animation's error, whatever another tool
+    did to the asset's mesh data: quantized, meshopt or Draco); None measures joints and their virtual points."""
+    if options.bound != "mesh" or not hasattr(source_doc, "mesh_set"):
+        return None
+    meshes = source_doc.mesh_set()
+    return meshes if meshes.complete and meshes.meshes else None
+
+
+def _bounded_error(err: ClipError, meshes: MeshSet | None, original: Clip, asset: Clip) -> tuple[float, str]:
+    """(metres, where) of what the bound covers: with ``meshes``, the worst of every mesh vertex and joint
+    origin; else the joints and their virtual points (``err``)."""
+    joints = f"{err.position_max_joint} at t={err.position_max_time:.3f}s"
+    if meshes is None:
+        return err.position_max_m, joints
+    times = original.sample_times()
+    best = VertexError(0.0, None, None, None)
+    for start in range(0, len(times), VERTEX_CHUNK):
+        part = vertex_error(meshes, stored_clip(original), asset, times[start : start + VERTEX_CHUNK])
+        if part.max_m > best.max_m:
+            best = part
+    if best.max_m >= err.joint_position_max_m and best.mesh is not None:
+        return best.max_m, f"vertex {best.vertex} of {best.mesh} at t={best.time:.3f}s"
+    return err.joint_position_max_m, joints
+
+
+def _measured(meshes: MeshSet | None) -> str:
+    return "mesh vertices and joints" if meshes is not None else "joints and their virtual points"
 
 
 def _check_same_format(
-    path: Path, clips: list, source_clips: list, source: Path, options: CompressOptions
+    path: Path, clips: list, source_clips: list, source: Path, options: CompressOptions, meshes: MeshSet | None
 ) -> CheckOutcome | None:
     """The check of a thinned copy of SOURCE in SOURCE's format (clips by name, tracks by id); None when the
     names do not match (it may still be a conversion, see :func:`_check_against`)."""
@@ -167,14 +214,18 @@ def _check_same_format(
         except ValueError as e:  # another skeleton, other track ids: not a version of SOURCE
             problem = " ".join(str(e).split())
             return CheckOutcome(path, False, f"animation {clip.name!r} does not match {source}: {problem}")
-        if err.position_max_m >= worst:
-            worst = err.position_max_m
-            where = f"{clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
-    return _verdict(path, source, worst, where, options)
+        value, at = _bounded_error(err, meshes, src_clips[clip.name], stored_clip(clip))
+        if value >= worst:
+            worst, where = value, f"{clip.name}: {at}"
+    return _verdict(path, source, worst, where, options, measured=_measured(meshes))
 
 
-def _verdict(path: Path, source: Path, worst: float, where: str, options: CompressOptions) -> CheckOutcome:
+def _verdict(
+    path: Path, source: Path, worst: float, where: str, options: CompressOptions, *, measured: str | None = None
+) -> CheckOutcome:
     figures = {"max_error_m": worst, "against": str(source)}
+    if measured is not None:
+        figures["measured"] = measured
     if worst > options.max_error_m:
         budget = format_length(options.max_error_m)
         reason = f"error against {source} is {format_length(worst)} ({where}), over the {budget} budget"

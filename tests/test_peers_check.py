@@ -58,6 +58,10 @@ def test_gltfpack_c_output_is_measured_on_every_animation(outputs):
     out = check_file(outputs["fox_gpc"], CompressOptions(max_error_m=0.1), against=outputs["fox"])
     assert out.passed, out.reason
     assert 1e-4 < out.figures["max_error_m"] < 0.1  # int16 rotations on a 162 m fox: millimetres, not zero
+    assert out.figures["measured"] == "mesh vertices and joints"  # the source's mesh, moved by the file's joints
+    joints = check_file(outputs["fox_gpc"], CompressOptions(max_error_m=0.1, bound="joints"), against=outputs["fox"])
+    assert joints.figures["measured"] == "joints and their virtual points"
+    assert joints.figures["max_error_m"] < out.figures["max_error_m"]  # the fox's vertices lie farther out
     strict = check_file(outputs["fox_gpc"], CompressOptions(max_error_m=1e-4), against=outputs["fox"])
     assert not strict.passed and "over the 0.1 mm budget" in strict.reason
 
@@ -91,7 +95,10 @@ def test_a_node_inserted_above_a_joint_is_not_a_version(outputs, tmp_path):
 def test_draco_meshes_are_named_as_not_decoded(outputs):
     out = check_file(outputs["man_draco"], CompressOptions(), against=outputs["man"])
     assert out.passed, out.reason
-    assert "KHR_draco_mesh_compression, which kfusd does not decode" in out.reason
+    assert (
+        "the source's mesh vertices moved by its joints; its meshes use KHR_draco_mesh_compression, which kfusd "
+        "does not decode" in out.reason
+    )
     assert out.figures["meshes"] == "KHR_draco_mesh_compression (not decoded)"
 
 
