@@ -12,8 +12,7 @@ the output and of the original, at every original key time and (separately) at t
 animation bytes over the smallest peer output that three.js plays within 1 mm (+5% at midpoints): the default
 against the uncompressed peers, ``--meshopt`` against all four; where no peer is within 1 mm, kfusd runs again
 with ``--max-error`` = each peer's own three.js error and the worst ratio is shown. The gzip ratio likewise.
-Before the CLI has ``--meshopt`` (branch web), kfusd's meshopt row is written through the writer's ``WebStorage``
-API. Figures are printed, never asserted.
+Figures are printed, never asserted.
 
 ``--keys`` (issue 4/5): every moving corpus glTF and long CMU clips, ``gltf-transform resample``, ``gltfpack``,
 ``gltfpack -af 0``, ``kfusd compress --max-error 1mm`` and ``--max-error E`` (E = gltf-transform's error measured by
@@ -304,10 +303,6 @@ UNCOMPRESSED_PEERS = ("gltfpack -af 0", "gltf-transform resample")
 ALL_PEERS = (*UNCOMPRESSED_PEERS, "gltfpack -af 0 -c", "gltf-transform resample+meshopt")
 KFUSD_ROWS = {"kfusd": (False, UNCOMPRESSED_PEERS), "kfusd --meshopt": (True, ALL_PEERS)}
 """kfusd's rows: (meshopt?, the peers it is compared with)."""
-WEB_SHARES = (0.9, 0.75, 0.6)
-"""Without the CLI's --meshopt (before branch web is merged): shares of the bound the reduction gets when kfusd's
-rows are written through the writer's ``WebStorage`` API; quantization gets the measured rest; the smallest is
-shown."""
 
 
 @dataclass
@@ -433,18 +428,6 @@ def validator_errors(paths: list[Path]) -> dict[Path, int]:
     return out
 
 
-def cli_has_web_flags() -> bool:
-    """True once ``kfusd compress`` takes ``--meshopt`` (branch web, merged into main around 19:45)."""
-    import subprocess
-
-    from common import kfusd_env
-
-    proc = subprocess.run(
-        [sys.executable, "-m", "kfusd", "compress", "--help"], capture_output=True, text=True, env=kfusd_env()
-    )
-    return "--meshopt" in proc.stdout
-
-
 def kfusd_cli(src: Path, dest: Path, max_error_m: float, meshopt: bool) -> str:
     """``kfusd compress src -o dest --max-error <m>m [--meshopt]`` (glTF default: bounded quantization)."""
     from common import kfusd_env, run
@@ -455,33 +438,6 @@ def kfusd_cli(src: Path, dest: Path, max_error_m: float, meshopt: bool) -> str:
     if not r.ok:
         raise RuntimeError(r.failure())
     return f"{r.seconds:.1f} s"
-
-
-def kfusd_api(src: Path, dest: Path, max_error_m: float, meshopt: bool) -> str:
-    """Before the CLI has --meshopt: the smallest of WEB_SHARES through ``WebStorage`` (quantized, meshopt)."""
-    from kfusd.compress import CompressOptions, compress_document
-    from kfusd.io.gltf import GltfDocument
-    from kfusd.io.gltf_accessors import animation_bytes
-    from kfusd.io.gltf_write import WebStorage, patch_document, to_glb
-
-    if not meshopt:  # the CLI's default is what a user gets: unquantized until branch web lands
-        return kfusd_cli(src, dest, max_error_m, False)
-    best = None
-    for share in WEB_SHARES:
-        doc = GltfDocument.open(src)
-        res = compress_document(
-            doc, None, CompressOptions(max_error_m=max_error_m * share, max_error_share=None), dry_run=True
-        )
-        spent = max(r.error.position_max_m for r in res.clips)
-        web = WebStorage(quantize=True, meshopt=True, budget_m=max_error_m - spent)
-        c = doc._container
-        out, blob, _ = patch_document(c.doc, c.buffers, doc._sources, [r.reduced for r in res.clips], web=web)
-        size = animation_bytes(out)
-        if best is None or size < best[0]:
-            best = (size, to_glb(out, blob), share)
-    assert best is not None
-    dest.write_bytes(best[1])
-    return f"API WebStorage, reduction {best[2]:g} of the bound"
 
 
 def measure_row(row: WebRow, reference: dict, times: dict, is_key: dict, work: Path) -> None:
@@ -634,11 +590,11 @@ def _gt_meshopt(src: Path, dest: Path) -> Run:
 
 
 def web_main(inputs: list[tuple[Path, str]], work: Path) -> None:
-    kfusd_run = kfusd_cli if cli_has_web_flags() else kfusd_api
+    kfusd_run = kfusd_cli
     print("issue 18: bytes a web page downloads beside the error three.js shows")
     print("  versions: " + ", ".join(f"{k} {v}" for k, v in tool_versions().items()))
-    how = "the CLI (--meshopt)" if kfusd_run is kfusd_cli else "the WebStorage API (the CLI has no --meshopt yet)"
-    print(f"  kfusd driven by: {how}; load at start: {os.getloadavg()[0]:.1f} (2 cores, shared)")
+    print(f"  kfusd: python -m kfusd compress IN -o OUT --max-error 1mm [--meshopt]; load at start: "
+          f"{os.getloadavg()[0]:.1f} (2 cores, shared)")  # fmt: skip
     start = time.monotonic()
     results = [web_file(src, label, work, kfusd_run) for src, label in inputs]
     print("\n== summary, issue 18 (animation bytes; ratio = kfusd / smallest peer three.js plays within 1 mm, or kfusd "
