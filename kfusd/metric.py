@@ -28,7 +28,6 @@ import numpy as np
 from kfusd import quat
 from kfusd.interpolate import evaluate
 from kfusd.kinematics import subtree_runs, subtrees, world_frames
-from kfusd.kinematics_kernels import ancestor_bound, subtree_pair_reach
 from kfusd.model import Clip, Kind, Track
 from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # declared once, with the other defaults
 from kfusd.points import PointSet, virtual_offsets, virtual_points
@@ -320,6 +319,8 @@ class ErrorMeter:
         the farthest any point of each subtree joint j gets from joint k over the clip, in metres times the
         point's weight. Stored per subtree, not as a (J, J) matrix: sum of subtree sizes = sum of joint depths
         entries (a 12,000-sibling rig needs 24,000, not 144 million). Computed once."""
+        from kfusd import kinematics_kernels as kernels  # numba: imported when used, not at start-up
+
         if self._pair_reach is None:
             members, start, size = subtree_runs(self.parents)
             offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
@@ -330,7 +331,7 @@ class ErrorMeter:
                 for k in range(3):
                     if np.any(pts_local[:, :, k] != 0.0):
                         pts = pts + pts_local[:, :, k, None, None] * A[k][:, None]
-                subtree_pair_reach(
+                kernels.subtree_pair_reach(
                     members,
                     start,
                     size,
@@ -395,9 +396,11 @@ class ErrorMeter:
             if dev is None:
                 dev = self.deviation(t.id, values[t.id])
             (chord if t.kind == Kind.ROTATION else shift)[t.joint] = dev
+        from kfusd import kinematics_kernels as kernels
+
         _ = self.pair_reach_m  # computes self._pair_runs once
         bound = np.zeros((nj, m))  # (J, M); summed per ancestor, one kernel pass
-        ancestor_bound(*self._pair_runs, chord, shift, bound)
+        kernels.ancestor_bound(*self._pair_runs, chord, shift, bound)
         flagged = np.any(bound * (1.0 + 1e-6) + 1e-12 > max_error_m, axis=0)
         if probe >= m:
             flagged[:] = True

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from kfusd.reduce import kernels
 from kfusd.reduce.edges import _MAX_TRAVEL, MIN_SEGMENT_DOT, edge_costs
 from kfusd.reduce.groups import Group
 
@@ -72,6 +71,8 @@ def compute_reach(
     known = np.zeros((G, n), dtype=np.int64) if start is None else np.ascontiguousarray(start, dtype=np.int64)
     has_skip = all(g.skip_cost is not None for g in groups)
     skip = np.stack([g.skip_cost for g in groups]) if has_skip else np.zeros((G, 1))
+    from kfusd.reduce import kernels  # numba: imported when a scan runs, not at every kfusd start-up
+
     packed = kernels.pack_members(groups)
     kernels.reach_scan(
         reach,
