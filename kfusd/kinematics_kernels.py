@@ -185,3 +185,36 @@ def _check_runs(
     for i in range(members.shape[0]):
         if members[i] < 0 or members[i] >= n_joints:
             raise ValueError("subtree runs: a member is not a joint index")
+
+
+@njit(cache=True)
+def subtree_reach(
+    members: np.ndarray,
+    start: np.ndarray,
+    size: np.ndarray,
+    WT: np.ndarray,
+    world_scale: np.ndarray,
+    virtual: float,
+    out: np.ndarray,
+) -> None:
+    """For each joint j: the largest, over the times and the joints k of its subtree
+    (``members[start[j] : start[j] + size[j]]``), of ``|WT[t, k] - WT[t, j]| + virtual * world_scale[t, k]``
+    (scene units), written to ``out[j]`` (0 as the floor). ``WT`` (M,J,3) world joint positions, ``world_scale``
+    (M,J) the largest world scale of each joint. The arithmetic of ``kfusd.io.gltf_quantize._reach``'s per-joint
+    loop (squares summed in order, root, plus the virtual term), linear in the subtree sizes with no temporaries."""
+    nj = start.shape[0]
+    m = WT.shape[0]
+    if WT.shape[1] != nj or world_scale.shape[0] != m or world_scale.shape[1] != nj or out.shape[0] != nj:
+        raise ValueError("subtree_reach: arrays of different joint or time counts")
+    for j in range(nj):
+        best = 0.0
+        for i in range(size[j]):
+            k = members[start[j] + i]
+            for t in range(m):
+                dx = WT[t, k, 0] - WT[t, j, 0]
+                dy = WT[t, k, 1] - WT[t, j, 1]
+                dz = WT[t, k, 2] - WT[t, j, 2]
+                d = np.sqrt(dx * dx + dy * dy + dz * dz) + virtual * world_scale[t, k]
+                if d > best:
+                    best = d
+        out[j] = best

@@ -240,3 +240,30 @@ def test_the_subtree_kernels_give_the_metrics_numpy_loops_results_bit_for_bit(sh
     bound_got = np.zeros((n, m))
     ancestor_bound(members, start, size, offset, got, chord, shift, bound_got)
     assert np.array_equal(bound_got, bound_want)
+
+
+@pytest.mark.parametrize(("shape", "seed"), RIGS[::2])
+def test_the_subtree_reach_kernel_gives_the_quantizers_loop_results_bit_for_bit(shape: str, seed: int) -> None:
+    """``subtree_reach`` (used by ``kfusd.io.gltf_quantize._reach``, whose breadth-first subtree walk with one
+    ``flatnonzero`` per member was cubic in a chain's depth: 30 of 49 s on a 2,000-deep chain) against that loop,
+    copied from gltf_quantize.py as it was."""
+    from kfusd.kinematics import subtree_runs
+    from kfusd.kinematics_kernels import subtree_reach
+
+    rng = np.random.default_rng(200 + seed)
+    n, m = int(rng.integers(1, 60)), int(rng.integers(1, 6))
+    parents = _random_parents(rng, n, shape)
+    WT, world_scale, vd = rng.normal(size=(m, n, 3)), rng.uniform(0.5, 2.0, size=(m, n)), 0.1
+    want = np.zeros(n)
+    for j in range(n):
+        members = [j]
+        k = 0
+        while k < len(members):
+            members.extend(int(c) for c in np.flatnonzero(parents == members[k]))
+            k += 1
+        d = np.linalg.norm(WT[:, members] - WT[:, j : j + 1], axis=-1) + vd * world_scale[:, members]
+        want[j] = float(d.max(initial=0.0))
+    members, start, size = subtree_runs(parents)
+    got = np.zeros(n)
+    subtree_reach(members, start, size, np.ascontiguousarray(WT), np.ascontiguousarray(world_scale), vd, got)
+    assert np.array_equal(got, want)
