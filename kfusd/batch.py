@@ -49,6 +49,7 @@ from kfusd.errors import (
     numeric_warnings_as_note,
     one_line,
     printable,
+    redeliver_stops_raised_in_callbacks,
 )
 from kfusd.io import SUPPORTED_SUFFIXES
 from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
@@ -410,6 +411,7 @@ def worker_init() -> None:
     starts workers (see :func:`blocked_stop_signals`); they are unblocked here, once the handlers are in place."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _worker_sigterm)
+    redeliver_stops_raised_in_callbacks()  # SIGTERM while numba compiles a kernel: handled once it returns
     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 

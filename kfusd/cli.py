@@ -55,6 +55,7 @@ from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read f
     numeric_warnings_as_note,
     one_line,
     printable,
+    redeliver_stops_raised_in_callbacks,
 )
 from kfusd.inspect import inspect_file
 from kfusd.io.atomic import write_bytes_atomic
@@ -536,6 +537,7 @@ def _sigterm(signum: int, frame: object) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _sigterm)  # unwind like Ctrl-C: temporaries removed, no partial output
+        redeliver_stops_raised_in_callbacks()  # a stop raised while numba compiles is handled after, not printed
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

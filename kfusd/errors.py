@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import os
 import re
 import warnings
 from collections.abc import Iterator
 from os import PathLike
+from typing import Any
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130
@@ -25,6 +27,27 @@ EXIT_TERMINATED = 143
 class Terminated(BaseException):
     """SIGTERM, raised in the main thread by kfusd's handler so that it unwinds like Ctrl-C (KeyboardInterrupt):
     temporary files removed, a half-committed output taken back; the CLI exits :data:`EXIT_TERMINATED`."""
+
+
+def redeliver_stops_raised_in_callbacks() -> None:
+    """Install a :data:`sys.unraisablehook` for a Ctrl-C or SIGTERM whose exception was raised inside a native
+    callback (numba/llvmlite call back into Python while they compile a kernel), where it cannot unwind and
+    Python would print it as "Exception ignored ... Traceback" and go on: the signal is sent again, so that it is
+    handled as soon as Python code runs outside the callback (no traceback; the usual clean unwinding).
+    Other unraisable exceptions go to the hook that was there before."""
+    import signal
+    import sys
+
+    previous = sys.unraisablehook
+
+    def hook(unraisable: Any) -> None:
+        exc = unraisable.exc_value
+        if isinstance(exc, (KeyboardInterrupt, Terminated)):
+            os.kill(os.getpid(), signal.SIGINT if isinstance(exc, KeyboardInterrupt) else signal.SIGTERM)
+            return
+        previous(unraisable)
+
+    sys.unraisablehook = hook
 
 
 OUT_OF_MEMORY = (

@@ -323,7 +323,8 @@ class ErrorMeter:
 
         if self._pair_reach is None:
             members, start, size = subtree_runs(self.parents)
-            offset = np.concatenate([[0], np.cumsum(size)[:-1]]).astype(np.int64)
+            offset = np.zeros(len(size), dtype=np.int64)  # where each subtree's run starts in flat
+            offset[1:] = np.cumsum(size)[:-1]
             flat = np.zeros(int(size.sum()))
             pts_local, wts = self._padded
             for X, A in self._world if pts_local.shape[1] else []:
