@@ -132,19 +132,16 @@ def rotation_deviation(played: np.ndarray, unit: np.ndarray) -> np.ndarray:
 def best_rotation_lattice(unit: np.ndarray, storage: Storage) -> np.ndarray:
     """Stored integers (N, 4) for unit quaternions (N, 4): of the 16 lattice points around ``unit * max``, the
     one whose matrix as three.js plays it deviates least from the rotation (ties: the rounded point)."""
+    from kfusd.io.gltf_quantize_kernels import lattice_residuals
+
     m = NORM_MAX[storage]
     signed = storage in (Storage.INT8_NORM, Storage.INT16_NORM)
     lo_lim = -m if signed else 0
-    u = np.asarray(unit, dtype=np.float64)
-    scaled = u * m
-    lo = np.floor(scaled)
-    corners = np.array([[(k >> b) & 1 for b in range(4)] for k in range(16)], dtype=np.float64)  # (16, 4)
-    cand = np.clip(lo[:, None, :] + corners[None], lo_lim, m)  # (N, 16, 4)
-    rounded = np.clip(np.sign(scaled) * np.floor(np.abs(scaled) + 0.5), lo_lim, m)
-    cand = np.concatenate([rounded[:, None], cand], axis=1)  # the rounded point first: it wins ties
-    played = three_dequantize(cand, storage)
-    dev = rotation_deviation(played, np.broadcast_to(u[:, None], cand.shape))
-    best = np.argmin(dev, axis=1)
+    u = np.ascontiguousarray(unit, dtype=np.float64)
+    unit_matrix = np.ascontiguousarray(three_rotation_matrix(u / np.linalg.norm(u, axis=-1, keepdims=True)))
+    cand, d = lattice_residuals(u, unit_matrix, float(m), float(lo_lim), 1.0 / m)  # the rounded point first
+    dev = np.sqrt(np.sum(d * d, axis=(-2, -1)))
+    best = np.argmin(dev, axis=1)  # the first of equals: the rounded point wins ties
     return cand[np.arange(len(u)), best].astype(NORM_DTYPE[storage])
 
 
@@ -388,23 +385,9 @@ def three_world(
     (id -> (N, C) key values as three.js holds them; key times from ``key_times`` where given, else the
     track's) are played with :func:`three_play`, the others as kfusd plays them; matrices composed from the
     quaternions as they are (not normalized)."""
-    key_times = key_times or {}
-    T, R, S = local_pose(clip, times)
-    for t in clip.tracks:
-        if t.id in played and t.kind != Kind.WEIGHTS and t.joint >= 0:
-            vals = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
-            {Kind.TRANSLATION: T, Kind.ROTATION: R, Kind.SCALE: S}[t.kind][:, t.joint] = vals
-    L = three_rotation_matrix(R) * S[..., None, :]  # (M, J, 3, 3): columns scaled
-    parents = clip.skeleton.parents
-    WL = np.empty_like(L)
-    WT = np.empty_like(T)
-    for j, p in enumerate(parents):
-        if p < 0:
-            WL[:, j], WT[:, j] = L[:, j], T[:, j]
-        else:
-            WL[:, j] = WL[:, p] @ L[:, j]
-            WT[:, j] = np.einsum("mab,mb->ma", WL[:, p], T[:, j]) + WT[:, p]
-    return WL, WT
+    meter = ThreeMeter(clip, times, 0.0, reference=(np.empty(0), np.empty(0)))
+    meter.world(played, key_times)
+    return meter.WL, meter.WT
 
 
 def reference_world(clip: Clip, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -429,6 +412,132 @@ POINT_CHUNK = 1 << 21
 """Most (time, joint, point) triples :func:`three_deviation` measures at once (about 100 bytes each)."""
 
 
+class ThreeMeter:
+    """:func:`three_deviation` of one clip at fixed ``times`` for many candidate key sets, incrementally: the
+    float clip's local poses and world transforms (``reference``, else computed) are taken once, and a call
+    re-plays only the tracks whose keys or key times changed since the previous call and re-composes and
+    re-measures only the joints at or below a changed one (the others' world transforms and per-time worst
+    deviations are kept). Each joint is composed and measured with exactly the operations of a whole-clip
+    pass, so the figures are those of measuring every joint every time."""
+
+    def __init__(
+        self,
+        clip: Clip,
+        times: np.ndarray,
+        virtual_distance_m: float,
+        reference: tuple[np.ndarray, np.ndarray] | None = None,
+        points: PointSet | None = None,
+    ):
+        self.clip, self.points = clip, points
+        self.times = np.asarray(times, dtype=np.float64)
+        self.mpu = clip.skeleton.error_meters_per_unit
+        self.vd = virtual_distance_m / self.mpu
+        self.parents = np.asarray(clip.skeleton.parents)
+        self.reference = reference if reference is not None else reference_world(clip, self.times)
+        self.T0, self.R0, self.S0 = local_pose(clip, self.times)
+        self.T, self.R, self.S = self.T0.copy(), self.R0.copy(), self.S0.copy()
+        M, J = len(self.times), len(self.parents)
+        self.L = np.empty((M, J, 3, 3))  # local linear parts, laid out as a whole pass lays them out
+        self.WL = np.empty((M, J, 3, 3))
+        self.WT = np.empty((M, J, 3))
+        self._keys: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}  # track id -> keys, key times played
+        self._fresh = False  # whether WL, WT have been composed once
+        self._worst = np.zeros((J, M))  # per joint and time: worst distance (scene units) of what the bound covers
+        self._origin = np.zeros(J)  # per joint: worst origin distance (scene units)
+        self._want = {t.id: evaluate(t, self.times) for t in clip.tracks if t.kind == Kind.WEIGHTS}
+        if points is not None:
+            self._pts, self._wts = points.padded()
+
+    def world(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """Compose ``WL``, ``WT`` (see :func:`three_world`) for ``played`` keys; returns the joints re-composed
+        (bool (J,))."""
+        key_times = key_times or {}
+        J = len(self.parents)
+        changed = np.zeros(J, dtype=bool) if self._fresh else np.ones(J, dtype=bool)
+        joint_tracks = [t for t in self.clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
+        for t in joint_tracks:
+            now = None
+            if t.id in played:
+                now = (np.asarray(played[t.id]).copy(), np.asarray(key_times.get(t.id, t.times)).copy())
+            was = self._keys.get(t.id)
+            same = (now is None and was is None) or (
+                now is not None
+                and was is not None
+                and now[0].shape == was[0].shape
+                and now[1].shape == was[1].shape
+                and np.array_equal(now[0], was[0])
+                and np.array_equal(now[1], was[1])
+            )
+            if not same:
+                self._keys[t.id] = now
+                changed[t.joint] = True
+        # a changed joint's channels are rebuilt as a whole pass builds them: kfusd's pose, then the played
+        # tracks in the clip's order
+        local = {Kind.TRANSLATION: (self.T, self.T0), Kind.ROTATION: (self.R, self.R0), Kind.SCALE: (self.S, self.S0)}
+        for j in np.flatnonzero(changed):
+            for target, base in local.values():
+                target[:, j] = base[:, j]
+        for t in joint_tracks:
+            got = self._keys.get(t.id)
+            if changed[t.joint] and got is not None:
+                local[t.kind][0][:, t.joint] = three_play(t.kind, t.interpolation, got[1], got[0], self.times)
+        dirty = changed.copy()
+        WL, WT = self.WL, self.WT
+        for j, p in enumerate(self.parents):
+            if p >= 0 and dirty[p]:
+                dirty[j] = True
+            if not dirty[j]:
+                continue
+            self.L[:, j] = three_rotation_matrix(self.R[:, j]) * self.S[:, j, None, :]  # columns scaled
+            if p < 0:
+                WL[:, j], WT[:, j] = self.L[:, j], self.T[:, j]
+            else:
+                WL[:, j] = WL[:, p] @ self.L[:, j]
+                WT[:, j] = np.einsum("mab,mb->ma", WL[:, p], self.T[:, j]) + WT[:, p]
+        self._fresh = True
+        return dirty
+
+    def deviation(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> Deviation:
+        """:func:`three_deviation` of ``played`` keys (at ``key_times`` where given)."""
+        key_times = key_times or {}
+        mpu, times = self.mpu, self.times
+        dirty = self.world(played, key_times)
+        WL0, WT0 = self.reference
+        for j in np.flatnonzero(dirty):
+            dp = self.WT[:, j] - WT0[:, j]  # (M, 3)
+            dL = self.WL[:, j] - WL0[:, j]  # (M, 3, 3)
+            origins = np.linalg.norm(dp, axis=-1)
+            self._origin[j] = float(origins.max(initial=0.0))
+            if self.points is None:
+                worst = origins
+                for axis in range(3):
+                    worst = np.maximum(worst, np.linalg.norm(dp + self.vd * dL[..., :, axis], axis=-1))
+                self._worst[j] = worst
+            else:
+                pts, wts = self._pts[j], self._wts[j]  # (P, 3), (P,)
+                step = max(1, POINT_CHUNK // max(1, pts.shape[0]))
+                for i in range(0, len(times), step):
+                    d = np.einsum("mab,pb->mpa", dL[i : i + step], pts) + dp[i : i + step, None, :]
+                    self._worst[j, i : i + step] = (np.linalg.norm(d, axis=-1) * wts[None]).max(axis=1, initial=0.0)
+        joint = float(self._origin.max(initial=0.0)) * mpu
+        morph = np.zeros(len(times))
+        weights = 0.0
+        points = self.points
+        for t in self.clip.tracks:
+            if t.kind == Kind.WEIGHTS and t.id in played:
+                got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
+                dw = np.abs(got - self._want[t.id])
+                weights = max(weights, float(dw.max(initial=0.0)))
+                if points is not None and t.id in points.morph_scale_m:
+                    morph += dw @ np.asarray(points.morph_scale_m[t.id], dtype=np.float64)
+        per_time = self._worst.max(axis=0, initial=0.0)
+        if points is None:
+            position = float(per_time.max(initial=0.0)) * mpu
+        else:
+            position = float((per_time * mpu + morph).max(initial=0.0))
+        return Deviation(position, joint, weights)
+
+
 def three_deviation(
     clip: Clip,
     played: dict[str, np.ndarray],
@@ -441,41 +550,9 @@ def three_deviation(
     """The deviation between ``clip`` as kfusd plays it in float and as three.js plays it with ``played`` keys
     (at ``key_times`` where given), at ``times`` (seconds): of the joints and their virtual points, or of
     ``points`` (:class:`kfusd.points.PointSet`, e.g. the mesh bound's vertices, weighted as the metric weighs
-    them). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`), when the
-    caller measures several candidates."""
-    key_times = key_times or {}
-    mpu = clip.skeleton.error_meters_per_unit
-    times = np.asarray(times, dtype=np.float64)
-    WL0, WT0 = reference if reference is not None else reference_world(clip, times)
-    WL1, WT1 = three_world(clip, played, times, key_times)
-    dp = WT1 - WT0
-    dL = WL1 - WL0
-    origins = np.linalg.norm(dp, axis=-1)
-    joint = float(origins.max(initial=0.0)) * mpu
-    morph = np.zeros(len(times))
-    weights = 0.0
-    for t in clip.tracks:
-        if t.kind == Kind.WEIGHTS and t.id in played:
-            got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
-            dw = np.abs(got - evaluate(t, times))
-            weights = max(weights, float(dw.max(initial=0.0)))
-            if points is not None and t.id in points.morph_scale_m:
-                morph += dw @ np.asarray(points.morph_scale_m[t.id], dtype=np.float64)
-    if points is None:
-        vd = virtual_distance_m / mpu
-        worst = origins
-        for axis in range(3):
-            worst = np.maximum(worst, np.linalg.norm(dp + vd * dL[..., :, axis], axis=-1))
-        position = float(worst.max(initial=0.0)) * mpu
-    else:
-        pts, wts = points.padded()  # (J, P, 3), (J, P)
-        step = max(1, POINT_CHUNK // max(1, pts.shape[0] * pts.shape[1]))
-        per_time = np.zeros(len(times))
-        for i in range(0, len(times), step):
-            d = np.einsum("mjab,jpb->mjpa", dL[i : i + step], pts) + dp[i : i + step, :, None, :]
-            per_time[i : i + step] = (np.linalg.norm(d, axis=-1) * wts[None]).max(axis=(1, 2), initial=0.0)
-        position = float((per_time * mpu + morph).max(initial=0.0))
-    return Deviation(position, joint, weights)
+    them). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`). To measure
+    several candidates, keep one :class:`ThreeMeter` (it re-measures only what changed)."""
+    return ThreeMeter(clip, times, virtual_distance_m, reference, points).deviation(played, key_times)
 
 
 def world_deviation(

@@ -342,13 +342,13 @@ def plan_web(
     # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
-    reference = gq.reference_world(clip, times)
+    meter = gq.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
     found = None
     for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
         played = {i: q.played[:, 0] for i, q in plan.items()}
-        dev = gq.three_deviation(clip, played, times, web.virtual_distance_m, reference=reference, points=points)
+        dev = meter.deviation(played)
         if dev.position_m <= budget and dev.weights <= wbudget:
             found = plan, dev
             break
@@ -358,7 +358,7 @@ def plan_web(
     plan, dev = found
     time_bits = 0
     if web.meshopt:
-        time_bits, dev = _time_bits(clip, tracks, plan, times, budget, wbudget, web, dev, reference, points)
+        time_bits, dev = _time_bits(tracks, plan, budget, wbudget, dev, meter)
         if time_bits:
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
@@ -382,20 +382,11 @@ def plan_web(
 
 
 def _time_bits(
-    clip: Clip,
-    tracks: list,
-    plan: dict,
-    times: np.ndarray,
-    budget: float,
-    wbudget: float,
-    web: WebStorage,
-    without: object,
-    reference: tuple[np.ndarray, np.ndarray],
-    points: PointSet | None = None,
+    tracks: list, plan: dict, budget: float, wbudget: float, without: object, meter: object
 ) -> tuple[int, object]:
     """The fewest EXPONENTIAL mantissa bits (10..22) for every key time of the clip such that three.js plays the
     quantized clip, times included, within the budget, with its :class:`kfusd.io.gltf_quantize.Deviation`;
-    (0, ``without``) when none does."""
+    (0, ``without``) when none does. ``meter``: the clip's :class:`kfusd.io.gltf_quantize.ThreeMeter`."""
     from kfusd.io import gltf_quantize as gq
 
     played = {i: q.played[:, 0] for i, q in plan.items()}
@@ -407,7 +398,7 @@ def _time_bits(
             if got is None:
                 return None
             key_times[t.id] = got[1]
-        dev = gq.three_deviation(clip, played, times, web.virtual_distance_m, key_times, reference, points)
+        dev = meter.deviation(played, key_times)  # type: ignore[attr-defined]
         return dev if dev.position_m <= budget and dev.weights <= wbudget else None
 
     best: tuple[int, object] = (0, without)
