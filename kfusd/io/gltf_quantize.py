@@ -329,14 +329,13 @@ def _reach(clip: Clip, times: np.ndarray, virtual_distance_m: float) -> tuple[np
     J = len(parents)
     world_scale = np.linalg.norm(WL, ord=2, axis=(-2, -1))  # (M, J)
     reach = np.zeros(J)
-    for j in range(J):
-        members = [j]
-        k = 0
-        while k < len(members):
-            members.extend(int(c) for c in np.flatnonzero(parents == members[k]))
-            k += 1
-        d = np.linalg.norm(WT[:, members] - WT[:, j : j + 1], axis=-1) + vd * world_scale[:, members]
-        reach[j] = float(d.max(initial=0.0))
+    if J:  # one linear pass over the subtrees (a breadth-first walk per joint was cubic in a chain's depth)
+        from kfusd.kinematics import subtree_runs
+        from kfusd.kinematics_kernels import subtree_reach
+
+        members, start, size = subtree_runs(parents)
+        WT = np.ascontiguousarray(WT, dtype=np.float64)
+        subtree_reach(members, start, size, WT, np.ascontiguousarray(world_scale, dtype=np.float64), vd, reach)
     parent_scale = np.array([world_scale[:, p].max() if p >= 0 else 1.0 for p in parents])
     own_scale = np.maximum(np.abs(S).min(axis=(0, 2)), 1e-12)
     return reach, parent_scale, own_scale
