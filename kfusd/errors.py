@@ -29,6 +29,10 @@ class Terminated(BaseException):
     temporary files removed, a half-committed output taken back; the CLI exits :data:`EXIT_TERMINATED`."""
 
 
+REDELIVER_DELAY_S = 0.01
+"""How long after an unraisable stop (see :func:`redeliver_stops_raised_in_callbacks`) the signal is sent again."""
+
+
 def redeliver_stops_raised_in_callbacks() -> None:
     """Install a :data:`sys.unraisablehook` for a Ctrl-C or SIGTERM whose exception was raised inside a native
     callback (numba/llvmlite call back into Python while they compile a kernel), where it cannot unwind and
@@ -37,13 +41,16 @@ def redeliver_stops_raised_in_callbacks() -> None:
     Other unraisable exceptions go to the hook that was there before."""
     import signal
     import sys
+    import threading
 
     previous = sys.unraisablehook
 
     def hook(unraisable: Any) -> None:
         exc = unraisable.exc_value
         if isinstance(exc, (KeyboardInterrupt, Terminated)):
-            os.kill(os.getpid(), signal.SIGINT if isinstance(exc, KeyboardInterrupt) else signal.SIGTERM)
+            # sent from another thread a moment later: a handler run inside this hook would be unraisable again
+            again = signal.SIGINT if isinstance(exc, KeyboardInterrupt) else signal.SIGTERM
+            threading.Timer(REDELIVER_DELAY_S, os.kill, (os.getpid(), again)).start()
             return
         previous(unraisable)
 

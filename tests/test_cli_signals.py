@@ -40,7 +40,17 @@ def _start(folder: Path, log: Path, *args: str) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a shell job: a "Ctrl-C" reaches it and its workers
+        preexec_fn=_as_a_foreground_job,
     )
+
+
+def _as_a_foreground_job() -> None:
+    """In the child before exec: Ctrl-C at its default disposition, as a terminal starts a foreground job. A test
+    run started in the background (``cmd &`` in a non-interactive shell) ignores SIGINT, the child would inherit
+    that and Python would then install no KeyboardInterrupt handler (the shell's rule for background jobs, which
+    kfusd respects)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def _wait_until_reading(log: Path, proc: subprocess.Popen[str], needle: str, count: int = 1) -> None:
