@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from builders.cli import kfusd_process
 from builders.pipeline import dense_gltf, dense_usd
 
 import kfusd
@@ -21,17 +22,8 @@ SAMPLES = ROOT / "samples"
 
 
 def run(*args: str | Path, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    """``python -m kfusd ARGS`` in ``cwd`` with this checkout importable, stdin closed."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    return subprocess.run(
-        [sys.executable, "-m", "kfusd", *map(str, args)],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        stdin=subprocess.DEVNULL,
-    )
+    """``python -m kfusd ARGS`` in ``cwd`` (:func:`builders.cli.kfusd_process`)."""
+    return kfusd_process(*args, cwd=cwd, timeout=timeout)
 
 
 def one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> str:

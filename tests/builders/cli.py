@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def kfusd_process(*args: str | Path, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable."""
+    """Run ``python -m kfusd ARGS`` in ``cwd`` with this checkout importable, stdin closed."""
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     return subprocess.run(
         [sys.executable, "-m", "kfusd", *map(str, args)],
@@ -31,6 +31,7 @@ def kfusd_process(*args: str | Path, cwd: Path, timeout: float = 300) -> subproc
         capture_output=True,
         text=True,
         timeout=timeout,
+        stdin=subprocess.DEVNULL,
     )
 
 
