@@ -31,6 +31,7 @@ clip, at given times: the writer keeps quantization only where that measured dev
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,12 @@ from kfusd.points import PointSet
 NORM_MAX = {Storage.INT8_NORM: 127, Storage.UINT8_NORM: 255, Storage.INT16_NORM: 32767, Storage.UINT16_NORM: 65535}
 NORM_DTYPE = {Storage.INT8_NORM: np.int8, Storage.UINT8_NORM: np.uint8, Storage.INT16_NORM: np.int16,
               Storage.UINT16_NORM: np.uint16}  # fmt: skip
+EXPONENTIAL_MODES = ("Separate", "SharedVector", "SharedComponent")
+"""Exponent sharing of the EXPONENTIAL filter tried per translation or scale channel (meshoptimizer's names): an
+exponent per component, one per key (the largest of its components: near-zero components cost no bits), one per
+component over all keys (fixed point: slow motion leaves small deltas, which compress well)."""
+EXPONENTIAL_BITS = (4, 24)
+"""Mantissa bits the EXPONENTIAL filter is tried at for translations and scales (fewest, most)."""
 SLERP_DOT = 0.9995
 """three.js slerpFlat: at or above this dot it lerps and normalizes."""
 
@@ -182,6 +189,8 @@ class Quantized:
     """With filtered key times: the float32 times a client decodes (the writer stores these)."""
     time_rows: np.ndarray | None = None
     """With filtered key times: their EXPONENTIAL filter rows (N, 4) uint8."""
+    option: tuple | None = None
+    """The :class:`TrackQuantizer` option this is (kind, bits or storage), None for plain FLOAT32."""
 
 
 def _probe_times(times: np.ndarray) -> np.ndarray:
@@ -225,6 +234,7 @@ class TrackQuantizer:
     def _option(self, key: tuple) -> Quantized:
         if key not in self._memo:
             self._memo[key] = self._build(key)
+            self._memo[key].option = key
         return self._memo[key]
 
     def _build(self, key: tuple) -> Quantized:
@@ -245,8 +255,8 @@ class TrackQuantizer:
             q = self._normalized(Storage.INT16_NORM, raw)
             q.filter, q.bits, q.rows = "QUATERNION", arg, rows
             return q
-        if kind == "exponential":
-            rows = meshopt.exponential_rows(v, arg, "Separate")
+        if kind.startswith("exponential"):  # "exponential" + an exponent mode of EXPONENTIAL_MODES
+            rows = meshopt.exponential_rows(v, arg, kind[len("exponential") :] or "Separate")
             decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(v.shape).copy()
             played = decoded.astype(np.float64)
             return Quantized(Storage.FLOAT32, decoded[:, None], played[:, None], self.deviation(played),
@@ -275,6 +285,21 @@ class TrackQuantizer:
                 lo = mid + 1
         return best
 
+    def _smallest_exponential(self, tolerance: float) -> Quantized | None:
+        """Of the EXPONENTIAL filter's exponent modes (:data:`EXPONENTIAL_MODES`), each at its fewest mantissa
+        bits (:data:`EXPONENTIAL_BITS`) within the tolerance, the one whose rows compress smallest (ties: the
+        first mode); None when no mode fits."""
+        from kfusd.io import meshopt
+
+        best: tuple[int, Quantized] | None = None
+        for mode in EXPONENTIAL_MODES:
+            q = self._fewest("exponential" + mode, *EXPONENTIAL_BITS, tolerance)
+            if q is not None and q.rows is not None:
+                size = len(meshopt.encode_rows(q.rows))
+                if best is None or size < best[0]:
+                    best = size, q
+        return None if best is None else best[1]
+
     def choose(self, tolerance: float) -> Quantized:
         """The cheapest option within ``tolerance`` (channel units, see the module doc), else plain FLOAT32."""
         t = self.track
@@ -299,7 +324,7 @@ class TrackQuantizer:
                 options += [self._option(("weights", Storage.INT8_NORM)), self._option(("weights", Storage.INT16_NORM))]
         else:
             if self.meshopt:
-                options.append(self._fewest("exponential", 8, 24, tolerance))
+                options.append(self._smallest_exponential(tolerance))
             if self.integers:
                 options.append(self._fewest("mantissa", 0, 20, tolerance, fewest_first=False))
         for q in options:
@@ -316,10 +341,12 @@ def quantize_track(track: Track, tolerance: float, *, meshopt: bool = False, int
 # --------------------------------------------------------------------------------------------- world space
 
 
-def _reach(clip: Clip, times: np.ndarray, virtual_distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _reach(
+    clip: Clip, times: np.ndarray, virtual_distance_m: float, points: PointSet | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per joint over ``times``: the farthest world distance (scene units) from its origin to a point of its
-    subtree (joint origins and their virtual points), the largest world scale of its parent, and its own
-    smallest local scale."""
+    subtree (joint origins and their virtual points; with ``points``, also each of those points times its
+    weight), the largest world scale of its parent, and its own smallest local scale."""
     parents = clip.skeleton.parents
     mpu = clip.skeleton.error_meters_per_unit
     vd = virtual_distance_m / mpu
@@ -336,9 +363,30 @@ def _reach(clip: Clip, times: np.ndarray, virtual_distance_m: float) -> tuple[np
         members, start, size = subtree_runs(parents)
         WT = np.ascontiguousarray(WT, dtype=np.float64)
         subtree_reach(members, start, size, WT, np.ascontiguousarray(world_scale, dtype=np.float64), vd, reach)
+    if points is not None:
+        reach = np.maximum(reach, _points_reach(parents, WL, WT, points))
     parent_scale = np.array([world_scale[:, p].max() if p >= 0 else 1.0 for p in parents])
     own_scale = np.maximum(np.abs(S).min(axis=(0, 2)), 1e-12)
     return reach, parent_scale, own_scale
+
+
+def _points_reach(parents: np.ndarray, WL: np.ndarray, WT: np.ndarray, points: PointSet) -> np.ndarray:
+    """Per joint, the farthest weighted world distance (scene units) from its origin to a point of ``points``
+    attached to it or a descendant, over the poses (M, J, 3, 3), (M, J, 3): how far a rotation of the joint moves
+    the mesh the bound covers (a skinned vertex far from its joint moves farther than the joints do)."""
+    J = len(parents)
+    reach = np.zeros(J)
+    for k in range(J):
+        pts, w = points.local[k], points.weight[k]
+        if not len(pts):
+            continue
+        world = np.einsum("mab,pb->mpa", WL[:, k], pts) + WT[:, k, None, :]  # (M, P, 3)
+        j = k
+        while j >= 0:
+            d = np.linalg.norm(world - WT[:, j, None, :], axis=-1) * w[None, :]
+            reach[j] = max(reach[j], float(d.max(initial=0.0)))
+            j = int(parents[j])
+    return reach
 
 
 def longest_chain(clip: Clip) -> int:
@@ -355,15 +403,21 @@ def longest_chain(clip: Clip) -> int:
 
 
 def channel_tolerances(
-    clip: Clip, times: np.ndarray, budget_m: float, virtual_distance_m: float, weight_budget: float
+    clip: Clip,
+    times: np.ndarray,
+    budget_m: float,
+    virtual_distance_m: float,
+    weight_budget: float,
+    points: PointSet | None = None,
 ) -> dict[str, float]:
     """Per track id, a tolerance (channel units) such that the quantization errors of all channels together move
-    no joint or virtual point by more than ``budget_m`` metres: each channel on a root-to-leaf path gets an equal
-    share of the budget, turned into its own units by its subtree's reach and its parent's world scale (first
-    order; :func:`world_deviation` checks the result)."""
+    no joint or virtual point (nor any of ``points``, the point set the bound covers, e.g. mesh vertices) by more
+    than ``budget_m`` metres: each channel on a root-to-leaf path gets an equal share of the budget, turned into
+    its own units by its subtree's reach and its parent's world scale (first order; :func:`world_deviation`
+    checks the result)."""
     mpu = clip.skeleton.error_meters_per_unit
     share = budget_m / mpu / max(1, longest_chain(clip))
-    reach, parent_scale, own_scale = _reach(clip, times, virtual_distance_m)
+    reach, parent_scale, own_scale = _reach(clip, times, virtual_distance_m, points)
     out: dict[str, float] = {}
     for t in clip.tracks:
         if t.kind == Kind.WEIGHTS:
@@ -571,7 +625,8 @@ def world_deviation(
 
 def exponential_times(times: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Key times (N,) through the EXPONENTIAL filter at ``bits``: (filter rows (N, 4) uint8, the float32 times a
-    client decodes), or None when the decoded times are not strictly increasing."""
+    client decodes), or None when the decoded times are not strictly increasing. An exponent per time: one per
+    track (fixed point) saved 78 B on CesiumMan but cost 951 B on cmu_131_01 (bench/quantize_share.py)."""
     from kfusd.io import meshopt
 
     t32 = np.asarray(times, dtype=np.float32).reshape(-1, 1)
@@ -580,3 +635,69 @@ def exponential_times(times: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndar
     if not np.all(np.isfinite(decoded)) or (len(decoded) > 1 and not np.all(np.diff(decoded) > 0)):
         return None
     return rows, decoded
+
+
+# --------------------------------------------------------------------------------------------- refinement
+
+
+def cheaper(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
+    """The next cheaper storage of ``quantizer``'s track after ``q``, one step: rotations FLOAT -> SHORT -> (with
+    meshopt) the QUATERNION filter at 16 bits, then one bit fewer down to 4, or (without) BYTE; translations and
+    scales EXPONENTIAL one mantissa bit fewer (same exponent mode) down to :data:`EXPONENTIAL_BITS`' least, or one
+    more zeroed mantissa bit up to 20. None at the cheapest; weights and CUBICSPLINE tracks are not stepped."""
+    t = quantizer.track
+    if t.interpolation == Interpolation.CUBICSPLINE or not len(quantizer.values) or t.kind == Kind.WEIGHTS:
+        return None
+    key = None
+    if t.kind == Kind.ROTATION:
+        if q.filter == "QUATERNION":
+            key = ("quaternion", q.bits - 1) if q.bits > 4 else None
+        elif q.storage == Storage.FLOAT32 and quantizer.integers:
+            key = ("lattice", Storage.INT16_NORM)
+        elif q.storage in (Storage.FLOAT32, Storage.INT16_NORM) and quantizer.meshopt:
+            key = ("quaternion", 16)
+        elif q.storage == Storage.INT16_NORM and quantizer.integers:
+            key = ("lattice", Storage.INT8_NORM)
+    elif q.filter == "EXPONENTIAL" and q.option is not None:
+        key = (q.option[0], q.bits - 1) if q.bits > EXPONENTIAL_BITS[0] else None
+    elif q.filter == "NONE" and q.storage == Storage.FLOAT32 and quantizer.integers:
+        key = ("mantissa", q.bits + 1) if q.bits < 20 else None
+    return None if key is None else quantizer._option(key)
+
+
+def refine(
+    quantizers: dict[str, TrackQuantizer],
+    plan: dict[str, Quantized],
+    meter: ThreeMeter,
+    budget_m: float,
+    weight_budget: float,
+    key_times: dict[str, np.ndarray] | None = None,
+) -> tuple[dict[str, Quantized], Deviation]:
+    """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
+    as ``meter`` measures three.js's playback within ``budget_m`` metres and ``weight_budget``: round robin over
+    the tracks, most keys first (ties: the plan's order), one step per track per round; a track whose step broke
+    the budget is not stepped again (deviation only grows as others step). The equal shares of
+    :func:`channel_tolerances` leave budget unused where channels' errors do not add up; this spends it where the
+    keys are. Returns the refined plan (the plan's key times kept) and its measured deviation."""
+    plan = dict(plan)
+    played = {i: q.played[:, 0] for i, q in plan.items()}
+    best = meter.deviation(played, key_times)
+    order = sorted(plan, key=lambda i: -len(plan[i].raw))
+    open_ids = [i for i in order if i in quantizers]
+    while open_ids:
+        still = []
+        for i in open_ids:
+            step = cheaper(quantizers[i], plan[i])
+            if step is None:
+                continue
+            played[i] = step.played[:, 0]
+            dev = meter.deviation(played, key_times)
+            if dev.position_m <= budget_m and dev.weights <= weight_budget:
+                step = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
+                plan[i], best = step, dev
+                still.append(i)
+            else:
+                played[i] = plan[i].played[:, 0]
+        open_ids = still
+    meter.deviation(played, key_times)  # leave the meter at the plan returned
+    return plan, best

@@ -338,7 +338,7 @@ def plan_web(
     times = np.unique(np.concatenate([np.asarray(times, dtype=np.float64)] + [t.times for t in tracks]))
     times = np.sort(np.concatenate([times, (times[1:] + times[:-1]) / 2])) if len(times) > 1 else times
     wbudget = max(wbudget, 0.0)
-    tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget)
+    tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget, points)
     # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
@@ -363,6 +363,9 @@ def plan_web(
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
                 plan[t.id].time_rows, plan[t.id].times = rows, decoded  # type: ignore[attr-defined]
+    # what the equal shares left unused, spent one storage step at a time where three.js's playback allows
+    key_times = {t.id: plan[t.id].times for t in tracks if plan[t.id].times is not None}
+    plan, dev = gq.refine(quantizers, plan, meter, budget, wbudget, key_times)
     result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
