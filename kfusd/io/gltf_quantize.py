@@ -665,6 +665,20 @@ def cheaper(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
     return None if key is None else quantizer._option(key)
 
 
+def key_bytes(q: Quantized) -> float:
+    """Rough stored bytes of one key of ``q`` (the refinement's order, not a size anyone reports): 4 per FLOAT
+    component less its zeroed mantissa bits, 2 per SHORT, 1 per BYTE component; the QUATERNION filter's three
+    components at its bits; the EXPONENTIAL filter's mantissa bits per component."""
+    components = q.raw.shape[-1] * q.raw.shape[-2]
+    if q.filter == "QUATERNION":
+        return 3 * q.bits / 8
+    if q.filter == "EXPONENTIAL":
+        return components * (q.bits + 1) / 8
+    if q.storage == Storage.FLOAT32:
+        return components * (32 - q.bits) / 8
+    return components * np.dtype(NORM_DTYPE[q.storage]).itemsize
+
+
 def refine(
     quantizers: dict[str, TrackQuantizer],
     plan: dict[str, Quantized],
@@ -674,25 +688,26 @@ def refine(
     key_times: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, Quantized], Deviation]:
     """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
-    as ``meter`` measures three.js's playback within ``budget_m`` metres and ``weight_budget``: round robin over
-    the tracks, most keys first (ties: the plan's order), one step per track per round; a track whose step broke
-    the budget is not stepped again (deviation only grows as others step). The equal shares of
-    :func:`channel_tolerances` leave budget unused where channels' errors do not add up; this spends it where the
-    keys are. Returns the refined plan (the plan's key times kept) and its measured deviation."""
+    as ``meter`` measures three.js's playback within ``budget_m`` metres (what the bound covers, and the joint
+    origins too: a joint no vertex follows is still a node a viewer plays) and ``weight_budget``. In rounds: each
+    round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
+    plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
+    step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
+    up; this spends it where it saves most. Returns the refined plan (the plan's key times kept) and its measured
+    deviation."""
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
     best = meter.deviation(played, key_times)
-    order = sorted(plan, key=lambda i: -len(plan[i].raw))
-    open_ids = [i for i in order if i in quantizers]
+    open_ids = [i for i in plan if i in quantizers]
     while open_ids:
+        steps = [(i, cheaper(quantizers[i], plan[i])) for i in open_ids]
+        steps = [(i, q) for i, q in steps if q is not None]
+        steps.sort(key=lambda s: -len(plan[s[0]].raw) * (key_bytes(plan[s[0]]) - key_bytes(s[1])))
         still = []
-        for i in open_ids:
-            step = cheaper(quantizers[i], plan[i])
-            if step is None:
-                continue
+        for i, step in steps:
             played[i] = step.played[:, 0]
             dev = meter.deviation(played, key_times)
-            if dev.position_m <= budget_m and dev.weights <= weight_budget:
+            if dev.position_m <= budget_m and dev.joint_m <= budget_m and dev.weights <= weight_budget:
                 step = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
                 plan[i], best = step, dev
                 still.append(i)

@@ -316,7 +316,7 @@ def plan_web(
     :class:`WebStorage`), measured as three.js plays it at ``times`` (seconds: the original's sample times) and
     their midpoints, on the joints and virtual points or on ``points`` (the mesh bound's point set). No
     quantization (an empty plan, the clip as it is) when there is no budget or the measured deviation breaks it
-    even at a quarter of the first tolerances."""
+    even at 1/4096 of the first tolerances; the joint origins are held to the budget too."""
     import dataclasses
 
     from kfusd.io import gltf_quantize as gq
@@ -345,11 +345,11 @@ def plan_web(
     meter = gq.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
     found = None
-    for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
+    for factor in sorted({float(2**k) for k in range(-12, int(np.log2(chain)) + 2)}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
         played = {i: q.played[:, 0] for i, q in plan.items()}
         dev = meter.deviation(played)
-        if dev.position_m <= budget and dev.weights <= wbudget:
+        if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
             found = plan, dev
             break
     if found is None:
@@ -402,7 +402,7 @@ def _time_bits(
                 return None
             key_times[t.id] = got[1]
         dev = meter.deviation(played, key_times)  # type: ignore[attr-defined]
-        return dev if dev.position_m <= budget and dev.weights <= wbudget else None
+        return dev if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget else None
 
     best: tuple[int, object] = (0, without)
     lo, hi = 10, 22

@@ -1,0 +1,164 @@
+"""Issue 18, per-channel storage at the bound: tolerances that see the mesh the bound covers, the EXPONENTIAL
+filter's exponent mode chosen per channel, and the plan spending what the equal shares leave (no single track can
+be stored one step cheaper within the budget), judged in process by the three.js model and, on a small written
+glb, by the Khronos validator and three.js itself."""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') is not installed")
+
+from builders.rigs import random_chain  # noqa: E402
+
+from kfusd.io import gltf_quantize as gq  # noqa: E402
+from kfusd.io import meshopt  # noqa: E402
+from kfusd.io.gltf_write import WebStorage, plan_web  # noqa: E402
+from kfusd.model import Clip, Kind, Track  # noqa: E402
+from kfusd.points import PointSet  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+BUDGET_M = 2e-4
+
+
+def far_points(clip: Clip, distance_m: float) -> PointSet:
+    """One point ``distance_m`` from the root along its local x (a vertex far from its joint), weight 1."""
+    J = len(clip.skeleton.joints)
+    local = [np.array([[distance_m, 0.0, 0.0]])] + [np.zeros((0, 3))] * (J - 1)
+    weight = [np.ones(1)] + [np.zeros(0)] * (J - 1)
+    return PointSet(local, weight, label="mesh")
+
+
+@pytest.fixture(scope="module")
+def chain() -> Clip:
+    return random_chain(seed=3, joints=5, frames=40)
+
+
+def test_tolerances_see_points_far_from_their_joint(chain: Clip) -> None:
+    """A vertex 100 m from the root moves 100 m x the root's rotation error: with the point set the bound covers,
+    the plan quantizes within the budget measured on that vertex and on the joints (before, the tolerances came
+    from the joints' reach alone, every factor down to a quarter broke the bound and nothing was quantized)."""
+    points = far_points(chain, 100.0)
+    times = chain.sample_times()
+    budget = 5e-3
+    plan = plan_web(chain, WebStorage(meshopt=True, budget_m=budget), times, points)
+    assert plan.tracks, plan.notes
+    assert 0 < plan.deviation_m <= budget and plan.joint_deviation_m <= budget
+    assert sum(q.filter == "QUATERNION" for q in plan.tracks.values()) >= 3
+    meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1, points=points)
+    played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
+    key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
+    assert meter.deviation(played, key_times).position_m == pytest.approx(plan.deviation_m, rel=1e-12)
+
+
+@pytest.mark.parametrize("web", [{"quantize": True}, {"meshopt": True}], ids=["quantized", "meshopt"])
+def test_no_track_can_be_stored_one_step_cheaper(chain: Clip, web: dict) -> None:
+    """After planning, every rotation stored through the QUATERNION filter at b bits breaks the budget at b - 1
+    (and a SHORT rotation without meshopt breaks it as BYTE), as three.js plays the whole clip: the budget the
+    equal per-channel shares leave unused is spent."""
+    times = chain.sample_times()
+    plan = plan_web(chain, WebStorage(budget_m=BUDGET_M, **web), times)
+    assert plan.tracks and plan.deviation_m <= BUDGET_M
+    probe = np.sort(np.r_[times, (times[1:] + times[:-1]) / 2])
+    meter = gq.ThreeMeter(chain, probe, 0.1)
+    played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
+    key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
+    stepped = 0
+    for t in chain.tracks:
+        q = plan.tracks[t.id]
+        quantizer = gq.TrackQuantizer(t, meshopt=bool(web.get("meshopt")), integers=bool(web.get("quantize")))
+        if q.filter == "QUATERNION" and q.bits > 4:
+            cheaper = quantizer._option(("quaternion", q.bits - 1))
+        elif t.kind == Kind.ROTATION and q.storage == gq.Storage.INT16_NORM and not web.get("meshopt"):
+            cheaper = quantizer._option(("lattice", gq.Storage.INT8_NORM))
+        else:
+            continue
+        trial = dict(played, **{t.id: cheaper.played[:, 0]})
+        assert meter.deviation(trial, key_times).position_m > BUDGET_M, (t.id, q.storage, q.bits)
+        stepped += 1
+    assert stepped >= 3
+
+
+def test_exponential_mode_is_the_smallest_within_the_tolerance() -> None:
+    """A translation moving along x with a near-zero, noisy y and a constant z: of the EXPONENTIAL filter's
+    exponent modes, each at its fewest bits within the tolerance, the one chosen compresses smallest (an exponent
+    per component spends bits on y's 1e-9 noise that one exponent per key rounds to zero)."""
+    rng = np.random.default_rng(5)
+    times = np.arange(60) / 30.0
+    values = np.stack([np.sin(times) * 3.0, rng.normal(size=60) * 1e-9, np.full(60, 0.75)], axis=1)
+    track = Track("t", 0, Kind.TRANSLATION, times, values)
+    tolerance = 1e-5
+    quantizer = gq.TrackQuantizer(track, meshopt=True, integers=False)
+    chosen = quantizer.choose(tolerance)
+    assert chosen.filter == "EXPONENTIAL" and chosen.deviation <= tolerance
+    sizes = {}
+    for mode in ("Separate", "SharedVector", "SharedComponent"):
+        for bits in range(1, 25):
+            rows = meshopt.exponential_rows(values, bits, mode)
+            decoded = meshopt.decode_rows(rows, "EXPONENTIAL").view(np.float32).reshape(values.shape)
+            if quantizer.deviation(decoded.astype(np.float64)) <= tolerance:
+                sizes[mode] = len(meshopt.encode_rows(rows))
+                break
+    assert len(meshopt.encode_rows(chosen.rows)) <= min(sizes.values()) < sizes["Separate"], sizes
+
+
+def _glb_json(path: Path) -> dict:
+    data = path.read_bytes()
+    return json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
+
+
+@pytest.mark.node
+def test_written_outputs_validate_and_three_js_plays_them_within_the_bound(
+    chain: Clip, node_modules: Path, tmp_path: Path
+) -> None:
+    """The chain with a skinned mesh, compressed at 1 mm (default and --meshopt): 0 validator errors, three.js
+    plays every node within the bound at the original key times and midpoints (+5%), never farther than the
+    joint error kfusd reports."""
+    from kfusd.compress import CompressOptions, compress_file
+    from kfusd.convert.to_gltf import build_document
+    from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_write import to_glb
+    from kfusd.kinematics import clip_world_positions
+    from kfusd.report import build_report
+
+    doc, blob = build_document(chain)
+    src = tmp_path / "chain.glb"
+    src.write_bytes(to_glb(doc, blob))
+    original = GltfDocument.open(src)
+    clip = original.animations.clips[0]
+    keys = clip.sample_times()
+    times = np.unique(np.r_[keys, (keys[1:] + keys[:-1]) / 2])
+    is_key = np.isin(times, keys)
+    request = tmp_path / "times.json"
+    request.write_text(json.dumps({"0": times.tolist()}))
+    ours = clip_world_positions(clip, times)
+    for name, web in (("quantized", {}), ("meshopt", {"meshopt": True})):
+        dest = tmp_path / f"{name}.glb"
+        result = compress_file(src, dest, CompressOptions(max_error_m=1e-3, max_error_share=None, **web))
+        report = build_report(result)
+        proc = subprocess.run(
+            ["node", str(HERE / "node" / "validate.mjs"), str(node_modules), str(dest)], capture_output=True, text=True
+        )
+        assert json.loads(proc.stdout.splitlines()[0])["numErrors"] == 0, proc.stdout[:2000]
+        proc = subprocess.run(
+            ["node", str(HERE / "node" / "three_playback.mjs"), str(node_modules), str(dest), str(request)],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        positions = json.loads(proc.stdout)["animations"][0]["positions"]
+        worst = np.zeros(len(times))
+        for node, pos in positions.items():
+            j = original.joint_nodes.index(int(node))
+            worst = np.maximum(worst, np.linalg.norm(np.asarray(pos) - ours[:, j], axis=-1))
+        worst *= clip.skeleton.meters_per_unit
+        reported = report["animations"][0]["error"]["joint_origin_max_mm"] / 1e3
+        assert worst[is_key].max() <= 1e-3 + 1e-6 and worst[~is_key].max() <= 1.05e-3, name
+        assert worst[is_key].max() <= reported + 1e-6, (name, worst[is_key].max(), reported)
+        assert report["animations"][0]["storage"]["deviation_mm"] > 0
