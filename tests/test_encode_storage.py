@@ -162,3 +162,71 @@ def test_written_outputs_validate_and_three_js_plays_them_within_the_bound(
         assert worst[is_key].max() <= 1e-3 + 1e-6 and worst[~is_key].max() <= 1.05e-3, name
         assert worst[is_key].max() <= reported + 1e-6, (name, worst[is_key].max(), reported)
         assert report["animations"][0]["storage"]["deviation_mm"] > 0
+
+
+def test_rotations_finer_than_16_bits_stay_float_through_the_exponential_filter(chain: Clip) -> None:
+    """A rotation whose tolerance is finer than SHORT and the QUATERNION filter at 16 bits allow is stored FLOAT
+    through the EXPONENTIAL filter (one exponent per key, 17..23 mantissa bits) within it, not as plain FLOAT."""
+    track = next(t for t in chain.tracks if t.kind == Kind.ROTATION)
+    quantizer = gq.TrackQuantizer(track, meshopt=True, integers=True)
+    coarse = min(
+        quantizer._option(("lattice", gq.Storage.INT16_NORM)).deviation,
+        quantizer._option(("quaternion", 16)).deviation,
+    )
+    q = quantizer.choose(coarse / 4)
+    assert q.filter == "EXPONENTIAL" and q.storage == gq.Storage.FLOAT32 and 17 <= q.bits <= 23
+    assert q.deviation <= coarse / 4
+    decoded = meshopt.decode_rows(q.rows, "EXPONENTIAL").view(np.float32).reshape(-1, 4)
+    assert np.array_equal(decoded, q.raw[:, 0].astype(np.float32))
+
+
+@pytest.mark.node
+def test_exponential_rotations_validate_and_three_js_decodes_them(
+    chain: Clip, node_modules: Path, tmp_path: Path
+) -> None:
+    """A written --meshopt file with a budget too small for 16-bit rotations: its rotations are FLOAT
+    EXPONENTIAL-filtered, the validator reports 0 errors and three.js (MeshoptDecoder) plays the nodes where
+    kfusd's model of it says, within float32 noise."""
+    from kfusd.convert.to_gltf import build_document
+    from kfusd.io.gltf import GltfDocument
+    from kfusd.io.gltf_write import to_glb
+    from kfusd.kinematics import clip_world_positions
+
+    doc, blob = build_document(chain, with_mesh=False)
+    src = tmp_path / "chain.glb"
+    src.write_bytes(to_glb(doc, blob))
+    original = GltfDocument.open(src)
+    clip = original.animations.clips[0]
+    dest = tmp_path / "exp.glb"
+    original.save([clip], dest, web=WebStorage(meshopt=True, budget_m=2e-7))
+    written = _glb_json(dest)
+    filters = {
+        (
+            v["extensions"]["EXT_meshopt_compression"].get("filter"),
+            v["extensions"]["EXT_meshopt_compression"]["byteStride"],
+        )
+        for v in written["bufferViews"]
+        if "extensions" in v
+    }
+    assert ("EXPONENTIAL", 16) in filters, filters
+    proc = subprocess.run(
+        ["node", str(HERE / "node" / "validate.mjs"), str(node_modules), str(dest)], capture_output=True, text=True
+    )
+    assert json.loads(proc.stdout.splitlines()[0])["numErrors"] == 0, proc.stdout[:2000]
+    keys = clip.sample_times()
+    times = np.unique(np.r_[keys, (keys[1:] + keys[:-1]) / 2])
+    request = tmp_path / "times.json"
+    request.write_text(json.dumps({"0": times.tolist()}))
+    proc = subprocess.run(
+        ["node", str(HERE / "node" / "three_playback.mjs"), str(node_modules), str(dest), str(request)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    stored = GltfDocument.open(dest).animations.clips[0]
+    want = clip_world_positions(stored, times)
+    ours = clip_world_positions(clip, times)
+    for node, pos in json.loads(proc.stdout)["animations"][0]["positions"].items():
+        j = original.joint_nodes.index(int(node))
+        assert np.abs(np.asarray(pos) - want[:, j]).max() < 1e-5
+        assert np.linalg.norm(np.asarray(pos) - ours[:, j], axis=-1).max() < 1e-5

@@ -18,11 +18,16 @@ node's parent units resp. scale factor; weights: weight units):
 
 - rotation: normalized BYTE, then normalized SHORT (each key's 4 integers are the best of the 16 neighbouring
   lattice points as three.js plays them, not the rounded ones), else FLOAT; with ``meshopt`` the QUATERNION filter
-  at the fewest bits (4..16) within the tolerance is tried before SHORT;
+  at the fewest bits (4..16) within the tolerance, then SHORT, then FLOAT through the EXPONENTIAL filter at the
+  fewest mantissa bits (17..23), else FLOAT (no BYTE: a few BYTE keys cost a compressed stream of their own);
 - weights: normalized UNSIGNED_BYTE, UNSIGNED_SHORT (BYTE, SHORT when a weight is negative), else FLOAT;
 - translation and scale stay FLOAT (core glTF allows nothing else) with the most low mantissa bits zeroed that
   keep every key within the tolerance (identical bytes compress better); with ``meshopt`` the EXPONENTIAL
-  filter at the fewest mantissa bits within the tolerance.
+  filter, of its three exponent modes each at its fewest mantissa bits within the tolerance the one that
+  compresses smallest.
+
+After the per-channel choice at a uniformly scaled tolerance, :func:`refine` steps single tracks cheaper while the
+whole clip as three.js plays it stays within the budget.
 
 Tolerances come from a world-space budget (:func:`channel_tolerances`), and :func:`world_deviation` measures a
 whole quantized clip as three.js plays it (forward kinematics with the unnormalized compose) against the float
@@ -48,6 +53,11 @@ EXPONENTIAL_MODES = ("Separate", "SharedVector", "SharedComponent")
 """Exponent sharing of the EXPONENTIAL filter tried per translation or scale channel (meshoptimizer's names): an
 exponent per component, one per key (the largest of its components: near-zero components cost no bits), one per
 component over all keys (fixed point: slow motion leaves small deltas, which compress well)."""
+ROTATION_EXPONENTIAL = "exponentialSharedVector"
+"""With meshopt, a rotation finer than the QUATERNION filter at 16 bits allows stays FLOAT through the EXPONENTIAL
+filter, one exponent per key (components within [-1, 1]: fixed point at the mantissa's bits)."""
+ROTATION_EXPONENTIAL_BITS = (17, 23)
+"""Mantissa bits tried for such rotations (below 17 the QUATERNION filter at 16 bits is as fine and smaller)."""
 EXPONENTIAL_BITS = (4, 24)
 """Mantissa bits the EXPONENTIAL filter is tried at for translations and scales (fewest, most)."""
 SLERP_DOT = 0.9995
@@ -307,12 +317,14 @@ class TrackQuantizer:
             return self.plain
         options: list[Quantized | None] = []
         if t.kind == Kind.ROTATION:
-            if self.integers:
+            if self.integers and not self.meshopt:  # with meshopt, a BYTE rotation costs a stream of its own
                 options.append(self._option(("lattice", Storage.INT8_NORM)))
             if self.meshopt:
                 options.append(self._fewest("quaternion", 4, 16, tolerance))
             if self.integers:
                 options.append(self._option(("lattice", Storage.INT16_NORM)))
+            if self.meshopt:
+                options.append(self._fewest(ROTATION_EXPONENTIAL, *ROTATION_EXPONENTIAL_BITS, tolerance))
         elif t.kind == Kind.WEIGHTS:
             lo, hi = float(self.values.min()), float(self.values.max())
             if self.integers and lo >= 0 and hi <= 1:
@@ -641,8 +653,9 @@ def exponential_times(times: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndar
 
 
 def cheaper(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
-    """The next cheaper storage of ``quantizer``'s track after ``q``, one step: rotations FLOAT -> SHORT -> (with
-    meshopt) the QUATERNION filter at 16 bits, then one bit fewer down to 4, or (without) BYTE; translations and
+    """The next cheaper storage of ``quantizer``'s track after ``q``, one step: rotations with meshopt FLOAT -> the
+    EXPONENTIAL filter at 23 mantissa bits, one fewer down to 17 -> the QUATERNION filter at 16 bits (SHORT -> it
+    too), then one bit fewer down to 4; without meshopt FLOAT -> SHORT -> BYTE; translations and
     scales EXPONENTIAL one mantissa bit fewer (same exponent mode) down to :data:`EXPONENTIAL_BITS`' least, or one
     more zeroed mantissa bit up to 20. None at the cheapest; weights and CUBICSPLINE tracks are not stepped."""
     t = quantizer.track
@@ -652,6 +665,11 @@ def cheaper(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
     if t.kind == Kind.ROTATION:
         if q.filter == "QUATERNION":
             key = ("quaternion", q.bits - 1) if q.bits > 4 else None
+        elif q.filter == "EXPONENTIAL":
+            low = q.bits <= ROTATION_EXPONENTIAL_BITS[0]
+            key = ("quaternion", 16) if low else (ROTATION_EXPONENTIAL, q.bits - 1)
+        elif q.storage == Storage.FLOAT32 and quantizer.meshopt:
+            key = (ROTATION_EXPONENTIAL, ROTATION_EXPONENTIAL_BITS[1])
         elif q.storage == Storage.FLOAT32 and quantizer.integers:
             key = ("lattice", Storage.INT16_NORM)
         elif q.storage in (Storage.FLOAT32, Storage.INT16_NORM) and quantizer.meshopt:
