@@ -1,5 +1,6 @@
 """Animation bytes of kfusd's glTF outputs at several shares of the bound left to storage
-(:data:`kfusd.options.QUANTIZE_SHARE`, 10% by default): the reduction keeps keys within (1 - share) of
+(:data:`kfusd.options.QUANTIZE_SHARE`, 10% by default; :data:`kfusd.options.MESHOPT_QUANTIZE_SHARE` proposed for
+``--meshopt``): the reduction keeps keys within (1 - share) of
 ``--max-error`` and the writer quantizes within what is left. More share: fewer bits per key but more keys.
 
 Each file and share is compressed in-process (the share patched where :mod:`kfusd.compress` reads it), default and
@@ -22,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from kfusd import compress as compress_module  # noqa: E402
+from kfusd import options as options_module  # noqa: E402
 from kfusd.api import compress  # noqa: E402
 from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind  # noqa: E402
 
@@ -44,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
         for f in args.files:
             for mode in args.modes:
                 for share in args.shares:
+                    # where kfusd.compress reads the share: its own name, or kfusd.options.quantize_share()
                     compress_module.QUANTIZE_SHARE = share
+                    options_module.QUANTIZE_SHARE = options_module.MESHOPT_QUANTIZE_SHARE = share
                     out = Path(tmp) / f"{f.stem}.{mode}.{share}.glb"
                     rep = compress(f, out, report=False, max_error=args.max_error, meshopt=mode == "meshopt").data
                     doc = glb_json(out)

@@ -46,6 +46,18 @@ QUANTIZE_SHARE = 0.1
 quantization (``--quantize``, ``--meshopt``): 10%. The reduction keeps keys within the other 90%; the writer
 quantizes within what the reduction left (at least this share) as three.js plays the file, and the reported
 error adds the measured quantization deviation."""
+MESHOPT_QUANTIZE_SHARE = 0.3
+"""The share for ``--meshopt`` outputs, whose bits per key the bound decides finely (QUATERNION / EXPONENTIAL
+filters): 30% left to storage gave fewer animation bytes than 10% on every file measured (``python
+bench/quantize_share.py --modes meshopt --shares 0.1 0.2 0.3``: CesiumMan 4,085 -> 3,563 B, cmu_131_01 67,621 ->
+61,224, cmu_60_12_scaled 92,477 -> 84,928, Fox at 5.6864 mm 11,429 -> 9,598), while the default output's share
+stays 10% (cmu_131_01 144,172 B at 10%, 158,184 at 30%). Read through :func:`quantize_share`."""
+
+
+def quantize_share(meshopt: bool) -> float:
+    """The share of each bound the reduction leaves to the glTF writer's storage: :data:`MESHOPT_QUANTIZE_SHARE`
+    with ``--meshopt``, else :data:`QUANTIZE_SHARE`."""
+    return MESHOPT_QUANTIZE_SHARE if meshopt else QUANTIZE_SHARE
 
 
 # --------------------------------------------------------------------------------------------------- parsers
