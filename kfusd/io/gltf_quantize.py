@@ -697,6 +697,11 @@ def key_bytes(q: Quantized) -> float:
     return components * np.dtype(NORM_DTYPE[q.storage]).itemsize
 
 
+REFINE_TIMES = 2048
+"""Most probe times a refinement step is tried at: a meter with more measures the steps at every k-th of its times,
+then the refined plan at all of them (:func:`refine`)."""
+
+
 def refine(
     quantizers: dict[str, TrackQuantizer],
     plan: dict[str, Quantized],
@@ -711,11 +716,23 @@ def refine(
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
-    up; this spends it where it saves most. Returns the refined plan (the plan's key times kept) and its measured
-    deviation."""
+    up; this spends it where it saves most. With more than :data:`REFINE_TIMES` probe times the steps are tried
+    at every k-th of them, then the result is measured at all of them and steps are taken back, last first, until
+    it is within the budget. Returns the refined plan (the plan's key times kept) and its deviation as ``meter``
+    measures it."""
+
+    def within(dev: Deviation) -> bool:
+        return dev.position_m <= budget_m and dev.joint_m <= budget_m and dev.weights <= weight_budget
+
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
-    best = meter.deviation(played, key_times)
+    start = meter.deviation(played, key_times)
+    trial_meter = meter
+    if len(meter.times) > REFINE_TIMES:
+        k = -(-len(meter.times) // REFINE_TIMES)
+        trial_meter = ThreeMeter(meter.clip, meter.times[::k], meter.vd * meter.mpu, points=meter.points)
+        trial_meter.deviation(played, key_times)
+    taken: list[tuple[str, Quantized]] = []  # (track id, its storage before the step), in the order taken
     open_ids = [i for i in plan if i in quantizers]
     while open_ids:
         steps = [(i, cheaper(quantizers[i], plan[i])) for i in open_ids]
@@ -724,13 +741,18 @@ def refine(
         still = []
         for i, step in steps:
             played[i] = step.played[:, 0]
-            dev = meter.deviation(played, key_times)
-            if dev.position_m <= budget_m and dev.joint_m <= budget_m and dev.weights <= weight_budget:
-                step = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
-                plan[i], best = step, dev
+            if within(trial_meter.deviation(played, key_times)):
+                taken.append((i, plan[i]))
+                plan[i] = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
                 still.append(i)
             else:
                 played[i] = plan[i].played[:, 0]
         open_ids = still
-    meter.deviation(played, key_times)  # leave the meter at the plan returned
+    if not taken:
+        return plan, start
+    best = meter.deviation(played, key_times)
+    while not within(best) and taken:
+        i, before = taken.pop()
+        plan[i], played[i] = before, before.played[:, 0]
+        best = meter.deviation(played, key_times)
     return plan, best
