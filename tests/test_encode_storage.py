@@ -230,3 +230,21 @@ def test_exponential_rotations_validate_and_three_js_decodes_them(
         j = original.joint_nodes.index(int(node))
         assert np.abs(np.asarray(pos) - want[:, j]).max() < 1e-5
         assert np.linalg.norm(np.asarray(pos) - ours[:, j], axis=-1).max() < 1e-5
+
+
+def test_refinement_at_a_subsample_of_times_is_within_the_budget_at_all(
+    chain: Clip, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With more probe times than REFINE_TIMES the steps are tried at every k-th time; the plan returned is within
+    the budget at every original key time and midpoint (steps taken back where the subsample missed a peak), and
+    its reported deviation is the one measured there."""
+    monkeypatch.setattr(gq, "REFINE_TIMES", 9)
+    times = chain.sample_times()
+    plan = plan_web(chain, WebStorage(meshopt=True, budget_m=BUDGET_M), times)
+    assert plan.tracks and any(q.filter == "QUATERNION" and q.bits < 16 for q in plan.tracks.values())
+    meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1)
+    played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
+    key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
+    dev = meter.deviation(played, key_times)
+    assert dev.position_m <= BUDGET_M and dev.joint_m <= BUDGET_M
+    assert dev.position_m == pytest.approx(plan.deviation_m, rel=1e-12)
