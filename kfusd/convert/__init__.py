@@ -45,7 +45,7 @@ import numpy as np
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
-from kfusd.convert.to_usd import USD_EXTENSIONS, time_codes, write_usd
+from kfusd.convert.to_usd import USD_EXTENSIONS, check_joint_paths, time_codes, write_usd
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
@@ -88,8 +88,9 @@ def convert(
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
     format first, then reduced by :func:`kfusd.reduce.clip.reduce_clip`). Raises UsageError for an unsupported pair
-    of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input or one without a
-    convertible clip.
+    of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input, one without a
+    convertible clip, or a USD ``dest`` whose joint paths would outgrow the input
+    (:func:`kfusd.convert.to_usd.check_joint_paths`; nothing is written).
     """
     src, dest = Path(src), Path(dest)
     src_fmt, dest_fmt = file_format(src), file_format(dest)
@@ -103,7 +104,9 @@ def convert(
         )
     if dest.exists() and src.exists() and dest.resolve() == src.resolve():
         raise UsageError(dest, "the output would overwrite the input")
-    clip, notes = load_clip(src, units=units if src_fmt == "bvh" else "auto")
+    document, clip, notes = _open_clip(src, units=units if src_fmt == "bvh" else "auto")
+    if dest_fmt == "usd":
+        check_joint_paths(clip.skeleton, src, source_bytes(document))
     if compress is not None:
         result = reduce_clip(regroup(clip, dest_fmt), compress)
         worst = result.error.position_max_m * 1000.0
@@ -186,12 +189,26 @@ def with_conversion_provenance(clip: Clip, fmt: str) -> Clip:
 
 def load_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Clip, list[str]]:
     """The clip :func:`convert` converts from ``src`` (see the module), and the reader's and converter's notes."""
+    _, clip, notes = _open_clip(src, units=units)
+    return clip, notes
+
+
+def _open_clip(src: str | Path, *, units: float | str = "auto") -> tuple[Document, Clip, list[str]]:
+    """:func:`load_clip` with the document it was read from."""
     src = Path(src)
     if file_format(src) is None:
         raise UsageError(src, "unknown input format: expected .bvh, .usd/.usda/.usdc/.usdz, .glb or .gltf")
     document = open_document(src, bvh_units=units)
     clip, notes = document_clip(document)
-    return clip, list(document.animations.notes) + notes
+    return document, clip, list(document.animations.notes) + notes
+
+
+def source_bytes(document: Document) -> int:
+    """Bytes of the files ``document`` was read from (a .gltf's buffers, a USD stage's layers): what the limits
+    of :mod:`kfusd.limits` are taken per byte of."""
+    files = getattr(document, "read_files", None)
+    paths = list(files()) if callable(files) else [Path(document.path)]
+    return sum(p.stat().st_size for p in dict.fromkeys(paths) if p.is_file())
 
 
 def document_clip(document: Document) -> tuple[Clip, list[str]]:
@@ -208,11 +225,15 @@ def document_clip(document: Document) -> tuple[Clip, list[str]]:
 def clips_for(document: Document, dest: str | Path) -> tuple[list[Clip], list[str]]:
     """The clips a cross-format save of ``document`` to ``dest`` (:func:`save_as`) writes, before thinning: the
     one clip :func:`convert` converts, regrouped for ``dest``'s format (so that a reducer keeps that format's
-    shared key times), and notes for the user. UsageError for a ``dest`` kfusd does not write (BVH, unknown)."""
+    shared key times), and notes for the user. UsageError for a ``dest`` kfusd does not write (BVH, unknown);
+    InputError for a USD ``dest`` whose joint paths would outgrow the input
+    (:func:`~kfusd.convert.to_usd.check_joint_paths`)."""
     dest = Path(dest)
     dest_fmt = output_format(dest)
     src_fmt = file_format(Path(document.path))
     clip, notes = document_clip(document)
+    if dest_fmt == "usd":
+        check_joint_paths(clip.skeleton, document.path, source_bytes(document))
     if src_fmt != "bvh":
         notes.append(
             f"converted {src_fmt} to {dest_fmt}: {dest.name} holds the skeleton, a bone mesh and this animation; "
