@@ -317,35 +317,59 @@ def _joint_rows(err: Any) -> list[dict[str, Any]]:
     ]
 
 
-def _group_rows(original: Clip, reduced: Clip, err: Any) -> list[dict[str, Any]]:
+TRACKS_LISTED = 1000
+"""Most tracks one key-sharing group lists in the report (``groups[].tracks``): those with the largest error, in
+the group's order, the others counted in ``groups[].tracks_omitted``. The group's and the animation's figures
+(keys, errors, ``channels``) cover every track. A glb with 20,000 channels on one sampler wrote a 14 MB report."""
+
+
+def _track_row(t: Track, r: Track | None, te: Any, names: list[str]) -> dict[str, Any]:
+    """One track's entry: what it is, its keys before and after, its local error (report units) or None."""
+    row: dict[str, Any] = {
+        "id": t.id,
+        "joint": names[t.joint] if t.joint >= 0 else None,
+        "kind": t.kind.value,
+        "interpolation": t.interpolation.value,
+        "storage": t.storage.value,
+        "keys_before": t.keys,
+        "keys_after": r.keys if r is not None else 0,
+        "error": None,
+    }
+    if te is not None:
+        f = _TO_REPORT_UNIT[t.kind]
+        row["error"] = {
+            "unit": TRACK_UNIT[t.kind],
+            "max": _sig(te.max * f),
+            "mean": _sig(te.mean * f),
+            "time_s": _time(te.time_of_max),
+        }
+    return row
+
+
+def _listed(tracks: list[Track], per_track: dict[str, Any], limit: int) -> list[int]:
+    """Indices (ascending) of the ``limit`` tracks of a group with the largest error in report units (tracks
+    without a measured error last; ties: the earlier track)."""
+    if len(tracks) <= limit:
+        return list(range(len(tracks)))
+
+    def rank(i: int) -> tuple[float, int]:
+        te = per_track.get(tracks[i].id)
+        return (-(te.max * _TO_REPORT_UNIT[tracks[i].kind]) if te is not None else math.inf, i)
+
+    return sorted(sorted(range(len(tracks)), key=rank)[:limit])
+
+
+def _group_rows(original: Clip, reduced: Clip, err: Any, limit: int | None = None) -> list[dict[str, Any]]:
+    """Per key-sharing group: its keys and key times before and after, its worst track errors, and at most
+    ``limit`` (default :data:`TRACKS_LISTED`) of its tracks, the worst; ``tracks_omitted`` counts the others."""
+    limit = TRACKS_LISTED if limit is None else limit
     per_track = {te.track_id: te for te in err.tracks}
     reduced_by_id = {t.id: t for t in reduced.tracks}
     names = original.skeleton.names
     rows = []
     for group, tracks in original.groups().items():
         after = [reduced_by_id.get(t.id) for t in tracks]
-        track_rows = []
-        for t, r in zip(tracks, after, strict=True):
-            te = per_track.get(t.id)
-            row: dict[str, Any] = {
-                "id": t.id,
-                "joint": names[t.joint] if t.joint >= 0 else None,
-                "kind": t.kind.value,
-                "interpolation": t.interpolation.value,
-                "storage": t.storage.value,
-                "keys_before": t.keys,
-                "keys_after": r.keys if r is not None else 0,
-                "error": None,
-            }
-            if te is not None:
-                f = _TO_REPORT_UNIT[t.kind]
-                row["error"] = {
-                    "unit": TRACK_UNIT[t.kind],
-                    "max": _sig(te.max * f),
-                    "mean": _sig(te.mean * f),
-                    "time_s": _time(te.time_of_max),
-                }
-            track_rows.append(row)
+        shown = _listed(tracks, per_track, limit)
         kinds = {t.kind.value for t in tracks}
         rows.append(
             {
@@ -357,10 +381,27 @@ def _group_rows(original: Clip, reduced: Clip, err: Any) -> list[dict[str, Any]]
                 "keys_before": sum(t.keys for t in tracks),
                 "keys_after": sum(r.keys for r in after if r is not None),
                 "error": _track_error_stats([per_track[t.id] for t in tracks if t.id in per_track]),
-                "tracks": track_rows,
+                "tracks_omitted": len(tracks) - len(shown),
+                "tracks": [_track_row(tracks[i], after[i], per_track.get(tracks[i].id), names) for i in shown],
             }
         )
     return rows
+
+
+def _channel_rows(original: Clip, reduced: Clip) -> list[dict[str, Any]]:
+    """Tracks and keys before and after by kind and interpolation, over every track of the clip (the groups list
+    only the worst :data:`TRACKS_LISTED` tracks each)."""
+    reduced_by_id = {t.id: t for t in reduced.tracks}
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for t in original.tracks:
+        key = (t.kind.value, t.interpolation.value)
+        empty = {"kind": key[0], "interpolation": key[1], "tracks": 0, "keys_before": 0, "keys_after": 0}
+        row = out.setdefault(key, empty)
+        r = reduced_by_id.get(t.id)
+        row["tracks"] += 1
+        row["keys_before"] += t.keys
+        row["keys_after"] += r.keys if r is not None else 0
+    return list(out.values())
 
 
 def _paper_entry(res: ClipResult) -> dict[str, Any] | None:
@@ -417,6 +458,7 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "within_tolerance": None if options is None else _within_tolerance(res, options),
         "error": _clip_error(err, has_joints),
         "joints_error": _joint_rows(err) if has_joints else [],
+        "channels": _channel_rows(clip, res.reduced),
         "groups": _group_rows(clip, res.reduced, err),
         "paper": _paper_entry(res),
         "bound": getattr(res, "bound", "joints"),
@@ -788,10 +830,18 @@ def _vertex_text(a: dict[str, Any]) -> str:
     return f"; worst vertex {_mm(v['max_mm'])}{where}"
 
 
+def _channels(a: dict[str, Any]) -> list[dict[str, Any]]:
+    """An animation entry's ``channels`` (every track by kind and interpolation); for a report written before
+    kfusd listed them, made from the tracks its groups list (then all of them)."""
+    if a.get("channels") is not None:
+        return a["channels"]
+    return [{**t, "tracks": 1} for g in a.get("groups", []) for t in g["tracks"]]
+
+
 def _error_text(a: dict[str, Any]) -> str:
     """An animation's largest errors: world position for joints, weight error for morph targets (both when it
     has both), with where they occur."""
-    kinds = {t["kind"] for g in a.get("groups", []) for t in g["tracks"]}
+    kinds = {c["kind"] for c in _channels(a)}
     e = a["error"]
     parts = []
     pos = e.get("position_mm")
@@ -900,12 +950,11 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
         lines += ["  " + s for s in _table(["joint", "max mm", "mean mm", "at s"], jrows)]
         lines.append("")
     by_kind: dict[str, list[int]] = {}
-    for g in a["groups"]:
-        for t in g["tracks"]:
-            k = by_kind.setdefault(f"{t['kind']} {t['interpolation']}", [0, 0, 0])
-            k[0] += 1
-            k[1] += t["keys_before"]
-            k[2] += t["keys_after"]
+    for c in _channels(a):
+        k = by_kind.setdefault(f"{c['kind']} {c['interpolation']}", [0, 0, 0])
+        k[0] += c["tracks"]
+        k[1] += c["keys_before"]
+        k[2] += c["keys_after"]
     if by_kind:
         krows = [
             [k, str(n), str(b), str(af), f"{100 * af / b:.1f}%" if b else "-"] for k, (n, b, af) in by_kind.items()
