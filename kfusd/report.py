@@ -7,7 +7,10 @@ Units in the report: errors are in the units users think in -- world-space and t
 **millimetres** (``*_mm``), rotation errors in **degrees** (``*_deg``), scale errors as a scale factor, weight
 errors in weight units; times in seconds (``*_s``); sizes in bytes. ``options`` repeats the run's options as the
 tool takes them (``max_error_m`` in metres). Each track's error appears once, under its key-sharing group; the
-animation level holds the aggregates (worst track of each kind, world-space error per joint).
+animation level holds the aggregates (worst track of each kind, world-space error per joint). Local track errors
+are measured as the output's client plays it (``track_errors``, :data:`TRACK_ERRORS`): a quantized glTF output's
+stored keys as three.js plays them. Long listings are capped (:data:`TRACKS_LISTED` tracks per group,
+:data:`JOINTS_LISTED` joints), their omissions counted; every total and maximum covers everything.
 
 ``animation_bytes`` says how much of a file is animation data, and how that was counted (``method``):
 
@@ -21,6 +24,7 @@ animation level holds the aggregates (worst track of each kind, world-space erro
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -29,14 +33,19 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote
 
+import numpy as np
+
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
 from kfusd.errors import InputError
+from kfusd.interpolate import evaluate, evaluate_keys
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
+from kfusd.io.gltf_quantize import three_play, three_slerp
 from kfusd.io.gltf_read import load_container
-from kfusd.model import Clip, Kind, Storage, Track
+from kfusd.metric import track_error
+from kfusd.model import Clip, Interpolation, Kind, Storage, Track
 
 REPORT_VERSION = 2
 """2: errors in mm / deg / weight units, sizes with animation bytes, warnings as objects."""
@@ -145,21 +154,21 @@ def _usd_layer_sources(notes: list[str]) -> list[Path]:
 # --------------------------------------------------------------------------------------------------- animation bytes
 
 
-def gltf_animation_bytes(path: Path) -> int:
+def gltf_animation_bytes(path: Path, doc: dict[str, Any] | None = None) -> int:
     """Bytes of the data the animation samplers use in the glTF file ``path``
-    (:func:`kfusd.io.gltf_accessors.animation_bytes`: each byte once, compressed size where meshopt). InputError
-    if the file cannot be read."""
-    doc = load_container(path).doc
+    (:func:`kfusd.io.gltf_accessors.animation_bytes`: each byte once, compressed size where meshopt). ``doc``:
+    its JSON, if already read. InputError if the file cannot be read."""
+    doc = load_container(path).doc if doc is None else doc
     try:
         return animation_bytes(doc)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
         raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
 
 
-def gltf_animation_bytes_by_kind(path: Path) -> dict[str, int]:
+def gltf_animation_bytes_by_kind(path: Path, doc: dict[str, Any] | None = None) -> dict[str, int]:
     """:func:`gltf_animation_bytes` by kind of data (times, rotation, translation, scale, weights, other; see
     :func:`kfusd.io.gltf_accessors.animation_bytes_by_kind`)."""
-    doc = load_container(path).doc
+    doc = load_container(path).doc if doc is None else doc
     try:
         return animation_bytes_by_kind(doc)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
@@ -233,11 +242,12 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
     main = files[0] if files else None
     try:
         if fmt == "gltf" and main is not None and main.is_file():
+            doc = load_container(main).doc  # read once for both figures (a 20k-channel glb's JSON: ~1 s each)
             return {
-                "bytes": gltf_animation_bytes(main),
+                "bytes": gltf_animation_bytes(main, doc),
                 "method": "glTF accessors of animation samplers, packed, each counted once",
                 "estimate": False,
-                "by_kind": gltf_animation_bytes_by_kind(main),
+                "by_kind": gltf_animation_bytes_by_kind(main, doc),
             }
         if fmt == "bvh" and main is not None and main.is_file():
             return {"bytes": bvh_motion_bytes(main), "method": "BVH MOTION section", "estimate": False}
@@ -305,16 +315,27 @@ def _clip_error(err: Any, has_joints: bool) -> dict[str, Any]:
     return out
 
 
-def _joint_rows(err: Any) -> list[dict[str, Any]]:
-    return [
+JOINTS_LISTED = 1000
+"""Most joints an animation entry lists in ``joints_error``: those with the largest position error, in skeleton
+order; ``joints_omitted`` counts the others (the animation's ``error`` covers every joint)."""
+
+
+def _joint_rows(err: Any) -> tuple[list[dict[str, Any]], int]:
+    """The :data:`JOINTS_LISTED` joints with the largest position error (skeleton order), and how many others."""
+    joints = err.joints
+    shown = range(len(joints))
+    if len(joints) > JOINTS_LISTED:
+        shown = sorted(sorted(shown, key=lambda i: (-joints[i].max_m, i))[:JOINTS_LISTED])
+    rows = [
         {
-            "joint": j.joint,
-            "max_mm": _sig(j.max_m * 1e3),
-            "mean_mm": _sig(j.mean_m * 1e3),
-            "time_s": _time(j.time_of_max),
+            "joint": joints[i].joint,
+            "max_mm": _sig(joints[i].max_m * 1e3),
+            "mean_mm": _sig(joints[i].mean_m * 1e3),
+            "time_s": _time(joints[i].time_of_max),
         }
-        for j in err.joints
+        for i in shown
     ]
+    return rows, len(joints) - len(rows)
 
 
 TRACKS_LISTED = 1000
@@ -437,11 +458,132 @@ def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
     return bool(ok)
 
 
+TRACK_ERRORS = {
+    "as stored": "each track's keys after the output's storage rounding (float32, USD's half scales), "
+    "interpolated as the format plays them, against the input at every original sample time",
+    "as played": "the glTF output's stored keys (quantized, meshopt-filtered) as three.js plays them "
+    "(dequantized, not renormalized, its slerp), against the input at every original sample time",
+    "before quantization": "the reduced keys before the glTF output's quantization (a conversion to glTF: its "
+    "tracks are other tracks); the quantization is in position_mm, joint_origin_max_mm and vertex_error, and "
+    "added to the weights figures as the measured bound",
+}
+"""What the per-track local errors (deg, mm, scale, weight) of an animation entry measure (``track_errors``)."""
+
+
+def _track_errors(res: ClipResult) -> tuple[list[Any], str]:
+    """The per-track local errors of ``res`` as the output's client plays them, and which of
+    :data:`TRACK_ERRORS` they are. With a glTF storage plan (``res.storage``) every track is measured again at
+    the original's sample times from its stored keys as three.js plays them (:func:`played_keys`; a track the
+    plan leaves as it is, after storage rounding): the reduction's figures exclude the quantization. A
+    cross-format plan (on the converted clip's tracks) keeps the reduction's figures."""
+    err, plan = res.error, res.storage
+    if err is None or plan is None or not plan.tracks:
+        return ([] if err is None else err.tracks), "as stored"
+    reduced = {t.id: t for t in res.reduced.tracks}
+    times = res.original.sample_times()
+    if not set(plan.tracks) <= set(reduced) or len(times) != err.samples or not len(times):
+        return err.tracks, "before quantization"
+    measured = {t.id for t in res.original.tracks if t.id in reduced}
+    before = _evaluated([t for t in res.original.tracks if t.id in measured], times)
+    after = played_keys([reduced[i] for i in sorted(measured)], plan.tracks, times)
+    meters = float(res.original.skeleton.error_meters_per_unit)
+    found: dict[str, tuple[float, float, float]] = {}
+    kinds = {t.id: (t.kind, t.components) for t in res.original.tracks if t.id in measured}
+    for (kind, _), ids in _batches(sorted(measured), lambda i: kinds[i]).items():
+        e = track_error(kind, np.stack([before[i] for i in ids], 1), np.stack([after[i] for i in ids], 1), meters)
+        k, mean = np.argmax(e, axis=0), np.mean(e, axis=0)
+        for b, i in enumerate(ids):
+            found[i] = (float(e[k[b], b]), float(mean[b]), float(times[k[b]]))
+    out = []
+    for te in err.tracks:
+        if te.track_id in found:
+            worst, mean_e, at = found[te.track_id]
+            te = dataclasses.replace(te, max=worst, mean=mean_e, time_of_max=at)
+        out.append(te)
+    return out, "as played"
+
+
+def _batches(items: list[Any], key: Any) -> dict[Any, list[Any]]:
+    """``items`` by ``key(item)``, in their order."""
+    out: dict[Any, list[Any]] = {}
+    for t in items:
+        out.setdefault(key(t), []).append(t)
+    return out
+
+
+def _evaluated(tracks: list[Track], times: np.ndarray) -> dict[str, np.ndarray]:
+    """Each track's values (M, C) at ``times`` (:func:`kfusd.interpolate.evaluate`), tracks with the same key
+    times, kind, interpolation and storage evaluated together."""
+    out: dict[str, np.ndarray] = {}
+
+    def key(t: Track) -> Any:
+        alone = t.in_tangents is not None or t.out_tangents is not None
+        return (t.kind, t.interpolation, t.storage, t.components, t.times.tobytes(), t.id if alone else None)
+
+    for batch in _batches(tracks, key).values():
+        if len(batch) == 1 or batch[0].in_tangents is not None:
+            out.update((t.id, evaluate(t, times)) for t in batch)
+            continue
+        first = batch[0]
+        values = np.stack([t.values for t in batch], axis=1)  # (N, B, C)
+        played = evaluate_keys(first.kind, first.interpolation, first.times, values, times, storage=first.storage)
+        out.update((t.id, played[:, b]) for b, t in enumerate(batch))
+    return out
+
+
+def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) -> dict[str, np.ndarray]:
+    """Per track, the values (M, C) a client plays at ``times`` (seconds): for a track of ``plan`` (track id ->
+    :class:`kfusd.io.gltf_quantize.Quantized`) its stored keys as three.js plays them
+    (:func:`kfusd.io.gltf_quantize.three_play`: dequantized, not renormalized, slerpFlat; tracks with the same
+    key times played together), else the track after storage rounding (:func:`kfusd.interpolate.evaluate`)."""
+    out = _evaluated([t for t in tracks if t.id not in plan], times)
+
+    def key(t: Track) -> Any:
+        q = plan[t.id]
+        key_times = np.asarray(t.times if q.times is None else q.times, dtype=np.float32)
+        return (t.kind, t.interpolation, t.components, key_times.tobytes())
+
+    for batch in _batches([t for t in tracks if t.id in plan], key).values():
+        first, q = batch[0], plan[batch[0].id]
+        key_times = first.times if q.times is None else q.times
+        keys = np.stack([plan[t.id].played[:, 0] for t in batch], axis=1)  # (N, B, C)
+        played = _three_play_batch(first.kind, first.interpolation, key_times, keys, times)
+        out.update((t.id, played[:, b]) for b, t in enumerate(batch))
+    return out
+
+
+def _three_play_batch(
+    kind: Kind, interpolation: Any, key_times: np.ndarray, keys: np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """:func:`kfusd.io.gltf_quantize.three_play` of B tracks with the same key times at once: keys (N, B, C),
+    result (M, B, C). Lerps and steps play every column alike (one call); LINEAR rotations find each time's
+    segment as three_play does (float32 key times, the key itself before the first and from the last key) and
+    slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.gltf_quantize.three_slerp`
+    (tests/test_report_played.py checks it against three_play track by track)."""
+    n, b, c = keys.shape
+    if kind != Kind.ROTATION or n == 1 or interpolation != Interpolation.LINEAR:
+        return three_play(kind, interpolation, key_times, keys.reshape(n, b * c), t).reshape(len(t), b, c)
+    times = np.asarray(key_times, dtype=np.float32).astype(np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    i = np.searchsorted(times, t, side="right") - 1
+    before, after = i < 0, i >= n - 1
+    i = np.clip(i, 0, n - 2)
+    alpha = (t - times[i]) / (times[i + 1] - times[i])
+    out = three_slerp(keys[i].reshape(-1, c), keys[i + 1].reshape(-1, c), np.repeat(alpha, b)).reshape(len(t), b, c)
+    out[before] = keys[0]
+    out[after] = keys[-1]
+    return out
+
+
 def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
     """The report entry of one animation."""
-    clip, err = res.original, res.error
+    clip = res.original
+    tracks, measured = _track_errors(res)
+    err = res.error if res.error is None else dataclasses.replace(res.error, tracks=tracks)
     times = clip.sample_times()
     has_joints = len(clip.skeleton) > 0
+    joints, joints_omitted = _joint_rows(err) if has_joints else ([], 0)
+    groups = _group_rows(clip, res.reduced, err)
     entry: dict[str, Any] = {
         "name": clip.name,
         "joints": len(clip.skeleton),
@@ -457,31 +599,43 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "seconds": round(res.seconds, 4),
         "within_tolerance": None if options is None else _within_tolerance(res, options),
         "error": _clip_error(err, has_joints),
-        "joints_error": _joint_rows(err) if has_joints else [],
+        "track_errors": measured,
+        "joints_error": joints,
+        "joints_omitted": joints_omitted,
         "channels": _channel_rows(clip, res.reduced),
-        "groups": _group_rows(clip, res.reduced, err),
+        "groups": groups,
         "paper": _paper_entry(res),
         "bound": getattr(res, "bound", "joints"),
         "vertex_error": _vertex_entry(getattr(res, "vertex", None)),
-        "storage": _storage_entry(res),
+        "storage": _storage_entry(res, {t["id"] for g in groups for t in g["tracks"]}),
     }
     return entry
 
 
-def _storage_entry(res: ClipResult) -> dict[str, Any] | None:
+def _storage_entry(res: ClipResult, listed: set[str] | None = None) -> dict[str, Any] | None:
     """How a glTF output stores the clip's keys (quantized, meshopt; kfusd.io.gltf_write.WebPlan), None when
-    stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``."""
+    stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``. ``channels`` lists the tracks of
+    ``listed`` (the tracks the groups list; None: all), ``by_storage`` counts every channel by its storage."""
     plan = getattr(res, "storage", None)
     if plan is None:
         return None
     kinds = {t.id: t.kind.value for t in res.reduced.tracks}
+    stored = sorted(plan.storage().items())
+    by_storage: dict[str, int] = {}
+    for _, name in stored:
+        by_storage[name] = by_storage.get(name, 0) + 1
+    shown = stored
+    if listed is not None and len(stored) > TRACKS_LISTED:
+        shown = [(i, name) for i, name in stored if i in listed]
     return {
         "deviation_mm": _sig(plan.deviation_m * 1e3),
         "joint_deviation_mm": _sig(plan.joint_deviation_m * 1e3),
         "weights_deviation": _sig(plan.weights_deviation),
         "budget_mm": _sig(plan.budget_m * 1e3),
         "time_bits": plan.time_bits,
-        "channels": [{"track": i, "kind": kinds.get(i), "storage": name} for i, name in sorted(plan.storage().items())],
+        "by_storage": dict(sorted(by_storage.items())),
+        "channels_omitted": len(stored) - len(shown),
+        "channels": [{"track": i, "kind": kinds.get(i), "storage": name} for i, name in shown],
     }
 
 
@@ -772,9 +926,14 @@ def _web_line(report: dict[str, Any]) -> str | None:
         text += f"; gzip -9 {_size(inp.get('gzip_bytes'))} -> {_size(out['gzip_bytes'])}"
     stored: dict[str, int] = {}
     for a in report["animations"]:
-        for c in (a.get("storage") or {}).get("channels", []):
-            family = re.sub(r"(\+[a-z]+)\d+$", r"\1", c["storage"])  # int16n+quaternion12 -> int16n+quaternion
-            stored[family] = stored.get(family, 0) + 1
+        storage = a.get("storage") or {}
+        counts = storage.get("by_storage") or {}
+        if not counts:  # a report written before by_storage: its channels are all of them
+            for c in storage.get("channels", []):
+                counts[c["storage"]] = counts.get(c["storage"], 0) + 1
+        for name, n in counts.items():
+            family = re.sub(r"(\+[a-z]+)\d+$", r"\1", name)  # int16n+quaternion12 -> int16n+quaternion
+            stored[family] = stored.get(family, 0) + n
     if stored:
         text += f"; stored as {', '.join(f'{k} x{n}' for k, n in sorted(stored.items()))}"
     return text
@@ -945,7 +1104,8 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
         lines.append("")
     joints = sorted(a.get("joints_error") or [], key=lambda j: -(j["max_mm"] or 0.0))[:worst_joints]
     if joints:
-        lines.append(f"  worst joints (world-space position error, {len(joints)} of {len(a['joints_error'])}):")
+        every = len(a["joints_error"]) + (a.get("joints_omitted") or 0)
+        lines.append(f"  worst joints (world-space position error, {len(joints)} of {every}):")
         jrows = [[j["joint"], _num(j["max_mm"]), _num(j["mean_mm"]), _num(j["time_s"], ".3f")] for j in joints]
         lines += ["  " + s for s in _table(["joint", "max mm", "mean mm", "at s"], jrows)]
         lines.append("")

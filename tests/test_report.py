@@ -18,6 +18,7 @@ from kfusd.errors import InputError
 from kfusd.model import Kind
 from kfusd.report import (
     REPORT_VERSION,
+    _track_errors,
     build_report,
     default_report_path,
     dumps,
@@ -164,7 +165,9 @@ def test_glb_report_animation_bytes_and_units(tmp_path: Path, validator, method:
     assert anim["error"]["position_mm"]["joint"] == err.position_max_joint
     assert max_position_error_m(data) == pytest.approx(err.position_max_m, rel=1e-5, abs=1e-12)
     by_id = {t["id"]: t for t in tracks_of(data)}
-    for te in err.tracks:
+    played, measured = _track_errors(result.clips[0])  # quantized keys as three.js plays them (test_report_played)
+    assert measured == anim["track_errors"] == ("as played" if method == "bounded" else "as stored")
+    for te in played:
         row = by_id[te.track_id]["error"]
         factor = 1e3 if te.kind == Kind.TRANSLATION else 1.0
         assert row["unit"] == {"rotation": "deg", "translation": "mm"}[te.kind.value]

@@ -7,8 +7,8 @@ schema."""
 from __future__ import annotations
 
 import copy
-import re
 import json
+import re
 from pathlib import Path
 
 import jsonschema

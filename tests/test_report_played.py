@@ -1,0 +1,90 @@
+"""Per-track local errors (deg, mm, scale, weight) are as the client plays the output: for a quantized glTF
+output, the stored keys as three.js plays them (``track_errors: "as played"``), not the reduced float keys the
+reduction measured. Checked independently: the written file is read back (kfusd's glTF reader dequantizes the
+stored integers) and each track measured against the input at every original sample time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from builders.report import write_glb
+
+from kfusd.compress import CompressOptions, compress_file
+from kfusd.interpolate import evaluate
+from kfusd.io import open_document
+from kfusd.io.gltf_quantize import three_play
+from kfusd.metric import track_error
+from kfusd.model import Kind
+from kfusd.report import _three_play_batch, build_report
+
+ROOT = Path(__file__).resolve().parents[1]
+FACTOR = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
+
+
+@pytest.fixture(scope="module", params=["wave", "../shared/corpus/gltf/AnimatedMorphCube.glb"])
+def run(request, tmp_path_factory):
+    """A quantized compress of a rotation + translation glb (builders.report.write_glb) and of a morph cube."""
+    folder = tmp_path_factory.mktemp("played")
+    src = write_glb(folder / "wave.glb", keys=120)[0] if request.param == "wave" else ROOT / request.param
+    if not src.is_file():
+        pytest.skip(f"{src} not present")
+    out = folder / src.name.replace(".glb", ".kf.glb")
+    result = compress_file(src, out, CompressOptions())
+    return src, out, result, build_report(result)
+
+
+def _rows(report: dict) -> dict[str, dict]:
+    return {t["id"]: t for a in report["animations"] for g in a["groups"] for t in g["tracks"]}
+
+
+def test_per_track_errors_are_those_of_the_written_file(run) -> None:
+    src, out, result, report = run
+    anim = report["animations"][0]
+    assert anim["track_errors"] == "as played" and anim["storage"] is not None
+    original = open_document(src).animations.clips[0]
+    written = {t.id: t for t in open_document(out).animations.clips[0].tracks}
+    times = original.sample_times()
+    meters = original.skeleton.error_meters_per_unit
+    rows = _rows(report)
+    differs = 0
+    reduction = {te.track_id: te for te in result.clips[0].error.tracks}
+    for t in original.tracks:
+        e = track_error(t.kind, evaluate(t, times), evaluate(written[t.id], times), meters) * FACTOR[t.kind]
+        row = rows[t.id]["error"]
+        # kfusd's reader plays the stored keys as the spec says; three.js's slerp/lerp differ by float rounding
+        assert row["max"] == pytest.approx(float(e.max()), rel=2e-3, abs=2e-6), t.id
+        assert row["mean"] == pytest.approx(float(e.mean()), rel=2e-3, abs=2e-6), t.id
+        differs += abs(row["max"] - reduction[t.id].max * FACTOR[t.kind]) > 1e-3 * row["max"] + 1e-9
+    assert differs, "the quantization changes no track's error: the check is vacuous"
+    for q in ("rotation_deg", "translation_mm", "weights"):
+        if q in anim["error"]:
+            kind = Kind(q.split("_")[0])
+            assert anim["error"][q]["max"] == max(r["error"]["max"] for r in rows.values() if r["kind"] == kind.value)
+
+
+def test_the_batched_player_is_three_play_track_by_track(run) -> None:
+    _, _, result, _ = run
+    plan = result.clips[0].storage
+    tracks = [t for t in result.clips[0].reduced.tracks if t.id in plan.tracks]
+    times = result.clips[0].original.sample_times()
+    times = np.concatenate([[times[0] - 0.1], times, (times[1:] + times[:-1]) / 2, [times[-1] + 0.1]])
+    for t in tracks[:12]:
+        q = plan.tracks[t.id]
+        keys = q.played[:, 0]
+        key_times = t.times if q.times is None else q.times
+        alone = three_play(t.kind, t.interpolation, key_times, keys, times)
+        batch = _three_play_batch(t.kind, t.interpolation, key_times, np.stack([keys, keys[::-1]], 1), times)
+        np.testing.assert_array_equal(batch[:, 0], alone)
+        np.testing.assert_array_equal(batch[:, 1], three_play(t.kind, t.interpolation, key_times, keys[::-1], times))
+
+
+def test_unquantized_outputs_report_the_reductions_figures_as_stored(tmp_path) -> None:
+    src, _ = write_glb(tmp_path / "wave.glb", keys=120)
+    result = compress_file(src, tmp_path / "float.glb", CompressOptions(quantize=False))
+    report = build_report(result)
+    assert report["animations"][0]["track_errors"] == "as stored"
+    rows = _rows(report)
+    for te in result.clips[0].error.tracks:
+        assert rows[te.track_id]["error"]["max"] == pytest.approx(te.max * FACTOR[te.kind], rel=1e-5, abs=1e-9)
