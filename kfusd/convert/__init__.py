@@ -46,11 +46,13 @@ from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import add_parent_joint, apply_parent_transform, restrict
 from kfusd.convert.to_gltf import GLTF_EXTENSIONS, write_gltf
 from kfusd.convert.to_usd import USD_EXTENSIONS, check_joint_paths, time_codes, write_usd
+from kfusd.convert.web import objective, plan_converted, web_storage
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
 from kfusd.metric import measure
 from kfusd.model import PRIOR_VERSION, Clip, Kind
+from kfusd.options import QUANTIZE_SHARE
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
@@ -87,7 +89,9 @@ def convert(
 
     ``units``: metres per BVH unit, or "auto" (the BVH reader's guess); ignored for USD and glTF input, which
     state their own. ``compress``: also thin the keys with these options (the clip is regrouped for the output
-    format first, then reduced by :func:`kfusd.reduce.clip.reduce_clip`). Raises UsageError for an unsupported pair
+    format first, then reduced by :func:`kfusd.reduce.clip.reduce_clip`); a glTF output is stored as
+    ``kfusd compress`` stores one (:mod:`kfusd.convert.web`: quantized by default within the bound, float with
+    ``quantize=False``, EXT_meshopt_compression with ``meshopt=True``). Raises UsageError for an unsupported pair
     of extensions or ``dest`` equal to ``src``, and InputError for an unreadable input, one without a
     convertible clip, or a USD ``dest`` whose joint paths would outgrow the input
     (:func:`kfusd.convert.to_usd.check_joint_paths`; nothing is written).
@@ -107,8 +111,14 @@ def convert(
     document, clip, notes = _open_clip(src, units=units if src_fmt == "bvh" else "auto")
     if dest_fmt == "usd":
         check_joint_paths(clip.skeleton, src, source_bytes(document))
+    converted, web = None, None
     if compress is not None:
-        result = reduce_clip(regroup(clip, dest_fmt), compress)
+        web = web_storage(compress, dest_fmt == "gltf")  # stored as kfusd compress stores a glTF output
+        reserve = QUANTIZE_SHARE if web is not None else 0.0
+        result = reduce_clip(regroup(clip, dest_fmt), compress, reserve=reserve, objective=objective(web))
+        result.reduced = with_output_rate(result.reduced, result.original, dest_fmt)
+        if web is not None:
+            result, converted = plan_converted(result, dest, web)
         worst = result.error.position_max_m * 1000.0
         where = f" at {result.error.position_max_joint}" if result.error.position_max_joint else ""
         bound = getattr(result.options, "max_error_m", None)
@@ -118,12 +128,14 @@ def convert(
             f"keys thinned from {result.original.keys} to {result.reduced.keys}, max position error {worst:.3g} mm"
             f"{where}{within}"
         )
-        notes += result.notes
-        clip = with_output_rate(result.reduced, result.original, dest_fmt)
+        notes += result.notes + (result.storage.notes if result.storage is not None else [])
+        clip = result.reduced
     else:
         clip = with_conversion_provenance(clip, dest_fmt)
     if dest_fmt == "usd":
         write_usd(clip, dest)
+    elif converted is not None:
+        converted.save([converted.animations.clips[0]], dest, web=web, plans=converted.plans)  # type: ignore[attr-defined]
     else:
         write_gltf(clip, dest)
         if clip.skeleton.up_axis.upper() == "Z":
