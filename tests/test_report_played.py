@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from builders.report import write_glb
+from builders.report import write_bvh, write_glb
 
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.interpolate import evaluate
@@ -88,3 +88,14 @@ def test_unquantized_outputs_report_the_reductions_figures_as_stored(tmp_path) -
     rows = _rows(report)
     for te in result.clips[0].error.tracks:
         assert rows[te.track_id]["error"]["max"] == pytest.approx(te.max * FACTOR[te.kind], rel=1e-5, abs=1e-9)
+
+
+def test_a_conversion_to_gltf_says_its_track_errors_are_before_quantization(tmp_path) -> None:
+    """BVH -> quantized glb: the plan holds the converted clip's tracks, so the per-track figures stay the
+    reduction's, and the report says so (the quantization is in the position figures)."""
+    src = write_bvh(tmp_path / "walk.bvh", frames=30)
+    result = compress_file(src, tmp_path / "walk.glb", CompressOptions())
+    anim = build_report(result)["animations"][0]
+    assert anim["storage"] is not None and anim["track_errors"] == "before quantization"
+    usd = build_report(compress_file(src, tmp_path / "walk.usda", CompressOptions()))["animations"][0]
+    assert usd["storage"] is None and usd["track_errors"] == "as stored"

@@ -9,9 +9,11 @@ from __future__ import annotations
 import copy
 import json
 import re
+import struct
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from builders.usd import author_animation, author_skeleton, new_stage
 from pxr import UsdSkel
@@ -98,3 +100,78 @@ def test_totals_and_maxima_cover_every_track(reports) -> None:
     assert sum(c["keys_after"] for c in anim["channels"]) == anim["keys_after"]
     assert format_report(full) == format_report(capped)
     assert re.search(rf"rotation LINEAR +{len(JOINTS)} ", format_report(capped)), format_report(capped)
+
+
+def test_joints_and_storage_channels_are_capped_too(result, tmp_path) -> None:
+    """``joints_error`` lists the JOINTS_LISTED worst joints (``joints_omitted``); a glTF ``storage`` block beyond
+    TRACKS_LISTED channels lists those of the listed tracks, ``by_storage`` counting every one."""
+    full = build_report(result)
+    saved = kreport.JOINTS_LISTED
+    kreport.JOINTS_LISTED = LISTED
+    try:
+        capped = build_report(result)
+    finally:
+        kreport.JOINTS_LISTED = saved
+    whole, anim = full["animations"][0], capped["animations"][0]
+    assert len(anim["joints_error"]) == LISTED and anim["joints_omitted"] == len(JOINTS) - LISTED
+    worst = sorted(whole["joints_error"], key=lambda j: -j["max_mm"])[:LISTED]
+    assert sorted(j["joint"] for j in anim["joints_error"]) == sorted(j["joint"] for j in worst)
+    assert anim["error"] == whole["error"]
+    assert f"{LISTED} of {len(JOINTS)}" in format_report(json.loads(dumps(capped)))
+
+    glb = _shared_sampler_glb(tmp_path / "shared.glb", channels=6)
+    web = compress_file(glb, tmp_path / "shared.kf.glb", CompressOptions())
+    saved = kreport.TRACKS_LISTED
+    kreport.TRACKS_LISTED = 2
+    try:
+        anim = build_report(web)["animations"][0]
+    finally:
+        kreport.TRACKS_LISTED = saved
+    storage, (group,) = anim["storage"], anim["groups"]
+    assert group["tracks_count"] == 6 and group["tracks_omitted"] == 4
+    assert sum(storage["by_storage"].values()) == 6 and storage["channels_omitted"] == 4
+    assert [c["track"] for c in storage["channels"]] == [t["id"] for t in group["tracks"]]
+
+
+def _shared_sampler_glb(path: Path, channels: int, frames: int = 30) -> Path:
+    """``channels`` sibling nodes rotated by one sampler (one key-sharing group of ``channels`` tracks)."""
+    t = (np.arange(frames) / 24.0).astype("<f4")
+    a = 0.3 * np.sin(np.arange(frames) * 0.7)
+    q = np.zeros((frames, 4), "<f4")
+    q[:, 0], q[:, 3] = np.sin(a / 2), np.cos(a / 2)
+    blob = t.tobytes() + q.tobytes()
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "root", "children": list(range(1, channels + 1))}]
+        + [{"name": f"j{i}", "translation": [0.0, 0.1, 0.0]} for i in range(channels)],
+        "accessors": [
+            {
+                "bufferView": 0,
+                "componentType": 5126,
+                "count": frames,
+                "type": "SCALAR",
+                "min": [0.0],
+                "max": [float(t[-1])],
+            },
+            {"bufferView": 1, "componentType": 5126, "count": frames, "type": "VEC4"},
+        ],  # fmt: skip
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": t.nbytes},
+            {"buffer": 0, "byteOffset": t.nbytes, "byteLength": q.nbytes},
+        ],
+        "buffers": [{"byteLength": len(blob)}],
+        "animations": [
+            {
+                "name": "shared",
+                "samplers": [{"input": 0, "output": 1}],
+                "channels": [{"sampler": 0, "target": {"node": i + 1, "path": "rotation"}} for i in range(channels)],
+            }
+        ],
+    }
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    return path
