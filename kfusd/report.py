@@ -680,7 +680,7 @@ def _warnings(
                 {
                     "code": "single_key",
                     "animation": name,
-                    "tracks": single,
+                    "tracks": single[:TRACKS_LISTED],
                     "message": f"{name}: {len(single)} track(s) hold a single key (a constant; nothing to reduce)"
                     + f", e.g. {single[0]}",
                 }
