@@ -443,11 +443,12 @@ def _paper_entry(res: ClipResult) -> dict[str, Any] | None:
     return {"ratio_definition": "(F - Del) / F, the share of frames removed", **table}
 
 
-def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
-    """For the bounded method without a budget: whether the measured errors keep the options' bounds."""
+def _within_tolerance(res: ClipResult, options: Any, err: Any = None) -> bool | None:
+    """For the bounded method without a budget: whether the measured errors keep the options' bounds. ``err``:
+    the ClipError as reported (its tracks as played, :func:`_track_errors`; default ``res.error``)."""
     if options.method != "bounded" or options.keep is not None:
         return None
-    err = res.error
+    err = res.error if err is None else err
     slack = 1.0 + _TOLERANCE_SLACK
     ok = err.position_max_m <= options.max_error_m * slack and err.weights_max <= options.max_weight_error * slack
     vertex = getattr(res, "vertex", None)  # the mesh points are a hull, thinned past 64 per joint: check the vertices
@@ -597,7 +598,7 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "keys_after": res.reduced.keys,
         "kept_share": _share(res.reduced.keys, clip.keys),
         "seconds": round(res.seconds, 4),
-        "within_tolerance": None if options is None else _within_tolerance(res, options),
+        "within_tolerance": None if options is None else _within_tolerance(res, options, err),
         "error": _clip_error(err, has_joints),
         "track_errors": measured,
         "joints_error": joints,
@@ -694,7 +695,9 @@ def _warnings(
                     "code": "over_tolerance",
                     "animation": name,
                     "message": f"{name}: measured error exceeds the options' bounds (position "
-                    f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)})",
+                    f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)}"
+                    + (f", rotation {e['rotation_deg']['max']} deg" if "rotation_deg" in e else "")
+                    + ")",
                 }
             )
     same_format = output_format == result.input_format

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from builders.report import write_bvh, write_glb
 
+from kfusd.api import make_options
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.interpolate import evaluate
 from kfusd.io import open_document
@@ -99,3 +100,16 @@ def test_a_conversion_to_gltf_says_its_track_errors_are_before_quantization(tmp_
     assert anim["storage"] is not None and anim["track_errors"] == "before quantization"
     usd = build_report(compress_file(src, tmp_path / "walk.usda", CompressOptions()))["animations"][0]
     assert usd["storage"] is None and usd["track_errors"] == "as stored"
+
+
+def test_the_tolerance_is_judged_as_played(tmp_path) -> None:
+    """--max-rotation bounds the reduction's rotation error, but the int16n rotation keys three.js plays add
+    ~0.002 deg: within_tolerance and its warning judge the played figure (the report said within, 4e-5 deg)."""
+    src, _ = write_glb(tmp_path / "wave.glb", keys=120)
+    result = compress_file(src, tmp_path / "wave.kf.glb", make_options(max_rotation=0.002))
+    report = build_report(result)
+    anim = report["animations"][0]
+    assert result.clips[0].error.rotation_max_deg <= 0.002 < anim["error"]["rotation_deg"]["max"]
+    assert anim["within_tolerance"] is False and report["summary"]["within_tolerance"] is False
+    (warning,) = [w for w in report["warnings"] if w["code"] == "over_tolerance"]
+    assert "rotation" in warning["message"]
