@@ -37,6 +37,7 @@ import numpy as np
 
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
+from kfusd.convert.web import converted_gltf
 from kfusd.errors import InputError
 from kfusd.interpolate import evaluate, evaluate_keys
 from kfusd.io import format_of
@@ -464,9 +465,9 @@ TRACK_ERRORS = {
     "interpolated as the format plays them, against the input at every original sample time",
     "as played": "the glTF output's stored keys (quantized, meshopt-filtered) as three.js plays them "
     "(dequantized, not renormalized, its slerp), against the input at every original sample time",
-    "before quantization": "the reduced keys before the glTF output's quantization (a conversion to glTF: its "
-    "tracks are other tracks); the quantization is in position_mm, joint_origin_max_mm and vertex_error, and "
-    "added to the weights figures as the measured bound",
+    "before quantization": "the reduced keys before the glTF output's quantization (a conversion to glTF whose "
+    "tracks do not match the input's one to one by joint name and kind); the quantization is in position_mm, "
+    "joint_origin_max_mm and vertex_error, and added to the weights figures as the measured bound",
 }
 """What the per-track local errors (deg, mm, scale, weight) of an animation entry measure (``track_errors``)."""
 
@@ -476,14 +477,18 @@ def _track_errors(res: ClipResult) -> tuple[list[Any], str]:
     :data:`TRACK_ERRORS` they are. With a glTF storage plan (``res.storage``) every track is measured again at
     the original's sample times from its stored keys as three.js plays them (:func:`played_keys`; a track the
     plan leaves as it is, after storage rounding): the reduction's figures exclude the quantization. A
-    cross-format plan (on the converted clip's tracks) keeps the reduction's figures."""
+    cross-format plan (on the converted clip's tracks) is measured in the converted terms
+    (:func:`_converted_track_errors`), or keeps the reduction's figures where the tracks do not match."""
     err, plan = res.error, res.storage
     if err is None or plan is None or not plan.tracks:
         return ([] if err is None else err.tracks), "as stored"
     reduced = {t.id: t for t in res.reduced.tracks}
     times = res.original.sample_times()
-    if not set(plan.tracks) <= set(reduced) or len(times) != err.samples or not len(times):
+    if len(times) != err.samples or not len(times):
         return err.tracks, "before quantization"
+    if not set(plan.tracks) <= set(reduced):  # a conversion: the plan holds the converted clip's tracks
+        converted = _converted_track_errors(res)
+        return (err.tracks, "before quantization") if converted is None else (converted, "as played")
     measured = {t.id for t in res.original.tracks if t.id in reduced}
     before = _evaluated([t for t in res.original.tracks if t.id in measured], times)
     after = played_keys([reduced[i] for i in sorted(measured)], plan.tracks, times)
@@ -502,6 +507,45 @@ def _track_errors(res: ClipResult) -> tuple[list[Any], str]:
             te = dataclasses.replace(te, max=worst, mean=mean_e, time_of_max=at)
         out.append(te)
     return out, "as played"
+
+
+def _converted_track_errors(res: ClipResult) -> list[Any] | None:
+    """:func:`_track_errors` of a clip converted to glTF and stored with ``res.storage``: the input converted the
+    same way (:func:`kfusd.convert.web.converted_gltf`: metres, Y-up, times from 0) against the converted
+    reduction as three.js plays its stored keys, at the input's sample times as converted; tracks matched by
+    joint name and kind. None when they do not match one to one."""
+    plan, err = res.storage, res.error
+    played_clip = plan.clip
+    source = converted_gltf(res.original, Path("converted.glb")).animations.clips[0]
+
+    def keyed(clip: Clip, tracks: list[Track]) -> dict[tuple[str, str], Track] | None:
+        names = [n.rsplit("/", 1)[-1] for n in clip.skeleton.names]
+        out = {(names[t.joint] if t.joint >= 0 else t.id, t.kind.value): t for t in tracks}
+        return out if len(out) == len(tracks) else None
+
+    mine = keyed(res.original, res.original.tracks)
+    theirs, played = keyed(source, source.tracks), keyed(played_clip, played_clip.tracks)
+    if mine is None or theirs is None or played is None or not set(played) <= set(theirs) <= set(mine):
+        return None
+
+    def start(tracks: list[Track]) -> float:
+        return min((float(t.times[0]) for t in tracks), default=0.0)
+
+    times = res.original.sample_times() - start(res.original.tracks)
+    before = _evaluated([theirs[k] for k in played], times + start(source.tracks))
+    after = played_keys(list(played.values()), plan.tracks, times + start(played_clip.tracks))
+    found = {}
+    for k, t in played.items():
+        e = track_error(t.kind, before[theirs[k].id], after[t.id], 1.0)  # converted: metres
+        i = int(np.argmax(e))
+        found[mine[k].id] = (float(e[i]), float(np.mean(e)), float(res.original.sample_times()[i]))
+    out = []
+    for te in err.tracks:
+        if te.track_id in found:
+            worst, mean_e, at = found[te.track_id]
+            te = dataclasses.replace(te, max=worst, mean=mean_e, time_of_max=at)
+        out.append(te)
+    return out
 
 
 def _batches(items: list[Any], key: Any) -> dict[Any, list[Any]]:

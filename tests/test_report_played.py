@@ -13,6 +13,7 @@ from builders.report import write_bvh, write_glb
 
 from kfusd.api import make_options
 from kfusd.compress import CompressOptions, compress_file
+from kfusd.convert import convert
 from kfusd.interpolate import evaluate
 from kfusd.io import open_document
 from kfusd.io.gltf_quantize import three_play
@@ -91,13 +92,25 @@ def test_unquantized_outputs_report_the_reductions_figures_as_stored(tmp_path) -
         assert rows[te.track_id]["error"]["max"] == pytest.approx(te.max * FACTOR[te.kind], rel=1e-5, abs=1e-9)
 
 
-def test_a_conversion_to_gltf_says_its_track_errors_are_before_quantization(tmp_path) -> None:
-    """BVH -> quantized glb: the plan holds the converted clip's tracks, so the per-track figures stay the
-    reduction's, and the report says so (the quantization is in the position figures)."""
+def test_a_conversion_to_gltf_reports_its_tracks_as_played(tmp_path) -> None:
+    """BVH -> quantized glb: the plan holds the converted clip's tracks; they are matched back to the input's
+    (joint name and kind) and measured as played. Checked against the written file and a plain (unthinned,
+    float) ``kfusd convert`` of the input, both read back, track by track in glTF terms. A USD output: as stored."""
     src = write_bvh(tmp_path / "walk.bvh", frames=30)
-    result = compress_file(src, tmp_path / "walk.glb", CompressOptions())
+    out, plain = tmp_path / "walk.glb", tmp_path / "plain.glb"
+    result = compress_file(src, out, CompressOptions())
     anim = build_report(result)["animations"][0]
-    assert anim["storage"] is not None and anim["track_errors"] == "before quantization"
+    assert anim["storage"] is not None and anim["track_errors"] == "as played"
+    convert(src, plain)
+    before, after = open_document(plain).animations.clips[0], open_document(out).animations.clips[0]
+    written = {t.id: t for t in after.tracks}
+    times = before.sample_times()
+    names = dict(zip(before.skeleton.names, result.clips[0].original.skeleton.names, strict=False))
+    rows = {(r["joint"], r["kind"]): r for r in _rows({"animations": [anim]}).values()}
+    for t in before.tracks:
+        e = track_error(t.kind, evaluate(t, times), evaluate(written[t.id], times)) * FACTOR[t.kind]
+        row = rows[(names[before.skeleton.names[t.joint]], t.kind.value)]["error"]
+        assert row["max"] == pytest.approx(float(e.max()), rel=2e-3, abs=2e-6), t.id
     usd = build_report(compress_file(src, tmp_path / "walk.usda", CompressOptions()))["animations"][0]
     assert usd["storage"] is None and usd["track_errors"] == "as stored"
 
