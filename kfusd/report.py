@@ -43,7 +43,6 @@ from kfusd.interpolate import evaluate, evaluate_keys
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
-from kfusd.io.gltf_quantize import three_play, three_slerp
 from kfusd.io.gltf_read import load_container
 from kfusd.metric import track_error
 from kfusd.model import Clip, Interpolation, Kind, Storage, Track
@@ -583,7 +582,7 @@ def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) ->
     key times played together), else the track after storage rounding (:func:`kfusd.interpolate.evaluate`)."""
     out = _evaluated([t for t in tracks if t.id not in plan], times)
 
-    def key(t: Track) -> Any:
+    def key(t: Track) -> Any:  # the key times as stored (float32; meshopt-filtered times as decoded)
         q = plan[t.id]
         key_times = np.asarray(t.times if q.times is None else q.times, dtype=np.float32)
         return (t.kind, t.interpolation, t.components, key_times.tobytes())
@@ -605,6 +604,8 @@ def _three_play_batch(
     segment as three_play does (float32 key times, the key itself before the first and from the last key) and
     slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.gltf_quantize.three_slerp`
     (tests/test_report_played.py checks it against three_play track by track)."""
+    from kfusd.io.gltf_quantize import three_play, three_slerp  # only for quantized outputs (start-up time)
+
     n, b, c = keys.shape
     if kind != Kind.ROTATION or n == 1 or interpolation != Interpolation.LINEAR:
         return three_play(kind, interpolation, key_times, keys.reshape(n, b * c), t).reshape(len(t), b, c)
