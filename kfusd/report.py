@@ -499,13 +499,7 @@ def _track_errors(res: ClipResult) -> tuple[list[Any], str]:
         k, mean = np.argmax(e, axis=0), np.mean(e, axis=0)
         for b, i in enumerate(ids):
             found[i] = (float(e[k[b], b]), float(mean[b]), float(times[k[b]]))
-    out = []
-    for te in err.tracks:
-        if te.track_id in found:
-            worst, mean_e, at = found[te.track_id]
-            te = dataclasses.replace(te, max=worst, mean=mean_e, time_of_max=at)
-        out.append(te)
-    return out, "as played"
+    return _with_found(err.tracks, found), "as played"
 
 
 def _converted_track_errors(res: ClipResult) -> list[Any] | None:
@@ -533,16 +527,21 @@ def _converted_track_errors(res: ClipResult) -> list[Any] | None:
     times = res.original.sample_times() - start(res.original.tracks)
     before = _evaluated([theirs[k] for k in played], times + start(source.tracks))
     after = played_keys(list(played.values()), plan.tracks, times + start(played_clip.tracks))
-    found = {}
+    found: dict[str, tuple[float, float, float]] = {}
     for k, t in played.items():
         e = track_error(t.kind, before[theirs[k].id], after[t.id], 1.0)  # converted: metres
         i = int(np.argmax(e))
         found[mine[k].id] = (float(e[i]), float(np.mean(e)), float(res.original.sample_times()[i]))
+    return _with_found(err.tracks, found)
+
+
+def _with_found(tracks: list[Any], found: dict[str, tuple[float, float, float]]) -> list[Any]:
+    """The TrackErrors ``tracks`` with (max, mean, time of max) replaced where ``found`` has their track."""
     out = []
-    for te in err.tracks:
+    for te in tracks:
         if te.track_id in found:
-            worst, mean_e, at = found[te.track_id]
-            te = dataclasses.replace(te, max=worst, mean=mean_e, time_of_max=at)
+            worst, mean, at = found[te.track_id]
+            te = dataclasses.replace(te, max=worst, mean=mean, time_of_max=at)
         out.append(te)
     return out
 
