@@ -705,41 +705,92 @@ def _read_samples(
     name: str,
     kind: Kind,
 ) -> np.ndarray:
-    """(T, elements, comps) float64 of the composed samples, validated."""
+    """(T, elements, comps) float64 of the composed samples, validated.
+
+    One ``Get`` per time code (usd-core has no composed bulk read; the Gets are ~5 us each), the shape checked per
+    sample, the values (finite, non-zero quaternions) checked over all samples at once (:func:`_check_values`).
+    The error is the one a sample-by-sample check gives: the first sample in time order with any problem, its
+    first problem in the order Get, shape, finite, quaternion length."""
     query = Usd.AttributeQuery(attr)
     out: np.ndarray | None = None
     for i, code in enumerate(codes):
-        where = f"{prim_path}.{name} at time {code:g}"
-        try:
-            raw = query.Get(Usd.TimeCode(float(code)))
-        except Tf.ErrorException as exc:
-            raise InputError(source, f"{where}: USD cannot read the value: {tf_error_message(exc)[0]}") from None
-        if raw is None:
-            raise InputError(source, f"{where}: no value")
-        try:
-            arr = np.asarray(raw, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(source, f"{where}: unexpected value type {attr.GetTypeName()}") from None
-        arr = arr.reshape(len(raw), -1) if arr.size else np.zeros((len(raw), comps))
-        if arr.shape[1] != comps:
-            raise InputError(source, f"{where}: {arr.shape[1]} components per element, expected {comps}")
-        if out is None:
-            if elements is None:
-                elements = arr.shape[0]
-            # the array below, then per-element track views of it: plan for two float64 copies
-            limits.check_count(source, len(codes) * elements * comps, f"{prim_path}.{name}", bytes_per_element=16)
-            out = np.empty((len(codes), elements, comps), dtype=np.float64)
-        if arr.shape[0] != elements:
-            what = "joints" if kind is not Kind.WEIGHTS else "blend shapes"
-            raise InputError(source, f"{where}: {arr.shape[0]} values for {elements} {what}")
-        if not np.all(np.isfinite(arr)):
-            raise InputError(source, f"{where}: NaN or infinite value")
-        if kind is Kind.ROTATION and arr.size and np.min(np.linalg.norm(arr, axis=1)) < _MIN_QUAT_NORM:
-            bad = int(np.argmin(np.linalg.norm(arr, axis=1)))
-            raise InputError(source, f"{where}: zero-length quaternion (element {bad})")
+        try:  # the usual sample, without building messages; anything else takes the checked path below
+            arr = np.asarray(query.Get(Usd.TimeCode(float(code))), dtype=np.float64)
+        except (Tf.ErrorException, TypeError, ValueError):
+            arr = None
+        if arr is not None and arr.ndim == 1 and comps == 1:
+            arr = arr[:, None]
+        if arr is None or arr.ndim != 2 or arr.shape[1] != comps or out is None or arr.shape[0] != elements:
+            where = f"{prim_path}.{name} at time {code:g}"
+            try:
+                arr = _sample_array(query, attr, float(code), comps, source, where)
+                if out is None:
+                    if elements is None:
+                        elements = arr.shape[0]
+                    # the array below, then per-element track views of it: plan for two float64 copies
+                    limits.check_count(
+                        source, len(codes) * elements * comps, f"{prim_path}.{name}", bytes_per_element=16
+                    )
+                    out = np.empty((len(codes), elements, comps), dtype=np.float64)
+                if arr.shape[0] != elements:
+                    what = "joints" if kind is not Kind.WEIGHTS else "blend shapes"
+                    raise InputError(source, f"{where}: {arr.shape[0]} values for {elements} {what}")
+            except InputError:
+                if out is not None:  # a value problem of an earlier sample comes first
+                    _check_values(out[:i], codes, kind, source, f"{prim_path}.{name}")
+                raise
         out[i] = arr
     assert out is not None
+    _check_values(out, codes, kind, source, f"{prim_path}.{name}")
     return out
+
+
+def _sample_array(
+    query: Usd.AttributeQuery, attr: Usd.Attribute, code: float, comps: int, source: Path, where: str
+) -> np.ndarray:
+    """One composed sample as (elements, comps) float64; InputError when USD cannot read it or its elements do
+    not have ``comps`` components."""
+    try:
+        raw = query.Get(Usd.TimeCode(code))
+    except Tf.ErrorException as exc:
+        raise InputError(source, f"{where}: USD cannot read the value: {tf_error_message(exc)[0]}") from None
+    if raw is None:
+        raise InputError(source, f"{where}: no value")
+    try:
+        arr = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(source, f"{where}: unexpected value type {attr.GetTypeName()}") from None
+    arr = arr.reshape(len(raw), -1) if arr.size else np.zeros((len(raw), comps))
+    if arr.shape[1] != comps:
+        raise InputError(source, f"{where}: {arr.shape[1]} components per element, expected {comps}")
+    return arr
+
+
+_CHECK_BLOCK = 1 << 20
+"""Most numbers :func:`_check_values` tests at once (its temporaries: ~9 bytes per number of a block)."""
+
+
+def _check_values(values: np.ndarray, codes: np.ndarray, kind: Kind, source: Path, what: str) -> None:
+    """InputError for the first sample (in time order) of ``values`` (T, E, C) holding a NaN or infinite number,
+    or, for rotations, a quaternion shorter than :data:`_MIN_QUAT_NORM` (the lowest such element named)."""
+    n, per = values.shape[0], max(1, values.shape[1] * values.shape[2])
+    step = max(1, _CHECK_BLOCK // per)
+    for lo in range(0, n, step):
+        block = values[lo : lo + step]
+        bad = ~np.isfinite(block).reshape(len(block), -1).all(axis=1)
+        norms = None
+        if kind is Kind.ROTATION and block.shape[1]:
+            norms = np.linalg.norm(block, axis=2)
+            with np.errstate(invalid="ignore"):
+                bad |= (norms < _MIN_QUAT_NORM).any(axis=1)
+        if not bad.any():
+            continue
+        i = int(np.argmax(bad))
+        where = f"{what} at time {codes[lo + i]:g}"
+        if not np.all(np.isfinite(block[i])):
+            raise InputError(source, f"{where}: NaN or infinite value")
+        assert norms is not None
+        raise InputError(source, f"{where}: zero-length quaternion (element {int(np.argmin(norms[i]))})")
 
 
 def _bound_skeleton(

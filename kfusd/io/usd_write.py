@@ -143,18 +143,20 @@ def _codes_for(channel: Channel, seconds: np.ndarray, tcps: float) -> tuple[np.n
     original = np.full(len(codes), -1, dtype=np.int64)
     if channel.codes.size == 0:
         return codes, original
+    seconds = np.asarray(seconds, dtype=np.float64)
+    n = len(channel.seconds)
     idx = np.searchsorted(channel.seconds, seconds)
-    for i, (s, k) in enumerate(zip(seconds, idx, strict=True)):
-        best, best_d = -1, np.inf
-        for c in (k - 1, k):
-            if 0 <= c < len(channel.seconds):
-                d = abs(channel.seconds[c] - s) * tcps
-                if d < best_d:
-                    best, best_d = c, d
-        tol = max(1e-9, 16 * float(np.spacing(abs(codes[i]))))
-        if best >= 0 and best_d <= tol:
-            codes[i] = channel.codes[best]
-            original[i] = best
+    # the nearer of the original samples just before and at/after each time (the earlier one on a tie)
+    below, above = idx - 1, idx
+    d_below = np.where(below >= 0, np.abs(channel.seconds[np.clip(below, 0, n - 1)] - seconds) * tcps, np.inf)
+    d_above = np.where(above < n, np.abs(channel.seconds[np.clip(above, 0, n - 1)] - seconds) * tcps, np.inf)
+    take_above = d_above < d_below
+    best = np.where(take_above, above, below)
+    best_d = np.where(take_above, d_above, d_below)
+    tol = np.maximum(1e-9, 16 * np.spacing(np.abs(codes)))
+    hit = best_d <= tol
+    codes[hit] = channel.codes[best[hit]]
+    original[hit] = best[hit]
     if not np.all(np.diff(codes) > 0):
         raise ValueError(f"{channel.group}: key times map to non-increasing time codes")
     return codes, original
@@ -277,7 +279,10 @@ def _sample_source(attr: Usd.Attribute, codes: np.ndarray) -> tuple[Sdf.Layer, S
         local = sorted(layer.ListTimeSamplesForPath(spec.path))
         if not local:
             continue
-        mapped = np.array([offset * float(t) for t in local], dtype=np.float64)
+        if offset.IsIdentity():
+            mapped = np.asarray(local, dtype=np.float64)
+        else:
+            mapped = np.array([offset * float(t) for t in local], dtype=np.float64)
         if len(mapped) == len(codes) and np.allclose(mapped, codes, rtol=0, atol=1e-9 * max(1.0, np.abs(codes).max())):
             return layer, spec.path, offset
         return None
@@ -475,11 +480,11 @@ def apply_edits(layer: Sdf.Layer, edits: list[Edit]) -> None:
             dtype = _DTYPES.get(str(e.type_name))
             if vt_type is None or dtype is None:
                 raise InputError(layer.identifier, f"{e.spec_path}: cannot write values of type {e.type_name}")
-            for t in layer.ListTimeSamplesForPath(e.spec_path):
-                layer.EraseTimeSample(e.spec_path, t)
-            for code, arr in zip(e.codes, e.values, strict=True):
-                a = arr[:, 0] if arr.shape[1] == 1 else arr
-                layer.SetTimeSample(e.spec_path, code, vt_type.FromNumpy(np.ascontiguousarray(a, dtype=dtype)))
+            # all old samples at once (one EraseTimeSample per sample cost 13 us each in a usdc copy; same layer)
+            layer.GetAttributeAtPath(e.spec_path).ClearInfo("timeSamples")
+            stored = np.ascontiguousarray(e.values[:, :, 0] if e.values.shape[2] == 1 else e.values, dtype=dtype)
+            for code, arr in zip(e.codes, stored, strict=True):  # rows of a C-contiguous array: no copies
+                layer.SetTimeSample(e.spec_path, code, vt_type.FromNumpy(arr))
         for e in edits:
             _record_prior(layer.GetPrimAtPath(e.spec_path.GetPrimPath()), e.prior)
 
