@@ -17,7 +17,7 @@ from builders.usd import JOINTS, author_animation, author_skeleton, new_stage
 from pxr import Sdf, Usd, UsdSkel, Vt
 
 from kfusd.errors import InputError
-from kfusd.io import usd_write
+from kfusd.io import usd_read, usd_write
 from kfusd.io.usd import UsdDocument
 from kfusd.model import Kind
 
@@ -154,8 +154,11 @@ BAD = {
 }
 
 
+@pytest.mark.parametrize("block", [None, 40], ids=["one block", "blocks of 40 numbers"])
 @pytest.mark.parametrize("case", BAD)
-def test_first_bad_sample_is_named(shot: Path, tmp_path: Path, case: str) -> None:
+def test_first_bad_sample_is_named(shot: Path, tmp_path: Path, case: str, block: int | None, monkeypatch) -> None:
+    if block is not None:  # the checks run block by block over the samples (40 numbers: 2-3 samples a block)
+        monkeypatch.setattr(usd_read, "_CHECK_BLOCK", block)
     edits, name, index = BAD[case]
     bad = _corrupt(shot, tmp_path / "bad.usda", edits)
     stage = Usd.Stage.Open(str(bad))
