@@ -1,6 +1,7 @@
-"""The option schema (kfusd/options.py) and what users meet through it, run as users run kfusd: ``python -m kfusd``
-in a subprocess on real files. Each case here failed (wrong exit code, a usage block, a traceback, or a silently
-wrong result with exit 0) before the schema (issue 14 items 1, 5, 9; issue 16 item 7; issue 19 class 5)."""
+"""The option schema (kfusd/options.py) and what users meet through it, run as users run kfusd on real files: the
+command line's ``main`` in-process (``run``), a ``python -m kfusd`` subprocess where a hang must be stopped. Each
+case here failed (wrong exit code, a usage block, a traceback, or a silently wrong result with exit 0) before the
+schema (issue 14 items 1, 5, 9; issue 16 item 7; issue 19 class 5)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from builders.cli import kfusd_process
+from builders.cli import kfusd_in_process, kfusd_process
 from builders.pipeline import dense_gltf, dense_usd
 
 import kfusd
@@ -21,8 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
 
 
-def run(*args: str | Path, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    """``python -m kfusd ARGS`` in ``cwd`` (:func:`builders.cli.kfusd_process`)."""
+def run(*args: str | Path, cwd: Path, timeout: float | None = None) -> subprocess.CompletedProcess[str]:
+    """``kfusd ARGS`` in ``cwd``: in this process (:func:`builders.cli.kfusd_in_process`, the same code from
+    argument parsing to exit code, stdout/stderr captured at the file-descriptor level); with a ``timeout`` (the
+    must-not-block cases: a FIFO, /dev/zero) a real ``python -m kfusd`` process (:func:`builders.cli.kfusd_process`)
+    that the timeout can stop, so a regression fails the test instead of hanging the suite."""
+    if timeout is None:
+        return kfusd_in_process(*args, cwd=cwd)
     return kfusd_process(*args, cwd=cwd, timeout=timeout)
 
 

@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,7 +45,11 @@ def kfusd_in_process(*args: str | Path, cwd: Path) -> subprocess.CompletedProces
     Python prints and what native code (usd-core's diagnostics) or a forked ``--jobs`` worker writes to fd 1 or 2
     land in one stream each, in the order written (Python's streams write through), encoded as a UTF-8 child's
     (stderr with ``backslashreplace``) and decoded like ``subprocess.run(text=True)``. The working folder, the
-    file descriptors and the SIGTERM handler main installs are put back afterwards."""
+    file descriptors and the SIGTERM handler main installs are put back afterwards.
+
+    Warnings are shown as a fresh interpreter shows them, on stderr (not recorded by pytest's warning capture):
+    Python's default filters, each warning location shown once per call, so a warning the real process would
+    print breaks a test's one-line-stderr check here too."""
     from kfusd.cli import main
 
     argv = [str(a) for a in args]
@@ -62,7 +67,7 @@ def kfusd_in_process(*args: str | Path, cwd: Path) -> subprocess.CompletedProces
         )
         os.chdir(cwd)
         try:
-            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), _warnings_as_a_fresh_process():
                 try:
                     code = main(argv)
                 except SystemExit as e:
@@ -81,3 +86,30 @@ def kfusd_in_process(*args: str | Path, cwd: Path) -> subprocess.CompletedProces
             f.seek(0)
             texts.append(io.TextIOWrapper(io.BytesIO(f.read()), encoding="utf-8").read())
     return subprocess.CompletedProcess(["kfusd", *argv], code, texts[0], texts[1])
+
+
+_DEFAULT_FILTERS = (
+    ("default", DeprecationWarning, "__main__"),
+    ("ignore", DeprecationWarning, None),
+    ("ignore", PendingDeprecationWarning, None),
+    ("ignore", ImportWarning, None),
+    ("ignore", ResourceWarning, None),
+)
+"""CPython's default warning filters (no -W, no PYTHONWARNINGS): what a fresh ``python -m kfusd`` starts with."""
+
+
+@contextlib.contextmanager
+def _warnings_as_a_fresh_process():
+    """Inside: CPython's default filters, and warnings written to (the redirected) ``sys.stderr`` in the
+    interpreter's own format; pytest's filters and recorder are put back afterwards. Changing the filters resets
+    every module's once-per-location registry, so each call shows a warning as a new process would."""
+    with warnings.catch_warnings():
+        warnings.resetwarnings()
+        for action, category, module in reversed(_DEFAULT_FILTERS):
+            warnings.filterwarnings(action, category=category, module=module or "")
+        warnings.showwarning = _show_on_stderr
+        yield
+
+
+def _show_on_stderr(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
