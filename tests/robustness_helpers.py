@@ -218,11 +218,22 @@ def bvh_text(frames: int = 30, seed: int = 0) -> str:
     return head + f"Frames: {frames}\nFrame Time: 0.0333333\n" + "\n".join(lines) + "\n"
 
 
-def refused(folder: Path, name: str, *needles: str, args: tuple[str, ...] = (), **run: object) -> str:
+def refused(
+    folder: Path, name: str, *needles: str, args: tuple[str, ...] = (), in_process: bool = False, **run: object
+) -> str:
     """Run ``kfusd compress name`` in ``folder``; assert the one-line exit-2 refusal naming ``name`` and every
-    needle, and that no file in the folder was added, removed or changed. Returns the error line."""
+    needle, and that no file in the folder was added, removed or changed. Returns the error line.
+
+    ``in_process``: run :func:`kfusd.cli.main` in this process (:func:`builders.cli.kfusd_in_process`, the same
+    code and the same fd-level stderr) where no process setting (``run``: memory limit, env, timeout) is asked."""
     before = tree(folder)
-    proc = kfusd("compress", name, *args, cwd=folder, **run)
+    if in_process:
+        assert not run, f"in_process runs take no process settings: {run}"
+        from builders.cli import kfusd_in_process
+
+        proc = kfusd_in_process("compress", name, *args, cwd=folder)
+    else:
+        proc = kfusd("compress", name, *args, cwd=folder, **run)
     line = assert_one_line_error(proc, 2, name, *needles)
     assert tree(folder) == before, "the folder changed"
     return line

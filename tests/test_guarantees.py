@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from builders.pipeline import dense_gltf, dense_usd
 from robustness_helpers import ROOT, bvh_text, digest, kfusd, reducer_available, tree
 
@@ -492,7 +493,7 @@ def test_compressing_an_output_again_stays_within_the_bound_of_the_original(
     suffix = ".usda" if name.endswith(".bvh") else src.suffix
     passes = [tmp_path / f"{n}{suffix}" for n in ("once", "twice", "thrice")]
     for a, b in zip([src, *passes], passes, strict=False):
-        proc = kfusd("compress", a.name, "-o", b.name, "--max-error", max_error, cwd=tmp_path)
+        proc = kfusd_in_process("compress", a.name, "-o", b.name, "--max-error", max_error, cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr
     bound = parse_length(max_error)
     if name.endswith(".bvh"):  # compare in the output's model: the BVH converted once, unthinned

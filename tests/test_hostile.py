@@ -1,5 +1,6 @@
 """Hostile input, second round (issue 19): crafted files a pipeline might be handed. Each test runs the real
-command line in a subprocess (``robustness_helpers.kfusd``) on files built in ``tmp_path``.
+command line on files built in ``tmp_path``: in a subprocess (``robustness_helpers.kfusd``) where a hang, a memory
+limit or the environment is the point, else in-process (``builders.cli.kfusd_in_process``, the same code).
 
 Classes: units and rates (19.1), hangs on FIFOs and devices, quadratic time (19.3), memory out of proportion
 (19.4), reader-side internal errors (19.5), USD outside the input's folder (19.8)."""
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from robustness_helpers import (
     MEMORY_LIMIT_BYTES,
     Batch,
@@ -43,10 +45,10 @@ def test_meters_per_unit_not_positive_and_finite_is_refused_by_compress_and_conv
     """metersPerUnit -1 used to exit 0 with a 22 degree rotation thinned away ("max -0 mm, within tolerance"),
     and ``convert`` to glb mirrored the skeleton; 0, NaN and inf were internal errors (exit 3)."""
     _with_metadata(_usd_character(tmp_path / "char.usda", n_frames=24), "metersPerUnit", value)
-    refused(tmp_path, "char.usda", "metersPerUnit")
-    refused(tmp_path, "char.usda", "metersPerUnit", args=("--max-error", "50mm"))
+    refused(tmp_path, "char.usda", "metersPerUnit", in_process=True)
+    refused(tmp_path, "char.usda", "metersPerUnit", args=("--max-error", "50mm"), in_process=True)
     before = tree(tmp_path)
-    proc = kfusd("convert", "char.usda", "char.glb", cwd=tmp_path)
+    proc = kfusd_in_process("convert", "char.usda", "char.glb", cwd=tmp_path)
     assert_one_line_error(proc, 2, "char.usda", "metersPerUnit")
     assert tree(tmp_path) == before
 
@@ -56,13 +58,13 @@ def test_a_sublayer_with_a_zero_time_rate_is_refused_naming_the_layer(tmp_path: 
     _with_metadata(_usd_character(tmp_path / "anim.usda"), "timeCodesPerSecond", "0")
     shot = "#usda 1.0\n(\n    subLayers = [@./anim.usda@]\n    timeCodesPerSecond = 60\n)\n"
     (tmp_path / "shot.usda").write_text(shot)
-    refused(tmp_path, "shot.usda", "timeCodesPerSecond 0.0", "anim.usda")
+    refused(tmp_path, "shot.usda", "timeCodesPerSecond 0.0", "anim.usda", in_process=True)
 
 
 def test_ordinary_units_still_pass(tmp_path: Path) -> None:
     for value in ("1", "0.01", "1e-9", "1e9"):
         _with_metadata(_usd_character(tmp_path / "char.usda"), "metersPerUnit", value)
-        proc = kfusd("compress", "char.usda", "--dry-run", cwd=tmp_path)
+        proc = kfusd_in_process("compress", "char.usda", "--dry-run", cwd=tmp_path)
         assert proc.returncode == 0, (value, proc.stderr)
         assert "RuntimeWarning" not in proc.stderr, proc.stderr
 
