@@ -11,11 +11,11 @@ times large morph displacements); the mesh-aware default keeps them within it.
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_mesh import read_gltf_meshes
@@ -42,8 +42,10 @@ def _times(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _compress(src: Path, dest: Path, *extra: str) -> None:
-    cmd = [sys.executable, "-m", "kfusd", "compress", str(src), "-o", str(dest), "--max-error", "1mm", "-q", *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    """``kfusd compress SRC -o DEST --max-error 1mm -q EXTRA``, the user's command, run by the command line's
+    ``main`` in this process (:func:`builders.cli.kfusd_in_process`: the same code from argument parsing to
+    exit code, without a new interpreter's and kfusd's import time per file)."""
+    proc = kfusd_in_process("compress", src, "-o", dest, "--max-error", "1mm", "-q", *extra, cwd=dest.parent)
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
