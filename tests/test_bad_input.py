@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from robustness_helpers import (
     MEMORY_LIMIT_BYTES,
     Batch,
@@ -271,7 +272,7 @@ def test_non_unit_quaternions_compress_with_the_note_in_the_report(tmp_path: Pat
     start, end = view["byteOffset"], view["byteOffset"] + view["byteLength"]
     blob[start:end] = (np.frombuffer(bytes(blob[start:end]), "<f4") * np.float32(2.0)).tobytes()
     (tmp_path / "scaled.glb").write_bytes(glb_bytes(doc, blob))
-    proc = kfusd("compress", "scaled.glb", cwd=tmp_path)
+    proc = kfusd_in_process("compress", "scaled.glb", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "rotation keys not unit length" in proc.stderr and "normalized" in proc.stderr, proc.stderr
     report = json.loads((tmp_path / "scaled.kf.report.json").read_text())

@@ -426,7 +426,7 @@ def test_cli_output_is_byte_identical_across_runs_and_the_input_untouched(
 def test_in_place_changes_only_the_input_and_its_report(small_inputs: Path, tmp_path: Path, name: str) -> None:
     _copy_inputs(small_inputs, tmp_path)
     before = tree(tmp_path)
-    proc = kfusd("compress", name, "--in-place", cwd=tmp_path)
+    proc = kfusd_in_process("compress", name, "--in-place", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     after = tree(tmp_path)
     changed = {k for k in before if after.get(k) != before[k]}

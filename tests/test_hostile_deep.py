@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from robustness_helpers import kfusd
+from builders.cli import kfusd_in_process
 
 from kfusd.kinematics import rigid_world_frames, subtrees, world_transforms
 
@@ -192,7 +192,7 @@ def test_a_deep_chain_compresses_at_the_cli_within_its_bound(tmp_path, fmt: str)
     src = tmp_path / f"deep.{fmt}"
     (_deep_glb if fmt == "glb" else _deep_bvh)(src, 200, 4)
     out = tmp_path / ("deep.kf.glb" if fmt == "glb" else "deep.kf.usda")
-    proc = kfusd("compress", src.name, "-o", out.name, "--max-error", "2mm", "--json", cwd=tmp_path)
+    proc = kfusd_in_process("compress", src.name, "-o", out.name, "--max-error", "2mm", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert out.is_file()
     from kfusd.io import open_document

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from robustness_helpers import ROOT, _usd_character, glb_bytes, kfusd, small_gltf_doc
+from builders.cli import kfusd_in_process
+from robustness_helpers import ROOT, _usd_character, glb_bytes, small_gltf_doc
 
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_accessors import read_accessor_raw
@@ -53,7 +54,7 @@ def _keys_in(path: Path) -> dict[str, int]:
 def test_per_animation_keys_after_equal_the_keys_in_the_output_file(tmp_path: Path) -> None:
     """The report's and ``kfusd report``'s per-animation ``keys_after`` are the keys the written file holds."""
     _usd_character(tmp_path / "walk.usda", n_frames=60, joints=4)
-    proc = kfusd("compress", "walk.usda", "-o", "out.usda", "--report", "r.json", cwd=tmp_path)
+    proc = kfusd_in_process("compress", "walk.usda", "-o", "out.usda", "--report", "r.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "r.json").read_text())
     written = _keys_in(tmp_path / "out.usda")
@@ -63,7 +64,7 @@ def test_per_animation_keys_after_equal_the_keys_in_the_output_file(tmp_path: Pa
         assert by_name[name]["keys_after"] == keys, (name, by_name[name]["keys_after"], keys)
         assert by_name[name]["keys_before"] == _keys_in(tmp_path / "walk.usda")[name]
     assert report["keys_after"] == sum(written.values())
-    text = kfusd("report", "r.json", cwd=tmp_path)
+    text = kfusd_in_process("report", "r.json", cwd=tmp_path)
     assert text.returncode == 0, text.stderr
     for name, keys in written.items():
         block = text.stdout.split(f"animation {name}", 1)[1]
