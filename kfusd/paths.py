@@ -20,6 +20,7 @@ import json
 import os
 import stat
 import struct
+import time
 import urllib.parse
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -231,23 +232,36 @@ def default_report_for(input_path: Path, output: Path | None) -> Path:
 CLAIM_SUFFIX = ".kfusd-claim"
 """Hidden marker ``.<name>.<run>.kfusd-claim`` beside a file a run writes that the plan could not know up front."""
 
+CLAIM_WAIT_S = 5.0
+"""Seconds a claim waits for a marker another ``--jobs`` worker created but has not yet written its owner into
+(created and written are two steps: read in between, it is empty)."""
+
 
 def claim(path: Path, run: str, owner: Path) -> None:
     """Claim ``path`` (about to be written for the input ``owner``) for the run ``run``, across processes: an
     exclusive marker file beside it. UsageError naming both inputs when another input of the same run claimed
     it first (two USD shots whose references lead to one layer would both write its thinned copy)."""
     marker = path.with_name(f".{path.name}.{run}{CLAIM_SUFFIX}")
-    try:
-        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
-    except FileExistsError:
-        other = marker.read_text(encoding="utf-8", errors="replace")
-        if other == str(owner):
-            return
-        raise UsageError(
-            path,
-            f"is written for {other} in this run, and would be replaced by another version for {owner}; "
-            "compress them in separate runs or into separate folders",
-        ) from None
+    deadline = time.monotonic() + CLAIM_WAIT_S
+    while True:
+        try:
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+            break
+        except FileExistsError:
+            try:
+                other = marker.read_text(encoding="utf-8", errors="replace")
+            except FileNotFoundError:
+                continue  # released in between: claim it again
+            if not other and time.monotonic() < deadline:
+                time.sleep(0.005)  # created by another worker that has not written its owner yet
+                continue
+            if other == str(owner):
+                return
+            raise UsageError(
+                path,
+                f"is written for {other or 'another input'} in this run, and would be replaced by another version "
+                f"for {owner}; compress them in separate runs or into separate folders",
+            ) from None
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(str(owner))
 

@@ -93,3 +93,27 @@ def test_outputs_differing_in_extension_keep_their_own_reports(run_cli, chain, t
     first.unlink()
     assert run_cli("compress", chain, "-o", second, "-q", "--no-config")[0] == 0
     assert _output_of(tmp_path / "a.report.json") == "a.gltf"
+
+
+def test_a_claim_read_before_its_creator_wrote_the_owner_still_names_that_owner(tmp_path):
+    """Two ``--jobs`` workers claiming one layer copy: the marker is created, then its owner written, so the
+    second worker can read it empty in between (seen as 'is written for  in this run' under pytest-xdist). The
+    claim waits for the owner and names it; an owner's own marker is no conflict."""
+    import threading
+
+    from kfusd.errors import UsageError
+    from kfusd.paths import CLAIM_SUFFIX, claim
+
+    layer = tmp_path / "anim.kf.usda"
+    marker = tmp_path / f".anim.kf.usda.run1{CLAIM_SUFFIX}"
+    marker.touch()  # created by the first worker, owner not yet written
+    writer = threading.Timer(0.2, marker.write_text, args=(str(tmp_path / "shotB.usda"),))
+    writer.start()
+    try:
+        with pytest.raises(UsageError) as refusal:
+            claim(layer, "run1", tmp_path / "shotA.usda")
+    finally:
+        writer.join()
+    assert "is written for " + str(tmp_path / "shotB.usda") in str(refusal.value), refusal.value
+    assert "for " + str(tmp_path / "shotA.usda") in str(refusal.value)
+    claim(layer, "run1", tmp_path / "shotB.usda")  # the owner itself: no conflict
