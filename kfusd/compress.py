@@ -182,10 +182,15 @@ def _plan_storage(
 
     import numpy as np
 
+    from kfusd.io.gltf_write import node_rest
+
     out = []
     converted = converted_gltf(results[0].reduced, dest) if cross_format and results else None
+    planned = converted if converted is not None else doc
+    container = getattr(planned, "_container", None)
+    rest = node_rest(container.doc, planned.joint_nodes) if container is not None else None  # type: ignore
     for r, (points, _, _) in zip(results, bounds, strict=True):
-        storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m)  # type: ignore
+        storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)  # type: ignore
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))

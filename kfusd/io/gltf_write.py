@@ -2,10 +2,11 @@
 
 What changes and what does not:
 
-- Each given track replaces its channel's sampler data (new input and output accessors). Input accessors are
-  shared between samplers whose float32 key times are byte-identical. Keys whose time and value the caller left
-  exactly as read keep their original stored bytes; a track left entirely as read keeps its original sampler and
-  accessors (sparse or shared as they were).
+- Each given track replaces its channel's sampler data (new input and output accessors). Keys whose time and
+  value the caller left exactly as read keep their original stored bytes; a track left entirely as read keeps its
+  original sampler. Byte-identical data is stored once: every sampler input (and output) points at the
+  lowest-numbered accessor holding the same stored data in the same format (``componentType``, ``normalized``,
+  ``type``, count; meshopt filter), the samplers left as read included, whose own copies are then dropped.
 - All binary data ends up in one buffer (GLB BIN chunk, or ``<stem>.bin``); bufferViews are 4-byte aligned.
   Accessors and bufferViews that only the replaced samplers used are dropped; every accessor, bufferView and
   buffer index in the JSON is re-pointed. BufferViews used only by animation samplers are dissolved and their
@@ -21,9 +22,10 @@ What changes and what does not:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +54,7 @@ from kfusd.io.gltf_accessors import (
     read_accessor_raw,
 )
 from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
-from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
+from kfusd.model import Clip, Interpolation, Kind, Storage, Track, checked_prior
 from kfusd.points import PointSet
 
 KNOWN_EXTENSIONS = {
@@ -245,6 +247,12 @@ class WebStorage:
     """Weight error quantization may add; None: 0.001 less the clip's recorded weights error."""
     virtual_distance_m: float = 0.1
     """Distance of the virtual points (metres) the budget is measured on, as in the core's metric."""
+    rest: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] | None = None
+    """Per joint index of the clip's skeleton, the (translation, rotation xyzw, scale) three.js holds for the node
+    when no channel animates it: the node's JSON values as written, unnormalized (:func:`node_rest`; None for a
+    node with a ``matrix``). Given, a translation, rotation or scale track that three.js plays within its share of
+    the budget as that constant is planned **at rest** (:attr:`WebPlan.at_rest`) and its channel is not written:
+    the measured deviation includes it. None: every channel is written."""
 
     @property
     def active(self) -> bool:
@@ -275,12 +283,19 @@ class WebPlan:
     time_bits: int = 0
     """EXPONENTIAL mantissa bits of the key times (``--meshopt``; 0: times stored exactly)."""
     notes: list[str] = field(default_factory=list)
+    at_rest: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per track id planned at rest (see :attr:`WebStorage.rest`), the node's value three.js holds instead (the
+    deviation was measured with it): the writer writes no channel for these tracks."""
 
     def storage(self) -> dict[str, str]:
         """Per planned track id, its storage as the report names it (``int16_norm``, ``float32+exponential14``,
-        ``float32+mantissa12`` for zeroed mantissa bits)."""
+        ``float32+mantissa12`` for zeroed mantissa bits, ``rest`` for a channel not written because three.js
+        plays the node's own value within the budget)."""
         out = {}
         for i, q in self.tracks.items():
+            if i in self.at_rest:
+                out[i] = "rest"
+                continue
             name = q.storage.value  # type: ignore[attr-defined]
             if q.filter != "NONE":  # type: ignore[attr-defined]
                 name += f"+{q.filter.lower()}{q.bits}"  # type: ignore[attr-defined]
@@ -295,13 +310,23 @@ def _web_plan(
     sources: dict[tuple[str, str], ChannelSource],
     web: WebStorage,
     notes: list[str],
-) -> tuple[dict[str, object], Clip]:
-    """:func:`plan_web` measured at the input's key times of the clip's channels (and the clip's own)."""
+    doc: dict,
+) -> tuple[dict[str, object], Clip, dict[str, np.ndarray]]:
+    """:func:`plan_web` measured at the input's key times of the clip's channels (and the clip's own); the rest
+    values of the nodes from ``doc`` (the document the sources were read from) where ``web`` gives none."""
     tracks = [t for t in clip.tracks if (clip.name, t.id) in sources]
     times = [sources[(clip.name, t.id)].times for t in tracks] + [t.times for t in tracks]
+    if web.rest is None:
+        rest = {}
+        for t in tracks:
+            source = sources[(clip.name, t.id)]
+            node = (doc["animations"][source.animation]["channels"][source.channel].get("target") or {}).get("node")
+            if isinstance(node, int) and t.joint >= 0:
+                rest[t.joint] = node_rest(doc, [node])[0]
+        web = dataclasses.replace(web, rest=rest)
     plan = plan_web(clip, web, np.unique(np.concatenate(times)) if times else np.zeros(0), only=tracks)
     notes.extend(plan.notes)
-    return plan.tracks, plan.clip
+    return plan.tracks, plan.clip, plan.at_rest
 
 
 def plan_web(
@@ -344,18 +369,23 @@ def plan_web(
     chain = max(1, gq.longest_chain(clip))
     meter = gq.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
+    rest_of = _rest_values(clip, tracks, web.rest)
     found = None
     for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
-        played = {i: q.played[:, 0] for i, q in plan.items()}
-        dev = meter.deviation(played)
-        if dev.position_m <= budget and dev.weights <= wbudget:
-            found = plan, dev
+        at_rest = _at_rest(clip, tracks, quantizers, rest_of, tolerance, factor)
+        for rest in ([at_rest] if at_rest else []) + [{}]:
+            trial = {**plan, **rest}
+            dev = meter.deviation({i: q.played[:, 0] for i, q in trial.items()})
+            if dev.position_m <= budget and dev.weights <= wbudget:
+                found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
+                break
+        if found is not None:
             break
     if found is None:
         notes.append(f"{clip.name}: quantization did not stay within {budget * 1e3:.4g} mm; keys stored as float")
         return WebPlan(clip, budget_m=budget, notes=notes)
-    plan, dev = found
+    plan, dev, at_rest_values = found
     time_bits = 0
     if web.meshopt:
         time_bits, dev = _time_bits(tracks, plan, budget, wbudget, dev, meter)
@@ -363,7 +393,7 @@ def plan_web(
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
                 plan[t.id].time_rows, plan[t.id].times = rows, decoded  # type: ignore[attr-defined]
-    result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes)
+    result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes, at_rest_values)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
         kinds[name] = kinds.get(name, 0) + 1
@@ -379,6 +409,80 @@ def plan_web(
             new_prior["weights_error"] = float(new_prior["weights_error"]) + dev.weights
         result.clip = dataclasses.replace(clip, prior=new_prior)
     return result
+
+
+def node_rest(doc: dict, joint_nodes: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+    """Per joint index (``joint_nodes[j]`` is its node), the (translation, rotation xyzw, scale) three.js holds
+    for the node when no channel animates it: the JSON values as written (rotation not normalized), the glTF
+    defaults where absent; None for a node with a ``matrix`` or values kfusd cannot read (see
+    :attr:`WebStorage.rest`)."""
+    nodes = doc.get("nodes") or []
+    defaults = (("translation", 3, (0.0, 0.0, 0.0)), ("rotation", 4, (0.0, 0.0, 0.0, 1.0)), ("scale", 3, (1.0,) * 3))
+    out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
+    for j, n in enumerate(joint_nodes):
+        node = nodes[n] if 0 <= n < len(nodes) and isinstance(nodes[n], dict) else None
+        if node is None or "matrix" in node:
+            out[j] = None
+            continue
+        values = []
+        for key, size, default in defaults:
+            v = node.get(key, default)
+            ok = isinstance(v, (list, tuple)) and len(v) == size
+            ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            values.append(np.asarray(v, dtype=np.float64) if ok else None)
+        out[j] = None if any(v is None or not np.all(np.isfinite(v)) for v in values) else tuple(values)  # type: ignore
+    return out
+
+
+_REST_SLOT = {Kind.TRANSLATION: 0, Kind.ROTATION: 1, Kind.SCALE: 2}
+
+
+def _rest_values(clip: Clip, tracks: list[Track], rest: Mapping | None) -> dict[str, np.ndarray]:
+    """Per track id of ``tracks`` (translation, rotation, scale of a joint whose rest is known), the value
+    three.js holds for the node without the channel."""
+    if not rest:
+        return {}
+    out = {}
+    for t in tracks:
+        node = rest.get(t.joint) if t.joint >= 0 and t.kind in _REST_SLOT else None
+        if node is not None and t.interpolation != Interpolation.CUBICSPLINE:
+            out[t.id] = node[_REST_SLOT[t.kind]]
+    return out
+
+
+def _at_rest(
+    clip: Clip,
+    tracks: list[Track],
+    quantizers: dict[str, object],
+    rest_of: dict[str, np.ndarray],
+    tolerance: dict[str, float],
+    factor: float,
+) -> dict[str, object]:
+    """Per track id that three.js plays within its tolerance (``tolerance[id] * factor``, channel units) as the
+    node's rest value: a :class:`kfusd.io.gltf_quantize.Quantized` playing that value at its key times. Only
+    where the channels left keep the clip's time range (three.js's clip duration, kfusd's sample times) and at
+    least one channel of the clip is written."""
+    from kfusd.io import gltf_quantize as gq
+
+    found: dict[str, object] = {}
+    for t in tracks:
+        value = rest_of.get(t.id)
+        if value is None:
+            continue
+        rows = np.broadcast_to(value, t.values.shape).astype(np.float64)
+        deviation = quantizers[t.id].deviation(rows)  # type: ignore[attr-defined]
+        if deviation <= tolerance[t.id] * factor:
+            found[t.id] = gq.Quantized(Storage.FLOAT32, rows[:, None].astype(np.float32), rows[:, None], deviation)
+    if not found:
+        return {}
+    kept = [t for t in clip.tracks if t.id not in found]
+    if not kept:
+        del found[clip.tracks[0].id]
+        kept = [clip.tracks[0]]
+    span = (min(float(t.times[0]) for t in clip.tracks), max(float(t.times[-1]) for t in clip.tracks))
+    if (min(float(t.times[0]) for t in kept), max(float(t.times[-1]) for t in kept)) != span:
+        return {}
+    return found
 
 
 def _time_bits(
@@ -478,6 +582,11 @@ def patch_document(
     filtered: dict[int, tuple[np.ndarray, str]] = {}
     """New output accessors stored through a meshopt filter: their filter rows and the filter's name."""
 
+    output_accessors: dict[tuple, int] = {}
+    """New output accessors by their content (:func:`_content_key`), reused when equal."""
+    content: dict[int, tuple] = {}
+    """Content key of each new accessor (for :func:`_share_identical`)."""
+
     def add_accessor(acc: dict, data: bytes | list[tuple[dict, bytes]]) -> int:
         accessors.append(acc)
         new_data[len(accessors) - 1] = data
@@ -486,6 +595,8 @@ def patch_document(
     def sampler_accessors(enc: _Encoded) -> tuple[int, int]:
         tbytes = enc.times.tobytes()
         if tbytes not in input_accessors:
+            time_filter = ("EXPONENTIAL", enc.time_rows.tobytes()) if enc.time_rows is not None else ("NONE", b"")
+            content[len(accessors)] = _content_key(FLOAT, False, "SCALAR", len(enc.times), tbytes, *time_filter)
             if enc.time_rows is not None:
                 filtered[len(accessors)] = (enc.time_rows, "EXPONENTIAL")
             input_accessors[tbytes] = add_accessor(
@@ -505,18 +616,26 @@ def patch_document(
         per_element = TYPE_COMPONENTS[enc.type]
         elements = enc.raw.shape[0] * enc.raw.shape[1] * (enc.raw.shape[2] // per_element)
         out.update(count=elements, type=enc.type)
+        rows = ("NONE", b"") if enc.filter_rows is None else (enc.filter, enc.filter_rows.tobytes())
+        key = _content_key(enc.component_type, enc.normalized, enc.type, elements, enc.raw.tobytes(), *rows)
+        if key in output_accessors:  # byte-identical output data is stored once
+            return input_accessors[tbytes], output_accessors[key]
         sparse = sparse_parts(enc.raw, per_element) if enc.sparse and enc.filter_rows is None else None
         if sparse is None:
             index = add_accessor(out, enc.raw.tobytes())
             if enc.filter_rows is not None:
                 filtered[index] = (enc.filter_rows, enc.filter)
-            return input_accessors[tbytes], index
-        del out["bufferView"]
-        spec, indices, values = sparse
-        if not spec:
-            return input_accessors[tbytes], add_accessor(out, [])
-        out["sparse"] = spec
-        return input_accessors[tbytes], add_accessor(out, [(spec["indices"], indices), (spec["values"], values)])
+        else:
+            del out["bufferView"]
+            spec, indices, values = sparse
+            if not spec:
+                index = add_accessor(out, [])
+            else:
+                out["sparse"] = spec
+                index = add_accessor(out, [(spec["indices"], indices), (spec["values"], values)])
+        content[index] = key
+        output_accessors[key] = index
+        return input_accessors[tbytes], index
 
     # 1. new sampler data per channel; a sampler shared by channels that now differ is split
     names = clip_names(doc)
@@ -526,22 +645,31 @@ def patch_document(
         a = names.index(clip.name)
         encoded: dict[int, _Encoded] = {}
         plan: dict[str, object] = {}
+        at_rest: dict[str, np.ndarray] = {}
         if web is not None and plans and clip.name in plans:
-            plan, clip = plans[clip.name].tracks, plans[clip.name].clip
+            plan, clip, at_rest = plans[clip.name].tracks, plans[clip.name].clip, plans[clip.name].at_rest
         elif web is not None:
-            plan, clip = _web_plan(clip, sources, web, notes)
+            plan, clip, at_rest = _web_plan(clip, sources, web, notes, doc_in)
+        dropped: set[int] = set()
         for track in clip.tracks:
             source = sources.get((clip.name, track.id))
             if source is None or source.animation != a:
                 raise ValueError(f"clip {clip.name!r}: track {track.id!r} was not read from this animation")
+            if track.id in at_rest:
+                _check_rest(doc_in, source, at_rest[track.id], f"{clip.name} track {track.id}")
+                dropped.add(source.channel)
+                continue
             enc = encode_track(track, source, f"{clip.name} track {track.id}")
             if track.id in plan:
                 enc = _apply_plan(enc, plan[track.id])
             if not enc.same_as(source) or (web is not None and web.meshopt):
                 encoded[source.channel] = enc
-        if encoded:
+        if encoded or dropped:
             _assign_samplers(doc, doc_in, a, encoded, sampler_accessors)
+            _drop_channels(doc["animations"][a], dropped)
             _record_prior(doc["animations"][a], clip, notes)
+    if clips:  # samplers left as read (and new ones) share byte-identical accessors
+        _share_identical(doc, doc_in, buffers, n_original, content)
 
     # 2. which accessors and bufferViews survive
     unknown = sorted(n for n in extension_names(doc_in) if not _known(n))
@@ -555,7 +683,9 @@ def patch_document(
     used_out = {o[k] for o, k in accessor_refs(doc)}
     anim_in = {o[k] for o, k in accessor_refs(doc_in, others=False)}
     other_in = {o[k] for o, k in accessor_refs(doc_in, animations=False)}
-    keep_acc = [i for i in range(len(accessors)) if conservative or i in used_out or i not in used_in]
+    keep_acc = [
+        i for i in range(len(accessors)) if i in used_out or (i < n_original and (conservative or i not in used_in))
+    ]
     # bufferViews only animation accessors use are dissolved: their surviving accessors move
     users: dict[int, set[int]] = {}
     for i in range(n_original):
@@ -735,6 +865,32 @@ def _assign_samplers(
             channel["sampler"] = extra[(s, content)]
 
 
+def _check_rest(doc: dict, source: ChannelSource, value: np.ndarray, where: str) -> None:
+    """ValueError unless the node the channel of ``source`` animates holds ``value`` (its rest as the plan
+    measured it) for the channel's path in ``doc``: a plan made for another document."""
+    target = doc["animations"][source.animation]["channels"][source.channel].get("target") or {}
+    node = target.get("node")
+    rest = node_rest(doc, [node])[0] if isinstance(node, int) else None
+    slot = _REST_SLOT.get(source.kind)
+    if rest is None or slot is None or not np.array_equal(rest[slot], value):
+        raise ValueError(f"{where}: planned at the node's rest value, which this document does not hold")
+
+
+def _drop_channels(anim: dict, dropped: set[int]) -> None:
+    """Remove the channels numbered ``dropped`` from ``anim`` (planned at rest: three.js plays the node's own
+    value) and the samplers no channel uses any more, renumbering the channels' sampler indices."""
+    if not dropped:
+        return
+    channels = [c for k, c in enumerate(anim.get("channels") or []) if k not in dropped]
+    samplers = anim.get("samplers") or []
+    used = sorted({c["sampler"] for c in channels})
+    renumber = {old: new for new, old in enumerate(used)}
+    for c in channels:
+        c["sampler"] = renumber[c["sampler"]]
+    anim["channels"] = channels
+    anim["samplers"] = [samplers[i] for i in used]
+
+
 def _record_prior(anim: dict, clip: Clip, notes: list[str]) -> None:
     """Provenance of a clip whose keys changed: ``extras.kfusd`` becomes ``clip.prior`` (merged into the
     animation's other extras, which stay as they were); a None prior removes a ``kfusd`` entry read from the file,
@@ -774,6 +930,53 @@ def _original_inputs(doc: dict, buffers: list[bytes | None]) -> dict[bytes, int]
             continue
         out.setdefault(times.tobytes(), obj[key])
     return out
+
+
+def _content_key(ctype: int, normalized: bool, atype: str, count: int, raw: bytes, filt: str, rows: bytes) -> tuple:
+    """What an animation accessor holds, as a client decodes it, and how it is stored (a meshopt filter and its
+    rows, or NONE): accessors with equal keys are interchangeable byte for byte."""
+    return (ctype, bool(normalized), atype, count, raw, filt, rows)
+
+
+def _share_identical(doc: dict, doc_in: dict, buffers: list[bytes | None], n_original: int, content: dict) -> None:
+    """Point every sampler input (and output) at the lowest-numbered accessor holding byte-identical data of the
+    same format: samplers left as read keep their own copy otherwise (CesiumMan's 19 samplers each had their own
+    accessor of the same 48 times). Inputs and outputs are shared among themselves only. Original accessors are
+    compared as stored (sparse substitution applied) and count as unfiltered; accessors kfusd cannot decode
+    (e.g. meshopt-compressed input data) are left as they are. Accessors no sampler uses any more are dropped
+    by the writer like any other replaced animation accessor."""
+    accessors = doc.get("accessors") or []
+    keys: dict[int, tuple | None] = {}
+
+    def key_of(i: int) -> tuple | None:
+        if i not in keys:
+            if i >= n_original:
+                keys[i] = content.get(i)
+            else:
+                acc = accessors[i]
+                try:
+                    raw = read_accessor_raw(doc_in, buffers, i)
+                except (AccessorError, KeyError, TypeError, ValueError):
+                    keys[i] = None
+                else:
+                    ctype, atype = acc.get("componentType"), acc.get("type")
+                    normalized = acc.get("normalized", False) is True
+                    keys[i] = _content_key(ctype, normalized, atype, acc.get("count"), raw.tobytes(), "NONE", b"")
+        return keys[i]
+
+    for role in ("input", "output"):
+        refs = [(s, role) for anim in doc.get("animations") or [] for s in anim.get("samplers") or []]
+        first: dict[tuple, int] = {}
+        for sampler, _ in refs:
+            i = sampler.get(role)
+            k = key_of(i) if isinstance(i, int) else None
+            if k is not None and (k not in first or i < first[k]):
+                first[k] = i
+        for sampler, _ in refs:
+            i = sampler.get(role)
+            k = key_of(i) if isinstance(i, int) else None
+            if k is not None:
+                sampler[role] = first[k]
 
 
 def _fill_sampler(sampler: dict, enc: _Encoded, sampler_accessors: Callable[[_Encoded], tuple[int, int]]) -> None:
