@@ -31,7 +31,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     uniform_rate,
     with_storage,
 )
-from kfusd.reduce.objective import KEY_COUNT, Objective, objective_for
+from kfusd.reduce.objective import KEY_COUNT, KeysThenSharedTimes, Objective, objective_for
 
 METHODS = ("bounded", "paper")
 
@@ -149,13 +149,17 @@ def web_storage(options: CompressOptions, dest: Path | None) -> object | None:
 
 
 def _objective(web: object | None) -> Objective:
-    """What the reduction minimizes for an output written with ``web`` storage (:func:`web_storage`): with
-    ``--meshopt``, the glTF output's bytes (rotations priced as normalized SHORT, 2 bytes a component), so that
-    samplers share time sets where that is smaller (:mod:`kfusd.reduce.timesets`); otherwise the key count.
-    Measured on samples/cmu_131_01_short.glb: with --meshopt, animation 16.5 -> 15.6 kB and gzip -9 19.1 -> 18.8 kB;
-    quantized without meshopt, animation 32.1 -> 30.7 kB but gzip 28.5 -> 29.0 kB (the extra keys gzip worse than
-    the irregular times they save), so there the key count stays; USD shares every key time of an attribute."""
-    return objective_for("glb", {Kind.ROTATION: 2}) if getattr(web, "meshopt", False) else KEY_COUNT
+    """What the reduction minimizes for an output written with ``web`` storage (:func:`web_storage`): the glTF
+    output's bytes (rotations priced as normalized SHORT, 2 bytes a component), so that samplers share time sets
+    where that is smaller (:mod:`kfusd.reduce.timesets`); without ``--meshopt`` (the quantized default) the key
+    count, then shared time sets only where the data also deflates no larger
+    (:class:`kfusd.reduce.objective.KeysThenSharedTimes`: the extra keys' values can gzip worse than the irregular
+    times they save; samples/cmu_131_01_short.glb: gzip 28.5 -> 29.0 kB unguarded). No web storage
+    (``--no-quantize``, USD): the key count (USD shares every key time of an attribute anyway)."""
+    if web is None:
+        return KEY_COUNT
+    priced = objective_for("glb", {Kind.ROTATION: 2})
+    return priced if getattr(web, "meshopt", False) else KeysThenSharedTimes(priced)  # type: ignore[arg-type]
 
 
 def converted_gltf(clip: Clip, dest: Path) -> Document:

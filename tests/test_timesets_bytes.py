@@ -19,7 +19,7 @@ from kfusd.metric import measure
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track
 from kfusd.reduce import reduce_bounded
 from kfusd.reduce.bounded import BoundedResult
-from kfusd.reduce.objective import KEY_COUNT, gltf_bytes, objective_for, usd_bytes
+from kfusd.reduce.objective import KEY_COUNT, KeysThenSharedTimes, gltf_bytes, objective_for, usd_bytes
 from kfusd.reduce.timesets import cluster_groups
 
 MAX_ERROR_M = 0.002
@@ -146,15 +146,16 @@ def test_the_cli_shares_time_sets_with_meshopt_and_keeps_the_key_count_without(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """``kfusd compress --meshopt`` reduces under glTF's bytes objective (fewer distinct time accessors and fewer
-    animation bytes than the same run under the key count, the default's objective), within the bound it
-    reports; the default quantized output is unchanged by the objective (key count)."""
+    animation bytes than the same run under the key count), within the bound it reports; the default quantized
+    output searches by the key count and shares time sets only behind the deflate guard (KeysThenSharedTimes,
+    tests/test_bytes_timesets.py)."""
     pytest.importorskip("meshopt")
     from builders.cli import kfusd_in_process
 
     from kfusd.compress import _objective
     from kfusd.io.gltf_write import WebStorage
 
-    assert _objective(WebStorage(quantize=True, meshopt=False)) is KEY_COUNT
+    assert isinstance(_objective(WebStorage(quantize=True, meshopt=False)), KeysThenSharedTimes)
     assert _objective(None) is KEY_COUNT
     sample = Path(__file__).resolve().parents[1] / "samples" / "cmu_131_01_short.glb"
     out = tmp_path / "m.glb"

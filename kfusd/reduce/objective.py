@@ -7,6 +7,8 @@ of one group (:mod:`kfusd.reduce.path`) is cheapest under every objective here, 
 kept key costs the same.
 
 - :data:`KEY_COUNT`: the number of keys of all tracks (what kfusd has minimized since issue 5).
+- :class:`KeysThenSharedTimes`: the key count, then shared time sets only where bytes fall and the data
+  deflates no larger (the quantized default glTF output).
 - :class:`StoredBytes`: bytes of the animation data a writer stores: per kept key, a time (``time_bytes``) per
   distinct set of key times, where the format shares one time accessor between samplers with identical times
   (``share_times``; glTF writers may, a USD array is one attribute anyway), and each member's components at
@@ -24,6 +26,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
 
 from kfusd.model import Clip, Interpolation, Kind, Track
 from kfusd.storage import component_dtype
@@ -105,6 +109,55 @@ class StoredBytes:
     def time_sets(self, clip: Clip) -> int:
         """Distinct sets of key times among the groups of ``clip`` (the time accessors a glTF writer stores)."""
         return len({tracks[0].times.tobytes() for tracks in clip.groups().values()})
+
+    def deflated(self, clip: Clip) -> int:
+        """Bytes of the clip's stored data after zlib level 9 (gzip -9 less its header): per group its float32
+        key times (once per distinct set where ``share_times``), then each member's values; values of a kind
+        priced at 2 bytes a component (``component_bytes``) as normalized SHORT (rotations normalized first),
+        1 byte as normalized BYTE, others as float32. An estimate of what the animation data adds to a gzipped
+        file (the writer's own storage choices may store fewer bits)."""
+        import zlib
+
+        parts: list[bytes] = []
+        seen: set[bytes] = set()
+        for tracks in clip.groups().values():
+            times = tracks[0].times.astype(np.float32).tobytes()
+            if not self.share_times or times not in seen:
+                parts.append(times)
+                seen.add(times)
+            for t in tracks:
+                parts.append(_stored_values(t, self.component_bytes.get(t.kind)))
+        return len(zlib.compress(b"".join(parts), 9))
+
+
+def _stored_values(track: Track, size: int | None) -> bytes:
+    """The values (and tangents) of ``track`` as :meth:`StoredBytes.deflated` assumes them stored."""
+    stack = [track.values] if track.in_tangents is None else [track.in_tangents, track.values, track.out_tangents]
+    values = np.stack(stack, axis=1).astype(np.float64)  # type: ignore[arg-type]
+    if size in (1, 2):
+        if track.kind == Kind.ROTATION:
+            values = values / np.maximum(np.linalg.norm(values, axis=-1, keepdims=True), 1e-12)
+        top = 32767 if size == 2 else 127
+        return np.round(np.clip(values, -1.0, 1.0) * top).astype(np.int16 if size == 2 else np.int8).tobytes()
+    return values.astype(np.float32).tobytes()
+
+
+@dataclass(frozen=True)
+class KeysThenSharedTimes:
+    """The key count in the search (every result before the shared-time-sets pass is the key count's), then the
+    pass of :mod:`kfusd.reduce.timesets` priced by ``bytes``, keeping a clustered result only where its priced
+    bytes fall and its data deflates no larger (:meth:`StoredBytes.deflated`, with rotations as ``bytes``
+    prices them and with every track at its own storage): the quantized default glTF output, where the values
+    of the keys shared times add gzip worse than the irregular times they replace on some clips."""
+
+    bytes: StoredBytes
+    name: str = "keys+time sets"
+
+    def of_clip(self, clip: Clip) -> float:
+        return KEY_COUNT.of_clip(clip)
+
+    def of_group(self, group: Group, keys: int) -> float:
+        return KEY_COUNT.of_group(group, keys)
 
 
 def gltf_bytes(component_bytes: Mapping[Kind, int] | None = None) -> StoredBytes:

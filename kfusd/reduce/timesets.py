@@ -19,7 +19,9 @@ per key on top of its values. This pass, run by the bounded method after its sea
    :data:`MAX_ROUNDS` rounds, each clustering the clusters of the last kept result again.
 
 USD arrays already share every key time over the attribute (``share_times`` False: the pass does nothing), and
-the key-count objective never runs it.
+the key-count objective never runs it. Under :class:`kfusd.reduce.objective.KeysThenSharedTimes` (the quantized
+default glTF output) the search before the pass is the key count's, and a round is kept only where its data also
+deflates no larger (:meth:`kfusd.reduce.objective.StoredBytes.deflated`, two estimates).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from kfusd.model import Clip
 from kfusd.reduce.build import Builder
 from kfusd.reduce.edges import Tolerance
 from kfusd.reduce.groups import prepare_groups
-from kfusd.reduce.objective import Objective, StoredBytes
+from kfusd.reduce.objective import KeysThenSharedTimes, Objective, StoredBytes
 from kfusd.reduce.planner import Planner
 from kfusd.reduce.search import _refine, _search
 from kfusd.reduce.verify import Verifier
@@ -116,6 +118,14 @@ def cluster_groups(original: Clip, reduced: Clip, objective: StoredBytes) -> tup
     return {name: members[root][0] for root in np.flatnonzero(alive) for name in members[root]}, merges
 
 
+def _deflates_no_larger(objective: StoredBytes, trial: Clip, best: Clip) -> bool:
+    """Whether ``trial``'s data deflates no larger than ``best``'s, estimated both with the objective's component
+    sizes (normalized SHORT rotations) and with every track at its own storage (the writer keeps float where
+    integers break the bound, e.g. on very large models)."""
+    own = dataclasses.replace(objective, component_bytes={})
+    return all(o.deflated(trial) <= o.deflated(best) for o in (objective, own))
+
+
 def share_time_sets(
     clip: Clip,
     reduced: Clip,
@@ -136,6 +146,9 @@ def share_time_sets(
     ``tolerances``, ``verify``, ``planner``, ``multipliers``, ``max_span``, ``refine``, ``refit``: the bounded
     method's own (:func:`kfusd.reduce.bounded.reduce_bounded`), so a clustered reduction is searched and
     verified exactly as the first one."""
+    guard = isinstance(objective, KeysThenSharedTimes)
+    if guard:
+        objective = objective.bytes  # type: ignore[union-attr]
     if not isinstance(objective, StoredBytes):
         return reduced, None
     before = {
@@ -166,6 +179,9 @@ def share_time_sets(
             trial, _ = _refine(merged, groups, plan, verify, build, attempts, level, trial, objective)
         info["verifications"] += len(attempts) + 1
         if not verify(trial).passed or not objective.of_clip(trial) < objective.of_clip(best):
+            break
+        if guard and not _deflates_no_larger(objective, trial, best):
+            info["deflate_guard"] = "refused a clustering whose data deflates larger"
             break
         best, base, kept = trial, merged, trial
         info["clusters"] = len(merged.groups())
