@@ -736,7 +736,10 @@ def patch_document(
     moved = False
     streams: dict[tuple[int, str], list[tuple[dict, np.ndarray]]] = {}
     """With meshopt: per (byteStride, filter) the parts going into one compressed bufferView, as rows."""
-    for i in keep_acc:
+    # web storage: the animation bufferView holds like data together (times, then each value format), which
+    # gzips smaller than input and output interleaved per sampler (cmu_01_01: 442,244 -> 418,884 B deflated)
+    layout = sorted(keep_acc, key=lambda i: _layout_key(accessors[i])) if web is not None else keep_acc
+    for i in layout:
         acc = accessors[i]
         if i >= n_original:
             data = new_data[i]
@@ -782,6 +785,22 @@ def patch_document(
     if compressed_views:
         _add_meshopt_placeholder(doc, compressed_views)
     return doc, blob_bytes, notes
+
+
+_LAYOUT_TYPES = {"SCALAR": 0, "VEC4": 1, "VEC3": 2, "VEC2": 3}
+
+
+def _layout_key(acc: dict) -> tuple:
+    """Where an accessor's data goes in the animation bufferView of a web output (a stable sort): float SCALAR
+    data (key times) first, then by element type and component format, so that like data lies together."""
+    atype, ctype = acc.get("type"), acc.get("componentType")
+    times = atype == "SCALAR" and ctype == FLOAT and "min" in acc
+    return (
+        not times,
+        _LAYOUT_TYPES.get(atype, 9) if isinstance(atype, str) else 9,
+        str(ctype),
+        bool(acc.get("normalized")),
+    )
 
 
 def _plain_rows(acc: dict, data: bytes) -> np.ndarray:

@@ -111,23 +111,26 @@ class StoredBytes:
         return len({tracks[0].times.tobytes() for tracks in clip.groups().values()})
 
     def deflated(self, clip: Clip) -> int:
-        """Bytes of the clip's stored data after zlib level 9 (gzip -9 less its header): per group its float32
-        key times (once per distinct set where ``share_times``), then each member's values; values of a kind
+        """Bytes of the clip's stored data after zlib level 9 (gzip -9 less its header), laid out as the glTF
+        writer lays out a web output: every group's float32 key times (once per distinct set where
+        ``share_times``), then the values of weights, rotations, translations and scales; values of a kind
         priced at 2 bytes a component (``component_bytes``) as normalized SHORT (rotations normalized first),
         1 byte as normalized BYTE, others as float32. An estimate of what the animation data adds to a gzipped
         file (the writer's own storage choices may store fewer bits)."""
         import zlib
 
-        parts: list[bytes] = []
+        times: list[bytes] = []
+        values: dict[int, list[bytes]] = {0: [], 1: [], 2: []}
         seen: set[bytes] = set()
         for tracks in clip.groups().values():
-            times = tracks[0].times.astype(np.float32).tobytes()
-            if not self.share_times or times not in seen:
-                parts.append(times)
-                seen.add(times)
+            stored = tracks[0].times.astype(np.float32).tobytes()
+            if not self.share_times or stored not in seen:
+                times.append(stored)
+                seen.add(stored)
             for t in tracks:
-                parts.append(_stored_values(t, self.component_bytes.get(t.kind)))
-        return len(zlib.compress(b"".join(parts), 9))
+                slot = 0 if t.kind == Kind.WEIGHTS else 1 if t.kind == Kind.ROTATION else 2
+                values[slot].append(_stored_values(t, self.component_bytes.get(t.kind)))
+        return len(zlib.compress(b"".join(times + values[0] + values[1] + values[2]), 9))
 
 
 def _stored_values(track: Track, size: int | None) -> bytes:
