@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from kfusd.interpolate import evaluate
-from kfusd.model import Clip, Kind
+from kfusd.interpolate import evaluate, evaluate_keys
+from kfusd.model import Clip, Kind, Track
 
 
 def local_pose(clip: Clip, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -35,8 +35,27 @@ def local_pose(clip: Clip, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     for track in clip.tracks:
         if track.kind == Kind.WEIGHTS or track.joint < 0:
             continue
-        target[track.kind][:, track.joint] = evaluate(track, t)
+        target[track.kind][:, track.joint] = evaluate_window(track, t)
     return T, R, S
+
+
+def evaluate_window(track: Track, t: np.ndarray) -> np.ndarray:
+    """:func:`kfusd.interpolate.evaluate` of ``track`` at times ``t`` (seconds), played from the keys that ``t``
+    falls between only: from the key at or before ``min(t)`` to the one after ``max(t)`` (at least two keys).
+    Every time of ``t`` falls in the same key pair at the same segment parameter as in the whole track, so a
+    chunk of a long clip costs its own length, not the clip's."""
+    n = len(track.times)
+    if n <= 2 or len(t) == 0:
+        return evaluate(track, t)
+    lo = int(np.searchsorted(track.times, t.min(), side="right")) - 1
+    hi = int(np.searchsorted(track.times, t.max(), side="right")) + 1
+    lo = min(max(lo, 0), n - 2)
+    hi = min(max(hi, lo + 2), n)
+    cut = slice(lo, hi)
+    tangents = (None, None) if track.in_tangents is None else (track.in_tangents[cut], track.out_tangents[cut])
+    return evaluate_keys(
+        track.kind, track.interpolation, track.times[cut], track.values[cut], t, *tangents, track.storage
+    )
 
 
 def _rotation_scale(R: np.ndarray, S: np.ndarray) -> np.ndarray:
