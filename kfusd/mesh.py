@@ -208,15 +208,15 @@ def skinned_world_positions(
         p = _apply(skin.bind_shape, p)
         skin_mats = J[:, skin.joints] @ skin.inverse_bind[None]  # (T, S, 4, 4)
         out = np.zeros((n_times, p.shape[1], 3))
-        for i in range(skin.indices.shape[1]):
-            w = skin.weights[:, i]
-            used = w != 0
-            if not np.any(used):
-                continue
-            m = skin_mats[:, skin.indices[used, i]]  # (T, Vu, 4, 4)
-            pu = np.broadcast_to(p[:, used], (n_times, int(used.sum()), 3))
-            moved = np.einsum("tvij,tvj->tvi", m[..., :3, :3], pu) + m[..., :3, 3]
-            out[:, used] += w[used, None] * moved
+        from kfusd.mesh_kernels import blend_skin  # numba: imported when used, not at start-up
+
+        blend_skin(
+            np.ascontiguousarray(p, dtype=np.float64),
+            np.ascontiguousarray(skin_mats, dtype=np.float64),
+            np.ascontiguousarray(skin.indices, dtype=np.int64),
+            np.ascontiguousarray(skin.weights, dtype=np.float64),
+            out,
+        )
     else:
         base = _apply(mesh.static, p)
         if mesh.node >= 0:
