@@ -218,3 +218,49 @@ def subtree_reach(
                 if d > best:
                     best = d
         out[j] = best
+
+
+@njit(cache=True)
+def worst_point_sq(
+    dx: np.ndarray,
+    dy: np.ndarray,
+    dz: np.ndarray,
+    A1: np.ndarray,
+    A0: np.ndarray,
+    pts: np.ndarray,
+    wts: np.ndarray,
+    axes: np.ndarray,
+    unit: bool,
+    w2: np.ndarray,
+) -> None:
+    """The error metric's point loop (:func:`kfusd.metric._point_distances`): raise ``w2`` (J, m) to the squared
+    (weighted) distance of every point where larger (NaN propagates, as ``np.maximum``). Joint origin moves dx, dy,
+    dz (J, m); world axes of the pose A1 and of the original A0 (3, J, 3, m); padded points ``pts`` (J, P, 3) in
+    joint-local units and weights ``wts`` (J, P); ``axes`` (P, 3) bool: the local axes each point column uses (the
+    others are 0 for every joint and skipped); ``unit``: every used weight is 1 (no weighting). Per point, the same
+    operations in the same order as the numpy loop it replaced:
+    ``v = d + sum_k o_k (A1_k - A0_k)`` over the used axes in order, ``|v|^2 = (vx vx + vy vy) + vz vz``, times
+    the squared weight unless ``unit``."""
+    nj, m = dx.shape
+    npts = pts.shape[1]
+    for p in range(npts):
+        if not (axes[p, 0] or axes[p, 1] or axes[p, 2]):
+            continue
+        for j in range(nj):
+            ww = wts[j, p] * wts[j, p]
+            for t in range(m):
+                vx = dx[j, t]
+                vy = dy[j, t]
+                vz = dz[j, t]
+                for k in range(3):
+                    if axes[p, k]:
+                        o = pts[j, p, k]
+                        vx = vx + o * (A1[k, j, 0, t] - A0[k, j, 0, t])
+                        vy = vy + o * (A1[k, j, 1, t] - A0[k, j, 1, t])
+                        vz = vz + o * (A1[k, j, 2, t] - A0[k, j, 2, t])
+                d2 = vx * vx + vy * vy + vz * vz
+                if not unit:
+                    d2 = d2 * ww
+                w = w2[j, t]
+                if d2 > w or (d2 != d2 and w == w):
+                    w2[j, t] = d2

@@ -204,11 +204,14 @@ def _point_distances(
     """Metres (J, m): the worst weighted point distance of each joint, and the joint origin alone, between the
     pose of local T, R (, S) and the original world positions X0 (J,3,m) and axes A0 (3,J,3,m). ``points``: the
     padded point set (J, P, 3) in each joint's local frame and weights (J, P) (:meth:`PointSet.padded`)."""
+    from kfusd.kinematics_kernels import worst_point_sq  # numba: imported when used, not at start-up
+
     nj, m = T.shape[0], T.shape[2]
     pts, wts = points
-    used = [(p, [k for k in range(3) if np.any(pts[:, p, k] != 0.0)]) for p in range(pts.shape[1])]
-    used = [(p, ks) for p, ks in used if np.any(wts[:, p] > 0)]
+    axes = (pts != 0.0).any(axis=0) & (wts > 0).any(axis=0)[:, None]  # (P, 3): the axes each point column uses
     unit = bool(np.all(wts[wts > 0] == 1.0))
+    pts_c = np.ascontiguousarray(pts, dtype=np.float64)
+    wts_c = np.ascontiguousarray(wts, dtype=np.float64)
     worst = np.empty((nj, m))
     origin = np.empty((nj, m))
     for a in range(0, m, chunk):
@@ -217,18 +220,8 @@ def _point_distances(
         x0, a0 = X0[:, :, sl], A0[..., sl]
         dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
         o2 = dx * dx + dy * dy + dz * dz
-        w2 = o2 if unit else o2 * (wts.max(axis=1, initial=0.0) ** 2)[:, None]
-        for p, ks in used:
-            if not ks:
-                continue  # the joint origin: o2
-            vx, vy, vz = dx, dy, dz
-            for k in ks:
-                o = pts[:, p, k, None]
-                vx = vx + o * (A1[k, :, 0] - a0[k, :, 0])
-                vy = vy + o * (A1[k, :, 1] - a0[k, :, 1])
-                vz = vz + o * (A1[k, :, 2] - a0[k, :, 2])
-            d2 = vx * vx + vy * vy + vz * vz
-            w2 = np.maximum(w2, d2 if unit else d2 * (wts[:, p] ** 2)[:, None])
+        w2 = o2.copy() if unit else o2 * (wts.max(axis=1, initial=0.0) ** 2)[:, None]
+        worst_point_sq(dx, dy, dz, A1, a0, pts_c, wts_c, axes, unit, w2)  # every point's distance, in place
         worst[:, sl] = np.sqrt(w2) * meters_per_unit
         origin[:, sl] = np.sqrt(o2) * meters_per_unit
     return worst, origin
