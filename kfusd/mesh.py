@@ -223,9 +223,12 @@ def skinned_world_positions(
             out = _apply(J[:, mesh.node], np.broadcast_to(base, (n_times,) + base.shape[1:]))
         else:
             out = np.broadcast_to(base, (n_times,) + base.shape[1:]).copy()
-    if to_world is not None:
+    if to_world is not None and not np.array_equal(to_world, _IDENTITY):  # the identity: the same values, skipped
         out = _apply(to_world, out)
     return out
+
+
+_IDENTITY = np.eye(4)
 
 
 def mesh_world_positions(mesh_set: MeshSet, clip: Clip, times: np.ndarray) -> dict[str, np.ndarray]:

@@ -24,7 +24,7 @@ SKINNED = ["CesiumMan.glb", "Fox.glb", "RiggedFigure.glb", "RiggedSimple.glb", "
 
 
 def _einsum_skin(mesh, mats: np.ndarray, weights: np.ndarray | None) -> np.ndarray:
-    """The numpy loop the kernel replaced (skinned meshes, no ``to_world``)."""
+    """The numpy loop the kernel replaced (skinned meshes, before ``to_world``)."""
     skin = mesh.skin
     p = morphed_positions(mesh, weights)
     p = np.einsum("...ij,...vj->...vi", skin.bind_shape[..., :3, :3], p) + skin.bind_shape[..., None, :3, 3]
@@ -54,8 +54,9 @@ def test_blend_skin_equals_the_einsum_loop(name: str) -> None:
     assert skinned
     for mesh in skinned:
         weights = morph_weights(mesh, clip, times)
-        ours = skinned_world_positions(mesh, mats, weights)
+        ours = skinned_world_positions(mesh, mats, weights, meshes.to_world)
         ref = _einsum_skin(mesh, mats, weights)
+        ref = np.einsum("...ij,...vj->...vi", meshes.to_world[:3, :3], ref) + meshes.to_world[None, :3, 3]
         assert ours.shape == ref.shape
         # the same products and sums in einsum's order, no fused multiply-add: bit-equal on numpy 2.4; a few
         # units in the last place where another numpy sums in another order
