@@ -208,24 +208,27 @@ def skinned_world_positions(
         p = _apply(skin.bind_shape, p)
         skin_mats = J[:, skin.joints] @ skin.inverse_bind[None]  # (T, S, 4, 4)
         out = np.zeros((n_times, p.shape[1], 3))
-        for i in range(skin.indices.shape[1]):
-            w = skin.weights[:, i]
-            used = w != 0
-            if not np.any(used):
-                continue
-            m = skin_mats[:, skin.indices[used, i]]  # (T, Vu, 4, 4)
-            pu = np.broadcast_to(p[:, used], (n_times, int(used.sum()), 3))
-            moved = np.einsum("tvij,tvj->tvi", m[..., :3, :3], pu) + m[..., :3, 3]
-            out[:, used] += w[used, None] * moved
+        from kfusd.mesh_kernels import blend_skin  # numba: imported when used, not at start-up
+
+        blend_skin(
+            np.ascontiguousarray(p, dtype=np.float64),
+            np.ascontiguousarray(skin_mats, dtype=np.float64),
+            np.ascontiguousarray(skin.indices, dtype=np.int64),
+            np.ascontiguousarray(skin.weights, dtype=np.float64),
+            out,
+        )
     else:
         base = _apply(mesh.static, p)
         if mesh.node >= 0:
             out = _apply(J[:, mesh.node], np.broadcast_to(base, (n_times,) + base.shape[1:]))
         else:
             out = np.broadcast_to(base, (n_times,) + base.shape[1:]).copy()
-    if to_world is not None:
+    if to_world is not None and not np.array_equal(to_world, _IDENTITY):  # the identity: the same values, skipped
         out = _apply(to_world, out)
     return out
+
+
+_IDENTITY = np.eye(4)
 
 
 def mesh_world_positions(mesh_set: MeshSet, clip: Clip, times: np.ndarray) -> dict[str, np.ndarray]:

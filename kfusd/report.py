@@ -7,7 +7,10 @@ Units in the report: errors are in the units users think in -- world-space and t
 **millimetres** (``*_mm``), rotation errors in **degrees** (``*_deg``), scale errors as a scale factor, weight
 errors in weight units; times in seconds (``*_s``); sizes in bytes. ``options`` repeats the run's options as the
 tool takes them (``max_error_m`` in metres). Each track's error appears once, under its key-sharing group; the
-animation level holds the aggregates (worst track of each kind, world-space error per joint).
+animation level holds the aggregates (worst track of each kind, world-space error per joint). Local track errors
+are measured as the output's client plays it (``track_errors``, :data:`TRACK_ERRORS`): a quantized glTF output's
+stored keys as three.js plays them. Long listings are capped (:data:`TRACKS_LISTED` tracks per group,
+:data:`JOINTS_LISTED` joints), their omissions counted; every total and maximum covers everything.
 
 ``animation_bytes`` says how much of a file is animation data, and how that was counted (``method``):
 
@@ -21,6 +24,7 @@ animation level holds the aggregates (worst track of each kind, world-space erro
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -29,14 +33,19 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import unquote
 
+import numpy as np
+
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
+from kfusd.convert.web import converted_gltf
 from kfusd.errors import InputError
+from kfusd.interpolate import evaluate, evaluate_keys
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
 from kfusd.io.gltf_read import load_container
-from kfusd.model import Clip, Kind, Storage, Track
+from kfusd.metric import track_error
+from kfusd.model import Clip, Interpolation, Kind, Storage, Track
 
 REPORT_VERSION = 2
 """2: errors in mm / deg / weight units, sizes with animation bytes, warnings as objects."""
@@ -145,21 +154,21 @@ def _usd_layer_sources(notes: list[str]) -> list[Path]:
 # --------------------------------------------------------------------------------------------------- animation bytes
 
 
-def gltf_animation_bytes(path: Path) -> int:
+def gltf_animation_bytes(path: Path, doc: dict[str, Any] | None = None) -> int:
     """Bytes of the data the animation samplers use in the glTF file ``path``
-    (:func:`kfusd.io.gltf_accessors.animation_bytes`: each byte once, compressed size where meshopt). InputError
-    if the file cannot be read."""
-    doc = load_container(path).doc
+    (:func:`kfusd.io.gltf_accessors.animation_bytes`: each byte once, compressed size where meshopt). ``doc``:
+    its JSON, if already read. InputError if the file cannot be read."""
+    doc = load_container(path).doc if doc is None else doc
     try:
         return animation_bytes(doc)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
         raise InputError(path, f"an animation accessor is malformed: {type(e).__name__}: {e}") from None
 
 
-def gltf_animation_bytes_by_kind(path: Path) -> dict[str, int]:
+def gltf_animation_bytes_by_kind(path: Path, doc: dict[str, Any] | None = None) -> dict[str, int]:
     """:func:`gltf_animation_bytes` by kind of data (times, rotation, translation, scale, weights, other; see
     :func:`kfusd.io.gltf_accessors.animation_bytes_by_kind`)."""
-    doc = load_container(path).doc
+    doc = load_container(path).doc if doc is None else doc
     try:
         return animation_bytes_by_kind(doc)
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
@@ -233,11 +242,12 @@ def _animation_bytes(fmt: str, files: list[Path], clips: list[Clip]) -> dict[str
     main = files[0] if files else None
     try:
         if fmt == "gltf" and main is not None and main.is_file():
+            doc = load_container(main).doc  # read once for both figures (a 20k-channel glb's JSON: ~1 s each)
             return {
-                "bytes": gltf_animation_bytes(main),
+                "bytes": gltf_animation_bytes(main, doc),
                 "method": "glTF accessors of animation samplers, packed, each counted once",
                 "estimate": False,
-                "by_kind": gltf_animation_bytes_by_kind(main),
+                "by_kind": gltf_animation_bytes_by_kind(main, doc),
             }
         if fmt == "bvh" and main is not None and main.is_file():
             return {"bytes": bvh_motion_bytes(main), "method": "BVH MOTION section", "estimate": False}
@@ -305,47 +315,82 @@ def _clip_error(err: Any, has_joints: bool) -> dict[str, Any]:
     return out
 
 
-def _joint_rows(err: Any) -> list[dict[str, Any]]:
-    return [
+JOINTS_LISTED = 1000
+"""Most joints an animation entry lists in ``joints_error``: those with the largest position error, in skeleton
+order; ``joints_omitted`` counts the others (the animation's ``error`` covers every joint)."""
+
+
+def _joint_rows(err: Any) -> tuple[list[dict[str, Any]], int]:
+    """The :data:`JOINTS_LISTED` joints with the largest position error (skeleton order), and how many others."""
+    joints = err.joints
+    shown = range(len(joints))
+    if len(joints) > JOINTS_LISTED:
+        shown = sorted(sorted(shown, key=lambda i: (-joints[i].max_m, i))[:JOINTS_LISTED])
+    rows = [
         {
-            "joint": j.joint,
-            "max_mm": _sig(j.max_m * 1e3),
-            "mean_mm": _sig(j.mean_m * 1e3),
-            "time_s": _time(j.time_of_max),
+            "joint": joints[i].joint,
+            "max_mm": _sig(joints[i].max_m * 1e3),
+            "mean_mm": _sig(joints[i].mean_m * 1e3),
+            "time_s": _time(joints[i].time_of_max),
         }
-        for j in err.joints
+        for i in shown
     ]
+    return rows, len(joints) - len(rows)
 
 
-def _group_rows(original: Clip, reduced: Clip, err: Any) -> list[dict[str, Any]]:
+TRACKS_LISTED = 1000
+"""Most tracks one key-sharing group lists in the report (``groups[].tracks``): those with the largest error, in
+the group's order, the others counted in ``groups[].tracks_omitted``. The group's and the animation's figures
+(keys, errors, ``channels``) cover every track. A glb with 20,000 channels on one sampler wrote a 14 MB report."""
+
+
+def _track_row(t: Track, r: Track | None, te: Any, names: list[str]) -> dict[str, Any]:
+    """One track's entry: what it is, its keys before and after, its local error (report units) or None."""
+    row: dict[str, Any] = {
+        "id": t.id,
+        "joint": names[t.joint] if t.joint >= 0 else None,
+        "kind": t.kind.value,
+        "interpolation": t.interpolation.value,
+        "storage": t.storage.value,
+        "keys_before": t.keys,
+        "keys_after": r.keys if r is not None else 0,
+        "error": None,
+    }
+    if te is not None:
+        f = _TO_REPORT_UNIT[t.kind]
+        row["error"] = {
+            "unit": TRACK_UNIT[t.kind],
+            "max": _sig(te.max * f),
+            "mean": _sig(te.mean * f),
+            "time_s": _time(te.time_of_max),
+        }
+    return row
+
+
+def _listed(tracks: list[Track], per_track: dict[str, Any], limit: int) -> list[int]:
+    """Indices (ascending) of the ``limit`` tracks of a group with the largest error in report units (tracks
+    without a measured error last; ties: the earlier track)."""
+    if len(tracks) <= limit:
+        return list(range(len(tracks)))
+
+    def rank(i: int) -> tuple[float, int]:
+        te = per_track.get(tracks[i].id)
+        return (-(te.max * _TO_REPORT_UNIT[tracks[i].kind]) if te is not None else math.inf, i)
+
+    return sorted(sorted(range(len(tracks)), key=rank)[:limit])
+
+
+def _group_rows(original: Clip, reduced: Clip, err: Any, limit: int | None = None) -> list[dict[str, Any]]:
+    """Per key-sharing group: its keys and key times before and after, its worst track errors, and at most
+    ``limit`` (default :data:`TRACKS_LISTED`) of its tracks, the worst; ``tracks_omitted`` counts the others."""
+    limit = TRACKS_LISTED if limit is None else limit
     per_track = {te.track_id: te for te in err.tracks}
     reduced_by_id = {t.id: t for t in reduced.tracks}
     names = original.skeleton.names
     rows = []
     for group, tracks in original.groups().items():
         after = [reduced_by_id.get(t.id) for t in tracks]
-        track_rows = []
-        for t, r in zip(tracks, after, strict=True):
-            te = per_track.get(t.id)
-            row: dict[str, Any] = {
-                "id": t.id,
-                "joint": names[t.joint] if t.joint >= 0 else None,
-                "kind": t.kind.value,
-                "interpolation": t.interpolation.value,
-                "storage": t.storage.value,
-                "keys_before": t.keys,
-                "keys_after": r.keys if r is not None else 0,
-                "error": None,
-            }
-            if te is not None:
-                f = _TO_REPORT_UNIT[t.kind]
-                row["error"] = {
-                    "unit": TRACK_UNIT[t.kind],
-                    "max": _sig(te.max * f),
-                    "mean": _sig(te.mean * f),
-                    "time_s": _time(te.time_of_max),
-                }
-            track_rows.append(row)
+        shown = _listed(tracks, per_track, limit)
         kinds = {t.kind.value for t in tracks}
         rows.append(
             {
@@ -357,10 +402,27 @@ def _group_rows(original: Clip, reduced: Clip, err: Any) -> list[dict[str, Any]]
                 "keys_before": sum(t.keys for t in tracks),
                 "keys_after": sum(r.keys for r in after if r is not None),
                 "error": _track_error_stats([per_track[t.id] for t in tracks if t.id in per_track]),
-                "tracks": track_rows,
+                "tracks_omitted": len(tracks) - len(shown),
+                "tracks": [_track_row(tracks[i], after[i], per_track.get(tracks[i].id), names) for i in shown],
             }
         )
     return rows
+
+
+def _channel_rows(original: Clip, reduced: Clip) -> list[dict[str, Any]]:
+    """Tracks and keys before and after by kind and interpolation, over every track of the clip (the groups list
+    only the worst :data:`TRACKS_LISTED` tracks each)."""
+    reduced_by_id = {t.id: t for t in reduced.tracks}
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for t in original.tracks:
+        key = (t.kind.value, t.interpolation.value)
+        empty = {"kind": key[0], "interpolation": key[1], "tracks": 0, "keys_before": 0, "keys_after": 0}
+        row = out.setdefault(key, empty)
+        r = reduced_by_id.get(t.id)
+        row["tracks"] += 1
+        row["keys_before"] += t.keys
+        row["keys_after"] += r.keys if r is not None else 0
+    return list(out.values())
 
 
 def _paper_entry(res: ClipResult) -> dict[str, Any] | None:
@@ -381,11 +443,12 @@ def _paper_entry(res: ClipResult) -> dict[str, Any] | None:
     return {"ratio_definition": "(F - Del) / F, the share of frames removed", **table}
 
 
-def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
-    """For the bounded method without a budget: whether the measured errors keep the options' bounds."""
+def _within_tolerance(res: ClipResult, options: Any, err: Any = None) -> bool | None:
+    """For the bounded method without a budget: whether the measured errors keep the options' bounds. ``err``:
+    the ClipError as reported (its tracks as played, :func:`_track_errors`; default ``res.error``)."""
     if options.method != "bounded" or options.keep is not None:
         return None
-    err = res.error
+    err = res.error if err is None else err
     slack = 1.0 + _TOLERANCE_SLACK
     ok = err.position_max_m <= options.max_error_m * slack and err.weights_max <= options.max_weight_error * slack
     vertex = getattr(res, "vertex", None)  # the mesh points are a hull, thinned past 64 per joint: check the vertices
@@ -396,11 +459,176 @@ def _within_tolerance(res: ClipResult, options: Any) -> bool | None:
     return bool(ok)
 
 
+TRACK_ERRORS = {
+    "as stored": "each track's keys after the output's storage rounding (float32, USD's half scales), "
+    "interpolated as the format plays them, against the input at every original sample time",
+    "as played": "the glTF output's stored keys (quantized, meshopt-filtered) as three.js plays them "
+    "(dequantized, not renormalized, its slerp), against the input at every original sample time",
+    "before quantization": "the reduced keys before the glTF output's quantization (a conversion to glTF whose "
+    "tracks do not match the input's one to one by joint name and kind); the quantization is in position_mm, "
+    "joint_origin_max_mm and vertex_error, and added to the weights figures as the measured bound",
+}
+"""What the per-track local errors (deg, mm, scale, weight) of an animation entry measure (``track_errors``)."""
+
+
+def _track_errors(res: ClipResult) -> tuple[list[Any], str]:
+    """The per-track local errors of ``res`` as the output's client plays them, and which of
+    :data:`TRACK_ERRORS` they are. With a glTF storage plan (``res.storage``) every track is measured again at
+    the original's sample times from its stored keys as three.js plays them (:func:`played_keys`; a track the
+    plan leaves as it is, after storage rounding): the reduction's figures exclude the quantization. A
+    cross-format plan (on the converted clip's tracks) is measured in the converted terms
+    (:func:`_converted_track_errors`), or keeps the reduction's figures where the tracks do not match."""
+    err, plan = res.error, res.storage
+    if err is None or plan is None or not plan.tracks:
+        return ([] if err is None else err.tracks), "as stored"
+    reduced = {t.id: t for t in res.reduced.tracks}
+    times = res.original.sample_times()
+    if len(times) != err.samples or not len(times):
+        return err.tracks, "before quantization"
+    if not set(plan.tracks) <= set(reduced):  # a conversion: the plan holds the converted clip's tracks
+        converted = _converted_track_errors(res)
+        return (err.tracks, "before quantization") if converted is None else (converted, "as played")
+    measured = {t.id for t in res.original.tracks if t.id in reduced}
+    before = _evaluated([t for t in res.original.tracks if t.id in measured], times)
+    after = played_keys([reduced[i] for i in sorted(measured)], plan.tracks, times)
+    meters = float(res.original.skeleton.error_meters_per_unit)
+    found: dict[str, tuple[float, float, float]] = {}
+    kinds = {t.id: (t.kind, t.components) for t in res.original.tracks if t.id in measured}
+    for (kind, _), ids in _batches(sorted(measured), lambda i: kinds[i]).items():
+        e = track_error(kind, np.stack([before[i] for i in ids], 1), np.stack([after[i] for i in ids], 1), meters)
+        k, mean = np.argmax(e, axis=0), np.mean(e, axis=0)
+        for b, i in enumerate(ids):
+            found[i] = (float(e[k[b], b]), float(mean[b]), float(times[k[b]]))
+    return _with_found(err.tracks, found), "as played"
+
+
+def _converted_track_errors(res: ClipResult) -> list[Any] | None:
+    """:func:`_track_errors` of a clip converted to glTF and stored with ``res.storage``: the input converted the
+    same way (:func:`kfusd.convert.web.converted_gltf`: metres, Y-up, times from 0) against the converted
+    reduction as three.js plays its stored keys, at the input's sample times as converted; tracks matched by
+    joint name and kind. None when they do not match one to one."""
+    plan, err = res.storage, res.error
+    played_clip = plan.clip
+    source = converted_gltf(res.original, Path("converted.glb")).animations.clips[0]
+
+    def keyed(clip: Clip, tracks: list[Track]) -> dict[tuple[str, str], Track] | None:
+        names = [n.rsplit("/", 1)[-1] for n in clip.skeleton.names]
+        out = {(names[t.joint] if t.joint >= 0 else t.id, t.kind.value): t for t in tracks}
+        return out if len(out) == len(tracks) else None
+
+    mine = keyed(res.original, res.original.tracks)
+    theirs, played = keyed(source, source.tracks), keyed(played_clip, played_clip.tracks)
+    if mine is None or theirs is None or played is None or not set(played) <= set(theirs) <= set(mine):
+        return None
+
+    def start(tracks: list[Track]) -> float:
+        return min((float(t.times[0]) for t in tracks), default=0.0)
+
+    times = res.original.sample_times() - start(res.original.tracks)
+    before = _evaluated([theirs[k] for k in played], times + start(source.tracks))
+    after = played_keys(list(played.values()), plan.tracks, times + start(played_clip.tracks))
+    found: dict[str, tuple[float, float, float]] = {}
+    for k, t in played.items():
+        e = track_error(t.kind, before[theirs[k].id], after[t.id], 1.0)  # converted: metres
+        i = int(np.argmax(e))
+        found[mine[k].id] = (float(e[i]), float(np.mean(e)), float(res.original.sample_times()[i]))
+    return _with_found(err.tracks, found)
+
+
+def _with_found(tracks: list[Any], found: dict[str, tuple[float, float, float]]) -> list[Any]:
+    """The TrackErrors ``tracks`` with (max, mean, time of max) replaced where ``found`` has their track."""
+    out = []
+    for te in tracks:
+        if te.track_id in found:
+            worst, mean, at = found[te.track_id]
+            te = dataclasses.replace(te, max=worst, mean=mean, time_of_max=at)
+        out.append(te)
+    return out
+
+
+def _batches(items: list[Any], key: Any) -> dict[Any, list[Any]]:
+    """``items`` by ``key(item)``, in their order."""
+    out: dict[Any, list[Any]] = {}
+    for t in items:
+        out.setdefault(key(t), []).append(t)
+    return out
+
+
+def _evaluated(tracks: list[Track], times: np.ndarray) -> dict[str, np.ndarray]:
+    """Each track's values (M, C) at ``times`` (:func:`kfusd.interpolate.evaluate`), tracks with the same key
+    times, kind, interpolation and storage evaluated together."""
+    out: dict[str, np.ndarray] = {}
+
+    def key(t: Track) -> Any:
+        alone = t.in_tangents is not None or t.out_tangents is not None
+        return (t.kind, t.interpolation, t.storage, t.components, t.times.tobytes(), t.id if alone else None)
+
+    for batch in _batches(tracks, key).values():
+        if len(batch) == 1 or batch[0].in_tangents is not None:
+            out.update((t.id, evaluate(t, times)) for t in batch)
+            continue
+        first = batch[0]
+        values = np.stack([t.values for t in batch], axis=1)  # (N, B, C)
+        played = evaluate_keys(first.kind, first.interpolation, first.times, values, times, storage=first.storage)
+        out.update((t.id, played[:, b]) for b, t in enumerate(batch))
+    return out
+
+
+def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) -> dict[str, np.ndarray]:
+    """Per track, the values (M, C) a client plays at ``times`` (seconds): for a track of ``plan`` (track id ->
+    :class:`kfusd.io.gltf_quantize.Quantized`) its stored keys as three.js plays them
+    (:func:`kfusd.io.gltf_quantize.three_play`: dequantized, not renormalized, slerpFlat; tracks with the same
+    key times played together), else the track after storage rounding (:func:`kfusd.interpolate.evaluate`)."""
+    out = _evaluated([t for t in tracks if t.id not in plan], times)
+
+    def key(t: Track) -> Any:  # the key times as stored (float32; meshopt-filtered times as decoded)
+        q = plan[t.id]
+        key_times = np.asarray(t.times if q.times is None else q.times, dtype=np.float32)
+        return (t.kind, t.interpolation, t.components, key_times.tobytes())
+
+    for batch in _batches([t for t in tracks if t.id in plan], key).values():
+        first, q = batch[0], plan[batch[0].id]
+        key_times = first.times if q.times is None else q.times
+        keys = np.stack([plan[t.id].played[:, 0] for t in batch], axis=1)  # (N, B, C)
+        played = _three_play_batch(first.kind, first.interpolation, key_times, keys, times)
+        out.update((t.id, played[:, b]) for b, t in enumerate(batch))
+    return out
+
+
+def _three_play_batch(
+    kind: Kind, interpolation: Any, key_times: np.ndarray, keys: np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """:func:`kfusd.io.gltf_quantize.three_play` of B tracks with the same key times at once: keys (N, B, C),
+    result (M, B, C). Lerps and steps play every column alike (one call); LINEAR rotations find each time's
+    segment as three_play does (float32 key times, the key itself before the first and from the last key) and
+    slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.gltf_quantize.three_slerp`
+    (tests/test_report_played.py checks it against three_play track by track)."""
+    from kfusd.io.gltf_quantize import three_play, three_slerp  # only for quantized outputs (start-up time)
+
+    n, b, c = keys.shape
+    if kind != Kind.ROTATION or n == 1 or interpolation != Interpolation.LINEAR:
+        return three_play(kind, interpolation, key_times, keys.reshape(n, b * c), t).reshape(len(t), b, c)
+    times = np.asarray(key_times, dtype=np.float32).astype(np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    i = np.searchsorted(times, t, side="right") - 1
+    before, after = i < 0, i >= n - 1
+    i = np.clip(i, 0, n - 2)
+    alpha = (t - times[i]) / (times[i + 1] - times[i])
+    out = three_slerp(keys[i].reshape(-1, c), keys[i + 1].reshape(-1, c), np.repeat(alpha, b)).reshape(len(t), b, c)
+    out[before] = keys[0]
+    out[after] = keys[-1]
+    return out
+
+
 def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
     """The report entry of one animation."""
-    clip, err = res.original, res.error
+    clip = res.original
+    tracks, measured = _track_errors(res)
+    err = res.error if res.error is None else dataclasses.replace(res.error, tracks=tracks)
     times = clip.sample_times()
     has_joints = len(clip.skeleton) > 0
+    joints, joints_omitted = _joint_rows(err) if has_joints else ([], 0)
+    groups = _group_rows(clip, res.reduced, err)
     entry: dict[str, Any] = {
         "name": clip.name,
         "joints": len(clip.skeleton),
@@ -414,32 +642,45 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "keys_after": res.reduced.keys,
         "kept_share": _share(res.reduced.keys, clip.keys),
         "seconds": round(res.seconds, 4),
-        "within_tolerance": None if options is None else _within_tolerance(res, options),
+        "within_tolerance": None if options is None else _within_tolerance(res, options, err),
         "error": _clip_error(err, has_joints),
-        "joints_error": _joint_rows(err) if has_joints else [],
-        "groups": _group_rows(clip, res.reduced, err),
+        "track_errors": measured,
+        "joints_error": joints,
+        "joints_omitted": joints_omitted,
+        "channels": _channel_rows(clip, res.reduced),
+        "groups": groups,
         "paper": _paper_entry(res),
         "bound": getattr(res, "bound", "joints"),
         "vertex_error": _vertex_entry(getattr(res, "vertex", None)),
-        "storage": _storage_entry(res),
+        "storage": _storage_entry(res, {t["id"] for g in groups for t in g["tracks"]}),
     }
     return entry
 
 
-def _storage_entry(res: ClipResult) -> dict[str, Any] | None:
+def _storage_entry(res: ClipResult, listed: set[str] | None = None) -> dict[str, Any] | None:
     """How a glTF output stores the clip's keys (quantized, meshopt; kfusd.io.gltf_write.WebPlan), None when
-    stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``."""
+    stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``. ``channels`` lists the tracks of
+    ``listed`` (the tracks the groups list; None: all), ``by_storage`` counts every channel by its storage."""
     plan = getattr(res, "storage", None)
     if plan is None:
         return None
     kinds = {t.id: t.kind.value for t in res.reduced.tracks}
+    stored = sorted(plan.storage().items())
+    by_storage: dict[str, int] = {}
+    for _, name in stored:
+        by_storage[name] = by_storage.get(name, 0) + 1
+    shown = stored
+    if listed is not None and len(stored) > TRACKS_LISTED:
+        shown = [(i, name) for i, name in stored if i in listed]
     return {
         "deviation_mm": _sig(plan.deviation_m * 1e3),
         "joint_deviation_mm": _sig(plan.joint_deviation_m * 1e3),
         "weights_deviation": _sig(plan.weights_deviation),
         "budget_mm": _sig(plan.budget_m * 1e3),
         "time_bits": plan.time_bits,
-        "channels": [{"track": i, "kind": kinds.get(i), "storage": name} for i, name in sorted(plan.storage().items())],
+        "by_storage": dict(sorted(by_storage.items())),
+        "channels_omitted": len(stored) - len(shown),
+        "channels": [{"track": i, "kind": kinds.get(i), "storage": name} for i, name in shown],
     }
 
 
@@ -484,7 +725,7 @@ def _warnings(
                 {
                     "code": "single_key",
                     "animation": name,
-                    "tracks": single,
+                    "tracks": single[:TRACKS_LISTED],
                     "message": f"{name}: {len(single)} track(s) hold a single key (a constant; nothing to reduce)"
                     + f", e.g. {single[0]}",
                 }
@@ -498,7 +739,9 @@ def _warnings(
                     "code": "over_tolerance",
                     "animation": name,
                     "message": f"{name}: measured error exceeds the options' bounds (position "
-                    f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)})",
+                    f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)}"
+                    + (f", rotation {e['rotation_deg']['max']} deg" if "rotation_deg" in e else "")
+                    + ")",
                 }
             )
     same_format = output_format == result.input_format
@@ -730,9 +973,14 @@ def _web_line(report: dict[str, Any]) -> str | None:
         text += f"; gzip -9 {_size(inp.get('gzip_bytes'))} -> {_size(out['gzip_bytes'])}"
     stored: dict[str, int] = {}
     for a in report["animations"]:
-        for c in (a.get("storage") or {}).get("channels", []):
-            family = re.sub(r"(\+[a-z]+)\d+$", r"\1", c["storage"])  # int16n+quaternion12 -> int16n+quaternion
-            stored[family] = stored.get(family, 0) + 1
+        storage = a.get("storage") or {}
+        counts = storage.get("by_storage") or {}
+        if not counts:  # a report written before by_storage: its channels are all of them
+            for c in storage.get("channels", []):
+                counts[c["storage"]] = counts.get(c["storage"], 0) + 1
+        for name, n in counts.items():
+            family = re.sub(r"(\+[a-z]+)\d+$", r"\1", name)  # int16n+quaternion12 -> int16n+quaternion
+            stored[family] = stored.get(family, 0) + n
     if stored:
         text += f"; stored as {', '.join(f'{k} x{n}' for k, n in sorted(stored.items()))}"
     return text
@@ -788,10 +1036,18 @@ def _vertex_text(a: dict[str, Any]) -> str:
     return f"; worst vertex {_mm(v['max_mm'])}{where}"
 
 
+def _channels(a: dict[str, Any]) -> list[dict[str, Any]]:
+    """An animation entry's ``channels`` (every track by kind and interpolation); for a report written before
+    kfusd listed them, made from the tracks its groups list (then all of them)."""
+    if a.get("channels") is not None:
+        return a["channels"]
+    return [{**t, "tracks": 1} for g in a.get("groups", []) for t in g["tracks"]]
+
+
 def _error_text(a: dict[str, Any]) -> str:
     """An animation's largest errors: world position for joints, weight error for morph targets (both when it
     has both), with where they occur."""
-    kinds = {t["kind"] for g in a.get("groups", []) for t in g["tracks"]}
+    kinds = {c["kind"] for c in _channels(a)}
     e = a["error"]
     parts = []
     pos = e.get("position_mm")
@@ -895,17 +1151,17 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
         lines.append("")
     joints = sorted(a.get("joints_error") or [], key=lambda j: -(j["max_mm"] or 0.0))[:worst_joints]
     if joints:
-        lines.append(f"  worst joints (world-space position error, {len(joints)} of {len(a['joints_error'])}):")
+        every = len(a["joints_error"]) + (a.get("joints_omitted") or 0)
+        lines.append(f"  worst joints (world-space position error, {len(joints)} of {every}):")
         jrows = [[j["joint"], _num(j["max_mm"]), _num(j["mean_mm"]), _num(j["time_s"], ".3f")] for j in joints]
         lines += ["  " + s for s in _table(["joint", "max mm", "mean mm", "at s"], jrows)]
         lines.append("")
     by_kind: dict[str, list[int]] = {}
-    for g in a["groups"]:
-        for t in g["tracks"]:
-            k = by_kind.setdefault(f"{t['kind']} {t['interpolation']}", [0, 0, 0])
-            k[0] += 1
-            k[1] += t["keys_before"]
-            k[2] += t["keys_after"]
+    for c in _channels(a):
+        k = by_kind.setdefault(f"{c['kind']} {c['interpolation']}", [0, 0, 0])
+        k[0] += c["tracks"]
+        k[1] += c["keys_before"]
+        k[2] += c["keys_after"]
     if by_kind:
         krows = [
             [k, str(n), str(b), str(af), f"{100 * af / b:.1f}%" if b else "-"] for k, (n, b, af) in by_kind.items()
