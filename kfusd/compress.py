@@ -13,11 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kfusd import convert
+from kfusd.convert import web as convert_web
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
+from kfusd.io.gltf_write import WebStorage
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
-from kfusd.model import Clip, Kind
-from kfusd.options import QUANTIZE_SHARE, CompressOptions
+from kfusd.model import Clip
+from kfusd.options import CompressOptions, quantize_share
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
 from kfusd.points import PointSet
 from kfusd.progress import stage
@@ -31,7 +33,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     uniform_rate,
     with_storage,
 )
-from kfusd.reduce.objective import KEY_COUNT, KeysThenSharedTimes, Objective, objective_for
+from kfusd.reduce.objective import Objective
 
 METHODS = ("bounded", "paper")
 
@@ -131,86 +133,44 @@ def _driven(mesh: Mesh, clip: Clip) -> bool:
     return any(t.id == channel or t.joint == channel for t in clip.tracks if channel is not None)
 
 
-def web_storage(options: CompressOptions, dest: Path | None) -> object | None:
-    """The :class:`kfusd.io.gltf_write.WebStorage` a run writes ``dest`` with: for glTF outputs of the bounded
-    method (not budget mode: it has no bound to quantize within) with ``--quantize`` (default) or ``--meshopt``;
-    None for USD outputs and ``--no-quantize``. UsageError when ``--meshopt`` needs the missing meshopt package."""
-    if dest is None or convert.file_format(dest) != "gltf":
-        return None
-    if options.method != "bounded" or options.keep is not None or not (options.quantize or options.meshopt):
-        return None
-    from kfusd.io.gltf_write import WebStorage
-
-    if options.meshopt:
-        from kfusd.io import meshopt
-
-        meshopt.require()
-    return WebStorage(quantize=options.quantize, meshopt=options.meshopt)
+def web_storage(options: CompressOptions, dest: Path | None) -> WebStorage | None:
+    """The storage a run writes ``dest`` with (:func:`kfusd.convert.web.web_storage`; None for USD outputs and
+    dry runs without an output)."""
+    return convert_web.web_storage(options, dest is not None and convert.file_format(dest) == "gltf")
 
 
-def _objective(web: object | None) -> Objective:
-    """What the reduction minimizes for an output written with ``web`` storage (:func:`web_storage`): the glTF
-    output's bytes (rotations priced as normalized SHORT, 2 bytes a component), so that samplers share time sets
-    where that is smaller (:mod:`kfusd.reduce.timesets`); without ``--meshopt`` (the quantized default) the key
-    count, then shared time sets only where the data also deflates no larger
-    (:class:`kfusd.reduce.objective.KeysThenSharedTimes`: the extra keys' values can gzip worse than the irregular
-    times they save; samples/cmu_131_01_short.glb: gzip 28.5 -> 29.0 kB unguarded). No web storage
-    (``--no-quantize``, USD): the key count (USD shares every key time of an attribute anyway)."""
-    if web is None:
-        return KEY_COUNT
-    priced = objective_for("glb", {Kind.ROTATION: 2})
-    return priced if getattr(web, "meshopt", False) else KeysThenSharedTimes(priced)  # type: ignore[arg-type]
-
-
-def converted_gltf(clip: Clip, dest: Path) -> Document:
-    """The glTF document a cross-format save writes for ``clip`` (:func:`kfusd.convert.to_gltf.build_document`),
-    open in memory as if read from ``dest``, so that its stored keys can be planned and saved with web storage."""
-    import json
-
-    from kfusd.convert.to_gltf import build_document
-    from kfusd.io.gltf import GltfDocument
-    from kfusd.io.gltf_read import container_from_json
-
-    doc, blob = build_document(clip)
-    text = json.dumps(doc, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    return GltfDocument._from_container(container_from_json(dest, text, blob or None, True))
+def _objective(web: WebStorage | None) -> Objective:
+    """What the reduction minimizes for an output written with ``web`` (:func:`kfusd.convert.web.objective`)."""
+    return convert_web.objective(web)
 
 
 def _plan_storage(
-    doc: Document, results: list[ClipResult], bounds: list, web: object, dest: Path, cross_format: bool
+    doc: Document, results: list[ClipResult], bounds: list, web: WebStorage, dest: Path, cross_format: bool
 ) -> tuple[list[ClipResult], Document | None]:
     """Each result as the glTF output will store it (:func:`kfusd.reduce.clip.with_storage`), planned before the
     report is made so that its error includes the quantization as three.js plays it; with ``cross_format``
-    (BVH or USD to glTF) also the converted document it is planned on and saved from."""
+    (BVH or USD to glTF) also the converted document it is planned on and saved from
+    (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
     import dataclasses
-
-    import numpy as np
 
     from kfusd.io.gltf_write import node_rest
 
+    if cross_format:  # the one converted clip, its times as the converter stores them
+        if not results:
+            return [], None
+        planned, converted = convert_web.plan_converted(results[0], dest, web)
+        return [planned], converted
+    container = getattr(doc, "_container", None)
+    rest = node_rest(container.doc, doc.joint_nodes) if container is not None else None  # type: ignore
     out = []
-    converted = converted_gltf(results[0].reduced, dest) if cross_format and results else None
-    planned = converted if converted is not None else doc
-    container = getattr(planned, "_container", None)
-    rest = node_rest(container.doc, planned.joint_nodes) if container is not None else None  # type: ignore
     for r, (points, _, _) in zip(results, bounds, strict=True):
-        storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)  # type: ignore
+        storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
-        if converted is not None:  # the one converted clip, its times as the converter stores them
-            clip = converted.animations.clips[0]
-            shift = min((float(t.times[0]) for t in clip.tracks), default=0.0) - min(
-                (float(t.times[0]) for t in r.reduced.tracks), default=0.0
-            )
-            at = np.union1d(r.original.sample_times() + shift, clip.sample_times())
-            plan = converted.plan_web(clip, storage, times=at)  # type: ignore[attr-defined]
-            out.append(with_storage(r, plan, reduced=dataclasses.replace(r.reduced, prior=plan.clip.prior)))
-            converted.plans = {clip.name: plan}  # type: ignore[attr-defined]
-            break
         plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
         out.append(with_storage(r, plan))
-    return out, converted
+    return out, None
 
 
 def compress_document(
@@ -245,7 +205,7 @@ def compress_document(
     meshes = document_meshes(doc, options)
     bounds = [mesh_bound(meshes, c, cross_format) for c in clips]
     web = web_storage(options, dest)
-    reserve = QUANTIZE_SHARE if web is not None else 0.0
+    reserve = quantize_share(web.meshopt) if web is not None else 0.0
     objective = _objective(web)
     stage("reduce")
     results = [

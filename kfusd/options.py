@@ -280,10 +280,11 @@ OPTIONS: tuple[Option, ...] = (
         "on",
         "glTF outputs: store rotations as normalized SHORT/BYTE, weights as normalized UNSIGNED_SHORT/BYTE and "
         "translations/scales as float with low mantissa bits zeroed, per channel where three.js plays the result "
-        "within the bound; the reduction leaves 10% of each bound to it and the reported error includes it",
+        "within the bound; the reduction leaves 10% of each bound to it (30% with --meshopt) and the reported "
+        "error includes it",
         _boolean("--quantize"),
         methods=("bounded",),
-        commands=("compress",),
+        commands=("compress", "convert"),
         budget=False,
     ),
     Option(
@@ -296,7 +297,7 @@ OPTIONS: tuple[Option, ...] = (
         "glTF outputs: keep the input's component types (no quantization; the reduction uses the whole bound)",
         _boolean("--no-quantize"),
         methods=("bounded",),
-        commands=("compress",),
+        commands=("compress", "convert"),
     ),
     Option(
         "meshopt",
@@ -310,7 +311,7 @@ OPTIONS: tuple[Option, ...] = (
         "required, so loaders need a meshopt decoder); needs pip install 'kfusd[web]'",
         _boolean("--meshopt"),
         methods=("bounded",),
-        commands=("compress",),
+        commands=("compress", "convert"),
         budget=False,
     ),
     Option(

@@ -68,3 +68,13 @@ def test_the_cli_quantizes_by_default(bvh, tmp_path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "stored for the web" in proc.stderr
     assert rotation_component_types(glb_json(tmp_path / "walk.glb")) & {(SHORT, True), (BYTE, True)}
+
+
+def test_the_cli_takes_no_quantize_and_meshopt(bvh, tmp_path) -> None:
+    """The storage flags are convert options too (the CLI refused them with convert before)."""
+    proc = kfusd_in_process("convert", bvh, "float.glb", "--compress", "--no-quantize", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert rotation_component_types(glb_json(tmp_path / "float.glb")) == {(FLOAT, False)}
+    proc = kfusd_in_process("convert", bvh, "packed.glb", "--compress", "--meshopt", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "EXT_meshopt_compression" in glb_json(tmp_path / "packed.glb").get("extensionsRequired", [])

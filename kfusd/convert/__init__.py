@@ -52,7 +52,7 @@ from kfusd.io import Document, open_document
 from kfusd.io.gltf_read import load_container, node_forest
 from kfusd.metric import measure
 from kfusd.model import PRIOR_VERSION, Clip, Kind
-from kfusd.options import QUANTIZE_SHARE
+from kfusd.options import quantize_share
 from kfusd.reduce.clip import reduce_clip, uniform_rate
 
 if TYPE_CHECKING:
@@ -114,7 +114,7 @@ def convert(
     converted, web = None, None
     if compress is not None:
         web = web_storage(compress, dest_fmt == "gltf")  # stored as kfusd compress stores a glTF output
-        reserve = QUANTIZE_SHARE if web is not None else 0.0
+        reserve = quantize_share(web.meshopt) if web is not None else 0.0
         result = reduce_clip(regroup(clip, dest_fmt), compress, reserve=reserve, objective=objective(web))
         result.reduced = with_output_rate(result.reduced, result.original, dest_fmt)
         if web is not None:

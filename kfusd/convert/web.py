@@ -18,11 +18,11 @@ from kfusd.convert.to_gltf import build_document
 from kfusd.io import meshopt
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_read import container_from_json
-from kfusd.io.gltf_write import WebStorage
+from kfusd.io.gltf_write import WebStorage, node_rest
 from kfusd.model import Clip, Kind
 from kfusd.options import CompressOptions
 from kfusd.reduce.clip import ClipResult, with_storage
-from kfusd.reduce.objective import KEY_COUNT, Objective, objective_for
+from kfusd.reduce.objective import KEY_COUNT, KeysThenSharedTimes, Objective, objective_for
 
 __all__ = ["converted_gltf", "objective", "plan_converted", "web_storage"]
 
@@ -41,9 +41,17 @@ def web_storage(options: CompressOptions, gltf_output: bool) -> WebStorage | Non
 
 
 def objective(web: WebStorage | None) -> Objective:
-    """What the reduction minimizes for an output stored with ``web``: with meshopt the glTF output's bytes
-    (rotations priced as normalized SHORT), else the key count (see :func:`kfusd.compress._objective`)."""
-    return objective_for("glb", {Kind.ROTATION: 2}) if web is not None and web.meshopt else KEY_COUNT
+    """What the reduction minimizes for an output written with ``web`` storage (:func:`web_storage`): with
+    ``--meshopt`` the glTF output's bytes (rotations priced as normalized SHORT, 2 bytes a component), so that
+    samplers share time sets where that is smaller (:mod:`kfusd.reduce.timesets`); the quantized default: the key
+    count, then shared time sets only where the data also deflates no larger
+    (:class:`kfusd.reduce.objective.KeysThenSharedTimes`: the extra keys' values can gzip worse than the irregular
+    times they save; samples/cmu_131_01_short.glb: gzip 28.5 -> 29.0 kB unguarded). No web storage
+    (``--no-quantize``, USD): the key count (USD shares every key time of an attribute anyway)."""
+    if web is None:
+        return KEY_COUNT
+    priced = objective_for("glb", {Kind.ROTATION: 2})
+    return priced if web.meshopt else KeysThenSharedTimes(priced)
 
 
 def converted_gltf(clip: Clip, dest: Path) -> GltfDocument:
@@ -54,17 +62,23 @@ def converted_gltf(clip: Clip, dest: Path) -> GltfDocument:
     return GltfDocument._from_container(container_from_json(dest, text, blob or None, True))
 
 
-def plan_converted(result: ClipResult, dest: Path, web: WebStorage) -> tuple[ClipResult, GltfDocument]:
+def plan_converted(
+    result: ClipResult, dest: Path, web: WebStorage, converted: GltfDocument | None = None
+) -> tuple[ClipResult, GltfDocument]:
     """``result`` (a reduction of a clip regrouped for glTF) as its converted glTF stores it: the converted
-    document with its storage planned (``plans``, pass both to :meth:`GltfDocument.save`), measured as three.js
-    plays it at the original's sample times (as the converter shifts them) and the converted keys' times; the
-    result's error raised by the measured deviation (:func:`kfusd.reduce.clip.with_storage`)."""
-    storage = dataclasses.replace(web, virtual_distance_m=result.options.virtual_distance_m)
+    document (``converted``, built from ``result.reduced`` when None) with its storage planned (``plans``, pass
+    both to :meth:`GltfDocument.save`), measured as three.js plays it at the original's sample times (as the
+    converter shifts them) and the converted keys' times; channels three.js plays at their node's rest value
+    may be left out (:attr:`WebStorage.rest`); the result's error raised by the measured deviation
+    (:func:`kfusd.reduce.clip.with_storage`)."""
+    if converted is None:
+        converted = converted_gltf(result.reduced, dest)
+    rest = node_rest(converted._container.doc, converted.joint_nodes)
+    storage = dataclasses.replace(web, virtual_distance_m=result.options.virtual_distance_m, rest=rest)
     prior = result.reduced.prior
     if result.options.max_weight_error is not None and prior is not None:
         left = result.options.max_weight_error - (prior.get("weights_error") or 0.0)
         storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
-    converted = converted_gltf(result.reduced, dest)
     clip = converted.animations.clips[0]
     shift = min((float(t.times[0]) for t in clip.tracks), default=0.0) - min(
         (float(t.times[0]) for t in result.reduced.tracks), default=0.0
