@@ -341,7 +341,7 @@ def plan_web(
     :class:`WebStorage`), measured as three.js plays it at ``times`` (seconds: the original's sample times) and
     their midpoints, on the joints and virtual points or on ``points`` (the mesh bound's point set). No
     quantization (an empty plan, the clip as it is) when there is no budget or the measured deviation breaks it
-    even at a quarter of the first tolerances."""
+    even at 1/4096 of the first tolerances; the joint origins are held to the budget too."""
     import dataclasses
 
     from kfusd.io import gltf_quantize as gq
@@ -363,7 +363,7 @@ def plan_web(
     times = np.unique(np.concatenate([np.asarray(times, dtype=np.float64)] + [t.times for t in tracks]))
     times = np.sort(np.concatenate([times, (times[1:] + times[:-1]) / 2])) if len(times) > 1 else times
     wbudget = max(wbudget, 0.0)
-    tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget)
+    tolerance = gq.channel_tolerances(clip, times, budget, web.virtual_distance_m, wbudget, points)
     # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
@@ -371,13 +371,13 @@ def plan_web(
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
     rest_of = _rest_values(clip, tracks, web.rest)
     found = None
-    for factor in sorted({float(2**k) for k in range(int(np.log2(chain)) + 2)} | {0.5, 0.25}, reverse=True):
+    for factor in sorted({float(2**k) for k in range(-12, int(np.log2(chain)) + 2)}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
         at_rest = _at_rest(clip, tracks, quantizers, rest_of, tolerance, factor)
         for rest in ([at_rest] if at_rest else []) + [{}]:
             trial = {**plan, **rest}
             dev = meter.deviation({i: q.played[:, 0] for i, q in trial.items()})
-            if dev.position_m <= budget and dev.weights <= wbudget:
+            if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
                 found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
                 break
         if found is not None:
@@ -393,6 +393,11 @@ def plan_web(
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
                 plan[t.id].time_rows, plan[t.id].times = rows, decoded  # type: ignore[attr-defined]
+    # what the equal shares left unused, spent one storage step at a time where three.js's playback allows (tracks
+    # stored as their node's rest value stay so)
+    key_times = {t.id: plan[t.id].times for t in tracks if plan[t.id].times is not None}
+    steppable = {i: q for i, q in quantizers.items() if i not in at_rest_values}
+    plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times)
     result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes, at_rest_values)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
@@ -503,7 +508,7 @@ def _time_bits(
                 return None
             key_times[t.id] = got[1]
         dev = meter.deviation(played, key_times)  # type: ignore[attr-defined]
-        return dev if dev.position_m <= budget and dev.weights <= wbudget else None
+        return dev if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget else None
 
     best: tuple[int, object] = (0, without)
     lo, hi = 10, 22
