@@ -54,13 +54,14 @@ def test_tolerances_see_points_far_from_their_joint(chain: Clip) -> None:
     meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1, points=points)
     played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
     key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
-    assert meter.deviation(played, key_times).position_m == pytest.approx(plan.deviation_m, rel=1e-12)
+    assert gq.played_and_read(meter, played, key_times).position_m == pytest.approx(plan.deviation_m, rel=1e-12)
 
 
 @pytest.mark.parametrize("web", [{"quantize": True}, {"meshopt": True}], ids=["quantized", "meshopt"])
 def test_no_track_can_be_stored_one_step_cheaper(chain: Clip, web: dict) -> None:
     """After planning, every rotation stored through the QUATERNION filter at b bits breaks the budget at b - 1
-    (and a SHORT rotation without meshopt breaks it as BYTE), as three.js plays the whole clip: the budget the
+    (and a SHORT rotation without meshopt breaks it as BYTE), as three.js or a spec reader (keys normalized) plays
+    the whole clip: the budget the
     equal per-channel shares leave unused is spent."""
     times = chain.sample_times()
     plan = plan_web(chain, WebStorage(budget_m=BUDGET_M, **web), times)
@@ -80,7 +81,8 @@ def test_no_track_can_be_stored_one_step_cheaper(chain: Clip, web: dict) -> None
         else:
             continue
         trial = dict(played, **{t.id: cheaper.played[:, 0]})
-        assert meter.deviation(trial, key_times).position_m > BUDGET_M, (t.id, q.storage, q.bits)
+        dev = gq.played_and_read(meter, trial, key_times)
+        assert max(dev.position_m, dev.joint_m) > BUDGET_M, (t.id, q.storage, q.bits)
         stepped += 1
     assert stepped >= 3
 
@@ -245,6 +247,6 @@ def test_refinement_at_a_subsample_of_times_is_within_the_budget_at_all(
     meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1)
     played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
     key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
-    dev = meter.deviation(played, key_times)
+    dev = gq.played_and_read(meter, played, key_times)
     assert dev.position_m <= BUDGET_M and dev.joint_m <= BUDGET_M
     assert dev.position_m == pytest.approx(plan.deviation_m, rel=1e-12)

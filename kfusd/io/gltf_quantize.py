@@ -702,6 +702,34 @@ REFINE_TIMES = 2048
 then the refined plan at all of them (:func:`refine`)."""
 
 
+def read_keys(clip: Clip, played: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``played`` (track id -> key values as three.js holds them) as a spec reader plays them: rotation keys
+    normalized to unit length (kfusd's own reader, and so ``kfusd check``, does this; three.js does not)."""
+    rotations = {t.id for t in clip.tracks if t.kind == Kind.ROTATION}
+    out = dict(played)
+    for i in rotations & played.keys():
+        v = np.asarray(played[i], dtype=np.float64)
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        out[i] = np.divide(v, n, out=v.copy(), where=n > 0)
+    return out
+
+
+def played_and_read(
+    meter: ThreeMeter,
+    played: dict[str, np.ndarray],
+    key_times: dict[str, np.ndarray] | None = None,
+    read_meter: ThreeMeter | None = None,
+) -> Deviation:
+    """The worse of :meth:`ThreeMeter.deviation` of ``played`` as three.js plays it (rotation keys not
+    renormalized) and as a spec reader plays it (:func:`read_keys`), per field: a bound that holds for both
+    (``kfusd check`` reads the output normalized; three.js does not). ``read_meter``: a meter of the same clip and
+    times kept for the read keys (the meters are incremental: one meter fed both recomposes every rotated joint
+    each call); default ``meter``."""
+    a = meter.deviation(played, key_times)
+    b = (read_meter or meter).deviation(read_keys(meter.clip, played), key_times)
+    return Deviation(max(a.position_m, b.position_m), max(a.joint_m, b.joint_m), max(a.weights, b.weights))
+
+
 def refine(
     quantizers: dict[str, TrackQuantizer],
     plan: dict[str, Quantized],
@@ -711,8 +739,9 @@ def refine(
     key_times: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, Quantized], Deviation]:
     """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
-    as ``meter`` measures three.js's playback within ``budget_m`` metres (what the bound covers, and the joint
-    origins too: a joint no vertex follows is still a node a viewer plays) and ``weight_budget``. In rounds: each
+    as ``meter`` measures three.js's playback and a spec reader's (:func:`played_and_read`) within ``budget_m``
+    metres (what the bound covers, and the joint origins too: a joint no vertex follows is still a node a viewer
+    plays) and ``weight_budget``. In rounds: each
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
@@ -726,12 +755,13 @@ def refine(
 
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
-    start = meter.deviation(played, key_times)
+    start = played_and_read(meter, played, key_times)
     trial_meter = meter
     if len(meter.times) > REFINE_TIMES:
         k = -(-len(meter.times) // REFINE_TIMES)
         trial_meter = ThreeMeter(meter.clip, meter.times[::k], meter.vd * meter.mpu, points=meter.points)
         trial_meter.deviation(played, key_times)
+    read_trial = ThreeMeter(meter.clip, trial_meter.times, meter.vd * meter.mpu, points=meter.points)
     taken: list[tuple[str, Quantized]] = []  # (track id, its storage before the step), in the order taken
     open_ids = [i for i in plan if i in quantizers]
     while open_ids:
@@ -741,7 +771,7 @@ def refine(
         still = []
         for i, step in steps:
             played[i] = step.played[:, 0]
-            if within(trial_meter.deviation(played, key_times)):
+            if within(played_and_read(trial_meter, played, key_times, read_trial)):
                 taken.append((i, plan[i]))
                 plan[i] = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
                 still.append(i)
@@ -750,9 +780,9 @@ def refine(
         open_ids = still
     if not taken:
         return plan, start
-    best = meter.deviation(played, key_times)
+    best = played_and_read(meter, played, key_times)
     while not within(best) and taken:
         i, before = taken.pop()
         plan[i], played[i] = before, before.played[:, 0]
-        best = meter.deviation(played, key_times)
+        best = played_and_read(meter, played, key_times)
     return plan, best

@@ -376,7 +376,7 @@ def plan_web(
         at_rest = _at_rest(clip, tracks, quantizers, rest_of, tolerance, factor)
         for rest in ([at_rest] if at_rest else []) + [{}]:
             trial = {**plan, **rest}
-            dev = meter.deviation({i: q.played[:, 0] for i, q in trial.items()})
+            dev = gq.played_and_read(meter, {i: q.played[:, 0] for i, q in trial.items()})
             if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
                 found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
                 break
@@ -507,7 +507,7 @@ def _time_bits(
             if got is None:
                 return None
             key_times[t.id] = got[1]
-        dev = meter.deviation(played, key_times)  # type: ignore[attr-defined]
+        dev = gq.played_and_read(meter, played, key_times)  # type: ignore[arg-type]
         return dev if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget else None
 
     best: tuple[int, object] = (0, without)
