@@ -739,15 +739,16 @@ def refine(
     key_times: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, Quantized], Deviation]:
     """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
-    as ``meter`` measures three.js's playback and a spec reader's (:func:`played_and_read`) within ``budget_m``
-    metres (what the bound covers, and the joint origins too: a joint no vertex follows is still a node a viewer
-    plays) and ``weight_budget``. In rounds: each
+    as ``meter`` measures three.js's playback within ``budget_m`` metres (what the bound covers, and the joint
+    origins too: a joint no vertex follows is still a node a viewer plays) and ``weight_budget``; the result is
+    held to the budget as a spec reader plays it too (:func:`played_and_read`). In rounds: each
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
     up; this spends it where it saves most. With more than :data:`REFINE_TIMES` probe times the steps are tried
     at every k-th of them, then the result is measured at all of them and steps are taken back, last first, until
-    it is within the budget. Returns the refined plan (the plan's key times kept) and its deviation as ``meter``
+    it is within the budget (as both play it). Returns the refined plan (the plan's key times kept) and its
+    deviation as ``meter``
     measures it."""
 
     def within(dev: Deviation) -> bool:
@@ -755,13 +756,12 @@ def refine(
 
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
-    start = played_and_read(meter, played, key_times)
+    meter.deviation(played, key_times)  # the meter holds this plan: the steps below recompose only what moved
     trial_meter = meter
     if len(meter.times) > REFINE_TIMES:
         k = -(-len(meter.times) // REFINE_TIMES)
         trial_meter = ThreeMeter(meter.clip, meter.times[::k], meter.vd * meter.mpu, points=meter.points)
         trial_meter.deviation(played, key_times)
-    read_trial = ThreeMeter(meter.clip, trial_meter.times, meter.vd * meter.mpu, points=meter.points)
     taken: list[tuple[str, Quantized]] = []  # (track id, its storage before the step), in the order taken
     open_ids = [i for i in plan if i in quantizers]
     while open_ids:
@@ -771,7 +771,7 @@ def refine(
         still = []
         for i, step in steps:
             played[i] = step.played[:, 0]
-            if within(played_and_read(trial_meter, played, key_times, read_trial)):
+            if within(trial_meter.deviation(played, key_times)):
                 taken.append((i, plan[i]))
                 plan[i] = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
                 still.append(i)
@@ -779,8 +779,13 @@ def refine(
                 played[i] = plan[i].played[:, 0]
         open_ids = still
     if not taken:
-        return plan, start
-    best = played_and_read(meter, played, key_times)
+        return plan, played_and_read(meter, played, key_times)
+    best = meter.deviation(played, key_times)  # incremental: only the joints a step moved are recomposed
+    while not within(best) and taken:
+        i, before = taken.pop()
+        plan[i], played[i] = before, before.played[:, 0]
+        best = meter.deviation(played, key_times)
+    best = played_and_read(meter, played, key_times)  # the steps were tried as three.js plays them: now both
     while not within(best) and taken:
         i, before = taken.pop()
         plan[i], played[i] = before, before.played[:, 0]

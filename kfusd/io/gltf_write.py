@@ -376,7 +376,10 @@ def plan_web(
         at_rest = _at_rest(clip, tracks, quantizers, rest_of, tolerance, factor)
         for rest in ([at_rest] if at_rest else []) + [{}]:
             trial = {**plan, **rest}
-            dev = gq.played_and_read(meter, {i: q.played[:, 0] for i, q in trial.items()})
+            played = {i: q.played[:, 0] for i, q in trial.items()}
+            dev = meter.deviation(played)
+            if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
+                dev = gq.played_and_read(meter, played)  # as a spec reader plays it too (kfusd check)
             if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
                 found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
                 break
