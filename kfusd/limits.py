@@ -236,6 +236,38 @@ def check_file_size(path: str | os.PathLike[str], what: str = "file") -> int:
     return size
 
 
+def check_joint_paths(
+    path: str | os.PathLike[str],
+    leaf_chars: list[int],
+    parents: list[int],
+    source_bytes: int,
+    what: str,
+    prefix: str = "",
+) -> None:
+    """InputError naming ``path`` when the joints' full paths (UsdSkel's joint names: each joint's ``leaf_chars``
+    plus its parent's path and a ``/``; parents before children, -1 for a root) add up to more than
+    :data:`JOINT_PATH_CHARS_PER_BYTE` per byte of the ``source_bytes`` long file plus :data:`JOINT_PATH_CHARS_FREE`
+    (the sum is quadratic in a chain's depth, so a small file could make a huge USD output); then
+    :func:`check_memory` for 8 bytes a character (``what``: whose paths, for the message). ``prefix`` starts the
+    message (``"cannot write it as USD: "``). Linear in the joints."""
+    length = [0] * len(parents)
+    depth = [0] * len(parents)
+    total = 0
+    for j, parent in enumerate(parents):
+        length[j] = leaf_chars[j] + (length[parent] + 1 if parent >= 0 else 0)
+        depth[j] = depth[parent] + 1 if parent >= 0 else 1
+        total += length[j]
+    allowed = JOINT_PATH_CHARS_PER_BYTE * int(source_bytes) + JOINT_PATH_CHARS_FREE
+    if total > allowed:
+        raise InputError(
+            path,
+            f"{prefix}the joints' full paths (how USD names joints) add up to {total} characters, more than "
+            f"{JOINT_PATH_CHARS_PER_BYTE} per byte of this file ({allowed}): the hierarchy is {max(depth)} joints "
+            "deep",
+        )
+    check_memory(path, 8 * total, what)
+
+
 def check_memory(path: str | os.PathLike[str] | None, needed_bytes: float, what: str) -> None:
     """InputError when ``what`` (e.g. "reading this 120 MiB BVH") needs more than :func:`memory_budget`."""
     budget = memory_budget()

@@ -45,7 +45,7 @@ import numpy as np
 from kfusd import __version__, limits
 from kfusd.convert.regroup import regroup
 from kfusd.convert.rig import bone_mesh, reorient, rest_local_matrices, rest_world_matrices, scale_units
-from kfusd.errors import InputError, UsageError
+from kfusd.errors import UsageError
 from kfusd.io.atomic import atomic_path
 from kfusd.model import Clip, Kind, Skeleton, Track, checked_prior
 
@@ -124,24 +124,14 @@ def check_joint_paths(skeleton: Skeleton, source: str | os.PathLike[str], source
     byte of ``source`` plus :data:`~kfusd.limits.JOINT_PATH_CHARS_FREE`: the limit the BVH reader applies
     (:mod:`kfusd.io.bvh`). The sum grows with the square of a chain's depth, so a small glTF holding a deep node
     chain would make a huge USD file (a 10,000-deep chain: 3.2 GB). Linear in the joints; nothing is written."""
-    length = [0] * len(skeleton.joints)
-    depth = [0] * len(skeleton.joints)
-    total = 0
-    for j, joint in enumerate(skeleton.joints):
-        leaf = len(joint.name.rsplit("/", 1)[-1] or "joint")
-        parent = joint.parent
-        length[j] = leaf + (length[parent] + 1 if parent >= 0 else 0)
-        depth[j] = depth[parent] + 1 if parent >= 0 else 1
-        total += length[j]
-    allowed = limits.JOINT_PATH_CHARS_PER_BYTE * int(source_bytes) + limits.JOINT_PATH_CHARS_FREE
-    if total > allowed:
-        raise InputError(
-            source,
-            f"cannot write it as USD: the joints' full paths (how USD names joints) add up to {total} characters, "
-            f"more than {limits.JOINT_PATH_CHARS_PER_BYTE} per byte of this file ({allowed}): the hierarchy is "
-            f"{max(depth)} joints deep",
-        )
-    limits.check_memory(source, 8 * total, "the joints' full paths of this skeleton")
+    limits.check_joint_paths(
+        source,
+        [len(j.name.rsplit("/", 1)[-1] or "joint") for j in skeleton.joints],
+        [j.parent for j in skeleton.joints],
+        source_bytes,
+        "the joints' full paths of this skeleton",
+        prefix="cannot write it as USD: ",
+    )
 
 
 def time_codes(times: np.ndarray, frame_rate: float | None) -> tuple[float, np.ndarray]:

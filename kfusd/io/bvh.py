@@ -311,27 +311,10 @@ def _rest_world_positions(skeleton: Skeleton) -> np.ndarray:
 
 
 def _check_joint_paths(path: Path, nodes: list, size: int) -> None:
-    """InputError when the joints' full paths (UsdSkel's joint names, which a USD output writes twice) add up to
-    more than :data:`kfusd.limits.JOINT_PATH_CHARS_PER_BYTE` per byte of the file (plus
-    :data:`~kfusd.limits.JOINT_PATH_CHARS_FREE`): quadratic in a chain's depth, so a small file could make a
-    huge output. Linear; before the motion is parsed."""
-    length = [0] * len(nodes)
-    total = 0
-    for j, node in enumerate(nodes):
-        length[j] = len(node.name) + (length[node.parent] + 1 if node.parent >= 0 else 0)
-        total += length[j]
-    allowed = limits.JOINT_PATH_CHARS_PER_BYTE * size + limits.JOINT_PATH_CHARS_FREE
-    if total > allowed:
-        depth = [0] * len(nodes)
-        for j, node in enumerate(nodes):
-            depth[j] = depth[node.parent] + 1 if node.parent >= 0 else 1
-        raise InputError(
-            path,
-            f"the joints' full paths (how USD names joints) add up to {total} characters, more than "
-            f"{limits.JOINT_PATH_CHARS_PER_BYTE} per byte of this file ({allowed}): the hierarchy is "
-            f"{max(depth)} joints deep",
-        )
-    limits.check_memory(path, 8 * total, "the joints' full paths of this BVH")
+    """:func:`kfusd.limits.check_joint_paths` for the BVH hierarchy ``nodes``, before the motion is parsed."""
+    limits.check_joint_paths(
+        path, [len(n.name) for n in nodes], [n.parent for n in nodes], size, "the joints' full paths of this BVH"
+    )
 
 
 class BvhDocument:
