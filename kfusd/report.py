@@ -577,7 +577,7 @@ def _evaluated(tracks: list[Track], times: np.ndarray) -> dict[str, np.ndarray]:
 def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) -> dict[str, np.ndarray]:
     """Per track, the values (M, C) a client plays at ``times`` (seconds): for a track of ``plan`` (track id ->
     :class:`kfusd.io.gltf_quantize.Quantized`) its stored keys as three.js plays them
-    (:func:`kfusd.io.gltf_quantize.three_play`: dequantized, not renormalized, slerpFlat; tracks with the same
+    (:func:`kfusd.io.three_playback.three_play`: dequantized, not renormalized, slerpFlat; tracks with the same
     key times played together), else the track after storage rounding (:func:`kfusd.interpolate.evaluate`)."""
     out = _evaluated([t for t in tracks if t.id not in plan], times)
 
@@ -598,12 +598,12 @@ def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) ->
 def _three_play_batch(
     kind: Kind, interpolation: Any, key_times: np.ndarray, keys: np.ndarray, t: np.ndarray
 ) -> np.ndarray:
-    """:func:`kfusd.io.gltf_quantize.three_play` of B tracks with the same key times at once: keys (N, B, C),
+    """:func:`kfusd.io.three_playback.three_play` of B tracks with the same key times at once: keys (N, B, C),
     result (M, B, C). Lerps and steps play every column alike (one call); LINEAR rotations find each time's
     segment as three_play does (float32 key times, the key itself before the first and from the last key) and
-    slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.gltf_quantize.three_slerp`
+    slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.three_playback.three_slerp`
     (tests/test_report_played.py checks it against three_play track by track)."""
-    from kfusd.io.gltf_quantize import three_play, three_slerp  # only for quantized outputs (start-up time)
+    from kfusd.io.three_playback import three_play, three_slerp  # only for quantized outputs (start-up time)
 
     n, b, c = keys.shape
     if kind != Kind.ROTATION or n == 1 or interpolation != Interpolation.LINEAR:

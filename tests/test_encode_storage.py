@@ -19,6 +19,7 @@ from builders.rigs import random_chain  # noqa: E402
 
 from kfusd.io import gltf_quantize as gq  # noqa: E402
 from kfusd.io import meshopt  # noqa: E402
+from kfusd.io import three_playback as tp  # noqa: E402
 from kfusd.io.gltf_write import WebStorage, plan_web  # noqa: E402
 from kfusd.model import Clip, Kind, Track  # noqa: E402
 from kfusd.points import PointSet  # noqa: E402
@@ -51,10 +52,10 @@ def test_tolerances_see_points_far_from_their_joint(chain: Clip) -> None:
     assert plan.tracks, plan.notes
     assert 0 < plan.deviation_m <= budget and plan.joint_deviation_m <= budget
     assert sum(q.filter == "QUATERNION" for q in plan.tracks.values()) >= 3
-    meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1, points=points)
+    meter = tp.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1, points=points)
     played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
     key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
-    assert gq.played_and_read(meter, played, key_times).position_m == pytest.approx(plan.deviation_m, rel=1e-12)
+    assert tp.played_and_read(meter, played, key_times).position_m == pytest.approx(plan.deviation_m, rel=1e-12)
 
 
 @pytest.mark.parametrize("web", [{"quantize": True}, {"meshopt": True}], ids=["quantized", "meshopt"])
@@ -67,7 +68,7 @@ def test_no_track_can_be_stored_one_step_cheaper(chain: Clip, web: dict) -> None
     plan = plan_web(chain, WebStorage(budget_m=BUDGET_M, **web), times)
     assert plan.tracks and plan.deviation_m <= BUDGET_M
     probe = np.sort(np.r_[times, (times[1:] + times[:-1]) / 2])
-    meter = gq.ThreeMeter(chain, probe, 0.1)
+    meter = tp.ThreeMeter(chain, probe, 0.1)
     played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
     key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
     stepped = 0
@@ -81,7 +82,7 @@ def test_no_track_can_be_stored_one_step_cheaper(chain: Clip, web: dict) -> None
         else:
             continue
         trial = dict(played, **{t.id: cheaper.played[:, 0]})
-        dev = gq.played_and_read(meter, trial, key_times)
+        dev = tp.played_and_read(meter, trial, key_times)
         assert max(dev.position_m, dev.joint_m) > BUDGET_M, (t.id, q.storage, q.bits)
         stepped += 1
     assert stepped >= 3
@@ -244,9 +245,9 @@ def test_refinement_at_a_subsample_of_times_is_within_the_budget_at_all(
     times = chain.sample_times()
     plan = plan_web(chain, WebStorage(meshopt=True, budget_m=BUDGET_M), times)
     assert plan.tracks and any(q.filter == "QUATERNION" and q.bits < 16 for q in plan.tracks.values())
-    meter = gq.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1)
+    meter = tp.ThreeMeter(chain, np.sort(np.r_[times, (times[1:] + times[:-1]) / 2]), 0.1)
     played = {i: q.played[:, 0] for i, q in plan.tracks.items()}
     key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}
-    dev = gq.played_and_read(meter, played, key_times)
+    dev = tp.played_and_read(meter, played, key_times)
     assert dev.position_m <= BUDGET_M and dev.joint_m <= BUDGET_M
     assert dev.position_m == pytest.approx(plan.deviation_m, rel=1e-12)

@@ -16,7 +16,7 @@ from kfusd.compress import CompressOptions, compress_file
 from kfusd.convert import convert
 from kfusd.interpolate import evaluate
 from kfusd.io import open_document
-from kfusd.io.gltf_quantize import three_play
+from kfusd.io.three_playback import three_play
 from kfusd.metric import track_error
 from kfusd.model import Kind
 from kfusd.report import _three_play_batch, build_report

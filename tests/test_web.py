@@ -18,6 +18,7 @@ pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') 
 from kfusd.compress import CompressOptions, compress_document, compress_file  # noqa: E402
 from kfusd.errors import InputError  # noqa: E402
 from kfusd.io import gltf_quantize as gq  # noqa: E402
+from kfusd.io import three_playback as tp  # noqa: E402
 from kfusd.io.gltf import GltfDocument  # noqa: E402
 from kfusd.io.gltf_accessors import MESHOPT  # noqa: E402
 from kfusd.io.gltf_write import WebStorage, patch_document, to_glb  # noqa: E402
@@ -205,9 +206,9 @@ def test_the_three_js_model_is_what_three_js_shows(
     clip = doc.animations.clips[0]
     played = {}
     for (_, tid), src in doc._sources.items():
-        played[tid] = gq.three_dequantize(src.raw[:, 0], src.storage)
+        played[tid] = tp.three_dequantize(src.raw[:, 0], src.storage)
     times = key_times_and_midpoints(clip)
-    _, model = gq.three_world(clip, played, times)
+    _, model = tp.three_world(clip, played, times)
     three = three_positions(node_modules, outputs[name], times, tmp_path)
     for node, pos in three.items():
         j = doc.joint_nodes.index(node)
@@ -228,8 +229,8 @@ def test_three_js_model_sees_unnormalized_byte_keys(cesium: Path, node_modules: 
     doc.save([clip.with_tracks(tracks)], dest)
     reread = GltfDocument.open(dest)
     times = key_times_and_midpoints(clip)
-    played = {tid: gq.three_dequantize(s.raw[:, 0], s.storage) for (_, tid), s in reread._sources.items()}
-    _, model = gq.three_world(reread.animations.clips[0], played, times)
+    played = {tid: tp.three_dequantize(s.raw[:, 0], s.storage) for (_, tid), s in reread._sources.items()}
+    _, model = tp.three_world(reread.animations.clips[0], played, times)
     normalized = clip_world_positions(reread.animations.clips[0], times)
     got = three_positions(node_modules, dest, times, tmp_path)
     apart = 0.0
@@ -245,11 +246,11 @@ def test_best_lattice_point_beats_rounding_as_three_js_plays_it() -> None:
     q = rng.normal(size=(2000, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     for storage in (Storage.INT8_NORM, Storage.INT16_NORM):
-        m = gq.NORM_MAX[storage]
+        m = tp.NORM_MAX[storage]
         rounded = np.sign(q * m) * np.floor(np.abs(q * m) + 0.5)
         best = gq.best_rotation_lattice(q, storage)
-        d_round = gq.rotation_deviation(gq.three_dequantize(rounded, storage), q)
-        d_best = gq.rotation_deviation(gq.three_dequantize(best, storage), q)
+        d_round = tp.rotation_deviation(tp.three_dequantize(rounded, storage), q)
+        d_best = tp.rotation_deviation(tp.three_dequantize(best, storage), q)
         assert np.all(d_best <= d_round + 1e-15)
         assert d_best.max() < 0.8 * d_round.max()
 

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kfusd.errors import UsageError
+from kfusd.io import meshopt_layout
 from kfusd.io.gltf_accessors import (
-    COMPONENT_DTYPES,
     DRACO,
     FLOAT,
     INSTANCING,
@@ -345,6 +345,7 @@ def plan_web(
     import dataclasses
 
     from kfusd.io import gltf_quantize as gq
+    from kfusd.io import three_playback as tp
 
     notes: list[str] = []
     prior = clip.prior or {}
@@ -367,7 +368,7 @@ def plan_web(
     # the shares assume every channel's worst case at once; errors of many channels rarely add like that, so
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
-    meter = gq.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
+    meter = tp.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
     rest_of = _rest_values(clip, tracks, web.rest)
     found = None
@@ -379,7 +380,7 @@ def plan_web(
             played = {i: q.played[:, 0] for i, q in trial.items()}
             dev = meter.deviation(played)
             if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
-                dev = gq.played_and_read(meter, played)  # as a spec reader plays it too (kfusd check)
+                dev = tp.played_and_read(meter, played)  # as a spec reader plays it too (kfusd check)
             if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
                 found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
                 break
@@ -500,6 +501,7 @@ def _time_bits(
     quantized clip, times included, within the budget, with its :class:`kfusd.io.gltf_quantize.Deviation`;
     (0, ``without``) when none does. ``meter``: the clip's :class:`kfusd.io.gltf_quantize.ThreeMeter`."""
     from kfusd.io import gltf_quantize as gq
+    from kfusd.io import three_playback as tp
 
     played = {i: q.played[:, 0] for i, q in plan.items()}
 
@@ -510,7 +512,7 @@ def _time_bits(
             if got is None:
                 return None
             key_times[t.id] = got[1]
-        dev = gq.played_and_read(meter, played, key_times)  # type: ignore[arg-type]
+        dev = tp.played_and_read(meter, played, key_times)  # type: ignore[arg-type]
         return dev if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget else None
 
     best: tuple[int, object] = (0, without)
@@ -763,7 +765,10 @@ def patch_document(
                     part["bufferView"] = view_map[v]
         for part, data in parts:
             if web is not None and web.meshopt:
-                rows, filt = filtered[i] if i in filtered and part is acc else (_plain_rows(acc, data), "NONE")
+                if i in filtered and part is acc:
+                    rows, filt = filtered[i]
+                else:
+                    rows, filt = meshopt_layout.plain_rows(acc, data), "NONE"
                 streams.setdefault((rows.shape[1], filt), []).append((part, rows))
                 continue
             part["bufferView"] = anim_view
@@ -772,7 +777,7 @@ def patch_document(
     new_views = [views[v] for v in keep_views]
     if moved:
         new_views.append({"buffer": -1, "byteOffset": anim_start, "byteLength": blob.size - anim_start})
-    compressed_views = _compress_streams(streams, blob, len(new_views))
+    compressed_views = meshopt_layout.compress_streams(streams, blob.add, len(new_views))
     new_views.extend(compressed_views)
     blob_bytes = blob.bytes()
     first_fallback = 1 if blob_bytes else 0  # buffers: [main (if any data)] + fallback buffers in order
@@ -791,7 +796,7 @@ def patch_document(
             doc[key] = items
     _set_buffers(doc, doc_in, buffers, fallback, len(blob_bytes))
     if compressed_views:
-        _add_meshopt_placeholder(doc, compressed_views)
+        meshopt_layout.add_placeholder(doc, compressed_views)
     return doc, blob_bytes, notes
 
 
@@ -809,56 +814,6 @@ def _layout_key(acc: dict) -> tuple:
         str(ctype),
         bool(acc.get("normalized")),
     )
-
-
-def _plain_rows(acc: dict, data: bytes) -> np.ndarray:
-    """Accessor data as rows for a lossless ATTRIBUTES stream: one row per element where the element size is a
-    multiple of 4 (up to 256 bytes), else rows of 4 bytes (zero-padded)."""
-    ctype, atype = acc.get("componentType"), acc.get("type")
-    element = COMPONENT_DTYPES[ctype].itemsize * TYPE_COMPONENTS[atype] if ctype in COMPONENT_DTYPES else 4
-    stride = element if element % 4 == 0 and element <= 256 and len(data) % element == 0 else 4
-    padded = data + b"\0" * (-len(data) % stride)
-    return np.frombuffer(padded, dtype=np.uint8).reshape(-1, stride)
-
-
-def _compress_streams(
-    streams: dict[tuple[int, str], list[tuple[dict, np.ndarray]]], blob: _Blob, first_view: int
-) -> list[dict]:
-    """One EXT_meshopt_compression bufferView per (byteStride, filter) stream, in a fixed order: the parts'
-    bufferView and byteOffset are set (offsets into the decoded view), the compressed bytes go into ``blob``.
-    The views' ``buffer`` and ``byteOffset`` (in the placeholder buffer) are set by
-    :func:`_add_meshopt_placeholder`."""
-    from kfusd.io import meshopt
-
-    out: list[dict] = []
-    for (stride, filt), members in sorted(streams.items()):
-        rows = np.concatenate([r for _, r in members])
-        offset = 0
-        for part, r in members:
-            part["bufferView"] = first_view + len(out)
-            part["byteOffset"] = offset
-            offset += r.nbytes
-        data = meshopt.encode_rows(rows)
-        start = blob.add(data)
-        ext = meshopt.extension_for(0, start, len(data), len(rows), stride, filt)
-        out.append({"buffer": -1, "byteLength": rows.nbytes, "extensions": {MESHOPT: ext}})
-    return out
-
-
-def _add_meshopt_placeholder(doc: dict, views: list[dict]) -> None:
-    """The buffer the compressed views decode into (no data: ``fallback``), the views placed in it, and the
-    extension declared used and required."""
-    buffers = doc.setdefault("buffers", [])
-    offset = 0
-    for view in views:
-        view["buffer"] = len(buffers)
-        view["byteOffset"] = offset
-        offset += view["byteLength"] + (-view["byteLength"] % ALIGN)
-    buffers.append({"byteLength": offset, "extensions": {MESHOPT: {"fallback": True}}})
-    for key in ("extensionsUsed", "extensionsRequired"):
-        names = doc.setdefault(key, [])
-        if MESHOPT not in names:
-            names.append(MESHOPT)
 
 
 def _assign_samplers(

@@ -1,0 +1,332 @@
+"""What three.js r187 (GLTFLoader + AnimationMixer) shows of glTF animation data, modelled exactly, and how far
+that lies from the float clip (the judge of :mod:`kfusd.io.gltf_quantize`'s storage choices).
+
+- Normalized integer outputs become float32 ``c * (1 / 127)`` (``1/255``, ``1/32767``, ``1/65535``): no clamp at
+  -1, no renormalization (:func:`three_dequantize`).
+- LINEAR rotations play ``Quaternion.slerpFlat`` between the two keys as stored: a dot < 0 flips the second key;
+  below a dot of 0.9995 it is a true slerp (keeps the keys' lengths), above it a lerp *then normalized*
+  (:func:`three_slerp`). At or past the last key, and before the first, the key itself is played.
+- ``Matrix4.compose`` builds a node's matrix from that quaternion without normalizing it: a key of length
+  ``1 + e`` gives ``R + e (R - I)`` to first order (:func:`three_rotation_matrix`), so it scales and shears the
+  subtree slightly. The deviation of the played matrix from the intended rotation (Frobenius norm, which bounds
+  the displacement of a point at distance d by ``deviation * d``) is what the quantizer bounds.
+
+:class:`ThreeMeter` measures a whole clip with candidate keys as three.js plays it (forward kinematics with the
+unnormalized compose) against the float clip at given times, incrementally; :func:`played_and_read` holds a plan to
+the budget both as three.js plays it and as a spec reader does (rotation keys normalized).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kfusd.interpolate import evaluate
+from kfusd.kinematics import local_pose, world_transforms
+from kfusd.model import Clip, Interpolation, Kind, Storage
+from kfusd.points import PointSet
+
+NORM_MAX = {Storage.INT8_NORM: 127, Storage.UINT8_NORM: 255, Storage.INT16_NORM: 32767, Storage.UINT16_NORM: 65535}
+"""The largest stored integer of each normalized storage (its float is 1)."""
+SLERP_DOT = 0.9995
+"""three.js slerpFlat: at or above this dot it lerps and normalizes."""
+
+
+# --------------------------------------------------------------------------------------------- three.js model
+
+
+def three_dequantize(raw: np.ndarray, storage: Storage) -> np.ndarray:
+    """The float32 values GLTFLoader hands the animation system for stored components ``raw`` (float64 copy)."""
+    if storage == Storage.FLOAT32:
+        return np.asarray(raw, dtype=np.float32).astype(np.float64)
+    scale = 1.0 / NORM_MAX[storage]
+    return (np.asarray(raw).astype(np.float64) * scale).astype(np.float32).astype(np.float64)
+
+
+def three_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``Quaternion.slerpFlat(q0, q1, t)`` of three.js r187, vectorized: (M, 4) each, t (M,)."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    equal = np.all(q0 == q1, axis=-1, keepdims=True)  # identical keys: the first is played as it is
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    s = 1.0 - t
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slerp = q0 * (np.sin(s * theta) / sin) + q1 * (np.sin(t * theta) / sin)
+    lerp = q0 * s + q1 * t
+    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True)
+    return np.where(equal, q0, np.where(dot < SLERP_DOT, slerp, lerp))
+
+
+def three_play(
+    kind: Kind, interpolation: Interpolation, times: np.ndarray, keys: np.ndarray, t: np.ndarray
+) -> np.ndarray:
+    """Values (M, C) three.js plays at times t for float32 key times and key values (N, C) as it holds them
+    (LINEAR or STEP; CUBICSPLINE is not quantized by kfusd)."""
+    times = np.asarray(times, dtype=np.float32).astype(np.float64)
+    keys = np.asarray(keys, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    n = len(times)
+    if n == 1:
+        return np.broadcast_to(keys[0], (len(t), keys.shape[1])).copy()
+    i = np.searchsorted(times, t, side="right") - 1  # segment [times[i], times[i+1]) holds t
+    before, after = i < 0, i >= n - 1
+    i = np.clip(i, 0, n - 2)
+    alpha = (t - times[i]) / (times[i + 1] - times[i])
+    if interpolation == Interpolation.STEP:
+        out = keys[i].copy()
+    elif kind == Kind.ROTATION:
+        out = three_slerp(keys[i], keys[i + 1], alpha)
+    else:
+        out = keys[i] + (keys[i + 1] - keys[i]) * alpha[:, None]
+    out[before] = keys[0]
+    out[after] = keys[-1]
+    return out
+
+
+def three_rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """The 3x3 part ``Matrix4.compose`` makes from quaternions (..., 4) xyzw as given (not normalized)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    x2, y2, z2 = x + x, y + y, z + z
+    xx, xy, xz = x * x2, x * y2, x * z2
+    yy, yz, zz = y * y2, y * z2, z * z2
+    wx, wy, wz = w * x2, w * y2, w * z2
+    return np.stack(
+        [
+            np.stack([1 - (yy + zz), xy - wz, xz + wy], -1),
+            np.stack([xy + wz, 1 - (xx + zz), yz - wx], -1),
+            np.stack([xz - wy, yz + wx, 1 - (xx + yy)], -1),
+        ],
+        -2,
+    )
+
+
+def rotation_deviation(played: np.ndarray, unit: np.ndarray) -> np.ndarray:
+    """Frobenius norm of (three.js's matrix of ``played`` - the rotation of ``unit``), per row (..., 4)."""
+    d = three_rotation_matrix(played) - three_rotation_matrix(unit / np.linalg.norm(unit, axis=-1, keepdims=True))
+    return np.sqrt(np.sum(d * d, axis=(-2, -1)))
+
+
+def three_world(
+    clip: Clip, played: dict[str, np.ndarray], times: np.ndarray, key_times: dict[str, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """World linear parts (M, J, 3, 3) and origins (M, J, 3) three.js shows at ``times``: tracks in ``played``
+    (id -> (N, C) key values as three.js holds them; key times from ``key_times`` where given, else the
+    track's) are played with :func:`three_play`, the others as kfusd plays them; matrices composed from the
+    quaternions as they are (not normalized)."""
+    meter = ThreeMeter(clip, times, 0.0, reference=(np.empty(0), np.empty(0)))
+    meter.world(played, key_times)
+    return meter.WL, meter.WT
+
+
+def reference_world(clip: Clip, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World linear parts and origins of ``clip`` as kfusd plays it (float keys, normalized rotations)."""
+    return world_transforms(clip.skeleton.parents, *local_pose(clip, np.asarray(times, dtype=np.float64)))
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """How far three.js's playback of quantized keys lies from the float clip (see :func:`three_deviation`)."""
+
+    position_m: float
+    """Worst world distance of what the bound covers (joints and virtual points, or a point set), metres; with a
+    point set's morph scales, plus the worst sum of weight deviation times metres per weight."""
+    joint_m: float
+    """Worst world distance of the joint origins alone, metres."""
+    weights: float
+    """Worst weight difference, weight units."""
+
+
+POINT_CHUNK = 1 << 21
+"""Most (time, joint, point) triples :func:`three_deviation` measures at once (about 100 bytes each)."""
+
+
+class ThreeMeter:
+    """:func:`three_deviation` of one clip at fixed ``times`` for many candidate key sets, incrementally: the
+    float clip's local poses and world transforms (``reference``, else computed) are taken once, and a call
+    re-plays only the tracks whose keys or key times changed since the previous call and re-composes and
+    re-measures only the joints at or below a changed one (the others' world transforms and per-time worst
+    deviations are kept). Each joint is composed and measured with exactly the operations of a whole-clip
+    pass, so the figures are those of measuring every joint every time."""
+
+    def __init__(
+        self,
+        clip: Clip,
+        times: np.ndarray,
+        virtual_distance_m: float,
+        reference: tuple[np.ndarray, np.ndarray] | None = None,
+        points: PointSet | None = None,
+    ):
+        self.clip, self.points = clip, points
+        self.times = np.asarray(times, dtype=np.float64)
+        self.mpu = clip.skeleton.error_meters_per_unit
+        self.vd = virtual_distance_m / self.mpu
+        self.parents = np.asarray(clip.skeleton.parents)
+        self.reference = reference if reference is not None else reference_world(clip, self.times)
+        self.T0, self.R0, self.S0 = local_pose(clip, self.times)
+        self.T, self.R, self.S = self.T0.copy(), self.R0.copy(), self.S0.copy()
+        M, J = len(self.times), len(self.parents)
+        self.L = np.empty((M, J, 3, 3))  # local linear parts, laid out as a whole pass lays them out
+        self.WL = np.empty((M, J, 3, 3))
+        self.WT = np.empty((M, J, 3))
+        self._keys: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}  # track id -> keys, key times played
+        self._fresh = False  # whether WL, WT have been composed once
+        self._worst = np.zeros((J, M))  # per joint and time: worst distance (scene units) of what the bound covers
+        self._origin = np.zeros(J)  # per joint: worst origin distance (scene units)
+        self._want = {t.id: evaluate(t, self.times) for t in clip.tracks if t.kind == Kind.WEIGHTS}
+        if points is not None:
+            self._pts, self._wts = points.padded()
+
+    def world(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """Compose ``WL``, ``WT`` (see :func:`three_world`) for ``played`` keys; returns the joints re-composed
+        (bool (J,))."""
+        key_times = key_times or {}
+        J = len(self.parents)
+        changed = np.zeros(J, dtype=bool) if self._fresh else np.ones(J, dtype=bool)
+        joint_tracks = [t for t in self.clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
+        for t in joint_tracks:
+            now = None
+            if t.id in played:
+                now = (np.asarray(played[t.id]).copy(), np.asarray(key_times.get(t.id, t.times)).copy())
+            was = self._keys.get(t.id)
+            same = (now is None and was is None) or (
+                now is not None
+                and was is not None
+                and now[0].shape == was[0].shape
+                and now[1].shape == was[1].shape
+                and np.array_equal(now[0], was[0])
+                and np.array_equal(now[1], was[1])
+            )
+            if not same:
+                self._keys[t.id] = now
+                changed[t.joint] = True
+        # a changed joint's channels are rebuilt as a whole pass builds them: kfusd's pose, then the played
+        # tracks in the clip's order
+        local = {Kind.TRANSLATION: (self.T, self.T0), Kind.ROTATION: (self.R, self.R0), Kind.SCALE: (self.S, self.S0)}
+        for j in np.flatnonzero(changed):
+            for target, base in local.values():
+                target[:, j] = base[:, j]
+        for t in joint_tracks:
+            got = self._keys.get(t.id)
+            if changed[t.joint] and got is not None:
+                local[t.kind][0][:, t.joint] = three_play(t.kind, t.interpolation, got[1], got[0], self.times)
+        dirty = changed.copy()
+        WL, WT = self.WL, self.WT
+        for j, p in enumerate(self.parents):
+            if p >= 0 and dirty[p]:
+                dirty[j] = True
+            if not dirty[j]:
+                continue
+            self.L[:, j] = three_rotation_matrix(self.R[:, j]) * self.S[:, j, None, :]  # columns scaled
+            if p < 0:
+                WL[:, j], WT[:, j] = self.L[:, j], self.T[:, j]
+            else:
+                WL[:, j] = WL[:, p] @ self.L[:, j]
+                WT[:, j] = np.einsum("mab,mb->ma", WL[:, p], self.T[:, j]) + WT[:, p]
+        self._fresh = True
+        return dirty
+
+    def deviation(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> Deviation:
+        """:func:`three_deviation` of ``played`` keys (at ``key_times`` where given)."""
+        key_times = key_times or {}
+        mpu, times = self.mpu, self.times
+        dirty = self.world(played, key_times)
+        WL0, WT0 = self.reference
+        for j in np.flatnonzero(dirty):
+            dp = self.WT[:, j] - WT0[:, j]  # (M, 3)
+            dL = self.WL[:, j] - WL0[:, j]  # (M, 3, 3)
+            origins = np.linalg.norm(dp, axis=-1)
+            self._origin[j] = float(origins.max(initial=0.0))
+            if self.points is None:
+                worst = origins
+                for axis in range(3):
+                    worst = np.maximum(worst, np.linalg.norm(dp + self.vd * dL[..., :, axis], axis=-1))
+                self._worst[j] = worst
+            else:
+                pts, wts = self._pts[j], self._wts[j]  # (P, 3), (P,)
+                step = max(1, POINT_CHUNK // max(1, pts.shape[0]))
+                for i in range(0, len(times), step):
+                    d = np.einsum("mab,pb->mpa", dL[i : i + step], pts) + dp[i : i + step, None, :]
+                    self._worst[j, i : i + step] = (np.linalg.norm(d, axis=-1) * wts[None]).max(axis=1, initial=0.0)
+        joint = float(self._origin.max(initial=0.0)) * mpu
+        morph = np.zeros(len(times))
+        weights = 0.0
+        points = self.points
+        for t in self.clip.tracks:
+            if t.kind == Kind.WEIGHTS and t.id in played:
+                got = three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
+                dw = np.abs(got - self._want[t.id])
+                weights = max(weights, float(dw.max(initial=0.0)))
+                if points is not None and t.id in points.morph_scale_m:
+                    morph += dw @ np.asarray(points.morph_scale_m[t.id], dtype=np.float64)
+        per_time = self._worst.max(axis=0, initial=0.0)
+        if points is None:
+            position = float(per_time.max(initial=0.0)) * mpu
+        else:
+            position = float((per_time * mpu + morph).max(initial=0.0))
+        return Deviation(position, joint, weights)
+
+
+def three_deviation(
+    clip: Clip,
+    played: dict[str, np.ndarray],
+    times: np.ndarray,
+    virtual_distance_m: float,
+    key_times: dict[str, np.ndarray] | None = None,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+    points: PointSet | None = None,
+) -> Deviation:
+    """The deviation between ``clip`` as kfusd plays it in float and as three.js plays it with ``played`` keys
+    (at ``key_times`` where given), at ``times`` (seconds): of the joints and their virtual points, or of
+    ``points`` (:class:`kfusd.points.PointSet`, e.g. the mesh bound's vertices, weighted as the metric weighs
+    them). ``reference``: the float clip's world transforms at ``times`` (:func:`reference_world`). To measure
+    several candidates, keep one :class:`ThreeMeter` (it re-measures only what changed)."""
+    return ThreeMeter(clip, times, virtual_distance_m, reference, points).deviation(played, key_times)
+
+
+def world_deviation(
+    clip: Clip,
+    played: dict[str, np.ndarray],
+    times: np.ndarray,
+    virtual_distance_m: float,
+    key_times: dict[str, np.ndarray] | None = None,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+    points: PointSet | None = None,
+) -> tuple[float, float]:
+    """(worst distance in metres of any joint or virtual point, or of ``points``; worst weight difference) of
+    :func:`three_deviation`."""
+    d = three_deviation(clip, played, times, virtual_distance_m, key_times, reference, points)
+    return d.position_m, d.weights
+
+
+def read_keys(clip: Clip, played: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``played`` (track id -> key values as three.js holds them) as a spec reader plays them: rotation keys
+    normalized to unit length (kfusd's own reader, and so ``kfusd check``, does this; three.js does not)."""
+    rotations = {t.id for t in clip.tracks if t.kind == Kind.ROTATION}
+    out = dict(played)
+    for i in rotations & played.keys():
+        v = np.asarray(played[i], dtype=np.float64)
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        out[i] = np.divide(v, n, out=v.copy(), where=n > 0)
+    return out
+
+
+def played_and_read(
+    meter: ThreeMeter,
+    played: dict[str, np.ndarray],
+    key_times: dict[str, np.ndarray] | None = None,
+    read_meter: ThreeMeter | None = None,
+) -> Deviation:
+    """The worse of :meth:`ThreeMeter.deviation` of ``played`` as three.js plays it (rotation keys not
+    renormalized) and as a spec reader plays it (:func:`read_keys`), per field: a bound that holds for both
+    (``kfusd check`` reads the output normalized; three.js does not). ``read_meter``: a meter of the same clip and
+    times kept for the read keys (the meters are incremental: one meter fed both recomposes every rotated joint
+    each call); default ``meter``."""
+    a = meter.deviation(played, key_times)
+    b = (read_meter or meter).deviation(read_keys(meter.clip, played), key_times)
+    return Deviation(max(a.position_m, b.position_m), max(a.joint_m, b.joint_m), max(a.weights, b.weights))
