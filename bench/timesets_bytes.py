@@ -8,7 +8,7 @@ For each glTF file, every clip is reduced in-process as ``kfusd compress FILE`` 
 distinct time accessors, the objective's priced bytes (also at 2-byte rotation components, the normalized SHORT
 the writer will choose), animation bytes of the written file (``kfusd.io.gltf_accessors.animation_bytes``),
 gzip -9 of the whole file, the verified error (mm) and the reduction's wall seconds; then animation bytes and
-gzip -9 of the same clips written quantized and meshopt-compressed (``gltf_write.WebStorage(quantize=True,
+gzip -9 of the same clips written quantized and meshopt-compressed (``web_plan.WebStorage(quantize=True,
 meshopt=True)`` within what the bound leaves; the writer's opt-in, not yet the CLI's default). Figures are
 printed, never asserted; timings on a shared machine are noisy.
 
@@ -32,7 +32,8 @@ from common import read_container  # noqa: E402
 from kfusd.compress import document_meshes, mesh_bound  # noqa: E402
 from kfusd.io import open_document  # noqa: E402
 from kfusd.io.gltf_accessors import animation_bytes  # noqa: E402
-from kfusd.io.gltf_write import WebStorage, patch_document, to_glb  # noqa: E402
+from kfusd.io.gltf_write import patch_document, to_glb  # noqa: E402
+from kfusd.io.web_plan import WebStorage  # noqa: E402
 from kfusd.mesh import mesh_weight_bound  # noqa: E402
 from kfusd.model import Kind  # noqa: E402
 from kfusd.options import default_options, resolve  # noqa: E402

@@ -16,7 +16,7 @@ from kfusd import convert
 from kfusd.convert import web as convert_web
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
-from kfusd.io.gltf_write import WebStorage
+from kfusd.io.web_plan import WebStorage
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
 from kfusd.model import Clip
 from kfusd.options import CompressOptions, quantize_share
@@ -153,7 +153,7 @@ def _plan_storage(
     (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
     import dataclasses
 
-    from kfusd.io.gltf_write import node_rest
+    from kfusd.io.web_plan import node_rest
 
     if cross_format:  # the one converted clip, its times as the converter stores them
         if not results:

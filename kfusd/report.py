@@ -658,7 +658,7 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
 
 
 def _storage_entry(res: ClipResult, listed: set[str] | None = None) -> dict[str, Any] | None:
-    """How a glTF output stores the clip's keys (quantized, meshopt; kfusd.io.gltf_write.WebPlan), None when
+    """How a glTF output stores the clip's keys (quantized, meshopt; kfusd.io.web_plan.WebPlan), None when
     stored as read. ``error`` and ``vertex_error`` include ``deviation_mm``. ``channels`` lists the tracks of
     ``listed`` (the tracks the groups list; None: all), ``by_storage`` counts every channel by its storage."""
     plan = getattr(res, "storage", None)

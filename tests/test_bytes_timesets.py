@@ -6,7 +6,7 @@ from __future__ import annotations
 from builders.rigs import random_chain
 
 from kfusd.compress import _objective
-from kfusd.io.gltf_write import WebStorage
+from kfusd.io.web_plan import WebStorage
 from kfusd.model import Kind
 from kfusd.reduce import reduce_bounded
 from kfusd.reduce.objective import KEY_COUNT, KeysThenSharedTimes, gltf_bytes

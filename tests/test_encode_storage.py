@@ -20,7 +20,7 @@ from builders.rigs import random_chain  # noqa: E402
 from kfusd.io import gltf_quantize as gq  # noqa: E402
 from kfusd.io import meshopt  # noqa: E402
 from kfusd.io import three_playback as tp  # noqa: E402
-from kfusd.io.gltf_write import WebStorage, plan_web  # noqa: E402
+from kfusd.io.web_plan import WebStorage, plan_web  # noqa: E402
 from kfusd.model import Clip, Kind, Track  # noqa: E402
 from kfusd.points import PointSet  # noqa: E402
 

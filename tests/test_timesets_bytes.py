@@ -153,7 +153,7 @@ def test_the_cli_shares_time_sets_with_meshopt_and_keeps_the_key_count_without(
     from builders.cli import kfusd_in_process
 
     from kfusd.compress import _objective
-    from kfusd.io.gltf_write import WebStorage
+    from kfusd.io.web_plan import WebStorage
 
     assert isinstance(_objective(WebStorage(quantize=True, meshopt=False)), KeysThenSharedTimes)
     assert _objective(None) is KEY_COUNT

@@ -21,7 +21,8 @@ from kfusd.io import gltf_quantize as gq  # noqa: E402
 from kfusd.io import three_playback as tp  # noqa: E402
 from kfusd.io.gltf import GltfDocument  # noqa: E402
 from kfusd.io.gltf_accessors import MESHOPT  # noqa: E402
-from kfusd.io.gltf_write import WebStorage, patch_document, to_glb  # noqa: E402
+from kfusd.io.gltf_write import patch_document, to_glb  # noqa: E402
+from kfusd.io.web_plan import WebStorage  # noqa: E402
 from kfusd.kinematics import clip_world_positions  # noqa: E402
 from kfusd.model import Kind, Storage  # noqa: E402
 

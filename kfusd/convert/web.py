@@ -2,7 +2,7 @@
 
 ``kfusd convert SRC OUT.glb --compress`` and ``kfusd compress SRC -o OUT.glb`` (SRC a BVH or USD file) write the
 same kind of file: the glTF :mod:`kfusd.convert.to_gltf` builds, its animation stored as
-:class:`kfusd.io.gltf_write.WebStorage` says (``--quantize`` by default, ``--no-quantize``, ``--meshopt``), with the
+:class:`kfusd.io.web_plan.WebStorage` says (``--quantize`` by default, ``--no-quantize``, ``--meshopt``), with the
 storage planned before writing so that the error reported includes it (:func:`plan_converted`).
 """
 
@@ -18,7 +18,7 @@ from kfusd.convert.to_gltf import build_document
 from kfusd.io import meshopt
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_read import container_from_json
-from kfusd.io.gltf_write import WebStorage, node_rest
+from kfusd.io.web_plan import WebStorage, node_rest
 from kfusd.model import Clip, Kind
 from kfusd.options import CompressOptions
 from kfusd.reduce.clip import ClipResult, with_storage

@@ -38,7 +38,8 @@ from kfusd.io.gltf_read import (
     node_forest,
     read_animations,
 )
-from kfusd.io.gltf_write import WebPlan, WebStorage, patch_document, plan_web, to_glb, to_json
+from kfusd.io.gltf_write import patch_document, to_glb, to_json
+from kfusd.io.web_plan import WebPlan, WebStorage, plan_web
 from kfusd.mesh import MeshSet
 from kfusd.model import Animations, Clip
 from kfusd.paths import gltf_external_files
@@ -116,7 +117,7 @@ class GltfDocument:
     def plan_web(
         self, clip: Clip, web: WebStorage, points: PointSet | None = None, *, times: np.ndarray | None = None
     ) -> WebPlan:
-        """How :meth:`save` with ``web`` stores ``clip`` (:func:`kfusd.io.gltf_write.plan_web`), measured at
+        """How :meth:`save` with ``web`` stores ``clip`` (:func:`kfusd.io.web_plan.plan_web`), measured at
         ``times`` (seconds; default the input's key times of the clip's channels: the original's sample times)
         and their midpoints; pass the result to :meth:`save` as ``plans``."""
         tracks = [t for t in clip.tracks if (clip.name, t.id) in self._sources]
@@ -142,7 +143,7 @@ class GltfDocument:
         that the input reads is refused (UsageError) unless ``dest`` is the input itself. Same input and clips
         give identical bytes. Returns the files written (``dest`` first). Notes (see :attr:`save_notes`) are
         also appended to ``animations.notes``. ``web``: quantized and/or meshopt-compressed animation data
-        (:class:`kfusd.io.gltf_write.WebStorage`; default None, stored as read); ``plans`` by clip name, from
+        (:class:`kfusd.io.web_plan.WebStorage`; default None, stored as read); ``plans`` by clip name, from
         :meth:`plan_web` (else planned here).
         """
         dest = Path(dest)

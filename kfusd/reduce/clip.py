@@ -68,7 +68,7 @@ class ClipResult:
     """The worst mesh vertex of ``reduced`` against ``original`` at every original sample time, world metres
     (kfusd.mesh.vertex_error), when a mesh set was given."""
     storage: Any = None
-    """kfusd.io.gltf_write.WebPlan: how a glTF output stores the keys (quantized, meshopt), when it does; then
+    """kfusd.io.web_plan.WebPlan: how a glTF output stores the keys (quantized, meshopt), when it does; then
     ``error`` and ``vertex`` include its measured deviation (:func:`with_storage`)."""
 
 
@@ -128,7 +128,7 @@ def reduce_clip(
 
 def with_storage(result: ClipResult, plan: Any, reduced: Clip | None = None) -> ClipResult:
     """``result`` as its output stores it: the reduced clip with the storage plan's provenance
-    (:class:`kfusd.io.gltf_write.WebPlan`), and the error raised by the plan's measured deviation (three.js's
+    (:class:`kfusd.io.web_plan.WebPlan`), and the error raised by the plan's measured deviation (three.js's
     playback of the stored keys against the float keys): position, joint origins, weights tracks and the worst
     vertex. By the triangle inequality the sum bounds the error of the stored file against the original.
     ``reduced``: the reduced clip to keep (default the plan's clip; a converted file's plan holds the converted
