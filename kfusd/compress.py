@@ -33,7 +33,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     uniform_rate,
     with_storage,
 )
-from kfusd.reduce.objective import Objective
+from kfusd.reduce.objective import Candidate, KeysThenSharedTimes, Objective, Stored
 
 METHODS = ("bounded", "paper")
 
@@ -144,6 +144,77 @@ def _objective(web: WebStorage | None) -> Objective:
     return convert_web.objective(web)
 
 
+@dataclass
+class StoredSizes:
+    """The sizes of a candidate reduction of one clip as the glTF output of ``doc`` will store it (a
+    :class:`kfusd.reduce.objective.StoredJudge`): the storage :func:`kfusd.io.web_plan.plan_web` chooses for it
+    (BYTE, SHORT or float per channel, channels at rest left out) within what its verified error leaves of the
+    bound, written by :func:`kfusd.io.gltf_write.patch_document` in memory; the animation bytes
+    (:func:`kfusd.io.gltf_accessors.animation_bytes`) and the zlib level 9 size of the animation bufferView.
+    ``web``: the output's storage with the nodes' rest values; ``keep``: the share of the bound the keys were
+    given (1 - the storage reserve), so that the bound is ``limit_m / keep``."""
+
+    doc: Document
+    web: WebStorage
+    points: PointSet | None
+    keep: float
+
+    def __call__(self, candidate: Candidate) -> Stored:
+        import dataclasses
+        import zlib
+
+        from kfusd.io.gltf_accessors import animation_bytes
+        from kfusd.io.gltf_write import animation_data, patch_document
+
+        bound, weight_bound = candidate.limit_m / self.keep, candidate.weight_limit / self.keep
+        storage = dataclasses.replace(
+            self.web,
+            budget_m=max(bound - candidate.error_m, 0.0),
+            weight_budget=max(weight_bound - candidate.weight_limit, 0.0),
+            virtual_distance_m=candidate.virtual_distance_m,
+        )
+        clip = candidate.clip
+        plan = self.doc.plan_web(clip, storage, self.points)  # type: ignore[attr-defined]
+        container = self.doc._container  # type: ignore[attr-defined]
+        out, blob, _ = patch_document(
+            container.doc, container.buffers, self.doc._sources, [plan.clip], web=storage, plans={clip.name: plan}
+        )
+        inputs = sorted({s["input"] for a in out.get("animations") or [] for s in a.get("samplers") or []})
+        times = b"".join(_stored(out, blob, i) for i in inputs)
+        return Stored(
+            animation_bytes(out),
+            len(zlib.compress(animation_data(out, blob), 9)),
+            len(times),
+            len(zlib.compress(times, 9)),
+        )
+
+
+def _stored(doc: dict, blob: bytes, index: int) -> bytes:
+    """Accessor ``index`` of a written document as stored (b"" where kfusd cannot decode it, e.g. meshopt)."""
+    from kfusd.io.gltf_accessors import AccessorError, read_accessor_raw
+
+    try:
+        return read_accessor_raw(doc, [blob], index).tobytes()
+    except AccessorError:
+        return b""
+
+
+def _clip_objective(
+    objective: Objective, doc: Document, web: WebStorage | None, points: PointSet | None, reserve: float
+) -> Objective:
+    """``objective`` for one clip written back into ``doc`` (a glTF document) with ``web`` storage: a
+    :class:`KeysThenSharedTimes` judges shared time sets on the stored sizes (:class:`StoredSizes`)."""
+    if not isinstance(objective, KeysThenSharedTimes) or web is None or not hasattr(doc, "plan_web"):
+        return objective
+    import dataclasses
+
+    from kfusd.io.web_plan import node_rest
+
+    rest = node_rest(doc._container.doc, doc.joint_nodes)  # type: ignore[attr-defined]
+    sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve)
+    return dataclasses.replace(objective, stored=sizes)
+
+
 def _plan_storage(
     doc: Document, results: list[ClipResult], bounds: list, web: WebStorage, dest: Path, cross_format: bool
 ) -> tuple[list[ClipResult], Document | None]:
@@ -208,8 +279,16 @@ def compress_document(
     reserve = quantize_share(web.meshopt) if web is not None else 0.0
     objective = _objective(web)
     stage("reduce")
+    same_doc = web is not None and dest is not None and not cross_format
     results = [
-        reduce_clip(c, options, points, mesh_set, reserve=reserve, objective=objective)
+        reduce_clip(
+            c,
+            options,
+            points,
+            mesh_set,
+            reserve=reserve,
+            objective=_clip_objective(objective, doc, web, points, reserve) if same_doc else objective,
+        )
         for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
     conversion_notes += [n for _, _, notes in bounds for n in notes]

@@ -519,6 +519,23 @@ def patch_document(
     return doc, blob_bytes, notes
 
 
+def animation_data(doc: dict, blob: bytes) -> bytes:
+    """The bytes of every bufferView of ``doc`` (a document :func:`patch_document` returned, ``blob`` its buffer)
+    that an animation sampler's accessor uses (sparse parts included), in buffer order: what a gzipped file
+    carries for its animation (one bufferView in a web output: times, then each value format)."""
+    views = doc.get("bufferViews") or []
+    used: set[int] = set()
+    for obj, key in accessor_refs(doc, others=False):
+        for part, k in accessor_view_refs(doc["accessors"][obj[key]]):
+            used.add(part[k])
+    spans = sorted(
+        (int(views[v].get("byteOffset", 0)), int(views[v]["byteLength"]))
+        for v in used
+        if views[v].get("buffer", 0) == 0 and extension_object(views[v], MESHOPT) is None
+    )
+    return b"".join(blob[start : start + length] for start, length in spans)
+
+
 _LAYOUT_TYPES = {"SCALAR": 0, "VEC4": 1, "VEC3": 2, "VEC2": 3}
 
 

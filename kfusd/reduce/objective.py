@@ -7,8 +7,8 @@ of one group (:mod:`kfusd.reduce.path`) is cheapest under every objective here, 
 kept key costs the same.
 
 - :data:`KEY_COUNT`: the number of keys of all tracks (what kfusd has minimized since issue 5).
-- :class:`KeysThenSharedTimes`: the key count, then shared time sets only where bytes fall and the data
-  deflates no larger (the quantized default glTF output).
+- :class:`KeysThenSharedTimes`: the key count, then shared time sets only where the animation data as the
+  writer stores it falls in bytes and deflated (the quantized default glTF output; :class:`StoredJudge`).
 - :class:`StoredBytes`: bytes of the animation data a writer stores: per kept key, a time (``time_bytes``) per
   distinct set of key times, where the format shares one time accessor between samplers with identical times
   (``share_times``; glTF writers may, a USD array is one attribute anyway), and each member's components at
@@ -78,8 +78,9 @@ def _value_bytes(track: Track, component_bytes: Mapping[Kind, int] | None = None
 class StoredBytes:
     """Bytes of stored animation data (see the module docstring)."""
 
-    time_bytes: int = 4
-    """Bytes of one key time (glTF float32: 4; USD time codes are doubles: 8)."""
+    time_bytes: float = 4
+    """Bytes of one key time (glTF float32: 4; USD time codes are doubles: 8); a pricing may weigh them less (the
+    shared-time-sets pass prices deflated bytes so, :meth:`Stored.time_weight`)."""
     share_times: bool = True
     """Groups whose kept times are identical pay their times once (a shared time accessor)."""
     component_bytes: Mapping[Kind, int] = field(default_factory=dict)
@@ -146,15 +147,64 @@ def _stored_values(track: Track, size: int | None) -> bytes:
 
 
 @dataclass(frozen=True)
+class Candidate:
+    """A verified reduction offered to a :class:`StoredJudge`: the clip (its tracks in their own groups), its
+    verified position error (metres), the bounds its reduction was verified against (``limit_m``, weight
+    units ``weight_limit``: the share of the bound the keys may take; the writer's storage gets the rest)."""
+
+    clip: Clip
+    error_m: float
+    limit_m: float
+    weight_limit: float
+    virtual_distance_m: float
+    """The virtual points' distance the reduction measured with (metres)."""
+
+
+@dataclass(frozen=True)
+class Stored:
+    """What a writer stores for a clip: animation bytes as written, and the deflated size (zlib level 9) of the
+    bufferView(s) holding them, as a gzipped file carries them."""
+
+    bytes: int
+    deflated: int
+    time_bytes: int = 0
+    """Of ``bytes``, the key times' (sampler inputs)."""
+    time_deflated: int = 0
+    """The key times deflated alone (zlib level 9)."""
+
+    def time_weight(self) -> float:
+        """How much a stored byte of key times costs after deflate against one of values (key times on a
+        uniform grid deflate to a fraction of their bytes, quantized values hardly: 0.14 against 0.96 on
+        CesiumMan); 1 where either part is empty."""
+        values, values_deflated = self.bytes - self.time_bytes, self.deflated - self.time_deflated
+        if self.time_bytes <= 0 or values <= 0 or values_deflated <= 0:
+            return 1.0
+        return min(1.0, (self.time_deflated / self.time_bytes) / (values_deflated / values))
+
+
+class StoredJudge(Protocol):
+    """Sizes a candidate reduction as the writer will store it (its real storage plan and layout): supplied by
+    the caller that writes (:mod:`kfusd.compress` for a glTF output)."""
+
+    def __call__(self, candidate: Candidate) -> Stored: ...
+
+
+@dataclass(frozen=True)
 class KeysThenSharedTimes:
     """The key count in the search (every result before the shared-time-sets pass is the key count's), then the
-    pass of :mod:`kfusd.reduce.timesets` priced by ``bytes``, keeping a clustered result only where its priced
-    bytes fall and its data deflates no larger (:meth:`StoredBytes.deflated`, with rotations as ``bytes``
-    prices them and with every track at its own storage): the quantized default glTF output, where the values
-    of the keys shared times add gzip worse than the irregular times they replace on some clips."""
+    pass of :mod:`kfusd.reduce.timesets` priced by ``bytes``, keeping a clustered result only where the file's
+    animation data is smaller both in bytes and deflated (gzip): the quantized default glTF output, where the
+    values of the keys shared times add can gzip worse than the irregular times they replace.
+
+    ``stored``: the writer's sizes of a candidate (:class:`StoredJudge`: its real quantized storage, BYTE/SHORT
+    or float per channel, and the written animation bufferView); a clustering is kept only where both its
+    stored bytes and their deflated size fall. None (a caller without a writer at hand): two estimates stand in
+    (:meth:`StoredBytes.deflated`, with rotations as ``bytes`` prices them and with every track at its own
+    storage), priced bytes falling and both estimates no larger."""
 
     bytes: StoredBytes
     name: str = "keys+time sets"
+    stored: StoredJudge | None = field(default=None, compare=False)
 
     def of_clip(self, clip: Clip) -> float:
         return KEY_COUNT.of_clip(clip)

@@ -20,8 +20,14 @@ per key on top of its values. This pass, run by the bounded method after its sea
 
 USD arrays already share every key time over the attribute (``share_times`` False: the pass does nothing), and
 the key-count objective never runs it. Under :class:`kfusd.reduce.objective.KeysThenSharedTimes` (the quantized
-default glTF output) the search before the pass is the key count's, and a round is kept only where its data also
-deflates no larger (:meth:`kfusd.reduce.objective.StoredBytes.deflated`, two estimates).
+default glTF output) the search before the pass is the key count's, and a round is kept only where the data as
+the writer stores it is smaller in bytes and deflated: measured on the real storage plan and written animation
+bufferView where the objective carries a :class:`kfusd.reduce.objective.StoredJudge` (``stored``, supplied by
+:mod:`kfusd.compress`), else estimated (:meth:`kfusd.reduce.objective.StoredBytes.deflated`, two estimates). The
+first refusal does not end the pass: the clustering starts again from the best result so far with key times priced
+at their deflated weight against values (:meth:`kfusd.reduce.objective.Stored.time_weight`: times on a uniform grid
+deflate to 14-34% of their bytes, quantized rotations to 85-96%), so that it merges only where the times saved
+outweigh the values added after deflate too; a second refusal ends it (at most :data:`MAX_ROUNDS` rounds in all).
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from kfusd.model import Clip
 from kfusd.reduce.build import Builder
 from kfusd.reduce.edges import Tolerance
 from kfusd.reduce.groups import prepare_groups
-from kfusd.reduce.objective import KeysThenSharedTimes, Objective, StoredBytes
+from kfusd.reduce.objective import Candidate, KeysThenSharedTimes, Objective, Stored, StoredBytes
 from kfusd.reduce.planner import Planner
 from kfusd.reduce.search import _refine, _search
 from kfusd.reduce.verify import Verifier
@@ -141,12 +147,14 @@ def share_time_sets(
     """The reduced clip of ``clip`` whose groups keep key times from few shared time sets where the objective
     prices that lower (the module docstring), else ``reduced``; and what was done under a bytes objective (its
     priced bytes, time sets and keys ``before`` and ``after`` the pass, equal where it did nothing, e.g. for
-    USD; the number of ``clusters`` kept), None under the key count.
+    USD; the number of ``clusters`` kept; with stored sizes, ``stored_before``, each round's ``stored_trials`` and
+    ``stored_after`` as :class:`kfusd.reduce.objective.Stored` dicts), None under the key count.
 
     ``tolerances``, ``verify``, ``planner``, ``multipliers``, ``max_span``, ``refine``, ``refit``: the bounded
     method's own (:func:`kfusd.reduce.bounded.reduce_bounded`), so a clustered reduction is searched and
     verified exactly as the first one."""
     guard = isinstance(objective, KeysThenSharedTimes)
+    stored = objective.stored if guard else None  # type: ignore[union-attr]
     if guard:
         objective = objective.bytes  # type: ignore[union-attr]
     if not isinstance(objective, StoredBytes):
@@ -164,29 +172,63 @@ def share_time_sets(
         info["skipped"] = "too many groups times keys to cluster"
         return reduced, info
     own = {t.id: t.group for t in clip.tracks}
+
+    def ungrouped(c: Clip) -> Clip:
+        return c.with_tracks([dataclasses.replace(t, group=own[t.id]) for t in c.tracks])
+
+    def sized(c: Clip, error_m: float) -> Stored:
+        assert stored is not None
+        limits = (verify.max_error_m, verify.max_weight_error, verify.meter.virtual_distance_m)
+        return stored(Candidate(ungrouped(c), error_m, *limits))
+
     best, base, kept = reduced, clip, reduced  # best result; its grouping; the kept times clustering starts from
+    best_base = clip
+    best_stored = sized(reduced, verify(reduced).position_max_m) if stored is not None else None
+    if best_stored is not None:
+        info["stored_before"] = dataclasses.asdict(best_stored)
     info["verifications"] = 0
-    for _ in range(MAX_ROUNDS):
-        cluster, merges = cluster_groups(base, kept, objective)
+    pricing = objective
+    weighed = stored is None  # with stored sizes, a refusal prices key times at their deflated weight once
+    rounds = 0
+    while rounds < MAX_ROUNDS:
+        cluster, merges = cluster_groups(base, kept, pricing)
         if not merges:
             break
+        rounds += 1
         merged = base.with_tracks([dataclasses.replace(t, group=cluster[t.group]) for t in base.tracks])
         groups = prepare_groups(merged, tolerances, verify.meter.times)
         build = Builder(merged, groups, refit)
         plan = planner(groups, multipliers, max_span)
-        trial, multiplier, attempts, level = _search(merged, groups, plan, verify, build, objective)
+        trial, multiplier, attempts, level = _search(merged, groups, plan, verify, build, pricing)
         if multiplier is not None and refine:
-            trial, _ = _refine(merged, groups, plan, verify, build, attempts, level, trial, objective)
+            trial, _ = _refine(merged, groups, plan, verify, build, attempts, level, trial, pricing)
         info["verifications"] += len(attempts) + 1
-        if not verify(trial).passed or not objective.of_clip(trial) < objective.of_clip(best):
+        check = verify(trial)
+        if not check.passed or not objective.of_clip(trial) < objective.of_clip(best):
             break
-        if guard and not _deflates_no_larger(objective, trial, best):
+        if best_stored is not None:
+            trial_stored = sized(trial, check.position_max_m)
+            info.setdefault("stored_trials", []).append(dataclasses.asdict(trial_stored))
+            if not (trial_stored.bytes < best_stored.bytes and trial_stored.deflated < best_stored.deflated):
+                info["stored_guard"] = "refused a clustering not smaller in stored bytes and deflated"
+                if weighed:
+                    break
+                # merge only where the times saved outweigh the values added after deflate, from the best so far
+                weighed, base, kept = True, best_base, best
+                pricing = dataclasses.replace(objective, time_bytes=objective.time_bytes * best_stored.time_weight())
+                info["time_weight"] = pricing.time_bytes / objective.time_bytes
+                continue
+            best_stored = trial_stored
+        elif guard and not _deflates_no_larger(objective, trial, best):
             info["deflate_guard"] = "refused a clustering whose data deflates larger"
             break
         best, base, kept = trial, merged, trial
+        best_base = merged
         info["clusters"] = len(merged.groups())
     if best is reduced:
         return reduced, info
-    best = best.with_tracks([dataclasses.replace(t, group=own[t.id]) for t in best.tracks])
+    best = ungrouped(best)
+    if best_stored is not None:
+        info["stored_after"] = dataclasses.asdict(best_stored)
     info["after"] = {"bytes": objective.of_clip(best), "time_sets": objective.time_sets(best), "keys": best.keys}
     return best, info
