@@ -16,7 +16,7 @@ from kfusd import convert
 from kfusd.convert import web as convert_web
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
-from kfusd.io.web_plan import WebStorage
+from kfusd.io.web_plan import WebPlan, WebStorage
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
 from kfusd.model import Clip
 from kfusd.options import CompressOptions, quantize_share
@@ -161,10 +161,6 @@ class StoredSizes:
 
     def __call__(self, candidate: Candidate) -> Stored:
         import dataclasses
-        import zlib
-
-        from kfusd.io.gltf_accessors import animation_bytes
-        from kfusd.io.gltf_write import animation_data, patch_document
 
         bound, weight_bound = candidate.limit_m / self.keep, candidate.weight_limit / self.keep
         storage = dataclasses.replace(
@@ -173,20 +169,32 @@ class StoredSizes:
             weight_budget=max(weight_bound - candidate.weight_limit, 0.0),
             virtual_distance_m=candidate.virtual_distance_m,
         )
-        clip = candidate.clip
-        plan = self.doc.plan_web(clip, storage, self.points)  # type: ignore[attr-defined]
-        container = self.doc._container  # type: ignore[attr-defined]
-        out, blob, _ = patch_document(
-            container.doc, container.buffers, self.doc._sources, [plan.clip], web=storage, plans={clip.name: plan}
-        )
-        inputs = sorted({s["input"] for a in out.get("animations") or [] for s in a.get("samplers") or []})
-        times = b"".join(_stored(out, blob, i) for i in inputs)
-        return Stored(
-            animation_bytes(out),
-            len(zlib.compress(animation_data(out, blob), 9)),
-            len(times),
-            len(zlib.compress(times, 9)),
-        )
+        return stored_sizes(self.doc, self.doc.plan_web(candidate.clip, storage, self.points), storage)  # type: ignore
+
+
+def stored_sizes(doc: Document, plan: WebPlan, web: WebStorage) -> Stored:
+    """The animation bytes (:func:`kfusd.io.gltf_accessors.animation_bytes`) and deflated animation bufferView
+    (zlib level 9) of ``doc`` (a glTF document) written in memory with one clip stored as ``plan`` says (its
+    other clips as read), and of its key times alone."""
+    import zlib
+
+    from kfusd.io.gltf_accessors import animation_bytes
+    from kfusd.io.gltf_write import animation_data, patch_document
+
+    container = doc._container  # type: ignore[attr-defined]
+    out, blob, _ = patch_document(
+        container.doc,
+        container.buffers,
+        doc._sources,
+        [plan.clip],
+        web=web,
+        plans={plan.clip.name: plan},  # type: ignore
+    )
+    inputs = sorted({s["input"] for a in out.get("animations") or [] for s in a.get("samplers") or []})
+    times = b"".join(_stored(out, blob, i) for i in inputs)
+    return Stored(
+        animation_bytes(out), len(zlib.compress(animation_data(out, blob), 9)), len(times), len(zlib.compress(times, 9))
+    )
 
 
 def _stored(doc: dict, blob: bytes, index: int) -> bytes:
@@ -244,6 +252,58 @@ def _plan_storage(
     return out, None
 
 
+LARGER_RESERVES = (0.3, 0.5, 0.7)
+"""Shares of the bound left to storage tried, in turn, for a clip of the quantized default glTF output whose plan
+keeps rotations or weights float (storage-bound: the share :func:`kfusd.options.quantize_share` gives was too
+small for normalized integers, e.g. Fox, whose vertices reach 100 units); a larger share is kept while the clip's
+animation bytes and their deflated size both fall (:func:`stored_sizes`), then the next is tried."""
+
+
+def _storage_bound(result: ClipResult) -> bool:
+    """True when ``result``'s web plan stores a rotation or weights track as plain float (written, not at rest)."""
+    from kfusd.model import Kind, Storage
+
+    plan = result.storage
+    if plan is None:
+        return False
+    kinds = {t.id: t.kind for t in result.reduced.tracks}
+    return any(
+        kinds.get(i) in (Kind.ROTATION, Kind.WEIGHTS) and q.storage == Storage.FLOAT32 and i not in plan.at_rest
+        for i, q in plan.tracks.items()
+    )
+
+
+def _larger_reserves(
+    doc: Document,
+    clips: list[Clip],
+    bounds: list,
+    results: list[ClipResult],
+    options: CompressOptions,
+    web: WebStorage,
+    objective: Objective,
+    dest: Path,
+) -> list[ClipResult]:
+    """``results`` (planned, :func:`_plan_storage`) with each storage-bound clip (:func:`_storage_bound`) reduced
+    and planned again at the larger shares of :data:`LARGER_RESERVES` while its stored bytes and deflated size
+    both fall."""
+    out = list(results)
+    for i, (clip, (points, mesh_set, _)) in enumerate(zip(clips, bounds, strict=True)):
+        if not _storage_bound(out[i]):
+            continue
+        best = stored_sizes(doc, out[i].storage, web)  # type: ignore[arg-type]
+        for share in LARGER_RESERVES:
+            clip_objective = _clip_objective(objective, doc, web, points, share)
+            trial = reduce_clip(clip, options, points, mesh_set, reserve=share, objective=clip_objective)
+            planned = _plan_storage(doc, [trial], [bounds[i]], web, dest, False)[0][0]
+            sized = stored_sizes(doc, planned.storage, web)  # type: ignore[arg-type]
+            if not (sized.bytes < best.bytes and sized.deflated < best.deflated):
+                break
+            out[i], best = planned, sized
+            if not _storage_bound(planned):
+                break
+    return out
+
+
 def compress_document(
     doc: Document,
     output: str | Path | None = None,
@@ -298,6 +358,8 @@ def compress_document(
     converted = None
     if web is not None and dest is not None:
         results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
+        if same_doc and not web.meshopt:
+            results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
