@@ -173,6 +173,48 @@ def read_container(path: Path) -> tuple[dict, list[bytes]]:
     return doc, buffers
 
 
+COMPONENT_NAMES = {5120: "BYTE", 5121: "UBYTE", 5122: "SHORT", 5123: "USHORT", 5125: "UINT", 5126: "FLOAT"}
+
+
+def animation_parts(path: Path, rotation_bits: int = 16) -> dict[str, tuple[int, int, int, int]]:
+    """Where a glTF file's animation bytes go, per part ``"<times|channel path> <component type>"``: (accessors,
+    key count, stored bytes, zlib level 9 of the part's bytes alone), accessors used by several samplers counted
+    once, meshopt-compressed views (not decoded here) skipped. ``rotation_bits`` < 16: normalized SHORT
+    rotations rounded to that many bits first (a what-if for deflate, the bound NOT checked)."""
+    import zlib
+
+    from kfusd.io.gltf_accessors import AccessorError, read_accessor_raw
+
+    doc, buffers = read_container(path)
+    role: dict[int, str] = {}
+    for anim in doc.get("animations") or []:
+        samplers = anim.get("samplers") or []
+        for s in samplers:
+            role.setdefault(s["input"], "times")
+        for c in anim.get("channels") or []:
+            role.setdefault(samplers[c["sampler"]]["output"], (c.get("target") or {}).get("path") or "other")
+    parts: dict[str, list] = {}
+    for index, name in sorted(role.items()):
+        acc = doc["accessors"][index]
+        try:
+            raw = read_accessor_raw(doc, buffers, index)
+        except AccessorError:
+            continue
+        if name == "rotation" and raw.dtype == np.int16 and rotation_bits < 16:
+            step = 1 << (16 - rotation_bits)
+            raw = np.clip(np.round(raw.astype(np.float64) / step) * step, -32767, 32767).astype(np.int16)
+        key = f"{name} {COMPONENT_NAMES.get(acc.get('componentType'), '?')}"
+        entry = parts.setdefault(key, [0, 0, []])
+        entry[0] += 1
+        entry[1] += int(acc["count"])
+        entry[2].append(raw.tobytes())
+    out = {}
+    for key, (n, count, chunks) in sorted(parts.items()):
+        data = b"".join(chunks)
+        out[key] = (n, count, len(data), len(zlib.compress(data, 9)))
+    return out
+
+
 def file_bytes(path: Path) -> int:
     """Bytes on disk: the .glb, or the .gltf plus the external buffers and images it names."""
     total = path.stat().st_size

@@ -503,6 +503,7 @@ def web_file(src: Path, label: str, work: Path, kfusd_run) -> dict:
         if r.path is not None:
             r.validator_errors = errors.get(r.path)
     print_web_rows(list(rows.values()))
+    print_parts(rows)
     verdicts = {}
     for kf_name, (meshopt, peers) in KFUSD_ROWS.items():
         verdicts[kf_name] = ratio_against(src, rows[kf_name], [rows[p] for p in peers], meshopt, work, stem, kfusd_run,
@@ -581,6 +582,34 @@ def print_web_rows(rows: list[WebRow]) -> None:
             f"{'-' if r.validator_errors is None else r.validator_errors:>10} {fmt(r.key_mm, 4):>9} "
             f"{fmt(r.mid_mm, 4):>9} {fmt(r.reported_mm, 4):>9}  {r.note}"
         )
+
+
+BREAKDOWN_ROWS = ("kfusd", "gltfpack -af 0", "gltf-transform resample")
+"""Uncompressed outputs whose animation data :func:`print_parts` breaks down."""
+WHAT_IF_BITS = (14, 12)
+"""SHORT rotation bits of the deflate what-if printed for kfusd's default output (the bound NOT checked)."""
+
+
+def print_parts(rows: dict[str, WebRow]) -> None:
+    """Per uncompressed output, where its animation bytes go (:func:`common.animation_parts`: accessors, keys,
+    bytes, deflated bytes per times / channel kind and component type), and for kfusd's default output what its
+    SHORT rotations would deflate to at fewer bits."""
+    from common import animation_parts
+
+    for name in BREAKDOWN_ROWS:
+        row = rows.get(name)
+        if row is None or row.path is None:
+            continue
+        parts = animation_parts(row.path)
+        text = ", ".join(f"{k} x{n} {c} keys {b}/{z} B" for k, (n, c, b, z) in parts.items())
+        print(f"  parts {name:<26} (accessors, keys, bytes/deflated): {text}")
+        if name == "kfusd" and "rotation SHORT" in parts:
+            what = [f"{bits} bits {animation_parts(row.path, bits)['rotation SHORT'][3]}" for bits in WHAT_IF_BITS]
+            print(
+                f"    what-if, SHORT rotations deflated at 16 bits {parts['rotation SHORT'][3]} B, "
+                + ", ".join(what)
+                + " B (rounded; the bound NOT checked)"
+            )
 
 
 def _gt_meshopt(src: Path, dest: Path) -> Run:
