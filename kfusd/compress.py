@@ -152,7 +152,10 @@ class StoredSizes:
     bound, written by :func:`kfusd.io.gltf_write.patch_document` in memory; the animation bytes
     (:func:`kfusd.io.gltf_accessors.animation_bytes`) and the zlib level 9 size of the animation bufferView.
     ``web``: the output's storage with the nodes' rest values; ``keep``: the share of the bound the keys were
-    given (1 - the storage reserve), so that the bound is ``limit_m / keep``."""
+    given (1 - the storage reserve), so that the bound is ``limit_m / keep``. The plan is measured at most at
+    :data:`JUDGE_TIMES` of the input's key times (evenly spread, the first and last included) and their
+    midpoints: both candidates of a comparison are sized alike, and the output's own plan is measured at every
+    time (:func:`_plan_storage`)."""
 
     doc: Document
     web: WebStorage
@@ -162,6 +165,8 @@ class StoredSizes:
     def __call__(self, candidate: Candidate) -> Stored:
         import dataclasses
 
+        import numpy as np
+
         bound, weight_bound = candidate.limit_m / self.keep, candidate.weight_limit / self.keep
         storage = dataclasses.replace(
             self.web,
@@ -169,7 +174,19 @@ class StoredSizes:
             weight_budget=max(weight_bound - candidate.weight_limit, 0.0),
             virtual_distance_m=candidate.virtual_distance_m,
         )
-        return stored_sizes(self.doc, self.doc.plan_web(candidate.clip, storage, self.points), storage)  # type: ignore
+        clip = candidate.clip
+        sources = self.doc._sources  # type: ignore[attr-defined]
+        found = [sources[(clip.name, t.id)].times for t in clip.tracks if (clip.name, t.id) in sources]
+        times = np.unique(np.concatenate(found)) if found else np.zeros(0)
+        if len(times) > JUDGE_TIMES:
+            times = times[np.unique(np.linspace(0, len(times) - 1, JUDGE_TIMES).round().astype(np.int64))]
+        plan = self.doc.plan_web(clip, storage, self.points, times=times)  # type: ignore[attr-defined]
+        return stored_sizes(self.doc, plan, storage)
+
+
+JUDGE_TIMES = 512
+"""Most of the input's key times :class:`StoredSizes` measures a candidate's storage plan at (the plan's cost
+grows with them: on a 4,511-frame clip a plan at every time took longer than the clustering it judged)."""
 
 
 def stored_sizes(doc: Document, plan: WebPlan, web: WebStorage) -> Stored:

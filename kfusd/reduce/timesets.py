@@ -183,9 +183,7 @@ def share_time_sets(
 
     best, base, kept = reduced, clip, reduced  # best result; its grouping; the kept times clustering starts from
     best_base = clip
-    best_stored = sized(reduced, verify(reduced).position_max_m) if stored is not None else None
-    if best_stored is not None:
-        info["stored_before"] = dataclasses.asdict(best_stored)
+    best_stored: Stored | None = None  # sized when a first trial is (no merge, no sizing)
     info["verifications"] = 0
     pricing = objective
     weighed = stored is None  # with stored sizes, a refusal prices key times at their deflated weight once
@@ -206,7 +204,10 @@ def share_time_sets(
         check = verify(trial)
         if not check.passed or not objective.of_clip(trial) < objective.of_clip(best):
             break
-        if best_stored is not None:
+        if stored is not None:
+            if best_stored is None:
+                best_stored = sized(reduced, verify(reduced).position_max_m)
+                info["stored_before"] = dataclasses.asdict(best_stored)
             trial_stored = sized(trial, check.position_max_m)
             info.setdefault("stored_trials", []).append(dataclasses.asdict(trial_stored))
             if not (trial_stored.bytes < best_stored.bytes and trial_stored.deflated < best_stored.deflated):
