@@ -277,17 +277,23 @@ animation bytes and their deflated size both fall (:func:`stored_sizes`), then t
 
 
 def _storage_bound(result: ClipResult) -> bool:
-    """True when ``result``'s web plan stores a rotation or weights track as plain float (written, not at rest)."""
+    """True when ``result``'s web plan stores a rotation, or weights normalized integers could hold (within
+    [-1, 1]), as plain float (written, not at rest)."""
+    import numpy as np
+
     from kfusd.model import Kind, Storage
 
     plan = result.storage
     if plan is None:
         return False
-    kinds = {t.id: t.kind for t in result.reduced.tracks}
-    return any(
-        kinds.get(i) in (Kind.ROTATION, Kind.WEIGHTS) and q.storage == Storage.FLOAT32 and i not in plan.at_rest
-        for i, q in plan.tracks.items()
-    )
+    tracks = {t.id: t for t in result.reduced.tracks}
+    for i, q in plan.tracks.items():
+        t = tracks.get(i)
+        if t is None or i in plan.at_rest or q.storage != Storage.FLOAT32:  # type: ignore[attr-defined]
+            continue
+        if t.kind == Kind.ROTATION or (t.kind == Kind.WEIGHTS and float(np.abs(t.values).max(initial=0.0)) <= 1.0):
+            return True
+    return False
 
 
 def _larger_reserves(
