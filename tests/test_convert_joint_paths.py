@@ -5,13 +5,12 @@ written; a shallow rig with the same names still converts to USD."""
 
 from __future__ import annotations
 
-import json
-import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 from builders.cli import kfusd_in_process
+from builders.gltf import chain_parents, rotation_rig
 
 from kfusd import limits
 from kfusd.convert import convert
@@ -23,42 +22,12 @@ NAME = "bone_" + "x" * 95
 
 
 def _chain_glb(path: Path, depth: int, name: str) -> Path:
-    """A skinned chain of ``depth`` nodes named ``name``NNNN, its root rotating over 3 keys."""
-    t = np.arange(3, dtype="<f4") / 24.0
-    a = np.array([0.0, 0.1, 0.2])
-    q = np.zeros((3, 4), "<f4")
-    q[:, 0], q[:, 3] = np.sin(a / 2), np.cos(a / 2)
-    blob = t.tobytes() + q.tobytes()
-    nodes = [{"name": f"{name}{i:04d}", "translation": [0.0, 0.01, 0.0], "children": [i + 1]} for i in range(depth)]
-    del nodes[-1]["children"]
-    doc = {
-        "asset": {"version": "2.0"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": nodes,
-        "skins": [{"joints": list(range(depth))}],
-        "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": 3, "type": "SCALAR", "min": [0.0], "max": [2 / 24]},
-            {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC4"},
-        ],
-        "bufferViews": [
-            {"buffer": 0, "byteOffset": 0, "byteLength": t.nbytes},
-            {"buffer": 0, "byteOffset": t.nbytes, "byteLength": q.nbytes},
-        ],
-        "buffers": [{"byteLength": len(blob)}],
-        "animations": [
-            {
-                "name": "deep",
-                "samplers": [{"input": 0, "output": 1}],
-                "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
-            }
-        ],
-    }
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
-    return path
+    """A skinned chain of ``depth`` nodes named ``name``NNNN, 1 cm apart, its root rotating over 3 keys."""
+    names = [f"{name}{i:04d}" for i in range(depth)]
+    rig = rotation_rig(
+        names, chain_parents(depth), [(np.array([0.0, 0.1, 0.2]), [0])], offsets=0.01, skin=True, animation="deep"
+    )
+    return rig.write(path)
 
 
 @pytest.fixture(scope="module")

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from builders.cli import kfusd_in_process
+from builders.gltf import Builder
 from robustness_helpers import (
     MEMORY_LIMIT_BYTES,
     Batch,
     _usd_character,
     assert_one_line_error,
-    glb_bytes,
     kfusd,
     refused,
     small_gltf_doc,
@@ -233,47 +233,28 @@ def test_a_bin_shorter_than_its_byte_length_is_refused(tmp_path: Path) -> None:
 def _shared_accessor_gltf(path: Path, samplers: int, keys: int, own_outputs: bool = False) -> Path:
     """``samplers`` translation samplers on one node's children; all share one ``keys``-key time accessor and
     (unless ``own_outputs``: each its own, zero-filled, so the file stays small) one output accessor."""
-    times = (np.arange(keys) / 30.0).astype("<f4")
     values = np.zeros((keys, 3), "<f4")
     values[:, 0] = np.sin(np.arange(keys) / 7.0)
-    blob = times.tobytes() + values.tobytes()
-    accessors = [
-        {
-            "bufferView": 0,
-            "componentType": 5126,
-            "count": keys,
-            "type": "SCALAR",
-            "min": [0.0],
-            "max": [float(times[-1])],
-        },
-        {"bufferView": 1, "componentType": 5126, "count": keys, "type": "VEC3"},
-    ]
+    b = Builder(extras=None)
+    times = b.accessor((np.arange(keys) / 30.0).astype("<f4"), bounds=True)
+    shared = b.accessor(values, type="VEC3")
     outputs = []
     for _ in range(samplers):
         if own_outputs:
-            accessors.append({"componentType": 5126, "count": keys, "type": "VEC3"})  # no bufferView: all zeros
-            outputs.append(len(accessors) - 1)
+            b.doc["accessors"].append({"componentType": 5126, "count": keys, "type": "VEC3"})  # no view: all zeros
+            outputs.append(len(b.doc["accessors"]) - 1)
         else:
-            outputs.append(1)
-    doc = {
-        "asset": {"version": "2.0"},
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"name": "root", "children": list(range(1, samplers + 1))}]
-        + [{"name": f"n{i}"} for i in range(samplers)],
-        "accessors": accessors,
-        "bufferViews": [
-            {"buffer": 0, "byteLength": len(times.tobytes())},
-            {"buffer": 0, "byteOffset": len(times.tobytes()), "byteLength": len(values.tobytes())},
-        ],
-        "animations": [
-            {
-                "samplers": [{"input": 0, "output": o} for o in outputs],
-                "channels": [{"sampler": s, "target": {"node": s + 1, "path": "translation"}} for s in range(samplers)],
-            }
-        ],
-    }
-    path.write_bytes(glb_bytes(doc, blob))
-    return path
+            outputs.append(shared)
+    b.doc["scenes"] = [{"nodes": [0]}]
+    b.doc["nodes"] = [{"name": "root", "children": list(range(1, samplers + 1))}]
+    b.doc["nodes"] += [{"name": f"n{i}"} for i in range(samplers)]
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": times, "output": o} for o in outputs],
+            "channels": [{"sampler": s, "target": {"node": s + 1, "path": "translation"}} for s in range(samplers)],
+        }
+    ]
+    return b.write(path)
 
 
 def test_samplers_sharing_one_accessor_decode_it_once(tmp_path: Path) -> None:

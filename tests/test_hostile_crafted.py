@@ -14,7 +14,8 @@ import copy
 from pathlib import Path
 
 import pytest
-from robustness_helpers import assert_one_line_error, bvh_text, glb_bytes, kfusd, small_gltf_doc, tree
+from builders.gltf import glb_bytes
+from robustness_helpers import assert_one_line_error, bvh_text, kfusd, small_gltf_doc, tree
 
 
 def _deep_chain_bvh(path: Path, depth: int) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from builders.cli import kfusd_in_process
+from builders.gltf import chain_parents, rotation_rig
 
 from kfusd.kinematics import rigid_world_frames, subtrees, world_transforms
 
@@ -132,40 +133,10 @@ def test_a_deep_chains_subtrees_are_views_of_one_array() -> None:
 
 
 def _deep_glb(path, depth: int, frames: int) -> None:
-    import json
-    import struct
-
-    t = (np.arange(frames) / 24.0).astype("<f4")
-    blob, views = bytearray(t.tobytes()), [{"buffer": 0, "byteOffset": 0, "byteLength": 4 * frames}]
-    accessors = [{"bufferView": 0, "componentType": 5126, "count": frames, "type": "SCALAR"}]
-    accessors[0] |= {"min": [float(t[0])], "max": [float(t[-1])]}
-    samplers, channels = [], []
-    for i in range(depth):
-        a = 0.02 * np.sin(np.arange(frames) * 0.7 + i)
-        q = np.zeros((frames, 4), "<f4")
-        q[:, 0], q[:, 3] = np.sin(a / 2), np.cos(a / 2)
-        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": q.nbytes})
-        blob.extend(q.tobytes())
-        accessors.append({"bufferView": len(views) - 1, "componentType": 5126, "count": frames, "type": "VEC4"})
-        samplers.append({"input": 0, "output": len(accessors) - 1})
-        channels.append({"sampler": i, "target": {"node": i, "path": "rotation"}})
-    nodes = [{"name": f"j{i}", "translation": [0.0, 0.02, 0.0], "children": [i + 1]} for i in range(depth)]
-    del nodes[-1]["children"]
-    doc = {
-        "asset": {"version": "2.0"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": nodes,
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": len(blob)}],
-        "animations": [{"name": "deep", "samplers": samplers, "channels": channels}],
-    }
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    blob += b"\0" * (-len(blob) % 4)
-    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+    """A ``depth``-deep chain j0..j<depth-1>, 2 cm apart, each joint rotated by its own sampler."""
+    f = np.arange(frames)
+    samplers = [(0.02 * np.sin(f * 0.7 + i), [i]) for i in range(depth)]
+    rotation_rig([f"j{i}" for i in range(depth)], chain_parents(depth), samplers, animation="deep").write(path)
 
 
 def _deep_bvh(path, depth: int, frames: int) -> None:

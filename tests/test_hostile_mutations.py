@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from builders.cli import kfusd_in_process
-from robustness_helpers import ROOT, _usd_character, glb_bytes, small_gltf_doc
+from builders.gltf import glb_bytes
+from robustness_helpers import ROOT, _usd_character, small_gltf_doc
 
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.gltf_accessors import read_accessor_raw

@@ -9,12 +9,12 @@ from __future__ import annotations
 import copy
 import json
 import re
-import struct
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
+from builders.gltf import rotation_rig
 from builders.usd import author_animation, author_skeleton, new_stage
 from pxr import UsdSkel
 
@@ -135,43 +135,13 @@ def test_joints_and_storage_channels_are_capped_too(result, tmp_path) -> None:
 
 def _shared_sampler_glb(path: Path, channels: int, frames: int = 30) -> Path:
     """``channels`` sibling nodes rotated by one sampler (one key-sharing group of ``channels`` tracks)."""
-    t = (np.arange(frames) / 24.0).astype("<f4")
-    a = 0.3 * np.sin(np.arange(frames) * 0.7)
-    q = np.zeros((frames, 4), "<f4")
-    q[:, 0], q[:, 3] = np.sin(a / 2), np.cos(a / 2)
-    blob = t.tobytes() + q.tobytes()
-    doc = {
-        "asset": {"version": "2.0"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"name": "root", "children": list(range(1, channels + 1))}]
-        + [{"name": f"j{i}", "translation": [0.0, 0.1, 0.0]} for i in range(channels)],
-        "accessors": [
-            {
-                "bufferView": 0,
-                "componentType": 5126,
-                "count": frames,
-                "type": "SCALAR",
-                "min": [0.0],
-                "max": [float(t[-1])],
-            },
-            {"bufferView": 1, "componentType": 5126, "count": frames, "type": "VEC4"},
-        ],  # fmt: skip
-        "bufferViews": [
-            {"buffer": 0, "byteOffset": 0, "byteLength": t.nbytes},
-            {"buffer": 0, "byteOffset": t.nbytes, "byteLength": q.nbytes},
-        ],
-        "buffers": [{"byteLength": len(blob)}],
-        "animations": [
-            {
-                "name": "shared",
-                "samplers": [{"input": 0, "output": 1}],
-                "channels": [{"sampler": 0, "target": {"node": i + 1, "path": "rotation"}} for i in range(channels)],
-            }
-        ],
-    }
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
-    return path
+    names = ["root"] + [f"j{i}" for i in range(channels)]
+    angles = 0.3 * np.sin(np.arange(frames) * 0.7)
+    rig = rotation_rig(
+        names,
+        [-1] + [0] * channels,
+        [(angles, list(range(1, channels + 1)))],
+        offsets=[0.0] + [0.1] * channels,
+        animation="shared",
+    )
+    return rig.write(path)

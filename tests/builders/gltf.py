@@ -1,4 +1,8 @@
-"""Build small glTF 2.0 test assets in numpy: a builder, and one scene covering every animation encoding.
+"""Build small glTF 2.0 test assets in numpy: a builder, the GLB container, rotation rigs, and one scene covering
+every animation encoding.
+
+The test modules build their glb files here (:class:`Builder`, :func:`glb_bytes`, :func:`rotation_rig`), not by
+hand: chunk headers, padding and buffer views are written once.
 
 The scene (:func:`build_scene`) has five nodes listed child-before-parent, a matrix node, a mesh with two morph
 targets and a material, and two animations:
@@ -26,14 +30,33 @@ BYTE, UNSIGNED_BYTE, SHORT, UNSIGNED_SHORT, UNSIGNED_INT, FLOAT = 5120, 5121, 51
 _DTYPE = {BYTE: "<i1", UNSIGNED_BYTE: "<u1", SHORT: "<i2", UNSIGNED_SHORT: "<u2", UNSIGNED_INT: "<u4", FLOAT: "<f4"}
 
 
-class Builder:
-    """A glTF document (dict) and one binary buffer, built up accessor by accessor."""
+KEPT_EXTRAS = {"kept": [1, "two", {"three": 3.5}]}
+"""The document-level ``extras`` a :class:`Builder` writes by default (tests check that outputs keep them)."""
 
-    def __init__(self) -> None:
+
+def glb_bytes(doc: dict, blob: bytes) -> bytes:
+    """A GLB container (glTF 2.0 binary) of ``doc`` and ``blob``: ``buffers`` is set to one buffer of the blob's
+    length unless ``doc`` has it; the JSON chunk is padded with spaces and the BIN chunk with zeros to 4 bytes."""
+    doc = json.loads(json.dumps(doc))
+    doc.setdefault("buffers", [{"byteLength": len(blob)}])
+    data = bytes(blob) + b"\0" * (-len(blob) % 4)
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+class Builder:
+    """A glTF document (dict) and one binary buffer, built up accessor by accessor.
+
+    ``extras``: the document's ``extras`` (default :data:`KEPT_EXTRAS`; None writes none)."""
+
+    def __init__(self, extras: dict | None = KEPT_EXTRAS) -> None:
         self.doc: dict = {
             "asset": {"version": "2.0", "generator": "kfusd test builder", "copyright": "CC0 kfusd tests"},
-            "extras": {"kept": [1, "two", {"three": 3.5}]},
         }
+        if extras is not None:
+            self.doc["extras"] = json.loads(json.dumps(extras))
         self.bin = bytearray()
 
     def view(self, data: bytes, **fields: object) -> int:
@@ -78,13 +101,8 @@ class Builder:
         return len(accessors) - 1
 
     def glb(self) -> bytes:
-        doc = json.loads(json.dumps(self.doc))
-        data = bytes(self.bin) + b"\0" * (-len(self.bin) % 4)
-        doc["buffers"] = [{"byteLength": len(self.bin)}]
-        text = json.dumps(doc).encode()
-        text += b" " * (-len(text) % 4)
-        body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
-        return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+        """The document and its buffer as a GLB (:func:`glb_bytes`)."""
+        return glb_bytes({**self.doc, "buffers": [{"byteLength": len(self.bin)}]}, self.bin)
 
     def write(self, path: Path, mode: str = "glb") -> Path:
         """Write as "glb", "gltf" (+ <stem>.bin), "data-octet" or "data-gltf-buffer" (.gltf with a data URI)."""
@@ -102,6 +120,62 @@ class Builder:
         doc["buffers"] = [{"uri": uri, "byteLength": len(self.bin)}]
         path.write_text(json.dumps(doc, indent=1))
         return path
+
+
+def x_rotations(angles: np.ndarray) -> np.ndarray:
+    """Unit quaternions (n,4) float32, xyzw, turning ``angles`` (radians) about the x axis."""
+    a = np.asarray(angles, dtype=np.float64)
+    q = np.zeros((len(a), 4), "<f4")
+    q[:, 0], q[:, 3] = np.sin(a / 2), np.cos(a / 2)
+    return q
+
+
+def chain_parents(depth: int) -> list[int]:
+    """Parents of a ``depth``-deep chain: node i's parent is i - 1; node 0 is the scene root."""
+    return list(range(-1, depth - 1))
+
+
+def rotation_rig(
+    names: list[str],
+    parents: list[int],
+    samplers: list[tuple[np.ndarray, list[int]]],
+    *,
+    offsets: float | list[float] = 0.02,
+    skin: bool = False,
+    animation: str = "anim",
+    fps: float = 24.0,
+) -> Builder:
+    """A node hierarchy animated by rotations about x, as a :class:`Builder` (no document ``extras``).
+
+    ``names``/``parents``: one node each (parent -1: a scene root; any order of the indices). ``offsets``: each
+    node's translation along y in file units (one figure for all nodes; 0 writes no translation). ``samplers``:
+    (angles in radians, one per frame, the nodes it rotates); every sampler shares one time accessor of
+    ``len(angles)`` frames at ``fps``, and each has its own output. ``skin``: one skin of every node.
+    """
+    b = Builder(extras=None)
+    d = b.doc
+    heights = [offsets] * len(names) if isinstance(offsets, (int, float)) else list(offsets)
+    nodes: list[dict] = [{"name": name} for name in names]
+    for i, (node, height) in enumerate(zip(nodes, heights, strict=True)):
+        if height:
+            node["translation"] = [0.0, float(height), 0.0]
+        children = [c for c, p in enumerate(parents) if p == i]
+        if children:
+            node["children"] = children
+    d["scene"] = 0
+    d["scenes"] = [{"nodes": [i for i, p in enumerate(parents) if p < 0]}]
+    d["nodes"] = nodes
+    if skin:
+        d["skins"] = [{"joints": list(range(len(names)))}]
+    frames = len(samplers[0][0])
+    times = b.accessor((np.arange(frames) / fps).astype("<f4"), bounds=True)
+    gltf_samplers, channels = [], []
+    for angles, targets in samplers:
+        assert len(angles) == frames, "every sampler shares one time accessor"
+        gltf_samplers.append({"input": times, "output": b.accessor(x_rotations(angles), type="VEC4")})
+        channels += [{"sampler": len(gltf_samplers) - 1, "target": {"node": n, "path": "rotation"}} for n in targets]
+    d["animations"] = [{"name": animation, "samplers": gltf_samplers, "channels": channels}]
+    return b
 
 
 def _rotations(n: int, seed: int, positive: bool = False) -> np.ndarray:

@@ -3,11 +3,11 @@ GLB whose animation bytes are known, and a USD shot whose animation lives in a r
 
 from __future__ import annotations
 
-import json
-import struct
 from pathlib import Path
 
 import numpy as np
+
+from builders.gltf import Builder
 
 BVH_FPS = 30.0
 
@@ -72,37 +72,21 @@ def write_glb(path: Path, keys: int = 40) -> tuple[Path, int]:
     rot = np.stack([np.zeros(keys), np.sin(angle / 2), np.zeros(keys), np.cos(angle / 2)], -1).astype(np.float32)
     tra = np.stack([0.1 * np.sin(t), np.ones(keys), np.zeros(keys)], -1).astype(np.float32)
     pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float32)
-    blobs = [t.tobytes(), rot.tobytes(), tra.tobytes(), pos.tobytes()]
-    views, offset = [], 0
-    for b in blobs:
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b)})
-        offset += len(b)
-    data = b"".join(blobs)
-    doc = {
-        "asset": {"version": "2.0"},
+    b = Builder(extras=None)
+    times, rotations, translations = (
+        b.accessor(t, bounds=True),
+        b.accessor(rot, type="VEC4"),
+        b.accessor(tra, type="VEC3"),
+    )
+    b.doc |= {
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"name": "root", "children": [1], "mesh": 0}, {"name": "tip", "translation": [0, 1, 0]}],
-        "meshes": [{"primitives": [{"attributes": {"POSITION": 3}}]}],
-        "buffers": [{"byteLength": len(data)}],
-        "bufferViews": views,
-        "accessors": [
-            {
-                "bufferView": 0,
-                "componentType": 5126,
-                "count": keys,
-                "type": "SCALAR",
-                "min": [float(t[0])],
-                "max": [float(t[-1])],
-            },
-            {"bufferView": 1, "componentType": 5126, "count": keys, "type": "VEC4"},
-            {"bufferView": 2, "componentType": 5126, "count": keys, "type": "VEC3"},
-            {"bufferView": 3, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
-        ],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": b.accessor(pos, type="VEC3", bounds=True)}}]}],
         "animations": [
             {
                 "name": "wave",
-                "samplers": [{"input": 0, "output": 1}, {"input": 0, "output": 2}],
+                "samplers": [{"input": times, "output": rotations}, {"input": times, "output": translations}],
                 "channels": [
                     {"sampler": 0, "target": {"node": 0, "path": "rotation"}},
                     {"sampler": 1, "target": {"node": 1, "path": "translation"}},
@@ -110,14 +94,7 @@ def write_glb(path: Path, keys: int = 40) -> tuple[Path, int]:
             }
         ],
     }
-    js = json.dumps(doc).encode()
-    js += b" " * (-len(js) % 4)
-    data += b"\0" * (-len(data) % 4)
-    total = 12 + 8 + len(js) + 8 + len(data)
-    glb = struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(js), 0x4E4F534A) + js
-    glb += struct.pack("<II", len(data), 0x004E4942) + data
-    path.write_bytes(glb)
-    return path, keys * (4 + 16 + 12)
+    return b.write(path), keys * (4 + 16 + 12)
 
 
 def referenced_shot(folder: Path, n_times: int = 30) -> Path:
