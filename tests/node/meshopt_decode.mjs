@@ -3,17 +3,14 @@
 // jobs.json: [{"data": <base64 compressed>, "count": n, "size": byteStride, "mode": "ATTRIBUTES", "filter": "NONE"}, ...]
 // Prints one JSON array: [{"data": <base64 decoded>} or {"error": message}, ...] in job order.
 import fs from 'node:fs';
-import path from 'node:path';
-import { pathToFileURL } from 'node:url';
+import { meshoptDecoder } from './three_scene.mjs';
 
 const [nodeModules, jobsFile] = process.argv.slice(2);
 if (!nodeModules || !jobsFile) {
   console.error('usage: meshopt_decode.mjs <node_modules dir> <jobs.json>');
   process.exit(2);
 }
-const lib = path.join(path.resolve(nodeModules), 'three', 'examples', 'jsm', 'libs', 'meshopt_decoder.module.js');
-const { MeshoptDecoder } = await import(pathToFileURL(lib).href);
-await MeshoptDecoder.ready;
+const MeshoptDecoder = await meshoptDecoder(nodeModules);
 const out = [];
 for (const job of JSON.parse(fs.readFileSync(jobsFile, 'utf8'))) {
   const source = new Uint8Array(Buffer.from(job.data, 'base64'));

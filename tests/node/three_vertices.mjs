@@ -16,10 +16,8 @@
 // the (first) file and the midpoints between consecutive key times.
 // --normalize-keys: normalize LINEAR/STEP rotation keys after loading (three.js plays dequantized keys as they
 // are; see three_playback.mjs). Textures are not decoded (no DOM in node).
-globalThis.self = globalThis;
 import fs from 'node:fs';
-import path from 'node:path';
-import { fileURLToPath, pathToFileURL } from 'node:url';
+import { loadScene, loadThree, play } from './three_scene.mjs';
 
 const normalizeKeys = process.argv.includes('--normalize-keys');
 const args = process.argv.slice(2).filter((a) => a !== '--normalize-keys');
@@ -29,61 +27,16 @@ if (!nodeModules || !['dump', 'compare'].includes(mode)) {
   console.error(usage);
   process.exit(2);
 }
-const nm = path.resolve(nodeModules);
-const THREE = await import(pathToFileURL(path.join(nm, 'three', 'build', 'three.module.js')).href);
-const { GLTFLoader } = await import(pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'loaders', 'GLTFLoader.js')).href);
-const { MeshoptDecoder } = await import(
-  pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'libs', 'meshopt_decoder.module.js')).href
-);
-await MeshoptDecoder.ready;
+const three = await loadThree(nodeModules);
+const { THREE } = three;
 
-const nodeFetch = globalThis.fetch;
-globalThis.fetch = async (request) => {
-  const url = new URL(typeof request === 'string' ? request : request.url);
-  if (url.protocol === 'data:') return nodeFetch(url.href);
-  if (url.protocol !== 'file:') throw new Error(`refusing to fetch ${url.href}`);
-  return new Response(fs.readFileSync(fileURLToPath(url)), { status: 200 });
-};
-globalThis.ProgressEvent ??= class ProgressEvent extends Event {
-  constructor(type, init = {}) { super(type); Object.assign(this, init); }
-};
-class NoTextures {
-  constructor(parser) { this.parser = parser; this.name = 'kfusd_no_textures'; }
-  loadTexture() { return Promise.resolve(null); }
-}
-
+// loadScene's scene, with its mesh primitives ({key: "<node>/<mesh>/<primitive>", obj}) and skin joint nodes.
 async function load(file) {
-  const bytes = fs.readFileSync(file);
-  const data = bytes.subarray(0, 4).toString('latin1') === 'glTF'
-    ? bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength)
-    : bytes.toString('utf8');
-  const loader = new GLTFLoader();
-  loader.setMeshoptDecoder(MeshoptDecoder);
-  loader.register((parser) => new NoTextures(parser));
-  const folder = pathToFileURL(path.dirname(path.resolve(file))).href + '/';
-  const gltf = await new Promise((resolve, reject) => loader.parse(data, folder, resolve, reject));
-  if (normalizeKeys) {
-    for (const clip of gltf.animations) {
-      for (const track of clip.tracks) {
-        if (!(track instanceof THREE.QuaternionKeyframeTrack)) continue;
-        if (track.createInterpolant.isInterpolantFactoryMethodGLTFCubicSpline) continue;
-        const v = Float32Array.from(track.values);
-        track.values = v;
-        for (let k = 0; k < v.length; k += 4) {
-          const n = Math.hypot(v[k], v[k + 1], v[k + 2], v[k + 3]);
-          for (let c = 0; c < 4; c++) v[k + c] /= n;
-        }
-      }
-    }
-  }
-  const root = new THREE.Group();
-  for (const scene of gltf.scenes) root.add(scene);
-  const nodes = new Map(); // node index -> Object3D
-  const meshes = []; // {key, obj}
+  const scene = await loadScene(three, file, { normalizeKeys });
+  const { gltf, root, nodes } = scene;
+  const meshes = [];
   const joints = new Set();
   root.traverse((obj) => {
-    const assoc = gltf.parser.associations.get(obj);
-    if (assoc && assoc.nodes !== undefined && !nodes.has(assoc.nodes)) nodes.set(assoc.nodes, obj);
     if (obj.isSkinnedMesh) for (const bone of obj.skeleton.bones) joints.add(bone);
   });
   root.traverse((obj) => {
@@ -95,18 +48,8 @@ async function load(file) {
     const node = owner ? gltf.parser.associations.get(owner).nodes : -1;
     meshes.push({ key: `${node}/${assoc.meshes}/${assoc.primitives}`, obj });
   });
-  const restState = new Map();
-  root.traverse((o) => restState.set(o, [o.position.clone(), o.quaternion.clone(), o.scale.clone(),
-    o.morphTargetInfluences ? [...o.morphTargetInfluences] : null]));
   const jointNodes = new Set([...nodes].filter(([, o]) => joints.has(o)).map(([i]) => i));
-  return { gltf, root, nodes, meshes, restState, jointNodes };
-}
-
-function restore(scene) {
-  for (const [o, [p, q, s, w]] of scene.restState) {
-    o.position.copy(p); o.quaternion.copy(q); o.scale.copy(s);
-    if (w) o.morphTargetInfluences.splice(0, w.length, ...w);
-  }
+  return { ...scene, meshes, jointNodes };
 }
 
 function defaultTimes(gltf) {
@@ -117,25 +60,6 @@ function defaultTimes(gltf) {
     out[i] = [...keys, ...mids].sort((a, b) => a - b);
   });
   return out;
-}
-
-// Play animation `index` of `scene` at each time; call visit(timeIndex) after the pose is applied.
-function play(scene, index, times, visit) {
-  const clip = scene.gltf.animations[index];
-  const mixer = new THREE.AnimationMixer(scene.root);
-  const action = mixer.clipAction(clip);
-  action.setLoop(THREE.LoopOnce, 1);
-  action.clampWhenFinished = true;
-  action.play();
-  times.forEach((t, k) => {
-    action.reset();
-    mixer.setTime(Math.min(t, clip.duration));
-    scene.root.updateMatrixWorld(true);
-    visit(k);
-  });
-  action.stop();
-  mixer.uncacheRoot(scene.root);
-  restore(scene);
 }
 
 const v = new THREE.Vector3();
@@ -168,7 +92,7 @@ if (mode === 'dump') {
     const meshes = a.meshes.map(({ key: k, obj }) => ({
       key: k, name: obj.name, skinned: !!obj.isSkinnedMesh, count: obj.geometry.attributes.position.count, positions: [],
     }));
-    play(a, index, times, () => {
+    play(THREE, a, index, times, () => {
       for (const [i, p] of nodePositions(a)) nodes[i].push(p);
       a.meshes.forEach(({ obj }, m) => meshes[m].positions.push(Array.from(vertices(obj))));
     });
@@ -188,11 +112,11 @@ if (mode === 'dump') {
     if (!b.gltf.animations[index]) { console.error(`${rest[1]} has no animation ${index}`); process.exit(1); }
     // play the original, keep its positions, then the other file at the same times
     const ref = [];
-    play(a, index, times, () => ref.push({ nodes: nodePositions(a), meshes: a.meshes.map(({ obj }) => vertices(obj)) }));
+    play(THREE, a, index, times, () => ref.push({ nodes: nodePositions(a), meshes: a.meshes.map(({ obj }) => vertices(obj)) }));
     const vertex = { max_m: 0, mesh: null, vertex: null, time: null };
     const node = { max_m: 0, node: null, name: null, time: null };
     const joint = { max_m: 0, node: null, name: null, time: null };
-    play(b, index, times, (k) => {
+    play(THREE, b, index, times, (k) => {
       a.meshes.forEach(({ key: mk, obj }, m) => {
         const pa = ref[k].meshes[m];
         const pb = vertices(bMeshes.get(mk));
