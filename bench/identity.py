@@ -7,15 +7,25 @@ changed result):
 - ``bounded``: ``--max-error 1mm --virtual-distance 10cm`` (weights 0.001, no rotation cap, no refit);
 - ``keep``: the bounded method with ``--keep 0.3``;
 - ``paper``: the paper method at its threshold 0.13;
+- ``web``: the bounded method as a user runs it by default, made explicit: the bound on the mesh vertices a viewer
+  sees (``--bound mesh``) and quantized glTF storage (``--quantize``), 1 mm / 10 cm;
+- ``meshopt``: ``web`` with ``--meshopt`` (glTF outputs only: for USD inputs it writes what ``web`` writes).
+
+The first three runs keep the options abb0e7d had (joint bound, no quantization), so they follow the core; ``web``
+and ``meshopt`` follow the default glTF storage and the mesh bound.
 
 glTF and USD files are written in their own format, BVH files to .glb and to .usda. Recorded per file and run:
 keys before/after per clip, the max position error (m) and max weight error per clip, and the sha256 of every
 file written.
 
     python bench/identity.py                    # run, print the figures and the wall time
-    python bench/identity.py --check            # run and compare with bench/identity_abb0e7d.json
-    python bench/identity.py --record           # run and (re)write the recorded figures
+    python bench/identity.py --check            # run and compare with the baseline (RECORD)
+    python bench/identity.py --record           # run and (re)write the baseline
     python bench/identity.py --only CesiumMan   # files whose name contains a word
+    python bench/identity.py --check --baseline other.json   # compare with another recorded file
+
+The baseline, ``bench/identity_<commit>.json``, holds the figures of one commit of main (:data:`RECORD`); how and
+when to re-record it is in ``bench/README.md``.
 
 Keys and bytes must be equal; errors are compared exactly and any difference is printed (a difference below 1e-12
 relative is reported as rounding, not as a failure). Exit 1 on any failure.
@@ -38,10 +48,37 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
-RECORD = Path(__file__).with_name("identity_abb0e7d.json")
+RECORD = Path(__file__).with_name("identity_021ba00.json")
+"""The baseline: figures recorded at main 021ba00 (``python bench/identity.py --record``)."""
 SUFFIXES = (".glb", ".gltf", ".usda", ".usdc", ".usdz", ".usd", ".bvh")
 ERROR_RTOL = 1e-12
 """Relative difference of an error figure reported as rounding rather than as a failure."""
+
+JOINT_BOUND_RAW: dict[str, Any] = {
+    "max_error_share": None,
+    "virtual_distance_share": None,
+    "bound": "joints",
+    "quantize": False,
+    "meshopt": False,
+}
+"""Options added after abb0e7d, set to what abb0e7d did (absolute lengths only, joint bound, float storage): the
+``bounded``, ``keep`` and ``paper`` runs keep them so that they compare the reduction core alone."""
+
+WEB_DEFAULT: dict[str, Any] = {
+    "method": "bounded",
+    "max_error_m": 0.001,
+    "max_error_share": None,
+    "virtual_distance_m": 0.1,
+    "virtual_distance_share": None,
+    "max_weight_error": 0.001,
+    "max_rotation_deg": None,
+    "keep": None,
+    "refit": False,
+    "bound": "mesh",
+    "quantize": True,
+    "meshopt": False,
+}
+"""The default run made explicit (absolute 1 mm / 10 cm instead of the default's share of the skeleton size)."""
 
 RUNS: dict[str, dict[str, Any]] = {
     "bounded": {
@@ -52,6 +89,7 @@ RUNS: dict[str, dict[str, Any]] = {
         "max_rotation_deg": None,
         "keep": None,
         "refit": False,
+        **JOINT_BOUND_RAW,
     },
     "keep": {
         "method": "bounded",
@@ -61,6 +99,7 @@ RUNS: dict[str, dict[str, Any]] = {
         "max_rotation_deg": None,
         "keep": 0.3,
         "refit": False,
+        **JOINT_BOUND_RAW,
     },
     "paper": {
         "method": "paper",
@@ -70,18 +109,13 @@ RUNS: dict[str, dict[str, Any]] = {
         "max_weight_error": 0.001,
         "max_rotation_deg": None,
         "keep": None,
+        **JOINT_BOUND_RAW,
     },
+    "web": WEB_DEFAULT,
+    "meshopt": {**WEB_DEFAULT, "meshopt": True},
 }
-
-
-EXPLICIT_OFF: dict[str, Any] = {
-    "max_error_share": None,
-    "virtual_distance_share": None,
-    "bound": "joints",
-    "quantize": False,
-    "meshopt": False,
-}
-"""Options added after abb0e7d that would change its results, set to what abb0e7d did (absolute lengths only)."""
+GLTF_ONLY_RUNS = frozenset({"meshopt"})
+"""Runs made only for inputs written as glTF (glTF files and BVH, whose first output is .glb)."""
 
 
 def corpus_files(only: list[str] | None = None) -> list[tuple[str, Path]]:
@@ -104,8 +138,7 @@ def _options(run: str) -> Any:
     except ImportError:
         from kfusd.compress import CompressOptions
     fields = {f.name for f in dataclasses.fields(CompressOptions)}
-    explicit = {k: v for k, v in EXPLICIT_OFF.items() if k in fields}  # options added since abb0e7d, turned off
-    return CompressOptions(bvh_units="auto", **RUNS[run], **explicit)
+    return CompressOptions(bvh_units="auto", **{k: v for k, v in RUNS[run].items() if k in fields})
 
 
 def _destinations(path: Path, folder: Path) -> list[Path]:
@@ -149,6 +182,8 @@ def run_all(files: list[tuple[str, Path]], runs: list[str], verbose: bool = True
     for name, path in files:
         figures[name] = {}
         for run in runs:
+            if run in GLTF_ONLY_RUNS and path.suffix.lower() not in (".glb", ".gltf", ".bvh"):
+                continue
             t0 = time.perf_counter()
             try:
                 figures[name][run] = figures_of(path, run)
@@ -206,8 +241,9 @@ def compare(recorded: dict[str, Any], now: dict[str, Any]) -> tuple[list[str], l
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--check", action="store_true", help=f"compare with {RECORD.name}")
-    ap.add_argument("--record", action="store_true", help=f"write {RECORD.name}")
+    ap.add_argument("--check", action="store_true", help=f"compare with the baseline ({RECORD.name})")
+    ap.add_argument("--record", action="store_true", help=f"write the baseline ({RECORD.name})")
+    ap.add_argument("--baseline", type=Path, default=RECORD, help="the recorded file --check and --record use")
     ap.add_argument("--only", nargs="*", help="only files whose name contains one of these words")
     ap.add_argument("--runs", nargs="*", default=list(RUNS), choices=list(RUNS))
     args = ap.parse_args(argv)
@@ -220,10 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     print(f"wall time: {wall:.1f} s for {len(files)} files x {len(args.runs)} runs (machine shared: noisy)")
     if args.record:
-        RECORD.write_text(json.dumps(now, indent=1, sort_keys=True) + "\n")
-        print(f"recorded {RECORD}")
+        args.baseline.write_text(json.dumps(now, indent=1, sort_keys=True) + "\n")
+        print(f"recorded {args.baseline}")
     if args.check:
-        recorded = json.loads(RECORD.read_text())
+        recorded = json.loads(args.baseline.read_text())
         recorded = {n: {r: v for r, v in runs.items() if r in args.runs} for n, runs in recorded.items()}
         if args.only:
             recorded = {n: v for n, v in recorded.items() if n in now}

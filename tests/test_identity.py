@@ -1,7 +1,10 @@
-"""Keys, errors and output bytes of a few small files equal the figures recorded at abb0e7d (bench/identity.py).
+"""Keys, errors and output bytes of a few small files equal the baseline of ``bench/identity.py`` (its ``RECORD``,
+recorded at a commit of main; ``bench/README.md`` says how to re-record it).
 
 The whole corpus is compared by ``python bench/identity.py --check``; this is its fast subset, run with the
-same explicit options (so that a changed default does not change what is compared)."""
+same explicit options (so that a changed default does not change what is compared), for the runs of the
+reduction core only (``bounded``, ``keep``, ``paper``): the ``web`` and ``meshopt`` runs pin the glTF storage,
+which the storage work changes on purpose, and take seconds on the sample; they are left to the bench script."""
 
 from __future__ import annotations
 
@@ -14,6 +17,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["gltf/SimpleSkin.gltf", "gltf/BoxAnimated.glb", "gltf/AnimatedMorphCube.glb", "usd/openusd_skinnedArm.usda"]
 SAMPLE = "samples/cmu_131_01_short.glb"
+CORE_RUNS = ("bounded", "keep", "paper")
+"""The runs compared here (the others are left to ``bench/identity.py --check``)."""
 
 
 def _identity():
@@ -28,6 +33,8 @@ def _identity():
 def test_small_files_match_recorded_figures(name: str, corpus: Path) -> None:
     identity = _identity()
     recorded = json.loads(identity.RECORD.read_text())[name]
+    recorded = {run: figures for run, figures in recorded.items() if run in CORE_RUNS}
+    assert recorded, f"{name} is not in {identity.RECORD.name}"
     path = (corpus / name.removeprefix("corpus/")) if name.startswith("corpus/") else ROOT / name
     now = {name: {run: identity.figures_of(path, run) for run in recorded}}
     failures, _ = identity.compare({name: recorded}, now)
