@@ -33,6 +33,7 @@ from kfusd.metric import ClipError, ErrorMeter, measure, stored_clip
 from kfusd.model import Clip
 from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
+from kfusd.report import short_name
 from kfusd.units import format_length
 
 
@@ -104,7 +105,8 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
             return CheckOutcome(path, False, f"is not a version of {source}: {processed}")
         problem = " ".join(str(getattr(e, "problem", None) or e).split())
         return CheckOutcome(path, False, f"is not a conversion of {source} as kfusd names it: {problem}")
-    where = f"{source_clip.name}: {err.position_max_joint} at t={err.position_max_time:.3f}s"
+    joint = short_name(err.position_max_joint)
+    where = f"{short_name(source_clip.name)}: {joint} at t={err.position_max_time:.3f}s"
     return _verdict(path, source, err.position_max_m, where, options)
 
 
@@ -147,7 +149,7 @@ def _check_processed(
         err = _measure_matched(original, asset, options)
         value, at = _bounded_error(err, meshes, original, asset)
         if value >= worst:
-            worst, where = value, f"{source_clip.name}: {at}"
+            worst, where = value, f"{short_name(source_clip.name)}: {at}"
     return _verdict(path, source, worst, where, options, measured=_measured(meshes))
 
 
@@ -168,7 +170,7 @@ def _source_meshes(source_doc: Document, options: CompressOptions) -> MeshSet | 
 def _bounded_error(err: ClipError, meshes: MeshSet | None, original: Clip, asset: Clip) -> tuple[float, str]:
     """(metres, where) of what the bound covers: with ``meshes``, the worst of every mesh vertex and joint
     origin; else the joints and their virtual points (``err``)."""
-    joints = f"{err.position_max_joint} at t={err.position_max_time:.3f}s"
+    joints = f"{short_name(err.position_max_joint)} at t={err.position_max_time:.3f}s"
     if meshes is None:
         return err.position_max_m, joints
     times = original.sample_times()
@@ -178,7 +180,7 @@ def _bounded_error(err: ClipError, meshes: MeshSet | None, original: Clip, asset
         if part.max_m > best.max_m:
             best = part
     if best.max_m >= err.joint_position_max_m and best.mesh is not None:
-        return best.max_m, f"vertex {best.vertex} of {best.mesh} at t={best.time:.3f}s"
+        return best.max_m, f"vertex {best.vertex} of {short_name(best.mesh)} at t={best.time:.3f}s"
     return err.joint_position_max_m, joints
 
 
@@ -213,10 +215,11 @@ def _check_same_format(
             err = measure(src_clips[clip.name], clip, virtual_distance_m=options.virtual_distance_m)
         except ValueError as e:  # another skeleton, other track ids: not a version of SOURCE
             problem = " ".join(str(e).split())
-            return CheckOutcome(path, False, f"animation {clip.name!r} does not match {source}: {problem}")
+            name = short_name(clip.name)
+            return CheckOutcome(path, False, f"animation {name!r} does not match {source}: {problem}")
         value, at = _bounded_error(err, meshes, src_clips[clip.name], stored_clip(clip))
         if value >= worst:
-            worst, where = value, f"{clip.name}: {at}"
+            worst, where = value, f"{short_name(clip.name)}: {at}"
     return _verdict(path, source, worst, where, options, measured=_measured(meshes))
 
 

@@ -921,6 +921,28 @@ def _size(n: int | None) -> str:
     return f"{n / 1e6:.1f} MB"
 
 
+NAME_CHARS = 64
+"""The longest name (animation, joint, track, mesh) a one-line message or summary prints whole: a longer one is
+shortened to this many characters by :func:`short_name`. The JSON report keeps every name whole."""
+
+
+def short_name(name: object, limit: int = NAME_CHARS) -> str:
+    """``name`` as text of at most ``limit`` characters: whole when it fits, else its start and its end around an
+    ellipsis ("…"), so that names differing only at the end (``..._L``, ``..._R``) stay apart."""
+    text = str(name)
+    if len(text) <= limit:
+        return text
+    head = limit // 2
+    return f"{text[:head]}…{text[len(text) - (limit - 1 - head) :]}"
+
+
+def _short_names(message: str, names: list[str]) -> str:
+    """``message`` with every name of ``names`` longer than :data:`NAME_CHARS` shortened (:func:`short_name`)."""
+    for name in sorted({n for n in names if len(n) > NAME_CHARS}, key=len, reverse=True):
+        message = message.replace(name, short_name(name))
+    return message
+
+
 def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, max_warnings: int = 3) -> list[str]:
     """A short human summary (the CLI prints it on stderr): one line per file, one per animation (keys before and
     after, the largest position error with its joint and time), and at most ``max_warnings`` warnings."""
@@ -941,12 +963,14 @@ def summary_lines(result: CompressResult, report: dict[str, Any] | None = None, 
     if report["animations"]:
         lines.append(f"  {bound_line(report['options'])}{_covers(report['summary'].get('bound'), report['options'])}")
     for a in report["animations"]:
-        lines.append(f"  {a['name']}: {a['keys_before']} -> {a['keys_after']} keys, {_error_text(a)}{_vertex_text(a)}")
+        line = f"  {short_name(a['name'])}: {a['keys_before']} -> {a['keys_after']} keys, "
+        lines.append(line + f"{_error_text(a)}{_vertex_text(a)}")
     warnings = list(report["warnings"])
+    names = [a["name"] for a in report["animations"]]
     if not report["animations"] and not any("nothing to reduce" in w["message"] for w in warnings):
         warnings.insert(0, {"code": "note", "message": "no animation in the file: nothing to reduce"})
     for w in warnings[:max_warnings]:
-        lines.append(f"  warning: {w['message']}")
+        lines.append(f"  warning: {_short_names(w['message'], names)}")
     if len(warnings) > max_warnings:
         lines.append(f"  ({len(warnings) - max_warnings} more warning(s) in the report)")
     return lines
@@ -1032,7 +1056,7 @@ def _vertex_text(a: dict[str, Any]) -> str:
     v = a.get("vertex_error")
     if not v:
         return ""
-    where = f" at {v['mesh']} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
+    where = f" at {short_name(v['mesh'])} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
     return f"; worst vertex {_mm(v['max_mm'])}{where}"
 
 
@@ -1054,11 +1078,11 @@ def _error_text(a: dict[str, Any]) -> str:
     if pos is not None and (kinds - {"weights"} or "weights" not in e):
         text = f"max position error {_mm(pos['max'])}"
         if pos["joint"] is not None and pos["time_s"] is not None:
-            text += f" at {pos['joint']} t={pos['time_s']:.3f}s"
+            text += f" at {short_name(pos['joint'])} t={pos['time_s']:.3f}s"
         parts.append(text)
     if "weights" in e:
         w = e["weights"]
-        where = f" at {w['track']}" if w.get("track") else ""
+        where = f" at {short_name(w['track'])}" if w.get("track") else ""
         where += f" t={w['time_s']:.3f}s" if w.get("time_s") is not None else ""
         parts.append(f"max weight error {w['max']:.3g}{where}")
     return ", ".join(parts) if parts else "no error measured"
@@ -1085,9 +1109,9 @@ def _num(v: float | None, fmt: str = ".3g") -> str:
 def _where(stat: dict[str, Any]) -> str:
     parts = []
     if stat.get("joint"):
-        parts.append(str(stat["joint"]))
+        parts.append(short_name(stat["joint"]))
     elif stat.get("track"):
-        parts.append(str(stat["track"]))
+        parts.append(short_name(stat["track"]))
     if stat.get("time_s") is not None:
         parts.append(f"t={stat['time_s']:.3f}s")
     return " ".join(parts)
@@ -1118,8 +1142,8 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
     rate = f" at {a['frame_rate']:g} fps" if a.get("frame_rate") else ""
     share = f" ({100 * a['kept_share']:.1f}% kept)" if a.get("kept_share") is not None else ""
     lines = [
-        f"animation {a['name']}: {a['joints']} joints, {a['tracks']} tracks in {a['groups_count']} key-sharing "
-        f"groups, {a['duration_s']:.3f} s{rate}",
+        f"animation {short_name(a['name'])}: {a['joints']} joints, {a['tracks']} tracks in {a['groups_count']} "
+        f"key-sharing groups, {a['duration_s']:.3f} s{rate}",
         f"  keys {a['keys_before']} -> {a['keys_after']}{share}, {a['seconds']:.2f} s"
         + (
             ""
@@ -1136,7 +1160,7 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
         rows.append(["world position (joint origins)", "mm", _num(e["joint_origin_max_mm"]), "", ""])
     if a.get("vertex_error") is not None:
         v = a["vertex_error"]
-        where = f"{v['mesh']} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
+        where = f"{short_name(v['mesh'])} #{v['vertex']} t={v['time_s']:.3f}s" if v.get("mesh") is not None else ""
         rows.append(["world position (mesh vertices)", "mm", _num(v["max_mm"]), "", where])
     for q, (label, unit) in _QUANTITY_LABEL.items():
         if q in e:
@@ -1153,7 +1177,9 @@ def _animation_text(a: dict[str, Any], worst_joints: int) -> list[str]:
     if joints:
         every = len(a["joints_error"]) + (a.get("joints_omitted") or 0)
         lines.append(f"  worst joints (world-space position error, {len(joints)} of {every}):")
-        jrows = [[j["joint"], _num(j["max_mm"]), _num(j["mean_mm"]), _num(j["time_s"], ".3f")] for j in joints]
+        jrows = [
+            [short_name(j["joint"]), _num(j["max_mm"]), _num(j["mean_mm"]), _num(j["time_s"], ".3f")] for j in joints
+        ]
         lines += ["  " + s for s in _table(["joint", "max mm", "mean mm", "at s"], jrows)]
         lines.append("")
     by_kind: dict[str, list[int]] = {}
@@ -1222,7 +1248,8 @@ def format_report(report: dict[str, Any], worst_joints: int = 5) -> str:
         lines += _animation_text(a, worst_joints)
     if report["warnings"]:
         lines.append("warnings:")
-        lines += [f"  - [{w['code']}] {w['message']}" for w in report["warnings"]]
+        names = [a["name"] for a in report["animations"]]
+        lines += [f"  - [{w['code']}] {_short_names(w['message'], names)}" for w in report["warnings"]]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
