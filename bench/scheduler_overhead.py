@@ -13,26 +13,16 @@ from __future__ import annotations
 
 import argparse
 import logging
-import resource
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from process_time import timed
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "samples" / "cmu_131_01_short.glb"
-
-
-def timed(argv: list[str]) -> tuple[float, float]:
-    """Wall and CPU seconds (user + system of the process and all its children) of ``argv``."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    started = time.perf_counter()
-    subprocess.run(argv, check=True, capture_output=True)
-    elapsed = time.perf_counter() - started
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return elapsed, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def cluster_costs(workers: int) -> list[tuple[str, float]]:
