@@ -15,7 +15,7 @@ import numpy as np
 from kfusd.errors import printable
 from kfusd.io import open_document
 from kfusd.model import Clip, Skeleton
-from kfusd.report import _animation_bytes, _input_files
+from kfusd.report import _animation_bytes, _input_files, short_name
 
 _JOINTS_SHOWN = 8
 """Joint names listed per skeleton before "... N more"."""
@@ -132,8 +132,9 @@ def _rate_text(a: dict[str, Any]) -> str:
 
 
 def _joint_names(names: list[str]) -> str:
-    """The first names, USD joint paths shortened to their last element ("Hips/Torso" -> "Torso")."""
-    shown = ", ".join(printable(n.rsplit("/", 1)[-1]) for n in names[:_JOINTS_SHOWN])
+    """The first names, USD joint paths shortened to their last element ("Hips/Torso" -> "Torso"), each at most
+    :data:`kfusd.report.NAME_CHARS` characters (:func:`kfusd.report.short_name`)."""
+    shown = ", ".join(printable(short_name(n.rsplit("/", 1)[-1])) for n in names[:_JOINTS_SHOWN])
     return shown + (f", ... {len(names) - _JOINTS_SHOWN} more" if len(names) > _JOINTS_SHOWN else "")
 
 
@@ -156,9 +157,9 @@ def format_description(info: dict[str, Any], tracks: bool = False) -> str:
             lines.append(f"    joints: {_joint_names(s['names'])}")
     for a in info["animations"]:
         lines.append(
-            f"  animation {a['name']!r} (skeleton {a['skeleton']}): {a['tracks']} tracks on {a['animated_joints']} "
-            f"joints, {a['groups']} key-sharing groups, {a['keys']} keys, {a['duration_s']:.3f} s from "
-            f"{a['start_s']:.3f} s, {_rate_text(a)}"
+            f"  animation {short_name(a['name'])!r} (skeleton {a['skeleton']}): {a['tracks']} tracks on "
+            f"{a['animated_joints']} joints, {a['groups']} key-sharing groups, {a['keys']} keys, "
+            f"{a['duration_s']:.3f} s from {a['start_s']:.3f} s, {_rate_text(a)}"
         )
         rows = [
             [
@@ -180,8 +181,9 @@ def format_description(info: dict[str, Any], tracks: bool = False) -> str:
         if tracks:
             for t in a["track_list"]:
                 lines.append(
-                    f"      {t['id']}: {t['joint'] or '-'} {t['kind']} {t['interpolation']} {t['storage']} "
-                    f"x{t['components']}, {t['keys']} keys, {t['start_s']:.3f}..{t['end_s']:.3f} s, group {t['group']}"
+                    f"      {short_name(t['id'])}: {short_name(t['joint'] or '-')} {t['kind']} {t['interpolation']} "
+                    f"{t['storage']} x{t['components']}, {t['keys']} keys, {t['start_s']:.3f}..{t['end_s']:.3f} s, "
+                    f"group {short_name(t['group'])}"
                 )
     counts = Counter(info["notes"])
     for n, k in counts.items():

@@ -71,3 +71,13 @@ def test_check_names_the_animation_and_joint_shortened(run) -> None:
     outcome = check_file(dest, CompressOptions(max_error_m=1e-9), against=src)
     assert not outcome.passed
     assert short_name(ANIMATION) in outcome.reason and len(outcome.reason) < 400, outcome.reason
+
+
+def test_inspect_prints_long_names_shortened(run) -> None:
+    from kfusd.inspect import describe, format_description
+
+    src, _, _ = run
+    text = format_description(describe(src), tracks=True)
+    assert ANIMATION not in text and repr(short_name(ANIMATION)) in text
+    assert all(short_name(j) in text for j in JOINTS)
+    assert all(len(line) < 400 for line in text.splitlines()), [len(line) for line in text.splitlines()]
