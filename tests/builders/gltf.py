@@ -34,15 +34,19 @@ KEPT_EXTRAS = {"kept": [1, "two", {"three": 3.5}]}
 """The document-level ``extras`` a :class:`Builder` writes by default (tests check that outputs keep them)."""
 
 
-def glb_bytes(doc: dict, blob: bytes) -> bytes:
+def glb_bytes(doc: dict, blob: bytes | None) -> bytes:
     """A GLB container (glTF 2.0 binary) of ``doc`` and ``blob``: ``buffers`` is set to one buffer of the blob's
-    length unless ``doc`` has it; the JSON chunk is padded with spaces and the BIN chunk with zeros to 4 bytes."""
+    length unless ``doc`` has it; the JSON chunk is padded with spaces and the BIN chunk with zeros to 4 bytes.
+    ``blob`` None: a JSON chunk alone (no BIN chunk, ``buffers`` as ``doc`` has it)."""
     doc = json.loads(json.dumps(doc))
-    doc.setdefault("buffers", [{"byteLength": len(blob)}])
-    data = bytes(blob) + b"\0" * (-len(blob) % 4)
+    if blob is not None:
+        doc.setdefault("buffers", [{"byteLength": len(blob)}])
     text = json.dumps(doc).encode()
     text += b" " * (-len(text) % 4)
-    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text
+    if blob is not None:
+        data = bytes(blob) + b"\0" * (-len(blob) % 4)
+        body += struct.pack("<II", len(data), 0x004E4942) + data
     return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
