@@ -6,11 +6,20 @@ whole-process wall time, CPU time (user + system) and peak memory of ``kfusd com
 ``--phases`` instead profiles one whole ``kfusd compress`` process of the issue 17 shot (cmu_01_03, 4,511 frames x
 31 joints, usdc): the CPU seconds of the imports and of each phase (USD open and read, mesh read, mesh bound,
 reduction, verification, worst vertex, report, USD write), measured in the child by wrapping those functions
-(inclusive times; the first use of the numba kernels loads their cache inside the phase that first calls one),
-and the floor: a process that only imports pxr, reads every sample and writes the layer with usd-core.
+(inclusive times), and the floor: a process that only imports pxr, reads every sample and writes the layer with
+usd-core. The first call of each numba kernel (its cache load; the first one also starts numba's CPU target,
+whose BLAS check imports ``scipy.linalg``) happens inside the phase that makes it: the line "numba: first call
+of each kernel" sums them (with their count), and ``import numba`` / ``import scipy.spatial`` (the mesh bound's
+ConvexHull) are timed where the run first imports them.
+
+Bytecode: the warm-up run writes kfusd's ``.pyc`` files (it runs without ``PYTHONDONTWRITEBYTECODE``), as an
+installed kfusd has them; the timed runs then load them. ``--no-bytecode`` times kfusd compiled from source in
+every process instead (``PYTHONPYCACHEPREFIX`` set to an empty folder for kfusd's own modules only is not
+possible, so that mode points it at a folder holding the other packages' bytecode, written by a warm-up run, with
+kfusd's removed). The first lines say which.
 
     python bench/usd_long_shot.py [--corpus ../shared/corpus] [--max-error 1mm]
-    python bench/usd_long_shot.py --phases [--repeat 3]
+    python bench/usd_long_shot.py --phases [--repeat 3] [--no-bytecode]
 """
 
 from __future__ import annotations
@@ -46,10 +55,12 @@ def _samples(path: Path) -> dict[str, int]:
     return out
 
 
-def _run(argv: list[str], stdout: int | None = subprocess.DEVNULL) -> tuple[float, float, float, str]:
+def _run(
+    argv: list[str], stdout: int | None = subprocess.DEVNULL, env: dict[str, str] | None = None
+) -> tuple[float, float, float, str]:
     """Wall seconds, CPU seconds (user + system), peak RSS (MiB) and stdout of a child process."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdout=stdout, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(argv, stdout=stdout, stderr=subprocess.PIPE, env=env)
     out = proc.stdout.read().decode() if proc.stdout is not None else ""
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
@@ -81,6 +92,8 @@ PHASES = [
 def _child_phases(argv: list[str]) -> None:
     """Run ``kfusd <argv>`` in this process with :data:`PHASES` wrapped; print one JSON line of CPU seconds."""
     import importlib
+    import importlib.abc
+    import importlib.util
 
     t_start = time.process_time()
     spent: dict[str, float] = {}
@@ -104,6 +117,32 @@ def _child_phases(argv: list[str]) -> None:
 
         setattr(owner, name, timed)
 
+    class _TimeImports(importlib.abc.MetaPathFinder):
+        """Times the first import of ``numba`` and ``scipy.spatial`` where the run makes it (inclusive)."""
+
+        watched = {"numba": "  import numba (where first imported)", "scipy.spatial": "  import scipy.spatial"}
+
+        def find_spec(self, name, path=None, target=None):
+            label = self.watched.pop(name, None)
+            if label is None:
+                return None
+            spec = importlib.util.find_spec(name)  # the real spec (this finder has let go of the name)
+            loader = spec.loader
+            real_exec = loader.exec_module
+
+            def exec_module(module):
+                t = time.process_time()
+                try:
+                    real_exec(module)
+                finally:
+                    spent[label] = time.process_time() - t
+                if name == "numba":
+                    _time_first_kernel_calls(spent)
+
+            loader.exec_module = exec_module
+            return spec
+
+    sys.meta_path.insert(0, _TimeImports())
     t = time.process_time()
     import kfusd.cli
 
@@ -125,6 +164,29 @@ def _child_phases(argv: list[str]) -> None:
             raise
     spent["whole process"] = time.process_time() - t_start
     print(json.dumps(spent))
+
+
+FIRST_CALLS = "  numba: first call of each kernel"
+"""Label of the summed first calls of the numba kernels (cache loads; the first starts numba's CPU target)."""
+
+
+def _time_first_kernel_calls(spent: dict[str, float]) -> None:
+    """Sum into ``spent`` the CPU seconds of every numba dispatcher's compile-or-load step (``_compile_for_args``,
+    entered only when no compiled version matches the arguments: with a warm cache, the first call of each kernel
+    loading it) and count them."""
+    from numba.core.dispatcher import Dispatcher
+
+    real = Dispatcher._compile_for_args
+
+    def timed(self, *a, **k):
+        t = time.process_time()
+        try:
+            return real(self, *a, **k)
+        finally:
+            spent[FIRST_CALLS] = spent.get(FIRST_CALLS, 0.0) + time.process_time() - t
+            spent["numba first calls (count)"] = spent.get("numba first calls (count)", 0) + 1
+
+    Dispatcher._compile_for_args = timed
 
 
 def _floor(src: str, dest: str) -> None:
@@ -184,8 +246,28 @@ def _floor(src: str, dest: str) -> None:
     )
 
 
-def phases(corpus: Path, max_error: str, repeat: int) -> int:
-    """``--phases``: median CPU seconds per phase over ``repeat`` whole-process runs of the shot, and the floor."""
+def _bytecode_env(tmp: Path, bytecode: bool) -> tuple[dict[str, str], dict[str, str], str]:
+    """(environment of the warm-up run, of the timed runs, a line saying which bytecode they load): with
+    ``bytecode``, the warm-up writes kfusd's .pyc beside its sources and the timed runs read them; without, every
+    run reads the other packages' bytecode from a ``PYTHONPYCACHEPREFIX`` folder that holds none of kfusd's."""
+    warm = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    if bytecode:
+        return warm, dict(os.environ), "kfusd's bytecode: cached (.pyc written by the warm-up run, as an install has)"
+    prefix = tmp / "pycache"
+    warm["PYTHONPYCACHEPREFIX"] = str(prefix)
+    timed = {**warm, "PYTHONPYCACHEPREFIX": str(prefix), "PYTHONDONTWRITEBYTECODE": "1"}
+    return warm, timed, "kfusd's bytecode: none (kfusd compiled from source in every process)"
+
+
+def _drop_kfusd_bytecode(prefix: Path) -> None:
+    """Remove kfusd's own .pyc files from a ``PYTHONPYCACHEPREFIX`` tree (the other packages' stay)."""
+    for pyc in (prefix / str(ROOT).lstrip(os.sep) / "kfusd").rglob("*.pyc"):
+        pyc.unlink()
+
+
+def phases(corpus: Path, max_error: str, repeat: int, bytecode: bool = True) -> int:
+    """``--phases``: median CPU seconds per phase over ``repeat`` whole-process runs of the shot, and the floor;
+    ``bytecode`` False: kfusd compiled from source in every run (see the module docstring)."""
     from statistics import median
 
     from kfusd.convert import convert
@@ -203,23 +285,32 @@ def phases(corpus: Path, max_error: str, repeat: int) -> int:
         rows: list[dict[str, float]] = []
         floors: list[dict[str, float]] = []
         walls, cpus = [], []
-        _run([sys.executable, "-m", "kfusd", *argv])  # numba's cache written, the files in the page cache
+        warm_env, env, bytecode_line = _bytecode_env(Path(tmp), bytecode)
+        kfusd = [sys.executable, "-m", "kfusd", *argv]
+        _run(kfusd, env=warm_env)  # numba's cache and the bytecode written, the files in the page cache
+        _run([*me, "--child-phases", *argv], env=warm_env)
+        if not bytecode:
+            _drop_kfusd_bytecode(Path(env["PYTHONPYCACHEPREFIX"]))
         for _ in range(repeat):
-            wall, cpu, _, _ = _run([sys.executable, "-m", "kfusd", *argv])
+            wall, cpu, _, _ = _run(kfusd, env=env)
             walls.append(wall)
             cpus.append(cpu)
-            rows.append(json.loads(_run([*me, "--child-phases", *argv], subprocess.PIPE)[3].splitlines()[-1]))
+            rows.append(json.loads(_run([*me, "--child-phases", *argv], subprocess.PIPE, env=env)[3].splitlines()[-1]))
             floor_out = str(Path(tmp) / "floor.usdc")
-            floors.append(json.loads(_run([*me, "--child-floor", str(usd), floor_out], subprocess.PIPE)[3]))
+            floors.append(json.loads(_run([*me, "--child-floor", str(usd), floor_out], subprocess.PIPE, env=env)[3]))
     load = os.getloadavg()[0]
     print(f"kfusd compress cmu_01_03.usdc (4,511 x 31) --max-error {max_error}: median of {repeat}, load {load:.1f}")
+    print(f"  {bytecode_line}")
     print(f"  whole process, no profiling: {median(cpus):.2f} s CPU (user + system), {median(walls):.2f} s wall")
     print(f"  {'phase (CPU s, inclusive)':<42}{'median':>8}{'min':>8}")
-    labels = ["import kfusd.cli", "import pxr"] + [lb for _, _, lb in PHASES] + ["whole process"]
+    labels = ["import kfusd.cli", "import pxr"] + [lb for _, _, lb in PHASES]
+    labels += ["  import numba (where first imported)", "  import scipy.spatial", FIRST_CALLS, "whole process"]
     for label in labels:
         got = [r[label] for r in rows if label in r]
         if got:
             print(f"  {label:<42}{median(got):>8.2f}{min(got):>8.2f}")
+    counts = [r.get("numba first calls (count)", 0) for r in rows]
+    print(f"  ({FIRST_CALLS.strip()}: {median(counts):.0f} calls, inside the phases above)")
     print("  floor (usd-core alone: import pxr, read every sample, write the layer; then numba's start):")
     for label in floors[0]:
         got = [f[label] for f in floors]
@@ -233,6 +324,9 @@ def main() -> int:
     ap.add_argument("--max-error", default="1mm")
     ap.add_argument("--phases", action="store_true", help="profile one whole run of the cmu_01_03 shot by phase")
     ap.add_argument("--repeat", type=int, default=3, help="--phases: runs per figure (median)")
+    ap.add_argument(
+        "--no-bytecode", action="store_true", help="--phases: kfusd compiled from source in every run (no .pyc)"
+    )
     if len(sys.argv) > 1 and sys.argv[1] == "--child-phases":
         _child_phases(sys.argv[2:])
         return 0
@@ -241,7 +335,7 @@ def main() -> int:
         return 0
     args = ap.parse_args()
     if args.phases:
-        return phases(Path(args.corpus), args.max_error, args.repeat)
+        return phases(Path(args.corpus), args.max_error, args.repeat, bytecode=not args.no_bytecode)
     from kfusd.convert import convert
 
     bvh_dir = Path(args.corpus) / "bvh"

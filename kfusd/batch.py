@@ -27,12 +27,10 @@ import signal
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor, Future
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from kfusd.check import check_file
 from kfusd.compress import CompressOptions, compress_file
 from kfusd.errors import (
     EXIT_BAD_INPUT,
@@ -64,7 +62,6 @@ from kfusd.paths import (
     is_regular_file,
     path_key,
 )
-from kfusd.plot import plot_result
 from kfusd.report import build_report, dumps, max_position_error_m, refresh_files, summary_lines
 
 OUTPUT_MARK = ".kf."
@@ -355,6 +352,8 @@ def _debug(job: Job) -> None:
 
 def worker_failed(job: Job, e: BaseException) -> dict[str, Any]:
     """The row of an input whose worker failed outside :func:`run_job` (it died, or the executor failed)."""
+    from concurrent.futures.process import BrokenProcessPool  # multiprocessing: not imported by a run without --jobs
+
     problem = "the worker process died" if isinstance(e, BrokenProcessPool) else f"{type(e).__name__}: {e}"
     return {
         "input": str(job.path),
@@ -471,6 +470,8 @@ def _compress_one(job: Job) -> dict[str, Any]:
     lines = summary_lines(result, report)
     plots: list[str] = []
     if job.plot is not None:
+        from kfusd.plot import plot_result  # matplotlib's seam: only for --plot
+
         joints = list(job.plot_joints) if job.plot_joints else None
         plots = [str(p) for p in plot_result(result, job.plot, joints)]
         lines.append(f"  plots: {len(plots)} PNG file(s) in {job.plot}")
@@ -504,6 +505,8 @@ def _compress_one(job: Job) -> dict[str, Any]:
 def _check_one(job: Job) -> dict[str, Any]:
     if not 0.0 <= job.max_savings <= 1.0:
         raise UsageError(None, f"--max-savings must be a share of keys in [0, 1], got {job.max_savings}")
+    from kfusd.check import check_file  # the checker and its glTF/USD matching: only for kfusd check
+
     outcome = check_file(job.path, job.options, max_savings=job.max_savings, against=job.against)
     row: dict[str, Any] = outcome.to_dict()
     row["config"] = None if job.config is None else str(job.config)

@@ -22,7 +22,6 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -37,8 +36,6 @@ from kfusd.batch import (
     worker_failed,
     worker_init,
 )
-from kfusd.cluster import batch_summary
-from kfusd.convert import convert
 from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read from here by tests and tools)
     EXIT_BAD_INPUT,
     EXIT_CHECK_FAILED,
@@ -57,7 +54,6 @@ from kfusd.errors import (  # noqa: F401  (EXIT_* and OUT_OF_MEMORY: also read f
     printable,
     redeliver_stops_raised_in_callbacks,
 )
-from kfusd.inspect import inspect_file
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.options import (
     BY_KEY,
@@ -72,7 +68,6 @@ from kfusd.options import (
     parse_value,
 )
 from kfusd.paths import buffer_files, default_output_for, is_regular_file, release_claims
-from kfusd.plot import require_matplotlib
 from kfusd.progress import progress
 from kfusd.report import finite, format_report, format_report_file
 from kfusd.resume import expected_for, skip_done
@@ -200,6 +195,8 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     if getattr(args, "report", None) == "-" and args.json:
         raise UsageError(None, "--report - and --json both print on stdout; use one")
     if getattr(args, "plot", None):
+        from kfusd.plot import require_matplotlib
+
         require_matplotlib()
     rows: list[dict[str, Any] | None] = []
     jobs: list[Job] = []
@@ -261,6 +258,8 @@ def _run_batch(command: str, args: argparse.Namespace) -> int:
     final = [r for r in rows if r is not None]
     status = _print_rows(command, args, final)
     if show and command == "compress" and len(final) > 1:
+        from kfusd.cluster import batch_summary
+
         print(batch_summary(final, time.monotonic() - started), file=sys.stderr)
     return status
 
@@ -314,6 +313,8 @@ def _run_in_processes(jobs: list[Job], workers: int, bar: Callable[[Iterable[Job
     """:func:`run_jobs` in a ProcessPoolExecutor whose workers ignore SIGINT and clean up on SIGTERM; on Ctrl-C
     or SIGTERM the parent cancels what has not started and terminates the workers (each removes its temporary
     files and takes back a half-written output), then the interrupt propagates."""
+    from concurrent.futures import ProcessPoolExecutor  # multiprocessing: imported for --jobs N only
+
     pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init)
     try:
         rows = run_jobs(jobs, pool, bar)
@@ -399,6 +400,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
+    from kfusd.convert import convert
+
     settings, _ = settings_for(args, Path(args.source))
     options = options_from(settings)
     notes = convert(
@@ -413,6 +416,8 @@ def _cmd_convert(args: argparse.Namespace) -> int:
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
+    from kfusd.inspect import inspect_file
+
     status = EXIT_OK
     for f in args.files:
         try:

@@ -14,6 +14,7 @@ stage runs.
   file descriptor 2 meanwhile (the USD adapter captures USD's own diagnostics that way) neither swallows the bar
   nor finds it among its captured lines.
 - Erased when the iteration ends, fails or is abandoned, so what is printed next starts on a clean line.
+- ``tqdm`` is imported when the first bar is drawn, so a run off a terminal or under ``--quiet`` never loads it.
 """
 
 from __future__ import annotations
@@ -25,9 +26,10 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
-from typing import IO, Any, TypeVar
+from typing import IO, TYPE_CHECKING, Any, TypeVar
 
-from tqdm import tqdm
+if TYPE_CHECKING:  # tqdm is imported when a bar is drawn (on a terminal): not at start-up, nor off a terminal
+    from tqdm import tqdm
 
 T = TypeVar("T")
 
@@ -93,6 +95,8 @@ class ProgressBar:
         self._thread: threading.Thread | None = None
         if not self.active:
             return
+        from tqdm import tqdm  # ~0.05 s of start-up, paid only where a bar is drawn
+
         self.stream, self._own_stream = self._open(stream)
         single = self._single = total is not None and total <= 1
         self._bar = tqdm(
