@@ -540,6 +540,29 @@ def _sigterm(signum: int, frame: object) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line ``argv`` (default: this process's, ``sys.argv[1:]``); return the exit code.
+
+    ``argv`` None means the command is the process's own (``kfusd ...``, ``python -m kfusd ...``), which ends when
+    this returns: see :func:`_ending_process`."""
+    code = _main(argv)
+    if argv is None:
+        _ending_process()
+    return code
+
+
+def _ending_process() -> None:
+    """Spare the exiting process the garbage collector's last passes (``gc.freeze``: the objects alive now are
+    never examined again). A process that has loaded numba and run its kernels holds ~125,000 tracked objects
+    (its type registries, LLVM handles); the interpreter's shutdown collections over them cost 0.2-0.28 s CPU of
+    a 2.4 s USD shot (``bench/usd_long_shot.py``), against 0.03 s frozen. Every file is written and closed by
+    now, and atexit handlers (temporary folders) still run. Not done for an in-process ``main(argv)`` (tests,
+    tools), whose caller lives on."""
+    import gc
+
+    gc.freeze()
+
+
+def _main(argv: Sequence[str] | None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _sigterm)  # unwind like Ctrl-C: temporaries removed, no partial output
         redeliver_stops_raised_in_callbacks()  # a stop raised while numba compiles is handled after, not printed
