@@ -1,4 +1,6 @@
-"""numba kernel of :mod:`kfusd.mesh`: linear blend skinning of many vertices at many times.
+"""numba kernels of :mod:`kfusd.mesh`: linear blend skinning of many vertices at many times, and the worst
+skinned vertex between two playbacks as a running maximum (:func:`skin_distance_max`, for
+:func:`kfusd.mesh.vertex_error`: no (T, V, 3) positions of either playback kept).
 
 :func:`blend_skin` replaces a numpy loop over influences that gathered one 4x4 matrix per (time, vertex) pair
 (a (T, V, 4, 4) array per influence: 268 MB for 640 times of CesiumMan's 3,273 vertices) and contracted it with
@@ -42,3 +44,73 @@ def blend_skin(p: np.ndarray, mats: np.ndarray, indices: np.ndarray, weights: np
                 for r in range(3):
                     moved = (mats[t, k, r, 0] * x + mats[t, k, r, 2] * z) + mats[t, k, r, 1] * y + mats[t, k, r, 3]
                     out[t, v, r] += w * moved
+
+
+@njit(cache=True)
+def skin_distance_max(
+    p_a: np.ndarray,
+    mats_a: np.ndarray,
+    p_b: np.ndarray,
+    mats_b: np.ndarray,
+    indices: np.ndarray,
+    weights: np.ndarray,
+    to_world: np.ndarray,
+    transform: bool,
+    scale: float,
+) -> tuple[float, int, int]:
+    """The largest distance between two skinnings of one mesh, with its time and vertex index: over every time t
+    and vertex v, ``scale * |W(a(t, v)) - W(b(t, v))|`` where ``a``, ``b`` are what :func:`blend_skin` gives for
+    (``p_a``, ``mats_a``) and (``p_b``, ``mats_b``) (points (P, V, 3), P = T or 1; skinning matrices (T, S, 4, 4);
+    the same ``indices``/``weights`` (V, I)) and ``W`` applies ``to_world`` (4, 4) when ``transform``.
+
+    A running maximum: no (T, V, 3) positions are kept. Bit-equal to ``np.linalg.norm(pa - pb, axis=2) * scale``
+    with ``max``/``argmax`` on the positions that :func:`blend_skin` and ``einsum`` (``to_world``) give: the same
+    products summed in the same order (blend_skin's, which is also ``einsum``'s for ``to_world``), the squares
+    summed x, y, z. Ties keep the first (t, v) in row-major order, as ``argmax`` does; a NaN distance is returned as
+    the maximum at the first NaN, as ``max`` propagates it. Returns (-inf, -1, -1) without vertices."""
+    nt, nv = mats_a.shape[0], p_a.shape[1]
+    ni = indices.shape[1]
+    if mats_b.shape[0] != nt or p_b.shape[1] != nv or mats_a.shape[1] != mats_b.shape[1]:
+        raise ValueError("skin_distance_max: the two playbacks differ in times, vertices or joints")
+    for p in (p_a, p_b):
+        if p.shape[0] != 1 and p.shape[0] != nt:
+            raise ValueError("skin_distance_max: points of another time count")
+    if indices.shape[0] != nv or weights.shape[0] != nv or weights.shape[1] != ni:
+        raise ValueError("skin_distance_max: indices and weights do not match the vertices")
+    one_a, one_b = p_a.shape[0] == 1, p_b.shape[0] == 1
+    best, best_t, best_v = -np.inf, -1, -1
+    a = np.empty(3)
+    b = np.empty(3)
+    for t in range(nt):
+        ta = 0 if one_a else t
+        tb = 0 if one_b else t
+        for v in range(nv):
+            a[:] = 0.0
+            b[:] = 0.0
+            for i in range(ni):
+                w = weights[v, i]
+                if w == 0.0:
+                    continue
+                k = indices[v, i]
+                xa, ya, za = p_a[ta, v, 0], p_a[ta, v, 1], p_a[ta, v, 2]
+                xb, yb, zb = p_b[tb, v, 0], p_b[tb, v, 1], p_b[tb, v, 2]
+                for r in range(3):
+                    ma = (mats_a[t, k, r, 0] * xa + mats_a[t, k, r, 2] * za) + mats_a[t, k, r, 1] * ya
+                    a[r] += w * (ma + mats_a[t, k, r, 3])
+                    mb = (mats_b[t, k, r, 0] * xb + mats_b[t, k, r, 2] * zb) + mats_b[t, k, r, 1] * yb
+                    b[r] += w * (mb + mats_b[t, k, r, 3])
+            squares = 0.0
+            for r in range(3):
+                if transform:
+                    wa = ((to_world[r, 0] * a[0] + to_world[r, 2] * a[2]) + to_world[r, 1] * a[1]) + to_world[r, 3]
+                    wb = ((to_world[r, 0] * b[0] + to_world[r, 2] * b[2]) + to_world[r, 1] * b[1]) + to_world[r, 3]
+                    d = wa - wb
+                else:
+                    d = a[r] - b[r]
+                squares = d * d if r == 0 else squares + d * d
+            dist = np.sqrt(squares) * scale
+            if np.isnan(dist):
+                return dist, t, v
+            if dist > best:
+                best, best_t, best_v = dist, t, v
+    return best, best_t, best_v
