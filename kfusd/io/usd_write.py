@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pxr import Ar, Sdf, Tf, Usd, UsdUtils
+from pxr import Ar, Sdf, Tf, Usd
 
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import atomic_path
@@ -427,6 +427,8 @@ def _export(src: Sdf.Layer, tmp: Path, edits: list[Edit], remap: Callable[[str],
     layer.TransferContent(src)
     if remap is not None:
         # usd-core 26.11: ModifyAssetPaths resets the offset of every sublayer whose path it changes; put them back
+        from pxr import UsdUtils  # 0.025 s to import: only for an output whose asset paths need re-anchoring
+
         offsets = list(layer.subLayerOffsets)
         UsdUtils.ModifyAssetPaths(layer, remap)
         if len(layer.subLayerPaths) == len(offsets):
