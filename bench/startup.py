@@ -5,11 +5,15 @@
 
 Prints seconds: wall time, and the CPU time (user + system) of the process, which a loaded machine disturbs
 less. Timings depend on the machine's load: print ``uptime`` next to them.
+
+A warm-up run of each command first writes kfusd's bytecode (``.pyc``, as an installed kfusd has it), even where
+``PYTHONDONTWRITEBYTECODE`` is set (it would make every timed process compile kfusd from source, ~0.2-0.4 s).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import subprocess
@@ -50,6 +54,9 @@ def main() -> None:
             ("kfusd --version", [py, "-m", "kfusd", "--version"]),
             ("kfusd compress sample.glb", [py, "-m", "kfusd", "compress", str(SAMPLE), "-o", str(out), "-q"]),
         ]
+        warm = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        for _, argv in rows:  # bytecode written, numba's cache and the files in the page cache
+            subprocess.run(argv, check=True, capture_output=True, env=warm)
         print(f"{'':28s} {'wall':>8s} {'cpu':>8s}")
         for name, argv in rows:
             w, c = median(argv, args.repeat)
