@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kfusd.interpolate import evaluate
-from kfusd.kinematics import local_pose, world_transforms
+from kfusd.kinematics import evaluate_window, local_pose, world_transforms
 from kfusd.model import Clip, Interpolation, Kind, Storage
 from kfusd.points import PointSet
 
@@ -120,13 +120,26 @@ def three_world(
     track's) are played with :func:`three_play`, the others as kfusd plays them; matrices composed from the
     quaternions as they are (not normalized)."""
     meter = ThreeMeter(clip, times, 0.0, reference=(np.empty(0), np.empty(0)))
-    meter.world(played, key_times)
-    return meter.WL, meter.WT
+    return meter.world(played, key_times)
+
+
+REFERENCE_CHUNK = 4096
+"""Times of the float clip's world transforms computed at once when a :class:`ThreeMeter` starts (all at once, a
+40,000-time clip held its local pose and two layouts of its world transforms besides the result)."""
 
 
 def reference_world(clip: Clip, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World linear parts and origins of ``clip`` as kfusd plays it (float keys, normalized rotations)."""
-    return world_transforms(clip.skeleton.parents, *local_pose(clip, np.asarray(times, dtype=np.float64)))
+    """World linear parts (M, J, 3, 3) and origins (M, J, 3) of ``clip`` as kfusd plays it (float keys,
+    normalized rotations), C-contiguous; computed :data:`REFERENCE_CHUNK` times at a time (every time is played
+    and composed on its own, so the figures are those of one whole pass)."""
+    times = np.asarray(times, dtype=np.float64)
+    J = len(clip.skeleton.parents)
+    WL = np.empty((len(times), J, 3, 3))
+    WT = np.empty((len(times), J, 3))
+    for i in range(0, len(times), REFERENCE_CHUNK):
+        cut = slice(i, i + REFERENCE_CHUNK)
+        WL[cut], WT[cut] = world_transforms(clip.skeleton.parents, *local_pose(clip, times[cut]))
+    return WL, WT
 
 
 @dataclass(frozen=True)
@@ -142,17 +155,22 @@ class Deviation:
     """Worst weight difference, weight units."""
 
 
-POINT_CHUNK = 1 << 21
-"""Most (time, joint, point) triples :func:`three_deviation` measures at once (about 100 bytes each)."""
+_CHANNELS = {Kind.TRANSLATION: 0, Kind.ROTATION: 1, Kind.SCALE: 2}
+"""A joint's local channels: which of (T, R, S) a track kind plays into."""
 
 
 class ThreeMeter:
     """:func:`three_deviation` of one clip at fixed ``times`` for many candidate key sets, incrementally: the
-    float clip's local poses and world transforms (``reference``, else computed) are taken once, and a call
-    re-plays only the tracks whose keys or key times changed since the previous call and re-composes and
-    re-measures only the joints at or below a changed one (the others' world transforms and per-time worst
-    deviations are kept). Each joint is composed and measured with exactly the operations of a whole-clip
-    pass, so the figures are those of measuring every joint every time."""
+    float clip's world transforms (``reference``, else computed) are taken once, and a call re-plays only the
+    tracks whose keys or key times changed since the previous call and re-measures only the joints at or below a
+    changed one (the others' worst deviations are kept); the world transforms three.js shows are composed one time
+    at a time in a compiled pass (:func:`kfusd.io.three_playback_kernels.meter_pass`), the changed joints' parents
+    included, and only their maxima are kept. Each joint is composed and measured with exactly the operations of a
+    whole-clip numpy pass, so the figures are those of measuring every joint every time.
+
+    Held: the float clip's world transforms (M x J x 12 floats), the local channels as three.js plays them (M x J x
+    10), a copy of the keys last played, per joint its worst distances (per joint and time only where a point
+    set's morph scales add a per-time term)."""
 
     def __init__(
         self,
@@ -166,30 +184,57 @@ class ThreeMeter:
         self.times = np.asarray(times, dtype=np.float64)
         self.mpu = clip.skeleton.error_meters_per_unit
         self.vd = virtual_distance_m / self.mpu
-        self.parents = np.asarray(clip.skeleton.parents)
-        self.reference = reference if reference is not None else reference_world(clip, self.times)
-        self.T0, self.R0, self.S0 = local_pose(clip, self.times)
-        self.T, self.R, self.S = self.T0.copy(), self.R0.copy(), self.S0.copy()
+        self.parents = np.ascontiguousarray(clip.skeleton.parents, dtype=np.int64)
         M, J = len(self.times), len(self.parents)
-        self.L = np.empty((M, J, 3, 3))  # local linear parts, laid out as a whole pass lays them out
-        self.WL = np.empty((M, J, 3, 3))
-        self.WT = np.empty((M, J, 3))
+        if reference is None:
+            self.reference = reference_world(clip, self.times)
+        else:
+            WL0, WT0 = (np.ascontiguousarray(a, dtype=np.float64) for a in reference)
+            self.reference = WL0.reshape(-1, J, 3, 3), WT0.reshape(-1, J, 3)
+        # the local channels as three.js plays them, time first (the pass reads one time of every joint at once)
+        self._local = (np.empty((M, J, 3)), np.empty((M, J, 4)), np.empty((M, J, 3)))
+        self._rest = clip.skeleton.rest_pose()
+        self._tracks = [t for t in clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
+        self._channel: dict[tuple[int, int], list] = {}  # (joint, channel) -> its tracks in the clip's order
+        for t in self._tracks:
+            self._channel.setdefault((t.joint, _CHANNELS[t.kind]), []).append(t)
         self._keys: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}  # track id -> keys, key times played
-        self._fresh = False  # whether WL, WT have been composed once
-        self._worst = np.zeros((J, M))  # per joint and time: worst distance (scene units) of what the bound covers
+        self._version: dict[str, int] = {}  # track id -> how often its played keys changed
+        self._source: dict[tuple[int, int], tuple[str, int] | None] = {}  # (joint, channel) -> what it holds
         self._origin = np.zeros(J)  # per joint: worst origin distance (scene units)
+        scaled = points is not None and any(
+            t.kind == Kind.WEIGHTS and t.id in points.morph_scale_m for t in clip.tracks
+        )
+        self._worst = np.zeros((J, M if scaled else 1))  # per joint (and time): worst distance (scene units)
+        self._per_time = scaled
         self._want = {t.id: evaluate(t, self.times) for t in clip.tracks if t.kind == Kind.WEIGHTS}
         if points is not None:
-            self._pts, self._wts = points.padded()
+            local = [np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in points.local]
+            self._pts = np.ascontiguousarray(np.concatenate(local) if local else np.zeros((0, 3)))
+            self._wts = np.ascontiguousarray(
+                np.concatenate([np.asarray(w, dtype=np.float64).reshape(-1) for w in points.weight])
+                if local
+                else np.zeros(0)
+            )
+            sizes = np.array([len(x) for x in local], dtype=np.int64)
+            self._start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+            self._padded = sizes < sizes.max(initial=0)  # PointSet.padded's zero rows: the origin at weight 0
+        else:
+            self._pts, self._wts = np.zeros((0, 3)), np.zeros(0)
+            self._start, self._padded = np.zeros(J + 1, dtype=np.int64), np.zeros(J, dtype=bool)
 
-    def world(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> np.ndarray:
-        """Compose ``WL``, ``WT`` (see :func:`three_world`) for ``played`` keys; returns the joints re-composed
-        (bool (J,))."""
-        key_times = key_times or {}
-        J = len(self.parents)
-        changed = np.zeros(J, dtype=bool) if self._fresh else np.ones(J, dtype=bool)
-        joint_tracks = [t for t in self.clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
-        for t in joint_tracks:
+    def _base(self, joint: int, channel: int) -> np.ndarray:
+        """The float clip's local channel (M, C) as :func:`kfusd.kinematics.local_pose` plays it: its last track,
+        else the rest value."""
+        tracks = self._channel.get((joint, channel))
+        if tracks:
+            return evaluate_window(tracks[-1], self.times)
+        return self._rest[channel][joint]
+
+    def _update(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray]) -> np.ndarray:
+        """Take ``played`` keys (at ``key_times`` where given) into the local channels; returns the joints whose
+        channels changed (bool (J,))."""
+        for t in self._tracks:
             now = None
             if t.id in played:
                 now = (np.asarray(played[t.id]).copy(), np.asarray(key_times.get(t.id, t.times)).copy())
@@ -202,57 +247,78 @@ class ThreeMeter:
                 and np.array_equal(now[0], was[0])
                 and np.array_equal(now[1], was[1])
             )
-            if not same:
+            if not same or t.id not in self._version:
                 self._keys[t.id] = now
-                changed[t.joint] = True
-        # a changed joint's channels are rebuilt as a whole pass builds them: kfusd's pose, then the played
-        # tracks in the clip's order
-        local = {Kind.TRANSLATION: (self.T, self.T0), Kind.ROTATION: (self.R, self.R0), Kind.SCALE: (self.S, self.S0)}
-        for j in np.flatnonzero(changed):
-            for target, base in local.values():
-                target[:, j] = base[:, j]
-        for t in joint_tracks:
-            got = self._keys.get(t.id)
-            if changed[t.joint] and got is not None:
-                local[t.kind][0][:, t.joint] = three_play(t.kind, t.interpolation, got[1], got[0], self.times)
+                self._version[t.id] = self._version.get(t.id, -1) + 1
+        # a channel holds the last played track's playback (a whole pass plays them in the clip's order over
+        # kfusd's pose), else kfusd's own
+        J = len(self.parents)
+        changed = np.zeros(J, dtype=bool)
+        for joint in range(J):
+            for channel in range(3):
+                src = None
+                for t in reversed(self._channel.get((joint, channel), [])):
+                    if self._keys.get(t.id) is not None:
+                        src = t
+                        break
+                key = None if src is None else (src.id, self._version[src.id])
+                if (joint, channel) in self._source and self._source[(joint, channel)] == key:
+                    continue
+                self._source[(joint, channel)] = key
+                target = self._local[channel]
+                if src is None:
+                    target[:, joint] = self._base(joint, channel)
+                else:
+                    values, at = self._keys[src.id]  # type: ignore[misc]
+                    target[:, joint] = three_play(src.kind, src.interpolation, at, values, self.times)
+                changed[joint] = True
+        return changed
+
+    def _pass(self, changed: np.ndarray, measure: bool, write: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Compose the joints at or below a ``changed`` one (and their parents) and, with ``measure``, take their
+        worst deviations; ``write``: (WL, WT) arrays that receive the composed world transforms."""
+        from kfusd.io.three_playback_kernels import meter_pass  # numba: imported when first measured
+
+        parents = self.parents
         dirty = changed.copy()
-        WL, WT = self.WL, self.WT
-        for j, p in enumerate(self.parents):
+        for j, p in enumerate(parents):
             if p >= 0 and dirty[p]:
                 dirty[j] = True
-            if not dirty[j]:
-                continue
-            self.L[:, j] = three_rotation_matrix(self.R[:, j]) * self.S[:, j, None, :]  # columns scaled
-            if p < 0:
-                WL[:, j], WT[:, j] = self.L[:, j], self.T[:, j]
-            else:
-                WL[:, j] = WL[:, p] @ self.L[:, j]
-                WT[:, j] = np.einsum("mab,mb->ma", WL[:, p], self.T[:, j]) + WT[:, p]
-        self._fresh = True
-        return dirty
+        compose = dirty.copy()
+        for j in range(len(parents) - 1, -1, -1):
+            if compose[j] and parents[j] >= 0:
+                compose[parents[j]] = True
+        WL0, WT0 = self.reference
+        if measure:
+            if len(WL0) != len(self.times) or len(WT0) != len(self.times):
+                raise ValueError("ThreeMeter: the reference world transforms are not at the meter's times")
+            self._origin[dirty] = 0.0
+            if not self._per_time:
+                self._worst[dirty] = 0.0
+        J = len(parents)
+        WL, WT = write if write is not None else (np.empty((0, J, 3, 3)), np.empty((0, J, 3)))
+        T, R, S = self._local
+        meter_pass(parents, compose, dirty if measure else np.zeros(J, dtype=bool), T, R, S, WL0, WT0, float(self.vd),
+                   self._pts, self._wts, self._start, self._padded, self.points is not None, self._origin,
+                   self._worst, self._per_time, WL, WT, write is not None)  # fmt: skip
+
+    def world(
+        self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The world linear parts (M, J, 3, 3) and origins (M, J, 3) three.js shows for ``played`` keys (see
+        :func:`three_world`): new arrays, every joint composed (the meter itself keeps none)."""
+        self._update(played, key_times or {})
+        M, J = len(self.times), len(self.parents)
+        WL, WT = np.empty((M, J, 3, 3)), np.empty((M, J, 3))
+        self._pass(np.ones(J, dtype=bool), measure=False, write=(WL, WT))
+        return WL, WT
 
     def deviation(self, played: dict[str, np.ndarray], key_times: dict[str, np.ndarray] | None = None) -> Deviation:
         """:func:`three_deviation` of ``played`` keys (at ``key_times`` where given)."""
         key_times = key_times or {}
         mpu, times = self.mpu, self.times
-        dirty = self.world(played, key_times)
-        WL0, WT0 = self.reference
-        for j in np.flatnonzero(dirty):
-            dp = self.WT[:, j] - WT0[:, j]  # (M, 3)
-            dL = self.WL[:, j] - WL0[:, j]  # (M, 3, 3)
-            origins = np.linalg.norm(dp, axis=-1)
-            self._origin[j] = float(origins.max(initial=0.0))
-            if self.points is None:
-                worst = origins
-                for axis in range(3):
-                    worst = np.maximum(worst, np.linalg.norm(dp + self.vd * dL[..., :, axis], axis=-1))
-                self._worst[j] = worst
-            else:
-                pts, wts = self._pts[j], self._wts[j]  # (P, 3), (P,)
-                step = max(1, POINT_CHUNK // max(1, pts.shape[0]))
-                for i in range(0, len(times), step):
-                    d = np.einsum("mab,pb->mpa", dL[i : i + step], pts) + dp[i : i + step, None, :]
-                    self._worst[j, i : i + step] = (np.linalg.norm(d, axis=-1) * wts[None]).max(axis=1, initial=0.0)
+        changed = self._update(played, key_times)
+        self._pass(changed, measure=True)
         joint = float(self._origin.max(initial=0.0)) * mpu
         morph = np.zeros(len(times))
         weights = 0.0
@@ -264,10 +330,10 @@ class ThreeMeter:
                 weights = max(weights, float(dw.max(initial=0.0)))
                 if points is not None and t.id in points.morph_scale_m:
                     morph += dw @ np.asarray(points.morph_scale_m[t.id], dtype=np.float64)
-        per_time = self._worst.max(axis=0, initial=0.0)
-        if points is None:
-            position = float(per_time.max(initial=0.0)) * mpu
+        if not self._per_time:  # no per-time term: the worst of the per-joint maxima (scaling keeps the order)
+            position = float(self._worst.max(initial=0.0)) * mpu
         else:
+            per_time = self._worst.max(axis=0, initial=0.0)
             position = float((per_time * mpu + morph).max(initial=0.0))
         return Deviation(position, joint, weights)
 
