@@ -3,11 +3,13 @@ per call kind, while the real ``kfusd compress`` plans the web storage in-proces
 
 For each clip, ``kfusd compress`` runs once in this process (``--no-config -q``, default ``--max-error``, with
 ``--meshopt`` if asked) with the meter's methods wrapped: per call kind (``init``, ``world``, ``deviation``,
-``played_and_read``) and meter size (its probe times; the storage plan's meter at the clip's sample times and
-midpoints, the refinement's trial meter at every k-th of them), the calls, CPU seconds (process time), wall
-seconds, joints recomposed (``world``), the bytes the meter holds after the call (its arrays, views counted once)
-and, with ``--trace``, the largest extra memory the call allocated (tracemalloc peak over its start; numpy reports
-its buffers to tracemalloc; tracing slows the run). Times are inclusive: ``deviation`` contains its ``world``,
+``played_and_read``; ``update``, the re-playing of changed tracks, and ``pass``, the compiled composition and
+measurement, where the meter has them) and meter size (its probe times; the storage plan's meter at the clip's
+sample times and midpoints, the refinement's trial meter at every k-th of them), the calls, CPU seconds (process
+time), wall seconds, joints recomposed (``world`` of the numpy meter) or re-played (``update``), the bytes the
+meter holds after the call (its arrays, views counted once) and, with ``--trace``, the largest extra memory the
+call allocated (tracemalloc peak over its start; numpy reports its buffers to tracemalloc; tracing slows the
+run). Times are inclusive: ``deviation`` contains its ``world`` (or ``update`` and ``pass``),
 ``played_and_read`` its two ``deviation`` calls. Then the whole run: CPU seconds, peak RSS of this process and the
 output's sha256 (outputs must not change with the meter's implementation). Figures are printed, never asserted.
 
@@ -96,7 +98,7 @@ class Recorder:
             k.wall += wall
             k.peak = max(k.peak, peak)
             k.held = max(k.held, held_bytes(meter))
-            if name == "world" and isinstance(out, np.ndarray) and out.dtype == bool:
+            if isinstance(out, np.ndarray) and out.dtype == bool:  # the joints a call recomposed or re-played
                 k.joints += int(out.sum())
             return out
 
@@ -128,8 +130,9 @@ def instrument(recorder: Recorder) -> None:
     """Wrap the meter's entry points (the class's methods, and ``played_and_read`` where it is imported)."""
     meter_cls = three_playback.ThreeMeter
     meter_cls.__init__ = recorder.wrap("init", meter_cls.__init__, lambda a: a[0])
-    meter_cls.world = recorder.wrap("world", meter_cls.world, lambda a: a[0])
-    meter_cls.deviation = recorder.wrap("deviation", meter_cls.deviation, lambda a: a[0])
+    for name in ("world", "deviation", "_update", "_pass"):  # the last two: the meter's parts (since fa3610e)
+        if hasattr(meter_cls, name):
+            setattr(meter_cls, name, recorder.wrap(name.strip("_"), getattr(meter_cls, name), lambda a: a[0]))
     played = recorder.wrap("played_and_read", three_playback.played_and_read, lambda a: a[0])
     three_playback.played_and_read = played
     gltf_quantize.played_and_read = played
@@ -162,7 +165,7 @@ def measure(src: Path, label: str, meshopt: bool, trace: bool, folder: Path) -> 
     print(f"  {'call':<16} {'times':>7} {'calls':>6} {'cpu s':>8} {'wall s':>8} {'joints':>7} {'held MiB':>9}", end="")
     print(f" {'peak MiB':>9}" if trace else "")
     for (name, m), k in sorted(recorder.kinds.items(), key=lambda kv: (-kv[0][1], kv[0][0])):
-        joints = str(k.joints) if name == "world" else "-"
+        joints = str(k.joints) if k.joints else "-"
         line = f"  {name:<16} {m:>7} {k.calls:>6} {k.cpu:>8.2f} {k.wall:>8.2f} {joints:>7} {k.held / 2**20:>9.1f}"
         print(line + (f" {k.peak / 2**20:>9.1f}" if trace else ""))
     print(f"  whole compress: {cpu:.2f} s CPU, {wall:.2f} s wall (in-process, numba start-up included)")

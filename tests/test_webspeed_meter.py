@@ -19,9 +19,50 @@ from kfusd.kinematics import local_pose, world_transforms
 from kfusd.model import Clip, Interpolation, Joint, Kind, Skeleton, Track
 from kfusd.points import PointSet
 
-# ------------------------------------------------------------------------------- the numpy meter (954e103)
+# ------------------------------------------------------------ the numpy meter and playback (954e103)
 
 POINT_CHUNK = 1 << 21
+SLERP_DOT = 0.9995
+
+
+def old_three_slerp(q0, q1, t):
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    equal = np.all(q0 == q1, axis=-1, keepdims=True)
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    s = 1.0 - t
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(theta)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slerp = q0 * (np.sin(s * theta) / sin) + q1 * (np.sin(t * theta) / sin)
+    lerp = q0 * s + q1 * t
+    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True)
+    return np.where(equal, q0, np.where(dot < SLERP_DOT, slerp, lerp))
+
+
+def old_three_play(kind, interpolation, times, keys, t):
+    times = np.asarray(times, dtype=np.float32).astype(np.float64)
+    keys = np.asarray(keys, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    n = len(times)
+    if n == 1:
+        return np.broadcast_to(keys[0], (len(t), keys.shape[1])).copy()
+    i = np.searchsorted(times, t, side="right") - 1
+    before, after = i < 0, i >= n - 1
+    i = np.clip(i, 0, n - 2)
+    alpha = (t - times[i]) / (times[i + 1] - times[i])
+    if interpolation == Interpolation.STEP:
+        out = keys[i].copy()
+    elif kind == Kind.ROTATION:
+        out = old_three_slerp(keys[i], keys[i + 1], alpha)
+    else:
+        out = keys[i] + (keys[i + 1] - keys[i]) * alpha[:, None]
+    out[before] = keys[0]
+    out[after] = keys[-1]
+    return out
 
 
 def _old_reference_world(clip, times):
@@ -29,7 +70,8 @@ def _old_reference_world(clip, times):
 
 
 class OldMeter:
-    """kfusd.io.three_playback.ThreeMeter as of 954e103 (numpy), verbatim but for names."""
+    """kfusd.io.three_playback.ThreeMeter as of 954e103 (numpy), verbatim but for names (three_play and
+    three_slerp as of then too)."""
 
     def __init__(self, clip, times, virtual_distance_m, reference=None, points=None):
         self.clip, self.points = clip, points
@@ -80,7 +122,7 @@ class OldMeter:
         for t in joint_tracks:
             got = self._keys.get(t.id)
             if changed[t.joint] and got is not None:
-                local[t.kind][0][:, t.joint] = tp.three_play(t.kind, t.interpolation, got[1], got[0], self.times)
+                local[t.kind][0][:, t.joint] = old_three_play(t.kind, t.interpolation, got[1], got[0], self.times)
         dirty = changed.copy()
         WL, WT = self.WL, self.WT
         for j, p in enumerate(self.parents):
@@ -124,7 +166,7 @@ class OldMeter:
         points = self.points
         for t in self.clip.tracks:
             if t.kind == Kind.WEIGHTS and t.id in played:
-                got = tp.three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
+                got = old_three_play(t.kind, t.interpolation, key_times.get(t.id, t.times), played[t.id], times)
                 dw = np.abs(got - self._want[t.id])
                 weights = max(weights, float(dw.max(initial=0.0)))
                 if points is not None and t.id in points.morph_scale_m:
@@ -280,3 +322,35 @@ def test_meter_holds_no_world_transforms_per_time() -> None:
     per = sum(a.nbytes for a in arrays) / (len(times) * len(clip.skeleton.joints) * 8)
     assert per <= 22.5, per
     assert meter._worst.shape == (len(clip.skeleton.joints), 1)
+
+
+def test_three_play_is_the_numpy_playback() -> None:
+    """three_play (compiled lerp and slerpFlat, numpy's sines on the true-slerp rows only) equals the numpy
+    playback to the bit: rotations with identical keys, negative dots, dots on both sides of 0.9995, keys of
+    length 1 + e, probe times before the first key, between, on and after the last; translations, weights, STEP,
+    one key; and three_slerp on its own."""
+    rng = np.random.default_rng(11)
+    n = 400
+    times = np.cumsum(rng.uniform(0.001, 0.05, size=n))
+    q = rng.normal(size=(n, 4))
+    steps = rng.choice([1e-4, 1e-2, 0.3, 2.0], size=(n, 1)) * rng.normal(size=(n, 4))
+    q = np.cumsum(steps, axis=0) + rng.normal(size=4)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= 1 + 1e-4 * rng.normal(size=(n, 1))
+    q[rng.random(n) < 0.3] *= -1  # negative dots
+    q[10:14] = q[10]  # identical keys
+    t = np.sort(np.r_[rng.uniform(times[0] - 0.1, times[-1] + 0.1, size=3000), times, times[:1] - 1, times[-1:] + 1])
+    for kind, keys in ((Kind.ROTATION, q), (Kind.TRANSLATION, q[:, :3] * 7), (Kind.WEIGHTS, q[:, :2])):
+        for interp in (Interpolation.LINEAR, Interpolation.STEP):
+            got = tp.three_play(kind, interp, times, keys, t)
+            np.testing.assert_array_equal(got, old_three_play(kind, interp, times, keys, t))
+        np.testing.assert_array_equal(
+            tp.three_play(kind, Interpolation.LINEAR, times[:1], keys[:1], t),
+            old_three_play(kind, Interpolation.LINEAR, times[:1], keys[:1], t),
+        )
+    a, b = q[rng.integers(0, n, 5000)], q[rng.integers(0, n, 5000)]
+    b[:100] = a[:100]
+    alpha = rng.uniform(0, 1, size=5000)
+    np.testing.assert_array_equal(tp.three_slerp(a, b, alpha), old_three_slerp(a, b, alpha))
+    dot = np.abs(np.sum(a * b, axis=1))
+    assert (dot < SLERP_DOT).sum() > 100 and (dot >= SLERP_DOT).sum() > 100

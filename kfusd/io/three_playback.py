@@ -46,21 +46,33 @@ def three_dequantize(raw: np.ndarray, storage: Storage) -> np.ndarray:
 
 def three_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``Quaternion.slerpFlat(q0, q1, t)`` of three.js r187, vectorized: (M, 4) each, t (M,)."""
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)[:, None]
-    equal = np.all(q0 == q1, axis=-1, keepdims=True)  # identical keys: the first is played as it is
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    dot = np.abs(dot)
-    s = 1.0 - t
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin = np.sin(theta)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slerp = q0 * (np.sin(s * theta) / sin) + q1 * (np.sin(t * theta) / sin)
-    lerp = q0 * s + q1 * t
-    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True)
-    return np.where(equal, q0, np.where(dot < SLERP_DOT, slerp, lerp))
+    q0 = np.ascontiguousarray(q0, dtype=np.float64)
+    q1 = np.ascontiguousarray(q1, dtype=np.float64)
+    rows = np.arange(len(q0))
+    return _slerp_rows(q0, rows, q1, rows, np.ascontiguousarray(t, dtype=np.float64))
+
+
+def _slerp_rows(A: np.ndarray, ia: np.ndarray, B: np.ndarray, ib: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """:func:`three_slerp` from ``A[ia]`` to ``B[ib]`` (rows xyzw, indices (M,) int64) at ``t`` (M,): identical
+    keys play the first as it is; a dot < 0 flips the second; at a dot of :data:`SLERP_DOT` or more the lerp then
+    normalize (compiled), below it the true slerp, its sines computed by numpy on those rows only."""
+    from kfusd.io.three_playback_kernels import slerp_far, slerp_near  # numba: imported when first played
+
+    M = len(t)
+    out = np.empty((M, 4))
+    dot = np.empty(M)
+    far = np.empty(M, dtype=bool)
+    slerp_near(A, ia, B, ib, t, out, dot, far)
+    rows = np.flatnonzero(far)
+    if len(rows):
+        tr = t[rows]
+        theta = np.arccos(np.clip(dot[rows], -1.0, 1.0))
+        sin = np.sin(theta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w0 = np.sin((1.0 - tr) * theta) / sin
+            w1 = np.sin(tr * theta) / sin
+        slerp_far(A, ia, B, ib, rows, w0, w1, out)
+    return out
 
 
 def three_play(
@@ -68,22 +80,44 @@ def three_play(
 ) -> np.ndarray:
     """Values (M, C) three.js plays at times t for float32 key times and key values (N, C) as it holds them
     (LINEAR or STEP; CUBICSPLINE is not quantized by kfusd)."""
+    return play_segments(kind, interpolation, keys, segments(times, t))
+
+
+Segments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]
+"""Where times fall between keys (:func:`segments`): per time the key before it (clipped to the last segment), the
+parameter in that segment, whether it lies before the first key, at or past the last; the key count."""
+
+
+def segments(times: np.ndarray, t: np.ndarray) -> Segments:
+    """The :data:`Segments` of probe times ``t`` (seconds) between key times as three.js holds them (float32)."""
     times = np.asarray(times, dtype=np.float32).astype(np.float64)
-    keys = np.asarray(keys, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
     n = len(times)
     if n == 1:
-        return np.broadcast_to(keys[0], (len(t), keys.shape[1])).copy()
+        return np.zeros(len(t), dtype=np.int64), np.zeros(len(t)), np.zeros(len(t), bool), np.zeros(len(t), bool), 1
     i = np.searchsorted(times, t, side="right") - 1  # segment [times[i], times[i+1]) holds t
     before, after = i < 0, i >= n - 1
     i = np.clip(i, 0, n - 2)
     alpha = (t - times[i]) / (times[i + 1] - times[i])
+    return i.astype(np.int64), alpha, before, after, n
+
+
+def play_segments(kind: Kind, interpolation: Interpolation, keys: np.ndarray, seg: Segments) -> np.ndarray:
+    """:func:`three_play` of key values (N, C) at the times of ``seg`` (:func:`segments` of the key times):
+    one lookup serves every track with those key times."""
+    from kfusd.io.three_playback_kernels import lerp_keys
+
+    i, alpha, before, after, n = seg
+    keys = np.ascontiguousarray(keys, dtype=np.float64)
+    if n == 1:
+        return np.broadcast_to(keys[0], (len(alpha), keys.shape[1])).copy()
     if interpolation == Interpolation.STEP:
-        out = keys[i].copy()
+        out = keys[i]
     elif kind == Kind.ROTATION:
-        out = three_slerp(keys[i], keys[i + 1], alpha)
+        out = _slerp_rows(keys, i, keys, i + 1, alpha)
     else:
-        out = keys[i] + (keys[i + 1] - keys[i]) * alpha[:, None]
+        out = np.empty((len(alpha), keys.shape[1]))
+        lerp_keys(keys, i, alpha, out)
     out[before] = keys[0]
     out[after] = keys[-1]
     return out
@@ -254,6 +288,7 @@ class ThreeMeter:
         # kfusd's pose), else kfusd's own
         J = len(self.parents)
         changed = np.zeros(J, dtype=bool)
+        found: dict[bytes, Segments] = {}  # key times (as three.js holds them) -> where the probe times fall
         for joint in range(J):
             for channel in range(3):
                 src = None
@@ -270,7 +305,11 @@ class ThreeMeter:
                     target[:, joint] = self._base(joint, channel)
                 else:
                     values, at = self._keys[src.id]  # type: ignore[misc]
-                    target[:, joint] = three_play(src.kind, src.interpolation, at, values, self.times)
+                    held = np.asarray(at, dtype=np.float32)
+                    seg = found.get(held.tobytes())
+                    if seg is None:
+                        seg = found[held.tobytes()] = segments(held, self.times)
+                    target[:, joint] = play_segments(src.kind, src.interpolation, values, seg)
                 changed[joint] = True
         return changed
 

@@ -171,3 +171,83 @@ def meter_pass(
                 worst[j, t] = v
             elif v > worst[j, 0] or v != v:
                 worst[j, 0] = v
+
+
+SLERP_DOT = 0.9995
+"""three.js slerpFlat: at or above this dot it lerps and normalizes (:data:`kfusd.io.three_playback.SLERP_DOT`)."""
+
+
+@njit(cache=True)
+def slerp_near(
+    A: np.ndarray,
+    ia: np.ndarray,
+    B: np.ndarray,
+    ib: np.ndarray,
+    alpha: np.ndarray,
+    out: np.ndarray,
+    dot: np.ndarray,
+    far: np.ndarray,
+) -> None:
+    """three.js ``Quaternion.slerpFlat`` from ``q0 = A[ia[m]]`` to ``q1 = B[ib[m]]`` (xyzw) at ``alpha[m]``, the
+    rows it plays without trigonometry: ``out[m]`` (M, 4) is ``q0`` where the keys are equal and the lerp then
+    normalize at a dot of :data:`SLERP_DOT` or more; elsewhere ``far[m]`` is set and ``dot[m]`` (the absolute dot)
+    is left for :func:`slerp_far`. The numpy expressions it replaced, in their order: ``sum(q0 * q1)`` from the
+    first component, ``q0 * s + q1 * t`` with ``s = 1 - t``, divided by ``sqrt`` of the sum of its squares."""
+    for m in range(alpha.shape[0]):
+        a, b = ia[m], ib[m]
+        x0, x1, x2, x3 = A[a, 0], A[a, 1], A[a, 2], A[a, 3]
+        y0, y1, y2, y3 = B[b, 0], B[b, 1], B[b, 2], B[b, 3]
+        d = ((x0 * y0 + x1 * y1) + x2 * y2) + x3 * y3
+        if x0 == y0 and x1 == y1 and x2 == y2 and x3 == y3:
+            out[m, 0], out[m, 1], out[m, 2], out[m, 3] = x0, x1, x2, x3
+            far[m] = False
+            dot[m] = abs(d)
+            continue
+        if d < 0:
+            y0, y1, y2, y3 = -y0, -y1, -y2, -y3
+        d = abs(d)
+        dot[m] = d
+        far[m] = d < SLERP_DOT
+        if far[m]:
+            continue
+        t = alpha[m]
+        s = 1.0 - t
+        l0, l1, l2, l3 = x0 * s + y0 * t, x1 * s + y1 * t, x2 * s + y2 * t, x3 * s + y3 * t
+        n = np.sqrt(((l0 * l0 + l1 * l1) + l2 * l2) + l3 * l3)
+        out[m, 0], out[m, 1], out[m, 2], out[m, 3] = l0 / n, l1 / n, l2 / n, l3 / n
+
+
+@njit(cache=True)
+def slerp_far(
+    A: np.ndarray,
+    ia: np.ndarray,
+    B: np.ndarray,
+    ib: np.ndarray,
+    rows: np.ndarray,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """The true slerp rows of :func:`slerp_near`: ``out[rows[k]] = q0 * w0[k] + q1 * w1[k]`` with ``q1`` flipped
+    where the dot is negative, the weights ``sin(s theta) / sin(theta)`` and ``sin(t theta) / sin(theta)`` as numpy
+    computes them (:func:`kfusd.io.three_playback.three_slerp`: its trigonometry stays numpy's)."""
+    for k in range(rows.shape[0]):
+        m = rows[k]
+        a, b = ia[m], ib[m]
+        x0, x1, x2, x3 = A[a, 0], A[a, 1], A[a, 2], A[a, 3]
+        y0, y1, y2, y3 = B[b, 0], B[b, 1], B[b, 2], B[b, 3]
+        d = ((x0 * y0 + x1 * y1) + x2 * y2) + x3 * y3
+        if d < 0:
+            y0, y1, y2, y3 = -y0, -y1, -y2, -y3
+        u, v = w0[k], w1[k]
+        out[m, 0], out[m, 1], out[m, 2], out[m, 3] = x0 * u + y0 * v, x1 * u + y1 * v, x2 * u + y2 * v, x3 * u + y3 * v
+
+
+@njit(cache=True)
+def lerp_keys(keys: np.ndarray, i: np.ndarray, alpha: np.ndarray, out: np.ndarray) -> None:
+    """``out[m] = keys[i[m]] + (keys[i[m] + 1] - keys[i[m]]) * alpha[m]`` (M, C): three.js's linear interpolant
+    between the keys a time falls between."""
+    for m in range(alpha.shape[0]):
+        k = i[m]
+        for c in range(keys.shape[1]):
+            out[m, c] = keys[k, c] + (keys[k + 1, c] - keys[k, c]) * alpha[m]
