@@ -68,6 +68,8 @@ class Recorder:
     trace: bool
     kinds: dict[tuple[str, int], Kind] = field(default_factory=dict)
     stack: list[list[int]] = field(default_factory=list)
+    rss_before: float | None = None
+    """Peak RSS of the process (MiB) when the first meter started: what the run needed before measuring."""
 
     def wrap(self, name: str, fn, meter_of):
         """``fn`` timed as call kind ``name``; ``meter_of(args)`` is the meter the call belongs to."""
@@ -79,6 +81,8 @@ class Recorder:
                     self.stack[-1][1] = max(self.stack[-1][1], tracemalloc.get_traced_memory()[1])
                 tracemalloc.reset_peak()
                 self.stack.append([tracemalloc.get_traced_memory()[0], 0])
+            if self.rss_before is None and name == "init":
+                self.rss_before = peak_rss_mib()
             cpu, wall = time.process_time(), time.perf_counter()
             try:
                 out = fn(*args, **kwargs)
@@ -103,6 +107,11 @@ class Recorder:
             return out
 
         return wrapped
+
+
+def peak_rss_mib() -> float:
+    """Peak resident memory of this process so far, MiB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def held_bytes(obj: object) -> int:
@@ -169,6 +178,9 @@ def measure(src: Path, label: str, meshopt: bool, trace: bool, folder: Path) -> 
         line = f"  {name:<16} {m:>7} {k.calls:>6} {k.cpu:>8.2f} {k.wall:>8.2f} {joints:>7} {k.held / 2**20:>9.1f}"
         print(line + (f" {k.peak / 2**20:>9.1f}" if trace else ""))
     print(f"  whole compress: {cpu:.2f} s CPU, {wall:.2f} s wall (in-process, numba start-up included)")
+    if recorder.rss_before is not None:
+        before, after = recorder.rss_before, peak_rss_mib()
+        print(f"  peak RSS when the first meter started: {before:.0f} MiB; at the end {after:.0f} MiB")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -183,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.label is not None:  # one file in this process: its peak RSS is the compress's own
         with tempfile.TemporaryDirectory(prefix="kfusd-three-meter-") as tmp:
             measure(args.files[0], args.label, args.meshopt, args.trace, Path(tmp))
-        print(f"  peak RSS of the process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+        print(f"  peak RSS of the process: {peak_rss_mib():.0f} MiB")
         return 0
     flags = ["--meshopt"] if args.meshopt else []
     flags += ["--trace"] if args.trace else []
