@@ -1,0 +1,179 @@
+"""QA: defects found in the glTF web storage (quantization, channels at rest, meshopt) on hostile inputs.
+
+Each test is marked ``xfail(strict=True)`` with the defect: it passes CI while the defect stands and fails (so the
+mark must go) once it is fixed. docs/qa.md gives the reproduction of each. The rigs are tiny synthetic glbs built
+here; three.js r187 (tests/node/three_vertices.mjs, bench/qa_three_blend.mjs) is the judge.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import kfusd
+from builders.gltf import FLOAT, Builder
+
+HERE = Path(__file__).resolve().parent
+VERTICES = HERE / "node" / "three_vertices.mjs"
+BLEND = HERE.parent / "bench" / "qa_three_blend.mjs"
+
+
+def quat_z(angles: np.ndarray) -> np.ndarray:
+    """Unit quaternions (n, 4) xyzw about +z."""
+    half = np.asarray(angles, dtype=np.float64) / 2
+    zero = np.zeros_like(half)
+    return np.stack([zero, zero, np.sin(half), np.cos(half)], axis=1)
+
+
+def triangle(b: Builder, size: float = 1.0) -> int:
+    """A mesh of one triangle with legs ``size`` metres; its index."""
+    pos = np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]], np.float32)
+    acc = b.accessor(pos.reshape(-1), FLOAT, "VEC3", bounds=True)
+    b.doc.setdefault("meshes", []).append({"primitives": [{"attributes": {"POSITION": acc}}]})
+    return len(b.doc["meshes"]) - 1
+
+
+def three_compare(node_modules: Path, original: Path, other: Path, times: dict[int, list[float]]) -> dict:
+    """three.js r187's playback of both files (keys as stored, as a web page plays them): worst distances, m."""
+    request = other.with_suffix(".times.json")
+    request.write_text(json.dumps({str(k): v for k, v in times.items()}))
+    proc = subprocess.run(
+        ["node", str(VERTICES), str(node_modules), "compare", str(original), str(other), str(request)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(proc.stdout)
+
+
+def every_key_and_midpoint(t: np.ndarray) -> list[float]:
+    t = np.asarray(t, dtype=np.float64)
+    return np.unique(np.concatenate([t, (t[1:] + t[:-1]) / 2])).tolist()
+
+
+# ------------------------------------------------------------------------ D1: non-unit input rotation keys
+
+
+def non_unit_spin(path: Path, length: float = 1.001, n: int = 20) -> tuple[Path, np.ndarray]:
+    """One node with a 1 m triangle, a LINEAR rotation channel of ``n`` float keys of length ``length`` (the
+    Khronos validator accepts 1.001). three.js plays them as stored: the triangle scaled by length**2."""
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(nodes=[{"mesh": mesh, "name": "tri"}], scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, n).astype(np.float32)
+    q = quat_z(np.linspace(0, 1.0, n)) * length
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(q.reshape(-1), FLOAT, "VEC4")
+    b.doc["animations"] = [
+        {
+            "name": "spin",
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+        }
+    ]
+    return b.write(path), t
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D1: the glTF reader normalizes non-unit rotation keys and the three.js meter measures against the "
+    "normalized clip, but three.js plays the input's keys as stored (scaled subtree): three.js shows ~1.9 mm "
+    "between input and output, the report 0.025 mm (bound 1 mm)",
+)
+def test_non_unit_input_rotations_play_as_three_js_played_them(tmp_path: Path, node_modules: Path) -> None:
+    src, t = non_unit_spin(tmp_path / "spin.glb")
+    out = tmp_path / "spin.kf.glb"
+    report = kfusd.compress_asset(src, out, report=False, max_error="1mm")
+    reported_m = max(report.data["summary"]["max_position_error_mm"], report.data["summary"]["max_vertex_error_mm"])
+    reported_m *= 1e-3
+    played = three_compare(node_modules, src, out, {0: every_key_and_midpoint(t)})
+    shown = max(played["vertex_max_m"], played["node_max_m"])
+    assert shown <= 1e-3, f"three.js shows {shown * 1e3:.3f} mm between input and output, over the 1 mm bound"
+    assert shown <= reported_m * 1.05 + 1e-9, f"three.js {shown * 1e3:.3f} mm, reported {reported_m * 1e3:.4f} mm"
+
+
+# --------------------------------------------------- D2: channels at rest dropped change layered playback
+
+
+def layered_pair(path: Path, n: int = 30) -> tuple[Path, np.ndarray]:
+    """Two animations as Blender-style exporters write them (every clip keys every bone): "A" rotates node 1,
+    "B" keys node 1 at its rest rotation (constant) and moves node 3. Both play at weight 1 at once in a
+    page that layers clips."""
+    b = Builder()
+    mesh = triangle(b)
+    rest = quat_z(np.array([0.3]))[0]
+    b.doc.update(
+        nodes=[
+            {"name": "root", "children": [1, 3]},
+            {"name": "arm", "rotation": rest.tolist(), "translation": [0, 1, 0], "children": [2]},
+            {"name": "hand", "translation": [1, 0, 0], "mesh": mesh},
+            {"name": "other", "translation": [2, 0, 0], "mesh": mesh},
+        ],
+        scenes=[{"nodes": [0]}],
+        scene=0,
+    )
+    t = np.linspace(0, 1, n).astype(np.float32)
+    ti = b.accessor(t, FLOAT, bounds=True)
+    swing = b.accessor(quat_z(0.3 + np.sin(np.linspace(0, 3, n))).reshape(-1), FLOAT, "VEC4")
+    at_rest = b.accessor(np.tile(rest, (n, 1)).reshape(-1), FLOAT, "VEC4")
+    slide = b.accessor(np.stack([2 + np.linspace(0, 1, n), np.zeros(n), np.zeros(n)], 1).reshape(-1), FLOAT, "VEC3")
+    b.doc["animations"] = [
+        {
+            "name": "A",
+            "samplers": [{"input": ti, "output": swing}],
+            "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}],
+        },
+        {
+            "name": "B",
+            "samplers": [{"input": ti, "output": at_rest}, {"input": ti, "output": slide}],
+            "channels": [
+                {"sampler": 0, "target": {"node": 1, "path": "rotation"}},
+                {"sampler": 1, "target": {"node": 3, "path": "translation"}},
+            ],
+        },
+    ]
+    return b.write(path), t
+
+
+def blended(node_modules: Path, path: Path, weights: tuple[float, float], times: list[float]) -> dict:
+    request = path.with_suffix(".blend.json")
+    request.write_text(json.dumps(times))
+    args = ["node", str(BLEND), str(node_modules), str(path), "0", "1", *map(str, weights), str(request)]
+    return json.loads(subprocess.run(args, capture_output=True, text=True, check=True).stdout)
+
+
+@pytest.fixture(scope="module")
+def layered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, np.ndarray]:
+    work = tmp_path_factory.mktemp("qa_layered")
+    src, t = layered_pair(work / "layered.glb")
+    out = work / "layered.kf.glb"
+    kfusd.compress_asset(src, out, report=False, max_error="1mm")
+    return src, out, t
+
+
+def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_modules: Path) -> None:
+    """Weights that sum to 1 (a cross-fade): three.js mixes the node's saved state in for the missing channel,
+    which is its rest, so dropping the channel changes nothing beyond the bound."""
+    src, out, t = layered
+    times = every_key_and_midpoint(t)
+    a, b = blended(node_modules, src, (0.3, 0.7), times), blended(node_modules, out, (0.3, 0.7), times)
+    worst = max(float(np.linalg.norm(np.subtract(a[k], b[k]), axis=1).max()) for k in a)
+    assert worst <= 1e-3
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D2: a channel of clip B at its node's rest is not written (web_plan._at_rest), measured with B "
+    "playing alone; three.js layering A and B at weight 1 each averaged A with B's rest on that node, and now "
+    "plays A alone there: 495 mm on this rig",
+)
+def test_layered_clips_play_as_before_when_one_keys_a_node_at_rest(layered, node_modules: Path) -> None:
+    src, out, t = layered
+    times = every_key_and_midpoint(t)
+    a, b = blended(node_modules, src, (1.0, 1.0), times), blended(node_modules, out, (1.0, 1.0), times)
+    worst = max(float(np.linalg.norm(np.subtract(a[k], b[k]), axis=1).max()) for k in a)
+    assert worst <= 1e-3, f"three.js layering A and B at weight 1: {worst * 1e3:.1f} mm from the input"
