@@ -201,9 +201,9 @@ def flags(row: dict) -> list[str]:
     three = row.get("three_mm")
     if isinstance(three, float) and three > bound * 1.05:
         bad.append("three.js over bound")
-    if isinstance(three, float) and isinstance(row.get("three_joint_mm"), float):
-        if row["three_joint_mm"] > row["reported_mm"] * (1 + 1e-3) + 1e-6:
-            bad.append("reported < three.js joints")
+    joints = row.get("three_joint_mm")
+    if isinstance(joints, float) and joints > row["reported_mm"] * (1 + 1e-3) + 1e-6:
+        bad.append("reported < three.js joints")
     if row.get("validator") not in (0, None):
         bad.append("validator")
     if row.get("check") not in ("ok", None):
@@ -230,8 +230,21 @@ def fmt(v: object) -> str:
     return "-" if v is None else str(v)
 
 
-COLUMNS = ["asset", "option", "keys", "anim_B", "reported_mm", "three_mm", "validator", "check", "check_mm",
-           "repeat_identical", "recompress", "non_anim_diff", "input_untouched"]
+COLUMNS = [
+    "asset",
+    "option",
+    "keys",
+    "anim_B",
+    "reported_mm",
+    "three_mm",
+    "validator",
+    "check",
+    "check_mm",
+    "repeat_identical",
+    "recompress",
+    "non_anim_diff",
+    "input_untouched",
+]
 
 
 def main(argv: list[str] | None = None) -> int:

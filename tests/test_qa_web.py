@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.gltf import FLOAT, Builder
 
 import kfusd
-from builders.gltf import FLOAT, Builder
 
 HERE = Path(__file__).resolve().parent
 VERTICES = HERE / "node" / "three_vertices.mjs"

@@ -218,6 +218,18 @@ def guess_meters_per_unit(height: float) -> float:
     return 1.0
 
 
+def rest_height(world: np.ndarray) -> tuple[float, int]:
+    """The rest pose's height (scene units) and the axis it lies along (1: Y). BVH does not say which axis is
+    up; most files are Y-up, but Z-up exports exist (a standing human whose Y extent is its depth): where
+    another axis's extent is more than twice the Y extent, that axis is taken as up. A Y-up figure in a T-pose
+    (arm span about its height) keeps Y."""
+    extent = world.max(axis=0) - world.min(axis=0)
+    axis = int(np.argmax(extent))
+    if not extent[axis] > 2.0 * extent[1]:
+        axis = 1
+    return float(extent[axis]), axis
+
+
 def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     """Read a BVH file into one clip.
 
@@ -287,10 +299,12 @@ def read_bvh(path: str | Path, *, units: float | str = "auto") -> Animations:
     if not np.abs(world).max() <= MAX_COORDINATE:
         raise InputError(path, f"the rest pose reaches farther than {MAX_COORDINATE:g} units from the root")
     if units == "auto":
-        up = world[:, 1]
-        height = float(up.max() - up.min())
+        height, axis = rest_height(world)
         mpu = guess_meters_per_unit(height)
-        notes.append(f"BVH units guessed from rest height {height:.3g}: {mpu:.6g} m per unit (override with --units)")
+        along = "" if axis == 1 else f" (along {'XYZ'[axis]}: the skeleton is not Y-up)"
+        notes.append(
+            f"BVH units guessed from rest height {height:.3g}{along}: {mpu:.6g} m per unit (override with --units)"
+        )
     else:
         mpu = float(units)
         if not (np.isfinite(mpu) and mpu > 0):
