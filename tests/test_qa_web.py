@@ -177,3 +177,53 @@ def test_layered_clips_play_as_before_when_one_keys_a_node_at_rest(layered, node
     a, b = blended(node_modules, src, (1.0, 1.0), times), blended(node_modules, out, (1.0, 1.0), times)
     worst = max(float(np.linalg.norm(np.subtract(a[k], b[k]), axis=1).max()) for k in a)
     assert worst <= 1e-3, f"three.js layering A and B at weight 1: {worst * 1e3:.1f} mm from the input"
+
+
+# ------------------------------------- D5: provenance kept by another tool after it changed the animation
+
+
+def _glb_parts(path: Path) -> tuple[dict, bytearray]:
+    import struct
+
+    data = path.read_bytes()
+    n = struct.unpack_from("<I", data, 12)[0]
+    blob_len = struct.unpack_from("<I", data, 20 + n)[0]
+    return json.loads(data[20 : 20 + n]), bytearray(data[28 + n : 28 + n + blob_len])
+
+
+def _write_glb(path: Path, doc: dict, blob: bytes) -> None:
+    import struct
+
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    blob = bytes(blob) + b"\0" * (-len(blob) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D5: extras.kfusd (what kfusd spent) is trusted whatever happened to the keys since: a tool that keeps "
+    "extras (gltf-transform, an editor) and changes the motion leaves a file that kfusd re-compresses 'within the "
+    "bound of the original' while it is metres away (gltf-transform meshopt on a km-offset rig: 1.52 m)",
+)
+def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_path: Path) -> None:
+    src, _ = non_unit_spin(tmp_path / "spin.glb", length=1.0)
+    first = tmp_path / "spin.kf.glb"
+    kfusd.compress_asset(src, first, report=False, no_quantize=True)
+    doc, blob = _glb_parts(first)
+    assert doc["animations"][0]["extras"]["kfusd"]["error_m"] > 0
+    # another tool turns the node 10 degrees further at every key and keeps the animation's extras
+    out = doc["accessors"][doc["animations"][0]["samplers"][0]["output"]]
+    view = doc["bufferViews"][out["bufferView"]]
+    start = view.get("byteOffset", 0) + out.get("byteOffset", 0)
+    keys = np.frombuffer(bytes(blob[start : start + out["count"] * 16]), dtype="<f4").reshape(-1, 4).astype(float)
+    angle = 2 * np.arctan2(keys[:, 2], keys[:, 3]) + np.radians(10)
+    blob[start : start + out["count"] * 16] = quat_z(angle).astype("<f4").tobytes()
+    edited = tmp_path / "spin.edited.glb"
+    _write_glb(edited, doc, blob)
+    second = tmp_path / "spin.edited.kf.glb"
+    kfusd.compress_asset(edited, second, report=False)
+    claimed = _glb_parts(second)[0]["animations"][0]["extras"]["kfusd"]["error_m"]
+    actual = kfusd.check_asset(second, against=src).figures["max_error_m"]
+    assert actual <= claimed * 1.05 + 1e-9, f"provenance claims {claimed * 1e3:.3f} mm, the file is {actual:.3f} m off"
