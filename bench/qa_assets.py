@@ -161,7 +161,8 @@ def run_one(src: Path, option: str, work: Path) -> dict:
     s = rep["summary"]
     row["keys"] = f"{rep['keys_before']}->{rep['keys_after']}"
     ab = rep["output"].get("animation_bytes") or {}
-    row["anim_B"] = f"{ab.get('bytes_before', '?')}->{ab.get('bytes', '?')}"
+    before = (rep["input"].get("animation_bytes") or {}).get("bytes", "?")
+    row["anim_B"] = f"{before}->{ab.get('bytes', '?')}"
     reported = max(s.get("max_position_error_mm") or 0.0, s.get("max_vertex_error_mm") or 0.0)
     row["reported_mm"] = reported
     row["bound_mm"] = max((b.get("max_error_m") or 0) * 1e3 for b in (rep["options"].get("bounds") or [{}])) or None
