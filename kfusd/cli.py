@@ -543,11 +543,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default: this process's, ``sys.argv[1:]``); return the exit code.
 
     ``argv`` None means the command is the process's own (``kfusd ...``, ``python -m kfusd ...``), which ends when
-    this returns: see :func:`_ending_process`."""
+    this returns: see :func:`_starting_process` and :func:`_ending_process`."""
+    if argv is None:
+        _starting_process()
     code = _main(argv)
     if argv is None:
         _ending_process()
     return code
+
+
+GC_YOUNG_THRESHOLD = 10_000
+"""Allocations between two collections of the youngest generation in a ``kfusd`` process (Python's default 700)."""
+
+
+def _starting_process() -> None:
+    """Collect the youngest generation every :data:`GC_YOUNG_THRESHOLD` allocations instead of 700: importing
+    numba and starting its CPU target allocates ~120,000 long-lived objects, which the default thresholds walk
+    again and again (garbage collection 0.15 -> 0.09 s CPU on the 4,511 x 31 USD shot, peak memory unchanged).
+    The older generations keep their thresholds. Only for the process's own command, as :func:`_ending_process`."""
+    import gc
+
+    _, older, oldest = gc.get_threshold()
+    gc.set_threshold(GC_YOUNG_THRESHOLD, older, oldest)
 
 
 def _ending_process() -> None:

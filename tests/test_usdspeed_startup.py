@@ -1,7 +1,8 @@
 """Start-up of a ``kfusd compress`` process (issue 17, USD shot under 2 s): a USD or glb compress imports no
 module only other commands use (tqdm off a terminal, the API, the checker, plot, inspect, the batch summary,
-multiprocessing without ``--jobs``), and the process entry (``main()`` reading ``sys.argv``) freezes the garbage
-collector before the interpreter's shutdown while an in-process ``main(argv)`` leaves it alone. Checked in one
+multiprocessing without ``--jobs``), and the process entry (``main()`` reading ``sys.argv``) raises the youngest
+generation's collection threshold and freezes the garbage collector before the interpreter's shutdown, while an
+in-process ``main(argv)`` leaves the caller's collector alone. Checked in one
 fresh interpreter per format through ``sys.modules`` and ``gc.get_freeze_count``."""
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from pathlib import Path
 
 import pytest
 from builders.pipeline import dense_gltf, dense_usd
+
+from kfusd.cli import GC_YOUNG_THRESHOLD
 
 NOT_FOR_COMPRESS = (
     "tqdm",
@@ -32,11 +35,14 @@ import gc, json, sys
 import kfusd.cli
 src, first, second, watched = sys.argv[1:5]
 seen = {}
+threshold = gc.get_threshold()
 seen["in_process_exit"] = kfusd.cli.main(["compress", src, "-o", first, "-q"])
 seen["frozen_in_process"] = gc.get_freeze_count()
+seen["threshold_kept_in_process"] = gc.get_threshold() == threshold
 sys.argv = ["kfusd", "compress", src, "-o", second, "-q"]
 seen["entry_exit"] = kfusd.cli.main()
 seen["frozen_at_entry"] = gc.get_freeze_count()
+seen["young_threshold_at_entry"] = gc.get_threshold()[0]
 seen["loaded"] = [m for m in json.loads(watched) if m in sys.modules]
 print(json.dumps(seen))
 """
@@ -63,6 +69,8 @@ def test_compress_process_loads_only_what_it_uses_and_freezes_gc_at_exit(tmp_pat
     assert seen["loaded"] == [], f"a {fmt} compress imported {seen['loaded']}"
     assert seen["frozen_in_process"] == 0, "main(argv) froze the caller's garbage collector"
     assert seen["frozen_at_entry"] > 0, "the process entry did not freeze the garbage collector"
+    assert seen["threshold_kept_in_process"], "main(argv) changed the caller's collection thresholds"
+    assert seen["young_threshold_at_entry"] == GC_YOUNG_THRESHOLD
 
 
 def test_api_names_load_on_first_use() -> None:
