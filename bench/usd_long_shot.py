@@ -311,6 +311,8 @@ def phases(corpus: Path, max_error: str, repeat: int, bytecode: bool = True) -> 
             print(f"  {label:<42}{median(got):>8.2f}{min(got):>8.2f}")
     counts = [r.get("numba first calls (count)", 0) for r in rows]
     print(f"  ({FIRST_CALLS.strip()}: {median(counts):.0f} calls, inside the phases above)")
+    outside = median(cpus) - median(r["whole process"] for r in rows)
+    print(f"  outside main (interpreter start, -m kfusd, shutdown): {outside:.2f} s (whole process minus in-process)")
     print("  floor (usd-core alone: import pxr, read every sample, write the layer; then numba's start):")
     for label in floors[0]:
         got = [f[label] for f in floors]
