@@ -577,8 +577,11 @@ def _evaluated(tracks: list[Track], times: np.ndarray) -> dict[str, np.ndarray]:
 def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) -> dict[str, np.ndarray]:
     """Per track, the values (M, C) a client plays at ``times`` (seconds): for a track of ``plan`` (track id ->
     :class:`kfusd.io.gltf_quantize.Quantized`) its stored keys as three.js plays them
-    (:func:`kfusd.io.three_playback.three_play`: dequantized, not renormalized, slerpFlat; tracks with the same
-    key times played together), else the track after storage rounding (:func:`kfusd.interpolate.evaluate`)."""
+    (:func:`kfusd.io.three_playback.three_play`: dequantized, not renormalized, slerpFlat), else the track after
+    storage rounding (:func:`kfusd.interpolate.evaluate`). Tracks with the same stored key times share one segment
+    lookup (:func:`kfusd.io.three_playback.segments`); their lerps and steps play as one block of columns."""
+    from kfusd.io.three_playback import play_segments, segments  # only for quantized outputs (start-up time)
+
     out = _evaluated([t for t in tracks if t.id not in plan], times)
 
     def key(t: Track) -> Any:  # the key times as stored (float32; meshopt-filtered times as decoded)
@@ -588,35 +591,14 @@ def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) ->
 
     for batch in _batches([t for t in tracks if t.id in plan], key).values():
         first, q = batch[0], plan[batch[0].id]
-        key_times = first.times if q.times is None else q.times
-        keys = np.stack([plan[t.id].played[:, 0] for t in batch], axis=1)  # (N, B, C)
-        played = _three_play_batch(first.kind, first.interpolation, key_times, keys, times)
-        out.update((t.id, played[:, b]) for b, t in enumerate(batch))
-    return out
-
-
-def _three_play_batch(
-    kind: Kind, interpolation: Any, key_times: np.ndarray, keys: np.ndarray, t: np.ndarray
-) -> np.ndarray:
-    """:func:`kfusd.io.three_playback.three_play` of B tracks with the same key times at once: keys (N, B, C),
-    result (M, B, C). Lerps and steps play every column alike (one call); LINEAR rotations find each time's
-    segment as three_play does (float32 key times, the key itself before the first and from the last key) and
-    slerp the B tracks' pairs of keys as (M x B) rows of :func:`kfusd.io.three_playback.three_slerp`
-    (tests/test_report_played.py checks it against three_play track by track)."""
-    from kfusd.io.three_playback import three_play, three_slerp  # only for quantized outputs (start-up time)
-
-    n, b, c = keys.shape
-    if kind != Kind.ROTATION or n == 1 or interpolation != Interpolation.LINEAR:
-        return three_play(kind, interpolation, key_times, keys.reshape(n, b * c), t).reshape(len(t), b, c)
-    times = np.asarray(key_times, dtype=np.float32).astype(np.float64)
-    t = np.asarray(t, dtype=np.float64)
-    i = np.searchsorted(times, t, side="right") - 1
-    before, after = i < 0, i >= n - 1
-    i = np.clip(i, 0, n - 2)
-    alpha = (t - times[i]) / (times[i + 1] - times[i])
-    out = three_slerp(keys[i].reshape(-1, c), keys[i + 1].reshape(-1, c), np.repeat(alpha, b)).reshape(len(t), b, c)
-    out[before] = keys[0]
-    out[after] = keys[-1]
+        seg = segments(first.times if q.times is None else q.times, times)
+        keys = [plan[t.id].played[:, 0] for t in batch]  # (N, C) each
+        if first.kind == Kind.ROTATION and first.interpolation != Interpolation.STEP:  # slerps: row by row
+            out.update((t.id, play_segments(t.kind, t.interpolation, k, seg)) for t, k in zip(batch, keys, strict=True))
+            continue
+        played = play_segments(first.kind, first.interpolation, np.concatenate(keys, axis=1), seg)  # column-wise
+        c = keys[0].shape[1]
+        out.update((t.id, played[:, b * c : (b + 1) * c]) for b, t in enumerate(batch))
     return out
 
 

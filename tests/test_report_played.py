@@ -5,6 +5,7 @@ stored integers) and each track measured against the input at every original sam
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from kfusd.io import open_document
 from kfusd.io.three_playback import three_play
 from kfusd.metric import track_error
 from kfusd.model import Kind
-from kfusd.report import _three_play_batch, build_report
+from kfusd.report import build_report, played_keys
 
 ROOT = Path(__file__).resolve().parents[1]
 FACTOR = {Kind.ROTATION: 1.0, Kind.TRANSLATION: 1e3, Kind.SCALE: 1.0, Kind.WEIGHTS: 1.0}
@@ -66,20 +67,27 @@ def test_per_track_errors_are_those_of_the_written_file(run) -> None:
             assert anim["error"][q]["max"] == max(r["error"]["max"] for r in rows.values() if r["kind"] == kind.value)
 
 
-def test_the_batched_player_is_three_play_track_by_track(run) -> None:
+def test_the_reports_player_is_three_play_track_by_track(run) -> None:
+    """``played_keys`` plays tracks that share key times with one segment lookup (and lerps and steps as one block
+    of columns): each track's values equal ``three_play`` of that track alone, bit for bit. Every quantized track
+    gets a twin with the same key times and its keys reversed, so that every kind is played in a batch."""
     _, _, result, _ = run
     plan = result.clips[0].storage
     tracks = [t for t in result.clips[0].reduced.tracks if t.id in plan.tracks]
+    twins = [dataclasses.replace(t, id=f"{t.id}#twin") for t in tracks]
+    stored = dict(plan.tracks)
+    for t, twin in zip(tracks, twins, strict=True):
+        stored[twin.id] = dataclasses.replace(stored[t.id], played=stored[t.id].played[::-1])
     times = result.clips[0].original.sample_times()
     times = np.concatenate([[times[0] - 0.1], times, (times[1:] + times[:-1]) / 2, [times[-1] + 0.1]])
-    for t in tracks[:12]:
-        q = plan.tracks[t.id]
-        keys = q.played[:, 0]
+    played = played_keys(tracks + twins, stored, times)
+    assert tracks and len(played) == 2 * len(tracks)
+    for t in tracks + twins:
+        q = stored[t.id]
         key_times = t.times if q.times is None else q.times
-        alone = three_play(t.kind, t.interpolation, key_times, keys, times)
-        batch = _three_play_batch(t.kind, t.interpolation, key_times, np.stack([keys, keys[::-1]], 1), times)
-        np.testing.assert_array_equal(batch[:, 0], alone)
-        np.testing.assert_array_equal(batch[:, 1], three_play(t.kind, t.interpolation, key_times, keys[::-1], times))
+        np.testing.assert_array_equal(
+            played[t.id], three_play(t.kind, t.interpolation, key_times, q.played[:, 0], times)
+        )
 
 
 def test_unquantized_outputs_report_the_reductions_figures_as_stored(tmp_path) -> None:
