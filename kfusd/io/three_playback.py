@@ -271,7 +271,7 @@ class ThreeMeter:
         for t in self._tracks:
             now = None
             if t.id in played:
-                now = (np.asarray(played[t.id]).copy(), np.asarray(key_times.get(t.id, t.times)).copy())
+                now = (np.asarray(played[t.id]), np.asarray(key_times.get(t.id, t.times)))
             was = self._keys.get(t.id)
             same = (now is None and was is None) or (
                 now is not None
@@ -281,8 +281,8 @@ class ThreeMeter:
                 and np.array_equal(now[0], was[0])
                 and np.array_equal(now[1], was[1])
             )
-            if not same or t.id not in self._version:
-                self._keys[t.id] = now
+            if not same or t.id not in self._version:  # a copy: the caller's arrays may change after the call
+                self._keys[t.id] = None if now is None else (now[0].copy(), now[1].copy())
                 self._version[t.id] = self._version.get(t.id, -1) + 1
         # a channel holds the last played track's playback (a whole pass plays them in the clip's order over
         # kfusd's pose), else kfusd's own
