@@ -244,7 +244,7 @@ class ThreeMeter:
         self._want = {t.id: evaluate(t, self.times) for t in clip.tracks if t.kind == Kind.WEIGHTS}
         if points is not None:
             local = [np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in points.local]
-            self._pts = np.ascontiguousarray(np.concatenate(local) if local else np.zeros((0, 3)))
+            self._pts = np.ascontiguousarray((np.concatenate(local) if local else np.zeros((0, 3))).T)  # by axis
             self._wts = np.ascontiguousarray(
                 np.concatenate([np.asarray(w, dtype=np.float64).reshape(-1) for w in points.weight])
                 if local
@@ -254,7 +254,7 @@ class ThreeMeter:
             self._start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
             self._padded = sizes < sizes.max(initial=0)  # PointSet.padded's zero rows: the origin at weight 0
         else:
-            self._pts, self._wts = np.zeros((0, 3)), np.zeros(0)
+            self._pts, self._wts = np.zeros((3, 0)), np.zeros(0)
             self._start, self._padded = np.zeros(J + 1, dtype=np.int64), np.zeros(J, dtype=bool)
 
     def _base(self, joint: int, channel: int) -> np.ndarray:

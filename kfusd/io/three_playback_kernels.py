@@ -73,8 +73,8 @@ def meter_pass(
     - ``origin[j]``: the largest origin distance over the times (running maximum from the value given);
     - the worst distance of what the bound covers at one time, ``v``: without points (``use_points`` False) of the
       origin and the three virtual points ``vd`` along the local axes; with points, of the joint's points
-      ``pts[start[j]:start[j+1]]`` (P, 3) each times its weight ``wts``, from 0, and of one padding point (the
-      origin, weight 0) where ``padded[j]`` (:meth:`kfusd.points.PointSet.padded`'s zero rows);
+      ``pts[:, start[j]:start[j+1]]`` (3, P: stored by axis) each times its weight ``wts``, from 0, and of one
+      padding point (the origin, weight 0) where ``padded[j]`` (:meth:`kfusd.points.PointSet.padded`'s zero rows);
     - ``per_time``: ``worst[j, t] = v`` (``worst`` (J, M)), else ``worst[j, 0]`` is the running maximum of v from
       the value given.
 
@@ -94,6 +94,10 @@ def meter_pass(
             raise ValueError("meter_pass: a composed joint's parent is not composed")
         if measure[j] and not compose[j]:
             raise ValueError("meter_pass: a measured joint is not composed")
+    most = 0
+    for j in range(nj):
+        most = max(most, start[j + 1] - start[j]) if use_points else 0
+    scratch = np.empty(most)
     wl = np.empty((nj, 3, 3))
     wt = np.empty((nj, 3))
     loc = np.empty((3, 3))
@@ -148,14 +152,20 @@ def meter_pass(
                     nan |= n != n
                     v = n if n > v else v
             else:
+                lo, hi = start[j], start[j + 1]
+                a00, a01, a02, d0 = dl[0, 0], dl[0, 1], dl[0, 2], dp[0]
+                a10, a11, a12, d1 = dl[1, 0], dl[1, 1], dl[1, 2], dp[1]
+                a20, a21, a22, d2 = dl[2, 0], dl[2, 1], dl[2, 2], dp[2]
+                for k in range(lo, hi):  # no reduction in this loop: it vectorizes (points stored by axis)
+                    q0, q1, q2 = pts[0, k], pts[1, k], pts[2, k]
+                    e0 = ((a00 * q0 + a02 * q2) + a01 * q1) + d0
+                    e1 = ((a10 * q0 + a12 * q2) + a11 * q1) + d1
+                    e2 = ((a20 * q0 + a22 * q2) + a21 * q1) + d2
+                    scratch[k - lo] = np.sqrt((e0 * e0 + e1 * e1) + e2 * e2) * wts[k]
                 v = 0.0
                 nan = False
-                for k in range(start[j], start[j + 1]):
-                    q0, q1, q2 = pts[k, 0], pts[k, 1], pts[k, 2]
-                    e0 = ((dl[0, 0] * q0 + dl[0, 2] * q2) + dl[0, 1] * q1) + dp[0]
-                    e1 = ((dl[1, 0] * q0 + dl[1, 2] * q2) + dl[1, 1] * q1) + dp[1]
-                    e2 = ((dl[2, 0] * q0 + dl[2, 2] * q2) + dl[2, 1] * q1) + dp[2]
-                    n = np.sqrt((e0 * e0 + e1 * e1) + e2 * e2) * wts[k]
+                for k in range(hi - lo):
+                    n = scratch[k]
                     nan |= n != n
                     v = n if n > v else v
                 if padded[j]:  # a padding row: the point (0, 0, 0), weight 0
