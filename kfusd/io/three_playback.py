@@ -12,7 +12,9 @@ that lies from the float clip (the judge of :mod:`kfusd.io.gltf_quantize`'s stor
   the displacement of a point at distance d by ``deviation * d``) is what the quantizer bounds.
 
 :class:`ThreeMeter` measures a whole clip with candidate keys as three.js plays it (forward kinematics with the
-unnormalized compose) against the float clip at given times, incrementally; :func:`played_and_read` holds a plan to
+unnormalized compose) against the float clip at given times, incrementally, in one compiled pass over time
+(:mod:`kfusd.io.three_playback_kernels`, which also plays lerp and slerpFlat; bit-identical to the numpy code it
+replaced, tests/test_webspeed_meter.py); :func:`played_and_read` holds a plan to
 the budget both as three.js plays it and as a spec reader does (rotation keys normalized).
 """
 
@@ -49,10 +51,10 @@ def three_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
     q1 = np.ascontiguousarray(q1, dtype=np.float64)
     rows = np.arange(len(q0))
-    return _slerp_rows(q0, rows, q1, rows, np.ascontiguousarray(t, dtype=np.float64))
+    return slerp_rows(q0, rows, q1, rows, np.ascontiguousarray(t, dtype=np.float64))
 
 
-def _slerp_rows(A: np.ndarray, ia: np.ndarray, B: np.ndarray, ib: np.ndarray, t: np.ndarray) -> np.ndarray:
+def slerp_rows(A: np.ndarray, ia: np.ndarray, B: np.ndarray, ib: np.ndarray, t: np.ndarray) -> np.ndarray:
     """:func:`three_slerp` from ``A[ia]`` to ``B[ib]`` (rows xyzw, indices (M,) int64) at ``t`` (M,): identical
     keys play the first as it is; a dot < 0 flips the second; at a dot of :data:`SLERP_DOT` or more the lerp then
     normalize (compiled), below it the true slerp, its sines computed by numpy on those rows only."""
@@ -114,7 +116,7 @@ def play_segments(kind: Kind, interpolation: Interpolation, keys: np.ndarray, se
     if interpolation == Interpolation.STEP:
         out = keys[i]
     elif kind == Kind.ROTATION:
-        out = _slerp_rows(keys, i, keys, i + 1, alpha)
+        out = slerp_rows(keys, i, keys, i + 1, alpha)
     else:
         out = np.empty((len(alpha), keys.shape[1]))
         lerp_keys(keys, i, alpha, out)
