@@ -8,6 +8,7 @@ here; three.js r187 (tests/node/three_vertices.mjs, bench/qa_three_blend.mjs) is
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -227,3 +228,33 @@ def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_pa
     claimed = _glb_parts(second)[0]["animations"][0]["extras"]["kfusd"]["error_m"]
     actual = kfusd.check_asset(second, against=src).figures["max_error_m"]
     assert actual <= claimed * 1.05 + 1e-9, f"provenance claims {claimed * 1e3:.3f} mm, the file is {actual:.3f} m off"
+
+
+# ------------------------------------------------ D7: a self-contained .gltf comes out with an external .bin
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D7: a .gltf whose buffer is a data: URI (one self-contained file, e.g. Khronos' glTF-Embedded "
+    "variants) is written with an external <stem>.bin, without a note; the page that served one file now needs two",
+)
+def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(nodes=[{"mesh": mesh}], scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, 12).astype(np.float32)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(quat_z(np.sin(3 * t)).reshape(-1), FLOAT, "VEC4")
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+        }
+    ]
+    (tmp_path / "in").mkdir()
+    src = b.write(tmp_path / "in" / "embedded.gltf", "data-octet")
+    out = tmp_path / "out" / "embedded.kf.gltf"
+    out.parent.mkdir()
+    kfusd.compress_asset(src, out, report=False)
+    uris = [buf.get("uri", "") for buf in json.loads(out.read_text()).get("buffers", [])]
+    assert all(u.startswith("data:") for u in uris), f"buffers {uris}; files written: {sorted(os.listdir(out.parent))}"
