@@ -99,7 +99,7 @@ def _grouping(
     if total >= single_cost:
         return single
     out = []
-    for mask in sorted(blocks, key=lambda m: (m & -m)):
+    for mask in sorted(blocks, key=lambda m: m & -m):
         members = [keys[i] for i in range(n) if mask >> i & 1]
         out.append((members, best_of[mask][1]))
     return out
