@@ -29,6 +29,7 @@ that measured deviation is within the budget.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,17 +67,14 @@ EXPONENTIAL_BITS = (4, 24)
 def best_rotation_lattice(unit: np.ndarray, storage: Storage) -> np.ndarray:
     """Stored integers (N, 4) for unit quaternions (N, 4): of the 16 lattice points around ``unit * max``, the
     one whose matrix as three.js plays it deviates least from the rotation (ties: the rounded point)."""
-    from kfusd.io.gltf_quantize_kernels import lattice_residuals
+    from kfusd.io.gltf_quantize_kernels import best_lattice_points
 
     m = NORM_MAX[storage]
     signed = storage in (Storage.INT8_NORM, Storage.INT16_NORM)
     lo_lim = -m if signed else 0
     u = np.ascontiguousarray(unit, dtype=np.float64)
     unit_matrix = np.ascontiguousarray(three_rotation_matrix(u / np.linalg.norm(u, axis=-1, keepdims=True)))
-    cand, d = lattice_residuals(u, unit_matrix, float(m), float(lo_lim), 1.0 / m)  # the rounded point first
-    dev = np.sqrt(np.sum(d * d, axis=(-2, -1)))
-    best = np.argmin(dev, axis=1)  # the first of equals: the rounded point wins ties
-    return cand[np.arange(len(u)), best].astype(NORM_DTYPE[storage])
+    return best_lattice_points(u, unit_matrix, float(m), float(lo_lim), 1.0 / m).astype(NORM_DTYPE[storage])
 
 
 def round_mantissa(values: np.ndarray, drop: int) -> np.ndarray:
@@ -232,31 +230,35 @@ class TrackQuantizer:
         t = self.track
         if t.interpolation == Interpolation.CUBICSPLINE or not tolerance > 0 or not len(self.values):
             return self.plain
-        options: list[Quantized | None] = []
+        options: list[Callable[[], Quantized | None]] = []  # built only as far as needed (cheapest first)
         if t.kind == Kind.ROTATION:
             if self.integers and not self.meshopt:  # with meshopt, a BYTE rotation costs a stream of its own
-                options.append(self._option(("lattice", Storage.INT8_NORM)))
+                options.append(lambda: self._option(("lattice", Storage.INT8_NORM)))
             if self.meshopt:
-                options.append(self._fewest("quaternion", 4, 16, tolerance))
+                options.append(lambda: self._fewest("quaternion", 4, 16, tolerance))
             if self.integers:
-                options.append(self._option(("lattice", Storage.INT16_NORM)))
+                options.append(lambda: self._option(("lattice", Storage.INT16_NORM)))
             if self.meshopt:
-                options.append(self._fewest(ROTATION_EXPONENTIAL, *ROTATION_EXPONENTIAL_BITS, tolerance))
+                options.append(lambda: self._fewest(ROTATION_EXPONENTIAL, *ROTATION_EXPONENTIAL_BITS, tolerance))
         elif t.kind == Kind.WEIGHTS:
             lo, hi = float(self.values.min()), float(self.values.max())
             if self.integers and lo >= 0 and hi <= 1:
                 options += [
-                    self._option(("weights", Storage.UINT8_NORM)),
-                    self._option(("weights", Storage.UINT16_NORM)),
+                    lambda: self._option(("weights", Storage.UINT8_NORM)),
+                    lambda: self._option(("weights", Storage.UINT16_NORM)),
                 ]
             elif self.integers and lo >= -1 and hi <= 1:
-                options += [self._option(("weights", Storage.INT8_NORM)), self._option(("weights", Storage.INT16_NORM))]
+                options += [
+                    lambda: self._option(("weights", Storage.INT8_NORM)),
+                    lambda: self._option(("weights", Storage.INT16_NORM)),
+                ]
         else:
             if self.meshopt:
-                options.append(self._smallest_exponential(tolerance))
+                options.append(lambda: self._smallest_exponential(tolerance))
             if self.integers:
-                options.append(self._fewest("mantissa", 0, 20, tolerance, fewest_first=False))
-        for q in options:
+                options.append(lambda: self._fewest("mantissa", 0, 20, tolerance, fewest_first=False))
+        for option in options:
+            q = option()
             if q is not None and q.deviation <= tolerance:
                 return q
         return self.plain
@@ -423,8 +425,38 @@ def key_bytes(q: Quantized) -> float:
 
 
 REFINE_TIMES = 2048
-"""Most probe times a refinement step is tried at: a meter with more measures the steps at every k-th of its times,
-then the refined plan at all of them (:func:`refine`)."""
+"""Most probe times a refinement step is tried at, and a plan is screened at before it is measured at all times
+(:func:`screening_meter`)."""
+
+
+def screening_meter(meter: ThreeMeter) -> ThreeMeter:
+    """A meter of ``meter``'s clip at every k-th of its times, at most :data:`REFINE_TIMES` of them (``meter``
+    itself when it has no more): a subset of the times, so its deviation is never more than ``meter``'s, and a
+    plan it finds over the budget is over it at all times too."""
+    if len(meter.times) <= REFINE_TIMES:
+        return meter
+    k = -(-len(meter.times) // REFINE_TIMES)
+    return ThreeMeter(meter.clip, meter.times[::k], meter.vd * meter.mpu, points=meter.points)
+
+
+def _largest_fit(fits: Callable[[int], bool], hi: int, lo: int = 0) -> int:
+    """The largest k in lo..hi-1 with ``fits(k)`` when ``fits(lo)`` holds and ``fits(hi)`` does not: tried from
+    the top down in doubling steps (hi-1, hi-2, hi-4, ...), then halved between the last failure and the first
+    fit, so a few failures at the top cost a few trials and many cost their logarithm. Where ``fits`` holds up to
+    some k and not above, this is that k (what undoing one at a time from the top finds)."""
+    step, bad = 1, hi
+    k = hi - 1
+    while k > lo and not fits(k):
+        bad, step = k, step * 2
+        k = max(lo, hi - step)
+    good = k
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        if fits(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
 
 
 def refine(
@@ -434,6 +466,7 @@ def refine(
     budget_m: float,
     weight_budget: float,
     key_times: dict[str, np.ndarray] | None = None,
+    screen: ThreeMeter | None = None,
 ) -> tuple[dict[str, Quantized], Deviation]:
     """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
     as ``meter`` measures three.js's playback within ``budget_m`` metres (what the bound covers, and the joint
@@ -442,24 +475,20 @@ def refine(
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
-    up; this spends it where it saves most. With more than :data:`REFINE_TIMES` probe times the steps are tried
-    at every k-th of them, then the result is measured at all of them and steps are taken back, last first, until
-    it is within the budget (as both play it). Returns the refined plan (the plan's key times kept) and its
-    deviation as ``meter``
-    measures it."""
+    up; this spends it where it saves most. The steps are tried on ``screen`` (default
+    :func:`screening_meter` of ``meter``: with more than :data:`REFINE_TIMES` probe times, every k-th of them);
+    then the result is measured at all times and the steps taken are undone, last first, to the most that keep it
+    within the budget as three.js plays it, then as both play it (searched in halving steps: :func:`_largest_fit`).
+    Returns the refined plan (the plan's key times kept) and its deviation as ``meter`` measures it."""
 
     def within(dev: Deviation) -> bool:
         return dev.position_m <= budget_m and dev.joint_m <= budget_m and dev.weights <= weight_budget
 
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
-    meter.deviation(played, key_times)  # the meter holds this plan: the steps below recompose only what moved
-    trial_meter = meter
-    if len(meter.times) > REFINE_TIMES:
-        k = -(-len(meter.times) // REFINE_TIMES)
-        trial_meter = ThreeMeter(meter.clip, meter.times[::k], meter.vd * meter.mpu, points=meter.points)
-        trial_meter.deviation(played, key_times)
-    taken: list[tuple[str, Quantized]] = []  # (track id, its storage before the step), in the order taken
+    trial_meter = screening_meter(meter) if screen is None else screen
+    trial_meter.deviation(played, key_times)  # it holds this plan: the steps below recompose only what moved
+    taken: list[tuple[str, Quantized, Quantized]] = []  # (track id, storage before, after), in the order taken
     open_ids = [i for i in plan if i in quantizers]
     while open_ids:
         steps = [(i, cheaper(quantizers[i], plan[i])) for i in open_ids]
@@ -469,22 +498,42 @@ def refine(
         for i, step in steps:
             played[i] = step.played[:, 0]
             if within(trial_meter.deviation(played, key_times)):
-                taken.append((i, plan[i]))
-                plan[i] = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
+                after = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
+                taken.append((i, plan[i], after))
+                plan[i] = after
                 still.append(i)
             else:
                 played[i] = plan[i].played[:, 0]
         open_ids = still
     if not taken:
         return plan, played_and_read(meter, played, key_times)
-    best = meter.deviation(played, key_times)  # incremental: only the joints a step moved are recomposed
-    while not within(best) and taken:
-        i, before = taken.pop()
-        plan[i], played[i] = before, before.played[:, 0]
-        best = meter.deviation(played, key_times)
-    best = played_and_read(meter, played, key_times)  # the steps were tried as three.js plays them: now both
-    while not within(best) and taken:
-        i, before = taken.pop()
-        plan[i], played[i] = before, before.played[:, 0]
-        best = played_and_read(meter, played, key_times)
-    return plan, best
+    kept = [len(taken)]  # how many of the steps taken the plan holds
+
+    def hold(k: int) -> None:
+        while kept[0] > k:
+            kept[0] -= 1
+            i, before, _ = taken[kept[0]]
+            plan[i], played[i] = before, before.played[:, 0]
+        while kept[0] < k:
+            i, _, after = taken[kept[0]]
+            plan[i], played[i] = after, after.played[:, 0]
+            kept[0] += 1
+
+    def fits_three(k: int) -> bool:
+        hold(k)
+        return within(meter.deviation(played, key_times))  # incremental: only the joints the steps moved
+
+    both: dict[int, Deviation] = {}
+
+    def fits_both(k: int) -> bool:
+        hold(k)
+        both[k] = played_and_read(meter, played, key_times)
+        return within(both[k])
+
+    n = len(taken)
+    if not fits_three(n):
+        n = _largest_fit(fits_three, n)
+    if not fits_both(n):  # the steps were tried as three.js plays them: now both
+        n = _largest_fit(fits_both, n)
+    hold(n)
+    return plan, both[n] if n in both else played_and_read(meter, played, key_times)

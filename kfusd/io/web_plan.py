@@ -138,19 +138,27 @@ def plan_web(
     # the tolerances are scaled up as far as the measured deviation (three.js's playback) allows
     chain = max(1, gq.longest_chain(clip))
     meter = tp.ThreeMeter(clip, times, web.virtual_distance_m, points=points)
+    screen = gq.screening_meter(meter)
     quantizers = {t.id: gq.TrackQuantizer(t, meshopt=web.meshopt, integers=web.quantize) for t in tracks}
-    rest_of = _rest_values(clip, tracks, web.rest)
+    rest_rows = _rest_rows(tracks, quantizers, _rest_values(clip, tracks, web.rest))
+
+    def within(dev: tp.Deviation) -> bool:
+        return dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget
+
     found = None
     for factor in sorted({float(2**k) for k in range(-12, int(np.log2(chain)) + 2)}, reverse=True):
         plan = {t.id: quantizers[t.id].choose(tolerance[t.id] * factor) for t in tracks}
-        at_rest = _at_rest(clip, tracks, quantizers, rest_of, tolerance, factor)
+        at_rest = _at_rest(clip, tracks, rest_rows, tolerance, factor)
         for rest in ([at_rest] if at_rest else []) + [{}]:
             trial = {**plan, **rest}
             played = {i: q.played[:, 0] for i, q in trial.items()}
+            # a subset of the times first: a plan it breaks breaks the whole set too (cheap rejections)
+            if screen is not meter and not within(screen.deviation(played)):
+                continue
             dev = meter.deviation(played)
-            if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
+            if within(dev):
                 dev = tp.played_and_read(meter, played)  # as a spec reader plays it too (kfusd check)
-            if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget:
+            if within(dev):
                 found = trial, dev, {i: q.played[0, 0] for i, q in rest.items()}
                 break
         if found is not None:
@@ -161,7 +169,7 @@ def plan_web(
     plan, dev, at_rest_values = found
     time_bits = 0
     if web.meshopt:
-        time_bits, dev = _time_bits(tracks, plan, budget, wbudget, dev, meter)
+        time_bits, dev = _time_bits(tracks, plan, budget, wbudget, dev, meter, screen)
         if time_bits:
             for t in tracks:
                 rows, decoded = gq.exponential_times(t.times, time_bits)  # type: ignore[misc]
@@ -170,7 +178,7 @@ def plan_web(
     # stored as their node's rest value stay so)
     key_times = {t.id: plan[t.id].times for t in tracks if plan[t.id].times is not None}
     steppable = {i: q for i, q in quantizers.items() if i not in at_rest_values}
-    plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times)
+    plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times, screen)
     result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes, at_rest_values)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
@@ -229,27 +237,38 @@ def _rest_values(clip: Clip, tracks: list[Track], rest: Mapping | None) -> dict[
     return out
 
 
+def _rest_rows(
+    tracks: list[Track], quantizers: dict[str, object], rest_of: dict[str, np.ndarray]
+) -> dict[str, tuple[np.ndarray, float]]:
+    """Per track id with a rest value (:func:`_rest_values`), the keys playing that value at the track's key times
+    and their deviation as three.js plays them (channel units)."""
+    out = {}
+    for t in tracks:
+        value = rest_of.get(t.id)
+        if value is not None:
+            rows = np.broadcast_to(value, t.values.shape).astype(np.float64)
+            out[t.id] = rows, quantizers[t.id].deviation(rows)  # type: ignore[attr-defined]
+    return out
+
+
 def _at_rest(
     clip: Clip,
     tracks: list[Track],
-    quantizers: dict[str, object],
-    rest_of: dict[str, np.ndarray],
+    rest_rows: dict[str, tuple[np.ndarray, float]],
     tolerance: dict[str, float],
     factor: float,
 ) -> dict[str, object]:
     """Per track id that three.js plays within its tolerance (``tolerance[id] * factor``, channel units) as the
-    node's rest value: a :class:`kfusd.io.gltf_quantize.Quantized` playing that value at its key times. Only
-    where the channels left keep the clip's time range (three.js's clip duration, kfusd's sample times) and at
-    least one channel of the clip is written."""
+    node's rest value (``rest_rows``: :func:`_rest_rows`): a :class:`kfusd.io.gltf_quantize.Quantized` playing
+    that value at its key times. Only where the channels left keep the clip's time range (three.js's clip
+    duration, kfusd's sample times) and at least one channel of the clip is written."""
     from kfusd.io import gltf_quantize as gq
 
     found: dict[str, object] = {}
     for t in tracks:
-        value = rest_of.get(t.id)
-        if value is None:
+        if t.id not in rest_rows:
             continue
-        rows = np.broadcast_to(value, t.values.shape).astype(np.float64)
-        deviation = quantizers[t.id].deviation(rows)  # type: ignore[attr-defined]
+        rows, deviation = rest_rows[t.id]
         if deviation <= tolerance[t.id] * factor:
             found[t.id] = gq.Quantized(Storage.FLOAT32, rows[:, None].astype(np.float32), rows[:, None], deviation)
     if not found:
@@ -265,33 +284,54 @@ def _at_rest(
 
 
 def _time_bits(
-    tracks: list, plan: dict, budget: float, wbudget: float, without: object, meter: object
+    tracks: list, plan: dict, budget: float, wbudget: float, without: object, meter: object, screen: object = None
 ) -> tuple[int, object]:
     """The fewest EXPONENTIAL mantissa bits (10..22) for every key time of the clip such that three.js plays the
-    quantized clip, times included, within the budget, with its :class:`kfusd.io.gltf_quantize.Deviation`;
-    (0, ``without``) when none does. ``meter``: the clip's :class:`kfusd.io.gltf_quantize.ThreeMeter`."""
+    quantized clip, times included, within the budget (and a spec reader too: :func:`played_and_read`), with its
+    :class:`kfusd.io.three_playback.Deviation`; (0, ``without``) when none does. ``meter``: the clip's
+    :class:`kfusd.io.three_playback.ThreeMeter`; ``screen``: one at a subset of its times
+    (:func:`kfusd.io.gltf_quantize.screening_meter`), where the fewest bits are searched first (a subset's
+    deviation is at most the whole set's, so no fewer bits can hold at all times), then checked upwards at all."""
     from kfusd.io import gltf_quantize as gq
     from kfusd.io import three_playback as tp
 
     played = {i: q.played[:, 0] for i, q in plan.items()}
+    screen = meter if screen is None else screen
 
-    def measure(bits: int) -> object | None:
-        key_times = {}
+    def within(dev: tp.Deviation) -> bool:
+        return dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget
+
+    def key_times(bits: int) -> dict | None:
+        out = {}
         for t in tracks:
             got = gq.exponential_times(t.times, bits)
             if got is None:
                 return None
-            key_times[t.id] = got[1]
-        dev = tp.played_and_read(meter, played, key_times)  # type: ignore[arg-type]
-        return dev if dev.position_m <= budget and dev.joint_m <= budget and dev.weights <= wbudget else None
+            out[t.id] = got[1]
+        return out
 
-    best: tuple[int, object] = (0, without)
+    def measure(bits: int) -> object | None:
+        times = key_times(bits)
+        if times is None:
+            return None
+        dev = tp.played_and_read(meter, played, times)  # type: ignore[arg-type]
+        return dev if within(dev) else None
+
+    def screened(bits: int) -> bool:
+        times = key_times(bits)
+        return times is not None and within(screen.deviation(played, times))  # type: ignore[attr-defined]
+
     lo, hi = 10, 22
-    while lo <= hi:
+    while lo < hi:  # the fewest bits the screen allows
         mid = (lo + hi) // 2
-        got = measure(mid)
-        if got is None:
-            lo = mid + 1
+        if screened(mid):
+            hi = mid
         else:
-            best, hi = (mid, got), mid - 1
-    return best
+            lo = mid + 1
+    if screen is not meter and not screened(lo):
+        return 0, without
+    for bits in range(lo, 23):
+        got = measure(bits)
+        if got is not None:
+            return bits, got
+    return 0, without
