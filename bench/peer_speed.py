@@ -22,6 +22,9 @@ bones-only (no mesh), so ``--max-error`` bounds the joints and their virtual poi
     python bench/peer_speed.py --clip smooth --frames 1000 3000 10000 30000 100000 --repeat 1   # growth table
     python bench/peer_speed.py --clip smooth --frames 20000 --repeat 1 --compile       # + cold/warm numba cache
 
+``--threads N`` runs kfusd with ``KFUSD_THREADS=N`` (1: the serial path; default every core, at most 4: the reach
+scan, the metric's chunks of times and the verifier's tracks run on threads, :mod:`kfusd.threads`).
+
 ``--compile`` first runs kfusd once with an empty ``NUMBA_CACHE_DIR`` (cold: the kernels compile) and once more
 with that cache filled (warm), and prints both; ``--imports`` prints the whole-process time of
 ``python -c "import kfusd.cli"`` and of ``import kfusd.cli, kfusd.reduce.kernels`` (the part of kfusd's wall
@@ -31,6 +34,7 @@ time that is interpreter start-up and imports).
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import statistics
 import sys
@@ -178,7 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clip", nargs="*", choices=["cmu", "smooth", "noisy"], default=["cmu"])
     parser.add_argument("--compile", action="store_true", help="also time kfusd with a cold and a warm numba cache")
     parser.add_argument("--imports", action="store_true", help="also time interpreter start-up and imports")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="KFUSD_THREADS for kfusd (1: serial; default: every core)"
+    )
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        os.environ["KFUSD_THREADS"] = str(args.threads)  # kfusd_env() passes the environment on
     status = 0
     for which in args.clip:
         status |= measure(which, args)

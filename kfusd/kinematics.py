@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from kfusd.interpolate import evaluate, evaluate_keys
-from kfusd.model import Clip, Kind, Track
+from kfusd.interpolate import evaluate, evaluate_keys, plays_half
+from kfusd.model import Clip, Interpolation, Kind, Track
 
 
 def local_pose(clip: Clip, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,6 +47,9 @@ def evaluate_window(track: Track, t: np.ndarray) -> np.ndarray:
     n = len(track.times)
     if n <= 2 or len(t) == 0:
         return evaluate(track, t)
+    run = _key_run(track, t)
+    if run is not None:
+        return run
     lo = int(np.searchsorted(track.times, t.min(), side="right")) - 1
     hi = int(np.searchsorted(track.times, t.max(), side="right")) + 1
     lo = min(max(lo, 0), n - 2)
@@ -56,6 +59,27 @@ def evaluate_window(track: Track, t: np.ndarray) -> np.ndarray:
     return evaluate_keys(
         track.kind, track.interpolation, track.times[cut], track.values[cut], t, *tangents, track.storage
     )
+
+
+def _key_run(track: Track, t: np.ndarray) -> np.ndarray | None:
+    """The track's key values where ``t`` is exactly a run of its key times that ends before its last key, else
+    None: what :func:`evaluate_window` plays there, bit for bit, without playing it. Each such time is a key's
+    own time, so its segment parameter is exactly 0: slerp takes the key itself, lerp ``v0 + (v1 - v0) * 0`` is
+    ``v0`` for finite keys, STEP holds ``v0``. (CUBICSPLINE rotations are normalized, half-precision keys are
+    rounded, and the last key is played at parameter 1 of the last segment: those are played.)"""
+    if track.interpolation not in (Interpolation.LINEAR, Interpolation.STEP):
+        return None
+    if plays_half(track.kind, track.interpolation, track.storage):
+        return None
+    times = track.times
+    lo = int(np.searchsorted(times, t[0], side="left"))
+    hi = lo + len(t)
+    if hi >= len(times) or not np.array_equal(times[lo:hi], t):
+        return None
+    values = np.array(track.values[lo:hi], dtype=np.float64)
+    if track.kind != Kind.ROTATION and not np.isfinite(values).all():
+        return None
+    return values
 
 
 def _rotation_scale(R: np.ndarray, S: np.ndarray) -> np.ndarray:

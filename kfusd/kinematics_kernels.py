@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compose_affine(parents: np.ndarray, L: np.ndarray, Tj: np.ndarray, WL: np.ndarray, WT: np.ndarray) -> None:
     """World linear parts WL (J,3,3,M) and translations WT (J,3,M) from local linear parts L (3,3,J,M) and local
     translations Tj (J,3,M); ``parents`` (J,) int64 lists parents before children, -1 for roots. Column-vector
@@ -51,7 +51,7 @@ def compose_affine(parents: np.ndarray, L: np.ndarray, Tj: np.ndarray, WL: np.nd
                 )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compose_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray, Q: np.ndarray, X: np.ndarray) -> None:
     """World rotations Q (J,4,m) xyzw and world positions X (J,3,m) of a rig without scale from local T (J,3,m)
     and unit R (J,4,m): quaternion composition ``Q_j = Q_p R_j``, ``X_j = X_p + Q_p T_j``."""
@@ -86,7 +86,7 @@ def compose_rigid(parents: np.ndarray, T: np.ndarray, R: np.ndarray, Q: np.ndarr
             X[j, 2, t] = X[p, 2, t] + vz + aw * tz + (ax * ty - ay * tx)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def subtree_sizes(parents: np.ndarray) -> np.ndarray:
     """(J,) int64: each joint's subtree size (itself and every descendant); parents before children."""
     nj = parents.shape[0]
@@ -98,7 +98,7 @@ def subtree_sizes(parents: np.ndarray) -> np.ndarray:
     return size
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def subtree_pair_reach(
     members: np.ndarray,
     start: np.ndarray,
@@ -143,7 +143,7 @@ def subtree_pair_reach(
                 out[offset[k] + i] = far
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def ancestor_bound(
     members: np.ndarray,
     start: np.ndarray,
@@ -170,7 +170,7 @@ def ancestor_bound(
                 bound[j, t] += v * chord[k, t] + shift[k, t]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _check_runs(
     members: np.ndarray, start: np.ndarray, size: np.ndarray, offset: np.ndarray, n_out: int, n_joints: int
 ) -> None:
@@ -187,7 +187,7 @@ def _check_runs(
             raise ValueError("subtree runs: a member is not a joint index")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def subtree_reach(
     members: np.ndarray,
     start: np.ndarray,
@@ -220,7 +220,7 @@ def subtree_reach(
         out[j] = best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def worst_point_sq(
     dx: np.ndarray,
     dy: np.ndarray,

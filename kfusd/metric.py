@@ -32,6 +32,7 @@ from kfusd.model import Clip, Kind, Track
 from kfusd.options import DEFAULT_VIRTUAL_DISTANCE_M  # declared once, with the other defaults
 from kfusd.points import PointSet, virtual_offsets, virtual_points
 from kfusd.storage import stored_track
+from kfusd.threads import map_parts
 
 UNITS = {Kind.ROTATION: "deg", Kind.TRANSLATION: "m", Kind.SCALE: "scale", Kind.WEIGHTS: "weight"}
 """The unit of each kind's track error."""
@@ -214,8 +215,8 @@ def _point_distances(
     wts_c = np.ascontiguousarray(wts, dtype=np.float64)
     worst = np.empty((nj, m))
     origin = np.empty((nj, m))
-    for a in range(0, m, chunk):
-        sl = slice(a, min(a + chunk, m))
+
+    def one(sl: slice) -> None:  # one chunk of times, written to its own columns (chunks run on every core)
         X1, A1 = world_frames(parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
         x0, a0 = X0[:, :, sl], A0[..., sl]
         dx, dy, dz = X1[:, 0] - x0[:, 0], X1[:, 1] - x0[:, 1], X1[:, 2] - x0[:, 2]  # (J, m)
@@ -224,6 +225,8 @@ def _point_distances(
         worst_point_sq(dx, dy, dz, A1, a0, pts_c, wts_c, axes, unit, w2)  # every point's distance, in place
         worst[:, sl] = np.sqrt(w2) * meters_per_unit
         origin[:, sl] = np.sqrt(o2) * meters_per_unit
+
+    map_parts(one, [slice(a, min(a + chunk, m)) for a in range(0, m, chunk)])
     return worst, origin
 
 
@@ -281,10 +284,10 @@ class ErrorMeter:
         self._kinds = {t.id: t.kind for t in original.tracks}
         if len(skel) and len(self.times):
             T, R, S = _local_arrays(original, self._values, len(self.times), self.rigid)
-            for sl in self._chunks():
-                self._world.append(
-                    world_frames(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl])
-                )
+            self._world = map_parts(
+                lambda sl: world_frames(self.parents, T[:, :, sl], R[:, :, sl], None if S is None else S[:, :, sl]),
+                self._chunks(),
+            )
         if points is None:
             offsets = np.full((len(skel), 3), self._virtual_units)
             if self._world and not self.rigid:  # world metres whatever scales lie above (issue 13 cause 1)

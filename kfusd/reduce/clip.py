@@ -238,13 +238,16 @@ def _reduce_again(
         notes.append(f"{already}; no error budget left under {bound}; kept as it is")
         return _unchanged(clip, options, t0, notes, points)
     between = None
+    between_meter: ErrorMeter | None = None  # the input played at the original's times: evaluated once, not per try
     scale = 1.0
     for _ in range(PRIOR_ATTEMPTS if bounded else 1):
         limit, limit_weights = (left * scale * keep, left_weights * scale * keep) if bounded else (1.0, 1.0)
         reduced, error, paper = _reduce(clip, options, limit, limit_weights, points, objective)
         if times is None or reduced.keys == clip.keys:
             break
-        between = _measure(clip, reduced, options, points, times)
+        if between_meter is None:
+            between_meter = ErrorMeter(clip, times, options.virtual_distance_m, points)
+        between = between_meter.measure(reduced)
         if not bounded:
             break
         over = max(between.position_max_m / left, between.weights_max / left_weights)

@@ -255,13 +255,18 @@ def reach_scan(
     cok: np.ndarray,
     min_dot: float,
     max_travel: float,
+    block: int = 1 << 30,
+    part: int = 0,
+    parts: int = 1,
 ) -> None:
     """Fill ``reach`` (G, L, N; rows N-1 and N-2 set, the rest at the dtype's maximum) with each (group,
     start) pair's prefix reach at every live level: spans ``spans`` tested in order (above ``dense_span``
     probed on ``probe`` samples), the running cost over them, each level's reach the last span tested before
     the running cost passed it (:func:`kfusd.reduce.reach.compute_reach`). ``known`` (G, N): spans up to which
     every edge is known to pass every level (resume); ``skip`` (G, N-2): known costs of edges (i, i+2), NaN
-    where not known."""
+    where not known. Start keys are dealt in blocks of ``block``: this call fills the start keys i with
+    ``(i // block) % parts == part`` (each pair is independent: threads filling the parts give the serial
+    result)."""
     G = reach.shape[0]
     n = reach.shape[2]
     for g in range(G):
@@ -272,6 +277,8 @@ def reach_scan(
         m0 = member_start[g]
         m1 = member_start[g + 1]
         for i in range(n - 2):
+            if (i // block) % parts != part:
+                continue
             lo = 0
             run = 0.0
             prev = 1

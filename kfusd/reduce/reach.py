@@ -14,10 +14,13 @@ frames whatever the span lengths.
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from kfusd.reduce.edges import _MAX_TRAVEL, MIN_SEGMENT_DOT, edge_costs
 from kfusd.reduce.groups import Group
+from kfusd.threads import map_parts, workers
 
 DEFAULT_MAX_SPAN = 1024
 """Longest edge the fast selection considers, in keys: a hold longer than this keeps a key every 1024."""
@@ -29,6 +32,13 @@ path if it fails)."""
 
 PROBE_SAMPLES = 48
 """Interior samples a long span's probe looks at (evenly spread)."""
+
+PARALLEL_PAIRS = 4096
+"""(group, start key) pairs from which the scan runs on every core (:func:`kfusd.threads.map_parts`; each
+thread fills its own blocks of start keys, so the reach is the serial one)."""
+
+SCAN_BLOCK = 64
+"""Start keys per block dealt to the threads (in turn, so that slow stretches of a clip are shared)."""
 
 
 def _spans_to_test(n: int, max_span: int) -> list[int]:
@@ -74,7 +84,9 @@ def compute_reach(
     from kfusd.reduce import kernels  # numba: imported when a scan runs, not at every kfusd start-up
 
     packed = kernels.pack_members(groups)
-    kernels.reach_scan(
+    parts = workers() if G * n >= PARALLEL_PAIRS else 1
+    scan = partial(
+        kernels.reach_scan,
         reach,
         levels,
         live_levels,
@@ -104,7 +116,9 @@ def compute_reach(
         np.ascontiguousarray(groups[0].check_of_key, dtype=np.int64),
         MIN_SEGMENT_DOT,
         _MAX_TRAVEL,
+        SCAN_BLOCK,
     )
+    map_parts(lambda part: scan(part, parts), range(parts))
     return reach
 
 

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from kfusd.metric import ClipError, ErrorMeter
-from kfusd.model import Clip, Kind
+from kfusd.model import Clip, Kind, Track
+from kfusd.threads import map_parts
 
 
 @dataclass
@@ -53,18 +54,22 @@ class Verifier:
     def _values(self, reduced: Clip) -> dict[str, np.ndarray]:
         """The reduced tracks evaluated at the sample times, reusing tracks unchanged since an earlier check
         (searches and refinement change only some groups at a time)."""
-        out = {}
+        changed = []
         for t in reduced.tracks:
             tangents = b"" if t.in_tangents is None else t.in_tangents.tobytes() + t.out_tangents.tobytes()
             key = (t.times.tobytes(), t.values.tobytes(), tangents)
             hit = self.evaluated.get(t.id)
             if hit is None or hit[0] != key:
-                values = self.meter.track_values(t)
-                moves = t.kind in (Kind.ROTATION, Kind.TRANSLATION) and t.joint >= 0
-                hit = (key, values, self.meter.deviation(t.id, values) if moves else None)
-                self.evaluated[t.id] = hit
-            out[t.id] = hit[1]
-        return out
+                changed.append((t, key))
+
+        def evaluate(item: tuple[Track, tuple[bytes, bytes, bytes]]) -> None:  # tracks are independent
+            t, key = item
+            values = self.meter.track_values(t)
+            moves = t.kind in (Kind.ROTATION, Kind.TRANSLATION) and t.joint >= 0
+            self.evaluated[t.id] = (key, values, self.meter.deviation(t.id, values) if moves else None)
+
+        map_parts(evaluate, changed)
+        return {t.id: self.evaluated[t.id][1] for t in reduced.tracks}
 
     def __call__(self, reduced: Clip) -> Check:
         t0 = time.perf_counter()
