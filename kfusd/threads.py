@@ -62,10 +62,14 @@ def workers() -> int:
 
 def map_parts(fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
     """``[fn(x) for x in items]``, on up to :func:`workers` threads when there is more than one item; results in
-    the order of ``items``; the first exception raised is re-raised."""
+    the order of ``items``; the first exception raised is re-raised (after the items running finish; the others
+    do not start)."""
     n = min(workers(), len(items))
     if n <= 1:
         return [fn(x) for x in items]
     _one_arena()
-    with ThreadPoolExecutor(max_workers=n, thread_name_prefix="kfusd-part") as pool:
+    pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="kfusd-part")
+    try:
         return list(pool.map(fn, items))
+    finally:  # on an error or Ctrl-C, items not started are dropped, not run
+        pool.shutdown(wait=True, cancel_futures=True)

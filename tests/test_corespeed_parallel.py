@@ -124,3 +124,15 @@ def test_threaded_reduction_equals_the_serial_one(monkeypatch: pytest.MonkeyPatc
         assert ta.times.tobytes() == tb.times.tobytes() and ta.values.tobytes() == tb.values.tobytes()
     assert a.error.position_max_m == b.error.position_max_m
     assert [t.max for t in a.error.tracks] == [t.max for t in b.error.tracks]
+
+
+def test_map_parts_keeps_order_and_raises(monkeypatch: pytest.MonkeyPatch) -> None:
+    from kfusd.threads import map_parts, workers
+
+    monkeypatch.setenv("KFUSD_THREADS", "3")
+    assert workers() == 3
+    assert map_parts(lambda x: x * x, list(range(20))) == [x * x for x in range(20)]
+    with pytest.raises(ZeroDivisionError):
+        map_parts(lambda x: 1 / (x - 7), list(range(20)))
+    monkeypatch.setenv("KFUSD_THREADS", "1")
+    assert workers() == 1
