@@ -16,7 +16,7 @@ from kfusd import convert
 from kfusd.convert import web as convert_web
 from kfusd.errors import InputError, UsageError
 from kfusd.io import Document, format_of, open_document
-from kfusd.io.web_plan import WebStorage
+from kfusd.io.web_plan import WebPlan, WebStorage
 from kfusd.mesh import Mesh, MeshSet, mesh_point_set
 from kfusd.model import Clip
 from kfusd.options import CompressOptions, quantize_share
@@ -33,7 +33,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     uniform_rate,
     with_storage,
 )
-from kfusd.reduce.objective import Objective
+from kfusd.reduce.objective import Candidate, KeysThenSharedTimes, Objective, Stored
 
 METHODS = ("bounded", "paper")
 
@@ -144,6 +144,102 @@ def _objective(web: WebStorage | None) -> Objective:
     return convert_web.objective(web)
 
 
+@dataclass
+class StoredSizes:
+    """The sizes of a candidate reduction of one clip as the glTF output of ``doc`` will store it (a
+    :class:`kfusd.reduce.objective.StoredJudge`): the storage :func:`kfusd.io.web_plan.plan_web` chooses for it
+    (BYTE, SHORT or float per channel, channels at rest left out) within what its verified error leaves of the
+    bound, written by :func:`kfusd.io.gltf_write.patch_document` in memory; the animation bytes
+    (:func:`kfusd.io.gltf_accessors.animation_bytes`) and the zlib level 9 size of the animation bufferView.
+    ``web``: the output's storage with the nodes' rest values; ``keep``: the share of the bound the keys were
+    given (1 - the storage reserve), so that the bound is ``limit_m / keep``. The plan is measured at most at
+    :data:`JUDGE_TIMES` of the input's key times (evenly spread, the first and last included) and their
+    midpoints: both candidates of a comparison are sized alike, and the output's own plan is measured at every
+    time (:func:`_plan_storage`)."""
+
+    doc: Document
+    web: WebStorage
+    points: PointSet | None
+    keep: float
+
+    def __call__(self, candidate: Candidate) -> Stored:
+        import dataclasses
+
+        import numpy as np
+
+        bound, weight_bound = candidate.limit_m / self.keep, candidate.weight_limit / self.keep
+        storage = dataclasses.replace(
+            self.web,
+            budget_m=max(bound - candidate.error_m, 0.0),
+            weight_budget=max(weight_bound - candidate.weight_limit, 0.0),
+            virtual_distance_m=candidate.virtual_distance_m,
+        )
+        clip = candidate.clip
+        sources = self.doc._sources  # type: ignore[attr-defined]
+        found = [sources[(clip.name, t.id)].times for t in clip.tracks if (clip.name, t.id) in sources]
+        times = np.unique(np.concatenate(found)) if found else np.zeros(0)
+        if len(times) > JUDGE_TIMES:
+            times = times[np.unique(np.linspace(0, len(times) - 1, JUDGE_TIMES).round().astype(np.int64))]
+        plan = self.doc.plan_web(clip, storage, self.points, times=times)  # type: ignore[attr-defined]
+        return stored_sizes(self.doc, plan, storage)
+
+
+JUDGE_TIMES = 512
+"""Most of the input's key times :class:`StoredSizes` measures a candidate's storage plan at (the plan's cost
+grows with them: on a 4,511-frame clip a plan at every time took longer than the clustering it judged)."""
+
+
+def stored_sizes(doc: Document, plan: WebPlan, web: WebStorage) -> Stored:
+    """The animation bytes (:func:`kfusd.io.gltf_accessors.animation_bytes`) and deflated animation bufferView
+    (zlib level 9) of ``doc`` (a glTF document) written in memory with one clip stored as ``plan`` says (its
+    other clips as read), and of its key times alone."""
+    import zlib
+
+    from kfusd.io.gltf_accessors import animation_bytes
+    from kfusd.io.gltf_write import animation_data, patch_document
+
+    container = doc._container  # type: ignore[attr-defined]
+    out, blob, _ = patch_document(
+        container.doc,
+        container.buffers,
+        doc._sources,
+        [plan.clip],
+        web=web,
+        plans={plan.clip.name: plan},  # type: ignore
+    )
+    inputs = sorted({s["input"] for a in out.get("animations") or [] for s in a.get("samplers") or []})
+    times = b"".join(_stored(out, blob, i) for i in inputs)
+    return Stored(
+        animation_bytes(out), len(zlib.compress(animation_data(out, blob), 9)), len(times), len(zlib.compress(times, 9))
+    )
+
+
+def _stored(doc: dict, blob: bytes, index: int) -> bytes:
+    """Accessor ``index`` of a written document as stored (b"" where kfusd cannot decode it, e.g. meshopt)."""
+    from kfusd.io.gltf_accessors import AccessorError, read_accessor_raw
+
+    try:
+        return read_accessor_raw(doc, [blob], index).tobytes()
+    except AccessorError:
+        return b""
+
+
+def _clip_objective(
+    objective: Objective, doc: Document, web: WebStorage | None, points: PointSet | None, reserve: float
+) -> Objective:
+    """``objective`` for one clip written back into ``doc`` (a glTF document) with ``web`` storage: a
+    :class:`KeysThenSharedTimes` judges shared time sets on the stored sizes (:class:`StoredSizes`)."""
+    if not isinstance(objective, KeysThenSharedTimes) or web is None or not hasattr(doc, "plan_web"):
+        return objective
+    import dataclasses
+
+    from kfusd.io.web_plan import node_rest
+
+    rest = node_rest(doc._container.doc, doc.joint_nodes)  # type: ignore[attr-defined]
+    sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve)
+    return dataclasses.replace(objective, stored=sizes)
+
+
 def _plan_storage(
     doc: Document, results: list[ClipResult], bounds: list, web: WebStorage, dest: Path, cross_format: bool
 ) -> tuple[list[ClipResult], Document | None]:
@@ -171,6 +267,64 @@ def _plan_storage(
         plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
         out.append(with_storage(r, plan))
     return out, None
+
+
+LARGER_RESERVES = (0.3, 0.5, 0.7)
+"""Shares of the bound left to storage tried, in turn, for a clip of the quantized default glTF output whose plan
+keeps rotations or weights float (storage-bound: the share :func:`kfusd.options.quantize_share` gives was too
+small for normalized integers, e.g. Fox, whose vertices reach 100 units); a larger share is kept while the clip's
+animation bytes and their deflated size both fall (:func:`stored_sizes`), then the next is tried."""
+
+
+def _storage_bound(result: ClipResult) -> bool:
+    """True when ``result``'s web plan stores a rotation, or weights normalized integers could hold (within
+    [-1, 1]), as plain float (written, not at rest)."""
+    import numpy as np
+
+    from kfusd.model import Kind, Storage
+
+    plan = result.storage
+    if plan is None:
+        return False
+    tracks = {t.id: t for t in result.reduced.tracks}
+    for i, q in plan.tracks.items():
+        t = tracks.get(i)
+        if t is None or i in plan.at_rest or q.storage != Storage.FLOAT32:  # type: ignore[attr-defined]
+            continue
+        if t.kind == Kind.ROTATION or (t.kind == Kind.WEIGHTS and float(np.abs(t.values).max(initial=0.0)) <= 1.0):
+            return True
+    return False
+
+
+def _larger_reserves(
+    doc: Document,
+    clips: list[Clip],
+    bounds: list,
+    results: list[ClipResult],
+    options: CompressOptions,
+    web: WebStorage,
+    objective: Objective,
+    dest: Path,
+) -> list[ClipResult]:
+    """``results`` (planned, :func:`_plan_storage`) with each storage-bound clip (:func:`_storage_bound`) reduced
+    and planned again at the larger shares of :data:`LARGER_RESERVES` while its stored bytes and deflated size
+    both fall."""
+    out = list(results)
+    for i, (clip, (points, mesh_set, _)) in enumerate(zip(clips, bounds, strict=True)):
+        if not _storage_bound(out[i]):
+            continue
+        best = stored_sizes(doc, out[i].storage, web)  # type: ignore[arg-type]
+        for share in LARGER_RESERVES:
+            clip_objective = _clip_objective(objective, doc, web, points, share)
+            trial = reduce_clip(clip, options, points, mesh_set, reserve=share, objective=clip_objective)
+            planned = _plan_storage(doc, [trial], [bounds[i]], web, dest, False)[0][0]
+            sized = stored_sizes(doc, planned.storage, web)  # type: ignore[arg-type]
+            if not (sized.bytes < best.bytes and sized.deflated < best.deflated):
+                break
+            out[i], best = planned, sized
+            if not _storage_bound(planned):
+                break
+    return out
 
 
 def compress_document(
@@ -208,8 +362,16 @@ def compress_document(
     reserve = quantize_share(web.meshopt) if web is not None else 0.0
     objective = _objective(web)
     stage("reduce")
+    same_doc = web is not None and dest is not None and not cross_format
     results = [
-        reduce_clip(c, options, points, mesh_set, reserve=reserve, objective=objective)
+        reduce_clip(
+            c,
+            options,
+            points,
+            mesh_set,
+            reserve=reserve,
+            objective=_clip_objective(objective, doc, web, points, reserve) if same_doc else objective,
+        )
         for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
     conversion_notes += [n for _, _, notes in bounds for n in notes]
@@ -219,6 +381,8 @@ def compress_document(
     converted = None
     if web is not None and dest is not None:
         results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
+        if same_doc and not web.meshopt:
+            results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
