@@ -61,7 +61,7 @@ def test_screened_plan_is_within_the_budget_at_every_probe_time(monkeypatch: pyt
     clip = random_chain(seed=4, joints=5, frames=100)
     budget = 2e-4
     monkeypatch.setattr(gq, "REFINE_TIMES", 7)
-    monkeypatch.setattr(gq, "FULL_REFINE_TIMES", 0)  # the refinement's steps screened too
+    monkeypatch.setattr(gq, "FULL_REFINE_WORK", 0)  # the refinement's steps screened too
     calls: dict[int, int] = {}
     original = tp.ThreeMeter.deviation
 
@@ -89,7 +89,7 @@ def test_screened_plan_is_within_the_budget_at_every_probe_time(monkeypatch: pyt
 def test_screening_a_bones_only_clip_changes_no_byte(monkeypatch: pytest.MonkeyPatch, web: dict) -> None:
     """A bones-only clip's plan with the screen at 7 of its 199 probe times (REFINE_TIMES patched) is the plan
     measured at all of them: the factor loop and the key-time bits only reject at the screen what all times
-    reject, and the refinement tries its steps at every probe time (FULL_REFINE_TIMES; screened, steps that broke
+    reject, and the refinement tries its steps at every probe time (FULL_REFINE_WORK; screened, steps that broke
     the budget at all times were undone and the budget left unspent: noisy 20k glb 2.6% more bytes)."""
     pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') is not installed")
     clip = random_chain(seed=4, joints=5, frames=100)

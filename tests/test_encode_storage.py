@@ -242,7 +242,7 @@ def test_refinement_at_a_subsample_of_times_is_within_the_budget_at_all(
     the budget at every original key time and midpoint (steps taken back where the subsample missed a peak), and
     its reported deviation is the one measured there."""
     monkeypatch.setattr(gq, "REFINE_TIMES", 9)
-    monkeypatch.setattr(gq, "FULL_REFINE_TIMES", 0)  # screened as a clip bounded on a point set is
+    monkeypatch.setattr(gq, "FULL_REFINE_WORK", 0)  # screened as a clip bounded on a point set is
     times = chain.sample_times()
     plan = plan_web(chain, WebStorage(meshopt=True, budget_m=BUDGET_M), times)
     assert plan.tracks and any(q.filter == "QUATERNION" and q.bits < 16 for q in plan.tracks.values())

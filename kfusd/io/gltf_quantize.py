@@ -427,11 +427,18 @@ def key_bytes(q: Quantized) -> float:
 REFINE_TIMES = 2048
 """Most probe times a plan is screened at before it is measured at all times (:func:`screening_meter`), and a
 refinement step is tried at where the clip's bound covers a point set (mesh vertices)."""
-FULL_REFINE_TIMES = 1 << 17
-"""Most probe times a refinement step of a clip bounded on its joints and virtual points is tried at all of: with
-the compiled meter a trial there costs little, and steps screened at a subset break the budget at all times and are
-undone (noisy 20k x 27 glb, default: 6,196,592 B screened, 6,036,592 B tried at all 39,999 times, plan 3.2 -> 4.1 s
-CPU; cmu_01_03 --meshopt 362,845 -> 352,103 B, 1.5 -> 1.9 s)."""
+FULL_REFINE_WORK = 1 << 23
+"""Most probe times x points of the bound's point set (1 for a clip bounded on its joints and virtual points) at
+which a refinement step is tried at every probe time: with the compiled meter a trial there costs little, and
+steps screened at a subset break the budget at all times and are undone, the budget left unspent (noisy 20k x 27
+glb, default: 6,196,592 B screened, 6,036,592 B at all 39,999 times, plan 3.2 -> 4.1 s CPU; cmu_01_03 with its
+162-vertex mesh, --meshopt: 362,845 -> 352,103 B, 1.5 -> 1.9 s). A larger product (a 3,273-vertex mesh at 40k
+times) is screened."""
+
+
+def _refine_at_all_times(meter: ThreeMeter) -> bool:
+    points = 0 if meter.points is None else sum(len(x) for x in meter.points.local)
+    return len(meter.times) * max(1, points) <= FULL_REFINE_WORK
 
 
 def screening_meter(meter: ThreeMeter) -> ThreeMeter:
@@ -480,8 +487,8 @@ def refine(
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
-    up; this spends it where it saves most. The steps are tried on ``meter`` itself for a clip without a point set
-    and up to :data:`FULL_REFINE_TIMES` probe times, else on ``screen`` (default :func:`screening_meter` of
+    up; this spends it where it saves most. The steps are tried on ``meter`` itself up to
+    :data:`FULL_REFINE_WORK` probe times x points, else on ``screen`` (default :func:`screening_meter` of
     ``meter``: with more than :data:`REFINE_TIMES` probe times, every k-th of them);
     then the result is measured at all times and the steps taken are undone, last first, to the most that keep it
     within the budget as three.js plays it, then as both play it (searched in halving steps: :func:`_largest_fit`).
@@ -493,7 +500,7 @@ def refine(
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
     trial_meter = screening_meter(meter) if screen is None else screen
-    if meter.points is None and len(meter.times) <= FULL_REFINE_TIMES:
+    if _refine_at_all_times(meter):
         trial_meter = meter
     trial_meter.deviation(played, key_times)  # it holds this plan: the steps below recompose only what moved
     taken: list[tuple[str, Quantized, Quantized]] = []  # (track id, storage before, after), in the order taken
