@@ -12,7 +12,9 @@ that lies from the float clip (the judge of :mod:`kfusd.io.gltf_quantize`'s stor
   the displacement of a point at distance d by ``deviation * d``) is what the quantizer bounds.
 
 :class:`ThreeMeter` measures a whole clip with candidate keys as three.js plays it (forward kinematics with the
-unnormalized compose) against the float clip at given times, incrementally; :func:`played_and_read` holds a plan to
+unnormalized compose) against the float clip at given times, incrementally, in one compiled pass over time
+(:mod:`kfusd.io.three_playback_kernels`, which also plays lerp and slerpFlat; bit-identical to the numpy code it
+replaced, tests/test_webspeed_meter.py); :func:`played_and_read` holds a plan to
 the budget both as three.js plays it and as a spec reader does (rotation keys normalized).
 """
 
@@ -49,10 +51,10 @@ def three_slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     q0 = np.ascontiguousarray(q0, dtype=np.float64)
     q1 = np.ascontiguousarray(q1, dtype=np.float64)
     rows = np.arange(len(q0))
-    return _slerp_rows(q0, rows, q1, rows, np.ascontiguousarray(t, dtype=np.float64))
+    return slerp_rows(q0, rows, q1, rows, np.ascontiguousarray(t, dtype=np.float64))
 
 
-def _slerp_rows(A: np.ndarray, ia: np.ndarray, B: np.ndarray, ib: np.ndarray, t: np.ndarray) -> np.ndarray:
+def slerp_rows(A: np.ndarray, ia: np.ndarray, B: np.ndarray, ib: np.ndarray, t: np.ndarray) -> np.ndarray:
     """:func:`three_slerp` from ``A[ia]`` to ``B[ib]`` (rows xyzw, indices (M,) int64) at ``t`` (M,): identical
     keys play the first as it is; a dot < 0 flips the second; at a dot of :data:`SLERP_DOT` or more the lerp then
     normalize (compiled), below it the true slerp, its sines computed by numpy on those rows only."""
@@ -114,7 +116,7 @@ def play_segments(kind: Kind, interpolation: Interpolation, keys: np.ndarray, se
     if interpolation == Interpolation.STEP:
         out = keys[i]
     elif kind == Kind.ROTATION:
-        out = _slerp_rows(keys, i, keys, i + 1, alpha)
+        out = slerp_rows(keys, i, keys, i + 1, alpha)
     else:
         out = np.empty((len(alpha), keys.shape[1]))
         lerp_keys(keys, i, alpha, out)
@@ -244,7 +246,7 @@ class ThreeMeter:
         self._want = {t.id: evaluate(t, self.times) for t in clip.tracks if t.kind == Kind.WEIGHTS}
         if points is not None:
             local = [np.asarray(x, dtype=np.float64).reshape(-1, 3) for x in points.local]
-            self._pts = np.ascontiguousarray(np.concatenate(local) if local else np.zeros((0, 3)))
+            self._pts = np.ascontiguousarray((np.concatenate(local) if local else np.zeros((0, 3))).T)  # by axis
             self._wts = np.ascontiguousarray(
                 np.concatenate([np.asarray(w, dtype=np.float64).reshape(-1) for w in points.weight])
                 if local
@@ -254,7 +256,7 @@ class ThreeMeter:
             self._start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
             self._padded = sizes < sizes.max(initial=0)  # PointSet.padded's zero rows: the origin at weight 0
         else:
-            self._pts, self._wts = np.zeros((0, 3)), np.zeros(0)
+            self._pts, self._wts = np.zeros((3, 0)), np.zeros(0)
             self._start, self._padded = np.zeros(J + 1, dtype=np.int64), np.zeros(J, dtype=bool)
 
     def _base(self, joint: int, channel: int) -> np.ndarray:
@@ -271,7 +273,7 @@ class ThreeMeter:
         for t in self._tracks:
             now = None
             if t.id in played:
-                now = (np.asarray(played[t.id]).copy(), np.asarray(key_times.get(t.id, t.times)).copy())
+                now = (np.asarray(played[t.id]), np.asarray(key_times.get(t.id, t.times)))
             was = self._keys.get(t.id)
             same = (now is None and was is None) or (
                 now is not None
@@ -281,8 +283,8 @@ class ThreeMeter:
                 and np.array_equal(now[0], was[0])
                 and np.array_equal(now[1], was[1])
             )
-            if not same or t.id not in self._version:
-                self._keys[t.id] = now
+            if not same or t.id not in self._version:  # a copy: the caller's arrays may change after the call
+                self._keys[t.id] = None if now is None else (now[0].copy(), now[1].copy())
                 self._version[t.id] = self._version.get(t.id, -1) + 1
         # a channel holds the last played track's playback (a whole pass plays them in the clip's order over
         # kfusd's pose), else kfusd's own
