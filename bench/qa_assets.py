@@ -150,7 +150,7 @@ def out_name(work: Path, src: Path, tag: str) -> Path:
 
 def run_one(src: Path, option: str, work: Path) -> dict:
     row: dict = {"asset": src.name, "option": option}
-    before = sha(src)
+    input_sha = sha(src)
     out = out_name(work, src, option)
     report = work / f"{src.stem}.{option}.report.json"
     proc = kfusd("compress", src, "-o", out, "--report", report, "-q", *OPTIONS[option])
@@ -161,8 +161,8 @@ def run_one(src: Path, option: str, work: Path) -> dict:
     s = rep["summary"]
     row["keys"] = f"{rep['keys_before']}->{rep['keys_after']}"
     ab = rep["output"].get("animation_bytes") or {}
-    before = (rep["input"].get("animation_bytes") or {}).get("bytes", "?")
-    row["anim_B"] = f"{before}->{ab.get('bytes', '?')}"
+    anim_before = (rep["input"].get("animation_bytes") or {}).get("bytes", "?")
+    row["anim_B"] = f"{anim_before}->{ab.get('bytes', '?')}"
     reported = max(s.get("max_position_error_mm") or 0.0, s.get("max_vertex_error_mm") or 0.0)
     row["reported_mm"] = reported
     row["bound_mm"] = max((b.get("max_error_m") or 0) * 1e3 for b in (rep["options"].get("bounds") or [{}])) or None
@@ -192,7 +192,7 @@ def run_one(src: Path, option: str, work: Path) -> dict:
         row["recompress_three_mm"] = t2
     a, b = non_animation(src), non_animation(out)
     row["non_anim_diff"] = diff_keys(a, b)
-    row["input_untouched"] = sha(src) == before
+    row["input_untouched"] = sha(src) == input_sha
     return row
 
 
