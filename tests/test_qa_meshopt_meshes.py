@@ -1,0 +1,48 @@
+"""QA: thinning a gltfpack -c output bounds its (meshopt-compressed) mesh vertices (docs/qa.md, D8; fixed here).
+
+gltfpack -c compresses the meshes and the skin's inverse bind matrices with EXT_meshopt_compression. kfusd read
+the animation of such files but not the meshes, fell back to the joints and their virtual points 10 cm away and
+said "no mesh follows it": on RiggedSimple (4.8 m across) three.js then showed 4.10 mm between the gltfpack file
+and kfusd's output at the 1 mm default bound (reported 0.09 mm). The mesh reader now decodes compressed views with
+meshoptimizer's codec, as the animation reader does.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+import kfusd
+
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def packed(tmp_path_factory: pytest.TempPathFactory, corpus: Path, node_modules: Path) -> Path:
+    pytest.importorskip("meshopt")
+    src = corpus / "gltf" / "RiggedSimple.glb"
+    out = tmp_path_factory.mktemp("qa_packed") / "RiggedSimple.c.glb"
+    subprocess.run(
+        [str(node_modules / ".bin" / "gltfpack"), "-i", str(src), "-o", str(out), "-c", "-af", "0"],
+        capture_output=True,
+        check=True,
+    )
+    return out
+
+
+def test_gltfpack_output_is_bounded_on_its_vertices_as_three_js_plays_it(packed: Path, node_modules: Path) -> None:
+    out = packed.with_name("RiggedSimple.c.kf.glb")
+    report = kfusd.compress_asset(packed, out, report=False)
+    summary = report.data["summary"]
+    assert summary["bound"] == "mesh", report.data["warnings"]
+    proc = subprocess.run(
+        ["node", str(HERE / "node" / "three_vertices.mjs"), str(node_modules), "compare", str(packed), str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    shown = json.loads(proc.stdout)["vertex_max_m"]
+    assert shown <= 1e-3 and shown <= summary["max_vertex_error_mm"] * 1e-3 * 1.05 + 1e-9, shown
