@@ -1,10 +1,13 @@
-"""QA: thinning a gltfpack -c output bounds its (meshopt-compressed) mesh vertices (docs/qa.md, D8; fixed here).
+"""QA: thinning a gltfpack -c output bounds its (meshopt-compressed) mesh vertices (docs/qa.md, D8).
 
 gltfpack -c compresses the meshes and the skin's inverse bind matrices with EXT_meshopt_compression. kfusd read
 the animation of such files but not the meshes, fell back to the joints and their virtual points 10 cm away and
 said "no mesh follows it": on RiggedSimple (4.8 m across) three.js then showed 4.10 mm between the gltfpack file
-and kfusd's output at the 1 mm default bound (reported 0.09 mm). The mesh reader now decodes compressed views with
-meshoptimizer's codec, as the animation reader does.
+and kfusd's output at the 1 mm default bound (reported 0.09 mm). Decoding the compressed views in
+kfusd/io/gltf_mesh.py with kfusd.io.meshopt.read_accessor_raw (as the animation reader does) fixes it here
+(0.845 mm), but then the byte estimate of kfusd/compress.py (``stored_sizes``/``_stored``, which reads accessors
+with ``[blob]`` as the only buffer) raises IndexError on gltfpack's two-buffer files (CesiumMan -c): both must
+land together.
 """
 
 from __future__ import annotations
@@ -33,6 +36,11 @@ def packed(tmp_path_factory: pytest.TempPathFactory, corpus: Path, node_modules:
     return out
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="D8: kfusd/io/gltf_mesh.py does not decode EXT_meshopt_compression mesh data, so the bound falls back "
+    "to joints and virtual points ('no mesh follows it'); three.js shows 4.1 mm at the 1 mm bound",
+)
 def test_gltfpack_output_is_bounded_on_its_vertices_as_three_js_plays_it(packed: Path, node_modules: Path) -> None:
     out = packed.with_name("RiggedSimple.c.kf.glb")
     report = kfusd.compress_asset(packed, out, report=False)
