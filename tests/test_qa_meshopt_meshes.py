@@ -36,6 +36,8 @@ def packed(tmp_path_factory: pytest.TempPathFactory, corpus: Path, node_modules:
     return out
 
 
+@pytest.mark.corpus
+@pytest.mark.node
 @pytest.mark.xfail(
     strict=True,
     reason="D8: kfusd/io/gltf_mesh.py does not decode EXT_meshopt_compression mesh data, so the bound falls back "

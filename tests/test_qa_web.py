@@ -79,6 +79,7 @@ def non_unit_spin(path: Path, length: float = 1.001, n: int = 20) -> tuple[Path,
     return b.write(path), t
 
 
+@pytest.mark.node
 @pytest.mark.xfail(
     strict=True,
     reason="D1: the glTF reader normalizes non-unit rotation keys and the three.js meter measures against the "
@@ -156,6 +157,7 @@ def layered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, np.nd
     return src, out, t
 
 
+@pytest.mark.node
 def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_modules: Path) -> None:
     """Weights that sum to 1 (a cross-fade): three.js mixes the node's saved state in for the missing channel,
     which is its rest, so dropping the channel changes nothing beyond the bound."""
@@ -166,6 +168,7 @@ def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_
     assert worst <= 1e-3
 
 
+@pytest.mark.node
 @pytest.mark.xfail(
     strict=True,
     reason="D2: a channel of clip B at its node's rest is not written (web_plan._at_rest), measured with B "
