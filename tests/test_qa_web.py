@@ -266,3 +266,42 @@ def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
     told = any("embedded" in w["message"] or "data: URI" in w["message"] for w in report.data["warnings"])
     # right either way: still one file, or the user is told the form changed
     assert told or all(u.startswith("data:") for u in uris), f"buffers {uris}: {sorted(os.listdir(out.parent))}"
+
+
+# ------------------------------- D9: SHORT-normalized input keys under a long lever: an error nobody sees
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D9: with gltfpack-style SHORT-normalized rotation keys on a node whose child hangs 2,647 m away, kfusd "
+    "keeps every key and still reports 12.5 mm over the 1 mm bound (within_tolerance false, exit 0; kfusd check "
+    "of its own output FAILs), while three.js shows no difference at all",
+)
+def test_short_normalized_keys_under_a_long_lever_are_within_the_bound(tmp_path: Path) -> None:
+    from builders.gltf import SHORT
+
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(
+        nodes=[
+            {"name": "root", "children": [1]},
+            {"name": "arm", "children": [2]},
+            {"name": "far", "translation": [2647.0, 0, 0], "mesh": mesh},
+        ],
+        scenes=[{"nodes": [0]}],
+        scene=0,
+    )
+    t = np.linspace(0, 2, 60).astype(np.float32)
+    keys = np.round(quat_z(0.2 * np.sin(2 * t)) * 32767).astype(np.int16)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(keys.reshape(-1), SHORT, "VEC4", normalized=True)
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}],
+        }
+    ]
+    src = b.write(tmp_path / "lever.glb")
+    report = kfusd.compress_asset(src, tmp_path / "lever.kf.glb", report=False)
+    summary = report.data["summary"]
+    assert summary["within_tolerance"], [w["message"] for w in report.data["warnings"]]
