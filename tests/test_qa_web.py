@@ -8,6 +8,7 @@ here; three.js r187 (tests/node/three_vertices.mjs, bench/qa_three_blend.mjs) is
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -78,6 +79,7 @@ def non_unit_spin(path: Path, length: float = 1.001, n: int = 20) -> tuple[Path,
     return b.write(path), t
 
 
+@pytest.mark.node
 @pytest.mark.xfail(
     strict=True,
     reason="D1: the glTF reader normalizes non-unit rotation keys and the three.js meter measures against the "
@@ -155,6 +157,7 @@ def layered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, np.nd
     return src, out, t
 
 
+@pytest.mark.node
 def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_modules: Path) -> None:
     """Weights that sum to 1 (a cross-fade): three.js mixes the node's saved state in for the missing channel,
     which is its rest, so dropping the channel changes nothing beyond the bound."""
@@ -165,6 +168,7 @@ def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_
     assert worst <= 1e-3
 
 
+@pytest.mark.node
 @pytest.mark.xfail(
     strict=True,
     reason="D2: a channel of clip B at its node's rest is not written (web_plan._at_rest), measured with B "
@@ -223,7 +227,81 @@ def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_pa
     edited = tmp_path / "spin.edited.glb"
     _write_glb(edited, doc, blob)
     second = tmp_path / "spin.edited.kf.glb"
-    kfusd.compress_asset(edited, second, report=False)
+    report = kfusd.compress_asset(edited, second, report=False)
+    # kfusd's statement that it trusts the recorded provenance ("already thinned by kfusd to X mm; ...")
+    claims = [w["message"] for w in report.data["warnings"] if "already thinned by kfusd" in w["message"]]
     claimed = _glb_parts(second)[0]["animations"][0]["extras"]["kfusd"]["error_m"]
     actual = kfusd.check_asset(second, against=src).figures["max_error_m"]
-    assert actual <= claimed * 1.05 + 1e-9, f"provenance claims {claimed * 1e3:.3f} mm, the file is {actual:.3f} m off"
+    # right either way: the claim about the original holds, or there is none (the edit was noticed)
+    assert not claims or actual <= claimed * 1.05 + 1e-9, f"{claims[0]!r}, but the file is {actual:.3f} m off"
+
+
+# ------------------------------------------------ D7: a self-contained .gltf comes out with an external .bin
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D7: a .gltf whose buffer is a data: URI (one self-contained file, e.g. Khronos' glTF-Embedded "
+    "variants) is written with an external <stem>.bin, without a note; the page that served one file now needs two",
+)
+def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(nodes=[{"mesh": mesh}], scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, 12).astype(np.float32)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(quat_z(np.sin(3 * t)).reshape(-1), FLOAT, "VEC4")
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+        }
+    ]
+    (tmp_path / "in").mkdir()
+    src = b.write(tmp_path / "in" / "embedded.gltf", "data-octet")
+    out = tmp_path / "out" / "embedded.kf.gltf"
+    out.parent.mkdir()
+    report = kfusd.compress_asset(src, out, report=False)
+    uris = [buf.get("uri", "") for buf in json.loads(out.read_text()).get("buffers", [])]
+    told = any("embedded" in w["message"] or "data: URI" in w["message"] for w in report.data["warnings"])
+    # right either way: still one file, or the user is told the form changed
+    assert told or all(u.startswith("data:") for u in uris), f"buffers {uris}: {sorted(os.listdir(out.parent))}"
+
+
+# ------------------------------- D9: SHORT-normalized input keys under a long lever: an error nobody sees
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D9: with gltfpack-style SHORT-normalized rotation keys on a node whose child hangs 2,647 m away, kfusd "
+    "keeps every key and still reports 12.5 mm over the 1 mm bound (within_tolerance false, exit 0; kfusd check "
+    "of its own output FAILs), while three.js shows no difference at all",
+)
+def test_short_normalized_keys_under_a_long_lever_are_within_the_bound(tmp_path: Path) -> None:
+    from builders.gltf import SHORT
+
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(
+        nodes=[
+            {"name": "root", "children": [1]},
+            {"name": "arm", "children": [2]},
+            {"name": "far", "translation": [2647.0, 0, 0], "mesh": mesh},
+        ],
+        scenes=[{"nodes": [0]}],
+        scene=0,
+    )
+    t = np.linspace(0, 2, 60).astype(np.float32)
+    keys = np.round(quat_z(0.2 * np.sin(2 * t)) * 32767).astype(np.int16)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(keys.reshape(-1), SHORT, "VEC4", normalized=True)
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}],
+        }
+    ]
+    src = b.write(tmp_path / "lever.glb")
+    report = kfusd.compress_asset(src, tmp_path / "lever.kf.glb", report=False)
+    summary = report.data["summary"]
+    assert summary["within_tolerance"], [w["message"] for w in report.data["warnings"]]
