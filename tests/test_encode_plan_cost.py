@@ -85,7 +85,7 @@ def test_screened_plan_is_within_the_budget_at_every_probe_time(monkeypatch: pyt
     assert 0 < full < screen
 
 
-@pytest.mark.parametrize("web", [{"quantize": True}, {"meshopt": True}], ids=["quantized", "meshopt"])
+@pytest.mark.parametrize("web", [{"meshopt": True}], ids=["meshopt"])
 def test_screening_a_bones_only_clip_changes_no_byte(monkeypatch: pytest.MonkeyPatch, web: dict) -> None:
     """A bones-only clip's plan with the screen at 7 of its 199 probe times (REFINE_TIMES patched) is the plan
     measured at all of them: the factor loop and the key-time bits only reject at the screen what all times

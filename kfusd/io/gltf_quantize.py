@@ -426,17 +426,19 @@ def key_bytes(q: Quantized) -> float:
 
 REFINE_TIMES = 2048
 """Most probe times a plan is screened at before it is measured at all times (:func:`screening_meter`), and a
-refinement step is tried at where the clip's bound covers a point set (mesh vertices)."""
+refinement step is tried at unless :func:`refine_at_all_times` (``--meshopt``)."""
 FULL_REFINE_WORK = 1 << 23
 """Most probe times x points of the bound's point set (1 for a clip bounded on its joints and virtual points) at
-which a refinement step is tried at every probe time: with the compiled meter a trial there costs little, and
-steps screened at a subset break the budget at all times and are undone, the budget left unspent (noisy 20k x 27
-glb, default: 6,196,592 B screened, 6,036,592 B at all 39,999 times, plan 3.2 -> 4.1 s CPU; cmu_01_03 with its
-162-vertex mesh, --meshopt: 362,845 -> 352,103 B, 1.5 -> 1.9 s). A larger product (a 3,273-vertex mesh at 40k
-times) is screened."""
+which a ``--meshopt`` refinement step is tried at every probe time (:func:`kfusd.io.web_plan.plan_web`): with the
+compiled meter a trial there costs little, and steps screened at a subset broke the budget at all times and were
+undone, the budget left unspent (noisy 20k x 27 glb --meshopt 1,842,753 -> 1,734,505 B; cmu_01_03 with its
+162-vertex mesh 362,845 -> 352,103 B, plan 1.5 -> 1.9 s CPU). A larger product (a 3,273-vertex mesh at 40k times)
+is screened, and so is the default output's refinement (noisy 20k glb: the same bytes, 21 s CPU screened, 25 s
+at all times)."""
 
 
-def _refine_at_all_times(meter: ThreeMeter) -> bool:
+def refine_at_all_times(meter: ThreeMeter) -> bool:
+    """Whether ``meter``'s probe times x points are within :data:`FULL_REFINE_WORK`."""
     points = 0 if meter.points is None else sum(len(x) for x in meter.points.local)
     return len(meter.times) * max(1, points) <= FULL_REFINE_WORK
 
@@ -487,8 +489,7 @@ def refine(
     round tries one step per track, the steps saving most bytes first (keys x :func:`key_bytes` saved; ties: the
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
-    up; this spends it where it saves most. The steps are tried on ``meter`` itself up to
-    :data:`FULL_REFINE_WORK` probe times x points, else on ``screen`` (default :func:`screening_meter` of
+    up; this spends it where it saves most. The steps are tried on ``screen`` (default :func:`screening_meter` of
     ``meter``: with more than :data:`REFINE_TIMES` probe times, every k-th of them);
     then the result is measured at all times and the steps taken are undone, last first, to the most that keep it
     within the budget as three.js plays it, then as both play it (searched in halving steps: :func:`_largest_fit`).
@@ -500,8 +501,6 @@ def refine(
     plan = dict(plan)
     played = {i: q.played[:, 0] for i, q in plan.items()}
     trial_meter = screening_meter(meter) if screen is None else screen
-    if _refine_at_all_times(meter):
-        trial_meter = meter
     trial_meter.deviation(played, key_times)  # it holds this plan: the steps below recompose only what moved
     taken: list[tuple[str, Quantized, Quantized]] = []  # (track id, storage before, after), in the order taken
     open_ids = [i for i in plan if i in quantizers]

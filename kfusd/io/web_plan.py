@@ -178,7 +178,10 @@ def plan_web(
     # stored as their node's rest value stay so)
     key_times = {t.id: plan[t.id].times for t in tracks if plan[t.id].times is not None}
     steppable = {i: q for i, q in quantizers.items() if i not in at_rest_values}
-    plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times, screen)
+    # --meshopt: the steps tried at all times where that costs little (screened, those that broke the budget at all
+    # times were undone and the budget left unspent: FULL_REFINE_WORK)
+    trials = meter if web.meshopt and gq.refine_at_all_times(meter) else screen
+    plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times, trials)
     result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes, at_rest_values)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
