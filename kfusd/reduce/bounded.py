@@ -137,6 +137,7 @@ def reduce_bounded(
         reduced = build(selection)
         multiplier = None
         attempts: list[Attempt] = []
+        stats = _PlanStats.of(plan, groups, build)
     else:
         # levels from m = 1/4 up to twice the longest chain (each channel then alone may take the whole bound)
         top = int(np.ceil(LEVEL_STEP * np.log2(max(2.0 * budget.max_chain, 2.0))))
@@ -153,8 +154,13 @@ def reduce_bounded(
                     g.name: float(plan.multipliers[lv]) for g, lv in zip(groups, group_levels, strict=True)
                 },
             }
+        stats = _PlanStats.of(plan, groups, build)
+        multipliers = plan.multipliers
+        # the shared-time-set pass prepares groups and plans of its own: this pass's groups, reach and candidates
+        # (about 130 MB on a 20,000-frame x 27-joint clip) are let go first, not held through it
+        del plan, groups, build
         reduced, diag["time_sets"] = share_time_sets(
-            clip, reduced, objective, tolerances, verify, planner, plan.multipliers, max_span, refine, refit
+            clip, reduced, objective, tolerances, verify, planner, multipliers, max_span, refine, refit
         )
     error = verify.report(reduced)
     bound_met = (
@@ -165,21 +171,41 @@ def reduce_bounded(
     diag.update(
         {
             "seconds_total": time.perf_counter() - t_start,
-            "seconds_reach": plan.reach_seconds,
+            "seconds_reach": stats.reach_seconds,
             "seconds_verify": verify.seconds,
             "screened_samples": verify.screened_samples,
-            "seconds_refit": build.seconds,
-            "candidate_keys": int(sum(len(c) for c in plan.cands)),
-            "keys_per_group": _group_keys(reduced, groups),
+            "seconds_refit": stats.refit_seconds,
+            "candidate_keys": stats.candidate_keys,
+            "keys_per_group": _group_keys(reduced, stats.first_tracks),
         }
     )
     return BoundedResult(reduced, error, verify.count, multiplier, bound_met, attempts, diag)
 
 
-def _group_keys(clip: Clip, groups: list[Group]) -> dict[str, int]:
+@dataclass
+class _PlanStats:
+    """What the diagnostics keep of the first pass's plan, groups and builder once they are let go."""
+
+    reach_seconds: float
+    candidate_keys: int
+    refit_seconds: float
+    first_tracks: list[tuple[str, str]]
+    """(group name, id of its first member's track) per group."""
+
+    @staticmethod
+    def of(plan: Planner, groups: list[Group], build: Builder) -> _PlanStats:
+        return _PlanStats(
+            plan.reach_seconds,
+            int(sum(len(c) for c in plan.cands)),
+            build.seconds,
+            [(g.name, g.members[0].track.id) for g in groups],
+        )
+
+
+def _group_keys(clip: Clip, first_tracks: list[tuple[str, str]]) -> dict[str, int]:
     """Keys kept per group name (one lookup table, not a scan of the tracks per group)."""
     keys = {t.id: t.keys for t in clip.tracks}
-    return {g.name: keys[g.members[0].track.id] for g in groups}
+    return {name: keys[tid] for name, tid in first_tracks}
 
 
 def _budget_dict(clip: Clip, budget: HierarchyBudget) -> dict[str, Any]:
