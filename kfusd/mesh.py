@@ -202,22 +202,14 @@ def skinned_world_positions(
     skeleton-to-world matrix (``MeshSet.to_world``; default identity)."""
     J = joint_world_matrices
     n_times = J.shape[0]
-    p = morphed_positions(mesh, morph_weights)  # (T or 1, V, 3)
     if mesh.skin is not None:
-        skin = mesh.skin
-        p = _apply(skin.bind_shape, p)
-        skin_mats = J[:, skin.joints] @ skin.inverse_bind[None]  # (T, S, 4, 4)
+        p, skin_mats, indices, weights = _skin_inputs(mesh, J, morph_weights)
         out = np.zeros((n_times, p.shape[1], 3))
         from kfusd.mesh_kernels import blend_skin  # numba: imported when used, not at start-up
 
-        blend_skin(
-            np.ascontiguousarray(p, dtype=np.float64),
-            np.ascontiguousarray(skin_mats, dtype=np.float64),
-            np.ascontiguousarray(skin.indices, dtype=np.int64),
-            np.ascontiguousarray(skin.weights, dtype=np.float64),
-            out,
-        )
+        blend_skin(p, skin_mats, indices, weights, out)
     else:
+        p = morphed_positions(mesh, morph_weights)  # (T or 1, V, 3)
         base = _apply(mesh.static, p)
         if mesh.node >= 0:
             out = _apply(J[:, mesh.node], np.broadcast_to(base, (n_times,) + base.shape[1:]))
@@ -229,6 +221,23 @@ def skinned_world_positions(
 
 
 _IDENTITY = np.eye(4)
+
+
+def _skin_inputs(
+    mesh: Mesh, joint_world_matrices: np.ndarray, morph_weights: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the skinning kernels take for a skinned ``mesh``: its points with morphs and bind shape applied
+    (T or 1, V, 3), the skinning matrices ``joint world @ inverse bind`` (T, S, 4, 4), influence indices and
+    weights (V, I); contiguous, float64 (indices int64)."""
+    skin = mesh.skin
+    p = _apply(skin.bind_shape, morphed_positions(mesh, morph_weights))
+    skin_mats = joint_world_matrices[:, skin.joints] @ skin.inverse_bind[None]
+    return (
+        np.ascontiguousarray(p, dtype=np.float64),
+        np.ascontiguousarray(skin_mats, dtype=np.float64),
+        np.ascontiguousarray(skin.indices, dtype=np.int64),
+        np.ascontiguousarray(skin.weights, dtype=np.float64),
+    )
 
 
 def mesh_world_positions(mesh_set: MeshSet, clip: Clip, times: np.ndarray) -> dict[str, np.ndarray]:
@@ -431,13 +440,28 @@ def vertex_error(mesh_set: MeshSet, original: Clip, reduced: Clip, times: np.nda
     if not len(times):
         return worst
     ma, mb = joint_world_matrices(original, times), joint_world_matrices(reduced, times)
+    to_world = mesh_set.to_world
     for mesh in mesh_set.meshes:
-        pa = skinned_world_positions(mesh, ma, morph_weights(mesh, original, times), mesh_set.to_world)
-        pb = skinned_world_positions(mesh, mb, morph_weights(mesh, reduced, times), mesh_set.to_world)
-        d = np.linalg.norm(pa - pb, axis=2) * mesh_set.meters_per_unit
-        if d.size and float(d.max()) > worst.max_m:
-            t, v = np.unravel_index(int(np.argmax(d)), d.shape)
-            worst = VertexError(float(d[t, v]), mesh.name, int(v), float(times[t]))
+        wa, wb = morph_weights(mesh, original, times), morph_weights(mesh, reduced, times)
+        if mesh.skin is not None:  # a running maximum over both skinnings: no (T, V, 3) positions kept
+            from kfusd.mesh_kernels import skin_distance_max
+
+            pa, sa, indices, weights = _skin_inputs(mesh, ma, wa)
+            pb, sb, _, _ = _skin_inputs(mesh, mb, wb)
+            transform = to_world is not None and not np.array_equal(to_world, _IDENTITY)
+            world = np.ascontiguousarray(_IDENTITY if to_world is None else to_world, dtype=np.float64)
+            found, t, v = skin_distance_max(
+                pa, sa, pb, sb, indices, weights, world, transform, float(mesh_set.meters_per_unit)
+            )
+        else:
+            d = np.linalg.norm(
+                skinned_world_positions(mesh, ma, wa, to_world) - skinned_world_positions(mesh, mb, wb, to_world),
+                axis=2,
+            )
+            d *= mesh_set.meters_per_unit
+            found, (t, v) = (float(d.max()), np.unravel_index(int(np.argmax(d)), d.shape)) if d.size else (-1.0, (0, 0))
+        if found > worst.max_m:
+            worst = VertexError(float(found), mesh.name, int(v), float(times[t]))
     return worst
 
 

@@ -245,9 +245,12 @@ def _reduce_again(
         reduced, error, paper = _reduce(clip, options, limit, limit_weights, points, objective)
         if times is None or reduced.keys == clip.keys:
             break
-        if between_meter is None:
-            between_meter = ErrorMeter(clip, times, options.virtual_distance_m, points)
-        between = between_meter.measure(reduced)
+        if np.array_equal(times, clip.sample_times()):
+            between = error  # at the input's own sample times: the reduction's final error is this measurement
+        else:
+            if between_meter is None:
+                between_meter = ErrorMeter(clip, times, options.virtual_distance_m, points)
+            between = between_meter.measure(reduced)
         if not bounded:
             break
         over = max(between.position_max_m / left, between.weights_max / left_weights)
