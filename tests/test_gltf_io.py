@@ -199,9 +199,12 @@ def test_round_trip_and_thinning_of_the_scene(tmp_path: Path, node_modules: Path
     again = tmp_path / "again" / thinned.name
     doc.save(clips, again)
     assert sha(src) == before
-    if mode != "glb":  # .gltf input -> .gltf + <stem>.bin
+    if mode == "gltf":  # .gltf input -> .gltf + <stem>.bin
         assert json.loads(thinned.read_text())["buffers"][0]["uri"] == "thin.bin"
         assert (tmp_path / "thin.bin").read_bytes() == (tmp_path / "again" / "thin.bin").read_bytes()
+    elif mode.startswith("data-"):  # self-contained .gltf input -> one self-contained .gltf (qa D7)
+        assert json.loads(thinned.read_text())["buffers"][0]["uri"].startswith("data:application/gltf-buffer;")
+        assert not (tmp_path / "thin.bin").exists()
     assert thinned.read_bytes() == again.read_bytes()
 
     reports = validate(node_modules, [src, same, thinned])
@@ -740,7 +743,11 @@ def test_corpus_round_trip_keeps_everything_else(corpus_outputs: dict[str, dict]
         assert masked_json(back._container.doc) == masked_json(doc._container.doc)
         assert non_animation_data(run[key]) == non_animation_data(run["src"])
     assert run["thin"].read_bytes() == run["again"].read_bytes()
-    if run["src"].suffix == ".gltf":
+    if run["src"].suffix == ".gltf" and all(
+        b.get("uri", "").startswith("data:") for b in doc._container.doc["buffers"]
+    ):
+        assert not run["thin"].with_suffix(".bin").exists()  # a self-contained input stays one file (qa D7)
+    elif run["src"].suffix == ".gltf":
         assert run["thin"].with_suffix(".bin").read_bytes() == run["again"].with_suffix(".bin").read_bytes()
     assert GltfDocument.open(run["thin"]).animations.clips[0].keys <= doc.animations.clips[0].keys
 

@@ -233,11 +233,6 @@ def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_pa
 # ------------------------------------------------ D7: a self-contained .gltf comes out with an external .bin
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D7: a .gltf whose buffer is a data: URI (one self-contained file, e.g. Khronos' glTF-Embedded "
-    "variants) is written with an external <stem>.bin, without a note; the page that served one file now needs two",
-)
 def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
     b = Builder()
     mesh = triangle(b)

@@ -16,6 +16,7 @@ animation whose keys changed records its clip's ``prior`` in ``extras.kfusd`` (o
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import glob
 import hashlib
@@ -28,7 +29,7 @@ import numpy as np
 
 from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import write_bytes_atomic
-from kfusd.io.gltf_accessors import AccessorError, check_document
+from kfusd.io.gltf_accessors import AccessorError, check_document, is_meshopt_fallback
 from kfusd.io.gltf_mesh import read_meshes
 from kfusd.io.gltf_read import (
     ChannelSource,
@@ -139,17 +140,20 @@ class GltfDocument:
         Clips are matched by name to the animations read, tracks by id; channels without a given track keep
         their data. ``binary`` None picks the container from ``dest``'s suffix (.glb or .gltf), else keeps the
         input's; False writes ``dest`` as .gltf plus ``<dest stem>.bin`` beside it (see :func:`write_gltf_pair`:
-        at every moment the .gltf in place and the .bin it names are one complete output). A ``<dest stem>.bin``
-        that the input reads is refused (UsageError) unless ``dest`` is the input itself. Same input and clips
-        give identical bytes. Returns the files written (``dest`` first). Notes (see :attr:`save_notes`) are
-        also appended to ``animations.notes``. ``web``: quantized and/or meshopt-compressed animation data
-        (:class:`kfusd.io.web_plan.WebStorage`; default None, stored as read); ``plans`` by clip name, from
-        :meth:`plan_web` (else planned here).
+        at every moment the .gltf in place and the .bin it names are one complete output), except where the input
+        is a self-contained .gltf (every buffer a data: URI, as Khronos' glTF-Embedded variants): then ``dest``
+        alone, its buffer a base64 data: URI of the input's MIME type (:meth:`_embedded_buffer_mime`). A
+        ``<dest stem>.bin`` that the input reads is refused (UsageError) unless ``dest`` is the input itself.
+        Same input and clips give identical bytes. Returns the files written (``dest`` first). Notes (see
+        :attr:`save_notes`) are also appended to ``animations.notes``. ``web``: quantized and/or
+        meshopt-compressed animation data (:class:`kfusd.io.web_plan.WebStorage`; default None, stored as read);
+        ``plans`` by clip name, from :meth:`plan_web` (else planned here).
         """
         dest = Path(dest)
         if binary is None:
             binary = {".glb": True, ".gltf": False}.get(dest.suffix.lower(), self.binary)
-        if not binary:
+        embedded_mime = None if binary else self._embedded_buffer_mime()
+        if not binary and embedded_mime is None:
             self._refuse_overwriting_an_input_buffer(dest.with_suffix(".bin"), dest)
         doc, blob, notes = patch_document(
             self._container.doc, self._container.buffers, self._sources, clips, web=web, plans=plans
@@ -157,6 +161,9 @@ class GltfDocument:
         notes += self._uri_notes(doc, dest)
         if binary:
             write_bytes_atomic(dest, to_glb(doc, blob))
+            written = [dest]
+        elif embedded_mime is not None:
+            write_bytes_atomic(dest, to_json(_with_embedded_buffer(doc, blob, embedded_mime) if blob else doc))
             written = [dest]
         else:
             written = write_gltf_pair(dest, doc, blob)
@@ -180,6 +187,18 @@ class GltfDocument:
                     f"its buffer {bin_path.name} would replace buffer {i} of the input ({uri!r}); "
                     "choose another output name",
                 )
+
+    def _embedded_buffer_mime(self) -> str | None:
+        """The MIME type of the input's data: URI buffers when every buffer of the input (meshopt fallback buffers
+        aside, which the writer keeps as they are) is a data: URI: that of the first, ``application/octet-stream``
+        where it names none (``data:;base64,``). None for a .glb, a .gltf with any file buffer, or no buffers."""
+        if self._container.binary:
+            return None
+        buffers = [b for b in self._container.doc.get("buffers") or [] if not is_meshopt_fallback(b)]
+        uris = [b.get("uri") for b in buffers]
+        if not uris or not all(isinstance(u, str) and u.startswith("data:") for u in uris):
+            return None
+        return uris[0][len("data:") :].partition(",")[0].removesuffix(";base64") or "application/octet-stream"
 
     def _uri_notes(self, doc: dict, dest: Path) -> list[str]:
         """A note when ``dest`` is in another folder and the document names files relative to the input."""
@@ -237,6 +256,14 @@ def _with_buffer_uri(doc: dict, name: str) -> dict:
     """``doc`` with buffer 0 pointing at the file ``name`` beside it (``uri`` first, as glTF exporters write)."""
     buffer = doc["buffers"][0]
     buffers = [{"uri": urllib.parse.quote(name), **{k: v for k, v in buffer.items() if k != "uri"}}]
+    return {**doc, "buffers": buffers + doc["buffers"][1:]}
+
+
+def _with_embedded_buffer(doc: dict, blob: bytes, mime: str) -> dict:
+    """``doc`` with buffer 0 holding ``blob`` as a base64 data: URI of type ``mime`` (``uri`` first)."""
+    buffer = doc["buffers"][0]
+    uri = f"data:{mime};base64,{base64.b64encode(blob).decode('ascii')}"
+    buffers = [{"uri": uri, **{k: v for k, v in buffer.items() if k != "uri"}}]
     return {**doc, "buffers": buffers + doc["buffers"][1:]}
 
 
