@@ -10,7 +10,8 @@ tool takes them (``max_error_m`` in metres). Each track's error appears once, un
 animation level holds the aggregates (worst track of each kind, world-space error per joint). Local track errors
 are measured as the output's client plays it (``track_errors``, :data:`TRACK_ERRORS`): a quantized glTF output's
 stored keys as three.js plays them. Long listings are capped (:data:`TRACKS_LISTED` tracks per group,
-:data:`JOINTS_LISTED` joints), their omissions counted; every total and maximum covers everything.
+:data:`GROUPS_LISTED` groups, :data:`JOINTS_LISTED` joints), their omissions counted; every total and maximum
+covers everything.
 
 ``animation_bytes`` says how much of a file is animation data, and how that was counted (``method``):
 
@@ -344,6 +345,13 @@ the group's order, the others counted in ``groups[].tracks_omitted``. The group'
 (keys, errors, ``channels``) cover every track. A glb with 20,000 channels on one sampler wrote a 14 MB report."""
 
 
+GROUPS_LISTED = 1000
+"""Most key-sharing groups an animation lists (``groups``): those whose worst track has the largest error (in report
+units, as :func:`_listed` ranks tracks; groups without a measured error last), in the clip's group order, the others
+counted in ``groups_omitted``. glTF exporters give each channel its own sampler, so each channel is a group:
+RecursiveSkeletons (840 channels) wrote a 1.06 MB report. The animation's figures cover every group."""
+
+
 def _track_row(t: Track, r: Track | None, te: Any, names: list[str]) -> dict[str, Any]:
     """One track's entry: what it is, its keys before and after, its local error (report units) or None."""
     row: dict[str, Any] = {
@@ -380,15 +388,26 @@ def _listed(tracks: list[Track], per_track: dict[str, Any], limit: int) -> list[
     return sorted(sorted(range(len(tracks)), key=rank)[:limit])
 
 
-def _group_rows(original: Clip, reduced: Clip, err: Any, limit: int | None = None) -> list[dict[str, Any]]:
+def _group_rows(original: Clip, reduced: Clip, err: Any, limit: int | None = None) -> tuple[list[dict[str, Any]], int]:
     """Per key-sharing group: its keys and key times before and after, its worst track errors, and at most
-    ``limit`` (default :data:`TRACKS_LISTED`) of its tracks, the worst; ``tracks_omitted`` counts the others."""
+    ``limit`` (default :data:`TRACKS_LISTED`) of its tracks, the worst; ``tracks_omitted`` counts the others.
+    At most :data:`GROUPS_LISTED` groups, the worst; returns the rows and how many groups are not listed."""
     limit = TRACKS_LISTED if limit is None else limit
     per_track = {te.track_id: te for te in err.tracks}
     reduced_by_id = {t.id: t for t in reduced.tracks}
     names = original.skeleton.names
+    groups = list(original.groups().items())
+    if len(groups) > GROUPS_LISTED:
+
+        def worst(tracks: list[Track]) -> float:
+            found = [per_track[t.id].max * _TO_REPORT_UNIT[t.kind] for t in tracks if t.id in per_track]
+            return -max(found) if found else math.inf
+
+        ranked = sorted(range(len(groups)), key=lambda g: (worst(groups[g][1]), g))
+        groups = [groups[g] for g in sorted(ranked[:GROUPS_LISTED])]
+    omitted = len(original.groups()) - len(groups)
     rows = []
-    for group, tracks in original.groups().items():
+    for group, tracks in groups:
         after = [reduced_by_id.get(t.id) for t in tracks]
         shown = _listed(tracks, per_track, limit)
         kinds = {t.kind.value for t in tracks}
@@ -406,7 +425,7 @@ def _group_rows(original: Clip, reduced: Clip, err: Any, limit: int | None = Non
                 "tracks": [_track_row(tracks[i], after[i], per_track.get(tracks[i].id), names) for i in shown],
             }
         )
-    return rows
+    return rows, omitted
 
 
 def _channel_rows(original: Clip, reduced: Clip) -> list[dict[str, Any]]:
@@ -610,7 +629,7 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
     times = clip.sample_times()
     has_joints = len(clip.skeleton) > 0
     joints, joints_omitted = _joint_rows(err) if has_joints else ([], 0)
-    groups = _group_rows(clip, res.reduced, err)
+    groups, groups_omitted = _group_rows(clip, res.reduced, err)
     entry: dict[str, Any] = {
         "name": clip.name,
         "joints": len(clip.skeleton),
@@ -631,6 +650,7 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "joints_omitted": joints_omitted,
         "channels": _channel_rows(clip, res.reduced),
         "groups": groups,
+        "groups_omitted": groups_omitted,
         "paper": _paper_entry(res),
         "bound": getattr(res, "bound", "joints"),
         "vertex_error": _vertex_entry(getattr(res, "vertex", None)),

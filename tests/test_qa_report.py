@@ -40,11 +40,6 @@ def one_sampler_per_channel(path: Path) -> Path:
     return b.write(path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D6: kfusd.report caps tracks per group and joints, not the number of groups nor storage.channels; "
-    "with one sampler per channel (how exporters write glTF) the report grows by ~1.2 kB per channel",
-)
 def test_every_listing_of_the_report_is_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     for name in dir(kfusd.report):
         if name.endswith("_LISTED") and isinstance(getattr(kfusd.report, name), int):
