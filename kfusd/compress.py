@@ -115,11 +115,11 @@ def mesh_bound(
     if cross_format:
         return None, None, [f"{fallback} (converted to another format: its meshes are not carried over)"]
     mesh_set = meshes.get(clip.name) if isinstance(meshes, dict) else meshes
-    if mesh_set is None or not any(_driven(m, clip) for m in mesh_set.meshes):
-        return None, None, [f"{fallback} (no mesh follows it)"]
-    if not mesh_set.complete:
+    if mesh_set is not None and not mesh_set.complete:  # before "no mesh follows": an unread mesh is not in the set
         why = "; ".join(mesh_set.notes) or "a mesh could not be read"
         return None, None, [f"{fallback} (not every mesh was read: {why})"]
+    if mesh_set is None or not any(_driven(m, clip) for m in mesh_set.meshes):
+        return None, None, [f"{fallback} (no mesh follows it)"]
     notes = [f"{clip.name}: {n}" for n in mesh_set.notes]
     return mesh_point_set(mesh_set, clip), mesh_set, notes
 
