@@ -153,7 +153,7 @@ def _plan_storage(
     (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
     import dataclasses
 
-    from kfusd.io.web_plan import node_rest
+    from kfusd.io.web_plan import layered_targets, node_rest
 
     if cross_format:  # the one converted clip, its times as the converter stores them
         if not results:
@@ -161,7 +161,7 @@ def _plan_storage(
         planned, converted = convert_web.plan_converted(results[0], dest, web)
         return [planned], converted
     container = getattr(doc, "_container", None)
-    rest = node_rest(container.doc, doc.joint_nodes) if container is not None else None  # type: ignore
+    rest = node_rest(container.doc, doc.joint_nodes, layered_targets(container.doc)) if container is not None else None  # type: ignore
     out = []
     for r, (points, _, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)

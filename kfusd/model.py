@@ -280,8 +280,9 @@ def checked_prior(value: object) -> dict[str, Any]:
     """The provenance dict an earlier kfusd run wrote, checked and in canonical form (these keys, this order):
     ``version`` (1), ``max_error_m`` (the bound used, metres, or None without one), ``error_m`` (its measured
     position error against the original, metres, >= 0), ``weights_error`` (measured weights error, or None) and
-    ``sample_rate_hz`` (the original's uniform sample rate, or None). Missing optional keys are None; other keys
-    are dropped. ValueError saying what is wrong otherwise."""
+    ``sample_rate_hz`` (the original's uniform sample rate, or None) and ``keys_sha256`` (the digest of the keys
+    this provenance describes, :mod:`kfusd.provenance`; left out when absent: files of older kfusd versions and
+    conversions). Missing optional keys are None; other keys are dropped. ValueError saying what is wrong otherwise."""
     if not isinstance(value, dict):
         raise ValueError(f"not an object ({type(value).__name__})")
     version = value.get("version")
@@ -302,10 +303,18 @@ def checked_prior(value: object) -> dict[str, Any]:
             raise ValueError(f"{key} must be positive")
         return number
 
-    return {
+    digest = value.get("keys_sha256")
+    if digest is not None and not (
+        isinstance(digest, str) and len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)
+    ):
+        raise ValueError(f"keys_sha256 {repr(digest)[:40]} is not 64 lowercase hex digits")
+    checked = {
         "version": PRIOR_VERSION,
         "max_error_m": number("max_error_m", positive=True),
         "error_m": number("error_m", required=True),
         "weights_error": number("weights_error"),
         "sample_rate_hz": number("sample_rate_hz", positive=True),
     }
+    if digest is not None:
+        checked["keys_sha256"] = digest
+    return checked

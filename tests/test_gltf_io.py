@@ -262,6 +262,12 @@ PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error":
 """A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior)."""
 
 
+def unsigned(prior: dict) -> dict:
+    """``prior`` without the digest of the keys kfusd's writers add (kfusd.provenance), which must be there."""
+    assert len(prior["keys_sha256"]) == 64, prior
+    return {k: v for k, v in prior.items() if k != "keys_sha256"}
+
+
 @pytest.mark.parametrize("mode", ["glb", "gltf"])
 def test_provenance_is_recorded_in_extras_of_changed_animations_only(scene, tmp_path: Path, mode: str) -> None:
     """A clip whose keys changed writes its ``prior`` as ``animations[i].extras.kfusd``, after the animation's
@@ -280,12 +286,12 @@ def test_provenance_is_recorded_in_extras_of_changed_animations_only(scene, tmp_
     if mode == "gltf":
         assert sha(tmp_path / "a.bin") == sha(tmp_path / "b.bin")
     out = load_container(first).doc
-    assert out["animations"][0]["extras"] == {"take": 1, "kfusd": PRIOR}
+    assert unsigned(out["animations"][0]["extras"]["kfusd"]) == PRIOR and out["animations"][0]["extras"]["take"] == 1
     assert list(out["animations"][0]["extras"]) == ["take", "kfusd"]
-    assert list(out["animations"][0]["extras"]["kfusd"]) == list(PRIOR)
+    assert list(out["animations"][0]["extras"]["kfusd"]) == [*PRIOR, "keys_sha256"]
     assert "extras" not in out["animations"][1]
     back = GltfDocument.open(first).animations.clips
-    assert back[0].prior == PRIOR and back[1].prior is None
+    assert unsigned(back[0].prior) == PRIOR and back[1].prior is None
     assert not any("kfusd" in n for n in GltfDocument.open(first).animations.notes)
 
 
@@ -304,8 +310,9 @@ def test_provenance_follows_the_clip_when_saved_again(scene, tmp_path: Path) -> 
     newer = {**PRIOR, "error_m": 0.0019, "sample_rate_hz": None}
     doc.save([dataclasses.replace(thin(main), prior=newer)], tmp_path / "b.glb")
     out = load_container(tmp_path / "b.glb").doc
-    assert out["animations"][0]["extras"] == {"take": 1, "kfusd": newer}
-    assert out["animations"][1]["extras"] == {"kfusd": PRIOR}  # not given: left as it was
+    assert out["animations"][0]["extras"]["take"] == 1 and unsigned(out["animations"][0]["extras"]["kfusd"]) == newer
+    assert list(out["animations"][1]["extras"]) == ["kfusd"]  # not given: left as it was
+    assert unsigned(out["animations"][1]["extras"]["kfusd"]) == PRIOR
     doc.save(
         [dataclasses.replace(thin(main), prior=None), dataclasses.replace(thin(second), prior=None)], tmp_path / "c.glb"
     )

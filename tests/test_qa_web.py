@@ -165,12 +165,6 @@ def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_
     assert worst <= 1e-3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D2: a channel of clip B at its node's rest is not written (web_plan._at_rest), measured with B "
-    "playing alone; three.js layering A and B at weight 1 each averaged A with B's rest on that node, and now "
-    "plays A alone there: 495 mm on this rig",
-)
 def test_layered_clips_play_as_before_when_one_keys_a_node_at_rest(layered, node_modules: Path) -> None:
     src, out, t = layered
     times = every_key_and_midpoint(t)
@@ -201,12 +195,6 @@ def _write_glb(path: Path, doc: dict, blob: bytes) -> None:
     path.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D5: extras.kfusd (what kfusd spent) is trusted whatever happened to the keys since: a tool that keeps "
-    "extras (gltf-transform, an editor) and changes the motion leaves a file that kfusd re-compresses 'within the "
-    "bound of the original' while it is metres away (gltf-transform meshopt on a km-offset rig: 1.52 m)",
-)
 def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_path: Path) -> None:
     src, _ = non_unit_spin(tmp_path / "spin.glb", length=1.0)
     first = tmp_path / "spin.kf.glb"
@@ -223,7 +211,13 @@ def test_recompressing_an_edited_output_does_not_claim_the_original_bound(tmp_pa
     edited = tmp_path / "spin.edited.glb"
     _write_glb(edited, doc, blob)
     second = tmp_path / "spin.edited.kf.glb"
-    kfusd.compress_asset(edited, second, report=False)
+    report = kfusd.compress_asset(edited, second, report=False)
+    # fixed (D5): the provenance no longer matches the keys, so it is dropped with a warning and the edited file is
+    # measured as a new source: what the output records is its error against the edited file, not the original
+    messages = [w["message"] for w in report.data["warnings"]]
+    assert any("extras.kfusd does not match the keys" in m and "spin.edited.glb" in m for m in messages), messages
+    assert not any("already thinned" in m for m in messages), messages
     claimed = _glb_parts(second)[0]["animations"][0]["extras"]["kfusd"]["error_m"]
-    actual = kfusd.check_asset(second, against=src).figures["max_error_m"]
+    actual = kfusd.check_asset(second, against=edited).figures["max_error_m"]
     assert actual <= claimed * 1.05 + 1e-9, f"provenance claims {claimed * 1e3:.3f} mm, the file is {actual:.3f} m off"
+    assert kfusd.check_asset(second, against=src).figures["max_error_m"] > 0.1  # the edit, which nobody claims

@@ -653,6 +653,12 @@ PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error":
 """A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior)."""
 
 
+def unsigned(prior: dict) -> dict:
+    """``prior`` without the digest of the keys kfusd's writers add (kfusd.provenance), which must be there."""
+    assert len(prior["keys_sha256"]) == 64, prior
+    return {k: v for k, v in prior.items() if k != "keys_sha256"}
+
+
 def _with_prior(clips: list[Clip], prior: dict | None) -> list[Clip]:
     return [dataclasses.replace(c, prior=prior) for c in clips]
 
@@ -673,8 +679,9 @@ def test_provenance_is_recorded_as_custom_data_of_the_changed_animation(tmp_path
     doc.save(_with_prior(every_other(doc.animations.clips), PRIOR), again)
     assert sha(first) == sha(again)
     layer = Sdf.Layer.OpenAsAnonymous(str(first))  # specs hold the layer weakly: keep it alive
-    assert dict(layer.GetPrimAtPath("/Char/Skel/Anim").customData) == {"owner": "anim team", "kfusd": PRIOR}
-    assert UsdDocument.open(first).animations.clips[0].prior == PRIOR
+    data = dict(layer.GetPrimAtPath("/Char/Skel/Anim").customData)
+    assert data.keys() == {"owner", "kfusd"} and data["owner"] == "anim team" and unsigned(data["kfusd"]) == PRIOR
+    assert UsdDocument.open(first).animations.clips[0].prior == data["kfusd"]
     assert not any("kfusd" in n for n in UsdDocument.open(first).animations.notes)
     doc.save(_with_prior(doc.animations.clips, PRIOR), tmp_path / f"same{suffix}")
     same = Sdf.Layer.OpenAsAnonymous(str(tmp_path / f"same{suffix}"))
@@ -696,9 +703,10 @@ def test_provenance_goes_with_the_samples_into_the_thinned_copy_of_a_referenced_
     written = doc.save(_with_prior(every_other(doc.animations.clips), prior), tmp_path / "shot.kf.usda")
     assert written == [tmp_path / "shot.kf.usda", tmp_path / "anim.kf.usda"]
     copy, root = Sdf.Layer.OpenAsAnonymous(str(written[1])), Sdf.Layer.OpenAsAnonymous(str(written[0]))
-    assert dict(copy.GetPrimAtPath("/Anim").customData) == {"kfusd": {k: v for k, v in prior.items() if v is not None}}
+    data = dict(copy.GetPrimAtPath("/Anim").customData)
+    assert list(data) == ["kfusd"] and unsigned(data["kfusd"]) == {k: v for k, v in prior.items() if v is not None}
     assert dict(root.GetPrimAtPath("/Shot/Anim").customData) == {}
-    assert UsdDocument.open(written[0]).animations.clips[0].prior == prior
+    assert unsigned(UsdDocument.open(written[0]).animations.clips[0].prior) == prior
 
 
 def test_provenance_follows_the_clip_when_saved_again(tmp_path: Path) -> None:
@@ -711,7 +719,7 @@ def test_provenance_follows_the_clip_when_saved_again(tmp_path: Path) -> None:
     doc = UsdDocument.open(tmp_path / "a.usda")
     newer = {**PRIOR, "error_m": 0.0019}
     doc.save(_with_prior(every_other(doc.animations.clips), newer), tmp_path / "b.usda")
-    assert UsdDocument.open(tmp_path / "b.usda").animations.clips[0].prior == newer
+    assert unsigned(UsdDocument.open(tmp_path / "b.usda").animations.clips[0].prior) == newer
     doc.save(_with_prior(every_other(doc.animations.clips), None), tmp_path / "c.usda")
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "c.usda"))
     assert not layer.GetPrimAtPath("/Char/Skel/Anim").HasInfo("customData")

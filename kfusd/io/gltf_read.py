@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import json
 import re
 import struct
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -22,6 +24,7 @@ from kfusd.errors import InputError
 from kfusd.io.gltf_accessors import (
     FLOAT,
     MESHOPT,
+    STORAGE_FORMATS,
     AccessorError,
     AccessorFormat,
     DecodeBudget,
@@ -31,6 +34,7 @@ from kfusd.io.gltf_accessors import (
     read_accessor_raw,
 )
 from kfusd.model import Animations, Clip, Interpolation, Joint, Kind, Skeleton, Storage, Track, checked_prior
+from kfusd.provenance import gltf_digest, verified
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -485,22 +489,45 @@ def read_animations(container: Container) -> tuple[Animations, dict[tuple[str, s
             c, n, what = twice[0]
             more = f"; {len(twice) - 1} more channel(s) of it repeat a target" if len(twice) > 1 else ""
             notes.append(f"{label} channel {c}: node {n} {what} is animated twice (glTF forbids it){more}")
-        clips.append(Clip(clip_name, skeleton, tracks, prior=read_prior(anim, label, notes)))
+        used = [sources[(clip_name, t.id)] for t in tracks]
+        prior = read_prior(anim, label, notes, functools.partial(played_digest, anim, used), f"{path}: {label}")
+        clips.append(Clip(clip_name, skeleton, tracks, prior=prior))
     animations = Animations(clips, source=str(path), format="gltf", notes=notes)
     return animations, sources
 
 
-def read_prior(anim: dict, label: str, notes: list[str]) -> dict | None:
+def read_prior(
+    anim: dict, label: str, notes: list[str], digest: Callable[[], str] | None = None, where: str | None = None
+) -> dict | None:
     """The provenance an earlier kfusd run left on an animation (``extras.kfusd``, see
-    :func:`kfusd.model.checked_prior`), or None; a malformed one is ignored with a note."""
+    :func:`kfusd.model.checked_prior`), or None; a malformed one is ignored with a note. With ``digest`` (the
+    animation's :func:`played_digest`, computed only when there is a provenance), one whose ``keys_sha256``
+    does not match is dropped with a warning naming ``where`` (see :func:`kfusd.provenance.verified`)."""
     extras = anim.get("extras")
     if not isinstance(extras, dict) or "kfusd" not in extras:
         return None
     try:
-        return checked_prior(extras["kfusd"])
+        prior = checked_prior(extras["kfusd"])
     except ValueError as e:
         notes.append(f"{label}: extras.kfusd ignored ({e}); reduced as if kfusd had not thinned it before")
         return None
+    return prior if digest is None else verified(prior, digest(), f"{where or label}: extras.kfusd", notes)
+
+
+def played_digest(anim: dict, used: list[ChannelSource]) -> str:
+    """:func:`kfusd.provenance.gltf_digest` of the channels read from ``anim``: the keys as stored, decoded as a
+    player decodes them (rotations not normalized)."""
+    channels = anim["channels"]
+    return gltf_digest(
+        (
+            channels[s.channel]["target"]["node"],
+            channels[s.channel]["target"]["path"],
+            s.interpolation.value,
+            s.times,
+            dequantize(s.raw, STORAGE_FORMATS[s.storage][1]),
+        )
+        for s in used
+    )
 
 
 def _accessor_buffer_views(doc: dict, index: int) -> list[int]:

@@ -47,6 +47,7 @@ from kfusd.io.gltf_accessors import (
     accessor_parts,
     accessor_refs,
     accessor_view_refs,
+    dequantize,
     extension_object,
     is_meshopt_fallback,
     non_accessor_view_refs,
@@ -54,8 +55,9 @@ from kfusd.io.gltf_accessors import (
     read_accessor_raw,
 )
 from kfusd.io.gltf_read import ALLOWED_STORAGE, CHUNK_BIN, CHUNK_JSON, OUTPUT_TYPE, ChannelSource, clip_names
-from kfusd.io.web_plan import REST_SLOT, WebPlan, WebStorage, node_rest, plan_web
+from kfusd.io.web_plan import REST_SLOT, WebPlan, WebStorage, layered_targets, node_rest, plan_web
 from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
+from kfusd.provenance import DIGEST_KEY, gltf_digest
 
 KNOWN_EXTENSIONS = {
     "KHR_mesh_quantization",
@@ -234,13 +236,14 @@ def _web_plan(
     tracks = [t for t in clip.tracks if (clip.name, t.id) in sources]
     times = [sources[(clip.name, t.id)].times for t in tracks] + [t.times for t in tracks]
     if web.rest is None:
-        rest = {}
+        nodes = {}
         for t in tracks:
             source = sources[(clip.name, t.id)]
             node = (doc["animations"][source.animation]["channels"][source.channel].get("target") or {}).get("node")
             if isinstance(node, int) and t.joint >= 0:
-                rest[t.joint] = node_rest(doc, [node])[0]
-        web = dataclasses.replace(web, rest=rest)
+                nodes[t.joint] = node
+        rest = node_rest(doc, list(nodes.values()), layered_targets(doc))
+        web = dataclasses.replace(web, rest=dict(zip(nodes, rest.values(), strict=True)))
     plan = plan_web(clip, web, np.unique(np.concatenate(times)) if times else np.zeros(0), only=tracks)
     notes.extend(plan.notes)
     return plan.tracks, plan.clip, plan.at_rest
@@ -396,7 +399,7 @@ def patch_document(
         if encoded or dropped:
             _assign_samplers(doc, doc_in, a, encoded, sampler_accessors)
             _drop_channels(doc["animations"][a], dropped)
-            _record_prior(doc["animations"][a], clip, notes)
+            _record_prior(doc["animations"][a], clip, notes, _written_digest(doc_in, clip, sources, encoded, dropped))
     if clips:  # samplers left as read (and new ones) share byte-identical accessors
         _share_identical(doc, doc_in, buffers, n_original, content)
 
@@ -592,10 +595,31 @@ def _drop_channels(anim: dict, dropped: set[int]) -> None:
     anim["samplers"] = [samplers[i] for i in used]
 
 
-def _record_prior(anim: dict, clip: Clip, notes: list[str]) -> None:
-    """Provenance of a clip whose keys changed: ``extras.kfusd`` becomes ``clip.prior`` (merged into the
-    animation's other extras, which stay as they were); a None prior removes a ``kfusd`` entry read from the file,
-    since it described other keys."""
+def _written_digest(
+    doc_in: dict, clip: Clip, sources: dict[tuple[str, str], ChannelSource], encoded: dict, dropped: set[int]
+) -> str:
+    """:func:`kfusd.provenance.gltf_digest` of the clip's channels as written (the stored components a player
+    decodes: after quantization, of the keys meshopt's filters decode to), the same as the reader's
+    :func:`kfusd.io.gltf_read.played_digest` of the output."""
+    channels = []
+    for track in clip.tracks:
+        s = sources[(clip.name, track.id)]
+        if s.channel in dropped:
+            continue
+        target = doc_in["animations"][s.animation]["channels"][s.channel]["target"]
+        enc = encoded.get(s.channel)
+        if enc is None:  # kept as read
+            keys = (s.interpolation.value, s.times, dequantize(s.raw, STORAGE_FORMATS[s.storage][1]))
+        else:
+            keys = (enc.interpolation.value, enc.times, dequantize(enc.raw, enc.normalized))
+        channels.append((target["node"], target["path"], *keys))
+    return gltf_digest(channels)
+
+
+def _record_prior(anim: dict, clip: Clip, notes: list[str], digest: str) -> None:
+    """Provenance of a clip whose keys changed: ``extras.kfusd`` becomes ``clip.prior`` with ``keys_sha256`` =
+    ``digest`` (:func:`_written_digest`; merged into the animation's other extras, which stay as they were); a None
+    prior removes a ``kfusd`` entry read from the file, since it described other keys."""
     extras = anim.get("extras")
     if clip.prior is None:
         if isinstance(extras, dict) and "kfusd" in extras:
@@ -603,7 +627,7 @@ def _record_prior(anim: dict, clip: Clip, notes: list[str]) -> None:
             if not extras:
                 del anim["extras"]
         return
-    prior = checked_prior(clip.prior)
+    prior = {**checked_prior(clip.prior), DIGEST_KEY: digest}
     if extras is None:
         anim["extras"] = {"kfusd": prior}
     elif isinstance(extras, dict):

@@ -13,7 +13,7 @@ import os
 import re
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +22,7 @@ import numpy as np
 from kfusd import limits
 from kfusd.errors import InputError
 from kfusd.model import Animations, Clip, Joint, Kind, Skeleton, Storage, Track, checked_prior
+from kfusd.provenance import usd_digest, verified
 
 try:
     from pxr import Ar, Sdf, Tf, Usd, UsdGeom, UsdSkel
@@ -659,7 +660,11 @@ def _read_animation(
                 tracks.append(Track(tid, joint, kind, seconds, values[:, e, :], group=group, storage=storage))
                 ids.append(tid)
         result.channels[group] = Channel(attr, kind, storage, group, codes, seconds, elements, comps or 1, ids, values)
-    return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps, prior=read_prior(prim, notes))
+    own = [result.channels[g] for g in (f"{path}.{name}" for name in CHANNELS) if g in result.channels]
+    prior = read_prior(
+        prim, notes, lambda: usd_digest((c.attr.GetName(), c.codes, c.values) for c in own), f"{source}: {path}"
+    )
+    return Clip(name=path, skeleton=skeleton, tracks=tracks, frame_rate=tcps, prior=prior)
 
 
 PRIOR_KEY = "kfusd"
@@ -667,17 +672,26 @@ PRIOR_KEY = "kfusd"
 :func:`kfusd.model.checked_prior`; keys whose value is None are left out, USD dictionaries cannot hold null)."""
 
 
-def read_prior(prim: Usd.Prim, notes: list[str]) -> dict | None:
+def read_prior(
+    prim: Usd.Prim, notes: list[str], digest: Callable[[], str] | None = None, where: str | None = None
+) -> dict | None:
     """The composed provenance an earlier kfusd run left on a SkelAnimation, or None; a malformed one is ignored
-    with a note."""
+    with a note. With ``digest`` (:func:`kfusd.provenance.usd_digest` of the samples read, computed only when
+    there is a provenance), one whose ``keys_sha256`` does not match is dropped with a warning naming ``where``
+    (see :func:`kfusd.provenance.verified`)."""
     value = prim.GetCustomDataByKey(PRIOR_KEY)
     if value is None:
         return None
     try:
-        return checked_prior(value)
+        prior = checked_prior(value)
     except ValueError as e:
         notes.append(f"{prim.GetPath()}: customData {PRIOR_KEY} ignored ({e}); reduced as if kfusd had not thinned it")
         return None
+    return (
+        prior
+        if digest is None
+        else verified(prior, digest(), f"{where or prim.GetPath()}: customData {PRIOR_KEY}", notes)
+    )
 
 
 def _authored_type(attr: Usd.Attribute) -> str:

@@ -19,6 +19,7 @@ from kfusd.errors import InputError, UsageError
 from kfusd.io.atomic import atomic_path
 from kfusd.io.usd_read import PRIOR_KEY, USD_SUFFIXES, Channel, tf_error_message
 from kfusd.model import Clip, Kind, Track, checked_prior
+from kfusd.provenance import DIGEST_KEY, usd_digest
 
 # Sdf value type name -> numpy dtype its arrays are built from
 _DTYPES = {
@@ -619,9 +620,18 @@ def samples_for_clips(
         unknown = sorted(set(tracks) - ids)
         if unknown:
             raise ValueError(f"clip {clip.name!r}: unknown track id {unknown[0]!r}")
-        for group in known[clip.name]:
-            smp = new_samples(channels[group], tracks, tcps)
+        written = [(g, new_samples(channels[g], tracks, tcps)) for g in known[clip.name]]
+        prior = None
+        if clip.prior is not None:  # the digest of the samples as the output composes them (kfusd.provenance)
+            keys = [
+                (channels[g].attr.GetName(), channels[g].codes, channels[g].values) for g, smp in written if not smp
+            ]
+            keys += [
+                (smp.channel.attr.GetName(), smp.codes, _rounded(smp.values, smp.channel)) for _, smp in written if smp
+            ]
+            prior = {**checked_prior(clip.prior), DIGEST_KEY: usd_digest(keys)}
+        for _, smp in written:
             if smp is not None:
-                smp.prior = clip.prior
+                smp.prior = prior
                 out.append(smp)
     return out

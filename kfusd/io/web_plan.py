@@ -189,11 +189,33 @@ def plan_web(
     return result
 
 
-def node_rest(doc: dict, joint_nodes: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+def layered_targets(doc: dict) -> set[tuple[int, str]]:
+    """The (node, path) targets that more than one animation of ``doc`` animates. A page may play those
+    animations at once (two ``AnimationAction``s at weight 1): three.js's ``PropertyMixer`` then averages their
+    values, so a channel of one of them is not the same as its node's rest even where it holds that rest value
+    (see :func:`node_rest`)."""
+    seen: dict[tuple[int, str], int] = {}
+    layered: set[tuple[int, str]] = set()
+    for a, anim in enumerate(doc.get("animations") or []):
+        channels = anim.get("channels") if isinstance(anim, dict) else None
+        for channel in channels if isinstance(channels, list) else []:
+            target = channel.get("target") if isinstance(channel, dict) else None
+            if not isinstance(target, dict) or not isinstance(target.get("node"), int):
+                continue
+            key = (target["node"], target.get("path"))
+            if seen.setdefault(key, a) != a:  # type: ignore[arg-type]
+                layered.add(key)  # type: ignore[arg-type]
+    return layered
+
+
+def node_rest(
+    doc: dict, joint_nodes: list[int], layered: set[tuple[int, str]] | None = None
+) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """Per joint index (``joint_nodes[j]`` is its node), the (translation, rotation xyzw, scale) three.js holds
     for the node when no channel animates it: the JSON values as written (rotation not normalized), the glTF
     defaults where absent; None for a node with a ``matrix`` or values kfusd cannot read (see
-    :attr:`WebStorage.rest`)."""
+    :attr:`WebStorage.rest`). ``layered`` (:func:`layered_targets`): the value of a (node, path) in it is None
+    (its channel is never planned at rest: playing clips layered, three.js would average without it)."""
     nodes = doc.get("nodes") or []
     defaults = (("translation", 3, (0.0, 0.0, 0.0)), ("rotation", 4, (0.0, 0.0, 0.0, 1.0)), ("scale", 3, (1.0,) * 3))
     out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
@@ -209,6 +231,8 @@ def node_rest(doc: dict, joint_nodes: list[int]) -> dict[int, tuple[np.ndarray, 
             ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
             values.append(np.asarray(v, dtype=np.float64) if ok else None)
         out[j] = None if any(v is None or not np.all(np.isfinite(v)) for v in values) else tuple(values)  # type: ignore
+        if out[j] is not None and layered:
+            out[j] = tuple(None if (n, key) in layered else v for (key, _, _), v in zip(defaults, values, strict=True))
     return out
 
 
@@ -224,7 +248,7 @@ def _rest_values(clip: Clip, tracks: list[Track], rest: Mapping | None) -> dict[
     out = {}
     for t in tracks:
         node = rest.get(t.joint) if t.joint >= 0 and t.kind in REST_SLOT else None
-        if node is not None and t.interpolation != Interpolation.CUBICSPLINE:
+        if node is not None and t.interpolation != Interpolation.CUBICSPLINE and node[REST_SLOT[t.kind]] is not None:
             out[t.id] = node[REST_SLOT[t.kind]]
     return out
 
