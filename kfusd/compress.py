@@ -219,6 +219,11 @@ def compress_document(
     converted = None
     if web is not None and dest is not None:
         results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
+    if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
+        from kfusd.io.gltf_unit_keys import unit_key_notes
+
+        for r, (points, _, _) in zip(results, bounds, strict=True):
+            r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,

@@ -132,3 +132,10 @@ def test_gltf_provenance_without_a_digest_is_trusted_with_a_note(gltf_outputs, t
     assert read.animations.clips[0].prior is not None
     (note,) = [n for n in read.animations.notes if "extras.kfusd" in n]
     assert "no digest of the keys" in note and "unverified" in note, note
+
+
+def test_unit_rotation_keys_give_no_three_js_scaling_warning(gltf_outputs, tmp_path: Path) -> None:
+    """The D1 warning (kfusd.io.gltf_unit_keys) is for keys three.js would scale: unit keys give none."""
+    src, _ = gltf_outputs
+    report = kfusd.compress_asset(src, tmp_path / "unit.glb", report=False, no_quantize=True)
+    assert not any("not unit length" in w["message"] for w in report.data["warnings"])
