@@ -236,7 +236,8 @@ def _clip_objective(
     from kfusd.io.web_plan import layered_targets, node_rest
 
     container = doc._container  # type: ignore[attr-defined]
-    rest = node_rest(container.doc, doc.joint_nodes, layered_targets(container.doc))
+    layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)
+    rest = node_rest(container.doc, doc.joint_nodes, layered)
     sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve)
     return dataclasses.replace(objective, stored=sizes)
 
@@ -258,7 +259,10 @@ def _plan_storage(
         planned, converted = convert_web.plan_converted(results[0], dest, web)
         return [planned], converted
     container = getattr(doc, "_container", None)
-    rest = node_rest(container.doc, doc.joint_nodes, layered_targets(container.doc)) if container is not None else None  # type: ignore
+    rest = None
+    if container is not None:
+        layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)  # type: ignore[attr-defined]
+        rest = node_rest(container.doc, doc.joint_nodes, layered)  # type: ignore[attr-defined]
     out = []
     for r, (points, _, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)

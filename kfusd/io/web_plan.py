@@ -7,7 +7,7 @@ value, the key times' EXPONENTIAL bits. Pure: takes a clip and the nodes' rest v
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -197,11 +197,20 @@ def plan_web(
     return result
 
 
-def layered_targets(doc: dict) -> set[tuple[int, str]]:
+REST_MATCH = 1e-6
+"""How close (per component, channel units) every key of a track must be to its node's rest for
+:func:`layered_targets` to count the track as holding the rest."""
+
+
+def layered_targets(
+    doc: dict, clips: Sequence[Clip] | None = None, joint_nodes: list[int] | None = None
+) -> set[tuple[int, str]]:
     """The (node, path) targets that more than one animation of ``doc`` animates. A page may play those
     animations at once (two ``AnimationAction``s at weight 1): three.js's ``PropertyMixer`` then averages their
-    values, so a channel of one of them is not the same as its node's rest even where it holds that rest value
-    (see :func:`node_rest`)."""
+    values, so a channel of one of them that holds the node's rest is not the same as no channel (see
+    :func:`node_rest`). With the document's ``clips`` (as read; ``joint_nodes[j]`` is joint j's node), a target
+    every one of whose tracks holds the node's rest (within :data:`REST_MATCH`) is left out: any mix of them is
+    the rest, with or without a channel."""
     seen: dict[tuple[int, str], int] = {}
     layered: set[tuple[int, str]] = set()
     for a, anim in enumerate(doc.get("animations") or []):
@@ -213,7 +222,21 @@ def layered_targets(doc: dict) -> set[tuple[int, str]]:
             key = (target["node"], target.get("path"))
             if seen.setdefault(key, a) != a:  # type: ignore[arg-type]
                 layered.add(key)  # type: ignore[arg-type]
-    return layered
+    if clips is None or joint_nodes is None or not layered:
+        return layered
+    rest = node_rest(doc, joint_nodes)
+    moving: set[tuple[int, str]] = set()
+    for clip in clips:
+        for t in clip.tracks:
+            key = (joint_nodes[t.joint], t.kind.value) if 0 <= t.joint < len(joint_nodes) else None
+            if key not in layered or t.kind not in REST_SLOT:
+                continue
+            node = rest.get(t.joint)
+            value = None if node is None else node[REST_SLOT[t.kind]]
+            held = value is not None and t.interpolation != Interpolation.CUBICSPLINE
+            if not held or not np.all(np.abs(np.asarray(t.values) - value) <= REST_MATCH):
+                moving.add(key)  # type: ignore[arg-type]
+    return layered & moving
 
 
 def node_rest(
