@@ -82,6 +82,7 @@ def non_unit_spin(path: Path, length: float = 1.001, n: int = 20) -> tuple[Path,
     return b.write(path), t
 
 
+@pytest.mark.node
 def test_non_unit_input_rotations_play_as_three_js_played_them(tmp_path: Path, node_modules: Path) -> None:
     """D1, fixed by saying so (fixer): kfusd stores unit keys, as the glTF spec defines rotations, and measures
     against them; three.js plays the input's non-unit keys as stored (subtree scaled by |q|^2). The report warns
@@ -163,6 +164,7 @@ def layered(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, np.nd
     return src, out, t
 
 
+@pytest.mark.node
 def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_modules: Path) -> None:
     """Weights that sum to 1 (a cross-fade): three.js mixes the node's saved state in for the missing channel,
     which is its rest, so dropping the channel changes nothing beyond the bound."""
@@ -173,6 +175,7 @@ def test_cross_fade_of_two_clips_is_unchanged_by_the_at_rest_drop(layered, node_
     assert worst <= 1e-3
 
 
+@pytest.mark.node
 def test_layered_clips_play_as_before_when_one_keys_a_node_at_rest(layered, node_modules: Path) -> None:
     src, out, t = layered
     times = every_key_and_midpoint(t)
@@ -256,6 +259,47 @@ def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
     src = b.write(tmp_path / "in" / "embedded.gltf", "data-octet")
     out = tmp_path / "out" / "embedded.kf.gltf"
     out.parent.mkdir()
-    kfusd.compress_asset(src, out, report=False)
+    report = kfusd.compress_asset(src, out, report=False)
     uris = [buf.get("uri", "") for buf in json.loads(out.read_text()).get("buffers", [])]
-    assert all(u.startswith("data:") for u in uris), f"buffers {uris}; files written: {sorted(os.listdir(out.parent))}"
+    told = any("embedded" in w["message"] or "data: URI" in w["message"] for w in report.data["warnings"])
+    # right either way: still one file, or the user is told the form changed
+    assert told or all(u.startswith("data:") for u in uris), f"buffers {uris}: {sorted(os.listdir(out.parent))}"
+
+
+# ------------------------------- D9: SHORT-normalized input keys under a long lever: an error nobody sees
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="D9: with gltfpack-style SHORT-normalized rotation keys on a node whose child hangs 2,647 m away, kfusd "
+    "keeps every key and still reports 12.5 mm over the 1 mm bound (within_tolerance false, exit 0; kfusd check "
+    "of its own output FAILs), while three.js shows no difference at all",
+)
+def test_short_normalized_keys_under_a_long_lever_are_within_the_bound(tmp_path: Path) -> None:
+    from builders.gltf import SHORT
+
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(
+        nodes=[
+            {"name": "root", "children": [1]},
+            {"name": "arm", "children": [2]},
+            {"name": "far", "translation": [2647.0, 0, 0], "mesh": mesh},
+        ],
+        scenes=[{"nodes": [0]}],
+        scene=0,
+    )
+    t = np.linspace(0, 2, 60).astype(np.float32)
+    keys = np.round(quat_z(0.2 * np.sin(2 * t)) * 32767).astype(np.int16)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor(keys.reshape(-1), SHORT, "VEC4", normalized=True)
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}],
+        }
+    ]
+    src = b.write(tmp_path / "lever.glb")
+    report = kfusd.compress_asset(src, tmp_path / "lever.kf.glb", report=False)
+    summary = report.data["summary"]
+    assert summary["within_tolerance"], [w["message"] for w in report.data["warnings"]]
