@@ -233,9 +233,11 @@ def _clip_objective(
         return objective
     import dataclasses
 
-    from kfusd.io.web_plan import node_rest
+    from kfusd.io.web_plan import layered_targets, node_rest
 
-    rest = node_rest(doc._container.doc, doc.joint_nodes)  # type: ignore[attr-defined]
+    container = doc._container  # type: ignore[attr-defined]
+    layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)
+    rest = node_rest(container.doc, doc.joint_nodes, layered)
     sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve)
     return dataclasses.replace(objective, stored=sizes)
 
@@ -249,7 +251,7 @@ def _plan_storage(
     (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
     import dataclasses
 
-    from kfusd.io.web_plan import node_rest
+    from kfusd.io.web_plan import layered_targets, node_rest
 
     if cross_format:  # the one converted clip, its times as the converter stores them
         if not results:
@@ -257,7 +259,10 @@ def _plan_storage(
         planned, converted = convert_web.plan_converted(results[0], dest, web)
         return [planned], converted
     container = getattr(doc, "_container", None)
-    rest = node_rest(container.doc, doc.joint_nodes) if container is not None else None  # type: ignore
+    rest = None
+    if container is not None:
+        layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)  # type: ignore[attr-defined]
+        rest = node_rest(container.doc, doc.joint_nodes, layered)  # type: ignore[attr-defined]
     out = []
     for r, (points, _, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)
@@ -383,6 +388,11 @@ def compress_document(
         results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
         if same_doc and not web.meshopt:
             results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest)
+    if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
+        from kfusd.io.gltf_unit_keys import unit_key_notes
+
+        for r, (points, _, _) in zip(results, bounds, strict=True):
+            r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
