@@ -212,13 +212,14 @@ def channels_of(doc: dict, a: int) -> set[tuple[int, str]]:
 
 
 def test_channels_at_rest_are_not_written_per_animation(two_animations: Path, rest_output: tuple[Path, dict]) -> None:
-    """A channel is left out only in the animation where three.js plays the node's rest value: node 2's rotation
-    is gone from the first animation and kept in the second, which rotates it."""
+    """A channel three.js plays at the node's rest value is left out, except where another animation of the file
+    animates the same node and path (layered playback averages the two): node 2's rotation is kept in the first
+    animation, at rest there, because the second rotates it."""
     dest, _ = rest_output
     doc_in, out = glb_json(two_animations), glb_json(dest)
     assert len(out["animations"]) == 2
     first, second = channels_of(out, 0), channels_of(out, 1)
-    assert (ROTATED_NODE, "rotation") not in first and (ROTATED_NODE, "rotation") in second
+    assert (ROTATED_NODE, "rotation") in first and (ROTATED_NODE, "rotation") in second
     assert (MOVING_NODE, "rotation") in first
     assert len(first) < len(doc_in["animations"][0]["channels"]) // 2
     assert out["nodes"] == doc_in["nodes"]  # the rest values three.js plays are the nodes' own, unchanged
