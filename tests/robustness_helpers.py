@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from builders.bvh import SMALL
+from builders.gltf import glb_bytes  # noqa: F401  (the one GLB builder; tests import it from here too)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -177,19 +178,6 @@ def small_gltf_doc(n_keys: int = 8) -> tuple[dict, bytearray]:
         ],
     }
     return doc, blob
-
-
-def glb_bytes(doc: dict, blob: bytes) -> bytes:
-    """A GLB container of ``doc`` (``buffers`` set to the blob's length unless present) and ``blob``."""
-    import struct
-
-    doc = json.loads(json.dumps(doc))
-    doc.setdefault("buffers", [{"byteLength": len(blob)}])
-    data = bytes(blob) + b"\0" * (-len(blob) % 4)
-    text = json.dumps(doc).encode()
-    text += b" " * (-len(text) % 4)
-    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(data), 0x004E4942) + data
-    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
 
 
 def write_gltf(path: Path, doc: dict, blob: bytes, uri: str | None = None) -> Path:
