@@ -7,7 +7,7 @@ value, the key times' EXPONENTIAL bits. Pure: takes a clip and the nodes' rest v
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -200,11 +200,56 @@ def plan_web(
     return result
 
 
-def node_rest(doc: dict, joint_nodes: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+REST_MATCH = 1e-6
+"""How close (per component, channel units) every key of a track must be to its node's rest for
+:func:`layered_targets` to count the track as holding the rest."""
+
+
+def layered_targets(
+    doc: dict, clips: Sequence[Clip] | None = None, joint_nodes: list[int] | None = None
+) -> set[tuple[int, str]]:
+    """The (node, path) targets that more than one animation of ``doc`` animates. A page may play those
+    animations at once (two ``AnimationAction``s at weight 1): three.js's ``PropertyMixer`` then averages their
+    values, so a channel of one of them that holds the node's rest is not the same as no channel (see
+    :func:`node_rest`). With the document's ``clips`` (as read; ``joint_nodes[j]`` is joint j's node), a target
+    every one of whose tracks holds the node's rest (within :data:`REST_MATCH`) is left out: any mix of them is
+    the rest, with or without a channel."""
+    seen: dict[tuple[int, str], int] = {}
+    layered: set[tuple[int, str]] = set()
+    for a, anim in enumerate(doc.get("animations") or []):
+        channels = anim.get("channels") if isinstance(anim, dict) else None
+        for channel in channels if isinstance(channels, list) else []:
+            target = channel.get("target") if isinstance(channel, dict) else None
+            if not isinstance(target, dict) or not isinstance(target.get("node"), int):
+                continue
+            key = (target["node"], target.get("path"))
+            if seen.setdefault(key, a) != a:  # type: ignore[arg-type]
+                layered.add(key)  # type: ignore[arg-type]
+    if clips is None or joint_nodes is None or not layered:
+        return layered
+    rest = node_rest(doc, joint_nodes)
+    moving: set[tuple[int, str]] = set()
+    for clip in clips:
+        for t in clip.tracks:
+            key = (joint_nodes[t.joint], t.kind.value) if 0 <= t.joint < len(joint_nodes) else None
+            if key not in layered or t.kind not in REST_SLOT:
+                continue
+            node = rest.get(t.joint)
+            value = None if node is None else node[REST_SLOT[t.kind]]
+            held = value is not None and t.interpolation != Interpolation.CUBICSPLINE
+            if not held or not np.all(np.abs(np.asarray(t.values) - value) <= REST_MATCH):
+                moving.add(key)  # type: ignore[arg-type]
+    return layered & moving
+
+
+def node_rest(
+    doc: dict, joint_nodes: list[int], layered: set[tuple[int, str]] | None = None
+) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """Per joint index (``joint_nodes[j]`` is its node), the (translation, rotation xyzw, scale) three.js holds
     for the node when no channel animates it: the JSON values as written (rotation not normalized), the glTF
     defaults where absent; None for a node with a ``matrix`` or values kfusd cannot read (see
-    :attr:`WebStorage.rest`)."""
+    :attr:`WebStorage.rest`). ``layered`` (:func:`layered_targets`): the value of a (node, path) in it is None
+    (its channel is never planned at rest: playing clips layered, three.js would average without it)."""
     nodes = doc.get("nodes") or []
     defaults = (("translation", 3, (0.0, 0.0, 0.0)), ("rotation", 4, (0.0, 0.0, 0.0, 1.0)), ("scale", 3, (1.0,) * 3))
     out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
@@ -220,6 +265,8 @@ def node_rest(doc: dict, joint_nodes: list[int]) -> dict[int, tuple[np.ndarray, 
             ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
             values.append(np.asarray(v, dtype=np.float64) if ok else None)
         out[j] = None if any(v is None or not np.all(np.isfinite(v)) for v in values) else tuple(values)  # type: ignore
+        if out[j] is not None and layered:
+            out[j] = tuple(None if (n, key) in layered else v for (key, _, _), v in zip(defaults, values, strict=True))
     return out
 
 
@@ -235,7 +282,7 @@ def _rest_values(clip: Clip, tracks: list[Track], rest: Mapping | None) -> dict[
     out = {}
     for t in tracks:
         node = rest.get(t.joint) if t.joint >= 0 and t.kind in REST_SLOT else None
-        if node is not None and t.interpolation != Interpolation.CUBICSPLINE:
+        if node is not None and t.interpolation != Interpolation.CUBICSPLINE and node[REST_SLOT[t.kind]] is not None:
             out[t.id] = node[REST_SLOT[t.kind]]
     return out
 
