@@ -215,11 +215,14 @@ def stored_sizes(doc: Document, plan: WebPlan, web: WebStorage) -> Stored:
 
 
 def _stored(doc: dict, blob: bytes, index: int) -> bytes:
-    """Accessor ``index`` of a written document as stored (b"" where kfusd cannot decode it, e.g. meshopt)."""
+    """Accessor ``index`` of a written document as stored (b"" where kfusd cannot decode it, e.g. meshopt). The
+    written document's first buffer is ``blob``; its others are the input's meshopt fallback buffers (no data), as
+    in gltfpack -c files."""
     from kfusd.io.gltf_accessors import AccessorError, read_accessor_raw
 
+    buffers: list[bytes | None] = [blob] + [None] * (len(doc.get("buffers") or [None]) - 1)
     try:
-        return read_accessor_raw(doc, [blob], index).tobytes()
+        return read_accessor_raw(doc, buffers, index).tobytes()
     except AccessorError:
         return b""
 

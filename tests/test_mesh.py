@@ -398,15 +398,25 @@ def test_quantized_meshes_equal_three_js(corpus: Path, node_modules: Path, tmp_p
 
 @pytest.mark.corpus
 @pytest.mark.node
-def test_meshopt_meshes_are_noted_as_unread(corpus: Path, node_modules: Path, tmp_path: Path) -> None:
-    """A meshopt-compressed file with fallback buffers: three.js (with MeshoptDecoder) draws it, kfusd cannot
-    decode its meshes and says so (the set is incomplete: the bound falls back to joints)."""
+def test_meshopt_meshes_equal_three_js(corpus: Path, node_modules: Path, tmp_path: Path) -> None:
+    """A meshopt-compressed file with fallback buffers (gltfpack -c -cf): kfusd decodes its meshes with
+    meshoptimizer's codec (kfusd[web]) and skins them as three.js (with MeshoptDecoder) draws them. Before,
+    they were noted as unread and the bound fell back to joints: three.js then showed 4.1 mm at a 1 mm bound
+    on a gltfpack'd RiggedSimple (docs/qa.md, D8)."""
+    pytest.importorskip("meshopt")
     path = _gltfpack(node_modules, corpus / "gltf" / "CesiumMan.glb", tmp_path / "mo.glb", "-c", "-cf")
     meshes = read_gltf_meshes(path)
-    assert not meshes.complete
-    assert any("EXT_meshopt_compression" in n for n in meshes.notes), meshes.notes
-    played = three_vertices(node_modules, path, {0: np.array([0.5])}, tmp_path)
+    assert meshes.complete, meshes.notes
+    doc = GltfDocument.open(path)
+    times = {0: np.array([0.0, 0.5, 1.25])}
+    played = three_vertices(node_modules, path, times, tmp_path)
     assert sum(m["count"] for m in played[0]["meshes"]) > 1000
+    by_key = {m.key: m for m in meshes.meshes}
+    ours = mesh_world_positions(meshes, doc.animations.clips[0], times[0])
+    for pm in played[0]["meshes"]:
+        theirs = np.asarray(pm["positions"]).reshape(len(times[0]), -1, 3)
+        size = float(np.ptp(theirs.reshape(-1, 3), axis=0).max())
+        np.testing.assert_allclose(ours[by_key[pm["key"]].name], theirs, rtol=0, atol=2e-6 * size)
 
 
 # --------------------------------------------------------------------------------------------- the metric's seam

@@ -38,11 +38,6 @@ def packed(tmp_path_factory: pytest.TempPathFactory, corpus: Path, node_modules:
 
 @pytest.mark.corpus
 @pytest.mark.node
-@pytest.mark.xfail(
-    strict=True,
-    reason="D8: kfusd/io/gltf_mesh.py does not decode EXT_meshopt_compression mesh data, so the bound falls back "
-    "to joints and virtual points ('no mesh follows it'); three.js shows 4.1 mm at the 1 mm bound",
-)
 def test_gltfpack_output_is_bounded_on_its_vertices_as_three_js_plays_it(packed: Path, node_modules: Path) -> None:
     out = packed.with_name("RiggedSimple.c.kf.glb")
     report = kfusd.compress_asset(packed, out, report=False)
@@ -56,3 +51,23 @@ def test_gltfpack_output_is_bounded_on_its_vertices_as_three_js_plays_it(packed:
     )
     shown = json.loads(proc.stdout)["vertex_max_m"]
     assert shown <= 1e-3 and shown <= summary["max_vertex_error_mm"] * 1e-3 * 1.05 + 1e-9, shown
+
+
+@pytest.mark.corpus
+@pytest.mark.node
+def test_a_gltfpack_file_with_a_fallback_buffer_is_thinned_on_its_vertices(
+    tmp_path: Path, corpus: Path, node_modules: Path
+) -> None:
+    """gltfpack -c -cf writes a second (fallback) buffer: the stored-size estimate of the shared time sets read the
+    written accessors with the main buffer alone and raised IndexError once the meshes were read."""
+    pytest.importorskip("meshopt")
+    src = tmp_path / "CesiumMan.c.glb"
+    subprocess.run(
+        [str(node_modules / ".bin" / "gltfpack"), "-i", str(corpus / "gltf" / "CesiumMan.glb"), "-o", str(src)]
+        + ["-c", "-cf"],
+        capture_output=True,
+        check=True,
+    )
+    assert len(json.loads(src.read_bytes()[20 : 20 + int.from_bytes(src.read_bytes()[12:16], "little")])["buffers"]) > 1
+    report = kfusd.compress_asset(src, tmp_path / "out.glb", report=False)
+    assert report.data["summary"]["bound"] == "mesh", report.data["warnings"]

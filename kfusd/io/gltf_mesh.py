@@ -17,7 +17,8 @@ What the spec and three.js r187 do, and this reader follows:
   ``weights``, else the mesh's, else 0.
 
 Not readable, noted in ``MeshSet.notes`` (the set is then ``complete=False`` and a bound falls back):
-KHR_draco_mesh_compression primitives, EXT_meshopt_compression data, and undecodable accessors.
+KHR_draco_mesh_compression primitives, EXT_meshopt_compression data where PyPI ``meshopt`` (``kfusd[web]``) is not
+installed (with it, compressed views are decoded as the animation's are), and undecodable accessors.
 EXT_mesh_gpu_instancing nodes are read as one instance (noted).
 """
 
@@ -30,6 +31,7 @@ from kfusd.io.gltf_accessors import (
     INSTANCING,
     MESHOPT,
     AccessorError,
+    DecodeBudget,
     accessor_format,
     dequantize,
     extension_object,
@@ -53,10 +55,24 @@ def _accessor(container: Container, index: object, what: str) -> tuple[np.ndarra
         sparse = acc.get("sparse")
         if isinstance(sparse, dict):
             views += [(sparse.get("indices") or {}).get("bufferView"), (sparse.get("values") or {}).get("bufferView")]
-        for v in views:
-            if isinstance(v, int) and extension_object((doc.get("bufferViews") or [])[v], MESHOPT) is not None:
-                raise _Unreadable(f"{what} is {MESHOPT}-compressed (bufferView {v})")
-        raw = read_accessor_raw(doc, container.buffers, index)  # type: ignore[arg-type]
+        compressed = [
+            v
+            for v in views
+            if isinstance(v, int) and extension_object((doc.get("bufferViews") or [])[v], MESHOPT) is not None
+        ]
+        if compressed:
+            # gltfpack -c and gltf-transform meshopt outputs: decoded by meshoptimizer's own codec (kfusd[web]),
+            # as the animation data is; without it the meshes are not bounded (noted)
+            from kfusd.io import meshopt
+
+            if not meshopt.available():
+                raise _Unreadable(
+                    f"{what} is {MESHOPT}-compressed (bufferView {compressed[0]}; pip install 'kfusd[web]')"
+                )
+            DecodeBudget().charge(fmt.count * fmt.components, what)
+            raw = meshopt.read_accessor_raw(doc, container.buffers, index)  # type: ignore[arg-type]
+        else:
+            raw = read_accessor_raw(doc, container.buffers, index)  # type: ignore[arg-type]
     except (AccessorError, IndexError, TypeError) as e:
         raise _Unreadable(f"{what}: {e}") from None
     return dequantize(raw, fmt.normalized), fmt.normalized, raw.dtype
