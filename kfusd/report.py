@@ -621,6 +621,15 @@ def played_keys(tracks: list[Track], plan: dict[str, Any], times: np.ndarray) ->
     return out
 
 
+def written_clip(res: ClipResult) -> Clip:
+    """The reduced clip as the output writes it: tracks planned at rest (``WebPlan.at_rest``: three.js plays the
+    node's own value, so their channels are not written) left out; their keys after count 0."""
+    at_rest = getattr(getattr(res, "storage", None), "at_rest", None) or {}
+    if not at_rest:
+        return res.reduced
+    return res.reduced.with_tracks([t for t in res.reduced.tracks if t.id not in at_rest])
+
+
 def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
     """The report entry of one animation."""
     clip = res.original
@@ -629,7 +638,8 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
     times = clip.sample_times()
     has_joints = len(clip.skeleton) > 0
     joints, joints_omitted = _joint_rows(err) if has_joints else ([], 0)
-    groups, groups_omitted = _group_rows(clip, res.reduced, err)
+    written = written_clip(res)
+    groups, groups_omitted = _group_rows(clip, written, err)
     entry: dict[str, Any] = {
         "name": clip.name,
         "joints": len(clip.skeleton),
@@ -640,15 +650,16 @@ def clip_entry(res: ClipResult, options: Any = None) -> dict[str, Any]:
         "frame_rate": clip.frame_rate,
         "duration_s": _time(float(times[-1] - times[0]) if len(times) else 0.0),
         "keys_before": clip.keys,
-        "keys_after": res.reduced.keys,
-        "kept_share": _share(res.reduced.keys, clip.keys),
+        "keys_after": written.keys,
+        "keys_kept": res.reduced.keys,
+        "kept_share": _share(written.keys, clip.keys),
         "seconds": round(res.seconds, 4),
         "within_tolerance": None if options is None else _within_tolerance(res, options, err),
         "error": _clip_error(err, has_joints),
         "track_errors": measured,
         "joints_error": joints,
         "joints_omitted": joints_omitted,
-        "channels": _channel_rows(clip, res.reduced),
+        "channels": _channel_rows(clip, written),
         "groups": groups,
         "groups_omitted": groups_omitted,
         "paper": _paper_entry(res),
@@ -770,7 +781,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     if result.input_format == "bvh":
         options["bvh_units"] = result.options.bvh_units
     before = sum(c.original.keys for c in result.clips)
-    after = sum(c.reduced.keys for c in result.clips)
+    after = sum(written_clip(c).keys for c in result.clips)
     tolerance = [e["within_tolerance"] for e in entries if e["within_tolerance"] is not None]
     worst = max(
         (e for e in entries if e["error"]["position_mm"] is not None),
