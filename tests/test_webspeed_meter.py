@@ -265,11 +265,44 @@ def calls(clip: Clip, seed: int) -> list[tuple[dict, dict]]:
     return out
 
 
+def _blas_fuses() -> bool:
+    """Whether numpy's 3x3 matrix products on this machine are the fused multiply-add chain
+    ``fma(a2, b2, fma(a1, b1, a0 * b0))`` (checked on random stacks, through exact rational arithmetic)."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(64, 3, 3)), rng.normal(size=(64, 3, 3))
+    got = a @ b
+    for k in range(8):
+        for i in range(3):
+            for j in range(3):
+                acc = float(Fraction(a[k, i, 0]) * Fraction(b[k, 0, j]))
+                for m in (1, 2):
+                    acc = float(Fraction(a[k, i, m]) * Fraction(b[k, m, j]) + Fraction(acc))
+                if acc != got[k, i, j]:
+                    return False
+    return True
+
+
+BLAS_FUSES = _blas_fuses()
+
+
+def close(got: np.ndarray, want: np.ndarray) -> None:
+    """Bit-equal where numpy's products are the kernel's (:func:`_blas_fuses`), else within 1e-12 relative."""
+    if BLAS_FUSES:
+        np.testing.assert_array_equal(got, want)
+    else:
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-300)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 @pytest.mark.parametrize("with_points", [False, True], ids=["joints", "points"])
 def test_meter_figures_are_the_numpy_meters(seed: int, with_points: bool) -> None:
-    """Every call's position, joint and weights deviation equals the numpy meter's to the last bit, call after
-    call of one incremental meter, and a fresh meter's too."""
+    """Every call's position, joint and weights deviation equals the numpy meter's, call after call of one
+    incremental meter, and a fresh meter's to the last bit. Against the numpy meter: to the last bit where numpy's
+    3x3 products are the fused multiply-add chain the kernel computes (OpenBLAS's Haswell dgemm, this team's
+    machines), within 1e-12 relative elsewhere (another BLAS sums in another order; the kernel does not depend on
+    it, so kfusd's outputs stay the same there)."""
     clip = random_rig(seed)
     times = probe(clip)
     points = rig_points(clip, np.random.default_rng(seed + 100)) if with_points else None
@@ -278,7 +311,10 @@ def test_meter_figures_are_the_numpy_meters(seed: int, with_points: bool) -> Non
     for played, key_times in calls(clip, seed):
         want = old.deviation(played, key_times)
         got = new.deviation(played, key_times)
-        assert (got.position_m, got.joint_m, got.weights) == (want.position_m, want.joint_m, want.weights)
+        close(
+            np.array([got.position_m, got.joint_m, got.weights]),
+            np.array([want.position_m, want.joint_m, want.weights]),
+        )
         fresh = tp.ThreeMeter(clip, times, 0.1, points=points).deviation(played, key_times)
         assert fresh == got
         seen.add(got.position_m)
@@ -294,8 +330,8 @@ def test_three_world_is_the_numpy_meters(seed: int) -> None:
         old = OldMeter(clip, times, 0.0, reference=(np.empty(0), np.empty(0)))
         old.world(played, key_times)
         WL, WT = tp.three_world(clip, played, times, key_times)
-        np.testing.assert_array_equal(WL, old.WL)
-        np.testing.assert_array_equal(WT, old.WT)
+        close(WL, old.WL)
+        close(WT, old.WT)
 
 
 def test_reference_in_chunks_is_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
