@@ -48,8 +48,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
-RECORD = Path(__file__).with_name("identity_021ba00.json")
-"""The baseline: figures recorded at main 021ba00 (``python bench/identity.py --record``)."""
+RECORD = Path(__file__).with_name("identity_490429b.json")
+"""The baseline: figures recorded at main 490429b (session 6's end) (``python bench/identity.py --record``)."""
 SUFFIXES = (".glb", ".gltf", ".usda", ".usdc", ".usdz", ".usd", ".bvh")
 ERROR_RTOL = 1e-12
 """Relative difference of an error figure reported as rounding rather than as a failure."""
