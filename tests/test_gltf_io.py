@@ -442,7 +442,8 @@ def test_from_pygltflib_reads_the_in_memory_object(tmp_path: Path) -> None:
             assert_tracks_equal(a, b_)
         written = doc.save([thin(c) for c in doc.animations.clips], tmp_path / f"out_{name}")
         assert written[0] == tmp_path / f"out_{name}" and all(p.is_file() for p in written)
-        assert len(written) == (1 if mode == "glb" else 2)
+        # a .glb, and a .gltf whose buffers were all data: URIs (written self-contained), are one file
+        assert len(written) == (1 if mode in ("glb", "data-gltf-buffer") else 2)
         back = GltfDocument.open(written[0])
         assert back.animations.clips[0].name == "Renamed in memory"
         assert back.animations.clips[0].tracks[0].keys == 6
