@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from builders.usd import half_scale_chain
+from pxr import Usd, UsdGeom, UsdSkel
 
 import kfusd
 
@@ -21,41 +22,10 @@ FRAMES = 121
 
 
 def stretchy_chain(path: Path) -> Path:
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetTimeCodesPerSecond(60)
-    stage.SetStartTimeCode(0)
-    stage.SetEndTimeCode(FRAMES - 1)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    root = UsdSkel.Root.Define(stage, "/Rig")
-    stage.SetDefaultPrim(root.GetPrim())
-    skel = UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
-    skel.CreateJointsAttr(JOINTS)
-    rest = []
-    for i in range(len(JOINTS)):
-        m = Gf.Matrix4d(1.0)
-        m.SetTranslateOnly(Gf.Vec3d(0, 0.4 if i else 0.0, 0))
-        rest.append(m)
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(rest))
-    anim = UsdSkel.Animation.Define(stage, "/Rig/Skel/Anim")
-    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    anim.CreateJointsAttr(JOINTS)
     t = np.arange(FRAMES)[:, None] / 60.0
     j = np.arange(len(JOINTS))[None, :]
-    half = 0.3 * np.sin(2.0 * t + j)
-    rot = np.zeros((FRAMES, len(JOINTS), 4))
-    rot[..., 2], rot[..., 3] = np.sin(half), np.cos(half)
     scale = np.repeat((1.0 + 0.05 * np.sin(1.5 * t + j))[..., None], 3, axis=2)
-    translations = np.zeros((len(JOINTS), 3), np.float32)
-    translations[1:, 1] = 0.4
-    anim.CreateTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(translations))
-    ra, sa = anim.CreateRotationsAttr(), anim.CreateScalesAttr()
-    with Sdf.ChangeBlock():
-        for f in range(FRAMES):
-            ra.Set(Vt.QuatfArray.FromNumpy(rot[f].astype(np.float32)), float(f))
-            sa.Set(Vt.Vec3hArray.FromNumpy(scale[f].astype(np.float16)), float(f))
-    stage.GetRootLayer().Save()
-    return path
+    return half_scale_chain(path, JOINTS, 0.3 * np.sin(2.0 * t + j), scale)
 
 
 def joint_origins(path: Path, codes: np.ndarray) -> np.ndarray:

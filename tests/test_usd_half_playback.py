@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from builders.usd import half_scale_chain
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from kfusd.api import compress
 from kfusd.interpolate import half_lerp
@@ -25,42 +26,10 @@ def _noisy_rig(path: Path, seed: int, scale_noise: float = 2e-4, rotation_noise:
     """A 5-joint chain of 0.4 m bones (metres), 181 frames at 60 fps: smooth swings with a little rotation noise,
     and half3 scales 1 + N(0, 0.0002) on every joint at every frame (most round to 1 or one half step off)."""
     rng = np.random.default_rng(seed)
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetTimeCodesPerSecond(60)
-    stage.SetStartTimeCode(0)
-    stage.SetEndTimeCode(FRAMES - 1)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    root = UsdSkel.Root.Define(stage, "/Rig")
-    stage.SetDefaultPrim(root.GetPrim())
-    skel = UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
-    skel.CreateJointsAttr(JOINTS)
-    rest = []
-    for i in range(len(JOINTS)):
-        m = Gf.Matrix4d(1.0)
-        m.SetTranslateOnly(Gf.Vec3d(0, 0.4 if i else 0.0, 0))
-        rest.append(m)
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(rest))
-    anim = UsdSkel.Animation.Define(stage, "/Rig/Skel/Anim")
-    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    anim.CreateJointsAttr(JOINTS)
     t = np.arange(FRAMES)[:, None] / 60.0
     j = np.arange(len(JOINTS))[None, :]
     half = 0.3 * np.sin(2.0 * t + j) + rng.normal(0, rotation_noise, (FRAMES, len(JOINTS)))
-    rot = np.zeros((FRAMES, len(JOINTS), 4))
-    rot[..., 2] = np.sin(half)
-    rot[..., 3] = np.cos(half)
-    tr = np.zeros((FRAMES, len(JOINTS), 3))
-    tr[:, 1:, 1] = 0.4
-    sc = 1.0 + rng.normal(0, scale_noise, (FRAMES, len(JOINTS), 3))
-    ra, ta, sa = anim.CreateRotationsAttr(), anim.CreateTranslationsAttr(), anim.CreateScalesAttr()
-    ta.Set(Vt.Vec3fArray.FromNumpy(tr[0].astype(np.float32)))
-    with Sdf.ChangeBlock():
-        for f in range(FRAMES):
-            ra.Set(Vt.QuatfArray.FromNumpy(rot[f].astype(np.float32)), float(f))
-            sa.Set(Vt.Vec3hArray.FromNumpy(sc[f].astype(np.float16)), float(f))
-    stage.GetRootLayer().Save()
-    return path
+    return half_scale_chain(path, JOINTS, half, 1.0 + rng.normal(0, scale_noise, (FRAMES, len(JOINTS), 3)))
 
 
 def _points(path: Path, codes: np.ndarray) -> np.ndarray:

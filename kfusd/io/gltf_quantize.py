@@ -344,8 +344,8 @@ def channel_tolerances(
     """Per track id, a tolerance (channel units) such that the quantization errors of all channels together move
     no joint or virtual point (nor any of ``points``, the point set the bound covers, e.g. mesh vertices) by more
     than ``budget_m`` metres: each channel on a root-to-leaf path gets an equal share of the budget, turned into
-    its own units by its subtree's reach and its parent's world scale (first order; :func:`world_deviation`
-    checks the result)."""
+    its own units by its subtree's reach and its parent's world scale (first order;
+    :func:`kfusd.io.three_playback.three_deviation` checks the result)."""
     mpu = clip.skeleton.error_meters_per_unit
     share = budget_m / mpu / max(1, longest_chain(clip))
     reach, parent_scale, own_scale = _reach(clip, times, virtual_distance_m, points)

@@ -396,21 +396,6 @@ def three_deviation(
     return ThreeMeter(clip, times, virtual_distance_m, reference, points).deviation(played, key_times)
 
 
-def world_deviation(
-    clip: Clip,
-    played: dict[str, np.ndarray],
-    times: np.ndarray,
-    virtual_distance_m: float,
-    key_times: dict[str, np.ndarray] | None = None,
-    reference: tuple[np.ndarray, np.ndarray] | None = None,
-    points: PointSet | None = None,
-) -> tuple[float, float]:
-    """(worst distance in metres of any joint or virtual point, or of ``points``; worst weight difference) of
-    :func:`three_deviation`."""
-    d = three_deviation(clip, played, times, virtual_distance_m, key_times, reference, points)
-    return d.position_m, d.weights
-
-
 def read_keys(clip: Clip, played: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """``played`` (track id -> key values as three.js holds them) as a spec reader plays them: rotation keys
     normalized to unit length (kfusd's own reader, and so ``kfusd check``, does this; three.js does not)."""

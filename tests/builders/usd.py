@@ -167,3 +167,41 @@ def diff_snapshots(a: dict[str, object], b: dict[str, object], limit: int = 5) -
     keys = sorted(set(a) | set(b))
     bad = [k for k in keys if a.get(k, "<absent>") != b.get(k, "<absent>")]
     return [f"{k}: {str(a.get(k, '<absent>'))[:150]} != {str(b.get(k, '<absent>'))[:150]}" for k in bad[:limit]]
+
+
+def half_scale_chain(path: Path, joints: list[str], half_angles: np.ndarray, scales: np.ndarray) -> Path:
+    """A chain of 0.4 m bones (metres, 60 fps) whose joints turn about z by ``2 * half_angles`` (frames, joints)
+    and scale by ``scales`` (frames, joints, 3) stored as ``half3[]`` at every frame; translations one default value
+    (the bones' offsets). Saved as ``path`` (a USD layer), returned."""
+    frames = len(half_angles)
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(60)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(frames - 1)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdSkel.Root.Define(stage, "/Rig")
+    stage.SetDefaultPrim(root.GetPrim())
+    skel = UsdSkel.Skeleton.Define(stage, "/Rig/Skel")
+    skel.CreateJointsAttr(joints)
+    rest = []
+    for i in range(len(joints)):
+        m = Gf.Matrix4d(1.0)
+        m.SetTranslateOnly(Gf.Vec3d(0, 0.4 if i else 0.0, 0))
+        rest.append(m)
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(rest))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(rest))
+    anim = UsdSkel.Animation.Define(stage, "/Rig/Skel/Anim")
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    anim.CreateJointsAttr(joints)
+    rot = np.zeros((frames, len(joints), 4))
+    rot[..., 2], rot[..., 3] = np.sin(half_angles), np.cos(half_angles)
+    translations = np.zeros((len(joints), 3), np.float32)
+    translations[1:, 1] = 0.4
+    anim.CreateTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(translations))
+    ra, sa = anim.CreateRotationsAttr(), anim.CreateScalesAttr()
+    with Sdf.ChangeBlock():
+        for f in range(frames):
+            ra.Set(Vt.QuatfArray.FromNumpy(rot[f].astype(np.float32)), float(f))
+            sa.Set(Vt.Vec3hArray.FromNumpy(scales[f].astype(np.float16)), float(f))
+    stage.GetRootLayer().Save()
+    return path
