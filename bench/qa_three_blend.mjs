@@ -2,29 +2,13 @@
 // page that layers or cross-fades clips does, and print every node's world position per time as JSON.
 // Usage: node bench/qa_three_blend.mjs <node_modules> <file> <animA> <animB> <weightA> <weightB> <times.json>
 // times.json: [t0, t1, ...] seconds (both actions at the same time). Output: {"<node>": [[x,y,z], ...]}.
-globalThis.self = globalThis;
 import fs from 'node:fs';
-import path from 'node:path';
-import { pathToFileURL } from 'node:url';
+import { loadScene, loadThree } from '../tests/node/three_scene.mjs';
 
 const [nodeModules, file, a, b, wa, wb, timesFile] = process.argv.slice(2);
-const nm = path.resolve(nodeModules);
-const THREE = await import(pathToFileURL(path.join(nm, 'three', 'build', 'three.module.js')).href);
-const { GLTFLoader } = await import(pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'loaders', 'GLTFLoader.js')).href);
-const { MeshoptDecoder } = await import(pathToFileURL(path.join(nm, 'three', 'examples', 'jsm', 'libs', 'meshopt_decoder.module.js')).href);
-await MeshoptDecoder.ready;
-const bytes = fs.readFileSync(file);
-const data = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
-const loader = new GLTFLoader();
-loader.setMeshoptDecoder(MeshoptDecoder);
-const gltf = await new Promise((resolve, reject) => loader.parse(data, '', resolve, reject));
-const root = new THREE.Group();
-for (const scene of gltf.scenes) root.add(scene);
-const nodes = new Map();
-root.traverse((obj) => {
-  const assoc = gltf.parser.associations.get(obj);
-  if (assoc && assoc.nodes !== undefined && !nodes.has(assoc.nodes)) nodes.set(assoc.nodes, obj);
-});
+const three = await loadThree(nodeModules);
+const { THREE } = three;
+const { gltf, root, nodes } = await loadScene(three, file);
 const mixer = new THREE.AnimationMixer(root);
 const clipA = gltf.animations[Number(a)], clipB = gltf.animations[Number(b)];
 const actA = mixer.clipAction(clipA), actB = mixer.clipAction(clipB);
