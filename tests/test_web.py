@@ -143,7 +143,7 @@ def test_no_quantize_keeps_the_input_component_types(web_runs: dict[str, tuple[P
     assert (5122, True) in types(glb_json(path)) or (5120, True) in types(glb_json(path))
     channels = report["animations"][0]["storage"]["channels"]
     assert {c["kind"] for c in channels} == {"rotation", "translation", "scale"}
-    assert all(c["storage"] in ("int16n", "int8n") for c in channels if c["kind"] == "rotation")
+    assert all(c["storage"].split("+lattice")[0] in ("int16n", "int8n") for c in channels if c["kind"] == "rotation")
 
 
 @pytest.mark.node

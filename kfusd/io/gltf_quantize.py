@@ -64,9 +64,11 @@ EXPONENTIAL_BITS = (4, 24)
 # --------------------------------------------------------------------------------------------- lattice
 
 
-def best_rotation_lattice(unit: np.ndarray, storage: Storage) -> np.ndarray:
+def best_rotation_lattice(unit: np.ndarray, storage: Storage, zeroed: int = 0) -> np.ndarray:
     """Stored integers (N, 4) for unit quaternions (N, 4): of the 16 lattice points around ``unit * max``, the
-    one whose matrix as three.js plays it deviates least from the rotation (ties: the rounded point)."""
+    one whose matrix as three.js plays it deviates least from the rotation (ties: the rounded point). ``zeroed``:
+    low bits of every stored integer kept zero (a coarser lattice, multiples of ``2**zeroed``, stored in the same
+    type: the same bytes, which deflate smaller), but at +-max itself (a component of length 1 stays exact)."""
     from kfusd.io.gltf_quantize_kernels import best_lattice_points
 
     m = NORM_MAX[storage]
@@ -74,7 +76,8 @@ def best_rotation_lattice(unit: np.ndarray, storage: Storage) -> np.ndarray:
     lo_lim = -m if signed else 0
     u = np.ascontiguousarray(unit, dtype=np.float64)
     unit_matrix = np.ascontiguousarray(three_rotation_matrix(u / np.linalg.norm(u, axis=-1, keepdims=True)))
-    return best_lattice_points(u, unit_matrix, float(m), float(lo_lim), 1.0 / m).astype(NORM_DTYPE[storage])
+    step = float(1 << zeroed)
+    return best_lattice_points(u, unit_matrix, float(m), float(lo_lim), 1.0 / m, step).astype(NORM_DTYPE[storage])
 
 
 def round_mantissa(values: np.ndarray, drop: int) -> np.ndarray:
@@ -170,6 +173,10 @@ class TrackQuantizer:
         if kind == "lattice":
             raw = best_rotation_lattice(v, arg)
             return self._normalized(arg, raw)
+        if kind == "coarse":  # SHORT rotations with ``arg`` low bits zeroed
+            q = self._normalized(Storage.INT16_NORM, best_rotation_lattice(v, Storage.INT16_NORM, arg))
+            q.bits = arg
+            return q
         if kind == "weights":
             m = NORM_MAX[arg]
             raw = np.clip(np.sign(v) * np.floor(np.abs(v) * m + 0.5), -m, m).astype(NORM_DTYPE[arg])
@@ -410,6 +417,23 @@ def cheaper(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
     return None if key is None else quantizer._option(key)
 
 
+COARSE_BITS = 8
+"""Most low bits :func:`coarser` zeroes in a SHORT rotation's stored integers (8: a lattice of 1/128, twice as
+fine as BYTE's 1/127, which the byte steps tried first)."""
+
+
+def coarser(quantizer: TrackQuantizer, q: Quantized) -> Quantized | None:
+    """For the default output's gzip size, after the byte steps (:func:`cheaper`): a rotation stored as SHORT one
+    more low bit zeroed in every stored integer (:func:`best_rotation_lattice`), up to :data:`COARSE_BITS`; the
+    same bytes, fewer distinct ones. None for other tracks and with meshopt (the QUATERNION filter's bits do it)."""
+    t = quantizer.track
+    if t.kind != Kind.ROTATION or t.interpolation == Interpolation.CUBICSPLINE or not len(quantizer.values):
+        return None
+    if quantizer.meshopt or not quantizer.integers or q.storage != Storage.INT16_NORM or q.filter != "NONE":
+        return None
+    return quantizer._option(("coarse", q.bits + 1)) if q.bits < COARSE_BITS else None
+
+
 def key_bytes(q: Quantized) -> float:
     """Rough stored bytes of one key of ``q`` (the refinement's order, not a size anyone reports): 4 per FLOAT
     component less its zeroed mantissa bits, 2 per SHORT, 1 per BYTE component; the QUATERNION filter's three
@@ -421,7 +445,7 @@ def key_bytes(q: Quantized) -> float:
         return components * (q.bits + 1) / 8
     if q.storage == Storage.FLOAT32:
         return components * (32 - q.bits) / 8
-    return components * np.dtype(NORM_DTYPE[q.storage]).itemsize
+    return components * (8 * np.dtype(NORM_DTYPE[q.storage]).itemsize - q.bits) / 8
 
 
 REFINE_TIMES = 2048
@@ -481,6 +505,7 @@ def refine(
     weight_budget: float,
     key_times: dict[str, np.ndarray] | None = None,
     screen: ThreeMeter | None = None,
+    step: Callable[[TrackQuantizer, Quantized], Quantized | None] = cheaper,
 ) -> tuple[dict[str, Quantized], Deviation]:
     """``plan`` (track id -> storage within the budget) made cheaper one step at a time (:func:`cheaper`) as long
     as ``meter`` measures three.js's playback within ``budget_m`` metres (what the bound covers, and the joint
@@ -490,7 +515,8 @@ def refine(
     plan's order); a track whose step broke the budget is not stepped again (deviation only grows as others
     step). The equal shares of :func:`channel_tolerances` leave budget unused where channels' errors do not add
     up; this spends it where it saves most. The steps are tried on ``screen`` (default :func:`screening_meter` of
-    ``meter``: with more than :data:`REFINE_TIMES` probe times, every k-th of them);
+    ``meter``: with more than :data:`REFINE_TIMES` probe times, every k-th of them); ``step``: the next storage of
+    a track (default :func:`cheaper`; :func:`coarser` for the gzip pass);
     then the result is measured at all times and the steps taken are undone, last first, to the most that keep it
     within the budget as three.js plays it, then as both play it (searched in halving steps: :func:`_largest_fit`).
     Returns the refined plan (the plan's key times kept) and its deviation as ``meter`` measures it."""
@@ -505,14 +531,14 @@ def refine(
     taken: list[tuple[str, Quantized, Quantized]] = []  # (track id, storage before, after), in the order taken
     open_ids = [i for i in plan if i in quantizers]
     while open_ids:
-        steps = [(i, cheaper(quantizers[i], plan[i])) for i in open_ids]
+        steps = [(i, step(quantizers[i], plan[i])) for i in open_ids]
         steps = [(i, q) for i, q in steps if q is not None]
         steps.sort(key=lambda s: -len(plan[s[0]].raw) * (key_bytes(plan[s[0]]) - key_bytes(s[1])))
         still = []
-        for i, step in steps:
-            played[i] = step.played[:, 0]
+        for i, next_q in steps:
+            played[i] = next_q.played[:, 0]
             if within(trial_meter.deviation(played, key_times)):
-                after = dataclasses.replace(step, times=plan[i].times, time_rows=plan[i].time_rows)
+                after = dataclasses.replace(next_q, times=plan[i].times, time_rows=plan[i].time_rows)
                 taken.append((i, plan[i], after))
                 plan[i] = after
                 still.append(i)

@@ -8,10 +8,12 @@ from numba import njit
 
 @njit(cache=True)
 def best_lattice_points(
-    unit: np.ndarray, unit_matrix: np.ndarray, top: float, bottom: float, scale: float
+    unit: np.ndarray, unit_matrix: np.ndarray, top: float, bottom: float, scale: float, step: float = 1.0
 ) -> np.ndarray:
     """For unit quaternions (N, 4) xyzw and their rotation matrices (N, 3, 3): of 17 candidate lattice points (the
-    rounded point of ``unit * top``, then the 16 corners of its lattice cell, each clipped to ``bottom..top``),
+    rounded point of ``unit * top`` on the lattice of multiples of ``step``, then the 16 corners of its lattice
+    cell, each clipped to ``bottom..top``; ``step`` 1: every integer, 2**z: the stored integers' z low bits zero
+    but at the clip, so that ``top`` itself, a length-1 component, stays exact),
     the one (N, 4) whose three.js ``Matrix4.compose`` 3x3 of the dequantized point (float32 of ``point * scale``,
     not normalized) lies nearest ``unit_matrix`` (Frobenius norm; the first of equals, so the rounded point wins
     ties). The matrix is built with the same operations in the same order as
@@ -24,12 +26,12 @@ def best_lattice_points(
     sq = np.empty(9)
     for i in range(n):
         for c in range(4):
-            s = unit[i, c] * top
+            s = unit[i, c] * top / step
             r = np.sign(s) * np.floor(np.abs(s) + 0.5)
-            cand[0, c] = min(max(r, bottom), top)
+            cand[0, c] = min(max(r * step, bottom), top)
             lo = np.floor(s)
             for k in range(16):
-                cand[1 + k, c] = min(max(lo + ((k >> c) & 1), bottom), top)
+                cand[1 + k, c] = min(max((lo + ((k >> c) & 1)) * step, bottom), top)
         um = unit_matrix[i]
         chosen, least = 0, np.inf
         for k in range(17):

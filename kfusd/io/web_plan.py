@@ -83,8 +83,9 @@ class WebPlan:
 
     def storage(self) -> dict[str, str]:
         """Per planned track id, its storage as the report names it (``int16_norm``, ``float32+exponential14``,
-        ``float32+mantissa12`` for zeroed mantissa bits, ``rest`` for a channel not written because three.js
-        plays the node's own value within the budget)."""
+        ``float32+mantissa12`` for zeroed mantissa bits, ``int16n+lattice12`` for a SHORT rotation whose stored
+        integers keep 12 significant bits (:func:`kfusd.io.gltf_quantize.coarser`), ``rest`` for a channel not
+        written because three.js plays the node's own value within the budget)."""
         out = {}
         for i, q in self.tracks.items():
             if i in self.at_rest:
@@ -93,6 +94,8 @@ class WebPlan:
             name = q.storage.value  # type: ignore[attr-defined]
             if q.filter != "NONE":  # type: ignore[attr-defined]
                 name += f"+{q.filter.lower()}{q.bits}"  # type: ignore[attr-defined]
+            elif q.bits and q.storage == Storage.INT16_NORM:  # type: ignore[attr-defined]
+                name += f"+lattice{16 - q.bits}"  # type: ignore[attr-defined]
             elif q.bits:  # type: ignore[attr-defined]
                 name += f"+mantissa{23 - q.bits}"  # type: ignore[attr-defined]
             out[i] = name
@@ -182,6 +185,8 @@ def plan_web(
     # times were undone and the budget left unspent: FULL_REFINE_WORK)
     trials = meter if web.meshopt and gq.refine_at_all_times(meter) else screen
     plan, dev = gq.refine(steppable, plan, meter, budget, wbudget, key_times, trials)
+    if web.quantize and not web.meshopt:  # the bytes are set: what budget is left, spent on the gzip size
+        plan, dev = _coarse_rotations(steppable, plan, dev, meter, budget, wbudget, key_times, trials)
     result = WebPlan(clip, plan, dev.position_m, dev.joint_m, dev.weights, budget, time_bits, notes, at_rest_values)
     kinds: dict[str, int] = {f"times+exponential{time_bits}": len(tracks)} if time_bits else {}
     for name in result.storage().values():
@@ -198,6 +203,33 @@ def plan_web(
             new_prior["weights_error"] = float(new_prior["weights_error"]) + dev.weights
         result.clip = dataclasses.replace(clip, prior=new_prior)
     return result
+
+
+def _coarse_rotations(
+    quantizers: dict, plan: dict, dev: object, meter: object, budget: float, wbudget: float, key_times: dict,
+    trials: object
+) -> tuple[dict, object]:  # fmt: skip
+    """The default output's ``plan`` (its bytes refined) with SHORT rotations on coarser lattices, low bits of the
+    stored integers zeroed (:func:`kfusd.io.gltf_quantize.coarser`), as far as the budget left allows as three.js
+    and a spec reader play it (:func:`kfusd.io.gltf_quantize.refine`): the same bytes, a smaller gzip. Kept only
+    where the SHORT rotations' bytes deflate smaller than before (else ``plan`` and ``dev`` as they were)."""
+    from kfusd.io import gltf_quantize as gq
+
+    shorts = [i for i, q in plan.items() if i in quantizers and gq.coarser(quantizers[i], q) is not None]
+    if not shorts:
+        return plan, dev
+    coarse, coarse_dev = gq.refine(quantizers, plan, meter, budget, wbudget, key_times, trials, step=gq.coarser)
+    if _deflated(coarse, shorts) >= _deflated(plan, shorts):
+        return plan, dev
+    return coarse, coarse_dev
+
+
+def _deflated(plan: dict, ids: list[str]) -> int:
+    """Bytes of the stored values of tracks ``ids`` of ``plan``, one after the other, deflated (zlib level 9)."""
+    import zlib
+
+    data = b"".join(np.ascontiguousarray(plan[i].raw).tobytes() for i in ids)
+    return len(zlib.compress(data, 9))
 
 
 REST_MATCH = 1e-6
