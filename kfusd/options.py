@@ -265,10 +265,22 @@ OPTIONS: tuple[Option, ...] = (
         "--refit",
         None,
         "switch",
+        None,
+        "on for glTF outputs",
+        "bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound; the "
+        "values are then no longer a subset of the input's samples); off for USD and BVH outputs unless given",
+        _boolean("--refit"),
+        methods=("bounded",),
+    ),
+    Option(
+        "no_refit",
+        "--no-refit",
+        None,
+        "switch",
         False,
         "off",
-        "bounded method: refit the kept keys' values by least squares (fewer keys at the same verified bound)",
-        _boolean("--refit"),
+        "bounded method: keep the input's sample values (no refit), also for glTF outputs",
+        _boolean("--no-refit"),
         methods=("bounded",),
     ),
     Option(
@@ -412,9 +424,10 @@ class CompressOptions:
     """The virtual distance as a share of the skeleton's size; None: ``virtual_distance_m``."""
     bvh_units: float | str = "auto"
     """Metres per BVH unit, or "auto" to guess from the skeleton's height."""
-    refit: bool = False
-    """Bounded method: least-squares refit of the kept keys' values (default off; measured 7-14% fewer keys on
-    CMU mocap at the same verified bound, see bench/core_refit.py)."""
+    refit: bool | None = None
+    """Bounded method: least-squares refit of the kept keys' values (measured 7-14% fewer keys on CMU mocap at the
+    same verified bound, see bench/core_refit.py). None (default): on for glTF outputs, off for USD and BVH
+    (:meth:`for_output`, which the run applies once it knows its output); True or False: as given."""
     bound: str = "mesh"
     """What the position bound covers: "mesh" (default: the vertices of the meshes a clip drives, where the file
     has meshes and all were read; else the joints) or "joints" (joints and virtual points)."""
@@ -438,7 +451,7 @@ class CompressOptions:
             ("max_weight_error", self.max_weight_error, _positive("max_weight_error")),
             ("threshold", self.threshold, _positive("threshold")),
             ("virtual_distance_m", self.virtual_distance_m, _positive("virtual_distance_m")),
-            ("refit", self.refit, _boolean("refit")),
+            *([("refit", self.refit, _boolean("refit"))] if self.refit is not None else []),
             ("bound", self.bound, _choice("bound", BOUNDS)),
             ("quantize", self.quantize, _boolean("quantize")),
             ("meshopt", self.meshopt, _boolean("meshopt")),
@@ -457,6 +470,16 @@ class CompressOptions:
                 check(value)
             except OptionError as e:
                 raise UsageError(None, str(e)) from None
+
+    def refit_for(self, gltf_output: bool) -> bool:
+        """Whether the bounded method refits key values for an output that is (``gltf_output``) or is not glTF:
+        :attr:`refit` where given, else on for glTF outputs only (bench/peers.py: 2-24% fewer animation bytes on
+        the CMU clips at the same bound as three.js plays them, CPU +10-60%)."""
+        return bool(gltf_output) if self.refit is None else bool(self.refit)
+
+    def for_output(self, gltf_output: bool) -> CompressOptions:
+        """These options with :attr:`refit` decided for the output (:meth:`refit_for`)."""
+        return replace(self, refit=self.refit_for(gltf_output)) if self.refit is None else self
 
     def source(self, key: str) -> str:
         """Where option ``key`` came from: "option", a config file's path, or "default"."""
@@ -560,7 +583,7 @@ def build_options(values: dict[str, Any], sources: dict[str, str] | None = None)
         virtual_distance_m=virtual.metres if virtual.metres is not None else DEFAULT_VIRTUAL_DISTANCE_M,
         virtual_distance_share=virtual.share,
         bvh_units=merged["units"],
-        refit=merged["refit"],
+        refit=_refit(merged, sources or {}),
         bound=merged["bound"],
         quantize=_quantize(merged, sources or {}),
         meshopt=bool(merged["meshopt"]),
@@ -584,6 +607,17 @@ def _quantize(merged: dict[str, Any], sources: dict[str, str]) -> bool:
     if sources.get("quantize") == "option" and sources.get("no_quantize") != "option":
         return bool(merged["quantize"])
     return bool(merged["quantize"]) and not merged["no_quantize"]
+
+
+def _refit(merged: dict[str, Any], sources: dict[str, str]) -> bool | None:
+    """``--refit`` and ``--no-refit`` as one setting: False when ``no_refit`` is set (unless ``--refit`` was given
+    on the command line and ``no_refit`` came from a config file: the command line wins), True when ``refit`` is,
+    else None (decided by the output's format: :meth:`CompressOptions.refit_for`)."""
+    if sources.get("refit") == "option" and sources.get("no_refit") != "option" and merged["refit"] is not None:
+        return bool(merged["refit"])
+    if merged["no_refit"]:
+        return False
+    return None if merged["refit"] is None else bool(merged["refit"])
 
 
 def default_options() -> CompressOptions:
@@ -617,6 +651,8 @@ def conflicts(
             return f"{o.flag} applies only to --method {' or '.join(o.methods)}, not to --method {method}{via}{why}"
     if given.get("quantize") and given.get("no_quantize"):
         return "--quantize and --no-quantize exclude each other; give one"
+    if given.get("refit") and given.get("no_refit"):
+        return "--refit and --no-refit exclude each other; give one"
     if settings.get("keep") is not None:
         for key in given:
             if not BY_KEY[key].budget and given[key] is not None:
