@@ -114,7 +114,22 @@ def refit_linear(original: Track, reduced: Track, iterations: int = REFIT_ITERAT
     x = _tridiagonal_fit(k, s, y, len(keys), iterations, ends)
     if original.kind == Kind.ROTATION:
         x = quat.normalize(x)
+        if not _same_arcs(x, y[np.searchsorted(t, keys)]):
+            return reduced
     return reduced.with_keys(keys.copy(), x)
+
+
+def _same_arcs(fitted: np.ndarray, at_keys: np.ndarray) -> bool:
+    """Whether every segment between consecutive fitted rotation keys turns the same way round as between the
+    original's samples at those times: the quaternion dot of each pair of keys has the sign of the samples' dot
+    (a player slerps the shorter way, flipping the second key when the dot is negative). Near a half turn between
+    two samples a refit key can tip the dot's sign, and the segment then plays the other way round, far off the
+    original between its keys (cmu_131_03: 79 mm at the midpoint of two adjacent samples, its keys within 1 mm)."""
+    if len(fitted) < 2:
+        return True
+    fitted_dot = np.sum(fitted[1:] * fitted[:-1], axis=-1)
+    sample_dot = np.sum(at_keys[1:] * at_keys[:-1], axis=-1)
+    return bool(np.all((fitted_dot < 0) == (sample_dot < 0)))
 
 
 def to_cubic(track: Track) -> Track:
