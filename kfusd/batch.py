@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from kfusd.compress import CompressOptions, compress_file
+from kfusd.compress import CompressOptions, compress_file, refuse_foreign_bin
 from kfusd.errors import (
     EXIT_BAD_INPUT,
     EXIT_CHECK_FAILED,
@@ -180,6 +180,7 @@ def plan_compress(
         planned = [(o, r) for (o, _), r in zip(planned, reports, strict=True)]
     if dry_run:
         return planned, plan
+    bins: list[tuple[Path, Path]] = []
     for p, (out, rep) in zip(paths, planned, strict=True):
         dest = p if in_place else (out if out is not None else default_output_for(p))
         if dest is not None:
@@ -187,6 +188,7 @@ def plan_compress(
             bin_path = gltf_bin_of(dest)
             if bin_path is not None:
                 plan.write(bin_path, f"the buffer of the output of {p}", p, output=True)
+                bins.append((dest, bin_path))
         if rep is not None:
             plan.write(rep, f"the report of {p}", p)
         if in_place and backup:
@@ -195,6 +197,8 @@ def plan_compress(
     for w in plan.writes:
         _check_writable_place(w.path, w.role)
     plan.check()
+    for dest, bin_path in bins:
+        refuse_foreign_bin(dest, bin_path)
     return planned, plan
 
 

@@ -88,6 +88,23 @@ def refuse_replacing_reads(doc: Document, dest: Path, in_place: bool, protect: S
         if path_key(path) in rewritten:
             continue
         refuse_overlap(path, role, [*own, *protect])
+    if bin_path is not None and path_key(bin_path) not in rewritten:
+        refuse_foreign_bin(dest, bin_path)
+
+
+def refuse_foreign_bin(dest: Path, bin_path: Path) -> None:
+    """UsageError when the ``<stem>.bin`` a ``.gltf`` output writes exists and is not a buffer of ``dest`` as it
+    is now (a rerun replaces its own previous buffer; any other file of that name belongs to something else, for
+    example another asset's buffer in the same folder, and is never replaced)."""
+    if not os.path.lexists(bin_path):
+        return
+    own = {path_key(f) for f in buffer_files(dest)[1:]} if os.path.lexists(dest) else set()
+    if path_key(bin_path) not in own:
+        raise UsageError(
+            bin_path,
+            f"the output {dest.name} would write its buffer here, but this file exists and is not a buffer of "
+            f"{dest.name}; kfusd does not replace it: choose another output name",
+        )
 
 
 def document_meshes(doc: Document, options: CompressOptions) -> MeshSet | dict[str, MeshSet] | None:
