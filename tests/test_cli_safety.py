@@ -126,7 +126,8 @@ def test_in_place_with_backup_still_works(tmp_path: Path) -> None:
 
 
 def test_usd_layer_copy_over_another_input_is_refused_at_the_last_moment(tmp_path: Path) -> None:
-    """shot.usda references anim.usda, whose thinned copy the writer names anim.kf.usda: with anim.kf.usda
+    """shot.usda references anim.usda, whose thinned copy the writer names shot.kf.anim.usda: on a rerun (the
+    output shot.kf.usda exists) that name is this output's own earlier copy and is replaced; with shot.kf.anim.usda
     itself an input of the same run, that copy would replace a file the run reads; the writer refuses it."""
     pxr = pytest.importorskip("pxr")
     from builders.pipeline import dense_usd
@@ -140,16 +141,18 @@ def test_usd_layer_copy_over_another_input_is_refused_at_the_last_moment(tmp_pat
     src = pxr.Usd.Stage.Open(str(tmp_path / "anim.usda"))
     src.SetDefaultPrim(src.GetPseudoRoot().GetChildren()[0])
     src.GetRootLayer().Save()
-    shutil.copy(tmp_path / "anim.usda", tmp_path / "anim.kf.usda")
-    guarded = tmp_path / "anim.kf.usda"
+    shutil.copy(tmp_path / "anim.usda", tmp_path / "shot.kf.anim.usda")
+    guarded = tmp_path / "shot.kf.anim.usda"
     before = guarded.read_bytes()
-    proc = kfusd("compress", "shot.usda", "anim.kf.usda", "-q", cwd=tmp_path)
+    shutil.copy(tmp_path / "shot.usda", tmp_path / "shot.kf.usda")  # an earlier output: this is a rerun
+    earlier = (tmp_path / "shot.kf.usda").read_bytes()
+    proc = kfusd("compress", "shot.usda", "shot.kf.anim.usda", "-q", cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("kfusd: error:")]
-    assert len(errors) == 1 and "anim.kf.usda" in errors[0], proc.stderr
+    assert len(errors) == 1 and "shot.kf.anim.usda" in errors[0], proc.stderr
     assert guarded.read_bytes() == before
-    assert not (tmp_path / "shot.kf.usda").exists()
+    assert (tmp_path / "shot.kf.usda").read_bytes() == earlier
 
 
 def _shot(folder: Path, name: str, anim: str = "anim.usda") -> None:
@@ -174,22 +177,24 @@ def _anim(folder: Path) -> None:
 
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_two_shots_of_one_batch_never_replace_each_others_layer_copy(tmp_path: Path, jobs: str) -> None:
-    """shotA.usda and shotB.usda reference one anim.usda: each run writes its thinned copy anim.kf.usda, which
-    the plan cannot know before opening the stages. The second input that needs it is refused in one line, the
-    first keeps a consistent output (its shot.kf.usda composes the copy made for it), no claim marker is left."""
+    """shotA.usda and shotB.usda reference one anim.usda: each output gets its own thinned copy, named after it
+    (shotA.kf.anim.usda, shotB.kf.anim.usda), so neither replaces the other's whatever the order the jobs run in,
+    each shot composes the copy made for it, and no claim marker is left."""
     pytest.importorskip("pxr")
+    from pxr import Sdf
+
     _anim(tmp_path)
     _shot(tmp_path, "shotA.usda")
     _shot(tmp_path, "shotB.usda")
     proc = kfusd("compress", "shotA.usda", "shotB.usda", "--jobs", jobs, "-q", cwd=tmp_path)
-    assert proc.returncode == 2, proc.stderr
-    errors = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(errors) == 1 and "anim.kf.usda" in errors[0] and "shot" in errors[0], proc.stderr
+    assert proc.returncode == 0, proc.stderr
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
-    written = sorted(p.name for p in tmp_path.glob("shot*.kf.usda"))
-    assert len(written) == 1, written
-    owner = written[0].replace(".kf.usda", ".usda")
-    assert f"for {owner}" in errors[0] or owner in errors[0]
+    for shot in ("shotA", "shotB"):
+        root = Sdf.Layer.OpenAsAnonymous(str(tmp_path / f"{shot}.kf.usda"))
+        refs = root.GetPrimAtPath("/Char").referenceList.prependedItems
+        assert [r.assetPath for r in refs] == [f"./{shot}.kf.anim.usda"]
+        assert (tmp_path / f"{shot}.kf.anim.usda").is_file()
+    assert (tmp_path / "shotA.kf.anim.usda").read_bytes() == (tmp_path / "shotB.kf.anim.usda").read_bytes()
 
 
 # ------------------------------------------------------------------------------ class 2: partial output

@@ -262,12 +262,12 @@ def test_reference_with_layer_offset_writes_thinned_copy(tmp_path: Path) -> None
 
     clips = every_other(doc.animations.clips)
     written = doc.save(clips, tmp_path / "shot.kf.usda")
-    assert written == [tmp_path / "shot.kf.usda", tmp_path / "anim.kf.usda"]
-    assert any("anim.kf.usda" in n for n in doc.write_notes)
+    assert written == [tmp_path / "shot.kf.usda", tmp_path / "shot.kf.anim.usda"]
+    assert any("shot.kf.anim.usda" in n for n in doc.write_notes)
     assert {p: sha(p) for p in hashes} == hashes
     out_root = Sdf.Layer.OpenAsAnonymous(str(written[0]))
     ref = out_root.GetPrimAtPath("/Shot/Anim").referenceList.prependedItems[0]
-    assert ref.assetPath == "./anim.kf.usda" and ref.layerOffset == Sdf.LayerOffset(10.0, 3.0)
+    assert ref.assetPath == "./shot.kf.anim.usda" and ref.layerOffset == Sdf.LayerOffset(10.0, 3.0)
     copy = Sdf.Layer.OpenAsAnonymous(str(written[1]))
     assert copy.timeCodesPerSecond == 48 and copy.defaultPrim == "Anim"
     assert copy.ListTimeSamplesForPath("/Anim.rotations") == [float(c) for c in range(0, 40, 4)] + [38.0]
@@ -289,7 +289,7 @@ def test_output_in_other_folder_reanchors_asset_paths(tmp_path: Path) -> None:
     doc = UsdDocument.open(tmp_path / "shot.usda")
     (tmp_path / "out").mkdir()
     written = doc.save(every_other(doc.animations.clips), tmp_path / "out" / "shot.usda")
-    assert written == [tmp_path / "out" / "shot.usda", tmp_path / "out" / "anim.kf.usda"]
+    assert written == [tmp_path / "out" / "shot.usda", tmp_path / "out" / "shot.anim.kf.usda"]
     stage = open_stage(written[0])
     asset = stage.GetAttributeAtPath("/Tex.inputs:file").Get()
     assert asset.path == "../tex/skin.png" and Path(asset.resolvedPath) == tmp_path / "tex" / "skin.png"
@@ -328,10 +328,10 @@ def test_payload_in_variant_and_sublayer(tmp_path: Path) -> None:
 
     clips = every_other(doc.animations.clips)
     written = doc.save(clips, tmp_path / "shot.kf.usda")
-    assert sorted(p.name for p in written) == ["anim.kf.usda", "shot.kf.usda", "sub.kf.usda"]
+    assert sorted(p.name for p in written) == ["shot.kf.anim.usda", "shot.kf.sub.usda", "shot.kf.usda"]
     root = Sdf.Layer.OpenAsAnonymous(str(written[0]))
-    assert list(root.subLayerPaths) == ["./sub.kf.usda"] and root.subLayerOffsets == [Sdf.LayerOffset(5.0, 1.0)]
-    sub_copy = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "sub.kf.usda"))
+    assert list(root.subLayerPaths) == ["./shot.kf.sub.usda"] and root.subLayerOffsets == [Sdf.LayerOffset(5.0, 1.0)]
+    sub_copy = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "shot.kf.sub.usda"))
     assert sub_copy.ListTimeSamplesForPath("/World/Anim2.rotations") == [0.0, 2.0, 4.0, 6.0, 8.0]
     assert {p: sha(p) for p in hashes} == hashes
     assert_thinned(doc, clips, written[0])
@@ -523,11 +523,11 @@ def test_refuses_to_overwrite_used_layers_but_allows_in_place_root(tmp_path: Pat
     assert not (tmp_path / "x.usda").exists() and sha(tmp_path / "anim.usda") == anim_hash
     # in place (the CLI's --in-place): the root is replaced atomically, the referenced layer gets a copy
     written = doc.save(clips, path)
-    assert written == [path, tmp_path / "anim.kf.usda"] and sha(tmp_path / "anim.usda") == anim_hash
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["anim.kf.usda", "anim.usda", "shot.usda"]
+    assert written == [path, tmp_path / "shot.anim.kf.usda"] and sha(tmp_path / "anim.usda") == anim_hash
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["anim.usda", "shot.anim.kf.usda", "shot.usda"]
     fresh = Sdf.Layer.OpenAsAnonymous(str(path))
-    assert fresh.GetPrimAtPath("/Anim").referenceList.prependedItems[0].assetPath == "./anim.kf.usda"
-    assert UsdDocument.open(tmp_path / "anim.kf.usda").animations.clips[0].tracks[0].keys == 6  # 0,2,4,6,8 + 9
+    assert fresh.GetPrimAtPath("/Anim").referenceList.prependedItems[0].assetPath == "./shot.anim.kf.usda"
+    assert UsdDocument.open(tmp_path / "shot.anim.kf.usda").animations.clips[0].tracks[0].keys == 6  # 0,2,4,6,8 + 9
 
 
 # --------------------------------------------------------------------------------------------- bad input
@@ -701,7 +701,7 @@ def test_provenance_goes_with_the_samples_into_the_thinned_copy_of_a_referenced_
     doc = UsdDocument.open(tmp_path / "shot.usda")
     prior = {**PRIOR, "sample_rate_hz": None}
     written = doc.save(_with_prior(every_other(doc.animations.clips), prior), tmp_path / "shot.kf.usda")
-    assert written == [tmp_path / "shot.kf.usda", tmp_path / "anim.kf.usda"]
+    assert written == [tmp_path / "shot.kf.usda", tmp_path / "shot.kf.anim.usda"]
     copy, root = Sdf.Layer.OpenAsAnonymous(str(written[1])), Sdf.Layer.OpenAsAnonymous(str(written[0]))
     data = dict(copy.GetPrimAtPath("/Anim").customData)
     assert list(data) == ["kfusd"] and unsigned(data["kfusd"]) == {k: v for k, v in prior.items() if v is not None}

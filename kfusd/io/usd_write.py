@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import re
 import struct
 import tempfile
 import zipfile
@@ -231,12 +232,14 @@ def plan(stage: Usd.Stage, samples: list[Samples], dest: Path, is_package: bool,
             continue
         for lyr in chain:
             if lyr.identifier not in out.copies:
-                out.copies[lyr.identifier] = _copy_name(lyr, dest.parent, taken)
+                out.copies[lyr.identifier] = _copy_name(lyr, dest, taken)
         out.layer_edits.setdefault(layer.identifier, []).append(_edit(smp, spec_path, offset, layer))
     for ident, target in out.copies.items():
         edits = out.layer_edits.get(ident)
         what = f"thinned samples of {len(edits)} attribute(s)" if edits else "arcs retargeted to thinned copies"
         out.notes.append(f"wrote {target.name}: copy of {Sdf.Layer.Find(ident).realPath} with {what}")
+        if os.path.lexists(target):
+            out.notes.append(f"replaced {target.name} (this output's copy, written before)")
     for ident in out.members:
         out.notes.append(f"replaced package member {out.members[ident]} with its thinned copy")
     return out
@@ -341,13 +344,20 @@ def _chain_to_root(layer: Sdf.Layer, root: Sdf.Layer, referrers: dict[str, list[
     return chain if reaches_root else None
 
 
-def _copy_name(layer: Sdf.Layer, folder: Path, taken: set[str]) -> Path:
-    """``<folder>/<stem>.kf<suffix>`` (``.kf2``, ``.kf3``... if that name is an input or already used)."""
+def _copy_name(layer: Sdf.Layer, dest: Path, taken: set[str]) -> Path:
+    """Where the thinned copy of ``layer`` goes for the output ``dest``: ``<dest stem>.<layer stem>.kf<suffix>``
+    beside ``dest`` (``shot.kf.anim.usda`` for the default output ``shot.kf.usda``, ``shot5.anim.kf.usda`` for
+    ``-o shot5.usda``, ``shot.anim.kf.usda`` in place), so that outputs of different shots sharing one layer never
+    share (and never replace) each other's copy, and a rerun of one output replaces its own. A name that is an
+    input, already used, or a file that exists while ``dest`` does not (so it is not this output's earlier copy)
+    is passed over: ``.2``, ``.3``... before the suffix."""
     src = Path(layer.realPath)
+    mark = "" if re.search(r"\.kf\d*$", dest.stem) else ".kf"
+    rerun = os.path.lexists(dest)
     n = 1
     while True:
-        cand = folder / f"{src.stem}.kf{'' if n == 1 else n}{src.suffix}"
-        if _real(cand) not in taken:
+        cand = dest.parent / f"{dest.stem}.{src.stem}{mark}{'' if n == 1 else f'.{n}'}{src.suffix}"
+        if _real(cand) not in taken and (rerun or not os.path.lexists(cand)):
             taken.add(_real(cand))
             return cand
         n += 1
