@@ -378,6 +378,7 @@ def compress_document(
         raise UsageError(dest, "the output folder does not exist")
     # another output format (or a BVH input, which kfusd never writes back): convert, thin, write anew
     cross_format = dest is not None and (src_format == "bvh" or convert.output_format(dest) != src_format)
+    options = options.for_output((convert.output_format(dest) if dest is not None else src_format) == "gltf")
     clips, conversion_notes = convert.clips_for(doc, dest) if cross_format else (list(doc.animations.clips), [])
     if dest is not None and dest.is_file() and dest != Path(doc.path):  # say so when a run replaces an output
         conversion_notes.insert(0, f"{'would replace' if dry_run else 'replaced'} {dest} (written before)")

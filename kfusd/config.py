@@ -12,7 +12,8 @@ each sets, and are checked by the same parsers::
     max_weight_error = 0.001    # --max-weight-error
     keep = 0.4                  # --keep
     threshold = 0.13            # --threshold
-    refit = false               # --refit
+    refit = true                # --refit (default: on for glTF outputs, off for USD and BVH)
+    no_refit = false            # --no-refit
     quantize = true             # --quantize (glTF outputs; false: as --no-quantize)
     no_quantize = false         # --no-quantize
     meshopt = false             # --meshopt (glTF outputs: EXT_meshopt_compression)

@@ -64,11 +64,6 @@ def test_refit_output_recompressed_stays_within_the_bound_from_the_original(chai
     assert outcome.passed, outcome.reason
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kfusd/compress.py must apply CompressOptions.for_output before reducing (the lead, at merge): then "
-    "this passes and the mark goes",
-)
 def test_gltf_output_refits_by_default(chain_glb: Path, tmp_path: Path) -> None:
     """The default glTF output is refit (the report says so) and keeps fewer keys than --no-refit."""
     auto = compress_file(chain_glb, tmp_path / "auto.glb", _options())

@@ -232,7 +232,7 @@ def test_refit_keeps_fewer_keys_within_the_bound_and_survives_recompression(tmp_
     meshes = GltfDocument.open(src).mesh_set()
     assert meshes.complete and meshes.meshes
     meter = ErrorMeter(original, points=mesh_point_set(meshes, original))
-    plain = compress_file(src, tmp_path / "plain.glb", CompressOptions(max_error_m=TOLERANCE_M))
+    plain = compress_file(src, tmp_path / "plain.glb", CompressOptions(max_error_m=TOLERANCE_M, refit=False))
     once = compress_file(src, tmp_path / "once.glb", CompressOptions(max_error_m=TOLERANCE_M, refit=True))
     assert once.clips[0].reduced.keys < plain.clips[0].reduced.keys
     twice = tmp_path / "twice.glb"

@@ -115,7 +115,9 @@ def convert(
     if compress is not None:
         web = web_storage(compress, dest_fmt == "gltf")  # stored as kfusd compress stores a glTF output
         reserve = quantize_share(web.meshopt) if web is not None else 0.0
-        result = reduce_clip(regroup(clip, dest_fmt), compress, reserve=reserve, objective=objective(web))
+        result = reduce_clip(
+            regroup(clip, dest_fmt), compress.for_output(dest_fmt == "gltf"), reserve=reserve, objective=objective(web)
+        )
         result.reduced = with_output_rate(result.reduced, result.original, dest_fmt)
         if web is not None:
             result, converted = plan_converted(result, dest, web)
