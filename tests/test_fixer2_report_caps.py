@@ -10,9 +10,8 @@ import json
 from pathlib import Path
 
 import jsonschema
-import numpy as np
 import pytest
-from builders.gltf import FLOAT, Builder
+from builders.gltf import one_sampler_per_channel
 
 import kfusd.report
 from kfusd.compress import CompressOptions, compress_file
@@ -25,21 +24,7 @@ SCHEMA = Path(__file__).resolve().parents[1] / "schemas" / "report.schema.json"
 
 def _rig(path: Path) -> Path:
     """12 translation channels, each with its own sampler; the amplitude (and so the error) differs per channel."""
-    b = Builder()
-    b.doc["nodes"] = [{"name": "root", "children": list(range(1, CHANNELS + 1))}] + [
-        {"name": f"n{i}", "translation": [i * 0.1, 0, 0]} for i in range(CHANNELS)
-    ]
-    b.doc.update(scenes=[{"nodes": [0]}], scene=0)
-    t = np.linspace(0, 1, 40).astype(np.float32)
-    ti = b.accessor(t, FLOAT, bounds=True)
-    samplers, channels = [], []
-    for i in range(CHANNELS):
-        amp = 0.02 * (1 + (7 * i) % CHANNELS)
-        v = np.stack([i * 0.1 + 0 * t, amp * np.sin(9 * t + i), 0 * t], 1).astype(np.float32)
-        samplers.append({"input": ti, "output": b.accessor(v.reshape(-1), FLOAT, "VEC3")})
-        channels.append({"sampler": i, "target": {"node": i + 1, "path": "translation"}})
-    b.doc["animations"] = [{"name": "many", "samplers": samplers, "channels": channels}]
-    return b.write(path)
+    return one_sampler_per_channel(path, [0.02 * (1 + (7 * i) % CHANNELS) for i in range(CHANNELS)], 40, 9.0)
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
-from builders.gltf import FLOAT, Builder
+from builders.gltf import one_sampler_per_channel
 
 import kfusd
 import kfusd.report
@@ -23,28 +22,11 @@ CHANNELS = 12
 CAP = 5
 
 
-def one_sampler_per_channel(path: Path) -> Path:
-    b = Builder()
-    b.doc["nodes"] = [{"name": "root", "children": list(range(1, CHANNELS + 1))}] + [
-        {"name": f"n{i}", "translation": [i * 0.1, 0, 0]} for i in range(CHANNELS)
-    ]
-    b.doc.update(scenes=[{"nodes": [0]}], scene=0)
-    t = np.linspace(0, 1, 8).astype(np.float32)
-    ti = b.accessor(t, FLOAT, bounds=True)
-    samplers, channels = [], []
-    for i in range(CHANNELS):
-        v = np.stack([i * 0.1 + 0 * t, 0.2 * np.sin(3 * t + i), 0 * t], 1).astype(np.float32)
-        samplers.append({"input": ti, "output": b.accessor(v.reshape(-1), FLOAT, "VEC3")})
-        channels.append({"sampler": i, "target": {"node": i + 1, "path": "translation"}})
-    b.doc["animations"] = [{"name": "many", "samplers": samplers, "channels": channels}]
-    return b.write(path)
-
-
 def test_every_listing_of_the_report_is_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     for name in dir(kfusd.report):
         if name.endswith("_LISTED") and isinstance(getattr(kfusd.report, name), int):
             monkeypatch.setattr(kfusd.report, name, CAP)
-    src = one_sampler_per_channel(tmp_path / "many.glb")
+    src = one_sampler_per_channel(tmp_path / "many.glb", [0.2] * CHANNELS, 8, 3.0)
     report = kfusd.compress_asset(src, tmp_path / "many.kf.glb", report=False)
     anim = report.data["animations"][0]
     listings = {

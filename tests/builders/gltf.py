@@ -182,6 +182,28 @@ def rotation_rig(
     return b
 
 
+def one_sampler_per_channel(path: Path, amplitudes: list[float], keys: int, frequency: float) -> Path:
+    """A root with one child node per entry of ``amplitudes``, each with its own translation channel and its own
+    sampler (as glTF exporters write them; all samplers share one input accessor of ``keys`` times over 1 s):
+    child ``i`` rests at x = 0.1 i m and moves in y by ``amplitudes[i] * sin(frequency * t + i)`` (m). So each
+    channel is its own key-sharing group (the report's listing caps, qa D6)."""
+    count = len(amplitudes)
+    b = Builder()
+    b.doc["nodes"] = [{"name": "root", "children": list(range(1, count + 1))}] + [
+        {"name": f"n{i}", "translation": [i * 0.1, 0, 0]} for i in range(count)
+    ]
+    b.doc.update(scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, keys).astype(np.float32)
+    ti = b.accessor(t, FLOAT, bounds=True)
+    samplers, channels = [], []
+    for i, amp in enumerate(amplitudes):
+        v = np.stack([i * 0.1 + 0 * t, amp * np.sin(frequency * t + i), 0 * t], 1).astype(np.float32)
+        samplers.append({"input": ti, "output": b.accessor(v.reshape(-1), FLOAT, "VEC3")})
+        channels.append({"sampler": i, "target": {"node": i + 1, "path": "translation"}})
+    b.doc["animations"] = [{"name": "many", "samplers": samplers, "channels": channels}]
+    return b.write(path)
+
+
 def _rotations(n: int, seed: int, positive: bool = False) -> np.ndarray:
     """Smooth unit quaternions (n,4), xyzw, from a random axis sweep."""
     rng = np.random.default_rng(seed)
