@@ -9,21 +9,18 @@ without a digest (trusted, with a note saying it is unverified).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import struct
 from pathlib import Path
 
-import numpy as np
 import pytest
+from builders.clips import PRIOR, every_other, with_prior
 from builders.usd import character
 from pxr import Sdf, Usd
 
 import kfusd
 from kfusd.io.gltf import GltfDocument
 from kfusd.io.usd import UsdDocument
-
-PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error": 0.0, "sample_rate_hz": 24.0}
 
 
 def _glb_json(path: Path) -> tuple[dict, bytes, bytes]:
@@ -40,26 +37,12 @@ def _rewrite_json(src: Path, dest: Path, doc: dict) -> None:
     dest.write_bytes(struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body)
 
 
-def _thinned(clips: list) -> list:
-    out = []
-    for c in clips:
-        tracks = []
-        for t in c.tracks:
-            keep = np.zeros(t.keys, dtype=bool)
-            keep[::2] = True
-            keep[-1] = True
-            kw = {"times": t.times[keep], "values": t.values[keep]}
-            tracks.append(dataclasses.replace(t, **kw))
-        out.append(dataclasses.replace(c, tracks=tracks, prior=PRIOR))
-    return out
-
-
 @pytest.fixture(scope="module")
 def usd_output(tmp_path_factory: pytest.TempPathFactory) -> Path:
     work = tmp_path_factory.mktemp("fixer_usd_prov")
     src = character(work / "char.usda")
     out = work / "char.kf.usda"
-    UsdDocument.open(src).save(_thinned(UsdDocument.open(src).animations.clips), out)
+    UsdDocument.open(src).save(with_prior(every_other(UsdDocument.open(src).animations.clips), PRIOR), out)
     return out
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import zipfile
@@ -10,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.clips import PRIOR, every_other, with_prior
 from builders.usd import (
     JOINTS,
     animation_attr_paths,
@@ -32,20 +32,6 @@ ATTR_KIND = {"rotations": Kind.ROTATION, "translations": Kind.TRANSLATION, "scal
 
 def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def every_other(clips: list[Clip]) -> list[Clip]:
-    """Keep every other key plus the last of every track (the same keys for a whole group)."""
-    out = []
-    for c in clips:
-        tracks = []
-        for t in c.tracks:
-            keep = np.zeros(t.keys, dtype=bool)
-            keep[::2] = True
-            keep[-1] = True
-            tracks.append(t.subset(keep))
-        out.append(c.with_tracks(tracks))
-    return out
 
 
 def open_stage(path: Path) -> Usd.Stage:
@@ -649,18 +635,10 @@ def test_readable_usd_message_drops_cxx_noise_and_caps_the_length() -> None:
     assert len(long) == MAX_USD_MESSAGE and long.endswith("...")
 
 
-PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error": 0.0, "sample_rate_hz": 24.0}
-"""A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior)."""
-
-
 def unsigned(prior: dict) -> dict:
     """``prior`` without the digest of the keys kfusd's writers add (kfusd.provenance), which must be there."""
     assert len(prior["keys_sha256"]) == 64, prior
     return {k: v for k, v in prior.items() if k != "keys_sha256"}
-
-
-def _with_prior(clips: list[Clip], prior: dict | None) -> list[Clip]:
-    return [dataclasses.replace(c, prior=prior) for c in clips]
 
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdc"])
@@ -675,15 +653,15 @@ def test_provenance_is_recorded_as_custom_data_of_the_changed_animation(tmp_path
     doc = UsdDocument.open(path)
     assert doc.animations.clips[0].prior is None
     first, again = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
-    doc.save(_with_prior(every_other(doc.animations.clips), PRIOR), first)
-    doc.save(_with_prior(every_other(doc.animations.clips), PRIOR), again)
+    doc.save(with_prior(every_other(doc.animations.clips), PRIOR), first)
+    doc.save(with_prior(every_other(doc.animations.clips), PRIOR), again)
     assert sha(first) == sha(again)
     layer = Sdf.Layer.OpenAsAnonymous(str(first))  # specs hold the layer weakly: keep it alive
     data = dict(layer.GetPrimAtPath("/Char/Skel/Anim").customData)
     assert data.keys() == {"owner", "kfusd"} and data["owner"] == "anim team" and unsigned(data["kfusd"]) == PRIOR
     assert UsdDocument.open(first).animations.clips[0].prior == data["kfusd"]
     assert not any("kfusd" in n for n in UsdDocument.open(first).animations.notes)
-    doc.save(_with_prior(doc.animations.clips, PRIOR), tmp_path / f"same{suffix}")
+    doc.save(with_prior(doc.animations.clips, PRIOR), tmp_path / f"same{suffix}")
     same = Sdf.Layer.OpenAsAnonymous(str(tmp_path / f"same{suffix}"))
     assert dict(same.GetPrimAtPath("/Char/Skel/Anim").customData) == {"owner": "anim team"}
 
@@ -700,7 +678,7 @@ def test_provenance_goes_with_the_samples_into_the_thinned_copy_of_a_referenced_
     shot.GetRootLayer().Save()
     doc = UsdDocument.open(tmp_path / "shot.usda")
     prior = {**PRIOR, "sample_rate_hz": None}
-    written = doc.save(_with_prior(every_other(doc.animations.clips), prior), tmp_path / "shot.kf.usda")
+    written = doc.save(with_prior(every_other(doc.animations.clips), prior), tmp_path / "shot.kf.usda")
     assert written == [tmp_path / "shot.kf.usda", tmp_path / "anim.kf.usda"]
     copy, root = Sdf.Layer.OpenAsAnonymous(str(written[1])), Sdf.Layer.OpenAsAnonymous(str(written[0]))
     data = dict(copy.GetPrimAtPath("/Anim").customData)
@@ -714,13 +692,13 @@ def test_provenance_follows_the_clip_when_saved_again(tmp_path: Path) -> None:
     samples) and so does an emptied customData."""
     path = character(tmp_path / "char.usda")
     UsdDocument.open(path).save(
-        _with_prior(every_other(UsdDocument.open(path).animations.clips), PRIOR), tmp_path / "a.usda"
+        with_prior(every_other(UsdDocument.open(path).animations.clips), PRIOR), tmp_path / "a.usda"
     )
     doc = UsdDocument.open(tmp_path / "a.usda")
     newer = {**PRIOR, "error_m": 0.0019}
-    doc.save(_with_prior(every_other(doc.animations.clips), newer), tmp_path / "b.usda")
+    doc.save(with_prior(every_other(doc.animations.clips), newer), tmp_path / "b.usda")
     assert unsigned(UsdDocument.open(tmp_path / "b.usda").animations.clips[0].prior) == newer
-    doc.save(_with_prior(every_other(doc.animations.clips), None), tmp_path / "c.usda")
+    doc.save(with_prior(every_other(doc.animations.clips), None), tmp_path / "c.usda")
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "c.usda"))
     assert not layer.GetPrimAtPath("/Char/Skel/Anim").HasInfo("customData")
     assert UsdDocument.open(tmp_path / "c.usda").animations.clips[0].prior is None

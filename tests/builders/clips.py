@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from kfusd import quat
@@ -70,3 +72,26 @@ def make_clip(seed: int, *, frames: int | None = None, usd_groups: bool | None =
         w = np.clip(0.5 + curve(int(rng.integers(1, 4))), 0, 1)
         tracks.append(Track("weights", -1, Kind.WEIGHTS, times, w))
     return Clip(f"random{seed}", Skeleton(joints, meters_per_unit=mpu), tracks)
+
+
+PRIOR = {"version": 1, "max_error_m": 0.002, "error_m": 0.0015, "weights_error": 0.0, "sample_rate_hz": 24.0}
+"""A provenance dict as kfusd.compress records it (see kfusd.model.checked_prior), for USD writer tests."""
+
+
+def every_other(clips: list[Clip]) -> list[Clip]:
+    """Keep every other key plus the last of every track (the same keys for a whole group)."""
+    out = []
+    for c in clips:
+        tracks = []
+        for t in c.tracks:
+            keep = np.zeros(t.keys, dtype=bool)
+            keep[::2] = True
+            keep[-1] = True
+            tracks.append(t.subset(keep))
+        out.append(c.with_tracks(tracks))
+    return out
+
+
+def with_prior(clips: list[Clip], prior: dict | None) -> list[Clip]:
+    """``clips`` with ``prior`` (a provenance dict such as :data:`PRIOR`, or None) as each one's provenance."""
+    return [dataclasses.replace(c, prior=prior) for c in clips]
