@@ -17,6 +17,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from builders.cli import kfusd_in_process
 from builders.convert import make_bvh
 from builders.pipeline import dense_gltf, glb_json
 
@@ -29,9 +30,10 @@ SLACK_M = 1e-6
 """three.js plays in float32: node positions a few 1e-7 m off a float64 evaluation of the same keys."""
 
 
-def kfusd(*args: str, pre: str = "") -> subprocess.CompletedProcess:
-    code = f"import sys; {pre}from kfusd.cli import main; sys.exit(main(sys.argv[1:]))"
-    return subprocess.run([sys.executable, "-c", code, *args, "--no-config"], capture_output=True, text=True)
+def kfusd(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``kfusd ARGS --no-config`` through :func:`kfusd.cli.main` in this process (the CLI's parsing, exit code and
+    streams; the process start is not what these tests check)."""
+    return kfusd_in_process(*args, "--no-config", cwd=cwd)
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +51,9 @@ def output_types(doc: dict) -> set[tuple[int, bool]]:
 
 def test_default_quantizes_and_reports_bytes_by_kind_and_gzip(chain: Path, tmp_path: Path) -> None:
     out, report_path = tmp_path / "out.glb", tmp_path / "out.json"
-    proc = kfusd("compress", str(chain), "-o", str(out), "--max-error", "1mm", "--report", str(report_path))
+    proc = kfusd(
+        "compress", str(chain), "-o", str(out), "--max-error", "1mm", "--report", str(report_path), cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
     report = json.loads(report_path.read_text())
     jsonschema.Draft202012Validator(SCHEMA).validate(report)
@@ -75,7 +79,9 @@ def test_default_quantizes_and_reports_bytes_by_kind_and_gzip(chain: Path, tmp_p
 
 def test_no_quantize_keeps_the_input_types(chain: Path, tmp_path: Path) -> None:
     out = tmp_path / "out.glb"
-    proc = kfusd("compress", str(chain), "-o", str(out), "--no-quantize", "--report", str(tmp_path / "r.json"))
+    proc = kfusd(
+        "compress", str(chain), "-o", str(out), "--no-quantize", "--report", str(tmp_path / "r.json"), cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
     assert output_types(glb_json(out)) == output_types(glb_json(chain)) == {(5126, False)}
     report = json.loads((tmp_path / "r.json").read_text())
@@ -86,7 +92,9 @@ def test_no_quantize_keeps_the_input_types(chain: Path, tmp_path: Path) -> None:
 def test_meshopt_output_validates(chain: Path, tmp_path: Path, node_modules: Path) -> None:
     pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') is not installed")
     out = tmp_path / "out.glb"
-    proc = kfusd("compress", str(chain), "-o", str(out), "--meshopt", "--report", str(tmp_path / "r.json"))
+    proc = kfusd(
+        "compress", str(chain), "-o", str(out), "--meshopt", "--report", str(tmp_path / "r.json"), cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
     doc = glb_json(out)
     assert MESHOPT in doc["extensionsRequired"] and MESHOPT in doc["extensionsUsed"]
@@ -100,12 +108,15 @@ def test_meshopt_output_validates(chain: Path, tmp_path: Path, node_modules: Pat
     assert result["numErrors"] == 0, result["messages"][:5]
 
 
-def test_meshopt_without_the_package_is_a_one_line_error(chain: Path, tmp_path: Path) -> None:
+def test_meshopt_without_the_package_is_a_one_line_error(
+    chain: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """With the meshopt package not importable, --meshopt stops before the reduction and before anything is
     written: exit 2, one line saying how to install it."""
     out = tmp_path / "out.glb"
     before = chain.read_bytes()
-    proc = kfusd("compress", str(chain), "-o", str(out), "--meshopt", pre="sys.modules['meshopt'] = None; ")
+    monkeypatch.setitem(sys.modules, "meshopt", None)  # ``import meshopt`` raises ImportError, as when not installed
+    proc = kfusd("compress", str(chain), "-o", str(out), "--meshopt", cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "meshopt" in lines[0] and "kfusd[web]" in lines[0], proc.stderr
