@@ -15,6 +15,9 @@ import pytest
 
 pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') is not installed")
 
+from builders.cli import kfusd_in_process  # noqa: E402
+from builders.gltf import validate as validate_all  # noqa: E402
+
 from kfusd.compress import CompressOptions, compress_document, compress_file  # noqa: E402
 from kfusd.errors import InputError  # noqa: E402
 from kfusd.io import gltf_quantize as gq  # noqa: E402
@@ -81,20 +84,33 @@ def three_positions(node_modules: Path, path: Path, times: np.ndarray, tmp: Path
     return {int(n): np.asarray(p) for n, p in anim["positions"].items()}
 
 
+def three_errors_m(
+    node_modules: Path, original: GltfDocument, path: Path, tmp: Path, time_sets: list[np.ndarray]
+) -> list[float]:
+    """Per array of ``time_sets``: the worst distance (metres) between the nodes three.js shows for ``path`` and
+    the original's (kfusd's float evaluation) at those times of the first animation. One three.js run for all
+    (each time is played on its own: the mixer is reset per sample)."""
+    clip = original.animations.clips[0]
+    times = np.concatenate(time_sets)
+    ours = clip_world_positions(clip, times)
+    played = three_positions(node_modules, path, times, tmp)
+    bounds = np.cumsum([0] + [len(t) for t in time_sets])
+    worst = [0.0] * len(time_sets)
+    for node, pos in played.items():
+        j = original.joint_nodes.index(node)
+        d = np.linalg.norm(pos - ours[:, j], axis=-1)
+        for k in range(len(time_sets)):
+            worst[k] = max(worst[k], float(d[bounds[k] : bounds[k + 1]].max()))
+    return [w * clip.skeleton.meters_per_unit for w in worst]
+
+
 def three_error_m(
     node_modules: Path, original: GltfDocument, path: Path, tmp: Path, times: np.ndarray | None = None
 ) -> float:
     """Worst distance (metres) between the nodes three.js shows for ``path`` and the original's (kfusd's float
     evaluation) at ``times`` (default: every original key time and midpoint) of the first animation."""
-    clip = original.animations.clips[0]
-    times = key_times_and_midpoints(clip) if times is None else times
-    ours = clip_world_positions(clip, times)
-    played = three_positions(node_modules, path, times, tmp)
-    worst = 0.0
-    for node, pos in played.items():
-        j = original.joint_nodes.index(node)
-        worst = max(worst, float(np.linalg.norm(pos - ours[:, j], axis=-1).max()))
-    return worst * clip.skeleton.meters_per_unit
+    times = key_times_and_midpoints(original.animations.clips[0]) if times is None else times
+    return three_errors_m(node_modules, original, path, tmp, [times])[0]
 
 
 @pytest.fixture(scope="module")
@@ -152,8 +168,9 @@ def test_web_outputs_validate_and_are_smaller(outputs: dict[str, Path], node_mod
     from common import animation_bytes, read_container
 
     size = {k: animation_bytes(read_container(p)[0]) for k, p in outputs.items()}
+    reports = validate_all(node_modules, list(outputs.values()))  # one validator run for the four outputs
     for name, path in outputs.items():
-        report = validate(node_modules, path)
+        report = reports[str(path)]
         assert report["numErrors"] == 0, (name, report["messages"][:5])
     doc = glb_json(outputs["meshopt"])
     assert MESHOPT in doc["extensionsRequired"] and MESHOPT in doc["extensionsUsed"]
@@ -185,8 +202,7 @@ def test_three_js_plays_web_outputs_within_the_bound(
     keys = clip.sample_times()
     mids = (keys[1:] + keys[:-1]) / 2
     reported_m = report["animations"][0]["error"]["joint_origin_max_mm"] / 1e3
-    at_keys = three_error_m(node_modules, original, path, tmp_path, keys)
-    at_mids = three_error_m(node_modules, original, path, tmp_path, mids)
+    at_keys, at_mids = three_errors_m(node_modules, original, path, tmp_path, [keys, mids])
     assert at_keys <= BOUND_M and at_mids <= 1.05 * BOUND_M, (at_keys, at_mids)
     assert at_keys <= reported_m + SLACK_M and at_mids <= 1.05 * reported_m + SLACK_M, (at_keys, at_mids, reported_m)
     assert GltfDocument.open(path).animations.clips[0].prior["error_m"] + SLACK_M >= max(at_keys, at_mids / 1.05)
@@ -353,11 +369,7 @@ def _corrupt(src: Path, dest: Path, how: str) -> Path:
 def test_bad_meshopt_data_is_a_one_line_error(outputs: dict[str, Path], tmp_path: Path, how: str) -> None:
     bad = _corrupt(outputs["meshopt"], tmp_path / "bad.glb", how)
     before = bad.read_bytes()
-    proc = subprocess.run(
-        [sys.executable, "-m", "kfusd", "compress", str(bad), "-o", str(tmp_path / "out.glb"), "--no-config"],
-        capture_output=True,
-        text=True,
-    )
+    proc = kfusd_in_process("compress", bad, "-o", tmp_path / "out.glb", "--no-config", cwd=tmp_path)
     assert proc.returncode == 2, (how, proc.stdout, proc.stderr)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and str(bad) in lines[0] and MESHOPT in lines[0], (how, proc.stderr)
