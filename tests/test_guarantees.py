@@ -83,6 +83,100 @@ _SAVE = _THIN + textwrap.dedent(
 )
 
 
+_SAVE_SERVER = _THIN + textwrap.dedent(
+    """\
+    import os, signal, sys, time
+    from pathlib import Path
+    from kfusd.io import open_document
+
+    src, dest, step = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+    doc = open_document(src)
+    clips = thin(doc.animations.clips, step) if step > 1 else doc.animations.clips
+    print("ready", flush=True)
+
+    def kill_at(n, prefix):
+        # SIGKILL this process just before its n-th file operation on a file named prefix* (hidden or not)
+        seen = [0]
+        def hook(event, args):
+            if event in ("open", "os.chmod", "os.rename", "os.remove") and args and isinstance(args[0], (str, bytes)):
+                if os.path.basename(os.fsdecode(args[0])).lstrip(".").startswith(prefix.lstrip(".")):
+                    seen[0] += 1
+                    if seen[0] == n:
+                        os.kill(os.getpid(), signal.SIGKILL)
+        sys.addaudithook(hook)
+
+    for line in sys.stdin:
+        command, arg = line.split()
+        pid = os.fork()
+        if pid == 0:  # the writer: a process of its own, SIGKILLed as a fresh one would be
+            try:
+                if command == "step":
+                    kill_at(int(arg), ".result.")
+                    doc.save(clips, dest)
+                else:  # "loop": save over and over until killed
+                    while True:
+                        doc.save(clips, dest)
+            except BaseException:
+                import traceback
+                traceback.print_exc()
+                os._exit(1)
+            os._exit(0)
+        if command == "loop":
+            time.sleep(float(arg))
+            os.kill(pid, signal.SIGKILL)
+        _, status = os.waitpid(pid, 0)
+        print(os.waitstatus_to_exitcode(status), flush=True)
+    """
+)
+"""A save server: opens ``src`` once (imports, reading and thinning paid once), then per command on stdin forks a
+writer process that saves the thinned clips to ``dest``: ``step N`` (SIGKILLed just before its N-th file operation
+on a ``.result.*`` temporary: created, written, fsynced, chmod, renamed) or ``loop SECONDS`` (saving over and over,
+SIGKILLed after SECONDS); answers each with the writer's exit status as ``subprocess`` gives it (-9: killed)."""
+
+
+class SaveServer:
+    """:data:`_SAVE_SERVER` in a subprocess (a context manager); :meth:`run` sends one command."""
+
+    def __init__(self, src: Path, dest: Path, step: int) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _SAVE_SERVER, str(src), str(dest), str(step)],
+            env=_ENV,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout.readline().strip() == "ready", self.proc.stderr.read()
+
+    def run(self, command: str, arg: float) -> int:
+        self.proc.stdin.write(f"{command} {arg}\n")
+        self.proc.stdin.flush()
+        answer = self.proc.stdout.readline().strip()
+        assert answer, self.proc.stderr.read()
+        return int(answer)
+
+    def __enter__(self) -> SaveServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+        err = self.proc.stderr.read()
+        self.proc.stdout.close()
+        self.proc.stderr.close()
+        assert self.proc.returncode == 0, err
+
+
+def save_here(src: Path, dest: Path, step: int = 1) -> None:
+    """:func:`save_in_subprocess` in this process (the same helper source, :data:`_THIN`)."""
+    from kfusd.io import open_document
+
+    namespace: dict = {}
+    exec(_THIN, namespace)  # noqa: S102 - our own helper source, shared with the subprocesses
+    doc = open_document(src)
+    doc.save(namespace["thin"](doc.animations.clips, step) if step > 1 else doc.animations.clips, dest)
+
+
 def save_in_subprocess(src: Path, dest: Path, step: int = 1) -> None:
     """Open ``src`` in a fresh Python and save it to ``dest`` with every ``step``-th key (1: unchanged clips)."""
     subprocess.run(
@@ -119,10 +213,12 @@ def _output_files(dest: Path) -> list[Path]:
 
 def _two_outputs(src: Path, dest: Path) -> tuple[dict[str, bytes], dict[str, bytes]]:
     """The two complete outputs a reader may find at ``dest``: the "previous" (every 3rd key) and the "new"
-    (every 2nd key, what the killed process writes), as {file name: bytes}."""
-    save_in_subprocess(src, dest, step=3)
+    (every 2nd key, what the killed process writes), as {file name: bytes}. Saved in this process: the killed
+    writers are other processes, so a kill's complete file equals these only if saves are deterministic across
+    processes too."""
+    save_here(src, dest, step=3)
     previous = {p.name: p.read_bytes() for p in _output_files(dest)}
-    save_in_subprocess(src, dest, step=2)
+    save_here(src, dest, step=2)
     new = {p.name: p.read_bytes() for p in _output_files(dest)}
     assert previous != new
     return previous, new
@@ -203,54 +299,27 @@ def test_writer_killed_at_random_moments_leaves_a_complete_file_or_none(kill_set
     can clean up after SIGKILL; kfusd's batches skip hidden files), nothing else."""
     src, work, dest, previous, new = kill_setup
     rng = random.Random(f"kill-{dest.suffix}")
-    for round_ in range(4):
-        _reset(work, None if round_ == 0 else previous)
-        proc = subprocess.Popen(
-            [sys.executable, "-c", _SAVE, str(src), str(dest), "2", "loop"],
-            env=_ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )
-        assert proc.stdout.readline().strip() == b"ready", proc.stderr.read()
-        time.sleep(rng.uniform(0.0, 0.4))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-        proc.stdout.close()
-        proc.stderr.close()
-        _check_after_kill(work, None if round_ == 0 else previous, new, f"round {round_}")
-
-
-_KILL_AT_STEP = textwrap.dedent(
-    """    import os, signal, sys
-    _kill_at, _prefix, _seen = int(os.environ["KILL_AT"]), os.environ["KILL_PREFIX"], [0]
-    def _hook(event, args):
-        if event in ("open", "os.chmod", "os.rename", "os.remove") and args and isinstance(args[0], (str, bytes)):
-            if os.path.basename(os.fsdecode(args[0])).lstrip(".").startswith(_prefix.lstrip(".")):
-                _seen[0] += 1
-                if _seen[0] == _kill_at:
-                    os.kill(os.getpid(), signal.SIGKILL)
-    sys.addaudithook(_hook)
-    """
-)
+    with SaveServer(src, dest, 2) as server:
+        for round_ in range(4):
+            _reset(work, None if round_ == 0 else previous)
+            assert server.run("loop", rng.uniform(0.0, 0.4)) == -signal.SIGKILL
+            _check_after_kill(work, None if round_ == 0 else previous, new, f"round {round_}")
 
 
 def _kill_at_each_step(src: Path, work: Path, dest: Path, previous: dict[str, bytes] | None):
     """Run the save once per step of its write -- each file operation on a temporary ``.result.*`` (created,
     written, fsynced, chmod, renamed) -- SIGKILLed just before that step; yields the step number after each kill,
-    and stops when the save runs through (the last step was the final rename)."""
-    for step in range(1, 100):
-        _reset(work, previous)
-        proc = subprocess.run(
-            [sys.executable, "-c", _KILL_AT_STEP + _SAVE, str(src), str(dest), "2", "once"],
-            env={**_ENV, "KILL_AT": str(step), "KILL_PREFIX": ".result."},
-            capture_output=True,
-            timeout=120,
-        )
-        if proc.returncode == 0:
-            assert step > 3, "the audit hook saw no write steps"
-            return
-        assert proc.returncode == -signal.SIGKILL, proc.stderr
-        yield step
+    and stops when the save runs through (the last step was the final rename). Each save is a writer process
+    forked by one :class:`SaveServer`."""
+    with SaveServer(src, dest, 2) as server:
+        for step in range(1, 100):
+            _reset(work, previous)
+            code = server.run("step", step)
+            if code == 0:
+                assert step > 3, "the audit hook saw no write steps"
+                return
+            assert code == -signal.SIGKILL, code
+            yield step
     raise AssertionError("the save never completed")
 
 
@@ -350,16 +419,17 @@ SAVE_CASES = ["walk.usda", "walk.usdc", "pkg.usdz", "wave.glb", "wave.gltf"]
 def test_same_input_and_clips_give_byte_identical_files_and_the_input_is_untouched(
     small_inputs: Path, tmp_path: Path, name: str
 ) -> None:
-    """Two processes (different hash seeds), two folders with different absolute paths, the same thinned clips:
-    identical bytes in every file written; the input folder unchanged."""
+    """Two processes (different hash seeds: this one, which has saved other files before, and a fresh one), two
+    folders with different absolute paths, the same thinned clips: identical bytes in every file written; the
+    input folder unchanged."""
     outputs = []
-    for run in ("first run", "second/run"):
+    for run, save in (("first run", save_here), ("second/run", save_in_subprocess)):
         folder = tmp_path / run
         folder.mkdir(parents=True)
         for f in small_inputs.iterdir():
             shutil.copy2(f, folder / f.name)
         before = tree(folder)
-        save_in_subprocess(folder / name, folder / f"out{Path(name).suffix}", step=2)
+        save(folder / name, folder / f"out{Path(name).suffix}", step=2)
         after = tree(folder)
         assert {k: v for k, v in after.items() if k in before} == before, "an input changed"
         written = {k: v for k, v in after.items() if k not in before}
@@ -405,12 +475,14 @@ CLI_CASES = [
 def test_cli_output_is_byte_identical_across_runs_and_the_input_untouched(
     small_inputs: Path, tmp_path: Path, name: str, args: tuple[str, ...]
 ) -> None:
+    """Two processes (this one through kfusd_in_process, with its hash seed and its state, and a fresh one), two
+    folders: the same output bytes; the inputs unchanged; no temporary left."""
     outputs = []
-    for run in ("a", "b b"):
+    for run, cli in (("a", kfusd_in_process), ("b b", kfusd)):
         folder = tmp_path / run
         _copy_inputs(small_inputs, folder)
         before = tree(folder)
-        proc = kfusd("compress", name, *args, cwd=folder)
+        proc = cli("compress", name, *args, cwd=folder)
         assert proc.returncode == 0, proc.stderr
         after = tree(folder)
         assert {k: after[k] for k in before} == before, "an input changed"

@@ -1,6 +1,7 @@
 """Hostile input, second round (issue 19): crafted files a pipeline might be handed. Each test runs the real
-command line on files built in ``tmp_path``: in a subprocess (``robustness_helpers.kfusd``) where a hang, a memory
-limit or the environment is the point, else in-process (``builders.cli.kfusd_in_process``, the same code).
+command line on files built in ``tmp_path``: in a subprocess (``robustness_helpers.kfusd``) where a hang or a memory
+or file-size limit is the point, else in-process (``builders.cli.kfusd_in_process``, the same code; an environment
+variable kfusd reads when a file is opened, such as KFUSD_ALLOW_OUTSIDE, set with monkeypatch).
 
 Classes: units and rates (19.1), hangs on FIFOs and devices, quadratic time (19.3), memory out of proportion
 (19.4), reader-side internal errors (19.5), USD outside the input's folder (19.8)."""
@@ -175,14 +176,17 @@ def test_a_usd_layer_outside_the_input_folder_is_refused_by_default(
         target = "./link.usda"
     name = _usd_with_arc(folder, arc, target)
     before, outside_before = tree(folder), tree(anim.parent)
-    line = refused(folder, name, "outside the input's folder", f"@{target}@", ALLOW)
+    line = refused(folder, name, "outside the input's folder", f"@{target}@", ALLOW, in_process=True)
     assert tree(folder) == before and tree(anim.parent) == outside_before, line
 
 
-def test_kfusd_allow_outside_lets_a_usd_input_use_outside_layers(outside_layer: tuple[Path, Path]) -> None:
+def test_kfusd_allow_outside_lets_a_usd_input_use_outside_layers(
+    outside_layer: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
     folder, anim = outside_layer
     name = _usd_with_arc(folder, "sublayer", str(anim))
-    proc = kfusd("compress", name, cwd=folder, env={ALLOW: "1"})
+    monkeypatch.setenv(ALLOW, "1")  # read from os.environ when the stage is opened (kfusd.io.usd_read)
+    proc = kfusd_in_process("compress", name, cwd=folder)
     assert proc.returncode == 0, proc.stderr
     assert (folder / "shot.kf.usda").is_file() and (folder / "anim.kf.usda").is_file()
     assert not (anim.parent / "anim.kf.usda").exists()
@@ -192,7 +196,7 @@ def test_layers_in_subfolders_of_the_input_folder_are_fine(tmp_path: Path) -> No
     (tmp_path / "anim").mkdir()
     _usd_character(tmp_path / "anim" / "walk.usda")
     name = _usd_with_arc(tmp_path, "sublayer", "./anim/walk.usda")
-    proc = kfusd("compress", name, "--dry-run", cwd=tmp_path)
+    proc = kfusd_in_process("compress", name, "--dry-run", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
 
 
@@ -227,7 +231,7 @@ def test_a_bin_shorter_than_its_byte_length_is_refused(tmp_path: Path) -> None:
     doc, blob = small_gltf_doc()
     write_gltf(tmp_path / "scene.gltf", doc, blob)
     (tmp_path / "scene.bin").write_bytes(bytes(blob)[:-8])
-    refused(tmp_path, "scene.gltf", "buffer 0", f"byteLength is {len(blob)}")
+    refused(tmp_path, "scene.gltf", "buffer 0", f"byteLength is {len(blob)}", in_process=True)
 
 
 def _shared_accessor_gltf(path: Path, samplers: int, keys: int, own_outputs: bool = False) -> Path:
@@ -310,7 +314,7 @@ def test_a_usdz_member_claiming_more_than_the_package_holds_is_refused(tmp_path:
     at = data.rfind(b"PK\x01\x02")  # the last central directory entry is junk.bin's
     data[at + 20 : at + 28] = (2**31).to_bytes(4, "little") * 2  # compressed and uncompressed sizes
     path.write_bytes(bytes(data))
-    refused(tmp_path, "char.usdz", "junk.bin")
+    refused(tmp_path, "char.usdz", "junk.bin", in_process=True)
 
 
 def test_a_usdz_with_a_modestly_compressed_member_is_still_repackaged(tmp_path: Path) -> None:
@@ -318,7 +322,7 @@ def test_a_usdz_with_a_modestly_compressed_member_is_still_repackaged(tmp_path: 
 
     text = b"".join(f"line {i} {i * i}\n".encode() for i in range(2000))
     _usdz_with_member(tmp_path, text, zipfile.ZIP_DEFLATED)
-    proc = kfusd("compress", "char.usdz", cwd=tmp_path)
+    proc = kfusd_in_process("compress", "char.usdz", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     with zipfile.ZipFile(tmp_path / "char.kf.usdz") as z:
         assert z.read("junk.bin") == text

@@ -4,10 +4,12 @@ real writers on files built in ``tmp_path``."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import re
+import select
 import signal
 import stat
 import subprocess
@@ -79,16 +81,14 @@ def test_output_permissions_follow_the_umask(tmp_path: Path, mask: int) -> None:
     _usd_character(tmp_path / "walk.usda", n_frames=24)
     doc, blob = small_gltf_doc()
     (tmp_path / "wave.glb").write_bytes(glb_bytes(doc, blob))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     for name, out in (("walk.usda", "walk.out.usda"), ("wave.glb", "wave.out.glb")):
-        proc = subprocess.run(
-            [sys.executable, "-m", "kfusd", "compress", name, "-o", out, "--report", f"{out}.json"],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-            preexec_fn=lambda: os.umask(mask),
-        )
+        # in this process, the umask set just before the run (a kfusd that read it once at import, or not at all,
+        # fails here as it would in a fresh process)
+        saved = os.umask(mask)
+        try:
+            proc = kfusd_in_process("compress", name, "-o", out, "--report", f"{out}.json", cwd=tmp_path)
+        finally:
+            os.umask(saved)
         assert proc.returncode == 0, proc.stderr
         for written in (out, f"{out}.json"):
             mode = stat.S_IMODE((tmp_path / written).stat().st_mode)
@@ -98,15 +98,43 @@ def test_output_permissions_follow_the_umask(tmp_path: Path, mask: int) -> None:
 # --------------------------------------------------------------------------------------------- torn writes
 
 _WRITER = """
-import sys
+import os, sys
 from pathlib import Path
 from kfusd.io import open_document
 doc = open_document(sys.argv[1])
 print("ready", flush=True)
-sys.stdin.readline()
-doc.save(doc.animations.clips, Path(sys.argv[2]))
-print("done", flush=True)
+for _ in sys.stdin:  # per line: fork a writer process that saves once; print its pid, then its exit status
+    pid = os.fork()
+    if pid == 0:
+        try:
+            doc.save(doc.animations.clips, Path(sys.argv[2]))
+        except BaseException:
+            os._exit(1)
+        os._exit(0)
+    print(pid, flush=True)
+    print(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]), flush=True)
 """
+"""A write server: reads the input once (a 13 MB glb: decoding it is most of a fresh writer's time), then forks one
+writer process per line on stdin, each saving the unchanged clips over the destination."""
+
+
+class _Lines:
+    """Lines from a pipe's file descriptor, unbuffered, so that :meth:`ready` (select) tells whether the next
+    line has arrived."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd, self.pending = fd, b""
+
+    def ready(self) -> bool:
+        return b"\n" in self.pending or bool(select.select([self.fd], [], [], 0)[0])
+
+    def readline(self) -> str:
+        while b"\n" not in self.pending:
+            chunk = os.read(self.fd, 4096)
+            assert chunk, "the write server ended"
+            self.pending += chunk
+        line, self.pending = self.pending.split(b"\n", 1)
+        return line.decode().strip()
 
 
 def _partial(folder: Path, final: int) -> Path | None:
@@ -126,20 +154,30 @@ def test_a_writer_killed_while_it_writes_never_leaves_a_torn_destination(tmp_pat
     """The step-kill tests kill at open, chmod and rename, so a torn destination is never observed. Here a real
     subprocess writes a large glb (about 13 MB) over a previous output; the parent polls the folder and SIGKILLs
     the writer the moment any file in it is partly written (between 0 and the final size), many times. The
-    destination must then be the previous file or the complete new one, never a prefix."""
+    destination must then be the previous file or the complete new one, never a prefix. Each writer is a process
+    of its own, forked by one write server that read the input once."""
     doc, blob = small_gltf_doc(n_keys=400_000)
     src = tmp_path / "src.glb"
     src.write_bytes(glb_bytes(doc, blob))
     dest = tmp_path / "out.glb"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    subprocess.run(
+    server = subprocess.Popen(
         [sys.executable, "-c", _WRITER, str(src), str(dest)],
-        input="\n",
         env=env,
-        check=True,
-        text=True,
-        capture_output=True,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        bufsize=0,
     )
+    lines = _Lines(server.stdout.fileno())
+    assert lines.readline() == "ready"
+
+    def start_writer() -> int:
+        server.stdin.write(b"\n")
+        return int(lines.readline())
+
+    start_writer()
+    assert int(lines.readline()) == 0  # a complete save: the new output
     new = dest.read_bytes()
     previous = b"glTF the previous output"
     caught = 0
@@ -148,30 +186,19 @@ def test_a_writer_killed_while_it_writes_never_leaves_a_torn_destination(tmp_pat
             if p.name.startswith("."):
                 p.unlink()
         dest.write_bytes(previous)
-        child = subprocess.Popen(
-            [sys.executable, "-c", _WRITER, str(src), str(dest)],
-            env=env,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-        )
-        assert child.stdout.readline().strip() == b"ready"
-        child.stdin.write(b"\n")
-        child.stdin.flush()
+        writer = start_writer()
         deadline = time.monotonic() + 60
-        killed_mid_write = False
-        while child.poll() is None and time.monotonic() < deadline:
-            if _partial(tmp_path, len(new)) is not None and _partial(tmp_path, len(new)) != dest:
-                child.send_signal(signal.SIGKILL)
-                killed_mid_write = True
+        while not lines.ready() and time.monotonic() < deadline:
+            partial = _partial(tmp_path, len(new)) is not None and _partial(tmp_path, len(new)) != dest
+            if partial or dest.stat().st_size not in (len(previous), len(new)):  # or the destination itself
+                with contextlib.suppress(ProcessLookupError):  # it may have ended just now
+                    os.kill(writer, signal.SIGKILL)
                 break
-            if dest.stat().st_size not in (len(previous), len(new)):  # the destination itself is partial
-                child.send_signal(signal.SIGKILL)
-                killed_mid_write = True
-                break
-        child.wait(timeout=30)
-        child.stdout.close()
-        child.stdin.close()
-        caught += killed_mid_write
+        code = int(lines.readline())  # the writer has ended: killed, or through
+        assert code in (0, -signal.SIGKILL), code
+        caught += code == -signal.SIGKILL
         assert dest.read_bytes() in (previous, new), "the destination is torn"
+    server.stdin.close()
+    assert server.wait(timeout=60) == 0
+    server.stdout.close()
     assert caught >= 3, f"only {caught} of 8 kills landed while a file was partly written"
