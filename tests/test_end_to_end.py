@@ -97,17 +97,24 @@ def test_usd_corpus_compresses_within_the_bound_as_usd_itself_plays_it(corpus: P
     assert reported <= TOLERANCE_M * (1 + 1e-9)
 
 
-def _three_positions(node_modules: Path, path: Path, times: dict[int, list[float]], tmp: Path) -> dict[int, dict]:
-    request = tmp / f"{path.stem}.{path.suffix[1:]}.times.json"
-    request.write_text(json.dumps({str(a): t for a, t in times.items()}))
+def _three_positions(node_modules: Path, requests: list[tuple[Path, dict[int, list[float]]]], tmp: Path) -> list[dict]:
+    """Per (file, {animation: times}) of ``requests``: {animation index: what three.js played}. One node process
+    for every file (tests/node/three_playback.mjs takes several; each is loaded and played on its own)."""
+    args = []
+    for k, (path, times) in enumerate(requests):
+        request = tmp / f"{k}.{path.stem}.{path.suffix[1:]}.times.json"
+        request.write_text(json.dumps({str(a): t for a, t in times.items()}))
+        args += [str(path), str(request)]
     proc = subprocess.run(
-        ["node", str(PLAYBACK), str(node_modules), str(path), str(request), "--normalize-keys"],
+        ["node", str(PLAYBACK), str(node_modules), *args, "--normalize-keys"],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return {a["index"]: a for a in json.loads(proc.stdout)["animations"]}
+    played = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len(played) == len(requests), proc.stderr[-3000:]
+    return [{a["index"]: a for a in p["animations"]} for p in played]
 
 
 @pytest.fixture(scope="module")
@@ -131,18 +138,28 @@ def test_gltf_corpus_outputs_pass_the_khronos_validator(gltf_outputs, node_modul
         assert not errors, f"{path.name}: {errors[:3]}"
 
 
+@pytest.fixture(scope="module")
+def three_played(gltf_outputs, node_modules: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
+    """Per corpus file: (animation count, three.js's playback of the input, of the output), at every original key
+    time of each animation."""
+    requests, counts = [], {}
+    for rel, (src, dest, _) in gltf_outputs.items():
+        clips = GltfDocument.open(src).animations.clips
+        times = {a: clip.sample_times().tolist() for a, clip in enumerate(clips)}
+        requests += [(src, times), (dest, times)]
+        counts[rel] = len(clips)
+    played = _three_positions(node_modules, requests, tmp_path_factory.mktemp("e2e_three"))
+    return {rel: (counts[rel], played[2 * k], played[2 * k + 1]) for k, rel in enumerate(gltf_outputs)}
+
+
 @pytest.mark.corpus
 @pytest.mark.node
 @pytest.mark.parametrize("rel", GLTF_FILES)
-def test_three_js_plays_the_output_within_kfusds_reported_error(
-    gltf_outputs, node_modules: Path, tmp_path: Path, rel: str
-) -> None:
-    src, dest, result = gltf_outputs[rel]
-    doc = GltfDocument.open(src)
-    times = {a: clip.sample_times().tolist() for a, clip in enumerate(doc.animations.clips)}
-    before = _three_positions(node_modules, src, times, tmp_path)
-    after = _three_positions(node_modules, dest, times, tmp_path)
-    for a in range(len(doc.animations.clips)):
+def test_three_js_plays_the_output_within_kfusds_reported_error(gltf_outputs, three_played, rel: str) -> None:
+    _, _, result = gltf_outputs[rel]
+    count, before, after = three_played[rel]
+    assert count == len(result.clips)
+    for a in range(count):
         reported = result.clips[a].error
         assert reported.position_max_m <= TOLERANCE_M * (1 + 1e-9)
         worst = 0.0
