@@ -1,9 +1,11 @@
 """Issue 15: a batch on a real Dask LocalCluster (worker processes), ``--resume``, and a worker that dies mid-file.
 
-The CLI runs for real (``python -m kfusd`` in a subprocess) on a handful of small corpus files copied into a
-temporary folder. Most tests send the files to one LocalCluster of 2 worker processes started here
-(``--scheduler tcp://...``); the killed-worker test starts its own (``--scheduler local:2``), since the kill hook
-is read from the environment the workers start in. Dask is optional: these tests skip where it is not installed,
+The CLI runs for real on a handful of small corpus files copied into a temporary folder: in a subprocess
+(``python -m kfusd``) for every run on a Dask scheduler, in this process (``builders.cli.kfusd_in_process``, the
+same ``main``) for the local ``--jobs 1`` and serial runs the cluster's results are compared with. Most tests
+send the files to one LocalCluster of 2 worker processes started here (``--scheduler tcp://...``); the
+killed-worker test starts its own (``--scheduler local:2``), since the kill hook is read from the environment the
+workers start in. Dask is optional: these tests skip where it is not installed,
 and fail instead under ``KFUSD_REQUIRE_INTEGRATIONS=1`` (as .ci/run sets).
 """
 
@@ -20,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from builders.cli import kfusd_in_process
 
 from kfusd.resume import stamp
 
@@ -124,7 +127,7 @@ def reference(corpus: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[P
     """The library compressed locally with ``--jobs 1``: (folder, JSON rows, written files)."""
     (tmp_path_factory.getbasetemp() / "ref" / "bvh").mkdir(parents=True)
     lib = make_library(corpus, tmp_path_factory.getbasetemp() / "ref")
-    proc = kfusd("compress", lib, "--jobs", "1", "--json", cwd=lib)
+    proc = kfusd_in_process("compress", lib, "--jobs", "1", "--json", cwd=lib)
     assert proc.returncode == 0, proc.stderr
     return lib, rows_of(proc), outputs(lib)
 
@@ -250,18 +253,19 @@ def test_resume_after_an_interrupted_run_does_only_the_rest(
     whose output is up to date, without touching their files, and redoes the rest; the end state is the local
     run's. A rerun then skips everything; with another option it redoes everything."""
     run = ["--jobs", "1"] if where == "local" else ["--scheduler", request.getfixturevalue("scheduler")]
+    cli = kfusd_in_process if where == "local" else kfusd  # a Dask client in its own process
     ref_dir, ref_rows, ref_files = reference
     lib = library(corpus, tmp_path)
     done = [lib / "gltf" / "BoxAnimated.glb", lib / "usd" / "RiggedSimple.usdz", lib / "bvh" / "cmu_131_01_short.bvh"]
     half = [lib / "gltf" / "SimpleSkin.gltf", lib / "usd" / "openusd_bakeSkinning_lbs.usda"]
-    proc = kfusd("compress", *done, *half, "-q", cwd=tmp_path)
+    proc = kfusd_in_process("compress", *done, *half, "-q", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     (lib / "gltf" / "SimpleSkin.kf.report.json").unlink()  # died after the output, before the report
     os.utime(half[1])  # edited after its output was written
     (lib / "gltf" / ".AnimatedMorphCube.kf.glb.x1y2.glb").write_bytes(b"half a file")  # a killed atomic write
     before = {p: stamp(p) for p in lib.rglob("*.kf*")}
 
-    proc = kfusd("compress", lib, "--resume", *run, "--json", cwd=tmp_path)
+    proc = cli("compress", lib, "--resume", *run, "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     rows = rows_of(proc)
     skipped = sorted(r["input"] for r in rows if r["status"] == "skipped")
@@ -285,9 +289,9 @@ def test_resume_after_an_interrupted_run_does_only_the_rest(
 
     if where == "cluster":
         return  # the rules below are the client's, the same for both
-    again = rows_of(kfusd("compress", lib, "--resume", *run, "--json", cwd=tmp_path))
+    again = rows_of(cli("compress", lib, "--resume", *run, "--json", cwd=tmp_path))
     assert {r["status"] for r in again} == {"skipped"}
-    changed = rows_of(kfusd("compress", lib, "--resume", "--max-error", "2mm", *run, "--json", cwd=tmp_path))
+    changed = rows_of(cli("compress", lib, "--resume", "--max-error", "2mm", *run, "--json", cwd=tmp_path))
     assert {r["status"] for r in changed} == {"ok"}
 
 
