@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from builders.cli import kfusd_in_process
 from builders.pipeline import FRAMES, GLTF_KEYS, USD_KEYS, dense_gltf, dense_usd
 
 import kfusd
@@ -376,15 +377,8 @@ def test_pre_commit_hook_blocks_an_unthinned_asset_and_lets_the_thinned_one_in(
     assert "walk.usda: FAIL: could still shed" in output
     assert git("rev-parse", "--verify", "-q", "HEAD", cwd=repo, env=env).returncode != 0  # nothing committed
 
-    # thin it in place with this checkout's kfusd, as the failure message says, and commit again
-    kfusd_env = {**env, "PYTHONPATH": str(ROOT)}
-    thin = subprocess.run(
-        [sys.executable, "-m", "kfusd", "compress", "walk.usda", "--in-place", "-q"],
-        cwd=repo,
-        env=kfusd_env,
-        capture_output=True,
-        text=True,
-    )
+    # thin it in place with this checkout's kfusd (in this process), as the failure message says, and commit again
+    thin = kfusd_in_process("compress", "walk.usda", "--in-place", "-q", cwd=repo)
     assert thin.returncode == 0, thin.stderr
     assert git("add", "walk.usda", cwd=repo, env=env).returncode == 0
     done = git("commit", "-m", "thinned walk", cwd=repo, env=env)

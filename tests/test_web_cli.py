@@ -154,18 +154,16 @@ def test_bvh_to_glb_is_quantized_and_three_js_is_within_the_reported_error(tmp_p
     convert(bvh, tmp_path / "float.glb")
     frames = np.arange(60) * 0.0083333
     times = np.concatenate([frames, (frames[1:] + frames[:-1]) / 2])
-    played = {}
-    for name in ("float", "walk"):
-        request = tmp_path / f"{name}.times.json"
-        request.write_text(json.dumps({"0": times.tolist()}))
-        proc = subprocess.run(
-            ["node", str(HERE / "node" / "three_playback.mjs"), str(node_modules), str(tmp_path / f"{name}.glb"),
-             str(request)],
-            capture_output=True,
-            text=True,
-        )  # fmt: skip
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        played[name] = json.loads(proc.stdout)["animations"][0]["positions"]
+    request = tmp_path / "times.json"
+    request.write_text(json.dumps({"0": times.tolist()}))
+    pairs = [str(p) for name in ("float", "walk") for p in (tmp_path / f"{name}.glb", request)]
+    proc = subprocess.run(
+        ["node", str(HERE / "node" / "three_playback.mjs"), str(node_modules), *pairs], capture_output=True, text=True
+    )  # both files in one node process, one JSON line each
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 2, proc.stderr[-2000:]
+    played = {n: json.loads(s)["animations"][0]["positions"] for n, s in zip(("float", "walk"), lines, strict=True)}
     reported = result.clips[0].error.joint_position_max_m
     worst_keys = worst_mids = 0.0
     for node, pos in played["float"].items():
