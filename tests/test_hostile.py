@@ -188,8 +188,8 @@ def test_kfusd_allow_outside_lets_a_usd_input_use_outside_layers(
     monkeypatch.setenv(ALLOW, "1")  # read from os.environ when the stage is opened (kfusd.io.usd_read)
     proc = kfusd_in_process("compress", name, cwd=folder)
     assert proc.returncode == 0, proc.stderr
-    assert (folder / "shot.kf.usda").is_file() and (folder / "anim.kf.usda").is_file()
-    assert not (anim.parent / "anim.kf.usda").exists()
+    assert (folder / "shot.kf.usda").is_file() and (folder / "shot.kf.anim.usda").is_file()  # <output>.<layer>
+    assert sorted(p.name for p in anim.parent.iterdir()) == ["anim.usda"]  # no copy beside the outside layer
 
 
 def test_layers_in_subfolders_of_the_input_folder_are_fine(tmp_path: Path) -> None:
