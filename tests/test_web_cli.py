@@ -74,7 +74,8 @@ def test_default_quantizes_and_reports_bytes_by_kind_and_gzip(chain: Path, tmp_p
     assert storage["budget_mm"] >= 0.1 * 1.0 - 1e-9  # the reduction leaves at least 10% of the bound
     assert report["animations"][0]["error"]["position_mm"]["max"] <= 1.0
     web_line = [line for line in proc.stderr.splitlines() if "gzip -9" in line]
-    assert len(web_line) == 1 and "rotation" in web_line[0] and re.search(r"stored as .*int(8|16)n x\d", web_line[0])
+    stored = r"stored as .*int(8|16)n(\+lattice\d*)? x\d"  # int16n+lattice: SHORT with coarser steps (bytes)
+    assert len(web_line) == 1 and "rotation" in web_line[0] and re.search(stored, web_line[0])
 
 
 def test_no_quantize_keeps_the_input_types(chain: Path, tmp_path: Path) -> None:
