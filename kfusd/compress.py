@@ -21,6 +21,7 @@ from kfusd.mesh import Mesh, MeshSet, mesh_point_set
 from kfusd.model import Clip
 from kfusd.options import CompressOptions, quantize_share
 from kfusd.paths import Use, buffer_files, gltf_bin_of, path_key, refuse_overlap, same_path
+from kfusd.plan_cache import PlanCache
 from kfusd.points import PointSet
 from kfusd.progress import stage
 from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the report use them from here)
@@ -152,7 +153,8 @@ class StoredSizes:
     bound, written by :func:`kfusd.io.gltf_write.patch_document` in memory; the animation bytes
     (:func:`kfusd.io.gltf_accessors.animation_bytes`) and the zlib level 9 size of the animation bufferView.
     ``web``: the output's storage with the nodes' rest values; ``keep``: the share of the bound the keys were
-    given (1 - the storage reserve), so that the bound is ``limit_m / keep``. The plan is measured at most at
+    given (1 - the storage reserve), so that the bound is ``limit_m / keep``; ``plans``: the run's
+    :class:`kfusd.plan_cache.PlanCache` (None: each plan measured here). The plan is measured at most at
     :data:`JUDGE_TIMES` of the input's key times (evenly spread, the first and last included) and their
     midpoints: both candidates of a comparison are sized alike, and the output's own plan is measured at every
     time (:func:`_plan_storage`)."""
@@ -161,6 +163,7 @@ class StoredSizes:
     web: WebStorage
     points: PointSet | None
     keep: float
+    plans: PlanCache | None = None
 
     def __call__(self, candidate: Candidate) -> Stored:
         import dataclasses
@@ -180,7 +183,8 @@ class StoredSizes:
         times = np.unique(np.concatenate(found)) if found else np.zeros(0)
         if len(times) > JUDGE_TIMES:
             times = times[np.unique(np.linspace(0, len(times) - 1, JUDGE_TIMES).round().astype(np.int64))]
-        plan = self.doc.plan_web(clip, storage, self.points, times=times)  # type: ignore[attr-defined]
+        plan_web = self.plans.plan if self.plans is not None else self.doc.plan_web  # type: ignore[attr-defined]
+        plan = plan_web(clip, storage, self.points, times=times)
         return stored_sizes(self.doc, plan, storage)
 
 
@@ -228,10 +232,16 @@ def _stored(doc: dict, blob: bytes, index: int) -> bytes:
 
 
 def _clip_objective(
-    objective: Objective, doc: Document, web: WebStorage | None, points: PointSet | None, reserve: float
+    objective: Objective,
+    doc: Document,
+    web: WebStorage | None,
+    points: PointSet | None,
+    reserve: float,
+    plans: PlanCache | None = None,
 ) -> Objective:
     """``objective`` for one clip written back into ``doc`` (a glTF document) with ``web`` storage: a
-    :class:`KeysThenSharedTimes` judges shared time sets on the stored sizes (:class:`StoredSizes`)."""
+    :class:`KeysThenSharedTimes` judges shared time sets on the stored sizes (:class:`StoredSizes`, its plans
+    through ``plans``)."""
     if not isinstance(objective, KeysThenSharedTimes) or web is None or not hasattr(doc, "plan_web"):
         return objective
     import dataclasses
@@ -241,17 +251,25 @@ def _clip_objective(
     container = doc._container  # type: ignore[attr-defined]
     layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)
     rest = node_rest(container.doc, doc.joint_nodes, layered)
-    sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve)
+    sizes = StoredSizes(doc, dataclasses.replace(web, rest=rest), points, 1.0 - reserve, plans)
     return dataclasses.replace(objective, stored=sizes)
 
 
 def _plan_storage(
-    doc: Document, results: list[ClipResult], bounds: list, web: WebStorage, dest: Path, cross_format: bool
+    doc: Document,
+    results: list[ClipResult],
+    bounds: list,
+    web: WebStorage,
+    dest: Path,
+    cross_format: bool,
+    plans: PlanCache | None = None,
 ) -> tuple[list[ClipResult], Document | None]:
     """Each result as the glTF output will store it (:func:`kfusd.reduce.clip.with_storage`), planned before the
     report is made so that its error includes the quantization as three.js plays it; with ``cross_format``
     (BVH or USD to glTF) also the converted document it is planned on and saved from
-    (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
+    (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it). ``plans``: the run's
+    :class:`kfusd.plan_cache.PlanCache` (a plan the stored-size judgement measured on the same clip, times and
+    budget serves again)."""
     import dataclasses
 
     from kfusd.io.web_plan import layered_targets, node_rest
@@ -272,8 +290,8 @@ def _plan_storage(
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
-        plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
-        out.append(with_storage(r, plan))
+        plan_web = plans.plan if plans is not None else doc.plan_web  # type: ignore[attr-defined]
+        out.append(with_storage(r, plan_web(r.reduced, storage, points)))
     return out, None
 
 
@@ -313,6 +331,7 @@ def _larger_reserves(
     web: WebStorage,
     objective: Objective,
     dest: Path,
+    plans: PlanCache | None = None,
 ) -> list[ClipResult]:
     """``results`` (planned, :func:`_plan_storage`) with each storage-bound clip (:func:`_storage_bound`) reduced
     and planned again at the larger shares of :data:`LARGER_RESERVES` while its stored bytes and deflated size
@@ -323,9 +342,11 @@ def _larger_reserves(
             continue
         best = stored_sizes(doc, out[i].storage, web)  # type: ignore[arg-type]
         for share in LARGER_RESERVES:
-            clip_objective = _clip_objective(objective, doc, web, points, share)
+            clip_objective = _clip_objective(objective, doc, web, points, share, plans)
             trial = reduce_clip(clip, options, points, mesh_set, reserve=share, objective=clip_objective)
-            planned = _plan_storage(doc, [trial], [bounds[i]], web, dest, False)[0][0]
+            planned = _plan_storage(doc, [trial], [bounds[i]], web, dest, False, plans)[0][0]
+            if plans is not None:
+                plans.clear()
             sized = stored_sizes(doc, planned.storage, web)  # type: ignore[arg-type]
             if not (sized.bytes < best.bytes and sized.deflated < best.deflated):
                 break
@@ -371,6 +392,7 @@ def compress_document(
     objective = _objective(web)
     stage("reduce")
     same_doc = web is not None and dest is not None and not cross_format
+    plans = PlanCache(doc) if same_doc and hasattr(doc, "plan_web") else None
     results = [
         reduce_clip(
             c,
@@ -378,7 +400,7 @@ def compress_document(
             points,
             mesh_set,
             reserve=reserve,
-            objective=_clip_objective(objective, doc, web, points, reserve) if same_doc else objective,
+            objective=_clip_objective(objective, doc, web, points, reserve, plans) if same_doc else objective,
         )
         for c, (points, mesh_set, _) in zip(clips, bounds, strict=True)
     ]
@@ -388,9 +410,11 @@ def compress_document(
             r.reduced = convert.with_output_rate(r.reduced, r.original, convert.output_format(dest))
     converted = None
     if web is not None and dest is not None:
-        results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format)
+        results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format, plans)
+        if plans is not None:
+            plans.clear()
         if same_doc and not web.meshopt:
-            results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest)
+            results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest, plans)
     if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
         from kfusd.io.gltf_unit_keys import unit_key_notes
 
