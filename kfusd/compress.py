@@ -185,7 +185,7 @@ class StoredSizes:
             times = times[np.unique(np.linspace(0, len(times) - 1, JUDGE_TIMES).round().astype(np.int64))]
         plan_web = self.plans.plan if self.plans is not None else self.doc.plan_web  # type: ignore[attr-defined]
         plan = plan_web(clip, storage, self.points, times=times)
-        return stored_sizes(self.doc, plan, storage)
+        return _sizes(self.plans, self.doc, plan, storage)
 
 
 JUDGE_TIMES = 512
@@ -216,6 +216,13 @@ def stored_sizes(doc: Document, plan: WebPlan, web: WebStorage) -> Stored:
     return Stored(
         animation_bytes(out), len(zlib.compress(animation_data(out, blob), 9)), len(times), len(zlib.compress(times, 9))
     )
+
+
+def _sizes(plans: PlanCache | None, doc: Document, plan: WebPlan, web: WebStorage) -> Stored:
+    """:func:`stored_sizes` of ``plan``, once per plan of ``plans`` (:meth:`kfusd.plan_cache.PlanCache.sizes`)."""
+    if plans is None:
+        return stored_sizes(doc, plan, web)
+    return plans.sizes(plan, web, lambda p: stored_sizes(doc, p, web))
 
 
 def _stored(doc: dict, blob: bytes, index: int) -> bytes:
@@ -340,14 +347,14 @@ def _larger_reserves(
     for i, (clip, (points, mesh_set, _)) in enumerate(zip(clips, bounds, strict=True)):
         if not _storage_bound(out[i]):
             continue
-        best = stored_sizes(doc, out[i].storage, web)  # type: ignore[arg-type]
+        best = _sizes(plans, doc, out[i].storage, web)  # type: ignore[arg-type]
         for share in LARGER_RESERVES:
             clip_objective = _clip_objective(objective, doc, web, points, share, plans)
             trial = reduce_clip(clip, options, points, mesh_set, reserve=share, objective=clip_objective)
             planned = _plan_storage(doc, [trial], [bounds[i]], web, dest, False, plans)[0][0]
+            sized = _sizes(plans, doc, planned.storage, web)  # type: ignore[arg-type]
             if plans is not None:
                 plans.clear()
-            sized = stored_sizes(doc, planned.storage, web)  # type: ignore[arg-type]
             if not (sized.bytes < best.bytes and sized.deflated < best.deflated):
                 break
             out[i], best = planned, sized
@@ -411,10 +418,10 @@ def compress_document(
     converted = None
     if web is not None and dest is not None:
         results, converted = _plan_storage(doc, results, bounds, web, dest, cross_format, plans)
-        if plans is not None:
-            plans.clear()
         if same_doc and not web.meshopt:
             results = _larger_reserves(doc, clips, bounds, results, options, web, objective, dest, plans)
+        if plans is not None:
+            plans.clear()
     if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
         from kfusd.io.gltf_unit_keys import unit_key_notes
 

@@ -24,7 +24,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections import OrderedDict
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -32,21 +34,37 @@ from kfusd.io.web_plan import DEFAULT_WEIGHT_BOUND, WebPlan, WebStorage
 from kfusd.model import Clip, Interpolation, Kind
 from kfusd.points import PointSet
 
+S = TypeVar("S")
+
 CACHED_PLANS = 3
 """Plans a :class:`PlanCache` holds (the most recently used): a plan holds its clip and quantized keys (on a
 20,000-frame x 27-joint clip about as much as the clip), and the plan served again is one of the last judged."""
 
 
+@dataclass
+class _Entry:
+    skeleton: Any
+    points: PointSet | None
+    plan: WebPlan
+    served: list[WebPlan] = field(default_factory=list)
+    """The copies of ``plan`` served (:func:`_for_clip`)."""
+    sizes: dict[tuple[bool, bool], Any] = field(default_factory=dict)
+    """The plan's stored sizes by the storage's (quantize, meshopt) flags (:meth:`PlanCache.sizes`)."""
+
+
 class PlanCache:
-    """:meth:`plan` is ``doc.plan_web`` (a glTF document's), each distinct call measured once (module docstring).
-    ``size``: plans held (:data:`CACHED_PLANS`). ``hits`` and ``misses`` count the calls served and measured."""
+    """:meth:`plan` is ``doc.plan_web`` (a glTF document's), each distinct call measured once (module docstring);
+    :meth:`sizes` the stored sizes of a plan it returned, each measured once. ``size``: plans held
+    (:data:`CACHED_PLANS`). ``hits`` and ``misses`` count the plans served and measured, ``size_hits`` the stored
+    sizes served."""
 
     def __init__(self, doc: Any, size: int = CACHED_PLANS) -> None:
         self.doc = doc
         self.size = size
         self.hits = 0
         self.misses = 0
-        self._plans: OrderedDict[bytes, tuple[Any, PointSet | None, WebPlan]] = OrderedDict()
+        self.size_hits = 0
+        self._plans: OrderedDict[bytes, _Entry] = OrderedDict()
 
     def plan(
         self, clip: Clip, web: WebStorage, points: PointSet | None = None, *, times: np.ndarray | None = None
@@ -54,16 +72,33 @@ class PlanCache:
         """``doc.plan_web(clip, web, points, times=times)``, or the plan of an earlier call that read the same."""
         key = self._key(clip, web, times)
         found = self._plans.get(key)
-        if found is not None and found[0] is clip.skeleton and found[1] is points:
+        if found is not None and found.skeleton is clip.skeleton and found.points is points:
             self._plans.move_to_end(key)
             self.hits += 1
-            return _for_clip(found[2], clip)
+            served = _for_clip(found.plan, clip)
+            found.served.append(served)
+            return served
         self.misses += 1
         plan = self.doc.plan_web(clip, web, points, times=times)
-        self._plans[key] = (clip.skeleton, points, plan)
+        self._plans[key] = _Entry(clip.skeleton, points, plan)
         while len(self._plans) > self.size:
             self._plans.popitem(last=False)
         return plan
+
+    def sizes(self, plan: WebPlan, web: WebStorage, measure: Callable[[WebPlan], S]) -> S:
+        """``measure(plan)``: the stored sizes of ``plan`` written with ``web``
+        (:func:`kfusd.compress.stored_sizes`), or what it gave for the same plan (this cache's, or a copy it
+        served: the same tracks and storage) with the same storage flags. The writer reads nothing else of ``web``
+        when given a plan, and the clip's provenance is not animation data."""
+        flags = (web.quantize, web.meshopt)
+        for entry in self._plans.values():
+            if entry.plan is plan or any(p is plan for p in entry.served):
+                if flags in entry.sizes:
+                    self.size_hits += 1
+                else:
+                    entry.sizes[flags] = measure(plan)
+                return entry.sizes[flags]
+        return measure(plan)
 
     def clear(self) -> None:
         """Let every held plan go."""

@@ -69,6 +69,7 @@ def outputs(tmp_path_factory):
             out[name] = (dest.read_bytes(), result)
     finally:
         mp.undo()
+    out["src"] = src
     return out
 
 
@@ -81,3 +82,22 @@ def test_outputs_identical_with_and_without_the_cache(outputs):
     assert cached == uncached
     assert a.clips[0].error.position_max_m == b.clips[0].error.position_max_m
     assert a.clips[0].reduced.prior == b.clips[0].reduced.prior
+
+
+def test_a_served_plan_is_sized_once_and_a_changed_budget_is_measured(outputs):
+    from kfusd.io import open_document
+    from kfusd.io.web_plan import WebStorage
+
+    doc = open_document(outputs["src"])
+    clip = doc.animations.clips[0]
+    cache = PlanCache(doc)
+    web = WebStorage(quantize=True, budget_m=0.0005)
+    first = cache.plan(clip, web)
+    again = cache.plan(clip, web)
+    assert (cache.hits, cache.misses) == (1, 1)
+    assert again.tracks == first.tracks and again.deviation_m == first.deviation_m
+    measured = []
+    sizes = [cache.sizes(p, web, lambda p: measured.append(p) or len(measured)) for p in (first, again)]
+    assert sizes == [1, 1] and cache.size_hits == 1
+    cache.plan(clip, WebStorage(quantize=True, budget_m=0.0004))
+    assert cache.misses == 2
