@@ -7,7 +7,8 @@ hierarchy with 31 animated joints; subject 131 has other joint names and bone le
 skeleton is used with every clip's rotations and root translation, matched by joint index) and repeating it
 until it is long enough. Prefixes of 1,000 ... 20,000 frames are written as .glb by kfusd's converter. For each,
 both CLIs run as whole processes, ``--repeat`` times each, alternating tools: wall seconds, CPU seconds and peak
-RSS (GNU time), kfusd's own in-process seconds (its report) and keys kept. Medians are compared. Figures are
+RSS (GNU time), kfusd's own in-process seconds (its report), keys kept and the 1-minute load average as the run
+ended (the machine may be shared). Medians are compared. Figures are
 printed, never asserted.
 
     python bench/peer_speed.py [--frames 1000 2000 5000 10000 20000] [--repeat 3] [--max-error 1mm]
@@ -170,8 +171,16 @@ def row(label: str, frames: int, r: Run, keys: int | None, inner: float | None =
     inner_s = "-" if inner is None else f"{inner:.2f}"
     return (
         f"  {label:<24} {frames:>7} {r.seconds:>9.2f} {r.cpu_seconds:>8.2f} {inner_s:>8} {r.peak_mib:>9.0f} "
-        f"{keys_s:>9}{status}"
+        f"{keys_s:>9} {_load():>6}{status}"
     )
+
+
+def _load() -> str:
+    """The 1-minute load average when a run ends (the machine is shared: wall times depend on it)."""
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "-"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -220,7 +229,10 @@ def measure(which: str, args: argparse.Namespace) -> int:
             dest = work / f"concat_{n}.glb"
             write_gltf(clip.with_tracks([t.subset(np.arange(n)) for t in clip.tracks]), dest, with_mesh=which == "cmu")
             files[n] = dest
-        print(f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9}")
+        print(
+            f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9} "
+            f"{'load':>6}"
+        )
         curve: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
         cpu: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
         peak: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
