@@ -13,7 +13,7 @@ same: the clip's skeleton (the same object), name, frame rate and every track (i
 interpolation, storage, Euler order, times, values, tangents: a digest of their bytes), the measured times as
 ``plan_web`` unites them with the tracks' key times, the storage flags, the budget as ``plan_web`` resolves it
 (given, else from the clip's provenance), the nodes' rest values, the virtual distance and the point set (the same
-object); the weight budget too, unless no planned track is a weights track (``plan_web`` reads it only for weights
+object); the weight budget too, unless the clip has no weights track (``plan_web`` reads it only for weights
 tracks' tolerances and their measured deviation, 0 without them). The clip's provenance enters the plan only as its
 budget and as the recorded error ``plan_web`` raises by the measured deviation: a served plan gets the calling clip
 with that provenance, as :func:`kfusd.io.web_plan.plan_web` writes it.
@@ -119,7 +119,7 @@ class PlanCache:
             bound, spent = prior.get("max_error_m"), prior.get("error_m")
             budget = bound - spent if bound is not None and spent is not None else 0.0
         weights: float | None = None
-        if any(t.kind == Kind.WEIGHTS for t in planned):
+        if any(t.kind == Kind.WEIGHTS for t in clip.tracks):
             weights = web.weight_budget
             if weights is None:
                 weights = DEFAULT_WEIGHT_BOUND - (prior.get("weights_error") or 0.0)
