@@ -36,9 +36,11 @@ from kfusd.points import PointSet
 
 S = TypeVar("S")
 
-CACHED_PLANS = 3
-"""Plans a :class:`PlanCache` holds (the most recently used): a plan holds its clip and quantized keys (on a
-20,000-frame x 27-joint clip about as much as the clip), and the plan served again is one of the last judged."""
+CACHED_PLANS = 1
+"""Plans a :class:`PlanCache` holds (the most recently used; the oldest is let go before a new one is measured):
+a plan holds its quantized keys, and the plan served again is the last one judged (the accepted candidate's).
+Holding 3 raised the noisy 20,000-frame x 27-joint glb's peak RSS from 1,100 to 1,165 MiB: the judged plans were
+held while the next was measured."""
 
 
 @dataclass
@@ -79,10 +81,11 @@ class PlanCache:
             found.served.append(served)
             return served
         self.misses += 1
-        plan = self.doc.plan_web(clip, web, points, times=times)
-        self._plans[key] = _Entry(clip.skeleton, points, plan)
-        while len(self._plans) > self.size:
+        while self._plans and len(self._plans) >= self.size:  # let go first: not held while the next is measured
             self._plans.popitem(last=False)
+        plan = self.doc.plan_web(clip, web, points, times=times)
+        if self.size > 0:
+            self._plans[key] = _Entry(clip.skeleton, points, plan)
         return plan
 
     def sizes(self, plan: WebPlan, web: WebStorage, measure: Callable[[WebPlan], S]) -> S:

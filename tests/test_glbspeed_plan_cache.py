@@ -42,7 +42,7 @@ def noisy_rig(frames: int, joints: int = 6, seed: int = 3) -> Clip:
 class _Counted(PlanCache):
     made: list[PlanCache] = []
 
-    def __init__(self, doc, size=3):
+    def __init__(self, doc, size=1):
         super().__init__(doc, size)
         _Counted.made.append(self)
 
