@@ -28,8 +28,9 @@ scan, the metric's chunks of times and the verifier's tracks run on threads, :mo
 
 ``--compile`` first runs kfusd once with an empty ``NUMBA_CACHE_DIR`` (cold: the kernels compile) and once more
 with that cache filled (warm), and prints both; ``--imports`` prints the whole-process time of
-``python -c "import kfusd.cli"`` and of ``import kfusd.cli, kfusd.reduce.kernels`` (the part of kfusd's wall
-time that is interpreter start-up and imports).
+``python -c "import kfusd.cli"``, of ``import kfusd.cli, kfusd.reduce.kernels`` and of those plus one call of a
+cached kernel (the part of kfusd's wall time that is interpreter start-up, imports and numba's start; ``--clip``
+with no name prints only these).
 """
 
 from __future__ import annotations
@@ -147,16 +148,32 @@ def kfusd_cold_warm(src: Path, dest: Path, max_error_m: float, cache: Path) -> t
     return run(argv, env=env), run(argv, env=env)
 
 
-def import_seconds(repeat: int) -> list[tuple[str, float]]:
-    """Median whole-process wall seconds of a bare interpreter and of importing what ``kfusd compress`` needs."""
+FIRST_KERNEL = (
+    "import kfusd.cli, kfusd.reduce.kernels, numpy as np; from kfusd.kinematics import world_transforms; "
+    "world_transforms(np.array([-1]), np.zeros((1, 1, 3)), np.array([[[0, 0, 0, 1.0]]]), np.ones((1, 1, 3)))"
+)
+"""Start-up to the first compiled kernel run: numba loads llvmlite and the kernel from its cache (no compile)."""
+
+
+def import_seconds(repeat: int) -> list[tuple[str, float, float, float]]:
+    """Median whole-process wall seconds, CPU seconds and peak MiB of a bare interpreter, of importing what
+    ``kfusd compress`` needs and of its first kernel call."""
     out = []
     for label, code in (
         ("python -c pass", "pass"),
         ("import kfusd.cli", "import kfusd.cli"),
         ("import kfusd.cli + kernels", "import kfusd.cli, kfusd.reduce.kernels"),
+        ("+ one cached kernel call", FIRST_KERNEL),
     ):
-        times = [run([sys.executable, "-c", code], env=kfusd_env()).seconds for _ in range(repeat)]
-        out.append((label, statistics.median(times)))
+        runs = [run([sys.executable, "-c", code], env=kfusd_env()) for _ in range(repeat)]
+        out.append(
+            (
+                label,
+                statistics.median(r.seconds for r in runs),
+                statistics.median(r.cpu_seconds for r in runs),
+                statistics.median(r.peak_mib for r in runs),
+            )
+        )
     return out
 
 
@@ -202,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         status |= measure(which, args)
     if args.imports:
         print("\n  start-up (whole process, median of 5):")
-        for label, seconds in import_seconds(5):
-            print(f"    {label:<28} {seconds:.2f} s")
+        for label, seconds, cpu_seconds, mib in import_seconds(5):
+            print(f"    {label:<28} {seconds:.2f} s wall {cpu_seconds:.2f} s CPU {mib:.0f} MiB (load {_load()})")
     return status
 
 
