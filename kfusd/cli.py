@@ -557,14 +557,22 @@ GC_YOUNG_THRESHOLD = 10_000
 
 
 def _starting_process() -> None:
-    """Collect the youngest generation every :data:`GC_YOUNG_THRESHOLD` allocations instead of 700: importing
-    numba and starting its CPU target allocates ~120,000 long-lived objects, which the default thresholds walk
-    again and again (garbage collection 0.15 -> 0.09 s CPU on the 4,511 x 31 USD shot, peak memory unchanged).
-    The older generations keep their thresholds. Only for the process's own command, as :func:`_ending_process`."""
+    """Process-wide settings of a ``kfusd`` process, made before any work (only for the process's own command, as
+    :func:`_ending_process`; a library caller's process keeps Python's and glibc's defaults):
+
+    - Collect the youngest generation every :data:`GC_YOUNG_THRESHOLD` allocations instead of 700: importing
+      numba and starting its CPU target allocates ~120,000 long-lived objects, which the default thresholds walk
+      again and again (garbage collection 0.15 -> 0.09 s CPU on the 4,511 x 31 USD shot, peak memory unchanged).
+      The older generations keep their thresholds.
+    - One glibc malloc arena for every thread (:func:`kfusd.threads._one_arena`: what worker threads free stays
+      usable by the main thread; about 80 MiB less peak on the 20k-frame glb), set before any thread starts."""
     import gc
+
+    from kfusd.threads import _one_arena
 
     _, older, oldest = gc.get_threshold()
     gc.set_threshold(GC_YOUNG_THRESHOLD, older, oldest)
+    _one_arena()
 
 
 def _ending_process() -> None:
