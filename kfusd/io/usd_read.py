@@ -729,12 +729,20 @@ def _read_samples(
     out: np.ndarray | None = None
     for i, code in enumerate(codes):
         try:  # the usual sample, without building messages; anything else takes the checked path below
-            arr = np.asarray(query.Get(Usd.TimeCode(float(code))), dtype=np.float64)
+            # a view of the Vt array as stored (half/float/double), widened exactly to float64 by ``out[i] = arr``
+            arr = np.asarray(query.Get(float(code)))
         except (Tf.ErrorException, TypeError, ValueError):
             arr = None
         if arr is not None and arr.ndim == 1 and comps == 1:
             arr = arr[:, None]
-        if arr is None or arr.ndim != 2 or arr.shape[1] != comps or out is None or arr.shape[0] != elements:
+        if (
+            arr is None
+            or arr.dtype.kind != "f"
+            or arr.ndim != 2
+            or arr.shape[1] != comps
+            or out is None
+            or arr.shape[0] != elements
+        ):
             where = f"{prim_path}.{name} at time {code:g}"
             try:
                 arr = _sample_array(query, attr, float(code), comps, source, where)
