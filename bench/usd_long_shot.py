@@ -7,10 +7,14 @@ whole-process wall time, CPU time (user + system) and peak memory of ``kfusd com
 31 joints, usdc): the CPU seconds of the imports and of each phase (USD open and read, mesh read, mesh bound,
 reduction, verification, worst vertex, report, USD write), measured in the child by wrapping those functions
 (inclusive times), and the floor: a process that only imports pxr, reads every sample and writes the layer with
-usd-core. The first call of each numba kernel (its cache load; the first one also starts numba's CPU target,
-whose BLAS check imports ``scipy.linalg``) happens inside the phase that makes it: the line "numba: first call
-of each kernel" sums them (with their count), and ``import numba`` / ``import scipy.spatial`` (the mesh bound's
-ConvexHull) are timed where the run first imports them.
+usd-core, then imports numba, ``scipy.linalg`` (numba's BLAS check, which the first kernel call makes when scipy
+is installed: timed apart), calls one cached kfusd kernel (numba's CPU target) and imports ``scipy.spatial`` (the
+mesh bound's ConvexHull); "floor in all" sums them (with the read, not the floor's write, which rewrites every
+other sample and costs more than kfusd's) and "the rest" is what kfusd's own work adds. In the run, the first
+call of each numba kernel (its cache load; the first one also starts numba's CPU target, whose BLAS check imports
+``scipy.linalg``) happens inside the phase that makes it: the line "numba: first call of each kernel" sums them
+(with their count), and ``import numba`` / ``import scipy.spatial`` (the mesh bound's ConvexHull) are timed where
+the run first imports them.
 
 Bytecode: the warm-up run writes kfusd's ``.pyc`` files (it runs without ``PYTHONDONTWRITEBYTECODE``), as an
 installed kfusd has them; the timed runs then load them. ``--no-bytecode`` times kfusd compiled from source in
@@ -228,10 +232,20 @@ def _floor(src: str, dest: str) -> None:
     from kfusd.kinematics_kernels import compose_affine
 
     t_kernels = time.process_time() - t
+    # numba's CPU target, started by the first kernel call, imports scipy.linalg (its BLAS check,
+    # numba.np.arraymath._check_blas): timed on its own first, so that the call's line is numba's own start
+    t = time.process_time()
+    import scipy.linalg  # noqa: F401
+
+    t_linalg = time.process_time() - t
     t = time.process_time()
     two_joints = (np.zeros((3, 3, 2, 1)), np.zeros((2, 3, 1)), np.zeros((2, 3, 3, 1)), np.zeros((2, 3, 1)))
     compose_affine(np.array([-1, 0]), *two_joints)
     t_call = time.process_time() - t
+    t = time.process_time()
+    import scipy.spatial  # noqa: F401  (the mesh bound's ConvexHull)
+
+    t_spatial = time.process_time() - t
     print(
         json.dumps(
             {
@@ -240,7 +254,9 @@ def _floor(src: str, dest: str) -> None:
                 "+ write": t_write,
                 "import numba": t_numba,
                 "import a kfusd kernel module": t_kernels,
-                "first call of a cached kernel": t_call,
+                "import scipy.linalg (numba's BLAS check)": t_linalg,
+                "first call of a cached kernel (no scipy)": t_call,
+                "import scipy.spatial (after linalg)": t_spatial,
             }
         )
     )
@@ -317,6 +333,17 @@ def phases(corpus: Path, max_error: str, repeat: int, bytecode: bool = True) -> 
     for label in floors[0]:
         got = [f[label] for f in floors]
         print(f"  {label:<42}{median(got):>8.2f}{min(got):>8.2f}")
+    start = [  # the floor's read, not its write: its Sdf rewrite of every other sample costs more than kfusd's
+        f["+ open + read"]
+        + f["import numba"]
+        + f["import a kfusd kernel module"]
+        + f["import scipy.linalg (numba's BLAS check)"]
+        + f["first call of a cached kernel (no scipy)"]
+        + f["import scipy.spatial (after linalg)"]
+        for f in floors
+    ]
+    print(f"  {'floor in all (usd-core read, numba, scipy)':<42}{median(start):>8.2f}{min(start):>8.2f}")
+    print(f"  {'the rest: kfusd (whole process - floor)':<42}{median(cpus) - median(start):>8.2f}")
     return 0
 
 
