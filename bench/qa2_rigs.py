@@ -167,7 +167,7 @@ def skinned_rig(
     mesh: dict = {"name": "Ribbon", "primitives": [prim]}
     if morph_targets:
         targets = []
-        for t in range(morph_targets):
+        for _t in range(morph_targets):
             delta = np.zeros_like(pos_a)
             v = np.sort(rng.choice(len(pos_a), size=3, replace=False))
             delta[v] = rng.normal(size=(3, 3)) * 0.02 * unit
@@ -212,14 +212,16 @@ def skinned_rig(
         return b.accessor(np.round(q * top), rotation_type, "VEC4", normalized=True)
 
     samplers, channels = [], []
-    for k, n in enumerate(chain):
+    for n in chain:
         q = _rotations(rng, frames, times_f, amplitude)
         samplers.append({"input": times, "output": rot_output(q), "interpolation": interpolation})
         channels.append({"sampler": len(samplers) - 1, "target": {"node": n, "path": "rotation"}})
     tr = np.stack([0.2 * np.sin(times_f), 1.0 + 0.05 * np.cos(3 * times_f), 0.1 * times_f], 1) * unit
     if cubic:
         tr = with_tangents(tr)
-    samplers.append({"input": times, "output": b.accessor(tr.astype("<f4"), FLOAT, "VEC3"), "interpolation": interpolation})
+    samplers.append(
+        {"input": times, "output": b.accessor(tr.astype("<f4"), FLOAT, "VEC3"), "interpolation": interpolation}
+    )
     channels.append({"sampler": len(samplers) - 1, "target": {"node": 1, "path": "translation"}})
     if morph_targets:
         w = np.clip(0.5 + 0.5 * np.sin(times_f[:, None] * (1 + np.arange(morph_targets))[None, :] * 0.7), 0, 1)
@@ -259,7 +261,11 @@ def skinned_rig(
         box = {"POSITION": b.accessor(pos_a[:4], FLOAT, "VEC3", bounds=True)}
         d["meshes"].append({"name": "Marker", "primitives": [{"attributes": box, "mode": 0}]})
         d["nodes"].append(
-            {"name": "Markers", "mesh": 1, "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": inst}}}}
+            {
+                "name": "Markers",
+                "mesh": 1,
+                "extensions": {"EXT_mesh_gpu_instancing": {"attributes": {"TRANSLATION": inst}}},
+            }
         )
         d["scenes"][0]["nodes"].append(len(d["nodes"]) - 1)
         d.setdefault("extensionsUsed", []).append("EXT_mesh_gpu_instancing")

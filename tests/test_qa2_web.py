@@ -1,0 +1,80 @@
+"""QA (session 7): defects found on glTF rigs that pipelines meet (FINDINGS.md, Q-numbers; docs/qa.md).
+
+Each defect's test is marked ``xfail(strict=True)``: it passes CI while the defect stands and fails (so the mark
+must go) once it is fixed. The rigs are small skinned ribbons from bench/qa2_rigs.py (4 joints, 31 frames);
+three.js r187 (tests/node/three_vertices.mjs: GLTFLoader + MeshoptDecoder + AnimationMixer, keys as stored) is the
+judge, at every original key time and every midpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from builders.gltf import BYTE
+
+import kfusd
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent / "bench"))
+
+import qa2_rigs  # noqa: E402
+
+VERTICES = HERE / "node" / "three_vertices.mjs"
+SMALL = {"joints": 4, "frames": 31}
+
+
+def three_worst_m(node_modules: Path, original: Path, other: Path) -> float:
+    """three.js's worst vertex or node distance between the two files, metres (every key time and midpoint)."""
+    proc = subprocess.run(
+        ["node", str(VERTICES), str(node_modules), "compare", str(original), str(other)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    data = json.loads(proc.stdout)
+    return max(data["vertex_max_m"] or 0.0, data["node_max_m"] or 0.0)
+
+
+def thinned(tmp: Path, name: str, **variant: object) -> tuple[Path, Path, dict]:
+    src = qa2_rigs.skinned_rig(**SMALL, **variant).write(tmp / f"{name}.glb")
+    out = tmp / f"{name}.kf.glb"
+    report = kfusd.compress_asset(src, out, report=False)
+    return src, out, report.data
+
+
+@pytest.mark.node
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q1: CUBICSPLINE keys with flat (zero) tangents: the kept keys keep their tangents, so each long segment "
+    "eases in and out; three.js shows 10.4 mm between the original samples on this rig (13.9 mm on the 6-joint one) "
+    "while kfusd reports 0.84 mm at a 1 mm bound (the midpoints are not held for CUBICSPLINE)",
+)
+def test_flat_tangent_cubic_spline_within_the_bound_between_samples(tmp_path: Path, node_modules: Path) -> None:
+    src, out, report = thinned(tmp_path, "cubic", interpolation="CUBICSPLINE")
+    bound = report["options"]["bounds"][0]["max_error_m"]
+    three = three_worst_m(node_modules, src, out)
+    assert three <= bound * 1.05, f"three.js {three * 1e3:.3f} mm at a {bound * 1e3:.3f} mm bound"
+
+
+@pytest.mark.node
+def test_cubic_spline_with_derivative_tangents_within_the_bound(tmp_path: Path, node_modules: Path) -> None:
+    """What holds (Blender's export: tangents are the curve's derivative per second)."""
+    src, out, report = thinned(tmp_path, "cubic_smooth", interpolation="CUBICSPLINE", smooth_tangents=True)
+    bound = report["options"]["bounds"][0]["max_error_m"]
+    assert three_worst_m(node_modules, src, out) <= bound * 1.05
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q2: BYTE-normalized rotation keys (KHR_mesh_quantization inputs): kfusd measures the output as three.js "
+    "plays the stored keys (|q| up to 1% off 1) against the input's keys normalized, so it reports its own unchanged "
+    "rotations 1.5 mm over a 1 mm bound (5.8 mm on the 6-joint rig; kfusd check FAILs at 5.46 mm), keeps every "
+    "rotation key, and gives no D1 note; three.js shows 0.0 mm between input and output",
+)
+def test_byte_normalized_rotations_are_not_reported_over_the_bound(tmp_path: Path) -> None:
+    _, _, report = thinned(tmp_path, "byte_rotations", quantized=True, rotation_type=BYTE)
+    assert report["summary"]["within_tolerance"], report["warnings"]
