@@ -83,6 +83,8 @@ def skinned_rig(
     animate_mesh_node: bool = False,
     amplitude: float = 0.5,
     smooth_tangents: bool = False,
+    mesh_node_trs: dict | None = None,
+    ribbon_m: float = 0.05,
     seed: int = 0,
 ) -> Builder:
     """The rig described in the module docstring, as a Builder (write it with ``.write(path)``). Lengths in metres
@@ -104,7 +106,7 @@ def skinned_rig(
         if n < joints:
             node["children"] = [n + 1]
         nodes.append(node)
-    nodes.append({"name": "Body", "mesh": 0, "skin": 0})
+    nodes.append({"name": "Body", "mesh": 0, "skin": 0, **(mesh_node_trs or {})})
     d["nodes"] = nodes
     d["scene"] = 0
     d["scenes"] = [{"nodes": [0]}]
@@ -121,7 +123,7 @@ def skinned_rig(
 
     # Ribbon mesh: 4 vertices around each joint's origin.
     pos, jnt, wgt, idx = [], [], [], []
-    w_half = 0.05 * unit
+    w_half = ribbon_m * unit
     for k in range(joints):
         o = rest[k][:3, 3]
         for dx, dz in ((-w_half, -w_half), (w_half, -w_half), (w_half, w_half), (-w_half, w_half)):
@@ -293,6 +295,8 @@ VARIANTS: dict[str, dict] = {
     "extras": {"extras_everywhere": True, "second_animation": True},
     "instancing": {"instancing": True},
     "animated_mesh_node": {"animate_mesh_node": True},
+    "wide_ribbon": {"ribbon_m": 1.5},
+    "mesh_node_moved": {"mesh_node_trs": {"translation": [0.0, 0.0, 2.0], "scale": [2.0, 2.0, 2.0]}},
 }
 
 
