@@ -78,3 +78,19 @@ def test_cubic_spline_with_derivative_tangents_within_the_bound(tmp_path: Path, 
 def test_byte_normalized_rotations_are_not_reported_over_the_bound(tmp_path: Path) -> None:
     _, _, report = thinned(tmp_path, "byte_rotations", quantized=True, rotation_type=BYTE)
     assert report["summary"]["within_tolerance"], report["warnings"]
+
+
+@pytest.mark.node
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q5: --refit on CUBICSPLINE keys with derivative tangents (Blender's export): the refit moves the kept "
+    "values and leaves the tangents, so between the original samples three.js shows 11.8 mm on the 6-joint rig "
+    "while kfusd reports 0.75 mm at a 1 mm bound (at the key times alone: 0.62 mm)",
+)
+def test_refit_cubic_spline_within_the_bound_between_samples(tmp_path: Path, node_modules: Path) -> None:
+    src = qa2_rigs.skinned_rig(**SMALL, interpolation="CUBICSPLINE", smooth_tangents=True).write(tmp_path / "c.glb")
+    out = tmp_path / "c.kf.glb"
+    report = kfusd.compress_asset(src, out, report=False, refit=True).data
+    bound = report["options"]["bounds"][0]["max_error_m"]
+    three = three_worst_m(node_modules, src, out)
+    assert three <= bound * 1.05, f"three.js {three * 1e3:.3f} mm at a {bound * 1e3:.3f} mm bound"
