@@ -45,6 +45,7 @@ from kfusd.metric import ClipError, ErrorMeter
 from kfusd.model import Clip
 from kfusd.options import DEFAULT_MAX_ERROR_M, DEFAULT_MAX_WEIGHT_ERROR, DEFAULT_VIRTUAL_DISTANCE_M
 from kfusd.points import PointSet
+from kfusd.reduce.between import measured_times
 from kfusd.reduce.budget import HierarchyBudget, hierarchy_budget, track_tolerances
 from kfusd.reduce.build import Builder
 from kfusd.reduce.groups import Group, prepare_groups
@@ -117,7 +118,7 @@ def reduce_bounded(
     if keep is not None and not 0.0 < keep <= 1.0:
         raise ValueError(f"keep must be in (0, 1], got {keep}")
     t_start = time.perf_counter()
-    meter = ErrorMeter(clip, None, virtual_distance_m, points)
+    meter = ErrorMeter(clip, measured_times(clip), virtual_distance_m, points)  # CUBICSPLINE: midpoints too
     budget = hierarchy_budget(meter, clip)
     tolerances = track_tolerances(
         clip,

@@ -141,10 +141,15 @@ def to_cubic(track: Track) -> Track:
 
 def refit_cubic(original: Track, reduced: Track, iterations: int = REFIT_ITERATIONS) -> Track:
     """``reduced`` (CUBICSPLINE, key times a subset of ``original``'s) with values and in/out tangents
-    fit to the original's samples; same times; the first and last values stay the original's."""
+    fit to the original's samples and their midpoints (its Hermite there: what it plays between them, see
+    :mod:`kfusd.reduce.between`); same times; the first and last values stay the original's."""
     from scipy.sparse import csr_matrix
 
     t, y = _samples(original, reduced.times)
+    t = np.union1d(t, 0.5 * (t[:-1] + t[1:]))
+    y = evaluate(original, t)
+    if original.kind == Kind.ROTATION:
+        y = quat.make_continuous(quat.normalize(y))
     keys = reduced.times
     n = len(keys)
     if n < 2:
