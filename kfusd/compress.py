@@ -396,6 +396,13 @@ def compress_document(
 
         for r, (points, _, _) in zip(results, bounds, strict=True):
             r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
+        from kfusd.io.gltf_stored_lengths import stored_length_deviation, with_stored_lengths  # qa2 Q3
+
+        sources = getattr(doc, "_sources", {})
+        results = [
+            with_stored_lengths(r, stored_length_deviation(sources, r, points))
+            for r, (points, _, _) in zip(results, bounds, strict=True)
+        ]
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
