@@ -32,8 +32,9 @@ import qa2_rigs  # noqa: E402
 
 VERTICES = HERE / "node" / "three_vertices.mjs"
 SMALL = {"joints": 4, "frames": 31}
-LENGTH_OFF = 8e-6
-"""How far the Q3 twin's rotation keys are from unit length (alternating sign; the reader's tolerance is 1e-5)."""
+LENGTH_OFF = -8e-6
+"""How far the Q3 twin's rotation keys are from unit length (the reader's tolerance is 1e-5; SimpleSkinning's
+keys are up to 5.1e-6 off)."""
 
 
 def three_worst_m(node_modules: Path, original: Path, other: Path) -> float:
@@ -61,31 +62,32 @@ def test_flat_tangent_cubic_spline_within_the_bound_between_samples(tmp_path: Pa
     assert three <= reported * 1.001, f"three.js {three * 1e3:.4f} mm, reported {reported * 1e3:.4f} mm"
 
 
-def _lengths_off(builder: Builder, off: float) -> Builder:
-    """``builder`` with every float rotation key scaled to length 1 -+ ``off`` (alternating key by key)."""
+def _turned_and_off_unit(builder: Builder, off: float) -> Builder:
+    """``builder`` with every float rotation key turned half round about x (x, y, z, w -> w, -z, y, -x: the
+    product (1, 0, 0, 0) q, so the joints sit far from their rest rotation, as SimpleSkinning's legs do: three.js's
+    compose of a key of length s gives I + s^2 (R - I), which differs from R by (s^2 - 1)(R - I)) and scaled to
+    length 1 + ``off``."""
     doc = builder.doc
     animation = doc["animations"][0]
-    outputs = {
-        animation["samplers"][c["sampler"]]["output"]
-        for c in animation["channels"]
-        if c["target"]["path"] == "rotation"
-    }
-    for a in sorted(outputs):
+    rotations = [c for c in animation["channels"] if c["target"]["path"] == "rotation"]
+    for a in sorted({animation["samplers"][c["sampler"]]["output"] for c in rotations}):
         acc = doc["accessors"][a]
         start = doc["bufferViews"][acc["bufferView"]]["byteOffset"] + acc.get("byteOffset", 0)
         n = acc["count"]
-        q = np.frombuffer(bytes(builder.bin[start : start + 16 * n]), "<f4").reshape(n, 4).astype(np.float64)
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        q *= (1.0 + off * np.where(np.arange(n) % 2, 1.0, -1.0))[:, None]
+        x, y, z, w = np.frombuffer(bytes(builder.bin[start : start + 16 * n]), "<f4").reshape(n, 4).astype(float).T
+        q = np.stack([w, -z, y, -x], 1)
+        q *= (1.0 + off) / np.linalg.norm(q, axis=1, keepdims=True)
         builder.bin[start : start + 16 * n] = q.astype("<f4").tobytes()
     return builder
 
 
 @pytest.mark.node
 def test_quantized_near_unit_rotation_keys_are_not_reported_below_three_js(tmp_path: Path, node_modules: Path) -> None:
-    src = _lengths_off(qa2_rigs.skinned_rig(**SMALL, unit=10.0), LENGTH_OFF).write(tmp_path / "lengths.glb")
+    rig = qa2_rigs.skinned_rig(**SMALL, unit=10.0, amplitude=0.02)  # nothing to drop: quantization only
+    src = _turned_and_off_unit(rig, LENGTH_OFF).write(tmp_path / "lengths.glb")
     out = tmp_path / "lengths.kf.glb"
     report = kfusd.compress_asset(src, out, report=False).data
+    assert report["keys_after"] == report["keys_before"]
     three = three_worst_m(node_modules, src, out)
     reported = report["summary"]["max_vertex_error_mm"] * 1e-3
     assert three <= reported, f"three.js {three * 1e3:.4f} mm, reported {reported * 1e3:.4f} mm"
