@@ -254,6 +254,7 @@ def _plan_storage(
     (:func:`kfusd.convert.web.plan_converted`, as ``kfusd convert --compress`` plans it)."""
     import dataclasses
 
+    from kfusd.io import gltf_stored_lengths as stored_lengths
     from kfusd.io.web_plan import layered_targets, node_rest
 
     if cross_format:  # the one converted clip, its times as the converter stores them
@@ -272,7 +273,8 @@ def _plan_storage(
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
-        plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
+        spent = stored_lengths.input_deviation(doc, r.original, points, r.options.virtual_distance_m)  # qa2 Q3
+        plan = doc.plan_web(stored_lengths.spending(r.reduced, spent), storage, points)  # type: ignore[attr-defined]
         out.append(with_storage(r, plan))
     return out, None
 
@@ -396,13 +398,12 @@ def compress_document(
 
         for r, (points, _, _) in zip(results, bounds, strict=True):
             r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
-        from kfusd.io.gltf_stored_lengths import stored_length_deviation, with_stored_lengths  # qa2 Q3
+        from kfusd.io import gltf_stored_lengths as stored_lengths  # qa2 Q3: three.js plays the stored lengths
 
-        sources = getattr(doc, "_sources", {})
-        results = [
-            with_stored_lengths(r, stored_length_deviation(sources, r, points))
-            for r, (points, _, _) in zip(results, bounds, strict=True)
-        ]
+        for i, (r, (points, _, _)) in enumerate(zip(results, bounds, strict=True)):
+            if r.options is not None and stored_lengths.rewritten(doc, r):
+                spent = stored_lengths.input_deviation(doc, r.original, points, r.options.virtual_distance_m)
+                results[i] = stored_lengths.with_stored_lengths(r, spent, prior=r.storage is None)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,

@@ -91,3 +91,4 @@ def test_quantized_near_unit_rotation_keys_are_not_reported_below_three_js(tmp_p
     three = three_worst_m(node_modules, src, out)
     reported = report["summary"]["max_vertex_error_mm"] * 1e-3
     assert three <= reported, f"three.js {three * 1e3:.4f} mm, reported {reported * 1e3:.4f} mm"
+    assert report["summary"]["within_tolerance"], report["warnings"]  # the plan quantized within what D left
