@@ -15,8 +15,10 @@ plan's budget before the plan is made (so that quantization and D together stay 
 :func:`with_stored_lengths` adds it to the result's position error and worst vertex (and to the provenance where
 no plan took it): by the triangle inequality the sum bounds what three.js shows between input and output. Tracks
 the output stores bit-exact (every key kept, not quantized) are the same keys on both sides and do not count; keys
-unit to float32 rounding (:data:`UNIT_ROUNDING`) neither. The reduction itself is not given less of the bound:
-where it drops keys of such a track, D is reported on top of its error (and may take it over the bound).
+unit to float32 rounding (:data:`UNIT_ROUNDING`) neither, nor keys the reader normalizes with a note
+(:data:`READER_TOLERANCE`, qa D1: :mod:`kfusd.io.gltf_unit_keys`), nor normalized integers (qa2 Q2). The
+reduction itself is not given less of the bound: where it drops keys of such a track, D is reported on top of its
+error (and may take it over the bound).
 """
 
 from __future__ import annotations
@@ -27,23 +29,32 @@ from typing import Any
 import numpy as np
 
 from kfusd.io.gltf_accessors import STORAGE_FORMATS, dequantize
-from kfusd.model import Interpolation, Kind
+from kfusd.model import Interpolation, Kind, Storage
 
 UNIT_ROUNDING = 1e-6
 """Largest ``|len - 1|`` of a rotation key taken as unit: a unit quaternion rounded to float32 is within about
 2.4e-7 of 1 (four components, half an ulp each); lengths further off were stored that way."""
 
+READER_TOLERANCE = 1e-5
+"""Largest ``|len - 1|`` of float keys the glTF reader takes as unit (``kfusd.io.gltf_unit_keys._tolerance``):
+tracks further off are normalized with a note, and :func:`kfusd.io.gltf_unit_keys.unit_key_notes` says what
+three.js shows of them (qa D1); they are left to it here."""
+
 
 def _off_unit(sources: dict[tuple[str, str], Any], clip: Any) -> dict[str, np.ndarray]:
-    """The stored keys (N, 4) of each LINEAR/STEP rotation track of ``clip`` off unit by more than
-    :data:`UNIT_ROUNDING`, by track id."""
+    """The stored keys (N, 4) of each float LINEAR/STEP rotation track of ``clip`` off unit by more than
+    :data:`UNIT_ROUNDING` and at most :data:`READER_TOLERANCE`, by track id. Normalized-integer keys
+    (KHR_mesh_quantization, gltfpack) are left to the reader and meter, which handle their lengths on their own
+    (qa2 Q2, D9)."""
     played: dict[str, np.ndarray] = {}
     for t in clip.tracks:
         s = sources.get((clip.name, t.id))
         if t.kind != Kind.ROTATION or s is None or t.interpolation == Interpolation.CUBICSPLINE:
             continue
+        if s.storage != Storage.FLOAT32:  # normalized integers: three.js's meter plays them as stored (qa2 Q2)
+            continue
         keys = dequantize(s.raw, STORAGE_FORMATS[s.storage][1])[:, 0]
-        if float(np.abs(np.linalg.norm(keys, axis=-1) - 1.0).max(initial=0.0)) > UNIT_ROUNDING:
+        if UNIT_ROUNDING < float(np.abs(np.linalg.norm(keys, axis=-1) - 1.0).max(initial=0.0)) <= READER_TOLERANCE:
             played[t.id] = keys
     return played
 
