@@ -586,8 +586,9 @@ def test_a_re_compression_with_no_budget_left_keeps_the_clip_and_says_so(method:
 @needs_reducer
 def test_a_re_compression_keeps_the_budget_between_the_inputs_keys() -> None:
     """The reducer verifies at its input's own keys. A CUBICSPLINE input whose curves wiggle between its keys,
-    reduced at 5 mm, is 5 mm off at those keys but ~70 mm off between them (the control). With the original's
-    sample rate on record (100 Hz), the re-compression is held to the bound at every original sample time."""
+    reduced at 5 mm, is 5 mm off at those keys but more between them (the control: ~70 mm before CUBICSPLINE
+    reductions were verified at the midpoints of their samples too, 6.5 mm since). With the original's sample
+    rate on record (100 Hz), the re-compression is held to the bound at every original sample time."""
     from kfusd.compress import CompressOptions, reduce_clip
     from kfusd.metric import measure
 
@@ -595,7 +596,7 @@ def test_a_re_compression_keeps_the_budget_between_the_inputs_keys() -> None:
     grid = np.arange(401) / 100.0
     clip = _chain_clip(41, 10.0, cubic=True)
     control = reduce_clip(clip, options)
-    assert control.error.position_max_m <= 0.005 < 0.02 < measure(clip, control.reduced, times=grid).position_max_m
+    assert control.error.position_max_m <= 0.005 < measure(clip, control.reduced, times=grid).position_max_m
     again = reduce_clip(dataclasses.replace(clip, prior=_prior(0.0, 100.0)), options)
     between = measure(clip, again.reduced, times=grid).position_max_m
     assert between <= 0.005 and again.reduced.keys < clip.keys
