@@ -296,6 +296,7 @@ def _plan_storage(
     budget serves again)."""
     import dataclasses
 
+    from kfusd.io import gltf_stored_lengths as stored_lengths
     from kfusd.io.web_plan import layered_targets, node_rest
 
     if cross_format:  # the one converted clip, its times as the converter stores them
@@ -314,8 +315,9 @@ def _plan_storage(
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
+        spent = stored_lengths.input_deviation(doc, r.original, points, r.options.virtual_distance_m)  # qa2 Q3
         plan_web = plans.plan if plans is not None else doc.plan_web  # type: ignore[attr-defined]
-        out.append(with_storage(r, plan_web(r.reduced, storage, points)))
+        out.append(with_storage(r, plan_web(stored_lengths.spending(r.reduced, spent), storage, points)))
     return out, None
 
 
@@ -445,6 +447,12 @@ def compress_document(
 
         for r, (points, _, _) in zip(results, bounds, strict=True):
             r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
+        from kfusd.io import gltf_stored_lengths as stored_lengths  # qa2 Q3: three.js plays the stored lengths
+
+        for i, (r, (points, _, _)) in enumerate(zip(results, bounds, strict=True)):
+            if r.options is not None and stored_lengths.rewritten(doc, r):
+                spent = stored_lengths.input_deviation(doc, r.original, points, r.options.virtual_distance_m)
+                results[i] = stored_lengths.with_stored_lengths(r, spent, prior=r.storage is None)
     result = CompressResult(
         input=Path(doc.path),
         input_format=src_format,
