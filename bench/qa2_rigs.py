@@ -85,6 +85,7 @@ def skinned_rig(
     smooth_tangents: bool = False,
     mesh_node_trs: dict | None = None,
     ribbon_m: float = 0.05,
+    scale_joint: int | None = None,
     seed: int = 0,
 ) -> Builder:
     """The rig described in the module docstring, as a Builder (write it with ``.write(path)``). Lengths in metres
@@ -233,6 +234,15 @@ def skinned_rig(
             {"input": times, "output": b.accessor(w.reshape(-1).astype("<f4")), "interpolation": interpolation}
         )
         channels.append({"sampler": len(samplers) - 1, "target": {"node": mesh_node, "path": "weights"}})
+    if scale_joint is not None:
+        # squash and stretch: an animated non-uniform scale on one joint, so that its rotated children shear
+        sc = np.stack([1 + 0.3 * np.sin(2 * times_f), 1 - 0.2 * np.cos(3 * times_f), 1 + 0.1 * np.sin(times_f)], 1)
+        if cubic:
+            sc = with_tangents(sc)
+        samplers.append(
+            {"input": times, "output": b.accessor(sc.astype("<f4"), FLOAT, "VEC3"), "interpolation": interpolation}
+        )
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": chain[scale_joint], "path": "scale"}})
     if animate_mesh_node:
         samplers.append(
             {"input": times, "output": b.accessor(tr.astype("<f4") * 3, FLOAT, "VEC3"), "interpolation": interpolation}
@@ -296,6 +306,8 @@ VARIANTS: dict[str, dict] = {
     "instancing": {"instancing": True},
     "animated_mesh_node": {"animate_mesh_node": True},
     "wide_ribbon": {"ribbon_m": 1.5},
+    "squash_shear": {"scale_joint": 1},
+    "squash_shear_wide": {"scale_joint": 1, "ribbon_m": 0.5},
     "mesh_node_moved": {"mesh_node_trs": {"translation": [0.0, 0.0, 2.0], "scale": [2.0, 2.0, 2.0]}},
 }
 
