@@ -94,3 +94,28 @@ def test_refit_cubic_spline_within_the_bound_between_samples(tmp_path: Path, nod
     bound = report["options"]["bounds"][0]["max_error_m"]
     three = three_worst_m(node_modules, src, out)
     assert three <= bound * 1.05, f"three.js {three * 1e3:.3f} mm at a {bound * 1e3:.3f} mm bound"
+
+
+def glb_json(path: Path) -> dict:
+    data = path.read_bytes()
+    n = int.from_bytes(data[12:16], "little")
+    return json.loads(data[20 : 20 + n])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q8: re-compressing kfusd's own default output with --meshopt keeps every key and decodes to the same "
+    "values (the same keys_sha256), yet kfusd reports 0.029 mm more and records error_m 1.0115 mm against a 1 mm "
+    "max_error_m in the provenance (the 6-joint rig; three.js: 0.80 mm from the original)",
+)
+def test_repacking_an_output_with_meshopt_keeps_the_provenance_within_the_bound(tmp_path: Path) -> None:
+    src = qa2_rigs.skinned_rig().write(tmp_path / "r.glb")  # 6 joints, 61 frames: its repack decodes the same
+    first, second = tmp_path / "r1.glb", tmp_path / "r2.glb"
+    kfusd.compress_asset(src, first, report=False)
+    kfusd.compress_asset(first, second, report=False, meshopt=True)
+    a = glb_json(first)["animations"][0]["extras"]["kfusd"]
+    b = glb_json(second)["animations"][0]["extras"]["kfusd"]
+    assert b["keys_sha256"] == a["keys_sha256"], "the repacked keys decode differently (not this defect)"
+    assert b["error_m"] <= b["max_error_m"], (
+        f"recorded {b['error_m'] * 1e3:.4f} mm of a {b['max_error_m'] * 1e3} mm bound"
+    )
