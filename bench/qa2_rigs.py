@@ -14,6 +14,7 @@ skinned-mesh node. Every file is CC0 (made here).
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -282,6 +283,32 @@ def skinned_rig(
         d["scenes"][0]["nodes"].append(len(d["nodes"]) - 1)
         d.setdefault("extensionsUsed", []).append("EXT_mesh_gpu_instancing")
     return b
+
+
+def write_two_buffers(b: Builder, path: Path) -> Path:
+    """Write ``b`` as ``path`` (.gltf) with two external buffers, as some exporters do: mesh.bin (everything but
+    the animation) and anim.bin (the animation samplers' views), beside it."""
+    d = json.loads(json.dumps(b.doc))
+    blob = bytes(b.bin)
+    anim_views = {
+        d["accessors"][s[k]]["bufferView"]
+        for a in d.get("animations", [])
+        for s in a["samplers"]
+        for k in ("input", "output")
+    }
+    bufs = [bytearray(), bytearray()]
+    for i, v in enumerate(d["bufferViews"]):
+        which = 1 if i in anim_views else 0
+        data = blob[v["byteOffset"] : v["byteOffset"] + v["byteLength"]]
+        bufs[which].extend(b"\0" * (-len(bufs[which]) % 4))
+        v["buffer"], v["byteOffset"] = which, len(bufs[which])
+        bufs[which].extend(data)
+    names = ["mesh.bin", "anim.bin"]
+    for name, data in zip(names, bufs, strict=True):
+        (path.parent / name).write_bytes(bytes(data))
+    d["buffers"] = [{"uri": n, "byteLength": len(x)} for n, x in zip(names, bufs, strict=True)]
+    path.write_text(json.dumps(d, indent=1))
+    return path
 
 
 VARIANTS: dict[str, dict] = {

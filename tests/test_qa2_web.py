@@ -17,6 +17,7 @@ import pytest
 from builders.gltf import BYTE
 
 import kfusd
+from kfusd.errors import KfusdError
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "bench"))
@@ -119,3 +120,24 @@ def test_repacking_an_output_with_meshopt_keeps_the_provenance_within_the_bound(
     assert b["error_m"] <= b["max_error_m"], (
         f"recorded {b['error_m'] * 1e3:.4f} mm of a {b['max_error_m'] * 1e3} mm bound"
     )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q9: --in-place on a .gltf whose buffers are mesh.bin + anim.bin writes its new buffer as <stem>.bin, "
+    "replacing whatever file has that name: here the buffer of another asset in the folder, which is then broken "
+    "(validator: BUFFER_BYTE_LENGTH_MISMATCH); mesh.bin and anim.bin are left behind unused",
+)
+def test_in_place_gltf_does_not_replace_a_file_it_did_not_read(tmp_path: Path) -> None:
+    rig = qa2_rigs.write_two_buffers(qa2_rigs.skinned_rig(**SMALL), tmp_path / "rig.gltf")
+    other = qa2_rigs.skinned_rig(joints=3, frames=11, seed=5).write(tmp_path / "other.gltf", "gltf")
+    other.with_suffix(".bin").rename(tmp_path / "rig.bin")  # another asset whose buffer file is named rig.bin
+    doc = json.loads(other.read_text())
+    doc["buffers"][0]["uri"] = "rig.bin"
+    other.write_text(json.dumps(doc))
+    before = (tmp_path / "rig.bin").read_bytes()
+    try:
+        kfusd.compress_asset(rig, in_place=True, report=False)
+    except KfusdError:
+        return  # refusing is a fix too
+    assert (tmp_path / "rig.bin").read_bytes() == before, "rig.bin (other.gltf's buffer) was replaced"
