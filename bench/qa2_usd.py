@@ -11,7 +11,9 @@ mesh /Rig/Body skinned to it (4 points per joint, each weighted to its joint and
   (UsdSkel maps them by name; the other joints stay at their rest transforms);
 - xform_nonuniform: /World Xform scaled (1, 0.02, 3) above the SkelRoot;
 - tcps_fps: timeCodesPerSecond 24 with framesPerSecond 30, samples every 0.8 codes;
-- blendshapes: 3 blend shapes on the mesh and blendShapeWeights animated;
+- blendshapes: 3 blend shapes on the mesh and blendShapeWeights animated (with a little noise);
+- blendshapes_big, inbetweens_big: the same with 0.5 m offsets and smooth weights (the weights' error then matters);
+- inbetweens: the same with an inbetween shape at weight 0.2 moving the points 5 times the full shape;
 - root_binding: skel:animationSource authored on the SkelRoot (inherited), not on the Skeleton;
 - zup_cm: Z-up, metersPerUnit 0.01 (lengths x100);
 - geom_bind: the mesh's primvars:skel:geomBindTransform is a 90 degree turn and a 2x scale.
@@ -135,26 +137,40 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
             Gf.Rotation(Gf.Vec3d(0, 1, 0), 90)
         )
         mb.CreateGeomBindTransformAttr(g)
-    if variant == "blendshapes":
+    if variant in ("blendshapes", "inbetweens", "blendshapes_big", "inbetweens_big"):
+        size = 0.5 if variant.endswith("_big") else 0.02
+        noise = 0.0 if variant.endswith("_big") else 0.003
         names = ["s0", "s1", "s2"]
         targets = []
         for n in names:
             bs = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(n))
             v = np.sort(rng.choice(len(pts), size=3, replace=False))
-            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * 0.02 * unit)) for _ in v]))
+            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * size * unit)) for _ in v]))
             bs.CreatePointIndicesAttr(Vt.IntArray([int(x) for x in v]))
+            if variant.startswith("inbetweens"):
+                # an inbetween at weight 0.2 that moves the points 5 times further than the full shape: the
+                # offset per unit weight is 25 times the full shape's between 0 and 0.2
+                mid = bs.CreateInbetween("mid")
+                mid.SetWeight(0.2)
+                full = np.asarray(bs.GetOffsetsAttr().Get(), float)
+                mid.SetOffsets(Vt.Vec3fArray([Gf.Vec3f(*(5 * o)) for o in full]))
             targets.append(bs.GetPath())
         mb.CreateBlendShapesAttr(names)
         mb.CreateBlendShapeTargetsRel().SetTargets(targets)
         anim.CreateBlendShapesAttr(names)
         wa = anim.CreateBlendShapeWeightsAttr()
         for f, c in enumerate(codes):
-            wa.Set(Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1))) for k in range(3)]), c)
+            wa.Set(
+                Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1)) + 0.003 * rng.normal()) for k in range(3)]), c
+            )
     stage.GetRootLayer().Save()
     return path
 
 
 VARIANTS = [
+    "inbetweens",
+    "inbetweens_big",
+    "blendshapes_big",
     "plain",
     "partial_reordered",
     "xform_nonuniform",
