@@ -16,6 +16,8 @@ mesh /Rig/Body skinned to it (4 points per joint, each weighted to its joint and
 - inbetweens: the same with an inbetween shape at weight 0.2 moving the points 5 times the full shape;
 - root_binding: skel:animationSource authored on the SkelRoot (inherited), not on the Skeleton;
 - zup_cm: Z-up, metersPerUnit 0.01 (lengths x100);
+- rigid_constant: the mesh bound rigidly to one joint (constant jointIndices, one influence);
+- joint_subset: the mesh lists its own joint order (skel:joints, the chain reversed);
 - geom_bind: the mesh's primvars:skel:geomBindTransform is a 90 degree turn and a 2x scale.
 
 The compare mode plays both files with UsdSkel.Cache (SkeletonQuery.ComputeJointWorldTransforms,
@@ -130,8 +132,19 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
     mesh.CreateFaceVertexIndicesAttr(idx)
     mb = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     mb.CreateSkeletonRel().SetTargets([skel_path])
-    mb.CreateJointIndicesPrimvar(False, 2).Set(ji)
-    mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
+    if variant == "rigid_constant":
+        # rigid deformation: one joint for the whole mesh (constant interpolation), the 4th joint
+        mb.CreateJointIndicesPrimvar(True, 1).Set([3])
+        mb.CreateJointWeightsPrimvar(True, 1).Set([1.0])
+    elif variant == "joint_subset":
+        # the mesh names its own joint order (skel:joints): the chain reversed; indices refer to that list
+        order = list(reversed(joints))
+        mb.CreateJointsAttr(order)
+        mb.CreateJointIndicesPrimvar(False, 2).Set([order.index(joints[i]) for i in ji])
+        mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
+    else:
+        mb.CreateJointIndicesPrimvar(False, 2).Set(ji)
+        mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
     if variant == "geom_bind":
         g = Gf.Matrix4d(1.0).SetScale(Gf.Vec3d(2, 2, 2)) * Gf.Matrix4d(1.0).SetRotate(
             Gf.Rotation(Gf.Vec3d(0, 1, 0), 90)
@@ -161,13 +174,15 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
         wa = anim.CreateBlendShapeWeightsAttr()
         for f, c in enumerate(codes):
             wa.Set(
-                Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1)) + 0.003 * rng.normal()) for k in range(3)]), c
+                Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1)) + noise * rng.normal()) for k in range(3)]), c
             )
     stage.GetRootLayer().Save()
     return path
 
 
 VARIANTS = [
+    "rigid_constant",
+    "joint_subset",
     "inbetweens",
     "inbetweens_big",
     "blendshapes_big",
