@@ -43,3 +43,18 @@ def test_a_shot_does_not_silently_replace_an_earlier_output_of_its_sublayer(tmp_
     except KfusdError:
         return  # refusing is a fix too
     assert digest(earlier) == before, "base.kf.usda (an earlier run's output) was replaced by the shot's copy"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q10: blend-shape inbetweens are not in kfusd's morph bound: with an inbetween at weight 0.2 moving "
+    "the points 5 times the full shape (0.5 m offsets), UsdSkel shows 1.33 mm at an original sample (code 1) "
+    "while kfusd reports 0.695 mm at a 0.75 mm bound (the same stage without the inbetween: 0.695 in UsdSkel)",
+)
+def test_blend_shape_inbetweens_within_the_bound(tmp_path: Path) -> None:
+    src = qa2_usd.build(tmp_path / "ib.usda", "inbetweens_big")
+    out = tmp_path / "ib.kf.usda"
+    report = kfusd.compress_asset(src, out, report=False).data
+    bound = report["options"]["bounds"][0]["max_error_m"]
+    shown = qa2_usd.compare(src, out)["samples"]["point_max_mm"] * 1e-3
+    assert shown <= bound * (1 + 1e-6), f"UsdSkel {shown * 1e3:.3f} mm at a {bound * 1e3:.3f} mm bound"
