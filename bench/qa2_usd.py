@@ -12,6 +12,7 @@ mesh /Rig/Body skinned to it (4 points per joint, each weighted to its joint and
 - xform_nonuniform: /World Xform scaled (1, 0.02, 3) above the SkelRoot;
 - tcps_fps: timeCodesPerSecond 24 with framesPerSecond 30, samples every 0.8 codes;
 - blendshapes: 3 blend shapes on the mesh and blendShapeWeights animated (with a little noise);
+- blendshapes_reordered: 0.5 m, 5 mm and 50 um shapes, listed by the SkelAnimation in the reverse order;
 - blendshapes_big, inbetweens_big: the same with 0.5 m offsets and smooth weights (the weights' error then matters);
 - inbetweens: the same with an inbetween shape at weight 0.2 moving the points 5 times the full shape;
 - root_binding: skel:animationSource authored on the SkelRoot (inherited), not on the Skeleton;
@@ -150,15 +151,16 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
             Gf.Rotation(Gf.Vec3d(0, 1, 0), 90)
         )
         mb.CreateGeomBindTransformAttr(g)
-    if variant in ("blendshapes", "inbetweens", "blendshapes_big", "inbetweens_big"):
-        size = 0.5 if variant.endswith("_big") else 0.02
-        noise = 0.0 if variant.endswith("_big") else 0.003
+    if variant in ("blendshapes", "inbetweens", "blendshapes_big", "inbetweens_big", "blendshapes_reordered"):
+        size = 0.5 if variant.endswith(("_big", "_reordered")) else 0.02
+        noise = 0.0 if variant.endswith(("_big", "_reordered")) else 0.003
         names = ["s0", "s1", "s2"]
         targets = []
-        for n in names:
+        for k_shape, n in enumerate(names):
             bs = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(n))
             v = np.sort(rng.choice(len(pts), size=3, replace=False))
-            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * size * unit)) for _ in v]))
+            scale = size * unit * (0.01**k_shape if variant == "blendshapes_reordered" else 1.0)
+            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * scale)) for _ in v]))
             bs.CreatePointIndicesAttr(Vt.IntArray([int(x) for x in v]))
             if variant.startswith("inbetweens"):
                 # an inbetween at weight 0.2 that moves the points 5 times further than the full shape: the
@@ -170,7 +172,9 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
             targets.append(bs.GetPath())
         mb.CreateBlendShapesAttr(names)
         mb.CreateBlendShapeTargetsRel().SetTargets(targets)
-        anim.CreateBlendShapesAttr(names)
+        # reordered: the SkelAnimation lists the shapes in another order than the mesh (UsdSkel maps by name)
+        anim_names = list(reversed(names)) if variant == "blendshapes_reordered" else names
+        anim.CreateBlendShapesAttr(anim_names)
         wa = anim.CreateBlendShapeWeightsAttr()
         for f, c in enumerate(codes):
             wa.Set(
@@ -186,6 +190,7 @@ VARIANTS = [
     "inbetweens",
     "inbetweens_big",
     "blendshapes_big",
+    "blendshapes_reordered",
     "plain",
     "partial_reordered",
     "xform_nonuniform",
