@@ -25,14 +25,9 @@ def digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q6: compressing a shot that sublayers base.usda writes the thinned copy base.kf.usda beside it, "
-    "silently replacing the output of an earlier `kfusd compress base.usda` (its report still describes the old "
-    "file: 420 keys at 0.695 mm; the file now holds the shot's 30 keys, 478 mm from base.usda), and the summary "
-    "says 'wrote', not 'replaced'",
-)
 def test_a_shot_does_not_silently_replace_an_earlier_output_of_its_sublayer(tmp_path: Path) -> None:
+    """Q6 (fixed on main, efd6e63): a shot's thinned copy of base.usda was written as base.kf.usda, silently
+    replacing an earlier `kfusd compress base.usda` output; copies are named after their output now."""
     base = qa2_usd.build(tmp_path / "base.usda", "plain", frames=21)
     (tmp_path / "shot.usda").write_text("#usda 1.0\n(\n    subLayers = [@./base.usda@]\n)\n")
     kfusd.compress_asset(base, report=False)

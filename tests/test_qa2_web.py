@@ -1,6 +1,6 @@
 """QA (session 7): defects found on glTF rigs that pipelines meet (FINDINGS.md, Q-numbers; docs/qa.md).
 
-Each defect's test is marked ``xfail(strict=True)``: it passes CI while the defect stands and fails (so the mark
+Each open defect's test is marked ``xfail(strict=True)``: it passes CI while the defect stands and fails (so the mark
 must go) once it is fixed. The rigs are small skinned ribbons from bench/qa2_rigs.py (4 joints, 31 frames);
 three.js r187 (tests/node/three_vertices.mjs: GLTFLoader + MeshoptDecoder + AnimationMixer, keys as stored) is the
 judge, at every original key time and every midpoint.
@@ -122,13 +122,9 @@ def test_repacking_an_output_with_meshopt_keeps_the_provenance_within_the_bound(
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q9: --in-place on a .gltf whose buffers are mesh.bin + anim.bin writes its new buffer as <stem>.bin, "
-    "replacing whatever file has that name: here the buffer of another asset in the folder, which is then broken "
-    "(validator: BUFFER_BYTE_LENGTH_MISMATCH); mesh.bin and anim.bin are left behind unused",
-)
 def test_in_place_gltf_does_not_replace_a_file_it_did_not_read(tmp_path: Path) -> None:
+    """Q9 (fixed on main, 36c18ee): --in-place on a .gltf whose buffers are mesh.bin + anim.bin wrote its new
+    buffer as <stem>.bin over another asset's buffer of that name; it is refused now."""
     rig = qa2_rigs.write_two_buffers(qa2_rigs.skinned_rig(**SMALL), tmp_path / "rig.gltf")
     other = qa2_rigs.skinned_rig(joints=3, frames=11, seed=5).write(tmp_path / "other.gltf", "gltf")
     other.with_suffix(".bin").rename(tmp_path / "rig.bin")  # another asset whose buffer file is named rig.bin
