@@ -311,6 +311,85 @@ def write_two_buffers(b: Builder, path: Path) -> Path:
     return path
 
 
+def reorder_vertices(b: Builder, seed: int = 1) -> Builder:
+    """``b`` with the vertices of its first mesh primitive in another order (POSITION, JOINTS_0, WEIGHTS_0 and
+    morph targets permuted, the indices remapped), as gltf-transform's meshopt (reorder) and gltfpack write them:
+    the same mesh, each vertex under another index. Tightly packed float/ubyte/ushort accessors only (this
+    module's rigs)."""
+    d = b.doc
+    prim = d["meshes"][0]["primitives"][0]
+    count = d["accessors"][prim["attributes"]["POSITION"]]["count"]
+    perm = np.random.default_rng(seed).permutation(count)  # new vertex k is old vertex perm[k]
+    sizes = {5126: 4, 5121: 1, 5123: 2, 5122: 2}
+    comps = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}
+
+    def permute(index: int) -> None:
+        acc = d["accessors"][index]
+        view = d["bufferViews"][acc["bufferView"]]
+        width = sizes[acc["componentType"]] * comps[acc["type"]]
+        stride = view.get("byteStride", width)
+        start = view["byteOffset"] + acc.get("byteOffset", 0)
+        rows = [bytes(b.bin[start + k * stride : start + k * stride + stride]) for k in range(count)]
+        b.bin[start : start + stride * count] = b"".join(rows[i] for i in perm)
+
+    for name in prim["attributes"].values():
+        permute(name)
+    for target in prim.get("targets", []):
+        for index in target.values():
+            if "sparse" not in d["accessors"][index]:
+                permute(index)
+    inverse = np.argsort(perm)
+    acc = d["accessors"][prim["indices"]]
+    view = d["bufferViews"][acc["bufferView"]]
+    start = view["byteOffset"] + acc.get("byteOffset", 0)
+    idx = np.frombuffer(bytes(b.bin[start : start + 2 * acc["count"]]), "<u2")
+    b.bin[start : start + 2 * acc["count"]] = inverse[idx].astype("<u2").tobytes()
+    return b
+
+
+def rigid_head(quantized: bool) -> Builder:
+    """A rigid 0.2 m quad on a mesh node under an animated "Head" joint (a nod, 31 frames). ``quantized``: the
+    positions as normalized SHORT (KHR_mesh_quantization) with the dequantization folded into the mesh node's
+    translation and scale, as gltf-transform's quantize writes it: the same mesh in the world."""
+    b = Builder()
+    d = b.doc
+    pos = np.array([[-0.1, 0, 0], [0.1, 0, 0], [0.1, 0.2, 0], [-0.1, 0.2, 0]], float)
+    mesh_node: dict = {"name": "HeadMesh", "translation": [0.0, 0.05, 0.0], "mesh": 0}
+    if quantized:
+        lo, hi = pos.min(0), pos.max(0)
+        scale = float((hi - lo).max() / 2)
+        offset = (hi + lo) / 2
+        q = np.round((pos - offset) / scale * 32767).astype("<i2")
+        q4 = np.concatenate([q, np.zeros((4, 1), "<i2")], 1)
+        view = b.view(q4.tobytes(), byteStride=8, target=34962)
+        positions = b.accessor(
+            q4[:, :3], SHORT, "VEC3", view=view, normalized=True, min=q.min(0).tolist(), max=q.max(0).tolist()
+        )
+        mesh_node["translation"] = [float(offset[0]), 0.05 + float(offset[1]), float(offset[2])]
+        mesh_node["scale"] = [scale] * 3
+        d["extensionsUsed"] = ["KHR_mesh_quantization"]
+        d["extensionsRequired"] = ["KHR_mesh_quantization"]
+    else:
+        positions = b.accessor(pos.astype("<f4"), FLOAT, "VEC3", bounds=True)
+    indices = b.accessor(np.array([0, 1, 2, 0, 2, 3], "<u2"), UNSIGNED_SHORT)
+    d["meshes"] = [{"primitives": [{"attributes": {"POSITION": positions}, "indices": indices}]}]
+    d["nodes"] = [
+        {"name": "Neck", "translation": [0.0, 1.5, 0.0], "children": [1]},
+        {"name": "Head", "translation": [0.0, 0.1, 0.0], "children": [2]},
+        mesh_node,
+    ]
+    d["scenes"] = [{"nodes": [0]}]
+    d["scene"] = 0
+    t = np.arange(31) / 30
+    q = np.zeros((31, 4), "<f4")
+    q[:, 0], q[:, 3] = np.sin(0.2 * np.sin(3 * t)), np.cos(0.2 * np.sin(3 * t))
+    sampler = {"input": b.accessor(t.astype("<f4"), bounds=True), "output": b.accessor(q, FLOAT, "VEC4")}
+    d["animations"] = [
+        {"name": "nod", "samplers": [sampler], "channels": [{"sampler": 0, "target": {"node": 1, "path": "rotation"}}]}
+    ]
+    return b
+
+
 VARIANTS: dict[str, dict] = {
     "plain": {},
     "nonuniform": {"root_scale": (1.0, 0.02, 3.0)},

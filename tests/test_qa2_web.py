@@ -137,3 +137,17 @@ def test_in_place_gltf_does_not_replace_a_file_it_did_not_read(tmp_path: Path) -
     except KfusdError:
         return  # refusing is a fix too
     assert (tmp_path / "rig.bin").read_bytes() == before, "rig.bin (other.gltf's buffer) was replaced"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Q11: kfusd check FINAL --against SOURCE after gltf-transform quantize (KHR_mesh_quantization, the "
+    "dequantization folded into a rigid mesh node's translation and scale): FAIL 135 mm on a file whose vertices "
+    "three.js places within 3e-9 m of the source's (RobotExpressive after gltf-transform quantize or meshopt: "
+    "FAIL 1.54 m; three.js 1.8 mm)",
+)
+def test_check_against_source_after_mesh_quantization(tmp_path: Path) -> None:
+    source = qa2_rigs.rigid_head(quantized=False).write(tmp_path / "source.glb")
+    final = qa2_rigs.rigid_head(quantized=True).write(tmp_path / "final.glb")
+    outcome = kfusd.check_asset(final, against=source)
+    assert outcome.passed, outcome.reason
