@@ -11,9 +11,14 @@ mesh /Rig/Body skinned to it (4 points per joint, each weighted to its joint and
   (UsdSkel maps them by name; the other joints stay at their rest transforms);
 - xform_nonuniform: /World Xform scaled (1, 0.02, 3) above the SkelRoot;
 - tcps_fps: timeCodesPerSecond 24 with framesPerSecond 30, samples every 0.8 codes;
-- blendshapes: 3 blend shapes on the mesh and blendShapeWeights animated;
+- blendshapes: 3 blend shapes on the mesh and blendShapeWeights animated (with a little noise);
+- blendshapes_reordered: 0.5 m, 5 mm and 50 um shapes, listed by the SkelAnimation in the reverse order;
+- blendshapes_big, inbetweens_big: the same with 0.5 m offsets and smooth weights (the weights' error then matters);
+- inbetweens: the same with an inbetween shape at weight 0.2 moving the points 5 times the full shape;
 - root_binding: skel:animationSource authored on the SkelRoot (inherited), not on the Skeleton;
 - zup_cm: Z-up, metersPerUnit 0.01 (lengths x100);
+- rigid_constant: the mesh bound rigidly to one joint (constant jointIndices, one influence);
+- joint_subset: the mesh lists its own joint order (skel:joints, the chain reversed);
 - geom_bind: the mesh's primvars:skel:geomBindTransform is a 90 degree turn and a 2x scale.
 
 The compare mode plays both files with UsdSkel.Cache (SkeletonQuery.ComputeJointWorldTransforms,
@@ -128,33 +133,64 @@ def build(path: Path, variant: str, frames: int = 61, seed: int = 0) -> Path:
     mesh.CreateFaceVertexIndicesAttr(idx)
     mb = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     mb.CreateSkeletonRel().SetTargets([skel_path])
-    mb.CreateJointIndicesPrimvar(False, 2).Set(ji)
-    mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
+    if variant == "rigid_constant":
+        # rigid deformation: one joint for the whole mesh (constant interpolation), the 4th joint
+        mb.CreateJointIndicesPrimvar(True, 1).Set([3])
+        mb.CreateJointWeightsPrimvar(True, 1).Set([1.0])
+    elif variant == "joint_subset":
+        # the mesh names its own joint order (skel:joints): the chain reversed; indices refer to that list
+        order = list(reversed(joints))
+        mb.CreateJointsAttr(order)
+        mb.CreateJointIndicesPrimvar(False, 2).Set([order.index(joints[i]) for i in ji])
+        mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
+    else:
+        mb.CreateJointIndicesPrimvar(False, 2).Set(ji)
+        mb.CreateJointWeightsPrimvar(False, 2).Set(jw)
     if variant == "geom_bind":
         g = Gf.Matrix4d(1.0).SetScale(Gf.Vec3d(2, 2, 2)) * Gf.Matrix4d(1.0).SetRotate(
             Gf.Rotation(Gf.Vec3d(0, 1, 0), 90)
         )
         mb.CreateGeomBindTransformAttr(g)
-    if variant == "blendshapes":
+    if variant in ("blendshapes", "inbetweens", "blendshapes_big", "inbetweens_big", "blendshapes_reordered"):
+        size = 0.5 if variant.endswith(("_big", "_reordered")) else 0.02
+        noise = 0.0 if variant.endswith(("_big", "_reordered")) else 0.003
         names = ["s0", "s1", "s2"]
         targets = []
-        for n in names:
+        for k_shape, n in enumerate(names):
             bs = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(n))
             v = np.sort(rng.choice(len(pts), size=3, replace=False))
-            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * 0.02 * unit)) for _ in v]))
+            scale = size * unit * (0.01**k_shape if variant == "blendshapes_reordered" else 1.0)
+            bs.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(*(rng.normal(size=3) * scale)) for _ in v]))
             bs.CreatePointIndicesAttr(Vt.IntArray([int(x) for x in v]))
+            if variant.startswith("inbetweens"):
+                # an inbetween at weight 0.2 that moves the points 5 times further than the full shape: the
+                # offset per unit weight is 25 times the full shape's between 0 and 0.2
+                mid = bs.CreateInbetween("mid")
+                mid.SetWeight(0.2)
+                full = np.asarray(bs.GetOffsetsAttr().Get(), float)
+                mid.SetOffsets(Vt.Vec3fArray([Gf.Vec3f(*(5 * o)) for o in full]))
             targets.append(bs.GetPath())
         mb.CreateBlendShapesAttr(names)
         mb.CreateBlendShapeTargetsRel().SetTargets(targets)
-        anim.CreateBlendShapesAttr(names)
+        # reordered: the SkelAnimation lists the shapes in another order than the mesh (UsdSkel maps by name)
+        anim_names = list(reversed(names)) if variant == "blendshapes_reordered" else names
+        anim.CreateBlendShapesAttr(anim_names)
         wa = anim.CreateBlendShapeWeightsAttr()
         for f, c in enumerate(codes):
-            wa.Set(Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1))) for k in range(3)]), c)
+            wa.Set(
+                Vt.FloatArray([float(0.5 + 0.5 * np.sin(t[f] * (k + 1)) + noise * rng.normal()) for k in range(3)]), c
+            )
     stage.GetRootLayer().Save()
     return path
 
 
 VARIANTS = [
+    "rigid_constant",
+    "joint_subset",
+    "inbetweens",
+    "inbetweens_big",
+    "blendshapes_big",
+    "blendshapes_reordered",
     "plain",
     "partial_reordered",
     "xform_nonuniform",
