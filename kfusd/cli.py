@@ -564,15 +564,15 @@ def _starting_process() -> None:
       numba and starting its CPU target allocates ~120,000 long-lived objects, which the default thresholds walk
       again and again (garbage collection 0.15 -> 0.09 s CPU on the 4,511 x 31 USD shot, peak memory unchanged).
       The older generations keep their thresholds.
-    - One glibc malloc arena for every thread (:func:`kfusd.threads._one_arena`: what worker threads free stays
+    - One glibc malloc arena for every thread (:func:`kfusd.threads.one_malloc_arena`: what worker threads free stays
       usable by the main thread; about 80 MiB less peak on the 20k-frame glb), set before any thread starts."""
     import gc
 
-    from kfusd.threads import _one_arena
+    from kfusd.threads import one_malloc_arena
 
     _, older, oldest = gc.get_threshold()
     gc.set_threshold(GC_YOUNG_THRESHOLD, older, oldest)
-    _one_arena()
+    one_malloc_arena()
 
 
 def _ending_process() -> None:

@@ -7,8 +7,9 @@ no numba threading layer is involved (GNU OpenMP is not fork safe).
 
 One malloc arena (glibc): by default each thread allocating gets an arena of its own, and what the threads free
 stays in their arenas, out of reach of the main thread's later work: on the 20k-frame glb the peak grew by about
-80 MiB. :func:`_one_arena` asks glibc for a single arena before the first pool starts (once per process; a
-process-wide setting, as the CLI wants it); elsewhere nothing is done.
+80 MiB. :func:`one_malloc_arena` asks glibc for a single arena; a process-wide setting, so only the ``kfusd``
+command makes it (``kfusd.cli._starting_process``, before any thread runs): a program that imports kfusd keeps
+glibc's default.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ _M_ARENA_MAX = -8
 _arena_set = False
 
 
-def _one_arena() -> None:
-    """Ask glibc for one malloc arena for all threads (see the module doc), once; no-op off glibc."""
+def one_malloc_arena() -> None:
+    """Ask glibc for one malloc arena for all threads (see the module doc), once; no-op off glibc. Called by the
+    ``kfusd`` command only (process-wide)."""
     global _arena_set
     if _arena_set or not sys.platform.startswith("linux"):
         return
@@ -67,7 +69,6 @@ def map_parts(fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
     n = min(workers(), len(items))
     if n <= 1:
         return [fn(x) for x in items]
-    _one_arena()
     pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="kfusd-part")
     try:
         return list(pool.map(fn, items))

@@ -10,4 +10,7 @@ else
 fi
 python -m ruff check kfusd tests bench
 python -m ruff format --check kfusd tests bench
+# The suite starts many fresh interpreters (CLI, start-up probes): with bytecode writing off, each recompiles
+# kfusd's sources (one import probe: 12 s -> 132 s). Python's default is to write it (into the clone's __pycache__).
+unset PYTHONDONTWRITEBYTECODE
 python -m pytest -q "$@"

@@ -48,12 +48,6 @@ def thinned(tmp: Path, name: str, **variant: object) -> tuple[Path, Path, dict]:
 
 
 @pytest.mark.node
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q1: CUBICSPLINE keys with flat (zero) tangents: the kept keys keep their tangents, so each long segment "
-    "eases in and out; three.js shows 10.4 mm between the original samples on this rig (13.9 mm on the 6-joint one) "
-    "while kfusd reports 0.84 mm at a 1 mm bound (the midpoints are not held for CUBICSPLINE)",
-)
 def test_flat_tangent_cubic_spline_within_the_bound_between_samples(tmp_path: Path, node_modules: Path) -> None:
     src, out, report = thinned(tmp_path, "cubic", interpolation="CUBICSPLINE")
     bound = report["options"]["bounds"][0]["max_error_m"]
@@ -82,12 +76,6 @@ def test_byte_normalized_rotations_are_not_reported_over_the_bound(tmp_path: Pat
 
 
 @pytest.mark.node
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q5: --refit on CUBICSPLINE keys with derivative tangents (Blender's export): the refit moves the kept "
-    "values and leaves the tangents, so between the original samples three.js shows 11.8 mm on the 6-joint rig "
-    "while kfusd reports 0.75 mm at a 1 mm bound (at the key times alone: 0.62 mm)",
-)
 def test_refit_cubic_spline_within_the_bound_between_samples(tmp_path: Path, node_modules: Path) -> None:
     src = qa2_rigs.skinned_rig(**SMALL, interpolation="CUBICSPLINE", smooth_tangents=True).write(tmp_path / "c.glb")
     out = tmp_path / "c.kf.glb"

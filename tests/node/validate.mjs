@@ -39,4 +39,4 @@ async function check(file) {
 
 let errors = 0;
 for (const file of files) errors += await check(file);
-process.exit(errors ? 1 : 0);
+process.exitCode = errors ? 1 : 0;  // not process.exit: a piped stdout drains first (QA Q4: cut at 64 KiB)
