@@ -54,9 +54,17 @@ class Expected:
     """:func:`stamp` of the report when the run was planned (None: absent)."""
 
 
-def options_record(options: Any, input_path: Path) -> dict[str, Any]:
-    """The ``options`` block a report of ``input_path`` compressed with ``options`` (a CompressOptions) holds,
-    as JSON would read it back (see :func:`kfusd.report.build_report`)."""
+def options_record(options: Any, input_path: Path, output: Path | None = None) -> dict[str, Any]:
+    """The ``options`` block a report of ``input_path`` compressed with ``options`` (a CompressOptions) into
+    ``output`` (None: the input's default output) holds, as JSON would read it back (see
+    :func:`kfusd.report.build_report`; the options as the run resolves them for its output, e.g. ``refit``)."""
+    if output is None:
+        from kfusd.paths import default_output_for
+
+        output = default_output_for(input_path) or input_path
+    for_output = getattr(options, "for_output", None)
+    if callable(for_output):
+        options = for_output(output.suffix.lower() in (".glb", ".gltf"))
     record = options.to_dict()
     if input_path.suffix.lower() == ".bvh":
         record["bvh_units"] = options.bvh_units
@@ -194,7 +202,7 @@ def expected_for(
     ``output``: ``-o``, if given."""
     report = report if report is not None else default_report(input_path, output, in_place)
     fixed = output if output is not None else (input_path if in_place else None)
-    return Expected(input_path, report, options_record(options, input_path), fixed, stamp(report))
+    return Expected(input_path, report, options_record(options, input_path, fixed), fixed, stamp(report))
 
 
 def skip_done(expected: list[Expected | None]) -> list[dict[str, Any] | None]:
