@@ -13,7 +13,7 @@ they animate; this module is pure numpy (no I/O). Conventions:
 How a vertex is placed (linear blend skinning, exactly as three.js r187 ``SkinnedMesh.applyBoneTransform`` and
 UsdSkel do it, morphs applied first as in ``Mesh.getVertexPosition``):
 
-    morphed  = positions + sum_k w_k(t) * deltas_k
+    morphed  = positions + sum_k w_k(t) * deltas_k      (USD inbetweens: piecewise, Morph.inbetweens)
     skinned  = to_world @ sum_i weight_i * (joint_world[joint_i](t) @ inverse_bind_i) @ bind_shape @ morphed
     rigid    = to_world @ joint_world[node](t) @ morphed        (a mesh without skin, under node ``node``)
 
@@ -70,6 +70,45 @@ class Morph:
     """(K,) int64: which component of the channel's values drives target k (-1: none, weight 0)."""
     defaults: np.ndarray
     """(K,) float64: the weights when no track animates the channel (glTF node/mesh ``weights``, else 0)."""
+    inbetweens: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    """USD blend-shape inbetweens by target k: (weights (N,), offsets (N, V, 3)), scene units. The target's
+    offset is then UsdSkel's piecewise-linear curve through (0, 0), each (weight, offset) and (1, ``deltas[k]``),
+    extended linearly past its first and last knot (``UsdSkelBlendShapeQuery::ComputeSubShapeWeights``)."""
+
+
+def _knots(morph: Morph, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(weights (N,), offsets (N, V, 3)) of target ``k``'s piecewise-linear curve, sorted by weight."""
+    iw, io = morph.inbetweens[k]
+    ws = np.concatenate([[0.0, 1.0], np.asarray(iw, dtype=np.float64)])
+    offs = np.concatenate([np.zeros_like(morph.deltas[k : k + 1]), morph.deltas[k : k + 1], io])
+    order = np.argsort(ws, kind="stable")
+    return ws[order], offs[order]
+
+
+def target_offsets(morph: Morph, weights: np.ndarray) -> np.ndarray:
+    """(T, V, 3) summed offset of every target at weights (T, K): ``weights @ deltas``, with inbetween targets
+    on their piecewise-linear curve (:attr:`Morph.inbetweens`)."""
+    w = np.asarray(weights, dtype=np.float64)
+    plain = w.copy()
+    plain[:, list(morph.inbetweens)] = 0.0
+    out = np.einsum("tk,kvc->tvc", plain, morph.deltas)
+    for k in morph.inbetweens:
+        ws, offs = _knots(morph, k)
+        seg = np.clip(np.searchsorted(ws, w[:, k], side="right"), 1, len(ws) - 1)
+        a = (w[:, k] - ws[seg - 1]) / (ws[seg] - ws[seg - 1])
+        out += (1.0 - a)[:, None, None] * offs[seg - 1] + a[:, None, None] * offs[seg]
+    return out
+
+
+def unit_weight_lengths(morph: Morph) -> np.ndarray:
+    """(K, V) the largest distance a vertex moves per unit of each target's weight: ``|deltas|``, or with
+    inbetweens the steepest segment of the target's curve."""
+    lengths = np.linalg.norm(morph.deltas, axis=2)
+    for k in morph.inbetweens:
+        ws, offs = _knots(morph, k)
+        slopes = np.diff(offs, axis=0) / np.diff(ws)[:, None, None]
+        lengths[k] = np.linalg.norm(slopes, axis=2).max(axis=0)
+    return lengths
 
 
 @dataclass
@@ -185,7 +224,7 @@ def morphed_positions(mesh: Mesh, weights: np.ndarray | None) -> np.ndarray:
     """(T, V, 3) mesh-space positions with morph targets applied (``weights`` (T, K)); (1, V, 3) without."""
     if mesh.morph is None or weights is None:
         return mesh.positions[None]
-    return mesh.positions[None] + np.einsum("tk,kvc->tvc", weights, mesh.morph.deltas)
+    return mesh.positions[None] + target_offsets(mesh.morph, weights)
 
 
 def skinned_world_positions(
@@ -324,6 +363,8 @@ def _local_point_lists(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int, list[
             for k in range(len(mesh.morph.deltas)):
                 for w in {float(lo[k]), float(hi[k])} - {0.0}:
                     shapes.append(mesh.positions + w * mesh.morph.deltas[k])
+                if k in mesh.morph.inbetweens:  # and at each inbetween
+                    shapes.extend(mesh.positions + o for o in mesh.morph.inbetweens[k][1])
         if mesh.skin is not None:
             skin = mesh.skin
             bound = [_apply(skin.bind_shape, s) for s in shapes]
@@ -398,11 +439,11 @@ def morph_scales(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int | str, np.nd
             gain = np.linalg.norm(lin, ord=2, axis=(1, 2))  # (S,) largest stretch of each influence
             used = np.where(skin.weights > 0, gain[skin.indices], 0.0)
             per_vertex_gain = used.max(axis=1)  # the convex combination stretches no more than its largest
-            disp = np.linalg.norm(morph.deltas, axis=2) * per_vertex_gain[None]
+            disp = unit_weight_lengths(morph) * per_vertex_gain[None]
         else:
             node = rest[mesh.node, :3, :3] if mesh.node >= 0 else np.eye(3)
             lin = mesh_set.to_world[:3, :3] @ node @ mesh.static[:3, :3]
-            disp = np.linalg.norm(morph.deltas, axis=2) * np.linalg.norm(lin, ord=2)
+            disp = unit_weight_lengths(morph) * np.linalg.norm(lin, ord=2)
         per_target = disp.max(axis=1) * mpu  # (K,)
         size = int(morph.components.max(initial=-1)) + 1
         scale = np.zeros(size)
@@ -516,7 +557,7 @@ def morph_uniform_scales(mesh_set: MeshSet, skeleton: Skeleton) -> dict[int | st
         morph = mesh.morph
         if morph is None or not len(morph.deltas):
             continue
-        lengths = np.linalg.norm(morph.deltas, axis=2)  # (K, V)
+        lengths = unit_weight_lengths(morph)  # (K, V)
         if mesh.skin is not None:
             skin = mesh.skin
             lin = (

@@ -11,8 +11,9 @@ sum_k w_k offset_k)``. ``MeshSet.to_world`` is the Skeleton prim's local-to-worl
 scales above it included); ``meters_per_unit`` is the stage's ``metersPerUnit``.
 
 Noted and left out (``complete`` False where a deformed prim is not covered): implicit prims (Sphere, Cube...) are
-bounded by their ``extent`` box corners; dual-quaternion skinning is modelled as linear blend (noted); blend
-shape inbetweens are ignored (noted).
+bounded by their ``extent`` box corners; dual-quaternion skinning is modelled as linear blend (noted). Blend
+shape inbetweens are read into ``Morph.inbetweens`` (UsdSkel's piecewise-linear sub-shape curve; normal offsets
+are not positions and are not read).
 """
 
 from __future__ import annotations
@@ -50,6 +51,20 @@ def _points(prim: Usd.Prim, notes: list[str]) -> np.ndarray | None:
     return None
 
 
+def _dense_offsets(values: object, indices: object, n_points: int) -> np.ndarray:
+    """(V, 3) offsets (scene units) of one blend shape or inbetween, scattered through the shape's
+    ``pointIndices`` (None or empty: one offset per point, else none)."""
+    offsets = np.asarray(values or [], dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((n_points, 3))
+    if indices is not None and len(indices):
+        idx = np.asarray(indices, dtype=np.int64)
+        ok = (idx >= 0) & (idx < n_points)
+        out[idx[ok][: len(offsets)]] = offsets[: int(ok.sum())]
+    elif len(offsets) == n_points:
+        out[:] = offsets
+    return out
+
+
 def _blend_shapes(
     prim: Usd.Prim, n_points: int, anim_shapes: list[str], channel: str, notes: list[str]
 ) -> Morph | None:
@@ -59,25 +74,27 @@ def _blend_shapes(
     if not names:
         return None
     deltas = np.zeros((len(names), n_points, 3))
+    inbetweens: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     stage = prim.GetStage()
     for k, path in enumerate(targets[: len(names)]):
         shape = UsdSkel.BlendShape(stage.GetPrimAtPath(path))
         if not shape:
             notes.append(f"{prim.GetPath()}: blend shape target {path} is not a BlendShape; not bounded")
             continue
-        offsets = np.asarray(shape.GetOffsetsAttr().Get() or [], dtype=np.float64).reshape(-1, 3)
         indices = shape.GetPointIndicesAttr().Get()
-        if indices is not None and len(indices):
-            idx = np.asarray(indices, dtype=np.int64)
-            ok = (idx >= 0) & (idx < n_points)
-            deltas[k, idx[ok][: len(offsets)]] = offsets[: int(ok.sum())]
-        elif len(offsets) == n_points:
-            deltas[k] = offsets
-        if shape.GetInbetweens():
-            notes.append(f"{path}: blend shape inbetweens are not modelled (only the full offset)")
+        deltas[k] = _dense_offsets(shape.GetOffsetsAttr().Get(), indices, n_points)
+        # inbetweens (UsdSkel's sub-shapes): weights strictly between knots 0 and 1 or outside them, one per weight
+        found = {}
+        for inbetween in shape.GetInbetweens():
+            weight = inbetween.GetWeight()
+            if weight is not None and float(weight) not in (0.0, 1.0) and float(weight) not in found:
+                found[float(weight)] = _dense_offsets(inbetween.GetOffsets(), indices, n_points)
+        if found:
+            weights = np.array(sorted(found))
+            inbetweens[k] = (weights, np.stack([found[w] for w in weights]))
     lookup = {name: i for i, name in enumerate(anim_shapes)}
     components = np.array([lookup.get(name, -1) for name in names], dtype=np.int64)
-    return Morph(deltas, channel, components, np.zeros(len(names)))
+    return Morph(deltas, channel, components, np.zeros(len(names)), inbetweens)
 
 
 def _influences(query: UsdSkel.SkinningQuery, n_points: int) -> tuple[np.ndarray, np.ndarray] | None:
