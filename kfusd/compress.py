@@ -32,6 +32,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     reduce_clip,
     uniform_rate,
     with_storage,
+    worst_vertex,
 )
 from kfusd.reduce.objective import Candidate, KeysThenSharedTimes, Objective, Stored
 
@@ -284,14 +285,81 @@ def _plan_storage(
         layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)  # type: ignore[attr-defined]
         rest = node_rest(container.doc, doc.joint_nodes, layered)  # type: ignore[attr-defined]
     out = []
-    for r, (points, _, _) in zip(results, bounds, strict=True):
+    for r, (points, mesh_set, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
+        storage = _vertex_budget(r, storage)
         plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
-        out.append(with_storage(r, plan))
+        planned = _played_vertex(with_storage(r, plan), mesh_set)
+        for _ in range(VERTEX_REPLANS):  # the vertices as played over the bound: a smaller budget (QA Q7)
+            over = planned.vertex.max_m - r.options.max_error_m if planned.vertex is not None else 0.0
+            if over <= 0 or plan.budget_m <= 0:
+                break
+            storage = dataclasses.replace(storage, budget_m=max(min(plan.budget_m, plan.deviation_m) - 2 * over, 0.0))
+            plan = doc.plan_web(r.reduced, storage, points)  # type: ignore[attr-defined]
+            planned = _played_vertex(with_storage(r, plan), mesh_set)
+        out.append(planned)
     return out, None
+
+
+VERTEX_REPLANS = 4
+"""Most storage plans :func:`_plan_storage` tries again, each with the budget set to the last plan's measured
+deviation less twice what the worst vertex as played lies past the bound, before it keeps the last (the report
+then says it is over)."""
+
+
+def _played_clip(plan: WebPlan) -> Clip:
+    """The plan's clip with each planned track's keys as three.js holds them (dequantized, decoded key times), a
+    track planned at rest as the one key three.js holds."""
+    import dataclasses
+
+    import numpy as np
+
+    tracks = []
+    for t in plan.clip.tracks:
+        q = plan.tracks.get(t.id)
+        if t.id in plan.at_rest:
+            value = np.asarray(plan.at_rest[t.id], dtype=np.float64).reshape(1, -1)
+            tracks.append(dataclasses.replace(t, times=t.times[:1], values=value, in_tangents=None, out_tangents=None))
+        elif q is not None:
+            times = t.times if q.times is None else np.asarray(q.times, dtype=np.float64)  # type: ignore[attr-defined]
+            tracks.append(dataclasses.replace(t, times=times, values=q.played[:, 0]))  # type: ignore[attr-defined]
+        else:
+            tracks.append(t)
+    return plan.clip.with_tracks(tracks)
+
+
+def _played_vertex(result: ClipResult, mesh_set: MeshSet | None) -> ClipResult:
+    """``result`` (planned, :func:`kfusd.reduce.clip.with_storage`) with its worst vertex measured on the stored
+    keys as three.js holds them (:func:`kfusd.reduce.clip.worst_vertex`) where that is larger than the reduction's
+    figure plus the plan's deviation (which is measured on the bound's point set, thinned: QA Q7)."""
+    import dataclasses
+
+    if result.vertex is None or mesh_set is None or result.storage is None or not result.storage.tracks:
+        return result
+    found = worst_vertex(mesh_set, result.original, _played_clip(result.storage))
+    return dataclasses.replace(result, vertex=found) if found.max_m > result.vertex.max_m else result
+
+
+def _vertex_budget(result: ClipResult, storage: WebStorage) -> WebStorage:
+    """``storage`` with its budget lowered by what ``result``'s worst vertex lies past its position figure (QA Q7):
+    the plan's deviation is added to both (:func:`kfusd.reduce.clip.with_storage`), so the budget the
+    position figure leaves (``budget_m``, else the provenance's bound less its spent error) would carry the
+    vertex figure past the bound."""
+    import dataclasses
+
+    vertex, err, prior = result.vertex, result.error, result.reduced.prior or {}
+    if vertex is None or err is None or vertex.max_m <= err.position_max_m:
+        return storage
+    budget = storage.budget_m
+    if budget is None:
+        bound, spent = prior.get("max_error_m"), prior.get("error_m")
+        if bound is None or spent is None:
+            return storage
+        budget = bound - spent
+    return dataclasses.replace(storage, budget_m=max(budget - (vertex.max_m - err.position_max_m), 0.0))
 
 
 LARGER_RESERVES = (0.3, 0.5, 0.7)
