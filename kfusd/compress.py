@@ -27,12 +27,12 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     MAX_PRIOR_SAMPLES,
     PRIOR_ATTEMPTS,
     PRIOR_BUDGET_FLOOR,
+    VERTEX_CHUNK,
     ClipResult,
     prior_times,
     reduce_clip,
     uniform_rate,
     with_storage,
-    worst_vertex,
 )
 from kfusd.reduce.objective import Candidate, KeysThenSharedTimes, Objective, Stored
 
@@ -337,10 +337,28 @@ def _played_vertex(result: ClipResult, mesh_set: MeshSet | None) -> ClipResult:
     figure plus the plan's deviation (which is measured on the bound's point set, thinned: QA Q7)."""
     import dataclasses
 
-    if result.vertex is None or mesh_set is None or result.storage is None or not result.storage.tracks:
+    import numpy as np
+
+    from kfusd.io.three_playback import three_world
+    from kfusd.mesh import vertex_error
+
+    plan = result.storage
+    if result.vertex is None or mesh_set is None or plan is None or not plan.tracks:
         return result
-    found = worst_vertex(mesh_set, result.original, _played_clip(result.storage))
-    return dataclasses.replace(result, vertex=found) if found.max_m > result.vertex.max_m else result
+    played = {i: q.played[:, 0] for i, q in plan.tracks.items()}  # type: ignore[attr-defined]
+    key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}  # type: ignore[attr-defined]
+    clip, times = _played_clip(plan), result.original.sample_times()
+    worst = result.vertex
+    step = max(1, VERTEX_CHUNK // max((len(m.positions) for m in mesh_set.meshes), default=1))
+    for i in range(0, len(times), step):
+        chunk = times[i : i + step]
+        lin, origin = three_world(plan.clip, played, chunk, key_times)  # as three.js composes the stored keys
+        mats = np.zeros(lin.shape[:2] + (4, 4))
+        mats[..., :3, :3], mats[..., :3, 3], mats[..., 3, 3] = lin, origin, 1.0
+        found = vertex_error(mesh_set, result.original, clip, chunk, reduced_matrices=mats)
+        if found.max_m > worst.max_m:
+            worst = found
+    return dataclasses.replace(result, vertex=worst) if worst is not result.vertex else result
 
 
 def _vertex_budget(result: ClipResult, storage: WebStorage) -> WebStorage:

@@ -472,15 +472,20 @@ class VertexError:
     """Seconds."""
 
 
-def vertex_error(mesh_set: MeshSet, original: Clip, reduced: Clip, times: np.ndarray) -> VertexError:
+def vertex_error(
+    mesh_set: MeshSet, original: Clip, reduced: Clip, times: np.ndarray, reduced_matrices: np.ndarray | None = None
+) -> VertexError:
     """The largest world distance (metres) of any vertex of ``mesh_set`` between ``original`` and ``reduced``
     played at ``times`` (seconds), with the format's interpolation and no storage rounding (pass the stored clip
-    to measure what a player decodes). Meshes are played one at a time (memory: one mesh x times)."""
+    to measure what a player decodes). Meshes are played one at a time (memory: one mesh x times).
+    ``reduced_matrices``: (T, J, 4, 4) joint world matrices to skin ``reduced``'s side with instead of kfusd's
+    playback of its joints (e.g. three.js's, from unnormalized stored rotations); its weights come from ``reduced``."""
     times = np.asarray(times, dtype=np.float64)
     worst = VertexError(0.0, None, None, None)
     if not len(times):
         return worst
-    ma, mb = joint_world_matrices(original, times), joint_world_matrices(reduced, times)
+    ma = joint_world_matrices(original, times)
+    mb = joint_world_matrices(reduced, times) if reduced_matrices is None else reduced_matrices
     to_world = mesh_set.to_world
     for mesh in mesh_set.meshes:
         wa, wb = morph_weights(mesh, original, times), morph_weights(mesh, reduced, times)

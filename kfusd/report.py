@@ -747,11 +747,21 @@ def _warnings(
             e = entry["error"]
             pos = e["position_mm"]
             where = f" at {pos['joint']} t={pos['time_s']:.3f}s" if pos and pos["joint"] else ""
+            vertex = entry.get("vertex_error") or {}
+            bound_mm = res.options.max_error_m * 1e3 if getattr(res, "options", None) is not None else None
+            over = (  # the figure past the bound named first (QA Q7: the vertex, with the position within)
+                f"worst vertex {vertex['max_mm']} mm at {vertex['mesh']} #{vertex['vertex']} "
+                f"t={vertex['time_s']:.3f}s, over {_sig(bound_mm)} mm; "
+                if bound_mm is not None
+                and vertex.get("max_mm") is not None
+                and vertex["max_mm"] > bound_mm * (1.0 + _TOLERANCE_SLACK)
+                else ""
+            )
             out.append(
                 {
                     "code": "over_tolerance",
                     "animation": name,
-                    "message": f"{name}: measured error exceeds the options' bounds (position "
+                    "message": f"{name}: measured error exceeds the options' bounds ({over}position "
                     f"{(pos or {}).get('max')} mm{where}, weights {e.get('weights', {}).get('max', 0)}"
                     + (f", rotation {e['rotation_deg']['max']} deg" if "rotation_deg" in e else "")
                     + ")",
