@@ -7,7 +7,8 @@ hierarchy with 31 animated joints; subject 131 has other joint names and bone le
 skeleton is used with every clip's rotations and root translation, matched by joint index) and repeating it
 until it is long enough. Prefixes of 1,000 ... 20,000 frames are written as .glb by kfusd's converter. For each,
 both CLIs run as whole processes, ``--repeat`` times each, alternating tools: wall seconds, CPU seconds and peak
-RSS (GNU time), kfusd's own in-process seconds (its report) and keys kept. Medians are compared. Figures are
+RSS (GNU time), kfusd's own in-process seconds (its report), keys kept and the 1-minute load average as the run
+ended (the machine may be shared). Medians are compared. Figures are
 printed, never asserted.
 
     python bench/peer_speed.py [--frames 1000 2000 5000 10000 20000] [--repeat 3] [--max-error 1mm]
@@ -27,8 +28,9 @@ scan, the metric's chunks of times and the verifier's tracks run on threads, :mo
 
 ``--compile`` first runs kfusd once with an empty ``NUMBA_CACHE_DIR`` (cold: the kernels compile) and once more
 with that cache filled (warm), and prints both; ``--imports`` prints the whole-process time of
-``python -c "import kfusd.cli"`` and of ``import kfusd.cli, kfusd.reduce.kernels`` (the part of kfusd's wall
-time that is interpreter start-up and imports).
+``python -c "import kfusd.cli"``, of ``import kfusd.cli, kfusd.reduce.kernels`` and of those plus one call of a
+cached kernel (the part of kfusd's wall time that is interpreter start-up, imports and numba's start; ``--clip``
+with no name prints only these).
 """
 
 from __future__ import annotations
@@ -146,16 +148,32 @@ def kfusd_cold_warm(src: Path, dest: Path, max_error_m: float, cache: Path) -> t
     return run(argv, env=env), run(argv, env=env)
 
 
-def import_seconds(repeat: int) -> list[tuple[str, float]]:
-    """Median whole-process wall seconds of a bare interpreter and of importing what ``kfusd compress`` needs."""
+FIRST_KERNEL = (
+    "import kfusd.cli, kfusd.reduce.kernels, numpy as np; from kfusd.kinematics import world_transforms; "
+    "world_transforms(np.array([-1]), np.zeros((1, 1, 3)), np.array([[[0, 0, 0, 1.0]]]), np.ones((1, 1, 3)))"
+)
+"""Start-up to the first compiled kernel run: numba loads llvmlite and the kernel from its cache (no compile)."""
+
+
+def import_seconds(repeat: int) -> list[tuple[str, float, float, float]]:
+    """Median whole-process wall seconds, CPU seconds and peak MiB of a bare interpreter, of importing what
+    ``kfusd compress`` needs and of its first kernel call."""
     out = []
     for label, code in (
         ("python -c pass", "pass"),
         ("import kfusd.cli", "import kfusd.cli"),
         ("import kfusd.cli + kernels", "import kfusd.cli, kfusd.reduce.kernels"),
+        ("+ one cached kernel call", FIRST_KERNEL),
     ):
-        times = [run([sys.executable, "-c", code], env=kfusd_env()).seconds for _ in range(repeat)]
-        out.append((label, statistics.median(times)))
+        runs = [run([sys.executable, "-c", code], env=kfusd_env()) for _ in range(repeat)]
+        out.append(
+            (
+                label,
+                statistics.median(r.seconds for r in runs),
+                statistics.median(r.cpu_seconds for r in runs),
+                statistics.median(r.peak_mib for r in runs),
+            )
+        )
     return out
 
 
@@ -170,8 +188,16 @@ def row(label: str, frames: int, r: Run, keys: int | None, inner: float | None =
     inner_s = "-" if inner is None else f"{inner:.2f}"
     return (
         f"  {label:<24} {frames:>7} {r.seconds:>9.2f} {r.cpu_seconds:>8.2f} {inner_s:>8} {r.peak_mib:>9.0f} "
-        f"{keys_s:>9}{status}"
+        f"{keys_s:>9} {_load():>6}{status}"
     )
+
+
+def _load() -> str:
+    """The 1-minute load average when a run ends (the machine is shared: wall times depend on it)."""
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except OSError:
+        return "-"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -193,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         status |= measure(which, args)
     if args.imports:
         print("\n  start-up (whole process, median of 5):")
-        for label, seconds in import_seconds(5):
-            print(f"    {label:<28} {seconds:.2f} s")
+        for label, seconds, cpu_seconds, mib in import_seconds(5):
+            print(f"    {label:<28} {seconds:.2f} s wall {cpu_seconds:.2f} s CPU {mib:.0f} MiB (load {_load()})")
     return status
 
 
@@ -220,7 +246,10 @@ def measure(which: str, args: argparse.Namespace) -> int:
             dest = work / f"concat_{n}.glb"
             write_gltf(clip.with_tracks([t.subset(np.arange(n)) for t in clip.tracks]), dest, with_mesh=which == "cmu")
             files[n] = dest
-        print(f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9}")
+        print(
+            f"\n  {'tool':<24} {'frames':>7} {'wall s':>9} {'cpu s':>8} {'inner s':>8} {'peak MiB':>9} {'keys':>9} "
+            f"{'load':>6}"
+        )
         curve: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
         cpu: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}
         peak: dict[str, dict[int, list[float]]] = {"kfusd": {}, "gltf-transform": {}}

@@ -118,7 +118,7 @@ def test_usd_report_counts_referenced_layers_and_their_copies(tmp_path: Path, va
     in_files = {Path(f["path"]).name: f["bytes"] for f in data["input"]["files"]}
     out_files = {Path(f["path"]).name: f["bytes"] for f in data["output"]["files"]}
     assert in_files == {n: (tmp_path / n).stat().st_size for n in ("shot.usda", "anim.usda")}
-    assert out_files == {n: (tmp_path / n).stat().st_size for n in ("shot.kf.usda", "anim.kf.usda")}
+    assert out_files == {n: (tmp_path / n).stat().st_size for n in ("shot.kf.usda", "shot.kf.anim.usda")}
     assert data["input"]["bytes"] == sum(in_files.values()) and data["output"]["bytes"] == sum(out_files.values())
     ab_in, ab_out = data["input"]["animation_bytes"], data["output"]["animation_bytes"]
     assert ab_in["estimate"] and ab_out["estimate"] and ab_out["bytes"] < ab_in["bytes"]
