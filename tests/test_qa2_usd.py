@@ -10,8 +10,6 @@ import hashlib
 import sys
 from pathlib import Path
 
-import pytest
-
 import kfusd
 from kfusd.errors import KfusdError
 
@@ -40,12 +38,6 @@ def test_a_shot_does_not_silently_replace_an_earlier_output_of_its_sublayer(tmp_
     assert digest(earlier) == before, "base.kf.usda (an earlier run's output) was replaced by the shot's copy"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q10: blend-shape inbetweens are not in kfusd's morph bound: with an inbetween at weight 0.2 moving "
-    "the points 5 times the full shape (0.5 m offsets), UsdSkel shows 1.33 mm at an original sample (code 1) "
-    "while kfusd reports 0.695 mm at a 0.75 mm bound (the same stage without the inbetween: 0.695 in UsdSkel)",
-)
 def test_blend_shape_inbetweens_within_the_bound(tmp_path: Path) -> None:
     src = qa2_usd.build(tmp_path / "ib.usda", "inbetweens_big")
     out = tmp_path / "ib.kf.usda"
