@@ -85,7 +85,8 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
     if fmt == source_fmt:
         clips, source_clips = doc.animations.clips, source_doc.animations.clips
         meshes = _source_meshes(source_doc, options) if fmt == "gltf" else None
-        outcome = _check_same_format(path, clips, source_clips, source, options, meshes)
+        views = _three_views(doc, source_doc) if fmt == "gltf" else None
+        outcome = _check_same_format(path, clips, source_clips, source, options, meshes, views)
         if outcome is not None:
             return outcome
     processed: str | None = None
@@ -106,8 +107,9 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
         problem = " ".join(str(getattr(e, "problem", None) or e).split())
         return CheckOutcome(path, False, f"is not a conversion of {source} as kfusd names it: {problem}")
     joint = short_name(err.position_max_joint)
-    where = f"{short_name(source_clip.name)}: {joint} at t={err.position_max_time:.3f}s"
-    return _verdict(path, source, err.position_max_m, where, options)
+    read = Worst()
+    read.take(err.position_max_m, f"{joint} at t={err.position_max_time:.3f}s", source_clip.name)
+    return _verdict(path, source, read, options)
 
 
 def _with_mesh_note(outcome: CheckOutcome) -> CheckOutcome:
@@ -143,14 +145,15 @@ def _check_processed(
     nodes matched by name (:func:`kfusd.convert.match.processed_terms`). Raises Mismatch."""
     asset_keys, source_keys = gltf_joint_keys(path), gltf_joint_keys(source)
     meshes = _source_meshes(source_doc, options)
-    worst, where = 0.0, ""
+    asset_views, source_views = _three_views(doc, source_doc)
+    read, three = Worst(), Worst()
     for asset_clip, source_clip in processed_clip_pairs(doc.animations.clips, source_doc.animations.clips):
         original, asset = processed_terms(asset_clip, asset_keys, source_clip, source_keys)
         err = _measure_matched(original, asset, options)
-        value, at = _bounded_error(err, meshes, original, asset)
-        if value >= worst:
-            worst, where = value, f"{short_name(source_clip.name)}: {at}"
-    return _verdict(path, source, worst, where, options, measured=_measured(meshes))
+        read.take(*_bounded_error(err, meshes, original, asset), source_clip.name)
+        seen = processed_terms(asset_views[asset_clip.name], asset_keys, source_views[source_clip.name], source_keys)
+        three.take(*_three_error(*seen, options, meshes), source_clip.name)
+    return _verdict(path, source, read, options, measured=_measured(meshes), three=three)
 
 
 VERTEX_CHUNK = 512
@@ -189,7 +192,13 @@ def _measured(meshes: MeshSet | None) -> str:
 
 
 def _check_same_format(
-    path: Path, clips: list, source_clips: list, source: Path, options: CompressOptions, meshes: MeshSet | None
+    path: Path,
+    clips: list,
+    source_clips: list,
+    source: Path,
+    options: CompressOptions,
+    meshes: MeshSet | None,
+    views: tuple[dict[str, Clip], dict[str, Clip]] | None = None,
 ) -> CheckOutcome | None:
     """The check of a thinned copy of SOURCE in SOURCE's format (clips by name, tracks by id); None when the
     names do not match (it may still be a conversion, see :func:`_check_against`)."""
@@ -208,8 +217,7 @@ def _check_same_format(
         by_id = {t.id: (t.joint, t.kind) for t in src.tracks}
         if not same_nodes or any(by_id.get(t.id, (t.joint, t.kind)) != (t.joint, t.kind) for t in clip.tracks):
             return None
-    worst = 0.0
-    where = ""
+    read, three = Worst(), None if views is None else Worst()
     for clip in clips:
         try:
             err = measure(src_clips[clip.name], clip, virtual_distance_m=options.virtual_distance_m)
@@ -217,20 +225,72 @@ def _check_same_format(
             problem = " ".join(str(e).split())
             name = short_name(clip.name)
             return CheckOutcome(path, False, f"animation {name!r} does not match {source}: {problem}")
-        value, at = _bounded_error(err, meshes, src_clips[clip.name], stored_clip(clip))
-        if value >= worst:
-            worst, where = value, f"{short_name(clip.name)}: {at}"
-    return _verdict(path, source, worst, where, options, measured=_measured(meshes))
+        read.take(*_bounded_error(err, meshes, src_clips[clip.name], stored_clip(clip)), clip.name)
+        if three is not None and views is not None:
+            three.take(*_three_error(views[1][clip.name], views[0][clip.name], options, meshes), clip.name)
+    return _verdict(path, source, read, options, measured=_measured(meshes), three=three)
+
+
+@dataclass
+class Worst:
+    """The worst figure over a file's clips (metres) and where it lies (``CLIP: what at t=...s``)."""
+
+    value: float = 0.0
+    where: str = ""
+
+    def take(self, value: float, at: str, clip: str) -> None:
+        if value >= self.value:
+            self.value, self.where = value, f"{short_name(clip)}: {at}"
+
+
+def _three_views(doc: Document, source_doc: Document) -> tuple[dict[str, Clip], dict[str, Clip]]:
+    """Every clip of the asset and of SOURCE (both glTF) by name, its keys as three.js r187 holds them
+    (:func:`kfusd.io.three_playback.three_clip`: dequantized as GLTFLoader does, rotations not normalized)."""
+    from kfusd.io.three_playback import three_clip
+
+    def views(d: Document) -> dict[str, Clip]:
+        sources = getattr(d, "_sources", {})
+        return {c.name: three_clip(c, sources) for c in d.animations.clips}
+
+    return views(doc), views(source_doc)
+
+
+def _three_error(original: Clip, asset: Clip, options: CompressOptions, meshes: MeshSet | None) -> tuple[float, str]:
+    """(metres, where) between SOURCE's clip and the asset's as three.js r187 plays each file (both
+    :func:`_three_views`, matched on SOURCE's joints), at SOURCE's sample times: the mesh vertices and joint
+    origins with ``meshes``, else the joints and their virtual points."""
+    from kfusd.io.three_playback import three_played_error
+
+    found = three_played_error(original, asset, original.sample_times(), options.virtual_distance_m, meshes)
+    return found.position_m, found.where
 
 
 def _verdict(
-    path: Path, source: Path, worst: float, where: str, options: CompressOptions, *, measured: str | None = None
+    path: Path,
+    source: Path,
+    read: Worst,
+    options: CompressOptions,
+    *,
+    measured: str | None = None,
+    three: Worst | None = None,
 ) -> CheckOutcome:
-    figures = {"max_error_m": worst, "against": str(source)}
+    """The outcome from the figure as kfusd's reader plays both files (``read``: rotation keys normalized, as the
+    glTF spec defines them) and, for glTF files, as three.js r187 plays both (``three``: keys as stored, not
+    renormalized): the worse of the two is judged and reported, each compared like with like."""
+    worst = read if three is None or read.value >= three.value else three
+    figures: dict[str, Any] = {"max_error_m": worst.value, "against": str(source)}
     if measured is not None:
         figures["measured"] = measured
-    if worst > options.max_error_m:
+    how = ""
+    if three is not None:
+        figures["spec_reader_m"], figures["three_js_m"] = read.value, three.value
+        how = (
+            f" (the worse of: as three.js r187 plays both files {format_length(three.value)}, as a spec reader"
+            f" with rotation keys normalized {format_length(read.value)})"
+        )
+    if worst.value > options.max_error_m:
         budget = format_length(options.max_error_m)
-        reason = f"error against {source} is {format_length(worst)} ({where}), over the {budget} budget"
-        return CheckOutcome(path, False, reason, figures)
-    return CheckOutcome(path, True, f"error against {source} is {format_length(worst)}, within budget", figures)
+        said = f"error against {source} is {format_length(worst.value)}{how}"
+        return CheckOutcome(path, False, f"{said} ({worst.where}), over the {budget} budget", figures)
+    said = f"error against {source} is {format_length(worst.value)}{how}"
+    return CheckOutcome(path, True, f"{said}, within budget", figures)

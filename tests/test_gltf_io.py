@@ -134,7 +134,10 @@ def test_every_encoding_decodes_in_every_container(tmp_path: Path, mode: str) ->
         assert track.storage == Storage(e.storage)
         assert clips[e.clip].skeleton.joints[track.joint].name == ["hand", "root", "arm", "morph", "prop"][e.node]
         np.testing.assert_array_equal(track.times, e.times)
-        np.testing.assert_allclose(track.values, e.values, rtol=0, atol=1e-12)
+        values = track.values  # rotations within the reader's tolerance are kept as stored (D9): played normalized
+        if track.kind == Kind.ROTATION:
+            values = values / np.linalg.norm(values, axis=-1, keepdims=True)
+        np.testing.assert_allclose(values, e.values, rtol=0, atol=1e-12)
         if e.in_tangents is not None:
             np.testing.assert_allclose(track.in_tangents, e.in_tangents, rtol=0, atol=1e-12)
             np.testing.assert_allclose(track.out_tangents, e.out_tangents, rtol=0, atol=1e-12)
@@ -398,7 +401,8 @@ def test_storage_override_requantizes(scene, tmp_path: Path, node_modules: Path)
     back = GltfDocument.open(tmp_path / "q.glb").animations.clips[0]
     assert back.tracks[0].storage == Storage.INT16_NORM
     assert np.abs(back.tracks[0].values - main.tracks[0].values).max() < 2.0 / 32767
-    np.testing.assert_allclose(back.tracks[3].values, main.tracks[3].values, atol=1e-7)
+    unit = main.tracks[3].values / np.linalg.norm(main.tracks[3].values, axis=-1, keepdims=True)  # stored unit
+    np.testing.assert_allclose(back.tracks[3].values, unit, atol=1e-7)
     assert errors_of(validate(node_modules, [tmp_path / "q.glb"])[str(tmp_path / "q.glb")]) == []
     bad = list(main.tracks)
     bad[1] = bad[1].with_keys(bad[1].times, bad[1].values)
@@ -827,7 +831,16 @@ def assert_three_matches_kfusd(node_modules: Path, path: Path, tmp: Path) -> int
     played = three_playback(node_modules, path, times, tmp)
     compared = 0
     for a, clip in enumerate(doc.animations.clips):
-        ours = clip_world_positions(clip, times[a])  # (M, J, 3)
+        # the keys normalized as three.js's --normalize-keys does (the reader keeps keys within its tolerance as stored)
+        unit = [
+            t.with_keys(
+                t.times, t.values / np.linalg.norm(t.values, axis=-1, keepdims=True), t.in_tangents, t.out_tangents
+            )
+            if t.kind == Kind.ROTATION and t.interpolation != Interpolation.CUBICSPLINE
+            else t
+            for t in clip.tracks
+        ]
+        ours = clip_world_positions(clip.with_tracks(unit), times[a])  # (M, J, 3)
         scale = max(1.0, float(np.abs(ours).max()))
         for node, positions in played[a]["positions"].items():
             joint = doc.joint_nodes.index(int(node))

@@ -264,12 +264,6 @@ def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
 # ------------------------------- D9: SHORT-normalized input keys under a long lever: an error nobody sees
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D9: with gltfpack-style SHORT-normalized rotation keys on a node whose child hangs 2,647 m away, kfusd "
-    "keeps every key and still reports 12.5 mm over the 1 mm bound (within_tolerance false, exit 0; kfusd check "
-    "of its own output FAILs), while three.js shows no difference at all",
-)
 def test_short_normalized_keys_under_a_long_lever_are_within_the_bound(tmp_path: Path) -> None:
     from builders.gltf import SHORT
 

@@ -81,7 +81,8 @@ class ChannelSource:
     raw: np.ndarray
     """(N, K, C) stored components per key; K = 3 (in-tangent, value, out-tangent) for CUBICSPLINE, else 1."""
     decoded: np.ndarray
-    """(N, K, C) float64 as handed to the Track (dequantized; rotation values normalized)."""
+    """(N, K, C) float64 as handed to the Track (dequantized; rotation values normalized where their length is off
+    by more than the reader's tolerance, else as stored, so that storing them again gives the stored components)."""
     sparse_output: bool = False
     """The output accessor was sparse: the writer stores new output data sparse too where that is smaller."""
 
@@ -646,5 +647,8 @@ def _read_sampler(
         tolerance = 1e-5 if storage == Storage.FLOAT32 else 4.0 / np.iinfo(raw.dtype).max
         if deviation > tolerance:
             notes.append(f"{where}: rotation keys not unit length (max |len-1| {deviation:.3g}); normalized")
-        decoded[:, per_key // 2] = values / norms[:, None]
+            decoded[:, per_key // 2] = values / norms[:, None]
+        # within the tolerance the keys are kept as stored (every player of kfusd normalizes after playing): a
+        # normalized copy re-encodes to other integers (a SHORT key of length 1 - 2e-5 rounds its w one step
+        # off), so the metric measured integers the writer never writes (it keeps the stored ones: D9)
     return interp, times, raw, decoded, storage

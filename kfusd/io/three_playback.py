@@ -422,3 +422,95 @@ def played_and_read(
     a = meter.deviation(played, key_times)
     b = (read_meter or meter).deviation(read_keys(meter.clip, played), key_times)
     return Deviation(max(a.position_m, b.position_m), max(a.joint_m, b.joint_m), max(a.weights, b.weights))
+
+
+# ----------------------------------------------------------------- like with like: two files, each as three.js plays it
+
+
+def three_clip(clip: Clip, sources: dict) -> Clip:
+    """``clip`` (read from a glTF whose reader's :class:`kfusd.io.gltf_read.ChannelSource` are ``sources``, by
+    (clip name, track id)) with each LINEAR/STEP track's values as three.js r187 holds them: the stored components
+    dequantized as GLTFLoader does (:func:`three_dequantize`), rotations not normalized, storage FLOAT32 (so that
+    :func:`kfusd.metric.stored_clip` keeps them). CUBICSPLINE tracks (three.js's cubic interpolant is not modelled)
+    and tracks without a source stay as read."""
+    import dataclasses
+
+    tracks = []
+    for t in clip.tracks:
+        s = sources.get((clip.name, t.id))
+        if s is None or t.interpolation == Interpolation.CUBICSPLINE:
+            tracks.append(t)
+            continue
+        values = three_dequantize(s.raw[:, 0], s.storage)
+        tracks.append(dataclasses.replace(t.with_keys(t.times, values), storage=Storage.FLOAT32))
+    return clip.with_tracks(tracks)
+
+
+def three_played(clip: Clip) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(values, key times) by track id of ``clip``'s LINEAR/STEP joint tracks, for :class:`ThreeMeter` (the
+    values as the clip holds them: a :func:`three_clip` holds three.js's)."""
+    tracks = [t for t in clip.tracks if t.interpolation != Interpolation.CUBICSPLINE and t.kind != Kind.WEIGHTS]
+    return {t.id: t.values for t in tracks}, {t.id: t.times for t in tracks}
+
+
+@dataclass(frozen=True)
+class PlayedError:
+    """The distance between two glTF files that should play alike, each played by three.js r187
+    (:func:`three_clip` views of both, matched on the first's joints and track ids)."""
+
+    position_m: float
+    """Worst distance of what is measured (mesh vertices and joint origins, or joints and virtual points), m."""
+    joint_m: float
+    """Worst joint origin distance, metres."""
+    where: str
+    """What and when: ``vertex V of MESH at t=...s`` or ``JOINT at t=...s``."""
+
+
+def three_played_error(
+    original: Clip, other: Clip, times: np.ndarray, virtual_distance_m: float, meshes=None
+) -> PlayedError:
+    """How far ``other`` lies from ``original`` when three.js plays both (both :func:`three_clip` views on one
+    skeleton and track ids, e.g. after :func:`kfusd.convert.match.processed_terms`), at ``times`` (seconds): the
+    joint origins and, with ``meshes`` (a :class:`kfusd.mesh.MeshSet` on ``original``'s skeleton), every mesh
+    vertex skinned by three.js's world matrices (unnormalized quaternions scale and shear); without them the
+    joints and their virtual points ``virtual_distance_m`` away."""
+    from kfusd.mesh import _matrices, _skin_inputs, morph_weights, skinned_world_positions
+
+    times = np.asarray(times, dtype=np.float64)
+    played, key_times = three_played(original)
+    base = ThreeMeter(original, times, 0.0, reference=(np.empty(0), np.empty(0)))
+    WL0, WT0 = base.world(played, key_times)
+    mpu = original.skeleton.error_meters_per_unit
+    names = original.skeleton.names
+    other_played, other_times = three_played(other)
+    meter = ThreeMeter(original, times, virtual_distance_m, reference=(WL0, WT0))
+    WL1, WT1 = meter.world(other_played, other_times)
+    origin = np.linalg.norm(WT1 - WT0, axis=-1) * mpu  # (M, J)
+    m, j = np.unravel_index(int(np.argmax(origin)), origin.shape) if origin.size else (0, 0)
+    joint_m = float(origin.max(initial=0.0))
+    joint_where = f"{names[j]} at t={times[m]:.3f}s" if origin.size else ""
+    if meshes is None:
+        dev = meter.deviation(other_played, other_times)
+        return PlayedError(max(dev.position_m, joint_m), joint_m, joint_where)
+    ma, mb = _matrices(WL0, WT0), _matrices(WL1, WT1)
+    best, where = joint_m, joint_where
+    for mesh in meshes.meshes:
+        wa, wb = morph_weights(mesh, original, times), morph_weights(mesh, other, times)
+        if mesh.skin is not None:
+            from kfusd.mesh_kernels import skin_distance_max
+
+            pa, sa, indices, weights = _skin_inputs(mesh, ma, wa)
+            pb, sb, _, _ = _skin_inputs(mesh, mb, wb)
+            world = np.ascontiguousarray(np.eye(4) if meshes.to_world is None else meshes.to_world, dtype=np.float64)
+            mpu_mesh = float(meshes.meters_per_unit)
+            found, t, v = skin_distance_max(pa, sa, pb, sb, indices, weights, world, True, mpu_mesh)
+        else:
+            d = np.linalg.norm(
+                skinned_world_positions(mesh, ma, wa, meshes.to_world)
+                - skinned_world_positions(mesh, mb, wb, meshes.to_world),
+                axis=2,
+            ) * meshes.meters_per_unit
+            found, (t, v) = (float(d.max()), np.unravel_index(int(np.argmax(d)), d.shape)) if d.size else (-1.0, (0, 0))
+        if found > best:
+            best, where = float(found), f"vertex {int(v)} of {mesh.name} at t={times[int(t)]:.3f}s"
+    return PlayedError(best, joint_m, where)
