@@ -124,7 +124,54 @@ class GltfDocument:
         tracks = [t for t in clip.tracks if (clip.name, t.id) in self._sources]
         found = [self._sources[(clip.name, t.id)].times for t in tracks]
         at = times if times is not None else np.unique(np.concatenate(found)) if found else np.zeros(0)
-        return plan_web(clip, web, at, points, only=tracks)
+        plan = plan_web(clip, web, at, points, only=tracks)
+        if times is not None or not plan.tracks:  # sizing a candidate (StoredSizes), or keys stored as they are
+            return plan
+        return self._as_three_js_shows(plan, web, at, points)
+
+    def _as_three_js_shows(self, plan: WebPlan, web: WebStorage, at: np.ndarray, points: PointSet | None) -> WebPlan:
+        """``plan`` held to what three.js r187 shows between the input and the written output, each played as
+        three.js plays it (keys as stored, not renormalized: :func:`kfusd.io.three_playback.written_three_error`)
+        at the input's key times ``at``. The report adds the plan's deviation (its keys against the float keys,
+        as three.js and as a spec reader play them) to the reduction's error (float keys against the input, as
+        kfusd plays them: normalized); where the input's keys are not unit length (SHORT-normalized keys of
+        length 1 - 2e-5 under a 2.6 km lever scale the subtree by 5.9 mm in three.js) the output's unit keys can
+        play further from the input in three.js than that sum. Then the input's own storage (no quantization)
+        is taken where three.js shows less of it within the bound, and the deviation is raised so that the sum
+        is what three.js shows."""
+        import dataclasses
+
+        from kfusd.io.three_playback import written_three_error
+        from kfusd.metric import ErrorMeter
+
+        original = next((c for c in self.animations.clips if c.name == plan.clip.name), None)
+        if original is None or not len(at):
+            return plan
+        vd = web.virtual_distance_m
+        shown = written_three_error(original, plan, self._sources, at, vd, points)
+        core = ErrorMeter(original, at, vd, points).measure(plan.clip)
+        if (
+            shown.position_m <= core.position_max_m + plan.deviation_m
+            and shown.joint_m <= core.joint_position_max_m + plan.joint_deviation_m
+        ):
+            return plan
+        kept = WebPlan(plan.clip, budget_m=plan.budget_m)
+        as_read = written_three_error(original, kept, self._sources, at, vd, points)
+        bound = core.position_max_m + plan.budget_m
+        if as_read.position_m < shown.position_m and as_read.position_m <= bound:
+            plan, shown, why = kept, as_read, "the input's own storage kept"
+        else:
+            why = "reported as three.js shows it"
+        note = (
+            f"{plan.clip.name}: three.js plays the input's rotation keys as stored (not unit length) and shows "
+            f"{shown.position_m * 1e3:.4g} mm between input and output ({why})"
+        )
+        return dataclasses.replace(
+            plan,
+            deviation_m=max(plan.deviation_m, shown.position_m - core.position_max_m),
+            joint_deviation_m=max(plan.joint_deviation_m, shown.joint_m - core.joint_position_max_m),
+            notes=[*plan.notes, note],
+        )
 
     def save(
         self,

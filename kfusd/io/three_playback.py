@@ -505,12 +505,46 @@ def three_played_error(
             mpu_mesh = float(meshes.meters_per_unit)
             found, t, v = skin_distance_max(pa, sa, pb, sb, indices, weights, world, True, mpu_mesh)
         else:
-            d = np.linalg.norm(
-                skinned_world_positions(mesh, ma, wa, meshes.to_world)
-                - skinned_world_positions(mesh, mb, wb, meshes.to_world),
-                axis=2,
-            ) * meshes.meters_per_unit
+            d = (
+                np.linalg.norm(
+                    skinned_world_positions(mesh, ma, wa, meshes.to_world)
+                    - skinned_world_positions(mesh, mb, wb, meshes.to_world),
+                    axis=2,
+                )
+                * meshes.meters_per_unit
+            )
             found, (t, v) = (float(d.max()), np.unravel_index(int(np.argmax(d)), d.shape)) if d.size else (-1.0, (0, 0))
         if found > best:
             best, where = float(found), f"vertex {int(v)} of {mesh.name} at t={times[int(t)]:.3f}s"
     return PlayedError(best, joint_m, where)
+
+
+def written_three_error(
+    original: Clip, plan, sources: dict, times: np.ndarray, virtual_distance_m: float, points: PointSet | None = None
+) -> Deviation:
+    """What three.js r187 shows between a glTF input's clip ``original`` (read with ``sources``, the reader's
+    ChannelSource by (clip name, track id)) and its output stored as ``plan`` says (a
+    :class:`kfusd.io.web_plan.WebPlan` of the reduced clip: its quantized keys as three.js holds them, channels at
+    rest as the node's value, the other tracks as :func:`kfusd.io.gltf_write.encode_track` writes them, the
+    input's stored components kept where unchanged), both played as three.js plays them, at ``times`` (seconds):
+    the joints and their virtual points, or ``points``."""
+    from kfusd.io.gltf_write import encode_track
+
+    view = three_clip(original, sources)
+    played_in, times_in = three_played(view)
+    reference = ThreeMeter(view, times, 0.0, reference=(np.empty(0), np.empty(0))).world(played_in, times_in)
+    played: dict[str, np.ndarray] = {}
+    key_times: dict[str, np.ndarray] = {}
+    for t in plan.clip.tracks:
+        if t.kind == Kind.WEIGHTS or t.joint < 0 or t.interpolation == Interpolation.CUBICSPLINE:
+            continue
+        if t.id in plan.at_rest:
+            played[t.id], key_times[t.id] = np.asarray(plan.at_rest[t.id], dtype=np.float64)[None], t.times[:1]
+        elif t.id in plan.tracks:
+            q = plan.tracks[t.id]
+            played[t.id] = q.played[:, 0]
+            key_times[t.id] = t.times if q.times is None else q.times
+        elif (original.name, t.id) in sources:
+            enc = encode_track(t, sources[(original.name, t.id)], f"{original.name} track {t.id}")
+            played[t.id], key_times[t.id] = three_dequantize(enc.raw[:, 0], t.storage), enc.times
+    return ThreeMeter(view, times, virtual_distance_m, reference=reference, points=points).deviation(played, key_times)
