@@ -125,7 +125,7 @@ class GltfDocument:
         found = [self._sources[(clip.name, t.id)].times for t in tracks]
         at = times if times is not None else np.unique(np.concatenate(found)) if found else np.zeros(0)
         plan = plan_web(clip, web, at, points, only=tracks)
-        if times is not None or not plan.tracks:  # sizing a candidate (StoredSizes), or keys stored as they are
+        if times is not None:  # sizing a candidate (StoredSizes)
             return plan
         return self._as_three_js_shows(plan, web, at, points)
 
