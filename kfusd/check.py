@@ -26,7 +26,7 @@ from kfusd import convert
 from kfusd.convert.match import Mismatch, gltf_joint_keys, in_source_terms, processed_clip_pairs, processed_terms
 from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
-from kfusd.io.gltf_accessors import DRACO
+from kfusd.io.gltf_accessors import DRACO, MESHOPT
 from kfusd.io.gltf_read import load_container
 from kfusd.mesh import MeshSet, VertexError, vertex_error
 from kfusd.metric import ClipError, ErrorMeter, measure, stored_clip
@@ -35,6 +35,8 @@ from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
 from kfusd.report import short_name
 from kfusd.units import format_length
+
+MESH_QUANTIZATION = "KHR_mesh_quantization"
 
 
 @dataclass
@@ -113,20 +115,48 @@ def _check_against(path: Path, doc: Document, source: Path, options: CompressOpt
 
 
 def _with_mesh_note(outcome: CheckOutcome) -> CheckOutcome:
-    """Say what was measured where a glTF's meshes are Draco-compressed: kfusd cannot decode
-    KHR_draco_mesh_compression, so the file's joints drive SOURCE's meshes (or, without them, the joints and
-    their virtual points are measured)."""
+    """Say what was measured where a glTF's meshes are stored otherwise than SOURCE's could be (Draco,
+    KHR_mesh_quantization, meshopt-compressed vertex data, as gltfpack and gltf-transform write them): the file's
+    joints drive SOURCE's meshes, so the figure is the animation's error; what three.js shows of the file's own
+    vertices adds what that tool's mesh quantization moved them (gltf-transform quantize of CesiumMan after
+    kfusd: three.js shows 1.75 mm on the vertices where the animation's error is 0.728 mm; Fox 62.7 mm against
+    0.899 mm: 14-bit positions on a 162 m model). kfusd cannot decode KHR_draco_mesh_compression."""
     if format_of(outcome.path) != "gltf" or "max_error_m" not in outcome.figures:
         return outcome
-    used = load_container(outcome.path).doc.get("extensionsUsed") or []
-    if DRACO not in used:
+    doc = load_container(outcome.path).doc
+    used = doc.get("extensionsUsed") or []
+    stored = [e for e in (DRACO, MESH_QUANTIZATION) if e in used]
+    if MESHOPT in used and _meshopt_meshes(doc):
+        stored.append(f"{MESHOPT} on mesh data")
+    if not stored:
         return outcome
-    outcome.figures["meshes"] = f"{DRACO} (not decoded)"
+    outcome.figures["meshes"] = ", ".join(f"{e} (not decoded)" if e == DRACO else e for e in stored)
     measured = outcome.figures.get("measured", "joints and their virtual points")
     if measured.startswith("mesh"):
         measured = "the source's mesh vertices moved by its joints"
-    outcome.reason += f" ({measured}; its meshes use {DRACO}, which kfusd does not decode)"
+    decoded = ", which kfusd does not decode" if DRACO in stored else ""
+    outcome.reason += (
+        f" ({measured}; its meshes use {', '.join(stored)}{decoded}: the animation's error, what a viewer shows of"
+        " its own vertices adds that mesh quantization)"
+    )
     return outcome
+
+
+def _meshopt_meshes(doc: dict) -> bool:
+    """True when a mesh attribute or index accessor of ``doc`` lies in an EXT_meshopt_compression bufferView."""
+    views = doc.get("bufferViews") or []
+    accessors = doc.get("accessors") or []
+    used: list[int] = []
+    for mesh in doc.get("meshes") or []:
+        for prim in mesh.get("primitives") or []:
+            used += list((prim.get("attributes") or {}).values())
+            used += [i for i in [prim.get("indices")] if i is not None]
+    for i in used:
+        acc = accessors[i] if isinstance(i, int) and 0 <= i < len(accessors) else {}
+        v = acc.get("bufferView")
+        if isinstance(v, int) and 0 <= v < len(views) and MESHOPT in (views[v].get("extensions") or {}):
+            return True
+    return False
 
 
 def _measure_matched(original: Clip, asset: Clip, options: CompressOptions) -> ClipError:
