@@ -220,3 +220,40 @@ def _json_chunk(path: Path) -> bytes:
     data = path.read_bytes()
     (n,) = struct.unpack_from("<I", data, 12)
     return data[20 : 20 + n]
+
+
+def test_no_quantize_result_is_raised_to_what_three_js_shows(tmp_path: Path) -> None:
+    """``--no-quantize`` makes no web plan, so compress reported the float figure (6e-5 mm) of an output three.js
+    plays 1.68 mm off the input (D1's keys of length 1.001, stored unit): :func:`three_js_result` raises it to
+    what ``kfusd check`` (judged by three.js in the test above) measures. compress.py calls it once the lead wires
+    it in (docs/qa.md D1)."""
+    from kfusd.compress import document_meshes, mesh_bound
+    from kfusd.io.gltf_unit_keys import three_js_result
+    from kfusd.reduce.clip import reduce_clip
+
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(nodes=[{"mesh": mesh, "name": "tri"}], scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, 20).astype(np.float32)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor((quat_z(np.linspace(0, 1.0, 20)) * 1.001).reshape(-1), FLOAT, "VEC4")
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+        }
+    ]
+    src = b.write(tmp_path / "spin.glb")
+    out = tmp_path / "spin.kf.glb"
+    kfusd.compress_asset(src, out, report=False, no_quantize=True)
+    doc = GltfDocument.open(src)
+    options = CompressOptions()
+    clip = doc.animations.clips[0]
+    points, mesh_set, _ = mesh_bound(document_meshes(doc, options), clip)
+    result = reduce_clip(clip, options, points, mesh_set)
+    assert result.error.position_max_m < 1e-6
+    raised = three_js_result(doc, result, points)
+    shown = check_file(out, options, against=src).figures["three_js_m"]
+    assert raised.error.position_max_m == pytest.approx(shown, rel=1e-6)
+    assert raised.vertex.max_m >= shown * (1 - 1e-6)
+    assert "three.js plays the input's rotation keys as stored" in raised.notes[-1]

@@ -127,9 +127,11 @@ class GltfDocument:
         plan = plan_web(clip, web, at, points, only=tracks)
         if times is not None:  # sizing a candidate (StoredSizes)
             return plan
-        return self._as_three_js_shows(plan, web, at, points)
+        return self.as_three_js_shows(plan, web.virtual_distance_m, at, points)
 
-    def _as_three_js_shows(self, plan: WebPlan, web: WebStorage, at: np.ndarray, points: PointSet | None) -> WebPlan:
+    def as_three_js_shows(
+        self, plan: WebPlan, virtual_distance_m: float, at: np.ndarray, points: PointSet | None
+    ) -> WebPlan:
         """``plan`` held to what three.js r187 shows between the input and the written output, each played as
         three.js plays it (keys as stored, not renormalized: :func:`kfusd.io.three_playback.written_three_error`)
         at the input's key times ``at``. The report adds the plan's deviation (its keys against the float keys,
@@ -147,7 +149,7 @@ class GltfDocument:
         original = next((c for c in self.animations.clips if c.name == plan.clip.name), None)
         if original is None or not len(at):
             return plan
-        vd = web.virtual_distance_m
+        vd = virtual_distance_m
         shown = written_three_error(original, plan, self._sources, at, vd, points)
         core = ErrorMeter(original, at, vd, points).measure(plan.clip)
         if (

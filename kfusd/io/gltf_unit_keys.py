@@ -69,3 +69,29 @@ def unit_key_notes(sources: dict[tuple[str, str], Any], result: Any, points: Any
         f"to {shown * 1e3:.3g} mm at the {where}; the output stores unit keys, as the glTF spec defines rotations: "
         f"three.js shows up to {(shown + reported) * 1e3:.3g} mm of change"
     ]
+
+
+def three_js_result(doc: Any, result: Any, points: Any) -> Any:
+    """``result`` (a :class:`kfusd.reduce.clip.ClipResult` of a clip of ``doc``, a glTF document, written without a
+    web storage plan: ``--no-quantize``) with its error raised to what three.js r187 shows between the input and
+    the output, each played as three.js plays it (:meth:`kfusd.io.gltf.GltfDocument.as_three_js_shows`: the
+    output's keys as the writer stores them, the input's as stored); unchanged where a plan was made (the plan
+    was held to it) or three.js shows no more than the result says. ``points``: the bound's point set, or None
+    for the joints and their virtual points."""
+    import dataclasses
+
+    from kfusd.io.web_plan import WebPlan
+    from kfusd.reduce.clip import with_storage
+
+    if result.storage is not None or result.error is None or result.options is None:
+        return result
+    sources = doc._sources
+    found = [s.times for (clip, _), s in sources.items() if clip == result.original.name]
+    if not found:
+        return result
+    at = np.unique(np.concatenate(found))
+    plan = doc.as_three_js_shows(WebPlan(result.reduced), result.options.virtual_distance_m, at, points)
+    if not (plan.deviation_m or plan.joint_deviation_m):
+        return result
+    raised = with_storage(result, plan, reduced=result.reduced)
+    return dataclasses.replace(raised, storage=None, notes=[*result.notes, *plan.notes[-1:]])
