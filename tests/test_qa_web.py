@@ -6,6 +6,7 @@ here; three.js r187 (tests/node/three_vertices.mjs, bench/qa_three_blend.mjs) is
 
 D1, D2 and D5 are fixed (branch fixer) and their marks are gone: D1's test now asserts the warning kfusd gives
 (it keeps storing unit keys) and D5's that an edited output is measured as a new source.
+D9 is fixed (branch honest) and its mark is gone.
 """
 
 from __future__ import annotations

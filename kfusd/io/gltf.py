@@ -3,7 +3,9 @@
 Reading (:meth:`GltfDocument.open`): one :class:`~kfusd.model.Clip` per glTF animation, over the whole node
 forest (every node is a joint, reordered so parents precede children; rest TRS from the node, matrices
 decomposed). Track ids are ``anim<a>/ch<c>`` (animation and channel index), groups ``anim<a>/s<s>`` (one per
-sampler). Values are dequantized (normalized integers per the spec) and rotation keys normalized;
+sampler). Values are dequantized (normalized integers per the spec); rotation keys off unit length by more than
+the reader's tolerance are normalized, the others kept as stored (so that storing them again gives the stored
+components: the metric measures the integers the writer keeps);
 CUBICSPLINE tangents are per second as glTF stores them. Channels kfusd does not reduce (KHR_animation_pointer,
 no target node) are left untouched and listed in ``Animations.notes``.
 
