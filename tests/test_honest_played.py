@@ -256,4 +256,4 @@ def test_no_quantize_result_is_raised_to_what_three_js_shows(tmp_path: Path) -> 
     shown = check_file(out, options, against=src).figures["three_js_m"]
     assert raised.error.position_max_m == pytest.approx(shown, rel=1e-6)
     assert raised.vertex.max_m >= shown * (1 - 1e-6)
-    assert "three.js plays the input's rotation keys as stored" in raised.notes[-1]
+    assert "three.js plays the keys as stored" in raised.notes[-1]

@@ -141,8 +141,9 @@ class GltfDocument:
         kfusd plays them: normalized); where the input's keys are not unit length (SHORT-normalized keys of
         length 1 - 2e-5 under a 2.6 km lever scale the subtree by 5.9 mm in three.js) the output's unit keys can
         play further from the input in three.js than that sum. Then the input's own storage (no quantization)
-        is taken where three.js shows less of it within the bound, and the deviation is raised so that the sum
-        is what three.js shows."""
+        is taken where the plan's keys would break the bound in three.js and the input's show less, and the
+        deviation is raised so that the sum is what three.js shows (on float rigs three.js's slerpFlat can show a
+        hair more than kfusd's slerp between kept keys: then only the figure rises)."""
         import dataclasses
 
         from kfusd.io.three_playback import written_three_error
@@ -159,22 +160,24 @@ class GltfDocument:
             and shown.joint_m <= core.joint_position_max_m + plan.joint_deviation_m
         ):
             return plan
-        kept = WebPlan(plan.clip, budget_m=plan.budget_m)
-        as_read = written_three_error(original, kept, self._sources, at, vd, points)
-        bound = core.position_max_m + plan.budget_m
-        if as_read.position_m < shown.position_m and as_read.position_m <= bound:
-            plan, shown, why = kept, as_read, "the input's own storage kept"
-        else:
-            why = "reported as three.js shows it"
-        note = (
-            f"{plan.clip.name}: three.js plays the input's rotation keys as stored (not unit length) and shows "
-            f"{shown.position_m * 1e3:.4g} mm between input and output ({why})"
-        )
+        why = "reported as three.js shows it"
+        if shown.position_m - core.position_max_m > plan.budget_m:  # over the bound: the input's storage instead?
+            kept = WebPlan(plan.clip, budget_m=plan.budget_m)
+            as_read = written_three_error(original, kept, self._sources, at, vd, points)
+            if as_read.position_m < shown.position_m:
+                plan, shown, why = kept, as_read, "the input's own storage kept"
+        deviation = max(plan.deviation_m, shown.position_m - core.position_max_m)
+        notes = list(plan.notes)
+        if deviation - plan.deviation_m > 0.01 * plan.budget_m:  # more than float noise between the players
+            notes.append(
+                f"{plan.clip.name}: three.js plays the keys as stored (the input's not unit length) and shows "
+                f"{shown.position_m * 1e3:.4g} mm between input and output ({why})"
+            )
         return dataclasses.replace(
             plan,
-            deviation_m=max(plan.deviation_m, shown.position_m - core.position_max_m),
+            deviation_m=deviation,
             joint_deviation_m=max(plan.joint_deviation_m, shown.joint_m - core.joint_position_max_m),
-            notes=[*plan.notes, note],
+            notes=notes,
         )
 
     def save(

@@ -94,4 +94,4 @@ def three_js_result(doc: Any, result: Any, points: Any) -> Any:
     if not (plan.deviation_m or plan.joint_deviation_m):
         return result
     raised = with_storage(result, plan, reduced=result.reduced)
-    return dataclasses.replace(raised, storage=None, notes=[*result.notes, *plan.notes[-1:]])
+    return dataclasses.replace(raised, storage=None, notes=[*result.notes, *plan.notes])
