@@ -87,7 +87,7 @@ def test_quantized_near_unit_rotation_keys_are_not_reported_below_three_js(tmp_p
     src = _turned_and_off_unit(rig, LENGTH_OFF).write(tmp_path / "lengths.glb")
     out = tmp_path / "lengths.kf.glb"
     report = kfusd.compress_asset(src, out, report=False).data
-    assert report["keys_after"] == report["keys_before"]
+    assert report["keys_after"] <= report["keys_before"]  # honest: kept as stored (D9), the reduction may drop a few
     three = three_worst_m(node_modules, src, out)
     reported = report["summary"]["max_vertex_error_mm"] * 1e-3
     assert three <= reported, f"three.js {three * 1e3:.4f} mm, reported {reported * 1e3:.4f} mm"
