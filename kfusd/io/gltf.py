@@ -3,7 +3,9 @@
 Reading (:meth:`GltfDocument.open`): one :class:`~kfusd.model.Clip` per glTF animation, over the whole node
 forest (every node is a joint, reordered so parents precede children; rest TRS from the node, matrices
 decomposed). Track ids are ``anim<a>/ch<c>`` (animation and channel index), groups ``anim<a>/s<s>`` (one per
-sampler). Values are dequantized (normalized integers per the spec) and rotation keys normalized;
+sampler). Values are dequantized (normalized integers per the spec); rotation keys off unit length by more than
+the reader's tolerance are normalized, the others kept as stored (so that storing them again gives the stored
+components: the metric measures the integers the writer keeps);
 CUBICSPLINE tangents are per second as glTF stores them. Channels kfusd does not reduce (KHR_animation_pointer,
 no target node) are left untouched and listed in ``Animations.notes``.
 
@@ -124,7 +126,59 @@ class GltfDocument:
         tracks = [t for t in clip.tracks if (clip.name, t.id) in self._sources]
         found = [self._sources[(clip.name, t.id)].times for t in tracks]
         at = times if times is not None else np.unique(np.concatenate(found)) if found else np.zeros(0)
-        return plan_web(clip, web, at, points, only=tracks)
+        plan = plan_web(clip, web, at, points, only=tracks)
+        if times is not None:  # sizing a candidate (StoredSizes)
+            return plan
+        return self.as_three_js_shows(plan, web.virtual_distance_m, at, points)
+
+    def as_three_js_shows(
+        self, plan: WebPlan, virtual_distance_m: float, at: np.ndarray, points: PointSet | None
+    ) -> WebPlan:
+        """``plan`` held to what three.js r187 shows between the input and the written output, each played as
+        three.js plays it (keys as stored, not renormalized: :func:`kfusd.io.three_playback.written_three_error`)
+        at the input's key times ``at``. The report adds the plan's deviation (its keys against the float keys,
+        as three.js and as a spec reader play them) to the reduction's error (float keys against the input, as
+        kfusd plays them: normalized); where the input's keys are not unit length (SHORT-normalized keys of
+        length 1 - 2e-5 under a 2.6 km lever scale the subtree by 5.9 mm in three.js) the output's unit keys can
+        play further from the input in three.js than that sum. Then the input's own storage (no quantization)
+        is taken where the plan's keys would break the bound in three.js and the input's show less, and the
+        deviation is raised so that the sum is what three.js shows (on float rigs three.js's slerpFlat can show a
+        hair more than kfusd's slerp between kept keys: then only the figure rises)."""
+        import dataclasses
+
+        from kfusd.io.three_playback import written_three_error
+        from kfusd.metric import ErrorMeter
+
+        original = next((c for c in self.animations.clips if c.name == plan.clip.name), None)
+        if original is None or not len(at):
+            return plan
+        vd = virtual_distance_m
+        shown = written_three_error(original, plan, self._sources, at, vd, points)
+        core = ErrorMeter(original, at, vd, points).measure(plan.clip)
+        if (
+            shown.position_m <= core.position_max_m + plan.deviation_m
+            and shown.joint_m <= core.joint_position_max_m + plan.joint_deviation_m
+        ):
+            return plan
+        why = "reported as three.js shows it"
+        if shown.position_m - core.position_max_m > plan.budget_m:  # over the bound: the input's storage instead?
+            kept = WebPlan(plan.clip, budget_m=plan.budget_m)
+            as_read = written_three_error(original, kept, self._sources, at, vd, points)
+            if as_read.position_m < shown.position_m:
+                plan, shown, why = kept, as_read, "the input's own storage kept"
+        deviation = max(plan.deviation_m, shown.position_m - core.position_max_m)
+        notes = list(plan.notes)
+        if deviation - plan.deviation_m > 0.01 * plan.budget_m:  # more than float noise between the players
+            notes.append(
+                f"{plan.clip.name}: three.js plays the keys as stored (the input's not unit length) and shows "
+                f"{shown.position_m * 1e3:.4g} mm between input and output ({why})"
+            )
+        return dataclasses.replace(
+            plan,
+            deviation_m=deviation,
+            joint_deviation_m=max(plan.joint_deviation_m, shown.joint_m - core.joint_position_max_m),
+            notes=notes,
+        )
 
     def save(
         self,
