@@ -531,9 +531,10 @@ def compress_document(
         if plans is not None:
             plans.clear()
     if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
-        from kfusd.io.gltf_unit_keys import unit_key_notes
+        from kfusd.io.gltf_unit_keys import three_js_result, unit_key_notes
 
-        for r, (points, _, _) in zip(results, bounds, strict=True):
+        for i, (r, (points, _, _)) in enumerate(zip(results, bounds, strict=True)):
+            r = results[i] = three_js_result(doc, r, points) if dest is not None else r
             r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
         from kfusd.io import gltf_stored_lengths as stored_lengths  # qa2 Q3: three.js plays the stored lengths
 
