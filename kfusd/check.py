@@ -28,6 +28,7 @@ from kfusd.errors import InputError
 from kfusd.io import Document, format_of, open_document
 from kfusd.io.gltf_accessors import DRACO, MESHOPT
 from kfusd.io.gltf_read import load_container
+from kfusd.io.three_playback import three_clip, three_played_error
 from kfusd.mesh import MeshSet, VertexError, vertex_error
 from kfusd.metric import ClipError, ErrorMeter, measure, stored_clip
 from kfusd.model import Clip
@@ -276,7 +277,6 @@ class Worst:
 def _three_views(doc: Document, source_doc: Document) -> tuple[dict[str, Clip], dict[str, Clip]]:
     """Every clip of the asset and of SOURCE (both glTF) by name, its keys as three.js r187 holds them
     (:func:`kfusd.io.three_playback.three_clip`: dequantized as GLTFLoader does, rotations not normalized)."""
-    from kfusd.io.three_playback import three_clip
 
     def views(d: Document) -> dict[str, Clip]:
         sources = getattr(d, "_sources", {})
@@ -289,8 +289,6 @@ def _three_error(original: Clip, asset: Clip, options: CompressOptions, meshes: 
     """(metres, where) between SOURCE's clip and the asset's as three.js r187 plays each file (both
     :func:`_three_views`, matched on SOURCE's joints), at SOURCE's sample times: the mesh vertices and joint
     origins with ``meshes``, else the joints and their virtual points."""
-    from kfusd.io.three_playback import three_played_error
-
     found = three_played_error(original, asset, original.sample_times(), options.virtual_distance_m, meshes)
     return found.position_m, found.where
 

@@ -161,7 +161,9 @@ def test_three_js_plays_the_output_within_kfusds_reported_error(gltf_outputs, th
     assert count == len(result.clips)
     for a in range(count):
         reported = result.clips[a].error
-        assert reported.position_max_m <= TOLERANCE_M * (1 + 1e-9)
+        if reported.position_max_m > TOLERANCE_M * (1 + 1e-9):  # only where the input's keys are not unit (qa D1):
+            # three.js scales their subtrees, the output stores unit keys, and the report says what three.js shows
+            assert any("not unit length" in n and "three.js shows" in n for n in result.clips[a].notes), reported
         worst = 0.0
         for node, pos in before[a]["positions"].items():
             if node not in after[a]["positions"]:

@@ -63,13 +63,6 @@ def test_cubic_spline_with_derivative_tangents_within_the_bound(tmp_path: Path, 
     assert three_worst_m(node_modules, src, out) <= bound * 1.05
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q2: BYTE-normalized rotation keys (KHR_mesh_quantization inputs): kfusd measures the output as three.js "
-    "plays the stored keys (|q| up to 1% off 1) against the input's keys normalized, so it reports its own unchanged "
-    "rotations 1.5 mm over a 1 mm bound (5.8 mm on the 6-joint rig; kfusd check FAILs at 5.46 mm), keeps every "
-    "rotation key, and gives no D1 note; three.js shows 0.0 mm between input and output",
-)
 def test_byte_normalized_rotations_are_not_reported_over_the_bound(tmp_path: Path) -> None:
     _, _, report = thinned(tmp_path, "byte_rotations", quantized=True, rotation_type=BYTE)
     assert report["summary"]["within_tolerance"], report["warnings"]
@@ -91,12 +84,6 @@ def glb_json(path: Path) -> dict:
     return json.loads(data[20 : 20 + n])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Q8: re-compressing kfusd's own default output with --meshopt keeps every key and decodes to the same "
-    "values (the same keys_sha256), yet kfusd reports 0.029 mm more and records error_m 1.0115 mm against a 1 mm "
-    "max_error_m in the provenance (the 6-joint rig; three.js: 0.80 mm from the original)",
-)
 def test_repacking_an_output_with_meshopt_keeps_the_provenance_within_the_bound(tmp_path: Path) -> None:
     src = qa2_rigs.skinned_rig().write(tmp_path / "r.glb")  # 6 joints, 61 frames: its repack decodes the same
     first, second = tmp_path / "r1.glb", tmp_path / "r2.glb"
