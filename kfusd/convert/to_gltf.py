@@ -46,6 +46,7 @@ from kfusd.errors import UsageError
 from kfusd.io.atomic import write_bytes_atomic
 from kfusd.io.gltf_write import to_glb
 from kfusd.model import Clip, Interpolation, Kind, Track, checked_prior
+from kfusd.provenance import DIGEST_KEY, gltf_digest
 
 GLTF_EXTENSIONS = (".glb", ".gltf")
 
@@ -214,6 +215,7 @@ def build_document(clip: Clip, *, with_mesh: bool = True) -> tuple[dict, bytes]:
 
     samplers: list[dict] = []
     channels: list[dict] = []
+    played: list[tuple[int, str, str, np.ndarray, np.ndarray]] = []  # the keys as written, for the digest
     inputs: dict[bytes, int] = {}
     for track in clip.tracks:
         if track.kind == Kind.WEIGHTS:
@@ -226,10 +228,9 @@ def build_document(clip: Clip, *, with_mesh: bool = True) -> tuple[dict, bytes]:
         key = times.tobytes()
         if key not in inputs:
             inputs[key] = binary.accessor(times.reshape(-1, 1), FLOAT, bounds=True)
-        if interpolation == Interpolation.CUBICSPLINE:
-            out = np.stack([a, values, b], axis=1).reshape(-1, values.shape[1])
-        else:
-            out = values
+        per_key = np.stack([a, values, b], axis=1) if interpolation == Interpolation.CUBICSPLINE else values[:, None]
+        out = per_key.reshape(-1, values.shape[1])
+        played.append((target_node, _PATH[track.kind], interpolation.value, times, per_key.astype("<f4")))
         if track.kind == Kind.WEIGHTS:
             out = out.reshape(-1, 1)
         samplers.append(
@@ -246,7 +247,7 @@ def build_document(clip: Clip, *, with_mesh: bool = True) -> tuple[dict, bytes]:
     if channels:
         animation: dict = {"name": clip.name, "samplers": samplers, "channels": channels}
         if clip.prior is not None:  # provenance, as the glTF adapter records it (kfusd.io.gltf_write)
-            animation["extras"] = {"kfusd": checked_prior(clip.prior)}
+            animation["extras"] = {"kfusd": {**checked_prior(clip.prior), DIGEST_KEY: gltf_digest(played)}}
         doc["animations"] = [animation]
     blob = binary.blob()
     if binary.accessors:

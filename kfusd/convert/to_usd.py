@@ -48,6 +48,7 @@ from kfusd.convert.rig import bone_mesh, reorient, rest_local_matrices, rest_wor
 from kfusd.errors import UsageError
 from kfusd.io.atomic import atomic_path
 from kfusd.model import Clip, Kind, Skeleton, Track, checked_prior
+from kfusd.provenance import DIGEST_KEY, usd_digest
 
 if TYPE_CHECKING:  # usd-core is imported where a USD file is written or named (start-up time of every command)
     from pxr import Sdf, Usd, UsdSkel
@@ -206,9 +207,6 @@ def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
     skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(_gf_rows(bind)))
 
     anim = UsdSkel.Animation.Define(stage, root_path.AppendChild("Animation"))
-    if clip.prior is not None:  # provenance, as the USD adapter records it (kfusd.io.usd_write; no None in USD)
-        prior = {k: v for k, v in checked_prior(clip.prior).items() if v is not None}
-        anim.GetPrim().SetCustomDataByKey(PRIOR_KEY, prior)
     UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     joint_tracks = [t for t in clip.tracks if t.kind != Kind.WEIGHTS and t.joint >= 0]
     animated = sorted({t.joint for t in joint_tracks})
@@ -252,6 +250,13 @@ def build_layer(clip: Clip, *, with_rig_geometry: bool = True) -> Sdf.Layer:
         for path, times, values, vt_type in samples:
             for t, v in zip(times.tolist(), values, strict=True):
                 layer.SetTimeSample(path, code_of[t], vt_type.FromNumpy(v))
+    if clip.prior is not None:  # provenance, as the USD adapter records it (kfusd.io.usd_write; no None in USD)
+        keys = [  # the samples as written, shaped as the reader hashes them: (time codes, elements, components)
+            (path.name, np.array([code_of[t] for t in times.tolist()]), v[..., None] if v.ndim == 2 else v)
+            for path, times, v, _ in samples
+        ]
+        prior = {k: v for k, v in checked_prior(clip.prior).items() if v is not None}
+        anim.GetPrim().SetCustomDataByKey(PRIOR_KEY, {**prior, DIGEST_KEY: usd_digest(keys)})
 
     if with_rig_geometry:
         _add_bones(stage, root_path.AppendChild("Bones"), skel, skeleton)
