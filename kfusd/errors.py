@@ -86,6 +86,22 @@ def printable(text: object) -> str:
     return _UNSAFE.sub(lambda m: _escape(m.group()), str(text))
 
 
+NAME_CHARS = 64
+"""The longest name (animation, joint, track, mesh) a one-line message or summary prints whole: a longer one is
+shortened to this many characters by :func:`short_name`. The JSON report keeps every name whole."""
+
+
+def short_name(name: object, limit: int = NAME_CHARS) -> str:
+    """``name`` as text of at most ``limit`` characters: whole when it fits, else its start and its end around an
+    ellipsis ("…"), so that names differing only at the end (``..._L``, ``..._R``) stay apart. Control
+    characters are not escaped here: a message printed goes through :func:`printable` (:func:`one_line`)."""
+    text = str(name)
+    if len(text) <= limit:
+        return text
+    head = limit // 2
+    return f"{text[:head]}…{text[len(text) - (limit - 1 - head) :]}"
+
+
 def one_line(text: object) -> str:
     """``text`` as one printable line: surrounding whitespace dropped, runs of spaces kept, control characters
     escaped (:func:`printable`)."""

@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from kfusd.errors import printable
+from kfusd.errors import printable, short_name
 from kfusd.io import open_document
 from kfusd.model import Clip, Skeleton
-from kfusd.report import _animation_bytes, _input_files, short_name
+from kfusd.report import _animation_bytes, _input_files
 
 _JOINTS_SHOWN = 8
 """Joint names listed per skeleton before "... N more"."""
@@ -133,7 +133,7 @@ def _rate_text(a: dict[str, Any]) -> str:
 
 def _joint_names(names: list[str]) -> str:
     """The first names, USD joint paths shortened to their last element ("Hips/Torso" -> "Torso"), each at most
-    :data:`kfusd.report.NAME_CHARS` characters (:func:`kfusd.report.short_name`)."""
+    :data:`kfusd.errors.NAME_CHARS` characters (:func:`kfusd.errors.short_name`)."""
     shown = ", ".join(printable(short_name(n.rsplit("/", 1)[-1])) for n in names[:_JOINTS_SHOWN])
     return shown + (f", ... {len(names) - _JOINTS_SHOWN} more" if len(names) > _JOINTS_SHOWN else "")
 

@@ -39,7 +39,7 @@ import numpy as np
 from kfusd import __version__
 from kfusd.compress import ClipResult, CompressResult
 from kfusd.convert.web import converted_gltf
-from kfusd.errors import InputError
+from kfusd.errors import NAME_CHARS, InputError, short_name
 from kfusd.interpolate import evaluate, evaluate_keys
 from kfusd.io import format_of
 from kfusd.io.atomic import write_bytes_atomic
@@ -932,21 +932,6 @@ def _size(n: int | None) -> str:
     if n < 10_000_000:
         return f"{n / 1e3:.1f} kB"
     return f"{n / 1e6:.1f} MB"
-
-
-NAME_CHARS = 64
-"""The longest name (animation, joint, track, mesh) a one-line message or summary prints whole: a longer one is
-shortened to this many characters by :func:`short_name`. The JSON report keeps every name whole."""
-
-
-def short_name(name: object, limit: int = NAME_CHARS) -> str:
-    """``name`` as text of at most ``limit`` characters: whole when it fits, else its start and its end around an
-    ellipsis ("…"), so that names differing only at the end (``..._L``, ``..._R``) stay apart."""
-    text = str(name)
-    if len(text) <= limit:
-        return text
-    head = limit // 2
-    return f"{text[:head]}…{text[len(text) - (limit - 1 - head) :]}"
 
 
 def _short_names(message: str, names: list[str]) -> str:
