@@ -11,6 +11,7 @@ returns the verdict of ``kfusd check``; all raise :class:`kfusd.errors.KfusdErro
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,23 +96,29 @@ def _report_path(report: str | Path | bool | None, default: Path | None) -> Path
 
 
 def _compress_and_report(
-    run: Callable[..., CompressResult], report_path: Path | None, protect: tuple[Use, ...] = ()
+    run: Callable[..., CompressResult],
+    report_path: Path | None,
+    protect: tuple[Use, ...] = (),
+    source: Path | None = None,
 ) -> Report:
     """``run(protect=..., before_save=...)`` and the sidecar report, written together or not at all (as the CLI
     does, :func:`kfusd.batch._compress_one`): the report is built before anything is written, so one that cannot
-    be made stops the run first, and a report that cannot be written takes the output back."""
+    be made stops the run first, and a report that cannot be written takes the output back. ``source``: the
+    input file ``run`` reads, if any: its gzip size is measured while the reduction runs
+    (:class:`kfusd.report.InputGzip`)."""
     from kfusd.io.atomic import all_or_nothing, write_bytes_atomic
-    from kfusd.report import build_report, dumps, refresh_files
+    from kfusd.report import InputGzip, build_report, dumps, refresh_files
 
     built: dict[str, dict[str, Any]] = {}
+    input_gzip = None if source is None else InputGzip(source)
 
     def prepare(result: CompressResult) -> None:
-        built["report"] = build_report(result)
+        built["report"] = build_report(result, input_gzip=input_gzip)
         dumps(built["report"])
 
     if report_path is not None:
         protect = (*protect, Use(report_path, "the report", report_path))
-    with all_or_nothing():
+    with all_or_nothing(), input_gzip or contextlib.nullcontext():
         result = run(protect=protect, before_save=prepare)
         data = refresh_files(built["report"], result) if "report" in built else build_report(result)
         text = dumps(data)
@@ -156,6 +163,7 @@ def compress(
         lambda **kw: compress_file(path, output, opts, in_place=in_place, dry_run=dry_run, **kw),
         None if dry_run else report_path,
         tuple(plan.protected(path, dest.parent)),
+        source=path,
     )
 
 

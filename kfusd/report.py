@@ -28,10 +28,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
+import stat
+import threading
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 from urllib.parse import unquote
 
 import numpy as np
@@ -47,6 +50,7 @@ from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
 from kfusd.io.gltf_read import load_container
 from kfusd.metric import track_error
 from kfusd.model import Clip, Interpolation, Kind, Storage, Track
+from kfusd.threads import _one_arena, workers
 
 REPORT_VERSION = 2
 """2: errors in mm / deg / weight units, sizes with animation bytes, warnings as objects."""
@@ -184,21 +188,104 @@ take minutes, nor read a huge .bin that declares a small byteLength)."""
 def gzip_bytes(paths: list[Path]) -> int | None:
     """What a web server sends: the sum over ``paths`` (a .glb, or a .gltf and its .bin) of each file's size
     after ``gzip -9`` (deterministic: mtime 0, no file name; streamed in 1 MiB pieces); None when a file is
-    missing or together they exceed :data:`GZIP_MAX_BYTES`."""
-    files = list(dict.fromkeys(paths))
+    missing or not a regular file, or together they exceed :data:`GZIP_MAX_BYTES`."""
+    files = _open_for_gzip(paths)
+    return None if files is None else _gzip_size(files)
+
+
+def _open_for_gzip(paths: list[Path]) -> list[BinaryIO] | None:
+    """``paths`` (each once) opened for reading, or None (none left open) when one is missing, is not a regular
+    file (opened non-blocking: a FIFO never blocks) or together they exceed :data:`GZIP_MAX_BYTES`."""
+    files: list[BinaryIO] = []
     try:
-        if sum(p.stat().st_size for p in files) > GZIP_MAX_BYTES:
-            return None
-        total = 0
-        for p in files:
+        for p in dict.fromkeys(paths):
+            fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+            files.append(os.fdopen(fd, "rb"))
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise OSError(f"{p}: not a regular file")
+        if sum(os.fstat(f.fileno()).st_size for f in files) <= GZIP_MAX_BYTES:
+            return files
+    except OSError:
+        pass
+    for f in files:
+        f.close()
+    return None
+
+
+def _gzip_size(files: list[BinaryIO], stop: threading.Event | None = None) -> int | None:
+    """The sum of each open file's size after ``gzip -9`` (see :func:`gzip_bytes`), read from where it is to its
+    end in 1 MiB pieces; closes the files. None on a read error, or when ``stop`` is set before the end."""
+    total = 0
+    try:
+        for f in files:
             packer = zlib.compressobj(9, zlib.DEFLATED, 31)  # gzip container: 10-byte header (mtime 0), 8-byte trailer
-            with p.open("rb") as f:
-                while chunk := f.read(1 << 20):
-                    total += len(packer.compress(chunk))
+            while chunk := f.read(1 << 20):  # zlib releases the GIL while it deflates a piece
+                if stop is not None and stop.is_set():
+                    return None
+                total += len(packer.compress(chunk))
             total += len(packer.flush())
         return total
     except OSError:
         return None
+    finally:
+        for f in files:
+            f.close()
+
+
+class InputGzip:
+    """The input's :func:`gzip_bytes` (the report's ``input.gzip_bytes``), computed on a background thread from
+    the start of a run, so that it overlaps the reduction instead of adding its time to the report (about 1.4 s
+    of zlib on a 22 MB glb). Start it (``InputGzip(path)``) before the input is read, hand it to
+    :func:`build_report`; use it as a context manager so that a run that fails stops and joins the thread.
+
+    The files are opened when it starts (an in-place run that replaced the input later would not change what it
+    reads); the figure is the one :func:`gzip_bytes` gives, byte for byte. With one core to use
+    (:func:`kfusd.threads.workers`, ``KFUSD_THREADS=1``) no thread runs: :meth:`result` computes it then.
+    Nothing is read for an input that is not glTF (the report gives no input gzip size then)."""
+
+    def __init__(self, path: str | Path) -> None:
+        """Start measuring the glTF file ``path`` and its external buffers (a thread, see the class doc)."""
+        self.path = Path(path)
+        gltf = _format_of(self.path) == "gltf" and self.path.is_file()  # a FIFO's JSON is not read
+        self.files = _input_files(self.path) if gltf else []
+        """The files measured (:func:`_input_files` of ``path``): the report uses the figure only for these."""
+        self._open = _open_for_gzip(self.files) if self.files else None
+        self._stop = threading.Event()
+        self._value: int | None = None
+        self._thread: threading.Thread | None = None
+        if self._open is not None and workers() > 1:
+            _one_arena()  # before the thread's first allocation (see kfusd.threads)
+            self._thread = threading.Thread(target=self._run, name="kfusd-input-gzip", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        files, self._open = self._open, None
+        self._value = _gzip_size(files or [], self._stop)
+
+    def result(self) -> int | None:
+        """The figure (waits for the thread; computes it here when no thread ran); None as :func:`gzip_bytes`."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        elif self._open is not None:
+            self._run()
+        return self._value
+
+    def close(self) -> None:
+        """Stop the thread (it ends at its next 1 MiB piece) and wait for it; close any file left open."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        for f in self._open or []:
+            f.close()
+        self._open = None
+
+    def __enter__(self) -> InputGzip:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def bvh_motion_bytes(path: Path) -> int:
@@ -771,10 +858,13 @@ def _warnings(
 # --------------------------------------------------------------------------------------------------- report
 
 
-def build_report(result: CompressResult, config: Path | str | None = None) -> dict[str, Any]:
+def build_report(
+    result: CompressResult, config: Path | str | None = None, *, input_gzip: InputGzip | None = None
+) -> dict[str, Any]:
     """The report as a JSON-ready dict (see ``schemas/report.schema.json``). ``config``: the config file whose
-    settings applied, if any. Its file sizes are those on disk now: after writing the output, call
-    :func:`refresh_files` (cheap) instead of building it again."""
+    settings applied, if any. ``input_gzip``: the input's gzip size started with the run (:class:`InputGzip`),
+    used when it measured the files the report lists; else it is computed here. Its file sizes are those on disk
+    now: after writing the output, call :func:`refresh_files` (cheap) instead of building it again."""
     entries = [clip_entry(c, c.options or result.options) for c in result.clips]
     options = result.options.to_dict()
     options["bounds"] = [c.options.bound_entry(c.original.name) for c in result.clips if c.options is not None]
@@ -795,7 +885,7 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
         "tool": {"name": "kfusd", "version": __version__},
         "options": options,
         "config": None if config is None else str(config),
-        "input": _input_block(result),
+        "input": _input_block(result, input_gzip),
         "output": None,
         "wall_seconds": round(result.seconds, 4),
         "keys_before": before,
@@ -827,17 +917,23 @@ def build_report(result: CompressResult, config: Path | str | None = None) -> di
     return refresh_files(report, result)
 
 
-def _input_block(result: CompressResult) -> dict[str, Any]:
-    """The report's ``input``: the files read (a .gltf's buffers) with their sizes and animation bytes."""
+def _input_block(result: CompressResult, input_gzip: InputGzip | None = None) -> dict[str, Any]:
+    """The report's ``input``: the files read (a .gltf's buffers) with their sizes, animation bytes and gzip size
+    (from ``input_gzip`` where it measured these files)."""
     in_paths = _input_files(result.input)
     in_files = _file_rows(in_paths)
+    gz = None
+    if result.input_format == "gltf" and input_gzip is not None and input_gzip.files == in_paths:
+        gz = input_gzip.result()
+    elif result.input_format == "gltf":
+        gz = gzip_bytes(in_paths)
     return {
         "path": str(result.input),
         "format": result.input_format,
         "bytes": _total(in_files),
         "files": in_files,
         "animation_bytes": _animation_bytes(result.input_format, in_paths, [c.original for c in result.clips]),
-        "gzip_bytes": gzip_bytes(in_paths) if result.input_format == "gltf" else None,
+        "gzip_bytes": gz,
     }
 
 
