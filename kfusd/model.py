@@ -281,8 +281,8 @@ def checked_prior(value: object) -> dict[str, Any]:
     ``version`` (1), ``max_error_m`` (the bound used, metres, or None without one), ``error_m`` (its measured
     position error against the original, metres, >= 0), ``weights_error`` (measured weights error, or None) and
     ``sample_rate_hz`` (the original's uniform sample rate, or None) and ``keys_sha256`` (the digest of the keys
-    this provenance describes, :mod:`kfusd.provenance`; left out when absent: files of older kfusd versions and
-    conversions). Missing optional keys are None; other keys are dropped. ValueError saying what is wrong otherwise."""
+    this provenance describes, :mod:`kfusd.provenance`; left out when absent: files older kfusd versions wrote or
+    converted). Missing optional keys are None; other keys are dropped. ValueError saying what is wrong otherwise."""
     if not isinstance(value, dict):
         raise ValueError(f"not an object ({type(value).__name__})")
     version = value.get("version")

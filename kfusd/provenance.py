@@ -71,7 +71,7 @@ def verified(prior: dict | None, digest: str, where: str, notes: list[str]) -> d
     recorded = prior.get(DIGEST_KEY)
     if recorded is None:
         notes.append(
-            f"{where} has no digest of the keys (written by an older kfusd, or a conversion): trusted unverified; "
+            f"{where} has no digest of the keys (written or converted by an older kfusd): trusted unverified; "
             "if another tool changed the keys since, the error reported against the original is not a bound"
         )
         return prior

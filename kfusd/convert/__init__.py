@@ -28,8 +28,9 @@ The compress flow writes an output of another format than its input through this
 ``kfusd.io`` never imports it): :func:`clips_for` gives the clip to thin, regrouped for the output format, and
 :func:`save_as` writes the thinned clip. Every file written here records the clip's provenance
 (:attr:`~kfusd.model.Clip.prior`): a thinned clip's as the reducer set it, a plain conversion's from
-:func:`with_conversion_provenance` (error ~0, the original's sample rate), so that compressing the output later
-stays within the bound from the original. :mod:`kfusd.convert.match` matches a converted file back to its
+:func:`with_conversion_provenance` (error ~0, the original's sample rate), with the digest of the keys written
+(``keys_sha256``, :mod:`kfusd.provenance`), so that compressing the output later stays within the bound from the
+original, verified. :mod:`kfusd.convert.match` matches a converted file back to its
 source for ``kfusd check --against``.
 """
 
