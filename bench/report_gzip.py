@@ -1,16 +1,16 @@
 """What the report's input gzip size costs a compress run, with and without :class:`kfusd.report.InputGzip`.
 
 The report gives the input's and the output's ``gzip -9`` size (``input.gzip_bytes``, ``output.gzip_bytes``). The
-input's was deflated while the report was built, after the reduction (about 1.4 s of zlib on the 22 MB noisy
-20,000-frame glb); ``InputGzip`` deflates it on a thread from the start of the run instead. Each run here is
-``kfusd.compress.compress_file`` in-process, as the CLI runs it (the report built before the output is written,
-then refreshed): ``before`` builds the report as before (the input deflated in ``build_report``), ``after``
-starts ``InputGzip`` before the input is read. Per run: the whole run's wall seconds, the report's wall seconds
-(``build_report`` + ``refresh_files``) and CPU seconds of the main thread in it (less sensitive to a loaded
-machine), for ``after`` how long the report waited for the thread, and the input's ``gzip_bytes`` alone timed
-after the run (``alone s``: what ``before`` spends on it). The reports
-of all runs must be identical apart from their time fields (``wall_seconds``, each animation's ``seconds``;
-printed: "reports identical"). Modes alternate.
+input's was deflated while the report was built, after the reduction (0.44 s CPU of zlib on the 22 MB noisy
+20,000-frame glb, 1.2-3 s wall on the loaded shared machine); ``InputGzip`` deflates it on a thread from the start
+of the run instead. Each run here is ``kfusd.compress.compress_file`` in-process, as the CLI runs it (the report
+built before the output is written, then refreshed): ``before`` builds the report as before (the input deflated in
+``build_report``), ``after`` starts ``InputGzip`` before the input is read. Per run: the whole run's wall seconds,
+the report's wall seconds (``build_report`` + ``refresh_files``) and CPU seconds of the main thread in it (less
+sensitive to a loaded machine), for ``after`` how long the report waited for the thread, and the input's
+``gzip_bytes`` alone timed after the run (``alone s``: what ``before`` spends on it). The reports of all runs must
+be identical apart from their time fields (``wall_seconds``, each animation's ``seconds``; printed: "reports
+identical"). Modes alternate.
 
     python bench/report_gzip.py [--frames 20000] [--repeat 1] [FILE ...]
 

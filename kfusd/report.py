@@ -234,9 +234,10 @@ def _gzip_size(files: list[BinaryIO], stop: threading.Event | None = None) -> in
 
 class InputGzip:
     """The input's :func:`gzip_bytes` (the report's ``input.gzip_bytes``), computed on a background thread from
-    the start of a run, so that it overlaps the reduction instead of adding its time to the report (about 1.4 s
-    of zlib on a 22 MB glb). Start it (``InputGzip(path)``) before the input is read, hand it to
-    :func:`build_report`; use it as a context manager so that a run that fails stops and joins the thread.
+    the start of a run, so that it overlaps the reduction instead of adding its time to the report (0.44 s CPU
+    of zlib on a 22 MB glb, 1.2-3 s wall on a loaded machine). Start it (``InputGzip(path)``) before the input
+    is read, hand it to :func:`build_report`; use it as a context manager so that a run that fails stops and
+    joins the thread.
 
     The files are opened when it starts (an in-place run that replaced the input later would not change what it
     reads); the figure is the one :func:`gzip_bytes` gives, byte for byte. With one core to use
