@@ -50,7 +50,7 @@ from kfusd.io.gltf_accessors import animation_bytes, animation_bytes_by_kind
 from kfusd.io.gltf_read import load_container
 from kfusd.metric import track_error
 from kfusd.model import Clip, Interpolation, Kind, Storage, Track
-from kfusd.threads import _one_arena, workers
+from kfusd.threads import workers
 
 REPORT_VERSION = 2
 """2: errors in mm / deg / weight units, sizes with animation bytes, warnings as objects."""
@@ -254,8 +254,7 @@ class InputGzip:
         self._stop = threading.Event()
         self._value: int | None = None
         self._thread: threading.Thread | None = None
-        if self._open is not None and workers() > 1:
-            _one_arena()  # before the thread's first allocation (see kfusd.threads)
+        if self._open is not None and workers() > 1:  # the kfusd command keeps one malloc arena (kfusd.threads)
             self._thread = threading.Thread(target=self._run, name="kfusd-input-gzip", daemon=True)
             self._thread.start()
 
