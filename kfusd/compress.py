@@ -28,6 +28,7 @@ from kfusd.reduce.clip import (  # noqa: F401  (re-exported: kfusd.check and the
     MAX_PRIOR_SAMPLES,
     PRIOR_ATTEMPTS,
     PRIOR_BUDGET_FLOOR,
+    VERTEX_CHUNK,
     ClipResult,
     prior_times,
     reduce_clip,
@@ -310,15 +311,102 @@ def _plan_storage(
         layered = layered_targets(container.doc, doc.animations.clips, doc.joint_nodes)  # type: ignore[attr-defined]
         rest = node_rest(container.doc, doc.joint_nodes, layered)  # type: ignore[attr-defined]
     out = []
-    for r, (points, _, _) in zip(results, bounds, strict=True):
+    for r, (points, mesh_set, _) in zip(results, bounds, strict=True):
         storage = dataclasses.replace(web, virtual_distance_m=r.options.virtual_distance_m, rest=rest)
         if r.options.max_weight_error is not None and r.reduced.prior is not None:
             left = r.options.max_weight_error - (r.reduced.prior.get("weights_error") or 0.0)
             storage = dataclasses.replace(storage, weight_budget=max(left, 0.0))
         spent = stored_lengths.input_deviation(doc, r.original, points, r.options.virtual_distance_m)  # qa2 Q3
         plan_web = plans.plan if plans is not None else doc.plan_web  # type: ignore[attr-defined]
-        out.append(with_storage(r, plan_web(stored_lengths.spending(r.reduced, spent), storage, points)))
+        clip = stored_lengths.spending(r.reduced, spent)
+        storage = _vertex_budget(r, storage, clip)
+        plan = plan_web(clip, storage, points)
+        planned = _played_vertex(with_storage(r, plan), mesh_set)
+        for _ in range(VERTEX_REPLANS):  # the vertices as played over the bound: a smaller budget (QA Q7)
+            over = planned.vertex.max_m + spent - r.options.max_error_m if planned.vertex is not None else 0.0
+            if over <= 0 or plan.budget_m <= 0:
+                break
+            storage = dataclasses.replace(storage, budget_m=max(min(plan.budget_m, plan.deviation_m) - 2 * over, 0.0))
+            plan = plan_web(clip, storage, points)
+            planned = _played_vertex(with_storage(r, plan), mesh_set)
+        out.append(planned)
     return out, None
+
+
+VERTEX_REPLANS = 4
+"""Most storage plans :func:`_plan_storage` tries again, each with the budget set to the last plan's measured
+deviation less twice what the worst vertex as played lies past the bound, before it keeps the last (the report
+then says it is over)."""
+
+
+def _played_clip(plan: WebPlan) -> Clip:
+    """The plan's clip with each planned track's keys as three.js holds them (dequantized, decoded key times), a
+    track planned at rest as the one key three.js holds."""
+    import dataclasses
+
+    import numpy as np
+
+    tracks = []
+    for t in plan.clip.tracks:
+        q = plan.tracks.get(t.id)
+        if t.id in plan.at_rest:
+            value = np.asarray(plan.at_rest[t.id], dtype=np.float64).reshape(1, -1)
+            tracks.append(dataclasses.replace(t, times=t.times[:1], values=value, in_tangents=None, out_tangents=None))
+        elif q is not None:
+            times = t.times if q.times is None else np.asarray(q.times, dtype=np.float64)  # type: ignore[attr-defined]
+            tracks.append(dataclasses.replace(t, times=times, values=q.played[:, 0]))  # type: ignore[attr-defined]
+        else:
+            tracks.append(t)
+    return plan.clip.with_tracks(tracks)
+
+
+def _played_vertex(result: ClipResult, mesh_set: MeshSet | None) -> ClipResult:
+    """``result`` (planned, :func:`kfusd.reduce.clip.with_storage`) with its worst vertex measured on the stored
+    keys as three.js holds them (:func:`kfusd.reduce.clip.worst_vertex`) where that is larger than the reduction's
+    figure plus the plan's deviation (which is measured on the bound's point set, thinned: QA Q7)."""
+    import dataclasses
+
+    import numpy as np
+
+    from kfusd.io.three_playback import three_world
+    from kfusd.mesh import vertex_error
+
+    plan = result.storage
+    if result.vertex is None or mesh_set is None or plan is None or not plan.tracks:
+        return result
+    played = {i: q.played[:, 0] for i, q in plan.tracks.items()}  # type: ignore[attr-defined]
+    key_times = {i: q.times for i, q in plan.tracks.items() if q.times is not None}  # type: ignore[attr-defined]
+    clip, times = _played_clip(plan), result.original.sample_times()
+    worst = result.vertex
+    step = max(1, VERTEX_CHUNK // max((len(m.positions) for m in mesh_set.meshes), default=1))
+    for i in range(0, len(times), step):
+        chunk = times[i : i + step]
+        lin, origin = three_world(plan.clip, played, chunk, key_times)  # as three.js composes the stored keys
+        mats = np.zeros(lin.shape[:2] + (4, 4))
+        mats[..., :3, :3], mats[..., :3, 3], mats[..., 3, 3] = lin, origin, 1.0
+        found = vertex_error(mesh_set, result.original, clip, chunk, reduced_matrices=mats)
+        if found.max_m > worst.max_m:
+            worst = found
+    return dataclasses.replace(result, vertex=worst) if worst is not result.vertex else result
+
+
+def _vertex_budget(result: ClipResult, storage: WebStorage, clip: Clip) -> WebStorage:
+    """``storage`` with its budget lowered by what ``result``'s worst vertex lies past its position figure (QA Q7):
+    the plan's deviation is added to both (:func:`kfusd.reduce.clip.with_storage`), so the budget the
+    position figure leaves (``budget_m``, else the provenance's bound less its spent error, of ``clip``: the clip
+    planned) would carry the vertex figure past the bound."""
+    import dataclasses
+
+    vertex, err, prior = result.vertex, result.error, clip.prior or {}
+    if vertex is None or err is None or vertex.max_m <= err.position_max_m:
+        return storage
+    budget = storage.budget_m
+    if budget is None:
+        bound, spent = prior.get("max_error_m"), prior.get("error_m")
+        if bound is None or spent is None:
+            return storage
+        budget = bound - spent
+    return dataclasses.replace(storage, budget_m=max(budget - (vertex.max_m - err.position_max_m), 0.0))
 
 
 LARGER_RESERVES = (0.3, 0.5, 0.7)
@@ -443,9 +531,10 @@ def compress_document(
         if plans is not None:
             plans.clear()
     if src_format == "gltf" and not cross_format:  # three.js's picture of non-unit input rotation keys (D1)
-        from kfusd.io.gltf_unit_keys import unit_key_notes
+        from kfusd.io.gltf_unit_keys import three_js_result, unit_key_notes
 
-        for r, (points, _, _) in zip(results, bounds, strict=True):
+        for i, (r, (points, _, _)) in enumerate(zip(results, bounds, strict=True)):
+            r = results[i] = three_js_result(doc, r, points) if dest is not None else r
             r.notes += unit_key_notes(getattr(doc, "_sources", {}), r, points)
         from kfusd.io import gltf_stored_lengths as stored_lengths  # qa2 Q3: three.js plays the stored lengths
 

@@ -6,6 +6,7 @@ here; three.js r187 (tests/node/three_vertices.mjs, bench/qa_three_blend.mjs) is
 
 D1, D2 and D5 are fixed (branch fixer) and their marks are gone: D1's test now asserts the warning kfusd gives
 (it keeps storing unit keys) and D5's that an edited output is measured as a new source.
+D9 is fixed (branch honest) and its mark is gone.
 """
 
 from __future__ import annotations
@@ -264,12 +265,6 @@ def test_embedded_gltf_stays_self_contained(tmp_path: Path) -> None:
 # ------------------------------- D9: SHORT-normalized input keys under a long lever: an error nobody sees
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="D9: with gltfpack-style SHORT-normalized rotation keys on a node whose child hangs 2,647 m away, kfusd "
-    "keeps every key and still reports 12.5 mm over the 1 mm bound (within_tolerance false, exit 0; kfusd check "
-    "of its own output FAILs), while three.js shows no difference at all",
-)
 def test_short_normalized_keys_under_a_long_lever_are_within_the_bound(tmp_path: Path) -> None:
     from builders.gltf import SHORT
 
