@@ -24,7 +24,7 @@ from typing import Any
 
 from kfusd import convert
 from kfusd.convert.match import Mismatch, gltf_joint_keys, in_source_terms, processed_clip_pairs, processed_terms
-from kfusd.errors import InputError
+from kfusd.errors import InputError, short_name
 from kfusd.io import Document, format_of, open_document
 from kfusd.io.gltf_accessors import DRACO, MESHOPT
 from kfusd.io.gltf_read import load_container
@@ -34,7 +34,6 @@ from kfusd.metric import ClipError, ErrorMeter, measure, stored_clip
 from kfusd.model import Clip
 from kfusd.options import DEFAULT_MAX_SAVINGS, CompressOptions
 from kfusd.reduce.clip import reduce_clip
-from kfusd.report import short_name
 from kfusd.units import format_length
 
 MESH_QUANTIZATION = "KHR_mesh_quantization"
