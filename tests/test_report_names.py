@@ -17,7 +17,7 @@ from kfusd.compress import CompressOptions, compress_file
 from kfusd.report import NAME_CHARS, build_report, dumps, format_report, short_name, summary_lines
 
 ANIMATION = "take_" + "A" * 100_000 + "_end"
-JOINTS = ["bone_" + "J" * 50_000 + "_L", "bone_" + "J" * 50_000 + "_R"]
+JOINTS = ["bone_" + "J" * 50_000 + "_L", "bone_" + "J" * 50_000 + "_R", "root_" + "R" * 50_000]
 
 
 def test_short_name_keeps_short_names_and_cuts_long_ones_to_the_stated_length() -> None:
@@ -34,7 +34,7 @@ def run(tmp_path_factory) -> tuple[Path, Path, object]:
     folder = tmp_path_factory.mktemp("names")
     f = np.arange(30)
     rig = rotation_rig(
-        ["root", *JOINTS],
+        [JOINTS[2], *JOINTS[:2]],  # the worst error may fall on any node (the root's, after storage): all long
         [-1, 0, 1],
         [(0.3 * np.sin(f * 0.3), [1]), (0.2 * np.cos(f * 0.2), [2])],
         offsets=0.1,
