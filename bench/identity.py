@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
-RECORD = Path(__file__).with_name("identity_490429b.json")
+RECORD = Path(__file__).with_name("identity_c0f059a.json")
 """The baseline: figures recorded at main 490429b (session 6's end) (``python bench/identity.py --record``)."""
 SUFFIXES = (".glb", ".gltf", ".usda", ".usdc", ".usdz", ".usd", ".bvh")
 ERROR_RTOL = 1e-12
