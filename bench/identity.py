@@ -49,7 +49,7 @@ sys.path.insert(0, str(ROOT))
 
 CORPUS = Path(os.environ.get("KFUSD_CORPUS", ROOT.parent / "shared" / "corpus"))
 RECORD = Path(__file__).with_name("identity_c0f059a.json")
-"""The baseline: figures recorded at main 490429b (session 6's end) (``python bench/identity.py --record``)."""
+"""The baseline: figures recorded at main c0f059a (session 7's merged work) (``python bench/identity.py --record``)."""
 SUFFIXES = (".glb", ".gltf", ".usda", ".usdc", ".usdz", ".usd", ".bvh")
 ERROR_RTOL = 1e-12
 """Relative difference of an error figure reported as rounding rather than as a failure."""
