@@ -181,6 +181,7 @@ def plan_compress(
     if dry_run:
         return planned, plan
     bins: list[tuple[Path, Path]] = []
+    baks: list[Path] = []
     for p, (out, rep) in zip(paths, planned, strict=True):
         dest = p if in_place else (out if out is not None else default_output_for(p))
         if dest is not None:
@@ -194,11 +195,15 @@ def plan_compress(
         if in_place and backup:
             for f in buffer_files(p):
                 plan.write(f.with_name(f.name + ".bak"), f"the backup of {f}", p)
+                baks.append(f)
     for w in plan.writes:
         _check_writable_place(w.path, w.role)
     plan.check()
     for dest, bin_path in bins:
         refuse_foreign_bin(dest, bin_path)
+    for f in baks:  # an earlier backup (the original of an earlier in-place run) or a user's file: never replaced
+        if os.path.lexists(bak := f.with_name(f.name + ".bak")):
+            raise UsageError(bak, f"exists; --backup never replaces it (move it away to back up {f.name})")
     return planned, plan
 
 

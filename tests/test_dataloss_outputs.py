@@ -67,3 +67,18 @@ def test_a_shots_layer_copy_is_named_after_its_output(tmp_path: Path) -> None:
         "shot5.base.kf.usda",
         "shot5.usda",
     ]
+
+
+def test_backup_never_replaces_an_existing_bak(tmp_path: Path) -> None:
+    """A second ``--in-place --backup`` run would have replaced the first run's backup (the original) with the
+    first run's output: an existing ``.bak`` is refused in one line, exit 2, and nothing is touched."""
+    src = dense_gltf(tmp_path / "walk.gltf")
+    assert kfusd_in_process("compress", "walk.gltf", "--in-place", "--backup", "-q", cwd=tmp_path).returncode == 0
+    files = {p.name: _sha(p) for p in tmp_path.iterdir() if p.is_file()}
+    assert {"walk.gltf.bak", "walk.bin.bak"} <= set(files)
+    proc = kfusd_in_process("compress", "walk.gltf", "--in-place", "--backup", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and ".bak" in errors[0] and "never replaces" in errors[0], errors
+    assert {p.name: _sha(p) for p in tmp_path.iterdir() if p.is_file()} == files
+    assert src.exists()
