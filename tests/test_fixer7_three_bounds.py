@@ -14,14 +14,13 @@ GLTFLoader + AnimationMixer, keys as stored) compares input and output at every 
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from builders.gltf import Builder
+from builders.three import three_worst_m
 
 import kfusd
 
@@ -30,23 +29,10 @@ sys.path.insert(0, str(HERE.parent / "bench"))
 
 import qa2_rigs  # noqa: E402
 
-VERTICES = HERE / "node" / "three_vertices.mjs"
 SMALL = {"joints": 4, "frames": 31}
 LENGTH_OFF = -8e-6
 """How far the Q3 twin's rotation keys are from unit length (the reader's tolerance is 1e-5; SimpleSkinning's
 keys are up to 5.1e-6 off)."""
-
-
-def three_worst_m(node_modules: Path, original: Path, other: Path) -> float:
-    """three.js's worst vertex or node distance between the two files, metres (every key time and midpoint)."""
-    proc = subprocess.run(
-        ["node", str(VERTICES), str(node_modules), "compare", str(original), str(other)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    data = json.loads(proc.stdout)
-    return max(data["vertex_max_m"] or 0.0, data["node_max_m"] or 0.0)
 
 
 @pytest.mark.node

@@ -39,6 +39,24 @@ def triangle(b: Builder) -> int:
     return len(b.doc["meshes"]) - 1
 
 
+def spin_glb(folder: Path) -> tuple[Path, np.ndarray]:
+    """spin.glb: a 1 m triangle turned by 20 float rotation keys of length 1.001 (qa D1; the validator accepts
+    them), and its key times (float32)."""
+    b = Builder()
+    mesh = triangle(b)
+    b.doc.update(nodes=[{"mesh": mesh, "name": "tri"}], scenes=[{"nodes": [0]}], scene=0)
+    t = np.linspace(0, 1, 20).astype(np.float32)
+    i = b.accessor(t, FLOAT, bounds=True)
+    o = b.accessor((quat_z(np.linspace(0, 1.0, 20)) * 1.001).reshape(-1), FLOAT, "VEC4")
+    b.doc["animations"] = [
+        {
+            "samplers": [{"input": i, "output": o}],
+            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
+        }
+    ]
+    return b.write(folder / "spin.glb"), t
+
+
 def rig(path: Path, keys: np.ndarray, t: np.ndarray, lever: float, ctype: int = FLOAT) -> Path:
     """root > arm (rotated by ``keys``) > a triangle ``lever`` metres away."""
     b = Builder()
@@ -121,19 +139,7 @@ def test_check_plays_non_unit_keys_as_three_js_does(tmp_path: Path, node_modules
     plays 1.8 mm off (|q|^2 scales the 1 m triangle). ``kfusd check`` judges both files as three.js plays each
     and as a spec reader does, reports the worse and fails it over the 1 mm bound (the base normalized both and
     said ok, 0 mm)."""
-    b = Builder()
-    mesh = triangle(b)
-    b.doc.update(nodes=[{"mesh": mesh, "name": "tri"}], scenes=[{"nodes": [0]}], scene=0)
-    t = np.linspace(0, 1, 20).astype(np.float32)
-    i = b.accessor(t, FLOAT, bounds=True)
-    o = b.accessor((quat_z(np.linspace(0, 1.0, 20)) * 1.001).reshape(-1), FLOAT, "VEC4")
-    b.doc["animations"] = [
-        {
-            "samplers": [{"input": i, "output": o}],
-            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
-        }
-    ]
-    src = b.write(tmp_path / "spin.glb")
+    src, t = spin_glb(tmp_path)
     out = tmp_path / "spin.kf.glb"
     kfusd.compress_asset(src, out, report=False, no_quantize=True)
     checked = check_file(out, CompressOptions(), against=src)
@@ -231,19 +237,7 @@ def test_no_quantize_result_is_raised_to_what_three_js_shows(tmp_path: Path) -> 
     from kfusd.io.gltf_unit_keys import three_js_result
     from kfusd.reduce.clip import reduce_clip
 
-    b = Builder()
-    mesh = triangle(b)
-    b.doc.update(nodes=[{"mesh": mesh, "name": "tri"}], scenes=[{"nodes": [0]}], scene=0)
-    t = np.linspace(0, 1, 20).astype(np.float32)
-    i = b.accessor(t, FLOAT, bounds=True)
-    o = b.accessor((quat_z(np.linspace(0, 1.0, 20)) * 1.001).reshape(-1), FLOAT, "VEC4")
-    b.doc["animations"] = [
-        {
-            "samplers": [{"input": i, "output": o}],
-            "channels": [{"sampler": 0, "target": {"node": 0, "path": "rotation"}}],
-        }
-    ]
-    src = b.write(tmp_path / "spin.glb")
+    src, t = spin_glb(tmp_path)
     out = tmp_path / "spin.kf.glb"
     kfusd.compress_asset(src, out, report=False, no_quantize=True)
     doc = GltfDocument.open(src)

@@ -9,12 +9,12 @@ judge, at every original key time and every midpoint.
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from builders.gltf import BYTE
+from builders.three import three_worst_m
 
 import kfusd
 from kfusd.errors import KfusdError
@@ -24,20 +24,7 @@ sys.path.insert(0, str(HERE.parent / "bench"))
 
 import qa2_rigs  # noqa: E402
 
-VERTICES = HERE / "node" / "three_vertices.mjs"
 SMALL = {"joints": 4, "frames": 31}
-
-
-def three_worst_m(node_modules: Path, original: Path, other: Path) -> float:
-    """three.js's worst vertex or node distance between the two files, metres (every key time and midpoint)."""
-    proc = subprocess.run(
-        ["node", str(VERTICES), str(node_modules), "compare", str(original), str(other)],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    data = json.loads(proc.stdout)
-    return max(data["vertex_max_m"] or 0.0, data["node_max_m"] or 0.0)
 
 
 def thinned(tmp: Path, name: str, **variant: object) -> tuple[Path, Path, dict]:
