@@ -6,7 +6,6 @@ validator and three.js itself."""
 from __future__ import annotations
 
 import json
-import struct
 import subprocess
 import zlib
 from pathlib import Path
@@ -93,11 +92,6 @@ def test_meshopt_plans_keep_their_filters(chain: Clip) -> None:
     plan = plan_web(chain, WebStorage(meshopt=True, quantize=True, budget_m=BUDGET_M), chain.sample_times())
     assert not any("+lattice" in name for name in plan.storage().values())
     assert any(q.filter == "QUATERNION" for q in plan.tracks.values() if q.storage == Storage.INT16_NORM)
-
-
-def _glb_json(path: Path) -> dict:
-    data = path.read_bytes()
-    return json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
 
 
 @pytest.mark.node

@@ -6,12 +6,12 @@ glb, by the Khronos validator and three.js itself."""
 from __future__ import annotations
 
 import json
-import struct
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from builders.pipeline import glb_json
 
 pytest.importorskip("meshopt", reason="the web extra (pip install 'kfusd[web]') is not installed")
 
@@ -111,11 +111,6 @@ def test_exponential_mode_is_the_smallest_within_the_tolerance() -> None:
     assert len(meshopt.encode_rows(chosen.rows)) <= min(sizes.values()) < sizes["Separate"], sizes
 
 
-def _glb_json(path: Path) -> dict:
-    data = path.read_bytes()
-    return json.loads(data[20 : 20 + struct.unpack_from("<I", data, 12)[0]])
-
-
 @pytest.mark.node
 def test_written_outputs_validate_and_three_js_plays_them_within_the_bound(
     chain: Clip, node_modules: Path, tmp_path: Path
@@ -202,7 +197,7 @@ def test_exponential_rotations_validate_and_three_js_decodes_them(
     clip = original.animations.clips[0]
     dest = tmp_path / "exp.glb"
     original.save([clip], dest, web=WebStorage(meshopt=True, budget_m=2e-7))
-    written = _glb_json(dest)
+    written = glb_json(dest)
     filters = {
         (
             v["extensions"]["EXT_meshopt_compression"].get("filter"),
